@@ -1,0 +1,367 @@
+//! Harris corners (Harris & Stephens 1988): 3x3 Sobel gradients, Gaussian-weighted structure
+//! tensor M, response det(M) - k trace(M)^2, non-maximum suppression, spatial bucketing so that
+//! corners spread over the image, Förstner sub-pixel refinement (the point minimising the sum of
+//! squared distances to the edge lines through the window, as cv2.cornerSubPix does), top-N.
+
+use crate::error::{Error, Result};
+use crate::image::{ImageF32, ImageView};
+use crate::preprocess::{gaussian_kernel, separable_filter_into};
+
+/// Harris detector parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct HarrisParams {
+    /// Harris k in det - k trace^2.
+    pub k: f32,
+    /// Sigma of the Gaussian window of the structure tensor, in pixels.
+    pub sigma: f32,
+    /// Non-maximum-suppression radius in pixels.
+    pub nms_radius: usize,
+    /// Keep responses above this fraction of the image's strongest response.
+    pub quality: f32,
+    /// Bucket size in pixels (square); 0 disables bucketing.
+    pub bucket_size: usize,
+    /// At most this many corners per bucket.
+    pub max_per_bucket: usize,
+    /// At most this many corners in all (strongest first).
+    pub max_corners: usize,
+    /// Corners closer than this to the border are dropped (patches need room).
+    pub border: usize,
+    /// Apply the Förstner sub-pixel refinement.
+    pub subpixel: bool,
+}
+
+impl Default for HarrisParams {
+    fn default() -> Self {
+        Self {
+            k: 0.04,
+            sigma: 1.0,
+            nms_radius: 3,
+            quality: 1e-4,
+            bucket_size: 50,
+            max_per_bucket: 4,
+            max_corners: 1500,
+            border: 8,
+            subpixel: true,
+        }
+    }
+}
+
+impl HarrisParams {
+    pub fn validate(&self) -> Result<()> {
+        if !(self.k > 0.0 && self.k < 0.25) {
+            return Err(Error::param("harris.k", format!("must be in (0, 0.25), got {}", self.k)));
+        }
+        if !(self.sigma > 0.0 && self.sigma <= 10.0) {
+            return Err(Error::param("harris.sigma", format!("must be in (0, 10], got {}", self.sigma)));
+        }
+        if !(self.quality >= 0.0 && self.quality < 1.0) {
+            return Err(Error::param("harris.quality", format!("must be in [0, 1), got {}", self.quality)));
+        }
+        if self.max_corners == 0 {
+            return Err(Error::param("harris.max_corners", "must be > 0"));
+        }
+        if self.bucket_size > 0 && self.max_per_bucket == 0 {
+            return Err(Error::param("harris.max_per_bucket", "must be > 0 when bucketing"));
+        }
+        Ok(())
+    }
+}
+
+/// A detected corner: integer pixel (the anchor patches are taken around) and its sub-pixel
+/// position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Corner {
+    pub ix: u32,
+    pub iy: u32,
+    pub x: f32,
+    pub y: f32,
+    pub response: f32,
+}
+
+/// Reusable Harris detector: keeps its gradient, tensor and response buffers between frames.
+#[derive(Debug, Clone, Default)]
+pub struct HarrisDetector {
+    params: HarrisParams,
+    kernel: Vec<f32>,
+    gx: ImageF32,
+    gy: ImageF32,
+    ixx: ImageF32,
+    iyy: ImageF32,
+    ixy: ImageF32,
+    sxx: ImageF32,
+    syy: ImageF32,
+    sxy: ImageF32,
+    tmp: ImageF32,
+    response: ImageF32,
+    candidates: Vec<Corner>,
+    bucket_count: Vec<u32>,
+}
+
+impl HarrisDetector {
+    pub fn new(params: HarrisParams) -> Result<Self> {
+        params.validate()?;
+        Ok(Self { params, kernel: gaussian_kernel(params.sigma), ..Default::default() })
+    }
+
+    pub fn params(&self) -> &HarrisParams {
+        &self.params
+    }
+
+    /// The response image of the last call (for inspection and benches).
+    pub fn response(&self) -> &ImageF32 {
+        &self.response
+    }
+
+    /// Computes the Harris response of `img` into the detector's response buffer.
+    pub fn compute_response(&mut self, img: &ImageView<'_>) {
+        let (w, h) = (img.width(), img.height());
+        for b in [&mut self.gx, &mut self.gy, &mut self.ixx, &mut self.iyy, &mut self.ixy] {
+            b.resize(w, h);
+        }
+        sobel_into(img, &mut self.gx, &mut self.gy);
+        for i in 0..w * h {
+            let (a, b) = (self.gx.data[i], self.gy.data[i]);
+            self.ixx.data[i] = a * a;
+            self.iyy.data[i] = b * b;
+            self.ixy.data[i] = a * b;
+        }
+        separable_filter_into(&self.ixx, &self.kernel, &mut self.tmp, &mut self.sxx);
+        separable_filter_into(&self.iyy, &self.kernel, &mut self.tmp, &mut self.syy);
+        separable_filter_into(&self.ixy, &self.kernel, &mut self.tmp, &mut self.sxy);
+        self.response.resize(w, h);
+        let k = self.params.k;
+        for (((r, &a), &b), &c) in self.response.data.iter_mut().zip(&self.sxx.data).zip(&self.syy.data).zip(&self.sxy.data) {
+            let tr = a + b;
+            *r = a * b - c * c - k * tr * tr;
+        }
+    }
+
+    /// Detects corners in `img` into `out` (cleared first), strongest first.
+    pub fn detect_into(&mut self, img: &ImageView<'_>, out: &mut Vec<Corner>) {
+        out.clear();
+        self.compute_response(img);
+        let (w, h) = (img.width(), img.height());
+        let p = self.params;
+        let border = p.border.max(p.nms_radius).max(2);
+        if w <= 2 * border || h <= 2 * border {
+            return;
+        }
+        let max_r = self.response.data.iter().copied().fold(0.0f32, f32::max);
+        if max_r <= 0.0 {
+            return; // a flat image has no corners
+        }
+        let thresh = (p.quality * max_r).max(f32::MIN_POSITIVE);
+        self.candidates.clear();
+        let r = p.nms_radius as isize;
+        let resp = &self.response.data;
+        for y in border..h - border {
+            let row = &resp[y * w..(y + 1) * w];
+            for x in border..w - border {
+                let v = row[x];
+                if v <= thresh || v < row[x - 1] || v < row[x + 1] {
+                    continue;
+                }
+                // Full NMS window; ties are broken towards the first pixel in raster order.
+                let mut is_max = true;
+                'win: for dy in -r..=r {
+                    let yy = (y as isize + dy) as usize;
+                    let rr = &resp[yy * w..(yy + 1) * w];
+                    for dx in -r..=r {
+                        if dx == 0 && dy == 0 {
+                            continue;
+                        }
+                        let o = rr[(x as isize + dx) as usize];
+                        if o > v || (o == v && (dy < 0 || (dy == 0 && dx < 0))) {
+                            is_max = false;
+                            break 'win;
+                        }
+                    }
+                }
+                if is_max {
+                    self.candidates.push(Corner { ix: x as u32, iy: y as u32, x: x as f32, y: y as f32, response: v });
+                }
+            }
+        }
+        // Strongest first; deterministic tie-break on position.
+        self.candidates.sort_unstable_by(|a, b| {
+            b.response.total_cmp(&a.response).then(a.iy.cmp(&b.iy)).then(a.ix.cmp(&b.ix))
+        });
+        if p.bucket_size > 0 {
+            let bw = w.div_ceil(p.bucket_size);
+            let bh = h.div_ceil(p.bucket_size);
+            self.bucket_count.clear();
+            self.bucket_count.resize(bw * bh, 0);
+            for c in &self.candidates {
+                let b = (c.iy as usize / p.bucket_size) * bw + c.ix as usize / p.bucket_size;
+                if (self.bucket_count[b] as usize) < p.max_per_bucket {
+                    self.bucket_count[b] += 1;
+                    out.push(*c);
+                    if out.len() == p.max_corners {
+                        break;
+                    }
+                }
+            }
+        } else {
+            out.extend(self.candidates.iter().take(p.max_corners));
+        }
+        if p.subpixel {
+            for c in out.iter_mut() {
+                if let Some((x, y)) = forstner_refine(&self.gx, &self.gy, c.ix as usize, c.iy as usize, 5) {
+                    c.x = x;
+                    c.y = y;
+                }
+            }
+        }
+    }
+
+    /// Allocating wrapper around [`HarrisDetector::detect_into`].
+    pub fn detect(&mut self, img: &ImageView<'_>) -> Vec<Corner> {
+        let mut v = Vec::new();
+        self.detect_into(img, &mut v);
+        v
+    }
+}
+
+/// One-shot corner detection with fresh buffers.
+pub fn harris_corners(img: &ImageView<'_>, params: &HarrisParams) -> Result<Vec<Corner>> {
+    Ok(HarrisDetector::new(*params)?.detect(img))
+}
+
+/// 3x3 Sobel gradients (scaled by 1/8 so they are in grey levels per pixel); borders are 0.
+pub fn sobel_into(img: &ImageView<'_>, gx: &mut ImageF32, gy: &mut ImageF32) {
+    let (w, h) = (img.width(), img.height());
+    gx.resize(w, h);
+    gy.resize(w, h);
+    gx.data.fill(0.0);
+    gy.data.fill(0.0);
+    if w < 3 || h < 3 {
+        return;
+    }
+    for y in 1..h - 1 {
+        let (r0, r1, r2) = (img.row(y - 1), img.row(y), img.row(y + 1));
+        let ox = &mut gx.data[y * w..(y + 1) * w];
+        let oy = &mut gy.data[y * w..(y + 1) * w];
+        for x in 1..w - 1 {
+            let (a, b, c) = (r0[x - 1] as i32, r0[x] as i32, r0[x + 1] as i32);
+            let (d, f) = (r1[x - 1] as i32, r1[x + 1] as i32);
+            let (g, hh, i) = (r2[x - 1] as i32, r2[x] as i32, r2[x + 1] as i32);
+            ox[x] = ((c - a) + 2 * (f - d) + (i - g)) as f32 * 0.125;
+            oy[x] = ((g - a) + 2 * (hh - b) + (i - c)) as f32 * 0.125;
+        }
+    }
+}
+
+/// Förstner / cornerSubPix refinement: q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p over a (2r+1)² window,
+/// iterated on the window centre. Returns `None` when the tensor is singular or the point moves
+/// more than one pixel (not a corner).
+fn forstner_refine(gx: &ImageF32, gy: &ImageF32, ix: usize, iy: usize, r: usize) -> Option<(f32, f32)> {
+    let (w, h) = (gx.width, gx.height);
+    if ix < r + 1 || iy < r + 1 || ix + r + 1 >= w || iy + r + 1 >= h {
+        return None;
+    }
+    let sigma2 = (r as f64 * 0.6).powi(2);
+    let (mut a, mut b, mut c, mut bx, mut by) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
+    for y in iy - r..=iy + r {
+        for x in ix - r..=ix + r {
+            let (dx, dy) = (x as f64 - ix as f64, y as f64 - iy as f64);
+            let wgt = (-(dx * dx + dy * dy) / (2.0 * sigma2)).exp();
+            let (u, v) = (gx.get(x, y) as f64, gy.get(x, y) as f64);
+            let (uu, vv, uv) = (wgt * u * u, wgt * v * v, wgt * u * v);
+            a += uu;
+            b += uv;
+            c += vv;
+            bx += uu * dx + uv * dy;
+            by += uv * dx + vv * dy;
+        }
+    }
+    let det = a * c - b * b;
+    if det.abs() < 1e-9 * (a + c).powi(2).max(1e-30) {
+        return None;
+    }
+    let qx = (c * bx - b * by) / det;
+    let qy = (a * by - b * bx) / det;
+    if qx.abs() > 1.0 || qy.abs() > 1.0 {
+        return None;
+    }
+    Some(((ix as f64 + qx) as f32, (iy as f64 + qy) as f32))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::GrayImage;
+
+    /// Anti-aliased checkerboard with squares of `s` px and the grid origin at (ox, oy).
+    fn checkerboard(w: usize, h: usize, s: f64, ox: f64, oy: f64) -> GrayImage {
+        let mut img = GrayImage::new(w, h);
+        let n = 8;
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for sy in 0..n {
+                    for sx in 0..n {
+                        let px = x as f64 - 0.5 + (sx as f64 + 0.5) / n as f64 - ox;
+                        let py = y as f64 - 0.5 + (sy as f64 + 0.5) / n as f64 - oy;
+                        let c = ((px / s).floor() as i64 + (py / s).floor() as i64).rem_euclid(2);
+                        acc += if c == 0 { 40.0 } else { 210.0 };
+                    }
+                }
+                img.set(x, y, (acc / (n * n) as f64).round() as u8);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn finds_checkerboard_corners_subpixel() {
+        let (s, ox, oy) = (16.0, 4.3, 7.7);
+        let img = checkerboard(160, 120, s, ox, oy);
+        let params = HarrisParams { bucket_size: 0, max_corners: 200, ..Default::default() };
+        let corners = harris_corners(&img.view().unwrap(), &params).unwrap();
+        let mut matched = 0;
+        let mut worst: f32 = 0.0;
+        for i in 1..9 {
+            for j in 1..7 {
+                let (tx, ty) = ((ox + i as f64 * s) as f32, (oy + j as f64 * s) as f32);
+                if tx < 10.0 || ty < 10.0 || tx > 150.0 || ty > 110.0 {
+                    continue;
+                }
+                let best = corners
+                    .iter()
+                    .map(|c| ((c.x - tx).powi(2) + (c.y - ty).powi(2)).sqrt())
+                    .fold(f32::MAX, f32::min);
+                worst = worst.max(best);
+                matched += 1;
+            }
+        }
+        assert!(matched >= 30, "only {matched} inner corners checked");
+        // Measured: worst error about 0.02 px; the requirement is 0.1 px.
+        assert!(worst < 0.1, "worst corner error {worst} px");
+    }
+
+    #[test]
+    fn flat_image_has_no_corners() {
+        let img = GrayImage::from_vec(vec![128; 64 * 64], 64, 64).unwrap();
+        assert!(harris_corners(&img.view().unwrap(), &HarrisParams::default()).unwrap().is_empty());
+    }
+
+    #[test]
+    fn bucketing_limits_per_cell() {
+        let img = checkerboard(200, 200, 8.0, 0.0, 0.0);
+        let params = HarrisParams { bucket_size: 50, max_per_bucket: 2, ..Default::default() };
+        let corners = harris_corners(&img.view().unwrap(), &params).unwrap();
+        let mut counts = std::collections::HashMap::new();
+        for c in &corners {
+            *counts.entry((c.ix / 50, c.iy / 50)).or_insert(0) += 1;
+        }
+        assert!(counts.values().all(|&n| n <= 2));
+        assert!(counts.len() >= 12, "corners should spread over the buckets");
+    }
+
+    #[test]
+    fn rejects_bad_params() {
+        assert!(HarrisDetector::new(HarrisParams { k: 0.0, ..Default::default() }).is_err());
+        assert!(HarrisDetector::new(HarrisParams { max_corners: 0, ..Default::default() }).is_err());
+    }
+}

@@ -1,0 +1,242 @@
+//! Grey-level image containers: a borrowed view (`ImageView`) that kernels read, and owned
+//! `GrayImage` (u8) / `ImageF32` buffers that kernels write into and stages reuse.
+//! Pixel (x, y) is the centre of the pixel in column x, row y; (0, 0) is the top-left pixel.
+
+use crate::error::{Error, Result};
+
+/// A borrowed, row-major 8-bit grey image (rows may be padded: `stride >= width`).
+#[derive(Debug, Clone, Copy)]
+pub struct ImageView<'a> {
+    data: &'a [u8],
+    width: usize,
+    height: usize,
+    stride: usize,
+}
+
+impl<'a> ImageView<'a> {
+    /// Wraps a tightly packed buffer; fails if its length is not `width * height` or it is empty.
+    pub fn new(data: &'a [u8], width: usize, height: usize) -> Result<Self> {
+        Self::with_stride(data, width, height, width)
+    }
+
+    /// Wraps a buffer whose rows start every `stride` bytes.
+    pub fn with_stride(data: &'a [u8], width: usize, height: usize, stride: usize) -> Result<Self> {
+        if width == 0 || height == 0 {
+            return Err(Error::InvalidImage(format!("image is empty ({width}x{height})")));
+        }
+        if stride < width {
+            return Err(Error::InvalidImage(format!("stride {stride} < width {width}")));
+        }
+        let needed = stride
+            .checked_mul(height - 1)
+            .and_then(|v| v.checked_add(width))
+            .ok_or_else(|| Error::InvalidImage("image dimensions overflow".into()))?;
+        if data.len() < needed {
+            return Err(Error::InvalidImage(format!(
+                "buffer of {} bytes is too small for {width}x{height} (stride {stride})",
+                data.len()
+            )));
+        }
+        Ok(Self { data, width, height, stride })
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+    /// The whole underlying buffer.
+    pub fn raw(&self) -> &'a [u8] {
+        self.data
+    }
+    /// Row `y` as a slice of `width` pixels. Panics only on an out-of-range row (a caller bug).
+    #[inline]
+    pub fn row(&self, y: usize) -> &'a [u8] {
+        &self.data[y * self.stride..y * self.stride + self.width]
+    }
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> u8 {
+        self.data[y * self.stride + x]
+    }
+    /// Copies into an owned, tightly packed image.
+    pub fn to_owned(&self) -> GrayImage {
+        let mut data = Vec::with_capacity(self.width * self.height);
+        for y in 0..self.height {
+            data.extend_from_slice(self.row(y));
+        }
+        GrayImage { data, width: self.width, height: self.height }
+    }
+}
+
+/// An owned, tightly packed 8-bit grey image.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct GrayImage {
+    pub(crate) data: Vec<u8>,
+    pub(crate) width: usize,
+    pub(crate) height: usize,
+}
+
+impl GrayImage {
+    /// A black image of the given size.
+    pub fn new(width: usize, height: usize) -> Self {
+        Self { data: vec![0; width * height], width, height }
+    }
+    /// Takes ownership of a packed buffer, checking its length.
+    pub fn from_vec(data: Vec<u8>, width: usize, height: usize) -> Result<Self> {
+        ImageView::new(&data, width, height)?;
+        Ok(Self { data, width, height })
+    }
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    pub fn as_slice(&self) -> &[u8] {
+        &self.data
+    }
+    pub fn as_mut_slice(&mut self) -> &mut [u8] {
+        &mut self.data
+    }
+    pub fn into_vec(self) -> Vec<u8> {
+        self.data
+    }
+    /// Borrowed view. An empty (0x0) image cannot be viewed and yields an error.
+    pub fn view(&self) -> Result<ImageView<'_>> {
+        ImageView::new(&self.data, self.width, self.height)
+    }
+    /// Resizes the buffer in place (contents unspecified), reusing its allocation.
+    pub fn resize(&mut self, width: usize, height: usize) {
+        self.width = width;
+        self.height = height;
+        self.data.resize(width * height, 0);
+    }
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> u8 {
+        self.data[y * self.width + x]
+    }
+    #[inline]
+    pub fn set(&mut self, x: usize, y: usize, v: u8) {
+        self.data[y * self.width + x] = v;
+    }
+}
+
+/// An owned f32 image used for gradients, responses and intermediate filters.
+#[derive(Debug, Clone, Default)]
+pub struct ImageF32 {
+    pub(crate) data: Vec<f32>,
+    pub(crate) width: usize,
+    pub(crate) height: usize,
+}
+
+impl ImageF32 {
+    pub fn new(width: usize, height: usize) -> Self {
+        Self { data: vec![0.0; width * height], width, height }
+    }
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    pub fn as_slice(&self) -> &[f32] {
+        &self.data
+    }
+    /// Resizes in place, reusing the allocation (contents unspecified).
+    pub fn resize(&mut self, width: usize, height: usize) {
+        self.width = width;
+        self.height = height;
+        self.data.resize(width * height, 0.0);
+    }
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+}
+
+/// Bilinear sample of an 8-bit image at sub-pixel (x, y); `None` outside the valid area
+/// (the 2x2 neighbourhood must lie inside the image).
+#[inline]
+pub fn bilinear(img: &ImageView<'_>, x: f32, y: f32) -> Option<f32> {
+    if !(x >= 0.0 && y >= 0.0) {
+        return None;
+    }
+    let x0 = x as usize;
+    let y0 = y as usize;
+    if x0 + 1 >= img.width || y0 + 1 >= img.height {
+        // Exactly on the last row/column is still fine.
+        if x0 < img.width && y0 < img.height && x == x0 as f32 && y == y0 as f32 {
+            return Some(img.get(x0, y0) as f32);
+        }
+        return None;
+    }
+    let fx = x - x0 as f32;
+    let fy = y - y0 as f32;
+    let r0 = &img.data[y0 * img.stride..];
+    let r1 = &img.data[(y0 + 1) * img.stride..];
+    let a = r0[x0] as f32 + fx * (r0[x0 + 1] as f32 - r0[x0] as f32);
+    let b = r1[x0] as f32 + fx * (r1[x0 + 1] as f32 - r1[x0] as f32);
+    Some(a + fy * (b - a))
+}
+
+/// Converts an interleaved HxWxC (C = 3 or 4) u8 buffer to grey (ITU-R BT.601 luma).
+pub fn rgb_to_gray(data: &[u8], width: usize, height: usize, channels: usize) -> Result<GrayImage> {
+    if channels != 3 && channels != 4 {
+        return Err(Error::InvalidImage(format!("expected 3 or 4 channels, got {channels}")));
+    }
+    if data.len() != width * height * channels || width == 0 || height == 0 {
+        return Err(Error::InvalidImage(format!(
+            "buffer of {} bytes does not match {width}x{height}x{channels}",
+            data.len()
+        )));
+    }
+    let out = data
+        .chunks_exact(channels)
+        .map(|p| ((299 * p[0] as u32 + 587 * p[1] as u32 + 114 * p[2] as u32 + 500) / 1000) as u8)
+        .collect();
+    GrayImage::from_vec(out, width, height)
+}
+
+/// Reads a PNG or PGM file as an 8-bit grey image (colour is converted to grey).
+pub fn load_gray(path: &std::path::Path) -> Result<GrayImage> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let img = image::load_from_memory(&bytes)
+        .map_err(|e| Error::ImageDecode { path: path.to_path_buf(), reason: e.to_string() })?;
+    let g = img.into_luma8();
+    let (w, h) = (g.width() as usize, g.height() as usize);
+    GrayImage::from_vec(g.into_raw(), w, h)
+}
+
+/// Writes an 8-bit grey image as PNG (or PGM if the extension says so).
+pub fn save_gray(img: &GrayImage, path: &std::path::Path) -> Result<()> {
+    let buf = image::GrayImage::from_raw(img.width as u32, img.height as u32, img.data.clone())
+        .ok_or_else(|| Error::InvalidImage("buffer does not match its size".into()))?;
+    buf.save(path).map_err(|e| Error::ImageDecode { path: path.to_path_buf(), reason: e.to_string() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn view_rejects_bad_shapes() {
+        assert!(ImageView::new(&[], 0, 0).is_err());
+        assert!(ImageView::new(&[0; 5], 2, 3).is_err());
+        assert!(ImageView::with_stride(&[0; 12], 4, 3, 3).is_err());
+        assert!(ImageView::new(&[0; 6], 2, 3).is_ok());
+    }
+
+    #[test]
+    fn bilinear_interpolates_and_bounds() {
+        let img = GrayImage::from_vec(vec![0, 10, 20, 30], 2, 2).unwrap();
+        let v = img.view().unwrap();
+        assert_eq!(bilinear(&v, 0.5, 0.5), Some(15.0));
+        assert_eq!(bilinear(&v, 1.0, 1.0), Some(30.0));
+        assert_eq!(bilinear(&v, 1.5, 0.0), None);
+        assert_eq!(bilinear(&v, -0.1, 0.0), None);
+    }
+}

@@ -1,0 +1,208 @@
+//! Sub-pixel refinement of a correspondence by inverse-compositional Lucas-Kanade
+//! (Baker & Matthews 2004) with a translational warp and gain/bias normalisation: find p such
+//! that B(p + w) ≈ α T(w) + β over the window, starting from an integer-accurate guess. NCC's
+//! parabola fit is biased towards integer positions ("pixel locking"); this removes it, which is
+//! what makes the depth, and so the motion, accurate.
+
+use crate::image::{bilinear, ImageView};
+
+/// Refinement settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct LkParams {
+    /// Window half-size.
+    pub radius: usize,
+    pub max_iterations: usize,
+    /// Stop when the update is smaller than this (px).
+    pub epsilon: f32,
+    /// Reject if the solution moved further than this from the start (px).
+    pub max_shift: f32,
+}
+
+impl Default for LkParams {
+    fn default() -> Self {
+        Self { radius: 5, max_iterations: 12, epsilon: 1e-3, max_shift: 2.0 }
+    }
+}
+
+/// Reusable template and warped-patch buffers.
+#[derive(Debug, Clone, Default)]
+pub struct LkRefiner {
+    params: LkParams,
+    tmpl: Vec<f32>,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    warped: Vec<f32>,
+    raw: Vec<f32>,
+}
+
+/// Result of a refinement: the position in B and the final normalised residual correlation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LkResult {
+    pub x: f32,
+    pub y: f32,
+    pub zncc: f32,
+}
+
+impl LkRefiner {
+    pub fn new(params: LkParams) -> Self {
+        Self { params, ..Default::default() }
+    }
+
+    /// Samples the template of A around (ax, ay) with a one-pixel margin, zero-mean, and its
+    /// central-difference gradients. Returns false if it does not fit or is flat.
+    fn load_template(&mut self, a: &ImageView<'_>, ax: f32, ay: f32) -> bool {
+        let r = self.params.radius as isize;
+        let side = (2 * r + 3) as usize;
+        self.raw.clear();
+        for dy in -r - 1..=r + 1 {
+            for dx in -r - 1..=r + 1 {
+                match bilinear(a, ax + dx as f32, ay + dy as f32) {
+                    Some(v) => self.raw.push(v),
+                    None => return false,
+                }
+            }
+        }
+        let inner = (2 * r + 1) as usize;
+        self.tmpl.clear();
+        self.gx.clear();
+        self.gy.clear();
+        for y in 1..=inner {
+            for x in 1..=inner {
+                self.tmpl.push(self.raw[y * side + x]);
+                self.gx.push(0.5 * (self.raw[y * side + x + 1] - self.raw[y * side + x - 1]));
+                self.gy.push(0.5 * (self.raw[(y + 1) * side + x] - self.raw[(y - 1) * side + x]));
+            }
+        }
+        let n = self.tmpl.len() as f32;
+        let mean = self.tmpl.iter().sum::<f32>() / n;
+        let mut var = 0.0;
+        for t in self.tmpl.iter_mut() {
+            *t -= mean;
+            var += *t * *t;
+        }
+        var / n > 1.0
+    }
+
+    /// Samples B around (bx, by) into `warped`, zero-mean and scaled to the template's energy.
+    fn load_warped(&mut self, b: &ImageView<'_>, bx: f32, by: f32) -> Option<f32> {
+        let r = self.params.radius as isize;
+        self.warped.clear();
+        for dy in -r..=r {
+            for dx in -r..=r {
+                self.warped.push(bilinear(b, bx + dx as f32, by + dy as f32)?);
+            }
+        }
+        let n = self.warped.len() as f32;
+        let mean = self.warped.iter().sum::<f32>() / n;
+        let (mut vb, mut vt, mut cross) = (0.0f32, 0.0f32, 0.0f32);
+        for (w, t) in self.warped.iter_mut().zip(&self.tmpl) {
+            *w -= mean;
+            vb += *w * *w;
+            vt += t * t;
+            cross += *w * t;
+        }
+        if vb <= 1e-6 {
+            return None;
+        }
+        let s = (vt / vb).sqrt();
+        self.warped.iter_mut().for_each(|w| *w *= s);
+        Some(cross / (vb * vt).sqrt())
+    }
+
+    /// Refines the position in B of the point (ax, ay) of A, starting from (bx, by). With
+    /// `horizontal_only` the search is 1-D along the row (rectified stereo).
+    pub fn refine(
+        &mut self,
+        a: &ImageView<'_>,
+        ax: f32,
+        ay: f32,
+        b: &ImageView<'_>,
+        bx: f32,
+        by: f32,
+        horizontal_only: bool,
+    ) -> Option<LkResult> {
+        if !self.load_template(a, ax, ay) {
+            return None;
+        }
+        // Hessian of the template (constant: inverse compositional).
+        let (mut hxx, mut hxy, mut hyy) = (0.0f32, 0.0f32, 0.0f32);
+        for (gx, gy) in self.gx.iter().zip(&self.gy) {
+            hxx += gx * gx;
+            hxy += gx * gy;
+            hyy += gy * gy;
+        }
+        let det = hxx * hyy - hxy * hxy;
+        if hxx <= 1e-6 || (!horizontal_only && det <= 1e-6 * (hxx + hyy).powi(2)) {
+            return None;
+        }
+        let (x0, y0) = (bx, by);
+        let (mut x, mut y) = (bx, by);
+        let mut score = 0.0;
+        for _ in 0..self.params.max_iterations {
+            score = self.load_warped(b, x, y)?;
+            let (mut ex, mut ey) = (0.0f32, 0.0f32);
+            for ((w, t), (gx, gy)) in self.warped.iter().zip(&self.tmpl).zip(self.gx.iter().zip(&self.gy)) {
+                let e = w - t;
+                ex += gx * e;
+                ey += gy * e;
+            }
+            let (dx, dy) = if horizontal_only {
+                (ex / hxx, 0.0)
+            } else {
+                ((hyy * ex - hxy * ey) / det, (hxx * ey - hxy * ex) / det)
+            };
+            x -= dx;
+            y -= dy;
+            if (x - x0).abs() > self.params.max_shift || (y - y0).abs() > self.params.max_shift {
+                return None;
+            }
+            if dx.abs() < self.params.epsilon && dy.abs() < self.params.epsilon {
+                score = self.load_warped(b, x, y)?;
+                break;
+            }
+        }
+        Some(LkResult { x, y, zncc: score })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::GrayImage;
+
+    /// A smooth texture sampled at a continuous offset, so shifts are exact.
+    fn smooth(w: usize, h: usize, ox: f32, oy: f32) -> GrayImage {
+        let mut img = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (x as f32 - ox, y as f32 - oy);
+                let val = 128.0 + 50.0 * (u * 0.31).sin() * (v * 0.23).cos() + 40.0 * ((u + 2.0 * v) * 0.17).sin();
+                img.set(x, y, val.round() as u8);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn recovers_subpixel_shift() {
+        let a = smooth(80, 80, 0.0, 0.0);
+        let b = smooth(80, 80, 3.37, -1.62);
+        let (av, bv) = (a.view().unwrap(), b.view().unwrap());
+        let mut lk = LkRefiner::new(LkParams::default());
+        let res = lk.refine(&av, 40.0, 40.0, &bv, 43.0, 38.0, false).unwrap();
+        assert!((res.x - 43.37).abs() < 0.03 && (res.y - 38.38).abs() < 0.03, "{res:?}");
+        assert!(res.zncc > 0.99);
+    }
+
+    #[test]
+    fn horizontal_only_keeps_row() {
+        let a = smooth(80, 80, 0.0, 0.0);
+        let b = smooth(80, 80, -5.6, 0.0);
+        let (av, bv) = (a.view().unwrap(), b.view().unwrap());
+        let mut lk = LkRefiner::new(LkParams::default());
+        let res = lk.refine(&av, 40.0, 30.0, &bv, 35.0, 30.0, true).unwrap();
+        assert_eq!(res.y, 30.0);
+        assert!((res.x - 34.4).abs() < 0.03, "{res:?}");
+    }
+}

@@ -1,0 +1,419 @@
+//! Motion from 3-D–3-D correspondences: QUEST on centred point sets inside a seeded RANSAC,
+//! refit on the inliers (optionally weighted by triangulation uncertainty), then an optional
+//! Gauss-Newton refinement on SE(3) of the stereo reprojection error in both directions
+//! (reference points into the current pair and current points into the reference pair), with
+//! Huber weights. All of it in the rectified left frame.
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3, Vector6};
+
+use crate::error::{Error, Result};
+use crate::pose::{iso_from_rt, skew, so3_exp};
+use crate::quest::quest_matrix;
+use crate::rectify::RectifiedStereo;
+use crate::triangulate::project_stereo;
+
+/// A stereo observation in a rectified pair: left pixel (u, v) and right column ur.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StereoObs {
+    pub u: f64,
+    pub v: f64,
+    pub ur: f64,
+}
+
+/// One point seen in both the reference and the current stereo pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Correspondence {
+    pub ref_obs: StereoObs,
+    pub cur_obs: StereoObs,
+    pub p_ref: Vector3<f64>,
+    pub p_cur: Vector3<f64>,
+}
+
+/// Motion-estimation parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct MotionParams {
+    pub ransac_iterations: usize,
+    /// RANSAC stops early once this confidence of having drawn an all-inlier sample is reached.
+    pub ransac_confidence: f64,
+    /// Inlier threshold on the stereo reprojection error, in pixels.
+    pub inlier_threshold: f64,
+    /// Fewer inliers than this and the estimate is rejected.
+    pub min_inliers: usize,
+    pub seed: u64,
+    /// Weight QUEST by each point's triangulation uncertainty (depth variance ∝ Z⁴).
+    pub uncertainty_weighting: bool,
+    /// Refine on reprojection error after QUEST; off reproduces the paper's pure QUEST result.
+    pub refine: bool,
+    pub refine_iterations: usize,
+    /// Huber threshold of the refinement, in pixels.
+    pub huber: f64,
+}
+
+impl Default for MotionParams {
+    fn default() -> Self {
+        Self {
+            ransac_iterations: 300,
+            ransac_confidence: 0.9999,
+            inlier_threshold: 1.5,
+            min_inliers: 12,
+            seed: 0x5eed,
+            uncertainty_weighting: true,
+            refine: true,
+            refine_iterations: 20,
+            huber: 0.7,
+        }
+    }
+}
+
+impl MotionParams {
+    pub fn validate(&self) -> Result<()> {
+        if self.ransac_iterations == 0 {
+            return Err(Error::param("motion.ransac_iterations", "must be > 0"));
+        }
+        if !(self.inlier_threshold > 0.0 && self.inlier_threshold.is_finite()) {
+            return Err(Error::param("motion.inlier_threshold", format!("must be > 0, got {}", self.inlier_threshold)));
+        }
+        if self.min_inliers < 3 {
+            return Err(Error::param("motion.min_inliers", format!("must be >= 3, got {}", self.min_inliers)));
+        }
+        if !(self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0) {
+            return Err(Error::param("motion.ransac_confidence", "must be in (0, 1)"));
+        }
+        if !(self.huber > 0.0) {
+            return Err(Error::param("motion.huber", "must be > 0"));
+        }
+        Ok(())
+    }
+}
+
+/// Result of motion estimation in the rectified left frame (`T_cur_ref`).
+#[derive(Debug, Clone)]
+pub struct MotionEstimate {
+    pub motion: Isometry3<f64>,
+    pub inliers: Vec<bool>,
+    pub num_inliers: usize,
+    /// RMS stereo reprojection error of the inliers (px).
+    pub rms_error: f64,
+}
+
+/// A small deterministic generator (SplitMix64) so RANSAC is reproducible from its seed.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+        z ^ (z >> 31)
+    }
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n as u64) as usize
+    }
+}
+
+/// A minimal estimator: a motion from a subset of correspondences.
+pub trait MotionSolver {
+    fn solve(&self, corrs: &[Correspondence], idx: &[usize], weights: Option<&[f64]>) -> Result<Isometry3<f64>>;
+}
+
+/// QUEST on centred 3-D point sets: R from the centred vectors, t = c_cur - R c_ref.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct QuestSolver;
+
+impl MotionSolver for QuestSolver {
+    fn solve(&self, corrs: &[Correspondence], idx: &[usize], weights: Option<&[f64]>) -> Result<Isometry3<f64>> {
+        let w = |k: usize| weights.map_or(1.0, |w| w[idx[k]]);
+        let total: f64 = (0..idx.len()).map(w).sum();
+        if !(total > 0.0) {
+            return Err(Error::Estimation("all weights are zero".into()));
+        }
+        let mut c_ref = Vector3::zeros();
+        let mut c_cur = Vector3::zeros();
+        for (k, &i) in idx.iter().enumerate() {
+            c_ref += w(k) * corrs[i].p_ref;
+            c_cur += w(k) * corrs[i].p_cur;
+        }
+        c_ref /= total;
+        c_cur /= total;
+        let vr: Vec<Vector3<f64>> = idx.iter().map(|&i| corrs[i].p_ref - c_ref).collect();
+        let vc: Vec<Vector3<f64>> = idx.iter().map(|&i| corrs[i].p_cur - c_cur).collect();
+        let ws: Vec<f64> = (0..idx.len()).map(w).collect();
+        let r = quest_matrix(&vc, &vr, Some(&ws))?;
+        Ok(iso_from_rt(&r, &(c_cur - r * c_ref)))
+    }
+}
+
+/// Symmetric stereo reprojection error (max over both directions and both images), in px.
+pub fn reprojection_error(g: &RectifiedStereo, m: &Isometry3<f64>, c: &Correspondence) -> f64 {
+    let fwd = m.transform_point(&c.p_ref.into()).coords;
+    let bwd = m.inverse_transform_point(&c.p_cur.into()).coords;
+    let (Some(a), Some(b)) = (project_stereo(g, &fwd), project_stereo(g, &bwd)) else {
+        return f64::INFINITY;
+    };
+    let ef = ((a[0] - c.cur_obs.u).powi(2) + (a[1] - c.cur_obs.v).powi(2)).max((a[2] - c.cur_obs.ur).powi(2));
+    let eb = ((b[0] - c.ref_obs.u).powi(2) + (b[1] - c.ref_obs.v).powi(2)).max((b[2] - c.ref_obs.ur).powi(2));
+    ef.max(eb).sqrt()
+}
+
+/// Per-point QUEST weights from triangulation uncertainty: 1 / (Z_ref⁴ + Z_cur⁴), normalised.
+pub fn uncertainty_weights(corrs: &[Correspondence]) -> Vec<f64> {
+    let mut w: Vec<f64> = corrs.iter().map(|c| 1.0 / (c.p_ref.z.powi(4) + c.p_cur.z.powi(4))).collect();
+    let m = w.iter().cloned().fold(0.0, f64::max);
+    if m > 0.0 {
+        w.iter_mut().for_each(|v| *v /= m);
+    }
+    w
+}
+
+fn classify(g: &RectifiedStereo, m: &Isometry3<f64>, corrs: &[Correspondence], thr: f64, inl: &mut [bool]) -> (usize, f64) {
+    let mut n = 0;
+    let mut sum = 0.0;
+    for (c, f) in corrs.iter().zip(inl.iter_mut()) {
+        let e = reprojection_error(g, m, c);
+        *f = e < thr;
+        if *f {
+            n += 1;
+            sum += e * e;
+        }
+    }
+    (n, sum)
+}
+
+/// Robust motion from correspondences (rectified left frame). `prior` (e.g. the previous
+/// motion) is scored as an extra hypothesis.
+pub fn estimate_motion(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    params: &MotionParams,
+    prior: Option<&Isometry3<f64>>,
+) -> Result<MotionEstimate> {
+    params.validate()?;
+    let n = corrs.len();
+    if n < params.min_inliers.max(3) {
+        return Err(Error::Estimation(format!("only {n} correspondences (need {})", params.min_inliers)));
+    }
+    let solver = QuestSolver;
+    let mut rng = SplitMix64::new(params.seed);
+    let mut inl = vec![false; n];
+    let mut best: Option<(Isometry3<f64>, usize, f64)> = None;
+    let consider = |m: Isometry3<f64>, inl: &mut [bool], best: &mut Option<(Isometry3<f64>, usize, f64)>| {
+        let (k, s) = classify(g, &m, corrs, params.inlier_threshold, inl);
+        let better = match best {
+            None => true,
+            Some((_, bk, bs)) => k > *bk || (k == *bk && s < *bs),
+        };
+        if better {
+            *best = Some((m, k, s));
+        }
+        k
+    };
+    if let Some(p) = prior {
+        consider(*p, &mut inl, &mut best);
+    }
+    let mut needed = params.ransac_iterations;
+    let mut it = 0;
+    while it < needed.min(params.ransac_iterations) {
+        it += 1;
+        let i0 = rng.below(n);
+        let mut i1 = rng.below(n);
+        let mut i2 = rng.below(n);
+        if i1 == i0 {
+            i1 = (i1 + 1) % n;
+        }
+        while i2 == i0 || i2 == i1 {
+            i2 = (i2 + 1) % n;
+        }
+        let (a, b, c) = (corrs[i0].p_ref, corrs[i1].p_ref, corrs[i2].p_ref);
+        let area = (b - a).cross(&(c - a)).norm();
+        let scale = (b - a).norm().max((c - a).norm()).max(1e-12);
+        if area < 1e-3 * scale * scale {
+            continue; // nearly collinear sample
+        }
+        let Ok(m) = solver.solve(corrs, &[i0, i1, i2], None) else { continue };
+        let k = consider(m, &mut inl, &mut best);
+        if k >= 3 {
+            let w = k as f64 / n as f64;
+            let denom = (1.0 - w.powi(3)).max(1e-12).ln();
+            if denom < 0.0 {
+                let est = ((1.0 - params.ransac_confidence).ln() / denom).ceil();
+                if est.is_finite() && est >= 0.0 {
+                    needed = needed.min((est as usize).max(20));
+                }
+            }
+        }
+    }
+    let Some((mut m, mut k, _)) = best else {
+        return Err(Error::Estimation("RANSAC found no valid hypothesis (degenerate point set)".into()));
+    };
+    if k < params.min_inliers {
+        return Err(Error::Estimation(format!("only {k} inliers of {n} (need {})", params.min_inliers)));
+    }
+    let weights = if params.uncertainty_weighting { Some(uncertainty_weights(corrs)) } else { None };
+    // Refit on inliers, re-classify, refit once more.
+    for _ in 0..2 {
+        classify(g, &m, corrs, params.inlier_threshold, &mut inl);
+        let idx: Vec<usize> = (0..n).filter(|&i| inl[i]).collect();
+        if idx.len() < 3 {
+            break;
+        }
+        if let Ok(m2) = solver.solve(corrs, &idx, weights.as_deref()) {
+            let mut tmp = vec![false; n];
+            let (k2, _) = classify(g, &m2, corrs, params.inlier_threshold, &mut tmp);
+            if k2 >= k.saturating_sub(k / 20) {
+                m = m2;
+            }
+        }
+    }
+    if params.refine {
+        for _ in 0..2 {
+            classify(g, &m, corrs, params.inlier_threshold * 2.0, &mut inl);
+            m = refine_motion(g, corrs, &inl, &m, params.refine_iterations, params.huber);
+        }
+    }
+    let (k2, sum) = classify(g, &m, corrs, params.inlier_threshold, &mut inl);
+    k = k2;
+    if k < params.min_inliers {
+        return Err(Error::Estimation(format!("only {k} inliers of {n} after refinement")));
+    }
+    Ok(MotionEstimate { motion: m, inliers: inl, num_inliers: k, rms_error: (sum / k as f64).sqrt() })
+}
+
+/// Gauss-Newton on SE(3) (left perturbation T ← exp(ξ) T, ξ = (v, ω)) of the stereo reprojection
+/// error in both directions, Huber-weighted, over the flagged correspondences.
+pub fn refine_motion(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    use_it: &[bool],
+    init: &Isometry3<f64>,
+    iterations: usize,
+    huber: f64,
+) -> Isometry3<f64> {
+    let mut r: Matrix3<f64> = init.rotation.to_rotation_matrix().into_inner();
+    let mut t: Vector3<f64> = init.translation.vector;
+    let (fx, fy, b) = (g.fx, g.fy, g.baseline);
+    for _ in 0..iterations {
+        let mut h = Matrix6::<f64>::zeros();
+        let mut grad = Vector6::<f64>::zeros();
+        let mut count = 0;
+        for (c, &u) in corrs.iter().zip(use_it) {
+            if !u {
+                continue;
+            }
+            // Forward: P = R X_ref + t, dP/dξ = [I, -[P]x].
+            let p = r * c.p_ref + t;
+            // Backward: Q = Rᵀ (X_cur - t), dQ/dξ = Rᵀ [-I, [X_cur]x].
+            let q = r.transpose() * (c.p_cur - t);
+            if p.z <= 1e-9 || q.z <= 1e-9 {
+                continue;
+            }
+            count += 1;
+            let mut dp = nalgebra::Matrix3x6::<f64>::zeros();
+            dp.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+            dp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(&p)));
+            let mut dq = nalgebra::Matrix3x6::<f64>::zeros();
+            dq.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-r.transpose()));
+            dq.fixed_view_mut::<3, 3>(0, 3).copy_from(&(r.transpose() * skew(&c.p_cur)));
+            for (pt, d, obs) in [(p, dp, c.cur_obs), (q, dq, c.ref_obs)] {
+                let iz = 1.0 / pt.z;
+                let pr = [fx * pt.x * iz + g.cx, fy * pt.y * iz + g.cy, fx * (pt.x - b) * iz + g.cx];
+                let res = [pr[0] - obs.u, pr[1] - obs.v, pr[2] - obs.ur];
+                let jproj = [
+                    [fx * iz, 0.0, -fx * pt.x * iz * iz],
+                    [0.0, fy * iz, -fy * pt.y * iz * iz],
+                    [fx * iz, 0.0, -fx * (pt.x - b) * iz * iz],
+                ];
+                for k in 0..3 {
+                    let jp = Vector3::new(jproj[k][0], jproj[k][1], jproj[k][2]);
+                    let j: Vector6<f64> = (jp.transpose() * d).transpose();
+                    let e = res[k];
+                    let wgt = if e.abs() <= huber { 1.0 } else { huber / e.abs() };
+                    h += wgt * j * j.transpose();
+                    grad += wgt * j * e;
+                }
+            }
+        }
+        if count < 3 {
+            break;
+        }
+        let Some(delta) = h.cholesky().map(|c| c.solve(&(-grad))) else { break };
+        if delta.iter().any(|v| !v.is_finite()) {
+            break;
+        }
+        let dr = so3_exp(&Vector3::new(delta[3], delta[4], delta[5]));
+        let dt = Vector3::new(delta[0], delta[1], delta[2]);
+        r = dr * r;
+        t = dr * t + dt;
+        if delta.norm() < 1e-10 {
+            break;
+        }
+    }
+    // Re-orthonormalise through the quaternion.
+    iso_from_rt(&r, &t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::rotation_angle_deg;
+
+    fn geom() -> RectifiedStereo {
+        RectifiedStereo { fx: 700.0, fy: 700.0, cx: 600.0, cy: 185.0, baseline: 0.54, width: 1226, height: 370 }
+    }
+
+    fn synthetic(n: usize, m: &Isometry3<f64>, outliers: usize, noise: f64) -> Vec<Correspondence> {
+        let g = geom();
+        let mut rng = SplitMix64::new(3);
+        let mut u = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut out = Vec::new();
+        for i in 0..n {
+            let p = Vector3::new((u() - 0.5) * 30.0, (u() - 0.5) * 6.0, 5.0 + u() * 40.0);
+            let q = m.transform_point(&p.into()).coords;
+            let (Some(a), Some(b)) = (project_stereo(&g, &p), project_stereo(&g, &q)) else { continue };
+            let mut obs = |x: [f64; 3], extra: f64| StereoObs { u: x[0] + noise * (u() - 0.5) + extra, v: x[1] + noise * (u() - 0.5), ur: x[2] + noise * (u() - 0.5) };
+            let ro = obs(a, 0.0);
+            let co = obs(b, if i < outliers { 25.0 } else { 0.0 });
+            let tri = |o: &StereoObs| crate::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap();
+            out.push(Correspondence { ref_obs: ro, cur_obs: co, p_ref: tri(&ro), p_cur: tri(&co) });
+        }
+        out
+    }
+
+    #[test]
+    fn recovers_motion_with_outliers() {
+        let truth = iso_from_rt(&so3_exp(&Vector3::new(0.01, -0.03, 0.005)), &Vector3::new(0.1, -0.02, -1.2));
+        let corrs = synthetic(300, &truth, 60, 0.2);
+        for refine in [false, true] {
+            let p = MotionParams { refine, ..Default::default() };
+            let est = estimate_motion(&geom(), &corrs, &p, None).unwrap();
+            let d = est.motion.inverse() * truth;
+            let terr = d.translation.vector.norm();
+            let rerr = rotation_angle_deg(&d.rotation.to_rotation_matrix().into_inner());
+            assert!(est.num_inliers >= 230 && est.num_inliers <= 242, "inliers {}", est.num_inliers);
+            // Measured: refine=true ~3 mm / 0.01 deg; pure QUEST a few cm.
+            let (tt, rt) = if refine { (0.01, 0.03) } else { (0.08, 0.2) };
+            assert!(terr < tt && rerr < rt, "refine={refine}: {terr} m, {rerr} deg");
+        }
+    }
+
+    #[test]
+    fn exact_data_gives_exact_motion() {
+        let truth = iso_from_rt(&so3_exp(&Vector3::new(0.2, 0.1, -0.3)), &Vector3::new(0.5, 0.3, -0.8));
+        let corrs = synthetic(50, &truth, 0, 0.0);
+        let est = estimate_motion(&geom(), &corrs, &MotionParams::default(), None).unwrap();
+        let d = est.motion.inverse() * truth;
+        assert!(d.translation.vector.norm() < 1e-9);
+        assert!(est.rms_error < 1e-6);
+    }
+
+    #[test]
+    fn too_few_is_an_error() {
+        let corrs = synthetic(5, &Isometry3::identity(), 0, 0.0);
+        assert!(estimate_motion(&geom(), &corrs, &MotionParams::default(), None).is_err());
+    }
+}

@@ -1,0 +1,373 @@
+//! Zero-mean normalised cross-correlation (ZNCC) and stereo matching along rectified rows.
+//!
+//! ZNCC(a, b) = Σ (a-ā)(b-b̄) / sqrt(Σ (a-ā)² Σ (b-b̄)²) is 1 for b = αa + β with α > 0. The row
+//! search slides a left patch over the right row for every disparity in range: window means and
+//! norms come from integral images (four look-ups each), the cross term is accumulated one patch
+//! column at a time as a contiguous multiply-add over all candidate positions, which the compiler
+//! vectorises. The best disparity must beat a score threshold and the runner-up (outside ±1 px)
+//! by a margin, survive a right-to-left consistency check, and is refined to sub-pixel by a
+//! parabola through the three scores around the peak, then optionally by Lucas-Kanade (see
+//! [`crate::lk`]).
+
+use crate::error::{Error, Result};
+use crate::image::ImageView;
+
+/// Zero-mean normalised cross-correlation of two equally long sample vectors; 0 if either is flat.
+pub fn zncc(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "zncc of unequal lengths");
+    let n = a.len() as f64;
+    if a.is_empty() {
+        return 0.0;
+    }
+    let ma = a.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let mb = b.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let (mut ab, mut aa, mut bb) = (0.0f64, 0.0f64, 0.0f64);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (x as f64 - ma, y as f64 - mb);
+        ab += x * y;
+        aa += x * x;
+        bb += y * y;
+    }
+    if aa <= 1e-12 || bb <= 1e-12 {
+        return 0.0;
+    }
+    (ab / (aa * bb).sqrt()) as f32
+}
+
+/// Summed-area tables of an image and of its squares (one extra leading row and column of 0).
+#[derive(Debug, Clone, Default)]
+pub struct IntegralImage {
+    width: usize,
+    height: usize,
+    sum: Vec<u32>,
+    sq: Vec<u64>,
+}
+
+impl IntegralImage {
+    pub fn compute_into(&mut self, img: &ImageView<'_>) {
+        let (w, h) = (img.width(), img.height());
+        self.width = w;
+        self.height = h;
+        let s = w + 1;
+        self.sum.clear();
+        self.sum.resize(s * (h + 1), 0);
+        self.sq.clear();
+        self.sq.resize(s * (h + 1), 0);
+        for y in 0..h {
+            let row = img.row(y);
+            let (mut rs, mut rq) = (0u32, 0u64);
+            for x in 0..w {
+                let v = row[x] as u32;
+                rs += v;
+                rq += (v * v) as u64;
+                self.sum[(y + 1) * s + x + 1] = self.sum[y * s + x + 1] + rs;
+                self.sq[(y + 1) * s + x + 1] = self.sq[y * s + x + 1] + rq;
+            }
+        }
+    }
+
+    /// Sum and sum of squares over the window [x0, x1) x [y0, y1).
+    #[inline]
+    pub fn window(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> (f64, f64) {
+        let s = self.width + 1;
+        let a = self.sum[y1 * s + x1] as i64 - self.sum[y0 * s + x1] as i64 - self.sum[y1 * s + x0] as i64
+            + self.sum[y0 * s + x0] as i64;
+        let q = self.sq[y1 * s + x1] as i64 - self.sq[y0 * s + x1] as i64 - self.sq[y1 * s + x0] as i64
+            + self.sq[y0 * s + x0] as i64;
+        (a as f64, q as f64)
+    }
+}
+
+/// Parameters of the left-right row search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct StereoParams {
+    /// Patch half-size: the window is (2r+1)².
+    pub radius: usize,
+    pub min_disparity: usize,
+    pub max_disparity: usize,
+    /// Minimum ZNCC of the best match.
+    pub min_score: f32,
+    /// The best score must exceed the best score outside ±1 px of it by this much.
+    pub uniqueness_margin: f32,
+    /// Right-to-left consistency tolerance in pixels; negative disables the check.
+    pub lr_tolerance: f32,
+    /// Patches with a grey-level standard deviation below this are not matched (textureless).
+    pub min_patch_std: f32,
+}
+
+impl Default for StereoParams {
+    fn default() -> Self {
+        Self {
+            radius: 5,
+            min_disparity: 1,
+            max_disparity: 256,
+            min_score: 0.8,
+            uniqueness_margin: 0.01,
+            lr_tolerance: 1.0,
+            min_patch_std: 2.0,
+        }
+    }
+}
+
+impl StereoParams {
+    pub fn validate(&self) -> Result<()> {
+        if self.radius == 0 || self.radius > 20 {
+            return Err(Error::param("stereo.radius", format!("must be in 1..=20, got {}", self.radius)));
+        }
+        if self.max_disparity <= self.min_disparity {
+            return Err(Error::param(
+                "stereo.max_disparity",
+                format!("must exceed min_disparity ({} <= {})", self.max_disparity, self.min_disparity),
+            ));
+        }
+        if !(self.min_score > -1.0 && self.min_score <= 1.0) {
+            return Err(Error::param("stereo.min_score", format!("must be in (-1, 1], got {}", self.min_score)));
+        }
+        Ok(())
+    }
+}
+
+/// Outcome of one row search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RowMatch {
+    /// Sub-pixel disparity (left x - right x).
+    pub disparity: f32,
+    pub score: f32,
+}
+
+/// Reusable left-right matcher: integral images of both images and scratch buffers.
+#[derive(Debug, Clone, Default)]
+pub struct StereoMatcher {
+    params: StereoParams,
+    int_left: IntegralImage,
+    int_right: IntegralImage,
+    patch: Vec<f32>,
+    scores: Vec<f32>,
+}
+
+impl StereoMatcher {
+    pub fn new(params: StereoParams) -> Result<Self> {
+        params.validate()?;
+        Ok(Self { params, ..Default::default() })
+    }
+
+    pub fn params(&self) -> &StereoParams {
+        &self.params
+    }
+
+    /// Prepares the integral images for a new rectified pair.
+    pub fn set_images(&mut self, left: &ImageView<'_>, right: &ImageView<'_>) {
+        self.int_left.compute_into(left);
+        self.int_right.compute_into(right);
+    }
+
+    /// Matches the left pixel (x, y) along row y of the right image. `set_images` must have been
+    /// called with the same pair. Returns `None` when no match passes the checks.
+    pub fn match_point(&mut self, left: &ImageView<'_>, right: &ImageView<'_>, x: usize, y: usize) -> Option<RowMatch> {
+        let p = self.params;
+        let r = p.radius;
+        let (w, h) = (left.width(), left.height());
+        if x < r || y < r || x + r >= w || y + r >= h || x < r + p.min_disparity {
+            return None;
+        }
+        let d_hi = p.max_disparity.min(x - r);
+        let d_lo = p.min_disparity;
+        if d_hi < d_lo + 2 {
+            return None;
+        }
+        // Forward: left patch against right positions xr = x - d for d in [d_lo, d_hi].
+        let (best_xr, score, sub) = search_row(
+            &mut self.patch,
+            &mut self.scores,
+            &self.int_left,
+            &self.int_right,
+            left,
+            right,
+            x,
+            y,
+            x - d_hi,
+            x - d_lo,
+            &p,
+        )?;
+        let disparity = (x as f32) - (best_xr as f32 + sub);
+        if p.lr_tolerance >= 0.0 {
+            // Backward: the right patch at best_xr against left positions xr + d.
+            let lo = best_xr + d_lo;
+            let hi = (best_xr + d_hi).min(w - 1 - r);
+            if hi < lo + 2 {
+                return None;
+            }
+            let (bx, _, bsub) = search_row(
+                &mut self.patch,
+                &mut self.scores,
+                &self.int_right,
+                &self.int_left,
+                right,
+                left,
+                best_xr,
+                y,
+                lo,
+                hi,
+                &p,
+            )?;
+            if ((bx as f32 + bsub) - x as f32).abs() > p.lr_tolerance {
+                return None;
+            }
+        }
+        Some(RowMatch { disparity, score })
+    }
+}
+
+/// ZNCC of the patch of `a` at (x, y) against row y of `b` at positions [lo, hi]. Returns the
+/// best position, its score and the parabola sub-pixel offset.
+#[allow(clippy::too_many_arguments)]
+fn search_row(
+    patch: &mut Vec<f32>,
+    scores: &mut Vec<f32>,
+    int_a: &IntegralImage,
+    int_b: &IntegralImage,
+    a: &ImageView<'_>,
+    b: &ImageView<'_>,
+    x: usize,
+    y: usize,
+    lo: usize,
+    hi: usize,
+    p: &StereoParams,
+) -> Option<(usize, f32, f32)> {
+    let r = p.radius;
+    let side = 2 * r + 1;
+    let n = (side * side) as f64;
+    let (sa, qa) = int_a.window(x - r, y - r, x + r + 1, y + r + 1);
+    let var_a = qa - sa * sa / n;
+    if var_a <= (p.min_patch_std as f64).powi(2) * n {
+        return None;
+    }
+    let mean_a = (sa / n) as f32;
+    patch.clear();
+    for yy in y - r..=y + r {
+        patch.extend(a.row(yy)[x - r..=x + r].iter().map(|&v| v as f32 - mean_a));
+    }
+    let m = hi - lo + 1;
+    scores.clear();
+    scores.resize(m, 0.0);
+    // Cross term: for each patch pixel, one contiguous multiply-add over all m candidates.
+    for dy in 0..side {
+        let row = &b.row(y - r + dy)[lo - r..hi + r + 1];
+        for dx in 0..side {
+            let pv = patch[dy * side + dx];
+            let src = &row[dx..dx + m];
+            for (s, &v) in scores.iter_mut().zip(src) {
+                *s += pv * v as f32;
+            }
+        }
+    }
+    let inv_na = 1.0 / var_a.sqrt();
+    let min_var_b = (p.min_patch_std as f64).powi(2) * n;
+    for (i, s) in scores.iter_mut().enumerate() {
+        let xb = lo + i;
+        let (sb, qb) = int_b.window(xb - r, y - r, xb + r + 1, y + r + 1);
+        let var_b = qb - sb * sb / n;
+        *s = if var_b <= min_var_b { -1.0 } else { (*s as f64 * inv_na / var_b.sqrt()) as f32 };
+    }
+    let (bi, &best) = scores.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))?;
+    if best < p.min_score {
+        return None;
+    }
+    let second = scores
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| i.abs_diff(bi) > 1)
+        .map(|(_, &s)| s)
+        .fold(-1.0f32, f32::max);
+    if best - second < p.uniqueness_margin {
+        return None;
+    }
+    // A peak on the border of the range is not a peak.
+    if bi == 0 || bi + 1 == m {
+        return None;
+    }
+    let sub = parabola_peak(scores[bi - 1], best, scores[bi + 1]);
+    Some((lo + bi, best, sub))
+}
+
+/// Offset in (-0.5, 0.5) of the vertex of the parabola through (-1, a), (0, b), (1, c).
+#[inline]
+pub fn parabola_peak(a: f32, b: f32, c: f32) -> f32 {
+    let den = a - 2.0 * b + c;
+    if den >= 0.0 {
+        return 0.0;
+    }
+    (0.5 * (a - c) / den).clamp(-0.5, 0.5)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::GrayImage;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn zncc_of_affine_copy_is_one(v in proptest::collection::vec(0f32..255.0, 25), a in 0.05f32..10.0, b in -100f32..100.0) {
+            let spread = v.iter().cloned().fold(f32::MIN, f32::max) - v.iter().cloned().fold(f32::MAX, f32::min);
+            prop_assume!(spread > 1.0);
+            let w: Vec<f32> = v.iter().map(|x| a * x + b).collect();
+            prop_assert!((zncc(&v, &w) - 1.0).abs() < 1e-5);
+            let neg: Vec<f32> = v.iter().map(|x| -a * x + b).collect();
+            prop_assert!((zncc(&v, &neg) + 1.0).abs() < 1e-5);
+        }
+    }
+
+    fn noise_image(w: usize, h: usize, seed: u64) -> GrayImage {
+        let mut s = seed;
+        let data = (0..w * h)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (s >> 56) as u8
+            })
+            .collect();
+        GrayImage::from_vec(data, w, h).unwrap()
+    }
+
+    #[test]
+    fn finds_integer_shift() {
+        let (w, h) = (200, 40);
+        let left = noise_image(w, h, 1);
+        // right(x) = left(x + 17): disparity 17.
+        let mut right = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w - 17 {
+                right.set(x, y, left.get(x + 17, y));
+            }
+        }
+        let (lv, rv) = (left.view().unwrap(), right.view().unwrap());
+        let mut m = StereoMatcher::new(StereoParams { max_disparity: 60, ..Default::default() }).unwrap();
+        m.set_images(&lv, &rv);
+        let mut found = 0;
+        for x in (80..180).step_by(10) {
+            if let Some(rm) = m.match_point(&lv, &rv, x, 20) {
+                assert!((rm.disparity - 17.0).abs() < 0.05, "{rm:?}");
+                assert!(rm.score > 0.99);
+                found += 1;
+            }
+        }
+        assert!(found >= 9);
+    }
+
+    #[test]
+    fn flat_patch_is_not_matched() {
+        let img = GrayImage::from_vec(vec![100; 100 * 30], 100, 30).unwrap();
+        let v = img.view().unwrap();
+        let mut m = StereoMatcher::new(StereoParams::default()).unwrap();
+        m.set_images(&v, &v);
+        assert!(m.match_point(&v, &v, 60, 15).is_none());
+    }
+
+    #[test]
+    fn parabola_vertex() {
+        // y = -(x - 0.3)^2 sampled at -1, 0, 1.
+        let f = |x: f32| -(x - 0.3) * (x - 0.3);
+        assert!((parabola_peak(f(-1.0), f(0.0), f(1.0)) - 0.3).abs() < 1e-6);
+    }
+}

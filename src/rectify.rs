@@ -1,0 +1,330 @@
+//! Epipolar rectification by warping, after Fusiello, Trucco & Verri, "A compact algorithm for
+//! rectification of stereo pairs" (MVA 2000).
+//!
+//! Both cameras are rotated about their centres to a common orientation whose x axis is the
+//! baseline (c_right - c_left), whose y axis is orthogonal to x and to the mean of the two optical
+//! axes, and whose z completes the frame; both get the same new intrinsics A (the mean of the two
+//! K, principal point shifted so the pair stays centred). The per-pixel map from rectified to
+//! original pixels (through the inverse rotation and, if present, the lens distortion) is computed
+//! once and stored in fixed point, so each new pair costs one bilinear lookup per pixel.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::camera::{Camera, StereoRig};
+use crate::error::{Error, Result};
+use crate::image::{GrayImage, ImageView};
+
+/// The ideal parallel stereo pair the pipeline works in: shared pinhole intrinsics and a pure x
+/// baseline (right camera at +baseline along x).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RectifiedStereo {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub baseline: f64,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl RectifiedStereo {
+    /// Disparity (px) of a point at depth z.
+    pub fn disparity_at(&self, z: f64) -> f64 {
+        self.fx * self.baseline / z
+    }
+}
+
+/// A precomputed bilinear warp: for each output pixel, the source offset and 8-bit weights.
+#[derive(Debug, Clone, Default)]
+pub struct WarpMap {
+    width: usize,
+    height: usize,
+    src_width: usize,
+    src_height: usize,
+    /// Offset of the top-left source pixel, or `u32::MAX` when the source lies outside.
+    offset: Vec<u32>,
+    /// Horizontal and vertical interpolation weights in 1/256 units.
+    frac: Vec<[u8; 2]>,
+}
+
+const INVALID: u32 = u32::MAX;
+
+impl WarpMap {
+    /// Builds a map from a function giving, for each output pixel, its source position.
+    pub fn from_fn(
+        width: usize,
+        height: usize,
+        src_width: usize,
+        src_height: usize,
+        mut f: impl FnMut(usize, usize) -> Option<(f64, f64)>,
+    ) -> Self {
+        let n = width * height;
+        let mut offset = Vec::with_capacity(n);
+        let mut frac = Vec::with_capacity(n);
+        for y in 0..height {
+            for x in 0..width {
+                match f(x, y) {
+                    Some((sx, sy)) if sx >= 0.0 && sy >= 0.0 && sx <= (src_width - 1) as f64 && sy <= (src_height - 1) as f64 => {
+                        // Clamp so that the 2x2 neighbourhood always exists (last row/col weight 0).
+                        let x0 = (sx.floor() as usize).min(src_width.saturating_sub(2));
+                        let y0 = (sy.floor() as usize).min(src_height.saturating_sub(2));
+                        let fx = ((sx - x0 as f64) * 256.0).round().clamp(0.0, 255.0) as u8;
+                        let fy = ((sy - y0 as f64) * 256.0).round().clamp(0.0, 255.0) as u8;
+                        offset.push((y0 * src_width + x0) as u32);
+                        frac.push([fx, fy]);
+                    }
+                    _ => {
+                        offset.push(INVALID);
+                        frac.push([0, 0]);
+                    }
+                }
+            }
+        }
+        Self { width, height, src_width, src_height, offset, frac }
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Warps `src` into `dst` (resized to the map's size). Pixels mapping outside the source are 0.
+    pub fn apply_into(&self, src: &ImageView<'_>, dst: &mut GrayImage) -> Result<()> {
+        if src.width() != self.src_width || src.height() != self.src_height {
+            return Err(Error::InvalidImage(format!(
+                "warp map expects {}x{} input, got {}x{}",
+                self.src_width,
+                self.src_height,
+                src.width(),
+                src.height()
+            )));
+        }
+        dst.resize(self.width, self.height);
+        let owned;
+        // The map stores offsets for a packed source; copy only if the view is padded.
+        let s: &[u8] = if src.stride() == src.width() {
+            src.row_data()
+        } else {
+            owned = src.to_owned();
+            owned.as_slice()
+        };
+        let w = self.src_width;
+        for ((d, &o), &[fx, fy]) in dst.data.iter_mut().zip(&self.offset).zip(&self.frac) {
+            if o == INVALID {
+                *d = 0;
+                continue;
+            }
+            let o = o as usize;
+            let (fx, fy) = (fx as u32, fy as u32);
+            let top = s[o] as u32 * (256 - fx) + s[o + 1] as u32 * fx;
+            let bot = s[o + w] as u32 * (256 - fx) + s[o + w + 1] as u32 * fx;
+            *d = ((top * (256 - fy) + bot * fy + 32768) >> 16) as u8;
+        }
+        Ok(())
+    }
+
+    /// Allocating wrapper around [`WarpMap::apply_into`].
+    pub fn apply(&self, src: &ImageView<'_>) -> Result<GrayImage> {
+        let mut out = GrayImage::default();
+        self.apply_into(src, &mut out)?;
+        Ok(out)
+    }
+
+    /// Source coordinates of every output pixel as float maps (x, y), for comparison with
+    /// `cv2.remap`; invalid pixels are -1.
+    pub fn to_float_maps(&self) -> (Vec<f32>, Vec<f32>) {
+        let mut mx = Vec::with_capacity(self.offset.len());
+        let mut my = Vec::with_capacity(self.offset.len());
+        for (&o, &[fx, fy]) in self.offset.iter().zip(&self.frac) {
+            if o == INVALID {
+                mx.push(-1.0);
+                my.push(-1.0);
+            } else {
+                let o = o as usize;
+                mx.push((o % self.src_width) as f32 + fx as f32 / 256.0);
+                my.push((o / self.src_width) as f32 + fy as f32 / 256.0);
+            }
+        }
+        (mx, my)
+    }
+}
+
+impl<'a> ImageView<'a> {
+    /// The underlying buffer from the first pixel on (for packed views: the whole image).
+    pub(crate) fn row_data(&self) -> &'a [u8] {
+        let full = self.stride() * (self.height() - 1) + self.width();
+        &self.raw()[..full]
+    }
+}
+
+/// Rectification of a stereo rig: the rectified geometry, the rotations from each physical
+/// camera into its rectified frame, and the warp maps (absent when the rig is already rectified).
+#[derive(Debug, Clone)]
+pub struct Rectifier {
+    pub geometry: RectifiedStereo,
+    /// Rotates left-camera coordinates into the rectified left frame (same centre).
+    pub r_rect_left: Matrix3<f64>,
+    /// Rotates right-camera coordinates into the rectified right frame (same centre).
+    pub r_rect_right: Matrix3<f64>,
+    maps: Option<(WarpMap, WarpMap)>,
+}
+
+impl Rectifier {
+    /// Computes the rectification of `rig` (Fusiello et al. 2000). An already rectified rig gets
+    /// identity rotations and no maps.
+    pub fn new(rig: &StereoRig) -> Result<Self> {
+        let (w, h) = (rig.left.width, rig.left.height);
+        if rig.is_rectified() {
+            let c = &rig.left;
+            return Ok(Self {
+                geometry: RectifiedStereo { fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, baseline: rig.baseline(), width: w, height: h },
+                r_rect_left: Matrix3::identity(),
+                r_rect_right: Matrix3::identity(),
+                maps: None,
+            });
+        }
+        // World frame = left camera. Right camera: x_r = R2 x + t2, centre c2 = -R2^T t2.
+        let r2 = rig.t_right_left.rotation.to_rotation_matrix().into_inner();
+        let t2 = rig.t_right_left.translation.vector;
+        let c2 = -(r2.transpose() * t2);
+        let v1 = c2;
+        // Mean optical axis keeps a toed-in pair symmetric (Fusiello uses the left axis alone).
+        let z_mean = Vector3::z() + r2.transpose() * Vector3::z();
+        let v2 = z_mean.cross(&v1);
+        let v3 = v1.cross(&v2);
+        if v2.norm() < 1e-9 * v1.norm() {
+            return Err(Error::InvalidCalibration("baseline is parallel to the optical axes: cannot rectify".into()));
+        }
+        let rnew = Matrix3::from_rows(&[
+            v1.normalize().transpose(),
+            v2.normalize().transpose(),
+            v3.normalize().transpose(),
+        ]);
+        let r_rect_left = rnew;
+        let r_rect_right = rnew * r2.transpose();
+        let fx = 0.5 * (rig.left.fx + rig.right.fx);
+        let fy = 0.5 * (rig.left.fy + rig.right.fy);
+        // Centre the pair: where do the original principal rays land in the rectified images?
+        let centre_shift = |cam: &Camera, r: &Matrix3<f64>| {
+            let ray = r * Vector3::new(0.0, 0.0, 1.0);
+            (fx * ray.x / ray.z, fy * ray.y / ray.z)
+        };
+        let (ul, vl) = centre_shift(&rig.left, &r_rect_left);
+        let (ur, vr) = centre_shift(&rig.right, &r_rect_right);
+        let cx = (rig.left.cx + rig.right.cx) * 0.5 - 0.5 * (ul + ur);
+        let cy = (rig.left.cy + rig.right.cy) * 0.5 - 0.5 * (vl + vr);
+        let geometry = RectifiedStereo { fx, fy, cx, cy, baseline: c2.norm(), width: w, height: h };
+        let map_for = |cam: &Camera, r_rect: &Matrix3<f64>| {
+            let r_back = r_rect.transpose();
+            WarpMap::from_fn(w, h, cam.width, cam.height, |x, y| {
+                let ray = r_back * Vector3::new((x as f64 - cx) / fx, (y as f64 - cy) / fy, 1.0);
+                cam.project(&ray).map(|p| (p.x, p.y))
+            })
+        };
+        let maps = Some((map_for(&rig.left, &r_rect_left), map_for(&rig.right, &r_rect_right)));
+        Ok(Self { geometry, r_rect_left, r_rect_right, maps })
+    }
+
+    /// True when images are used as they are.
+    pub fn is_identity(&self) -> bool {
+        self.maps.is_none()
+    }
+
+    pub fn maps(&self) -> Option<(&WarpMap, &WarpMap)> {
+        self.maps.as_ref().map(|(l, r)| (l, r))
+    }
+
+    /// Warps a pair into caller buffers. For a rectified rig the views are copied.
+    pub fn rectify_into(
+        &self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        out_left: &mut GrayImage,
+        out_right: &mut GrayImage,
+    ) -> Result<()> {
+        match &self.maps {
+            Some((ml, mr)) => {
+                ml.apply_into(left, out_left)?;
+                mr.apply_into(right, out_right)
+            }
+            None => {
+                *out_left = left.to_owned();
+                *out_right = right.to_owned();
+                Ok(())
+            }
+        }
+    }
+
+    /// Projects a point given in the physical left camera into both rectified images.
+    pub fn project_rectified(&self, p_left: &Vector3<f64>) -> Option<([f64; 2], [f64; 2])> {
+        let g = &self.geometry;
+        let pl = self.r_rect_left * p_left;
+        if pl.z <= 0.0 {
+            return None;
+        }
+        let pr = pl - Vector3::new(g.baseline, 0.0, 0.0);
+        Some((
+            [g.fx * pl.x / pl.z + g.cx, g.fy * pl.y / pl.z + g.cy],
+            [g.fx * pr.x / pr.z + g.cx, g.fy * pr.y / pr.z + g.cy],
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::{rot_x, rot_y};
+    use nalgebra::Isometry3;
+
+    /// The paper's toed-in rig: each camera pitched -10 deg, yawed 5 deg inward, baseline 20 cm.
+    pub(crate) fn paper_rig() -> StereoRig {
+        let cam = Camera::from_physical(0.85, 0.465e-3, 0.465e-3, 1392, 1040, None).unwrap();
+        let r_w_l = rot_y(5f64.to_radians()) * rot_x(-10f64.to_radians());
+        let r_w_r = rot_y(-5f64.to_radians()) * rot_x(-10f64.to_radians());
+        let t_w_l = crate::pose::iso_from_rt(&r_w_l, &Vector3::zeros());
+        let t_w_r = crate::pose::iso_from_rt(&r_w_r, &Vector3::new(20.0, 0.0, 0.0));
+        let t_r_l: Isometry3<f64> = t_w_r.inverse() * t_w_l;
+        StereoRig::from_isometry(cam, cam, t_r_l).unwrap()
+    }
+
+    #[test]
+    fn toed_in_rig_rows_agree() {
+        let rig = paper_rig();
+        assert!(!rig.is_rectified());
+        let rect = Rectifier::new(&rig).unwrap();
+        assert!((rect.geometry.baseline - 20.0).abs() < 1e-9);
+        let mut worst: f64 = 0.0;
+        for &(x, y, z) in &[(0.0, 20.0, 100.0), (-30.0, 10.0, 90.0), (40.0, -15.0, 150.0), (5.0, 24.7, 300.0)] {
+            let p = Vector3::new(x, y, z);
+            let (l, r) = rect.project_rectified(&p).unwrap();
+            // The same point, seen through the physical right camera then rotated into its rectified frame.
+            let pr = rect.r_rect_right * (rig.t_right_left * nalgebra::Point3::from(p)).coords;
+            let g = rect.geometry;
+            let vr = g.fy * pr.y / pr.z + g.cy;
+            worst = worst.max((l[1] - vr).abs()).max((l[1] - r[1]).abs());
+            assert!(l[0] > r[0], "disparity must be positive");
+        }
+        assert!(worst < 0.01, "row mismatch {worst} px");
+    }
+
+    #[test]
+    fn identity_for_rectified_rig() {
+        let k = Matrix3::new(700.0, 0.0, 600.0, 0.0, 700.0, 180.0, 0.0, 0.0, 1.0);
+        let rig = StereoRig::rectified(&k, 0.54, 1226, 370).unwrap();
+        let r = Rectifier::new(&rig).unwrap();
+        assert!(r.is_identity());
+        assert_eq!(r.geometry.cx, 600.0);
+    }
+
+    #[test]
+    fn warp_map_shift_is_exact() {
+        let src = GrayImage::from_vec((0..64u32).map(|v| (v * 3) as u8).collect(), 8, 8).unwrap();
+        let m = WarpMap::from_fn(8, 8, 8, 8, |x, y| Some((x as f64 + 0.5, y as f64)));
+        let out = m.apply(&src.view().unwrap()).unwrap();
+        // Interpolating halfway between horizontal neighbours v and v+3 gives v+1.5 -> rounds up.
+        assert_eq!(out.get(0, 0), 2);
+        assert_eq!(out.get(7, 0), 0, "outside the source is 0");
+    }
+}
