@@ -207,12 +207,12 @@ impl Rectifier {
         let fx = 0.5 * (rig.left.fx + rig.right.fx);
         let fy = 0.5 * (rig.left.fy + rig.right.fy);
         // Centre the pair: where do the original principal rays land in the rectified images?
-        let centre_shift = |cam: &Camera, r: &Matrix3<f64>| {
+        let centre_shift = |r: &Matrix3<f64>| {
             let ray = r * Vector3::new(0.0, 0.0, 1.0);
             (fx * ray.x / ray.z, fy * ray.y / ray.z)
         };
-        let (ul, vl) = centre_shift(&rig.left, &r_rect_left);
-        let (ur, vr) = centre_shift(&rig.right, &r_rect_right);
+        let (ul, vl) = centre_shift(&r_rect_left);
+        let (ur, vr) = centre_shift(&r_rect_right);
         let cx = (rig.left.cx + rig.right.cx) * 0.5 - 0.5 * (ul + ur);
         let cy = (rig.left.cy + rig.right.cy) * 0.5 - 0.5 * (vl + vr);
         let geometry = RectifiedStereo { fx, fy, cx, cy, baseline: c2.norm(), width: w, height: h };

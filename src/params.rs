@@ -1,0 +1,59 @@
+//! All tunable parameters, nested by stage. `Default` here is the single source of truth; the
+//! Python `Params()` reads these values from Rust.
+
+use crate::error::Result;
+use crate::harris::HarrisParams;
+use crate::lk::LkParams;
+use crate::motion::MotionParams;
+use crate::ncc::StereoParams;
+use crate::preprocess::PreprocessParams;
+use crate::temporal::TemporalParams;
+
+/// Parameters of the whole pipeline.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[non_exhaustive]
+pub struct Params {
+    pub preprocess: PreprocessParams,
+    pub harris: HarrisParams,
+    pub stereo: StereoParams,
+    pub lk: LkParams,
+    pub temporal: TemporalParams,
+    pub motion: MotionParams,
+}
+
+impl Params {
+    /// Checks every stage's parameters; the error names the offending field.
+    pub fn validate(&self) -> Result<()> {
+        self.harris.validate()?;
+        self.stereo.validate()?;
+        self.temporal.validate()?;
+        self.motion.validate()?;
+        if !(self.preprocess.denoise_sigma >= 0.0 && self.preprocess.denoise_sigma <= 10.0) {
+            return Err(crate::Error::param("preprocess.denoise_sigma", "must be in [0, 10]"));
+        }
+        if self.lk.radius == 0 || self.lk.radius > 20 {
+            return Err(crate::Error::param("lk.radius", "must be in 1..=20"));
+        }
+        Ok(())
+    }
+
+    /// The paper's pure method: QUEST on 3-D-3-D pairs, no weighting and no reprojection
+    /// refinement (sub-pixel LK matching stays on).
+    pub fn paper_quest() -> Self {
+        let mut p = Self::default();
+        p.motion.uncertainty_weighting = false;
+        p.motion.refine = false;
+        p
+    }
+
+    /// Settings for the paper's rig (1392 x 1040, f ≈ 1828 px, 20 cm baseline, objects from
+    /// 90 cm): disparities up to ~420 px and large inter-frame image motion.
+    pub fn paper_rig() -> Self {
+        let mut p = Self::default();
+        p.stereo.max_disparity = 480;
+        p.temporal.search_radius = 260;
+        p.temporal.search_radius_predicted = 60;
+        p.harris.bucket_size = 64;
+        p
+    }
+}

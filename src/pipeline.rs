@@ -1,0 +1,380 @@
+//! The end-to-end method: per stereo pair rectify → (pre-process) → Harris → NCC row matching
+//! with Lucas-Kanade sub-pixel refinement → triangulation; between pairs, temporal matching and
+//! robust QUEST motion (+ reprojection refinement). `estimate_pose` handles two pairs,
+//! `StereoOdometry` a sequence, chaining motions into the trajectory of the left camera.
+//! Every motion is reported for the physical left camera in its own (unrectified) axes.
+
+use nalgebra::{Isometry3, Matrix3, Vector3};
+
+use crate::camera::StereoRig;
+use crate::error::{Error, Result};
+use crate::harris::{Corner, HarrisDetector};
+use crate::image::{GrayImage, ImageView};
+use crate::lk::LkRefiner;
+use crate::motion::{estimate_motion, Correspondence, StereoObs};
+use crate::ncc::StereoMatcher;
+use crate::params::Params;
+use crate::pose::{iso_from_rt, Motion, Pose};
+use crate::preprocess::{equalize_histogram_into, gaussian_blur_into};
+use crate::rectify::{RectifiedStereo, Rectifier};
+use crate::temporal::{match_descriptors, patch_descriptor, GridIndex};
+use crate::triangulate::{project_stereo, triangulate};
+
+/// How a frame was tracked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum TrackingStatus {
+    /// Motion estimated from enough consistent correspondences.
+    Ok,
+    /// Too few temporal matches to estimate a motion.
+    FewMatches,
+    /// Matches exist but no motion explains enough of them (or the geometry is degenerate).
+    Degenerate,
+    /// The frame itself has too few stereo features (blank, saturated, covered lens...).
+    Lost,
+}
+
+impl TrackingStatus {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            TrackingStatus::Ok => "ok",
+            TrackingStatus::FewMatches => "few_matches",
+            TrackingStatus::Degenerate => "degenerate",
+            TrackingStatus::Lost => "lost",
+        }
+    }
+}
+
+impl std::fmt::Display for TrackingStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The estimated motion between two stereo frames, with its diagnostics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseEstimate {
+    /// `P_cur = R P_ref + t` for the physical left camera. Identity when `status` is not `Ok`.
+    pub motion: Motion,
+    pub status: TrackingStatus,
+    /// Stereo features in the current frame.
+    pub num_features: usize,
+    /// Temporal correspondences passed to the estimator.
+    pub num_matches: usize,
+    pub num_inliers: usize,
+    /// RMS stereo reprojection error of the inliers (px); NaN when not `Ok`.
+    pub rms_error: f64,
+    /// Why the frame was not `Ok` (empty when it is).
+    pub reason: String,
+}
+
+impl PoseEstimate {
+    pub fn ok(&self) -> bool {
+        self.status == TrackingStatus::Ok
+    }
+    /// Pose of the current left camera in the reference left camera.
+    pub fn pose(&self) -> Pose {
+        self.motion.to_pose()
+    }
+    fn failed(status: TrackingStatus, num_features: usize, num_matches: usize, reason: String) -> Self {
+        Self { motion: Motion::identity(), status, num_features, num_matches, num_inliers: 0, rms_error: f64::NAN, reason }
+    }
+}
+
+/// A feature with a stereo match: anchor pixel in the rectified left image, sub-pixel right
+/// column, 3-D point in the rectified left frame.
+#[derive(Debug, Clone, Copy)]
+struct StereoFeature {
+    obs: StereoObs,
+    p: Vector3<f64>,
+}
+
+/// One processed stereo frame, kept as the reference for the next.
+#[derive(Debug, Clone, Default)]
+struct FrameData {
+    left: GrayImage,
+    right: GrayImage,
+    feats: Vec<StereoFeature>,
+    desc: Vec<f32>,
+}
+
+/// Per-frame processing with reusable stage buffers.
+#[derive(Debug, Clone)]
+struct Frontend {
+    params: Params,
+    rect: Rectifier,
+    harris: HarrisDetector,
+    stereo: StereoMatcher,
+    lk: LkRefiner,
+    corners: Vec<Corner>,
+    grid: GridIndex,
+    scratch: GrayImage,
+}
+
+impl Frontend {
+    fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
+        params.validate()?;
+        Ok(Self {
+            params: *params,
+            rect: Rectifier::new(rig)?,
+            harris: HarrisDetector::new(params.harris)?,
+            stereo: StereoMatcher::new(params.stereo)?,
+            lk: LkRefiner::new(params.lk),
+            corners: Vec::new(),
+            grid: GridIndex::default(),
+            scratch: GrayImage::default(),
+        })
+    }
+
+    fn geometry(&self) -> RectifiedStereo {
+        self.rect.geometry
+    }
+
+    fn check_size(&self, img: &ImageView<'_>, which: &str) -> Result<()> {
+        let g = &self.rect.geometry;
+        if img.width() != g.width || img.height() != g.height {
+            return Err(Error::InvalidImage(format!(
+                "{which} image is {}x{} but the calibration says {}x{}",
+                img.width(),
+                img.height(),
+                g.width,
+                g.height
+            )));
+        }
+        Ok(())
+    }
+
+    fn preprocess(&mut self, img: &mut GrayImage) -> Result<()> {
+        let pp = self.params.preprocess;
+        if pp.equalize_histogram {
+            equalize_histogram_into(&img.view()?, &mut self.scratch);
+            std::mem::swap(img, &mut self.scratch);
+        }
+        if pp.denoise_sigma > 0.0 {
+            gaussian_blur_into(&img.view()?, pp.denoise_sigma, &mut self.scratch)?;
+            std::mem::swap(img, &mut self.scratch);
+        }
+        Ok(())
+    }
+
+    /// Rectifies, detects and stereo-matches one pair into `out`.
+    fn process(&mut self, left: &ImageView<'_>, right: &ImageView<'_>, out: &mut FrameData) -> Result<()> {
+        self.check_size(left, "left")?;
+        self.check_size(right, "right")?;
+        self.rect.rectify_into(left, right, &mut out.left, &mut out.right)?;
+        self.preprocess(&mut out.left)?;
+        self.preprocess(&mut out.right)?;
+        let (lv, rv) = (out.left.view()?, out.right.view()?);
+        self.harris.detect_into(&lv, &mut self.corners);
+        self.stereo.set_images(&lv, &rv);
+        let g = self.rect.geometry;
+        let r = self.params.temporal.radius;
+        let dim = (2 * r + 1) * (2 * r + 1);
+        out.feats.clear();
+        out.desc.clear();
+        let mut desc = vec![0.0f32; dim];
+        let min_score = self.params.stereo.min_score;
+        for c in &self.corners {
+            let (x, y) = (c.ix as usize, c.iy as usize);
+            let Some(m) = self.stereo.match_point(&lv, &rv, x, y) else { continue };
+            let xr0 = x as f32 - m.disparity;
+            let Some(res) = self.lk.refine(&lv, x as f32, y as f32, &rv, xr0, y as f32, true) else { continue };
+            if res.zncc < min_score {
+                continue;
+            }
+            let d = x as f64 - res.x as f64;
+            let Some(p) = triangulate(&g, x as f64, y as f64, d) else { continue };
+            if !patch_descriptor(&lv, x, y, r, &mut desc) {
+                continue;
+            }
+            out.feats.push(StereoFeature { obs: StereoObs { u: x as f64, v: y as f64, ur: res.x as f64 }, p });
+            out.desc.extend_from_slice(&desc);
+        }
+        Ok(())
+    }
+
+    /// Temporal correspondences from `reference` into `current`.
+    fn correspondences(&mut self, reference: &FrameData, current: &FrameData, prior: Option<&Isometry3<f64>>) -> Result<Vec<Correspondence>> {
+        let g = self.rect.geometry;
+        let tp = self.params.temporal;
+        let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
+        let pred: Vec<(f32, f32)> = reference
+            .feats
+            .iter()
+            .map(|f| match prior {
+                Some(m) => {
+                    let q = m.transform_point(&f.p.into()).coords;
+                    project_stereo(&g, &q).map_or((-1e6, -1e6), |p| (p[0] as f32, p[1] as f32))
+                }
+                None => (f.obs.u as f32, f.obs.v as f32),
+            })
+            .collect();
+        let cur_pos: Vec<(f32, f32)> = current.feats.iter().map(|f| (f.obs.u as f32, f.obs.v as f32)).collect();
+        let radius = if prior.is_some() { tp.search_radius_predicted } else { tp.search_radius } as f32;
+        let matches = match_descriptors(&reference.desc, &pred, &current.desc, &cur_pos, dim, radius, &tp, &mut self.grid, g.width, g.height);
+        let (rl, rr) = (reference.left.view()?, reference.right.view()?);
+        let (cl, cr) = (current.left.view()?, current.right.view()?);
+        let min_score = tp.min_score;
+        let mut corrs = Vec::with_capacity(matches.len());
+        for (i, j, _) in matches {
+            let (rf, cf) = (&reference.feats[i], &current.feats[j]);
+            // Sub-pixel position of the reference anchor in the current left image.
+            let Some(a) = self.lk.refine(&rl, rf.obs.u as f32, rf.obs.v as f32, &cl, cf.obs.u as f32, cf.obs.v as f32, false) else { continue };
+            if a.zncc < min_score {
+                continue;
+            }
+            // The same point in the current right image, along the row.
+            let d0 = (cf.obs.u - cf.obs.ur) as f32;
+            let Some(b) = self.lk.refine(&cl, a.x, a.y, &cr, a.x - d0, a.y, true) else { continue };
+            if b.zncc < min_score {
+                continue;
+            }
+            if tp.circular_tolerance >= 0.0 {
+                // Reference right → current right must land where the stereo match did.
+                let Some(c) = self.lk.refine(&rr, rf.obs.ur as f32, rf.obs.v as f32, &cr, b.x, a.y, false) else { continue };
+                if (c.x - b.x).abs() > tp.circular_tolerance || (c.y - a.y).abs() > tp.circular_tolerance {
+                    continue;
+                }
+            }
+            let cur_obs = StereoObs { u: a.x as f64, v: a.y as f64, ur: b.x as f64 };
+            let Some(p_cur) = triangulate(&g, cur_obs.u, cur_obs.v, cur_obs.u - cur_obs.ur) else { continue };
+            corrs.push(Correspondence { ref_obs: rf.obs, cur_obs, p_ref: rf.p, p_cur });
+        }
+        Ok(corrs)
+    }
+
+    /// Motion between two processed frames, in the rectified left frame, with diagnostics.
+    fn estimate(&mut self, reference: &FrameData, current: &FrameData, prior: Option<&Isometry3<f64>>) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
+        let mp = self.params.motion;
+        let nf = current.feats.len();
+        if nf < mp.min_inliers || reference.feats.len() < mp.min_inliers {
+            let which = if nf < mp.min_inliers { "current" } else { "reference" };
+            let n = nf.min(reference.feats.len());
+            return Ok((None, PoseEstimate::failed(TrackingStatus::Lost, nf, 0, format!("only {n} stereo features in the {which} frame"))));
+        }
+        let corrs = self.correspondences(reference, current, prior)?;
+        if corrs.len() < mp.min_inliers {
+            return Ok((None, PoseEstimate::failed(TrackingStatus::FewMatches, nf, corrs.len(), format!("only {} temporal matches (need {})", corrs.len(), mp.min_inliers))));
+        }
+        match estimate_motion(&self.rect.geometry, &corrs, &mp, prior) {
+            Ok(est) => {
+                let motion = self.to_physical(&est.motion);
+                let pe = PoseEstimate {
+                    motion: Motion(motion),
+                    status: TrackingStatus::Ok,
+                    num_features: nf,
+                    num_matches: corrs.len(),
+                    num_inliers: est.num_inliers,
+                    rms_error: est.rms_error,
+                    reason: String::new(),
+                };
+                Ok((Some(est.motion), pe))
+            }
+            Err(Error::Estimation(msg)) => Ok((None, PoseEstimate::failed(TrackingStatus::Degenerate, nf, corrs.len(), msg))),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Rectified-frame motion → physical left camera: R = Qᵀ M Q, t = Qᵀ t_M (Q = r_rect_left).
+    fn to_physical(&self, m: &Isometry3<f64>) -> Isometry3<f64> {
+        let q = self.rect.r_rect_left;
+        let r: Matrix3<f64> = m.rotation.to_rotation_matrix().into_inner();
+        iso_from_rt(&(q.transpose() * r * q), &(q.transpose() * m.translation.vector))
+    }
+}
+
+/// Motion of the left camera between a reference and a current stereo pair.
+pub fn estimate_pose(
+    ref_left: &ImageView<'_>,
+    ref_right: &ImageView<'_>,
+    cur_left: &ImageView<'_>,
+    cur_right: &ImageView<'_>,
+    rig: &StereoRig,
+    params: &Params,
+) -> Result<PoseEstimate> {
+    let mut fe = Frontend::new(rig, params)?;
+    let mut a = FrameData::default();
+    let mut b = FrameData::default();
+    fe.process(ref_left, ref_right, &mut a)?;
+    fe.process(cur_left, cur_right, &mut b)?;
+    Ok(fe.estimate(&a, &b, None)?.1)
+}
+
+/// Visual odometry over a sequence: keeps the previous frame's features and 3-D points and
+/// chains each frame's motion into the trajectory of the left camera (`T_0_i`).
+#[derive(Debug, Clone)]
+pub struct StereoOdometry {
+    frontend: Frontend,
+    reference: Option<FrameData>,
+    spare: FrameData,
+    /// Last good motion in the rectified frame (constant-velocity prediction).
+    velocity: Option<Isometry3<f64>>,
+    trajectory: Vec<Pose>,
+    statuses: Vec<TrackingStatus>,
+}
+
+impl StereoOdometry {
+    pub fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
+        Ok(Self {
+            frontend: Frontend::new(rig, params)?,
+            reference: None,
+            spare: FrameData::default(),
+            velocity: None,
+            trajectory: Vec::new(),
+            statuses: Vec::new(),
+        })
+    }
+
+    /// The rectified geometry the pipeline works in.
+    pub fn geometry(&self) -> RectifiedStereo {
+        self.frontend.geometry()
+    }
+
+    /// Processes the next stereo pair. Returns `None` for the first frame, else the motion from
+    /// the previous frame. A frame that cannot be tracked yields an estimate with `ok() == false`;
+    /// its pose is extrapolated at constant velocity, the odometry re-initialises on it and the
+    /// run goes on. Errors are reserved for bad input (wrong image size, ...).
+    pub fn process(&mut self, left: &ImageView<'_>, right: &ImageView<'_>) -> Result<Option<PoseEstimate>> {
+        let mut cur = std::mem::take(&mut self.spare);
+        self.frontend.process(left, right, &mut cur)?;
+        let Some(reference) = self.reference.take() else {
+            self.reference = Some(cur);
+            // After a reset the trajectory continues from its last pose.
+            let last = self.trajectory.last().copied().unwrap_or_else(Pose::identity);
+            self.trajectory.push(last);
+            self.statuses.push(TrackingStatus::Ok);
+            return Ok(None);
+        };
+        let (rect_motion, est) = self.frontend.estimate(&reference, &cur, self.velocity.as_ref())?;
+        let step = match rect_motion {
+            Some(m) => {
+                self.velocity = Some(m);
+                est.motion
+            }
+            // Lost: carry on at constant velocity so the path does not jump back.
+            None => Motion(self.velocity.map_or(Isometry3::identity(), |v| self.frontend.to_physical(&v))),
+        };
+        let last = *self.trajectory.last().unwrap_or(&Pose::identity());
+        self.trajectory.push(last.then(&step.to_pose()));
+        self.statuses.push(est.status);
+        self.spare = reference;
+        self.reference = Some(cur);
+        Ok(Some(est))
+    }
+
+    /// Poses `T_0_i` of the left camera, one per processed frame.
+    pub fn trajectory(&self) -> &[Pose] {
+        &self.trajectory
+    }
+
+    /// Status of each processed frame (the first is `Ok`).
+    pub fn statuses(&self) -> &[TrackingStatus] {
+        &self.statuses
+    }
+
+    /// Forgets the reference frame and velocity; the trajectory continues from its last pose.
+    pub fn reset(&mut self) {
+        self.reference = None;
+        self.velocity = None;
+    }
+}

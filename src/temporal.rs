@@ -1,0 +1,249 @@
+//! Temporal matching: the reference frame's features into the current left image.
+//!
+//! Each feature carries a zero-mean, unit-norm patch descriptor, so the ZNCC of two features is a
+//! dot product. A reference feature is compared with every current feature inside a search
+//! window around its predicted position (the previous motion applied to its 3-D point, or the
+//! same pixel without a prediction); the best must beat a score threshold and the runner-up by
+//! a margin, and the pair must be mutual (each the other's best). Surviving matches are refined
+//! to sub-pixel by Lucas-Kanade from the reference patch, and the refined point is matched again
+//! into the current right image, so all four observations belong to the same physical point.
+//! A circular check (reference right → current right) rejects matches that do not close.
+
+use crate::error::{Error, Result};
+use crate::image::ImageView;
+
+/// Temporal matching parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct TemporalParams {
+    /// Descriptor patch half-size.
+    pub radius: usize,
+    /// Search half-window (px) around the predicted position when there is no motion prior.
+    pub search_radius: usize,
+    /// Search half-window (px) when the position is predicted from the previous motion.
+    pub search_radius_predicted: usize,
+    pub min_score: f32,
+    /// Best score must beat the runner-up by this margin.
+    pub uniqueness_margin: f32,
+    /// Circular-consistency tolerance in px (reference right → current right); < 0 disables.
+    pub circular_tolerance: f32,
+}
+
+impl Default for TemporalParams {
+    fn default() -> Self {
+        Self {
+            radius: 5,
+            search_radius: 220,
+            search_radius_predicted: 40,
+            min_score: 0.8,
+            uniqueness_margin: 0.02,
+            circular_tolerance: 0.5,
+        }
+    }
+}
+
+impl TemporalParams {
+    pub fn validate(&self) -> Result<()> {
+        if self.radius == 0 || self.radius > 20 {
+            return Err(Error::param("temporal.radius", format!("must be in 1..=20, got {}", self.radius)));
+        }
+        if self.search_radius == 0 || self.search_radius_predicted == 0 {
+            return Err(Error::param("temporal.search_radius", "must be > 0"));
+        }
+        if !(self.min_score > -1.0 && self.min_score <= 1.0) {
+            return Err(Error::param("temporal.min_score", format!("must be in (-1, 1], got {}", self.min_score)));
+        }
+        Ok(())
+    }
+}
+
+/// Writes the zero-mean, unit-norm (2r+1)² patch at integer (x, y) into `out`; false if the
+/// patch leaves the image or is flat.
+pub fn patch_descriptor(img: &ImageView<'_>, x: usize, y: usize, r: usize, out: &mut [f32]) -> bool {
+    if x < r || y < r || x + r >= img.width() || y + r >= img.height() {
+        return false;
+    }
+    let side = 2 * r + 1;
+    debug_assert_eq!(out.len(), side * side);
+    let mut k = 0;
+    let mut sum = 0.0f32;
+    for yy in y - r..=y + r {
+        for &v in &img.row(yy)[x - r..=x + r] {
+            out[k] = v as f32;
+            sum += v as f32;
+            k += 1;
+        }
+    }
+    let mean = sum / k as f32;
+    let mut nn = 0.0f32;
+    for v in out.iter_mut() {
+        *v -= mean;
+        nn += *v * *v;
+    }
+    if nn < 4.0 * k as f32 {
+        return false; // std below 2 grey levels: textureless
+    }
+    let inv = 1.0 / nn.sqrt();
+    out.iter_mut().for_each(|v| *v *= inv);
+    true
+}
+
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    // Eight independent accumulators let the compiler vectorise the reduction.
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let mut s: f32 = acc.iter().sum();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// A uniform grid over feature positions for window queries.
+#[derive(Debug, Clone, Default)]
+pub struct GridIndex {
+    cell: f32,
+    cols: usize,
+    rows: usize,
+    starts: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl GridIndex {
+    pub fn build(&mut self, pts: impl Iterator<Item = (f32, f32)> + Clone, width: usize, height: usize, cell: f32) {
+        self.cell = cell.max(1.0);
+        self.cols = ((width as f32 / self.cell).ceil() as usize).max(1);
+        self.rows = ((height as f32 / self.cell).ceil() as usize).max(1);
+        let nc = self.cols * self.rows;
+        let mut counts = vec![0u32; nc + 1];
+        let cell_of = |(x, y): (f32, f32), cols: usize, rows: usize, c: f32| {
+            let cx = ((x / c).max(0.0) as usize).min(cols - 1);
+            let cy = ((y / c).max(0.0) as usize).min(rows - 1);
+            cy * cols + cx
+        };
+        for p in pts.clone() {
+            counts[cell_of(p, self.cols, self.rows, self.cell) + 1] += 1;
+        }
+        for i in 0..nc {
+            counts[i + 1] += counts[i];
+        }
+        self.starts = counts.clone();
+        self.items.clear();
+        self.items.resize(counts[nc] as usize, 0);
+        let mut fill = counts;
+        for (i, p) in pts.enumerate() {
+            let c = cell_of(p, self.cols, self.rows, self.cell);
+            self.items[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+    }
+
+    /// Calls `f` for each item whose cell overlaps the square window around (x, y).
+    pub fn for_each_near(&self, x: f32, y: f32, r: f32, mut f: impl FnMut(usize)) {
+        if self.cols == 0 {
+            return;
+        }
+        let c0 = (((x - r) / self.cell).floor().max(0.0) as usize).min(self.cols - 1);
+        let c1 = (((x + r) / self.cell).floor().max(0.0) as usize).min(self.cols - 1);
+        let r0 = (((y - r) / self.cell).floor().max(0.0) as usize).min(self.rows - 1);
+        let r1 = (((y + r) / self.cell).floor().max(0.0) as usize).min(self.rows - 1);
+        for row in r0..=r1 {
+            for col in c0..=c1 {
+                let c = row * self.cols + col;
+                for &it in &self.items[self.starts[c] as usize..self.starts[c + 1] as usize] {
+                    f(it as usize);
+                }
+            }
+        }
+    }
+}
+
+/// Mutual best matches between reference features (at predicted positions `pred`) and current
+/// features (at `cur_pos`), by descriptor ZNCC inside a square window of half-size `radius`.
+/// Returns (reference index, current index, score) sorted by reference index.
+#[allow(clippy::too_many_arguments)]
+pub fn match_descriptors(
+    ref_desc: &[f32],
+    pred: &[(f32, f32)],
+    cur_desc: &[f32],
+    cur_pos: &[(f32, f32)],
+    dim: usize,
+    radius: f32,
+    params: &TemporalParams,
+    grid: &mut GridIndex,
+    width: usize,
+    height: usize,
+) -> Vec<(usize, usize, f32)> {
+    let nc = cur_pos.len();
+    grid.build(cur_pos.iter().copied(), width, height, radius.max(8.0));
+    // Best reference for each current feature: (score, ref index).
+    let mut cur_best = vec![(f32::MIN, usize::MAX); nc];
+    let mut ref_best = Vec::with_capacity(pred.len());
+    for (i, &(px, py)) in pred.iter().enumerate() {
+        let di = &ref_desc[i * dim..(i + 1) * dim];
+        let (mut b1, mut b2, mut bj) = (f32::MIN, f32::MIN, usize::MAX);
+        grid.for_each_near(px, py, radius, |j| {
+            let (cx, cy) = cur_pos[j];
+            if (cx - px).abs() > radius || (cy - py).abs() > radius {
+                return;
+            }
+            let s = dot(di, &cur_desc[j * dim..(j + 1) * dim]);
+            if s > b1 {
+                b2 = b1;
+                b1 = s;
+                bj = j;
+            } else if s > b2 {
+                b2 = s;
+            }
+            if s > cur_best[j].0 {
+                cur_best[j] = (s, i);
+            }
+        });
+        ref_best.push((bj, b1, b2));
+    }
+    let mut out = Vec::new();
+    for (i, &(j, b1, b2)) in ref_best.iter().enumerate() {
+        if j == usize::MAX || b1 < params.min_score || b1 - b2 < params.uniqueness_margin {
+            continue;
+        }
+        if cur_best[j].1 == i {
+            out.push((i, j, b1));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dot_matches_naive() {
+        let a: Vec<f32> = (0..121).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..121).map(|i| (i as f32 * 0.11).cos()).collect();
+        let naive: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+        assert!((dot(&a, &b) - naive).abs() < 1e-4);
+    }
+
+    #[test]
+    fn mutual_matching_pairs_identical_descriptors() {
+        // Three distinct descriptors, current positions shifted by (5, -3), listed in another order.
+        let dim = 4;
+        let d = [[1.0f32, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.7071, 0.7071]];
+        let ref_desc: Vec<f32> = d.iter().flatten().copied().collect();
+        let cur_desc: Vec<f32> = [2, 0, 1].iter().flat_map(|&k| d[k]).collect();
+        let pos = [(10.0f32, 10.0f32), (50.0, 20.0), (80.0, 60.0)];
+        let cur_pos: Vec<(f32, f32)> = [2, 0, 1].iter().map(|&k| (pos[k].0 + 5.0, pos[k].1 - 3.0)).collect();
+        let p = TemporalParams::default();
+        let mut g = GridIndex::default();
+        let m = match_descriptors(&ref_desc, &pos, &cur_desc, &cur_pos, dim, 10.0, &p, &mut g, 100, 100);
+        assert_eq!(m.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>(), vec![(0, 1), (1, 2), (2, 0)]);
+    }
+}
