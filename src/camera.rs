@@ -19,7 +19,13 @@ pub enum Distortion {
     #[default]
     None,
     /// OpenCV's plumb-bob model: k1, k2, p1, p2, k3.
-    RadTan { k1: f64, k2: f64, p1: f64, p2: f64, k3: f64 },
+    RadTan {
+        k1: f64,
+        k2: f64,
+        p1: f64,
+        p2: f64,
+        k3: f64,
+    },
     /// OpenCV fisheye / Kalibr equidistant: k1..k4.
     Equidistant { k1: f64, k2: f64, k3: f64, k4: f64 },
 }
@@ -28,8 +34,12 @@ impl Distortion {
     pub fn is_none(&self) -> bool {
         match *self {
             Distortion::None => true,
-            Distortion::RadTan { k1, k2, p1, p2, k3 } => [k1, k2, p1, p2, k3].iter().all(|v| *v == 0.0),
-            Distortion::Equidistant { k1, k2, k3, k4 } => [k1, k2, k3, k4].iter().all(|v| *v == 0.0),
+            Distortion::RadTan { k1, k2, p1, p2, k3 } => {
+                [k1, k2, p1, p2, k3].iter().all(|v| *v == 0.0)
+            }
+            Distortion::Equidistant { k1, k2, k3, k4 } => {
+                [k1, k2, k3, k4].iter().all(|v| *v == 0.0)
+            }
         }
     }
 
@@ -109,20 +119,39 @@ impl Camera {
     /// From a 3x3 intrinsic matrix (skew must be zero, K[2] = [0 0 1]).
     pub fn from_k(k: &Matrix3<f64>, width: usize, height: usize) -> Result<Self> {
         if k.iter().any(|v| !v.is_finite()) {
-            return Err(Error::InvalidCalibration("K contains non-finite values".into()));
+            return Err(Error::InvalidCalibration(
+                "K contains non-finite values".into(),
+            ));
         }
         if k[(0, 1)].abs() > 1e-9 * k[(0, 0)].abs().max(1.0) {
-            return Err(Error::InvalidCalibration(format!("K has non-zero skew {}", k[(0, 1)])));
+            return Err(Error::InvalidCalibration(format!(
+                "K has non-zero skew {}",
+                k[(0, 1)]
+            )));
         }
-        if k[(1, 0)] != 0.0 || k[(2, 0)] != 0.0 || k[(2, 1)] != 0.0 || (k[(2, 2)] - 1.0).abs() > 1e-12 {
-            return Err(Error::InvalidCalibration("K must be upper triangular with K[2,2] = 1".into()));
+        if k[(1, 0)] != 0.0
+            || k[(2, 0)] != 0.0
+            || k[(2, 1)] != 0.0
+            || (k[(2, 2)] - 1.0).abs() > 1e-12
+        {
+            return Err(Error::InvalidCalibration(
+                "K must be upper triangular with K[2,2] = 1".into(),
+            ));
         }
         Self::new(k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)], width, height)
     }
 
     /// From focal lengths and principal point in pixels.
     pub fn new(fx: f64, fy: f64, cx: f64, cy: f64, width: usize, height: usize) -> Result<Self> {
-        let cam = Camera { fx, fy, cx, cy, width, height, distortion: Distortion::None };
+        let cam = Camera {
+            fx,
+            fy,
+            cx,
+            cy,
+            width,
+            height,
+            distortion: Distortion::None,
+        };
         cam.validate()?;
         Ok(cam)
     }
@@ -138,27 +167,48 @@ impl Camera {
         principal_point: Option<(f64, f64)>,
     ) -> Result<Self> {
         if !(focal_length > 0.0 && focal_length.is_finite()) {
-            return Err(Error::InvalidCalibration(format!("focal length must be > 0, got {focal_length}")));
+            return Err(Error::InvalidCalibration(format!(
+                "focal length must be > 0, got {focal_length}"
+            )));
         }
-        if !(pixel_width > 0.0 && pixel_height > 0.0 && pixel_width.is_finite() && pixel_height.is_finite()) {
+        if !(pixel_width > 0.0
+            && pixel_height > 0.0
+            && pixel_width.is_finite()
+            && pixel_height.is_finite())
+        {
             return Err(Error::InvalidCalibration(format!(
                 "pixel size must be > 0, got {pixel_width} x {pixel_height}"
             )));
         }
-        let (cx, cy) = principal_point.unwrap_or(((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0));
-        Self::new(focal_length / pixel_width, focal_length / pixel_height, cx, cy, width, height)
+        let (cx, cy) =
+            principal_point.unwrap_or(((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0));
+        Self::new(
+            focal_length / pixel_width,
+            focal_length / pixel_height,
+            cx,
+            cy,
+            width,
+            height,
+        )
     }
 
     pub fn with_distortion(mut self, d: Distortion) -> Result<Self> {
         if d.coefficients().iter().any(|v| !v.is_finite()) {
-            return Err(Error::InvalidCalibration("distortion coefficients must be finite".into()));
+            return Err(Error::InvalidCalibration(
+                "distortion coefficients must be finite".into(),
+            ));
         }
         self.distortion = d;
         Ok(self)
     }
 
     fn validate(&self) -> Result<()> {
-        for (name, v) in [("fx", self.fx), ("fy", self.fy), ("cx", self.cx), ("cy", self.cy)] {
+        for (name, v) in [
+            ("fx", self.fx),
+            ("fy", self.fy),
+            ("cx", self.cx),
+            ("cy", self.cy),
+        ] {
             if !v.is_finite() {
                 return Err(Error::InvalidCalibration(format!("{name} is not finite")));
             }
@@ -188,7 +238,10 @@ impl Camera {
             return None;
         }
         let n = self.distortion.distort(Vector2::new(p.x / p.z, p.y / p.z));
-        Some(Vector2::new(self.fx * n.x + self.cx, self.fy * n.y + self.cy))
+        Some(Vector2::new(
+            self.fx * n.x + self.cx,
+            self.fy * n.y + self.cy,
+        ))
     }
 
     /// The ray (z = 1) through pixel (u, v), distortion removed.
@@ -211,7 +264,9 @@ impl Extrinsics {
     pub fn new(r: Matrix3<f64>, t: Vector3<f64>) -> Result<Self> {
         check_rotation(&r, "extrinsic R")?;
         if t.iter().any(|v| !v.is_finite()) {
-            return Err(Error::InvalidCalibration("extrinsic T is not finite".into()));
+            return Err(Error::InvalidCalibration(
+                "extrinsic T is not finite".into(),
+            ));
         }
         Ok(Self { r, t })
     }
@@ -237,12 +292,18 @@ impl StereoRig {
         Self::from_isometry(left, right, iso)
     }
 
-    pub fn from_isometry(left: Camera, right: Camera, t_right_left: Isometry3<f64>) -> Result<Self> {
+    pub fn from_isometry(
+        left: Camera,
+        right: Camera,
+        t_right_left: Isometry3<f64>,
+    ) -> Result<Self> {
         left.validate()?;
         right.validate()?;
         let b = t_right_left.translation.vector.norm();
         if !(b.is_finite() && b > 1e-9) {
-            return Err(Error::InvalidCalibration(format!("baseline must be > 0, got {b}")));
+            return Err(Error::InvalidCalibration(format!(
+                "baseline must be > 0, got {b}"
+            )));
         }
         if left.width != right.width || left.height != right.height {
             return Err(Error::InvalidCalibration(format!(
@@ -250,11 +311,20 @@ impl StereoRig {
                 left.width, left.height, right.width, right.height
             )));
         }
-        Ok(Self { left, right, t_right_left })
+        Ok(Self {
+            left,
+            right,
+            t_right_left,
+        })
     }
 
     /// From each camera's paper-style extrinsics in a common world frame.
-    pub fn from_extrinsics(left: Camera, left_ext: &Extrinsics, right: Camera, right_ext: &Extrinsics) -> Result<Self> {
+    pub fn from_extrinsics(
+        left: Camera,
+        left_ext: &Extrinsics,
+        right: Camera,
+        right_ext: &Extrinsics,
+    ) -> Result<Self> {
         let t_rl = right_ext.cam_from_world() * left_ext.cam_from_world().inverse();
         Self::from_isometry(left, right, t_rl)
     }
@@ -262,7 +332,9 @@ impl StereoRig {
     /// An already rectified pair: both cameras share K, the right one sits `baseline` to the right.
     pub fn rectified(k: &Matrix3<f64>, baseline: f64, width: usize, height: usize) -> Result<Self> {
         if !(baseline.is_finite() && baseline > 0.0) {
-            return Err(Error::InvalidCalibration(format!("baseline must be > 0, got {baseline}")));
+            return Err(Error::InvalidCalibration(format!(
+                "baseline must be > 0, got {baseline}"
+            )));
         }
         let cam = Camera::from_k(k, width, height)?;
         let t = Isometry3::translation(-baseline, 0.0, 0.0);
@@ -308,14 +380,27 @@ mod tests {
         assert!(Camera::from_physical(0.0, 1.0, 1.0, 100, 100, None).is_err());
         let k = Matrix3::new(500.0, 0.0, 50.0, 0.0, 500.0, 50.0, 0.0, 0.0, 1.0);
         assert!(StereoRig::rectified(&k, 0.0, 100, 100).is_err());
-        assert!(StereoRig::rectified(&k, 0.5, 100, 100).unwrap().is_rectified());
+        assert!(StereoRig::rectified(&k, 0.5, 100, 100)
+            .unwrap()
+            .is_rectified());
     }
 
     #[test]
     fn distortion_roundtrip() {
         for d in [
-            Distortion::RadTan { k1: -0.28, k2: 0.07, p1: 1e-3, p2: -5e-4, k3: 0.0 },
-            Distortion::Equidistant { k1: 0.1, k2: -0.02, k3: 0.003, k4: 0.0 },
+            Distortion::RadTan {
+                k1: -0.28,
+                k2: 0.07,
+                p1: 1e-3,
+                p2: -5e-4,
+                k3: 0.0,
+            },
+            Distortion::Equidistant {
+                k1: 0.1,
+                k2: -0.02,
+                k3: 0.003,
+                k4: 0.0,
+            },
         ] {
             for &(x, y) in &[(0.0, 0.0), (0.3, -0.2), (-0.5, 0.4)] {
                 let p = Vector2::new(x, y);

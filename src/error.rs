@@ -22,10 +22,19 @@ pub enum Error {
     InvalidInput(String),
     /// A calibration or trajectory file could not be parsed.
     #[error("{path}:{line}: cannot parse `{field}`: {reason}")]
-    Parse { path: String, line: usize, field: String, reason: String },
+    Parse {
+        path: String,
+        line: usize,
+        field: String,
+        reason: String,
+    },
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
-    Io { path: PathBuf, #[source] source: std::io::Error },
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     /// An image file could not be decoded.
     #[error("{path}: cannot decode image: {reason}")]
     ImageDecode { path: PathBuf, reason: String },
@@ -36,10 +45,16 @@ pub enum Error {
 
 impl Error {
     pub(crate) fn param(name: &'static str, reason: impl Into<String>) -> Self {
-        Error::InvalidParameter { name, reason: reason.into() }
+        Error::InvalidParameter {
+            name,
+            reason: reason.into(),
+        }
     }
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io { path: path.into(), source }
+        Error::Io {
+            path: path.into(),
+            source,
+        }
     }
 }
 

@@ -50,19 +50,31 @@ impl Default for HarrisParams {
 impl HarrisParams {
     pub fn validate(&self) -> Result<()> {
         if !(self.k > 0.0 && self.k < 0.25) {
-            return Err(Error::param("harris.k", format!("must be in (0, 0.25), got {}", self.k)));
+            return Err(Error::param(
+                "harris.k",
+                format!("must be in (0, 0.25), got {}", self.k),
+            ));
         }
         if !(self.sigma > 0.0 && self.sigma <= 10.0) {
-            return Err(Error::param("harris.sigma", format!("must be in (0, 10], got {}", self.sigma)));
+            return Err(Error::param(
+                "harris.sigma",
+                format!("must be in (0, 10], got {}", self.sigma),
+            ));
         }
         if !(self.quality >= 0.0 && self.quality < 1.0) {
-            return Err(Error::param("harris.quality", format!("must be in [0, 1), got {}", self.quality)));
+            return Err(Error::param(
+                "harris.quality",
+                format!("must be in [0, 1), got {}", self.quality),
+            ));
         }
         if self.max_corners == 0 {
             return Err(Error::param("harris.max_corners", "must be > 0"));
         }
         if self.bucket_size > 0 && self.max_per_bucket == 0 {
-            return Err(Error::param("harris.max_per_bucket", "must be > 0 when bucketing"));
+            return Err(Error::param(
+                "harris.max_per_bucket",
+                "must be > 0 when bucketing",
+            ));
         }
         Ok(())
     }
@@ -101,7 +113,11 @@ pub struct HarrisDetector {
 impl HarrisDetector {
     pub fn new(params: HarrisParams) -> Result<Self> {
         params.validate()?;
-        Ok(Self { params, kernel: gaussian_kernel(params.sigma), ..Default::default() })
+        Ok(Self {
+            params,
+            kernel: gaussian_kernel(params.sigma),
+            ..Default::default()
+        })
     }
 
     pub fn params(&self) -> &HarrisParams {
@@ -116,7 +132,13 @@ impl HarrisDetector {
     /// Computes the Harris response of `img` into the detector's response buffer.
     pub fn compute_response(&mut self, img: &ImageView<'_>) {
         let (w, h) = (img.width(), img.height());
-        for b in [&mut self.gx, &mut self.gy, &mut self.ixx, &mut self.iyy, &mut self.ixy] {
+        for b in [
+            &mut self.gx,
+            &mut self.gy,
+            &mut self.ixx,
+            &mut self.iyy,
+            &mut self.ixy,
+        ] {
             b.resize(w, h);
         }
         sobel_into(img, &mut self.gx, &mut self.gy);
@@ -131,7 +153,14 @@ impl HarrisDetector {
         separable_filter_into(&self.ixy, &self.kernel, &mut self.tmp, &mut self.sxy);
         self.response.resize(w, h);
         let k = self.params.k;
-        for (((r, &a), &b), &c) in self.response.data.iter_mut().zip(&self.sxx.data).zip(&self.syy.data).zip(&self.sxy.data) {
+        for (((r, &a), &b), &c) in self
+            .response
+            .data
+            .iter_mut()
+            .zip(&self.sxx.data)
+            .zip(&self.syy.data)
+            .zip(&self.sxy.data)
+        {
             let tr = a + b;
             *r = a * b - c * c - k * tr * tr;
         }
@@ -179,13 +208,22 @@ impl HarrisDetector {
                     }
                 }
                 if is_max {
-                    self.candidates.push(Corner { ix: x as u32, iy: y as u32, x: x as f32, y: y as f32, response: v });
+                    self.candidates.push(Corner {
+                        ix: x as u32,
+                        iy: y as u32,
+                        x: x as f32,
+                        y: y as f32,
+                        response: v,
+                    });
                 }
             }
         }
         // Strongest first; deterministic tie-break on position.
         self.candidates.sort_unstable_by(|a, b| {
-            b.response.total_cmp(&a.response).then(a.iy.cmp(&b.iy)).then(a.ix.cmp(&b.ix))
+            b.response
+                .total_cmp(&a.response)
+                .then(a.iy.cmp(&b.iy))
+                .then(a.ix.cmp(&b.ix))
         });
         if p.bucket_size > 0 {
             let bw = w.div_ceil(p.bucket_size);
@@ -207,7 +245,9 @@ impl HarrisDetector {
         }
         if p.subpixel {
             for c in out.iter_mut() {
-                if let Some((x, y)) = forstner_refine(&self.gx, &self.gy, c.ix as usize, c.iy as usize, 5) {
+                if let Some((x, y)) =
+                    forstner_refine(&self.gx, &self.gy, c.ix as usize, c.iy as usize, 5)
+                {
                     c.x = x;
                     c.y = y;
                 }
@@ -255,7 +295,13 @@ pub fn sobel_into(img: &ImageView<'_>, gx: &mut ImageF32, gy: &mut ImageF32) {
 /// Förstner / cornerSubPix refinement: q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p over a (2r+1)² window,
 /// iterated on the window centre. Returns `None` when the tensor is singular or the point moves
 /// more than one pixel (not a corner).
-fn forstner_refine(gx: &ImageF32, gy: &ImageF32, ix: usize, iy: usize, r: usize) -> Option<(f32, f32)> {
+fn forstner_refine(
+    gx: &ImageF32,
+    gy: &ImageF32,
+    ix: usize,
+    iy: usize,
+    r: usize,
+) -> Option<(f32, f32)> {
     let (w, h) = (gx.width, gx.height);
     if ix < r + 1 || iy < r + 1 || ix + r + 1 >= w || iy + r + 1 >= h {
         return None;
@@ -317,7 +363,11 @@ mod tests {
     fn finds_checkerboard_corners_subpixel() {
         let (s, ox, oy) = (16.0, 4.3, 7.7);
         let img = checkerboard(160, 120, s, ox, oy);
-        let params = HarrisParams { bucket_size: 0, max_corners: 200, ..Default::default() };
+        let params = HarrisParams {
+            bucket_size: 0,
+            max_corners: 200,
+            ..Default::default()
+        };
         let corners = harris_corners(&img.view().unwrap(), &params).unwrap();
         let mut matched = 0;
         let mut worst: f32 = 0.0;
@@ -343,13 +393,21 @@ mod tests {
     #[test]
     fn flat_image_has_no_corners() {
         let img = GrayImage::from_vec(vec![128; 64 * 64], 64, 64).unwrap();
-        assert!(harris_corners(&img.view().unwrap(), &HarrisParams::default()).unwrap().is_empty());
+        assert!(
+            harris_corners(&img.view().unwrap(), &HarrisParams::default())
+                .unwrap()
+                .is_empty()
+        );
     }
 
     #[test]
     fn bucketing_limits_per_cell() {
         let img = checkerboard(200, 200, 8.0, 0.0, 0.0);
-        let params = HarrisParams { bucket_size: 50, max_per_bucket: 2, ..Default::default() };
+        let params = HarrisParams {
+            bucket_size: 50,
+            max_per_bucket: 2,
+            ..Default::default()
+        };
         let corners = harris_corners(&img.view().unwrap(), &params).unwrap();
         let mut counts = std::collections::HashMap::new();
         for c in &corners {
@@ -361,7 +419,15 @@ mod tests {
 
     #[test]
     fn rejects_bad_params() {
-        assert!(HarrisDetector::new(HarrisParams { k: 0.0, ..Default::default() }).is_err());
-        assert!(HarrisDetector::new(HarrisParams { max_corners: 0, ..Default::default() }).is_err());
+        assert!(HarrisDetector::new(HarrisParams {
+            k: 0.0,
+            ..Default::default()
+        })
+        .is_err());
+        assert!(HarrisDetector::new(HarrisParams {
+            max_corners: 0,
+            ..Default::default()
+        })
+        .is_err());
     }
 }

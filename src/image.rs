@@ -22,10 +22,14 @@ impl<'a> ImageView<'a> {
     /// Wraps a buffer whose rows start every `stride` bytes.
     pub fn with_stride(data: &'a [u8], width: usize, height: usize, stride: usize) -> Result<Self> {
         if width == 0 || height == 0 {
-            return Err(Error::InvalidImage(format!("image is empty ({width}x{height})")));
+            return Err(Error::InvalidImage(format!(
+                "image is empty ({width}x{height})"
+            )));
         }
         if stride < width {
-            return Err(Error::InvalidImage(format!("stride {stride} < width {width}")));
+            return Err(Error::InvalidImage(format!(
+                "stride {stride} < width {width}"
+            )));
         }
         let needed = stride
             .checked_mul(height - 1)
@@ -37,7 +41,12 @@ impl<'a> ImageView<'a> {
                 data.len()
             )));
         }
-        Ok(Self { data, width, height, stride })
+        Ok(Self {
+            data,
+            width,
+            height,
+            stride,
+        })
     }
 
     pub fn width(&self) -> usize {
@@ -68,7 +77,11 @@ impl<'a> ImageView<'a> {
         for y in 0..self.height {
             data.extend_from_slice(self.row(y));
         }
-        GrayImage { data, width: self.width, height: self.height }
+        GrayImage {
+            data,
+            width: self.width,
+            height: self.height,
+        }
     }
 }
 
@@ -83,12 +96,20 @@ pub struct GrayImage {
 impl GrayImage {
     /// A black image of the given size.
     pub fn new(width: usize, height: usize) -> Self {
-        Self { data: vec![0; width * height], width, height }
+        Self {
+            data: vec![0; width * height],
+            width,
+            height,
+        }
     }
     /// Takes ownership of a packed buffer, checking its length.
     pub fn from_vec(data: Vec<u8>, width: usize, height: usize) -> Result<Self> {
         ImageView::new(&data, width, height)?;
-        Ok(Self { data, width, height })
+        Ok(Self {
+            data,
+            width,
+            height,
+        })
     }
     pub fn width(&self) -> usize {
         self.width
@@ -135,7 +156,11 @@ pub struct ImageF32 {
 
 impl ImageF32 {
     pub fn new(width: usize, height: usize) -> Self {
-        Self { data: vec![0.0; width * height], width, height }
+        Self {
+            data: vec![0.0; width * height],
+            width,
+            height,
+        }
     }
     pub fn width(&self) -> usize {
         self.width
@@ -186,7 +211,9 @@ pub fn bilinear(img: &ImageView<'_>, x: f32, y: f32) -> Option<f32> {
 /// Converts an interleaved HxWxC (C = 3 or 4) u8 buffer to grey (ITU-R BT.601 luma).
 pub fn rgb_to_gray(data: &[u8], width: usize, height: usize, channels: usize) -> Result<GrayImage> {
     if channels != 3 && channels != 4 {
-        return Err(Error::InvalidImage(format!("expected 3 or 4 channels, got {channels}")));
+        return Err(Error::InvalidImage(format!(
+            "expected 3 or 4 channels, got {channels}"
+        )));
     }
     if data.len() != width * height * channels || width == 0 || height == 0 {
         return Err(Error::InvalidImage(format!(
@@ -204,8 +231,10 @@ pub fn rgb_to_gray(data: &[u8], width: usize, height: usize, channels: usize) ->
 /// Reads a PNG or PGM file as an 8-bit grey image (colour is converted to grey).
 pub fn load_gray(path: &std::path::Path) -> Result<GrayImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let img = image::load_from_memory(&bytes)
-        .map_err(|e| Error::ImageDecode { path: path.to_path_buf(), reason: e.to_string() })?;
+    let img = image::load_from_memory(&bytes).map_err(|e| Error::ImageDecode {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })?;
     let g = img.into_luma8();
     let (w, h) = (g.width() as usize, g.height() as usize);
     GrayImage::from_vec(g.into_raw(), w, h)
@@ -215,7 +244,10 @@ pub fn load_gray(path: &std::path::Path) -> Result<GrayImage> {
 pub fn save_gray(img: &GrayImage, path: &std::path::Path) -> Result<()> {
     let buf = image::GrayImage::from_raw(img.width as u32, img.height as u32, img.data.clone())
         .ok_or_else(|| Error::InvalidImage("buffer does not match its size".into()))?;
-    buf.save(path).map_err(|e| Error::ImageDecode { path: path.to_path_buf(), reason: e.to_string() })
+    buf.save(path).map_err(|e| Error::ImageDecode {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
 }
 
 #[cfg(test)]

@@ -3,8 +3,12 @@
 //! (Shuster & Oh 1981), extended with sub-pixel Lucas-Kanade refinement, robust RANSAC and a
 //! reprojection-error refinement.
 
+pub mod calib;
 pub mod camera;
+#[cfg(feature = "cli")]
+pub mod cli;
 pub mod error;
+pub mod eval;
 pub mod harris;
 pub mod image;
 pub mod lk;
@@ -18,10 +22,11 @@ pub mod quest;
 pub mod rectify;
 pub mod synth;
 pub mod temporal;
+pub mod trajectory;
 pub mod triangulate;
 
-pub use error::{Error, Result};
 pub use camera::{Camera, Distortion, StereoRig};
+pub use error::{Error, Result};
 pub use image::{GrayImage, ImageView};
 pub use params::Params;
 pub use pipeline::{estimate_pose, PoseEstimate, StereoOdometry, TrackingStatus};

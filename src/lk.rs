@@ -21,7 +21,12 @@ pub struct LkParams {
 
 impl Default for LkParams {
     fn default() -> Self {
-        Self { radius: 5, max_iterations: 12, epsilon: 1e-3, max_shift: 2.0 }
+        Self {
+            radius: 5,
+            max_iterations: 12,
+            epsilon: 1e-3,
+            max_shift: 2.0,
+        }
     }
 }
 
@@ -46,7 +51,10 @@ pub struct LkResult {
 
 impl LkRefiner {
     pub fn new(params: LkParams) -> Self {
-        Self { params, ..Default::default() }
+        Self {
+            params,
+            ..Default::default()
+        }
     }
 
     /// Samples the template of A around (ax, ay) with a one-pixel margin, zero-mean, and its
@@ -70,8 +78,10 @@ impl LkRefiner {
         for y in 1..=inner {
             for x in 1..=inner {
                 self.tmpl.push(self.raw[y * side + x]);
-                self.gx.push(0.5 * (self.raw[y * side + x + 1] - self.raw[y * side + x - 1]));
-                self.gy.push(0.5 * (self.raw[(y + 1) * side + x] - self.raw[(y - 1) * side + x]));
+                self.gx
+                    .push(0.5 * (self.raw[y * side + x + 1] - self.raw[y * side + x - 1]));
+                self.gy
+                    .push(0.5 * (self.raw[(y + 1) * side + x] - self.raw[(y - 1) * side + x]));
             }
         }
         let n = self.tmpl.len() as f32;
@@ -90,7 +100,8 @@ impl LkRefiner {
         self.warped.clear();
         for dy in -r..=r {
             for dx in -r..=r {
-                self.warped.push(bilinear(b, bx + dx as f32, by + dy as f32)?);
+                self.warped
+                    .push(bilinear(b, bx + dx as f32, by + dy as f32)?);
             }
         }
         let n = self.warped.len() as f32;
@@ -142,7 +153,12 @@ impl LkRefiner {
         for _ in 0..self.params.max_iterations {
             score = self.load_warped(b, x, y)?;
             let (mut ex, mut ey) = (0.0f32, 0.0f32);
-            for ((w, t), (gx, gy)) in self.warped.iter().zip(&self.tmpl).zip(self.gx.iter().zip(&self.gy)) {
+            for ((w, t), (gx, gy)) in self
+                .warped
+                .iter()
+                .zip(&self.tmpl)
+                .zip(self.gx.iter().zip(&self.gy))
+            {
                 let e = w - t;
                 ex += gx * e;
                 ey += gy * e;
@@ -177,7 +193,9 @@ mod tests {
         for y in 0..h {
             for x in 0..w {
                 let (u, v) = (x as f32 - ox, y as f32 - oy);
-                let val = 128.0 + 50.0 * (u * 0.31).sin() * (v * 0.23).cos() + 40.0 * ((u + 2.0 * v) * 0.17).sin();
+                let val = 128.0
+                    + 50.0 * (u * 0.31).sin() * (v * 0.23).cos()
+                    + 40.0 * ((u + 2.0 * v) * 0.17).sin();
                 img.set(x, y, val.round() as u8);
             }
         }
@@ -191,7 +209,10 @@ mod tests {
         let (av, bv) = (a.view().unwrap(), b.view().unwrap());
         let mut lk = LkRefiner::new(LkParams::default());
         let res = lk.refine(&av, 40.0, 40.0, &bv, 43.0, 38.0, false).unwrap();
-        assert!((res.x - 43.37).abs() < 0.03 && (res.y - 38.38).abs() < 0.03, "{res:?}");
+        assert!(
+            (res.x - 43.37).abs() < 0.03 && (res.y - 38.38).abs() < 0.03,
+            "{res:?}"
+        );
         assert!(res.zncc > 0.99);
     }
 

@@ -72,13 +72,22 @@ impl MotionParams {
             return Err(Error::param("motion.ransac_iterations", "must be > 0"));
         }
         if !(self.inlier_threshold > 0.0 && self.inlier_threshold.is_finite()) {
-            return Err(Error::param("motion.inlier_threshold", format!("must be > 0, got {}", self.inlier_threshold)));
+            return Err(Error::param(
+                "motion.inlier_threshold",
+                format!("must be > 0, got {}", self.inlier_threshold),
+            ));
         }
         if self.min_inliers < 3 {
-            return Err(Error::param("motion.min_inliers", format!("must be >= 3, got {}", self.min_inliers)));
+            return Err(Error::param(
+                "motion.min_inliers",
+                format!("must be >= 3, got {}", self.min_inliers),
+            ));
         }
         if !(self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0) {
-            return Err(Error::param("motion.ransac_confidence", "must be in (0, 1)"));
+            return Err(Error::param(
+                "motion.ransac_confidence",
+                "must be in (0, 1)",
+            ));
         }
         if !(self.huber > 0.0) {
             return Err(Error::param("motion.huber", "must be > 0"));
@@ -119,7 +128,12 @@ impl SplitMix64 {
 
 /// A minimal estimator: a motion from a subset of correspondences.
 pub trait MotionSolver {
-    fn solve(&self, corrs: &[Correspondence], idx: &[usize], weights: Option<&[f64]>) -> Result<Isometry3<f64>>;
+    fn solve(
+        &self,
+        corrs: &[Correspondence],
+        idx: &[usize],
+        weights: Option<&[f64]>,
+    ) -> Result<Isometry3<f64>>;
 }
 
 /// QUEST on centred 3-D point sets: R from the centred vectors, t = c_cur - R c_ref.
@@ -127,7 +141,12 @@ pub trait MotionSolver {
 pub struct QuestSolver;
 
 impl MotionSolver for QuestSolver {
-    fn solve(&self, corrs: &[Correspondence], idx: &[usize], weights: Option<&[f64]>) -> Result<Isometry3<f64>> {
+    fn solve(
+        &self,
+        corrs: &[Correspondence],
+        idx: &[usize],
+        weights: Option<&[f64]>,
+    ) -> Result<Isometry3<f64>> {
         let w = |k: usize| weights.map_or(1.0, |w| w[idx[k]]);
         let total: f64 = (0..idx.len()).map(w).sum();
         if !(total > 0.0) {
@@ -156,14 +175,19 @@ pub fn reprojection_error(g: &RectifiedStereo, m: &Isometry3<f64>, c: &Correspon
     let (Some(a), Some(b)) = (project_stereo(g, &fwd), project_stereo(g, &bwd)) else {
         return f64::INFINITY;
     };
-    let ef = ((a[0] - c.cur_obs.u).powi(2) + (a[1] - c.cur_obs.v).powi(2)).max((a[2] - c.cur_obs.ur).powi(2));
-    let eb = ((b[0] - c.ref_obs.u).powi(2) + (b[1] - c.ref_obs.v).powi(2)).max((b[2] - c.ref_obs.ur).powi(2));
+    let ef = ((a[0] - c.cur_obs.u).powi(2) + (a[1] - c.cur_obs.v).powi(2))
+        .max((a[2] - c.cur_obs.ur).powi(2));
+    let eb = ((b[0] - c.ref_obs.u).powi(2) + (b[1] - c.ref_obs.v).powi(2))
+        .max((b[2] - c.ref_obs.ur).powi(2));
     ef.max(eb).sqrt()
 }
 
 /// Per-point QUEST weights from triangulation uncertainty: 1 / (Z_ref⁴ + Z_cur⁴), normalised.
 pub fn uncertainty_weights(corrs: &[Correspondence]) -> Vec<f64> {
-    let mut w: Vec<f64> = corrs.iter().map(|c| 1.0 / (c.p_ref.z.powi(4) + c.p_cur.z.powi(4))).collect();
+    let mut w: Vec<f64> = corrs
+        .iter()
+        .map(|c| 1.0 / (c.p_ref.z.powi(4) + c.p_cur.z.powi(4)))
+        .collect();
     let m = w.iter().cloned().fold(0.0, f64::max);
     if m > 0.0 {
         w.iter_mut().for_each(|v| *v /= m);
@@ -171,7 +195,13 @@ pub fn uncertainty_weights(corrs: &[Correspondence]) -> Vec<f64> {
     w
 }
 
-fn classify(g: &RectifiedStereo, m: &Isometry3<f64>, corrs: &[Correspondence], thr: f64, inl: &mut [bool]) -> (usize, f64) {
+fn classify(
+    g: &RectifiedStereo,
+    m: &Isometry3<f64>,
+    corrs: &[Correspondence],
+    thr: f64,
+    inl: &mut [bool],
+) -> (usize, f64) {
     let mut n = 0;
     let mut sum = 0.0;
     for (c, f) in corrs.iter().zip(inl.iter_mut()) {
@@ -196,23 +226,27 @@ pub fn estimate_motion(
     params.validate()?;
     let n = corrs.len();
     if n < params.min_inliers.max(3) {
-        return Err(Error::Estimation(format!("only {n} correspondences (need {})", params.min_inliers)));
+        return Err(Error::Estimation(format!(
+            "only {n} correspondences (need {})",
+            params.min_inliers
+        )));
     }
     let solver = QuestSolver;
     let mut rng = SplitMix64::new(params.seed);
     let mut inl = vec![false; n];
     let mut best: Option<(Isometry3<f64>, usize, f64)> = None;
-    let consider = |m: Isometry3<f64>, inl: &mut [bool], best: &mut Option<(Isometry3<f64>, usize, f64)>| {
-        let (k, s) = classify(g, &m, corrs, params.inlier_threshold, inl);
-        let better = match best {
-            None => true,
-            Some((_, bk, bs)) => k > *bk || (k == *bk && s < *bs),
+    let consider =
+        |m: Isometry3<f64>, inl: &mut [bool], best: &mut Option<(Isometry3<f64>, usize, f64)>| {
+            let (k, s) = classify(g, &m, corrs, params.inlier_threshold, inl);
+            let better = match best {
+                None => true,
+                Some((_, bk, bs)) => k > *bk || (k == *bk && s < *bs),
+            };
+            if better {
+                *best = Some((m, k, s));
+            }
+            k
         };
-        if better {
-            *best = Some((m, k, s));
-        }
-        k
-    };
     if let Some(p) = prior {
         consider(*p, &mut inl, &mut best);
     }
@@ -235,7 +269,9 @@ pub fn estimate_motion(
         if area < 1e-3 * scale * scale {
             continue; // nearly collinear sample
         }
-        let Ok(m) = solver.solve(corrs, &[i0, i1, i2], None) else { continue };
+        let Ok(m) = solver.solve(corrs, &[i0, i1, i2], None) else {
+            continue;
+        };
         let k = consider(m, &mut inl, &mut best);
         if k >= 3 {
             let w = k as f64 / n as f64;
@@ -249,12 +285,21 @@ pub fn estimate_motion(
         }
     }
     let Some((mut m, mut k, _)) = best else {
-        return Err(Error::Estimation("RANSAC found no valid hypothesis (degenerate point set)".into()));
+        return Err(Error::Estimation(
+            "RANSAC found no valid hypothesis (degenerate point set)".into(),
+        ));
     };
     if k < params.min_inliers {
-        return Err(Error::Estimation(format!("only {k} inliers of {n} (need {})", params.min_inliers)));
+        return Err(Error::Estimation(format!(
+            "only {k} inliers of {n} (need {})",
+            params.min_inliers
+        )));
     }
-    let weights = if params.uncertainty_weighting { Some(uncertainty_weights(corrs)) } else { None };
+    let weights = if params.uncertainty_weighting {
+        Some(uncertainty_weights(corrs))
+    } else {
+        None
+    };
     // Refit on inliers, re-classify, refit once more.
     for _ in 0..2 {
         classify(g, &m, corrs, params.inlier_threshold, &mut inl);
@@ -279,9 +324,16 @@ pub fn estimate_motion(
     let (k2, sum) = classify(g, &m, corrs, params.inlier_threshold, &mut inl);
     k = k2;
     if k < params.min_inliers {
-        return Err(Error::Estimation(format!("only {k} inliers of {n} after refinement")));
+        return Err(Error::Estimation(format!(
+            "only {k} inliers of {n} after refinement"
+        )));
     }
-    Ok(MotionEstimate { motion: m, inliers: inl, num_inliers: k, rms_error: (sum / k as f64).sqrt() })
+    Ok(MotionEstimate {
+        motion: m,
+        inliers: inl,
+        num_inliers: k,
+        rms_error: (sum / k as f64).sqrt(),
+    })
 }
 
 /// Gauss-Newton on SE(3) (left perturbation T ← exp(ξ) T, ξ = (v, ω)) of the stereo reprojection
@@ -314,14 +366,20 @@ pub fn refine_motion(
             }
             count += 1;
             let mut dp = nalgebra::Matrix3x6::<f64>::zeros();
-            dp.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+            dp.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&Matrix3::identity());
             dp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(&p)));
             let mut dq = nalgebra::Matrix3x6::<f64>::zeros();
             dq.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-r.transpose()));
-            dq.fixed_view_mut::<3, 3>(0, 3).copy_from(&(r.transpose() * skew(&c.p_cur)));
+            dq.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&(r.transpose() * skew(&c.p_cur)));
             for (pt, d, obs) in [(p, dp, c.cur_obs), (q, dq, c.ref_obs)] {
                 let iz = 1.0 / pt.z;
-                let pr = [fx * pt.x * iz + g.cx, fy * pt.y * iz + g.cy, fx * (pt.x - b) * iz + g.cx];
+                let pr = [
+                    fx * pt.x * iz + g.cx,
+                    fy * pt.y * iz + g.cy,
+                    fx * (pt.x - b) * iz + g.cx,
+                ];
                 let res = [pr[0] - obs.u, pr[1] - obs.v, pr[2] - obs.ur];
                 let jproj = [
                     [fx * iz, 0.0, -fx * pt.x * iz * iz],
@@ -332,7 +390,11 @@ pub fn refine_motion(
                     let jp = Vector3::new(jproj[k][0], jproj[k][1], jproj[k][2]);
                     let j: Vector6<f64> = (jp.transpose() * d).transpose();
                     let e = res[k];
-                    let wgt = if e.abs() <= huber { 1.0 } else { huber / e.abs() };
+                    let wgt = if e.abs() <= huber {
+                        1.0
+                    } else {
+                        huber / e.abs()
+                    };
                     h += wgt * j * j.transpose();
                     grad += wgt * j * e;
                 }
@@ -341,7 +403,9 @@ pub fn refine_motion(
         if count < 3 {
             break;
         }
-        let Some(delta) = h.cholesky().map(|c| c.solve(&(-grad))) else { break };
+        let Some(delta) = h.cholesky().map(|c| c.solve(&(-grad))) else {
+            break;
+        };
         if delta.iter().any(|v| !v.is_finite()) {
             break;
         }
@@ -363,7 +427,15 @@ mod tests {
     use crate::pose::rotation_angle_deg;
 
     fn geom() -> RectifiedStereo {
-        RectifiedStereo { fx: 700.0, fy: 700.0, cx: 600.0, cy: 185.0, baseline: 0.54, width: 1226, height: 370 }
+        RectifiedStereo {
+            fx: 700.0,
+            fy: 700.0,
+            cx: 600.0,
+            cy: 185.0,
+            baseline: 0.54,
+            width: 1226,
+            height: 370,
+        }
     }
 
     fn synthetic(n: usize, m: &Isometry3<f64>, outliers: usize, noise: f64) -> Vec<Correspondence> {
@@ -374,36 +446,64 @@ mod tests {
         for i in 0..n {
             let p = Vector3::new((u() - 0.5) * 30.0, (u() - 0.5) * 6.0, 5.0 + u() * 40.0);
             let q = m.transform_point(&p.into()).coords;
-            let (Some(a), Some(b)) = (project_stereo(&g, &p), project_stereo(&g, &q)) else { continue };
-            let mut obs = |x: [f64; 3], extra: f64| StereoObs { u: x[0] + noise * (u() - 0.5) + extra, v: x[1] + noise * (u() - 0.5), ur: x[2] + noise * (u() - 0.5) };
+            let (Some(a), Some(b)) = (project_stereo(&g, &p), project_stereo(&g, &q)) else {
+                continue;
+            };
+            let mut obs = |x: [f64; 3], extra: f64| StereoObs {
+                u: x[0] + noise * (u() - 0.5) + extra,
+                v: x[1] + noise * (u() - 0.5),
+                ur: x[2] + noise * (u() - 0.5),
+            };
             let ro = obs(a, 0.0);
             let co = obs(b, if i < outliers { 25.0 } else { 0.0 });
-            let tri = |o: &StereoObs| crate::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap();
-            out.push(Correspondence { ref_obs: ro, cur_obs: co, p_ref: tri(&ro), p_cur: tri(&co) });
+            let tri =
+                |o: &StereoObs| crate::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap();
+            out.push(Correspondence {
+                ref_obs: ro,
+                cur_obs: co,
+                p_ref: tri(&ro),
+                p_cur: tri(&co),
+            });
         }
         out
     }
 
     #[test]
     fn recovers_motion_with_outliers() {
-        let truth = iso_from_rt(&so3_exp(&Vector3::new(0.01, -0.03, 0.005)), &Vector3::new(0.1, -0.02, -1.2));
+        let truth = iso_from_rt(
+            &so3_exp(&Vector3::new(0.01, -0.03, 0.005)),
+            &Vector3::new(0.1, -0.02, -1.2),
+        );
         let corrs = synthetic(300, &truth, 60, 0.2);
         for refine in [false, true] {
-            let p = MotionParams { refine, ..Default::default() };
+            let p = MotionParams {
+                refine,
+                ..Default::default()
+            };
             let est = estimate_motion(&geom(), &corrs, &p, None).unwrap();
             let d = est.motion.inverse() * truth;
             let terr = d.translation.vector.norm();
             let rerr = rotation_angle_deg(&d.rotation.to_rotation_matrix().into_inner());
-            assert!(est.num_inliers >= 230 && est.num_inliers <= 242, "inliers {}", est.num_inliers);
+            assert!(
+                est.num_inliers >= 230 && est.num_inliers <= 242,
+                "inliers {}",
+                est.num_inliers
+            );
             // Measured: refine=true ~3 mm / 0.01 deg; pure QUEST a few cm.
             let (tt, rt) = if refine { (0.01, 0.03) } else { (0.08, 0.2) };
-            assert!(terr < tt && rerr < rt, "refine={refine}: {terr} m, {rerr} deg");
+            assert!(
+                terr < tt && rerr < rt,
+                "refine={refine}: {terr} m, {rerr} deg"
+            );
         }
     }
 
     #[test]
     fn exact_data_gives_exact_motion() {
-        let truth = iso_from_rt(&so3_exp(&Vector3::new(0.2, 0.1, -0.3)), &Vector3::new(0.5, 0.3, -0.8));
+        let truth = iso_from_rt(
+            &so3_exp(&Vector3::new(0.2, 0.1, -0.3)),
+            &Vector3::new(0.5, 0.3, -0.8),
+        );
         let corrs = synthetic(50, &truth, 0, 0.0);
         let est = estimate_motion(&geom(), &corrs, &MotionParams::default(), None).unwrap();
         let d = est.motion.inverse() * truth;

@@ -70,10 +70,13 @@ impl IntegralImage {
     #[inline]
     pub fn window(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> (f64, f64) {
         let s = self.width + 1;
-        let a = self.sum[y1 * s + x1] as i64 - self.sum[y0 * s + x1] as i64 - self.sum[y1 * s + x0] as i64
+        let a = self.sum[y1 * s + x1] as i64
+            - self.sum[y0 * s + x1] as i64
+            - self.sum[y1 * s + x0] as i64
             + self.sum[y0 * s + x0] as i64;
-        let q = self.sq[y1 * s + x1] as i64 - self.sq[y0 * s + x1] as i64 - self.sq[y1 * s + x0] as i64
-            + self.sq[y0 * s + x0] as i64;
+        let q =
+            self.sq[y1 * s + x1] as i64 - self.sq[y0 * s + x1] as i64 - self.sq[y1 * s + x0] as i64
+                + self.sq[y0 * s + x0] as i64;
         (a as f64, q as f64)
     }
 }
@@ -113,16 +116,25 @@ impl Default for StereoParams {
 impl StereoParams {
     pub fn validate(&self) -> Result<()> {
         if self.radius == 0 || self.radius > 20 {
-            return Err(Error::param("stereo.radius", format!("must be in 1..=20, got {}", self.radius)));
+            return Err(Error::param(
+                "stereo.radius",
+                format!("must be in 1..=20, got {}", self.radius),
+            ));
         }
         if self.max_disparity <= self.min_disparity {
             return Err(Error::param(
                 "stereo.max_disparity",
-                format!("must exceed min_disparity ({} <= {})", self.max_disparity, self.min_disparity),
+                format!(
+                    "must exceed min_disparity ({} <= {})",
+                    self.max_disparity, self.min_disparity
+                ),
             ));
         }
         if !(self.min_score > -1.0 && self.min_score <= 1.0) {
-            return Err(Error::param("stereo.min_score", format!("must be in (-1, 1], got {}", self.min_score)));
+            return Err(Error::param(
+                "stereo.min_score",
+                format!("must be in (-1, 1], got {}", self.min_score),
+            ));
         }
         Ok(())
     }
@@ -149,7 +161,10 @@ pub struct StereoMatcher {
 impl StereoMatcher {
     pub fn new(params: StereoParams) -> Result<Self> {
         params.validate()?;
-        Ok(Self { params, ..Default::default() })
+        Ok(Self {
+            params,
+            ..Default::default()
+        })
     }
 
     pub fn params(&self) -> &StereoParams {
@@ -164,7 +179,13 @@ impl StereoMatcher {
 
     /// Matches the left pixel (x, y) along row y of the right image. `set_images` must have been
     /// called with the same pair. Returns `None` when no match passes the checks.
-    pub fn match_point(&mut self, left: &ImageView<'_>, right: &ImageView<'_>, x: usize, y: usize) -> Option<RowMatch> {
+    pub fn match_point(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        x: usize,
+        y: usize,
+    ) -> Option<RowMatch> {
         let p = self.params;
         let r = p.radius;
         let (w, h) = (left.width(), left.height());
@@ -268,9 +289,16 @@ fn search_row(
         let xb = lo + i;
         let (sb, qb) = int_b.window(xb - r, y - r, xb + r + 1, y + r + 1);
         let var_b = qb - sb * sb / n;
-        *s = if var_b <= min_var_b { -1.0 } else { (*s as f64 * inv_na / var_b.sqrt()) as f32 };
+        *s = if var_b <= min_var_b {
+            -1.0
+        } else {
+            (*s as f64 * inv_na / var_b.sqrt()) as f32
+        };
     }
-    let (bi, &best) = scores.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))?;
+    let (bi, &best) = scores
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))?;
     if best < p.min_score {
         return None;
     }
@@ -323,7 +351,9 @@ mod tests {
         let mut s = seed;
         let data = (0..w * h)
             .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 (s >> 56) as u8
             })
             .collect();
@@ -342,7 +372,11 @@ mod tests {
             }
         }
         let (lv, rv) = (left.view().unwrap(), right.view().unwrap());
-        let mut m = StereoMatcher::new(StereoParams { max_disparity: 60, ..Default::default() }).unwrap();
+        let mut m = StereoMatcher::new(StereoParams {
+            max_disparity: 60,
+            ..Default::default()
+        })
+        .unwrap();
         m.set_images(&lv, &rv);
         let mut found = 0;
         for x in (80..180).step_by(10) {

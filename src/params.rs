@@ -29,7 +29,10 @@ impl Params {
         self.temporal.validate()?;
         self.motion.validate()?;
         if !(self.preprocess.denoise_sigma >= 0.0 && self.preprocess.denoise_sigma <= 10.0) {
-            return Err(crate::Error::param("preprocess.denoise_sigma", "must be in [0, 10]"));
+            return Err(crate::Error::param(
+                "preprocess.denoise_sigma",
+                "must be in [0, 10]",
+            ));
         }
         if self.lk.radius == 0 || self.lk.radius > 20 {
             return Err(crate::Error::param("lk.radius", "must be in 1..=20"));

@@ -76,8 +76,21 @@ impl PoseEstimate {
     pub fn pose(&self) -> Pose {
         self.motion.to_pose()
     }
-    fn failed(status: TrackingStatus, num_features: usize, num_matches: usize, reason: String) -> Self {
-        Self { motion: Motion::identity(), status, num_features, num_matches, num_inliers: 0, rms_error: f64::NAN, reason }
+    fn failed(
+        status: TrackingStatus,
+        num_features: usize,
+        num_matches: usize,
+        reason: String,
+    ) -> Self {
+        Self {
+            motion: Motion::identity(),
+            status,
+            num_features,
+            num_matches,
+            num_inliers: 0,
+            rms_error: f64::NAN,
+            reason,
+        }
     }
 }
 
@@ -158,10 +171,16 @@ impl Frontend {
     }
 
     /// Rectifies, detects and stereo-matches one pair into `out`.
-    fn process(&mut self, left: &ImageView<'_>, right: &ImageView<'_>, out: &mut FrameData) -> Result<()> {
+    fn process(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        out: &mut FrameData,
+    ) -> Result<()> {
         self.check_size(left, "left")?;
         self.check_size(right, "right")?;
-        self.rect.rectify_into(left, right, &mut out.left, &mut out.right)?;
+        self.rect
+            .rectify_into(left, right, &mut out.left, &mut out.right)?;
         self.preprocess(&mut out.left)?;
         self.preprocess(&mut out.right)?;
         let (lv, rv) = (out.left.view()?, out.right.view()?);
@@ -176,25 +195,46 @@ impl Frontend {
         let min_score = self.params.stereo.min_score;
         for c in &self.corners {
             let (x, y) = (c.ix as usize, c.iy as usize);
-            let Some(m) = self.stereo.match_point(&lv, &rv, x, y) else { continue };
+            let Some(m) = self.stereo.match_point(&lv, &rv, x, y) else {
+                continue;
+            };
             let xr0 = x as f32 - m.disparity;
-            let Some(res) = self.lk.refine(&lv, x as f32, y as f32, &rv, xr0, y as f32, true) else { continue };
+            let Some(res) = self
+                .lk
+                .refine(&lv, x as f32, y as f32, &rv, xr0, y as f32, true)
+            else {
+                continue;
+            };
             if res.zncc < min_score {
                 continue;
             }
             let d = x as f64 - res.x as f64;
-            let Some(p) = triangulate(&g, x as f64, y as f64, d) else { continue };
+            let Some(p) = triangulate(&g, x as f64, y as f64, d) else {
+                continue;
+            };
             if !patch_descriptor(&lv, x, y, r, &mut desc) {
                 continue;
             }
-            out.feats.push(StereoFeature { obs: StereoObs { u: x as f64, v: y as f64, ur: res.x as f64 }, p });
+            out.feats.push(StereoFeature {
+                obs: StereoObs {
+                    u: x as f64,
+                    v: y as f64,
+                    ur: res.x as f64,
+                },
+                p,
+            });
             out.desc.extend_from_slice(&desc);
         }
         Ok(())
     }
 
     /// Temporal correspondences from `reference` into `current`.
-    fn correspondences(&mut self, reference: &FrameData, current: &FrameData, prior: Option<&Isometry3<f64>>) -> Result<Vec<Correspondence>> {
+    fn correspondences(
+        &mut self,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Result<Vec<Correspondence>> {
         let g = self.rect.geometry;
         let tp = self.params.temporal;
         let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
@@ -209,9 +249,28 @@ impl Frontend {
                 None => (f.obs.u as f32, f.obs.v as f32),
             })
             .collect();
-        let cur_pos: Vec<(f32, f32)> = current.feats.iter().map(|f| (f.obs.u as f32, f.obs.v as f32)).collect();
-        let radius = if prior.is_some() { tp.search_radius_predicted } else { tp.search_radius } as f32;
-        let matches = match_descriptors(&reference.desc, &pred, &current.desc, &cur_pos, dim, radius, &tp, &mut self.grid, g.width, g.height);
+        let cur_pos: Vec<(f32, f32)> = current
+            .feats
+            .iter()
+            .map(|f| (f.obs.u as f32, f.obs.v as f32))
+            .collect();
+        let radius = if prior.is_some() {
+            tp.search_radius_predicted
+        } else {
+            tp.search_radius
+        } as f32;
+        let matches = match_descriptors(
+            &reference.desc,
+            &pred,
+            &current.desc,
+            &cur_pos,
+            dim,
+            radius,
+            &tp,
+            &mut self.grid,
+            g.width,
+            g.height,
+        );
         let (rl, rr) = (reference.left.view()?, reference.right.view()?);
         let (cl, cr) = (current.left.view()?, current.right.view()?);
         let min_score = tp.min_score;
@@ -219,42 +278,101 @@ impl Frontend {
         for (i, j, _) in matches {
             let (rf, cf) = (&reference.feats[i], &current.feats[j]);
             // Sub-pixel position of the reference anchor in the current left image.
-            let Some(a) = self.lk.refine(&rl, rf.obs.u as f32, rf.obs.v as f32, &cl, cf.obs.u as f32, cf.obs.v as f32, false) else { continue };
+            let Some(a) = self.lk.refine(
+                &rl,
+                rf.obs.u as f32,
+                rf.obs.v as f32,
+                &cl,
+                cf.obs.u as f32,
+                cf.obs.v as f32,
+                false,
+            ) else {
+                continue;
+            };
             if a.zncc < min_score {
                 continue;
             }
             // The same point in the current right image, along the row.
             let d0 = (cf.obs.u - cf.obs.ur) as f32;
-            let Some(b) = self.lk.refine(&cl, a.x, a.y, &cr, a.x - d0, a.y, true) else { continue };
+            let Some(b) = self.lk.refine(&cl, a.x, a.y, &cr, a.x - d0, a.y, true) else {
+                continue;
+            };
             if b.zncc < min_score {
                 continue;
             }
             if tp.circular_tolerance >= 0.0 {
                 // Reference right → current right must land where the stereo match did.
-                let Some(c) = self.lk.refine(&rr, rf.obs.ur as f32, rf.obs.v as f32, &cr, b.x, a.y, false) else { continue };
-                if (c.x - b.x).abs() > tp.circular_tolerance || (c.y - a.y).abs() > tp.circular_tolerance {
+                let Some(c) =
+                    self.lk
+                        .refine(&rr, rf.obs.ur as f32, rf.obs.v as f32, &cr, b.x, a.y, false)
+                else {
+                    continue;
+                };
+                if (c.x - b.x).abs() > tp.circular_tolerance
+                    || (c.y - a.y).abs() > tp.circular_tolerance
+                {
                     continue;
                 }
             }
-            let cur_obs = StereoObs { u: a.x as f64, v: a.y as f64, ur: b.x as f64 };
-            let Some(p_cur) = triangulate(&g, cur_obs.u, cur_obs.v, cur_obs.u - cur_obs.ur) else { continue };
-            corrs.push(Correspondence { ref_obs: rf.obs, cur_obs, p_ref: rf.p, p_cur });
+            let cur_obs = StereoObs {
+                u: a.x as f64,
+                v: a.y as f64,
+                ur: b.x as f64,
+            };
+            let Some(p_cur) = triangulate(&g, cur_obs.u, cur_obs.v, cur_obs.u - cur_obs.ur) else {
+                continue;
+            };
+            corrs.push(Correspondence {
+                ref_obs: rf.obs,
+                cur_obs,
+                p_ref: rf.p,
+                p_cur,
+            });
         }
         Ok(corrs)
     }
 
     /// Motion between two processed frames, in the rectified left frame, with diagnostics.
-    fn estimate(&mut self, reference: &FrameData, current: &FrameData, prior: Option<&Isometry3<f64>>) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
+    fn estimate(
+        &mut self,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
         let mp = self.params.motion;
         let nf = current.feats.len();
         if nf < mp.min_inliers || reference.feats.len() < mp.min_inliers {
-            let which = if nf < mp.min_inliers { "current" } else { "reference" };
+            let which = if nf < mp.min_inliers {
+                "current"
+            } else {
+                "reference"
+            };
             let n = nf.min(reference.feats.len());
-            return Ok((None, PoseEstimate::failed(TrackingStatus::Lost, nf, 0, format!("only {n} stereo features in the {which} frame"))));
+            return Ok((
+                None,
+                PoseEstimate::failed(
+                    TrackingStatus::Lost,
+                    nf,
+                    0,
+                    format!("only {n} stereo features in the {which} frame"),
+                ),
+            ));
         }
         let corrs = self.correspondences(reference, current, prior)?;
         if corrs.len() < mp.min_inliers {
-            return Ok((None, PoseEstimate::failed(TrackingStatus::FewMatches, nf, corrs.len(), format!("only {} temporal matches (need {})", corrs.len(), mp.min_inliers))));
+            return Ok((
+                None,
+                PoseEstimate::failed(
+                    TrackingStatus::FewMatches,
+                    nf,
+                    corrs.len(),
+                    format!(
+                        "only {} temporal matches (need {})",
+                        corrs.len(),
+                        mp.min_inliers
+                    ),
+                ),
+            ));
         }
         match estimate_motion(&self.rect.geometry, &corrs, &mp, prior) {
             Ok(est) => {
@@ -270,7 +388,10 @@ impl Frontend {
                 };
                 Ok((Some(est.motion), pe))
             }
-            Err(Error::Estimation(msg)) => Ok((None, PoseEstimate::failed(TrackingStatus::Degenerate, nf, corrs.len(), msg))),
+            Err(Error::Estimation(msg)) => Ok((
+                None,
+                PoseEstimate::failed(TrackingStatus::Degenerate, nf, corrs.len(), msg),
+            )),
             Err(e) => Err(e),
         }
     }
@@ -279,7 +400,10 @@ impl Frontend {
     fn to_physical(&self, m: &Isometry3<f64>) -> Isometry3<f64> {
         let q = self.rect.r_rect_left;
         let r: Matrix3<f64> = m.rotation.to_rotation_matrix().into_inner();
-        iso_from_rt(&(q.transpose() * r * q), &(q.transpose() * m.translation.vector))
+        iso_from_rt(
+            &(q.transpose() * r * q),
+            &(q.transpose() * m.translation.vector),
+        )
     }
 }
 
@@ -311,6 +435,8 @@ pub struct StereoOdometry {
     velocity: Option<Isometry3<f64>>,
     trajectory: Vec<Pose>,
     statuses: Vec<TrackingStatus>,
+    /// Pose given to the next first frame (set by `resume_from`).
+    origin: Option<Pose>,
 }
 
 impl StereoOdometry {
@@ -322,6 +448,7 @@ impl StereoOdometry {
             velocity: None,
             trajectory: Vec::new(),
             statuses: Vec::new(),
+            origin: None,
         })
     }
 
@@ -334,25 +461,38 @@ impl StereoOdometry {
     /// the previous frame. A frame that cannot be tracked yields an estimate with `ok() == false`;
     /// its pose is extrapolated at constant velocity, the odometry re-initialises on it and the
     /// run goes on. Errors are reserved for bad input (wrong image size, ...).
-    pub fn process(&mut self, left: &ImageView<'_>, right: &ImageView<'_>) -> Result<Option<PoseEstimate>> {
+    pub fn process(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+    ) -> Result<Option<PoseEstimate>> {
         let mut cur = std::mem::take(&mut self.spare);
         self.frontend.process(left, right, &mut cur)?;
         let Some(reference) = self.reference.take() else {
             self.reference = Some(cur);
             // After a reset the trajectory continues from its last pose.
-            let last = self.trajectory.last().copied().unwrap_or_else(Pose::identity);
-            self.trajectory.push(last);
+            let start = self
+                .origin
+                .take()
+                .or(self.trajectory.last().copied())
+                .unwrap_or_else(Pose::identity);
+            self.trajectory.push(start);
             self.statuses.push(TrackingStatus::Ok);
             return Ok(None);
         };
-        let (rect_motion, est) = self.frontend.estimate(&reference, &cur, self.velocity.as_ref())?;
+        let (rect_motion, est) =
+            self.frontend
+                .estimate(&reference, &cur, self.velocity.as_ref())?;
         let step = match rect_motion {
             Some(m) => {
                 self.velocity = Some(m);
                 est.motion
             }
             // Lost: carry on at constant velocity so the path does not jump back.
-            None => Motion(self.velocity.map_or(Isometry3::identity(), |v| self.frontend.to_physical(&v))),
+            None => Motion(
+                self.velocity
+                    .map_or(Isometry3::identity(), |v| self.frontend.to_physical(&v)),
+            ),
         };
         let last = *self.trajectory.last().unwrap_or(&Pose::identity());
         self.trajectory.push(last.then(&step.to_pose()));
@@ -370,6 +510,13 @@ impl StereoOdometry {
     /// Status of each processed frame (the first is `Ok`).
     pub fn statuses(&self) -> &[TrackingStatus] {
         &self.statuses
+    }
+
+    /// Restarts tracking with the next frame placed at `pose` (e.g. the last pose of an
+    /// interrupted run).
+    pub fn resume_from(&mut self, pose: Pose) {
+        self.reset();
+        self.origin = Some(pose);
     }
 
     /// Forgets the reference frame and velocity; the trajectory continues from its last pose.

@@ -61,11 +61,15 @@ pub fn iso_from_rt(r: &Matrix3<f64>, t: &Vector3<f64>) -> Isometry3<f64> {
 /// Checks that `m` is a finite 4x4 rigid transform (orthonormal R with det +1, last row 0 0 0 1).
 pub fn iso_from_matrix4(m: &Matrix4<f64>, what: &str) -> Result<Isometry3<f64>> {
     if m.iter().any(|v| !v.is_finite()) {
-        return Err(Error::InvalidCalibration(format!("{what} contains non-finite values")));
+        return Err(Error::InvalidCalibration(format!(
+            "{what} contains non-finite values"
+        )));
     }
     let last = m.fixed_view::<1, 4>(3, 0);
     if (last[0].abs() + last[1].abs() + last[2].abs() + (last[3] - 1.0).abs()) > 1e-9 {
-        return Err(Error::InvalidCalibration(format!("{what}: last row must be [0 0 0 1]")));
+        return Err(Error::InvalidCalibration(format!(
+            "{what}: last row must be [0 0 0 1]"
+        )));
     }
     let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
     check_rotation(&r, what)?;
@@ -76,7 +80,9 @@ pub fn iso_from_matrix4(m: &Matrix4<f64>, what: &str) -> Result<Isometry3<f64>> 
 /// Fails unless `r` is orthonormal with determinant +1 (to 1e-6).
 pub fn check_rotation(r: &Matrix3<f64>, what: &str) -> Result<()> {
     if r.iter().any(|v| !v.is_finite()) {
-        return Err(Error::InvalidCalibration(format!("{what}: rotation has non-finite values")));
+        return Err(Error::InvalidCalibration(format!(
+            "{what}: rotation has non-finite values"
+        )));
     }
     let err = (r.transpose() * r - Matrix3::identity()).amax();
     if err > 1e-6 {
@@ -85,7 +91,9 @@ pub fn check_rotation(r: &Matrix3<f64>, what: &str) -> Result<()> {
         )));
     }
     if r.determinant() < 0.0 {
-        return Err(Error::InvalidCalibration(format!("{what}: rotation has determinant -1 (a reflection)")));
+        return Err(Error::InvalidCalibration(format!(
+            "{what}: rotation has determinant -1 (a reflection)"
+        )));
     }
     Ok(())
 }
@@ -138,7 +146,12 @@ pub fn rotation_from_wxyz(q: [f64; 4]) -> Matrix3<f64> {
 pub fn rotation_angle_deg(r: &Matrix3<f64>) -> f64 {
     // atan2(sin, cos) stays accurate near 0 where acos((tr - 1) / 2) loses half the digits.
     let s = 0.5
-        * Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]).norm();
+        * Vector3::new(
+            r[(2, 1)] - r[(1, 2)],
+            r[(0, 2)] - r[(2, 0)],
+            r[(1, 0)] - r[(0, 1)],
+        )
+        .norm();
     let c = (r.trace() - 1.0) * 0.5;
     s.atan2(c).to_degrees()
 }
@@ -162,7 +175,10 @@ mod tests {
         for &(a, b, c) in &[(4.0, -5.0, 0.0), (10.0, 20.0, -30.0), (-170.0, 45.0, 120.0)] {
             let r = from_euler_xyz_deg(a, b, c);
             let e = euler_xyz_deg(&r);
-            assert!((e[0] - a).abs() < 1e-9 && (e[1] - b).abs() < 1e-9 && (e[2] - c).abs() < 1e-9, "{e:?}");
+            assert!(
+                (e[0] - a).abs() < 1e-9 && (e[1] - b).abs() < 1e-9 && (e[2] - c).abs() < 1e-9,
+                "{e:?}"
+            );
         }
     }
 

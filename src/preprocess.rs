@@ -20,7 +20,12 @@ pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
 
 /// Separable convolution of an f32 image with the same symmetric kernel along y then x, with
 /// border replication. `tmp` is scratch space; `out` is resized to the input's size.
-pub fn separable_filter_into(src: &ImageF32, kernel: &[f32], tmp: &mut ImageF32, out: &mut ImageF32) {
+pub fn separable_filter_into(
+    src: &ImageF32,
+    kernel: &[f32],
+    tmp: &mut ImageF32,
+    out: &mut ImageF32,
+) {
     let (w, h) = (src.width, src.height);
     let r = kernel.len() / 2;
     tmp.resize(w, h);
@@ -48,7 +53,8 @@ pub fn separable_filter_into(src: &ImageF32, kernel: &[f32], tmp: &mut ImageF32,
             } else {
                 let mut acc = 0.0;
                 for (j, &kv) in kernel.iter().enumerate() {
-                    let sx = (x as isize + j as isize - r as isize).clamp(0, w as isize - 1) as usize;
+                    let sx =
+                        (x as isize + j as isize - r as isize).clamp(0, w as isize - 1) as usize;
                     acc += kv * row[sx];
                 }
                 dst[x] = acc;

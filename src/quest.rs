@@ -27,10 +27,15 @@ struct QuestSolution {
 fn solve(b: &Matrix3<f64>, lambda0: f64) -> Option<QuestSolution> {
     let s = b + b.transpose();
     let sigma = b.trace();
-    let z = Vector3::new(b[(1, 2)] - b[(2, 1)], b[(2, 0)] - b[(0, 2)], b[(0, 1)] - b[(1, 0)]);
+    let z = Vector3::new(
+        b[(1, 2)] - b[(2, 1)],
+        b[(2, 0)] - b[(0, 2)],
+        b[(0, 1)] - b[(1, 0)],
+    );
     let delta = s.determinant();
     // tr adj S = sum of the principal 2x2 minors.
-    let kappa = s[(1, 1)] * s[(2, 2)] - s[(1, 2)] * s[(2, 1)] + s[(0, 0)] * s[(2, 2)] - s[(0, 2)] * s[(2, 0)]
+    let kappa = s[(1, 1)] * s[(2, 2)] - s[(1, 2)] * s[(2, 1)] + s[(0, 0)] * s[(2, 2)]
+        - s[(0, 2)] * s[(2, 0)]
         + s[(0, 0)] * s[(1, 1)]
         - s[(0, 1)] * s[(1, 0)];
     let sz = s * z;
@@ -65,7 +70,10 @@ fn solve(b: &Matrix3<f64>, lambda0: f64) -> Option<QuestSolution> {
     }
     // Shuster's (X, γ) is the attitude quaternion of A = R in the passive (JPL) convention;
     // the Hamilton quaternion of the same R has the opposite vector part.
-    Some(QuestSolution { q: [gamma / norm, -x.x / norm, -x.y / norm, -x.z / norm], conditioning: gamma.abs() })
+    Some(QuestSolution {
+        q: [gamma / norm, -x.x / norm, -x.y / norm, -x.z / norm],
+        conditioning: gamma.abs(),
+    })
 }
 
 /// The 180° turn about axis k (0 = x, 1 = y, 2 = z) as a diagonal matrix.
@@ -82,13 +90,21 @@ fn quat_to_matrix(q: [f64; 4]) -> Matrix3<f64> {
 /// Rotation R with `v_cur ≈ R v_ref` minimising the weighted Wahba loss, as a Hamilton quaternion
 /// (w, x, y, z) with w >= 0. Vectors need not be unit length. Fails on fewer than two vectors,
 /// mismatched lengths, non-finite input or a degenerate set (all vectors parallel or zero).
-pub fn quest(v_cur: &[Vector3<f64>], v_ref: &[Vector3<f64>], weights: Option<&[f64]>) -> Result<[f64; 4]> {
+pub fn quest(
+    v_cur: &[Vector3<f64>],
+    v_ref: &[Vector3<f64>],
+    weights: Option<&[f64]>,
+) -> Result<[f64; 4]> {
     let r = quest_matrix(v_cur, v_ref, weights)?;
     Ok(crate::pose::quaternion_wxyz(&r))
 }
 
 /// As [`quest`], returning the rotation matrix.
-pub fn quest_matrix(v_cur: &[Vector3<f64>], v_ref: &[Vector3<f64>], weights: Option<&[f64]>) -> Result<Matrix3<f64>> {
+pub fn quest_matrix(
+    v_cur: &[Vector3<f64>],
+    v_ref: &[Vector3<f64>],
+    weights: Option<&[f64]>,
+) -> Result<Matrix3<f64>> {
     if v_cur.len() != v_ref.len() {
         return Err(Error::InvalidInput(format!(
             "quest: {} current vs {} reference vectors",
@@ -97,28 +113,40 @@ pub fn quest_matrix(v_cur: &[Vector3<f64>], v_ref: &[Vector3<f64>], weights: Opt
         )));
     }
     if v_cur.len() < 2 {
-        return Err(Error::InvalidInput("quest needs at least two vector pairs".into()));
+        return Err(Error::InvalidInput(
+            "quest needs at least two vector pairs".into(),
+        ));
     }
     if let Some(w) = weights {
         if w.len() != v_cur.len() {
-            return Err(Error::InvalidInput(format!("quest: {} weights for {} vectors", w.len(), v_cur.len())));
+            return Err(Error::InvalidInput(format!(
+                "quest: {} weights for {} vectors",
+                w.len(),
+                v_cur.len()
+            )));
         }
         if w.iter().any(|&x| !(x.is_finite() && x >= 0.0)) {
-            return Err(Error::InvalidInput("quest: weights must be finite and >= 0".into()));
+            return Err(Error::InvalidInput(
+                "quest: weights must be finite and >= 0".into(),
+            ));
         }
     }
     let mut b = Matrix3::zeros();
     let mut lambda0 = 0.0;
     for (i, (bc, rr)) in v_cur.iter().zip(v_ref).enumerate() {
         if bc.iter().chain(rr.iter()).any(|v| !v.is_finite()) {
-            return Err(Error::InvalidInput(format!("quest: vector pair {i} is not finite")));
+            return Err(Error::InvalidInput(format!(
+                "quest: vector pair {i} is not finite"
+            )));
         }
         let a = weights.map_or(1.0, |w| w[i]);
         b += a * bc * rr.transpose();
         lambda0 += a * bc.norm() * rr.norm();
     }
     if !(lambda0 > 0.0) {
-        return Err(Error::InvalidInput("quest: all vectors or weights are zero".into()));
+        return Err(Error::InvalidInput(
+            "quest: all vectors or weights are zero".into(),
+        ));
     }
     // Normalise so that λ ≈ 1: keeps the quartic's coefficients well scaled.
     let b = b / lambda0;
@@ -127,7 +155,9 @@ pub fn quest_matrix(v_cur: &[Vector3<f64>], v_ref: &[Vector3<f64>], weights: Opt
     let mut sv_sorted = [sv[0], sv[1], sv[2]];
     sv_sorted.sort_by(|a, b| b.total_cmp(a));
     if sv_sorted[1] < 1e-10 * sv_sorted[0].max(1e-300) {
-        return Err(Error::Estimation("quest: vectors are collinear; rotation is not determined".into()));
+        return Err(Error::Estimation(
+            "quest: vectors are collinear; rotation is not determined".into(),
+        ));
     }
     let mut best = solve(&b, 1.0).ok_or_else(|| Error::Estimation("quest: no solution".into()))?;
     let mut undo = Matrix3::identity();
@@ -154,13 +184,17 @@ mod tests {
     use crate::pose::{rotation_angle_deg, so3_exp};
 
     fn lcg(s: &mut u64) -> f64 {
-        *s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*s >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
     }
 
     fn check_rotation(r_true: &Matrix3<f64>, seed: u64) -> f64 {
         let mut s = seed;
-        let refs: Vec<Vector3<f64>> = (0..20).map(|_| Vector3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 50.0).collect();
+        let refs: Vec<Vector3<f64>> = (0..20)
+            .map(|_| Vector3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 50.0)
+            .collect();
         let curs: Vec<Vector3<f64>> = refs.iter().map(|r| r_true * r).collect();
         let r = quest_matrix(&curs, &refs, None).unwrap();
         rotation_angle_deg(&(r.transpose() * r_true))
@@ -174,14 +208,23 @@ mod tests {
             let angle = (lcg(&mut s) * 0.5 + 0.5) * std::f64::consts::PI;
             let r = so3_exp(&(axis * angle));
             let err = check_rotation(&r, i);
-            assert!(err < 1e-6, "angle {} deg: error {err} deg", angle.to_degrees());
+            assert!(
+                err < 1e-6,
+                "angle {} deg: error {err} deg",
+                angle.to_degrees()
+            );
         }
     }
 
     #[test]
     fn recovers_near_half_turn() {
         for &deg in &[179.9f64, 180.0, 179.999, 90.0, 0.0] {
-            for axis in [Vector3::x(), Vector3::y(), Vector3::z(), Vector3::new(1.0, 2.0, -0.5).normalize()] {
+            for axis in [
+                Vector3::x(),
+                Vector3::y(),
+                Vector3::z(),
+                Vector3::new(1.0, 2.0, -0.5).normalize(),
+            ] {
                 let r = so3_exp(&(axis * deg.to_radians()));
                 let err = check_rotation(&r, 3);
                 assert!(err < 1e-6, "{deg} deg about {axis:?}: error {err}");
@@ -196,7 +239,10 @@ mod tests {
         let curs: Vec<_> = refs.iter().map(|v| r * v).collect();
         let q = quest(&curs, &refs, None).unwrap();
         let h = 15f64.to_radians();
-        assert!((q[0] - h.cos()).abs() < 1e-12 && (q[3] - h.sin()).abs() < 1e-12, "{q:?}");
+        assert!(
+            (q[0] - h.cos()).abs() < 1e-12 && (q[3] - h.sin()).abs() < 1e-12,
+            "{q:?}"
+        );
     }
 
     #[test]

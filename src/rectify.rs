@@ -64,7 +64,12 @@ impl WarpMap {
         for y in 0..height {
             for x in 0..width {
                 match f(x, y) {
-                    Some((sx, sy)) if sx >= 0.0 && sy >= 0.0 && sx <= (src_width - 1) as f64 && sy <= (src_height - 1) as f64 => {
+                    Some((sx, sy))
+                        if sx >= 0.0
+                            && sy >= 0.0
+                            && sx <= (src_width - 1) as f64
+                            && sy <= (src_height - 1) as f64 =>
+                    {
                         // Clamp so that the 2x2 neighbourhood always exists (last row/col weight 0).
                         let x0 = (sx.floor() as usize).min(src_width.saturating_sub(2));
                         let y0 = (sy.floor() as usize).min(src_height.saturating_sub(2));
@@ -80,7 +85,14 @@ impl WarpMap {
                 }
             }
         }
-        Self { width, height, src_width, src_height, offset, frac }
+        Self {
+            width,
+            height,
+            src_width,
+            src_height,
+            offset,
+            frac,
+        }
     }
 
     pub fn width(&self) -> usize {
@@ -179,7 +191,15 @@ impl Rectifier {
         if rig.is_rectified() {
             let c = &rig.left;
             return Ok(Self {
-                geometry: RectifiedStereo { fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, baseline: rig.baseline(), width: w, height: h },
+                geometry: RectifiedStereo {
+                    fx: c.fx,
+                    fy: c.fy,
+                    cx: c.cx,
+                    cy: c.cy,
+                    baseline: rig.baseline(),
+                    width: w,
+                    height: h,
+                },
                 r_rect_left: Matrix3::identity(),
                 r_rect_right: Matrix3::identity(),
                 maps: None,
@@ -195,7 +215,9 @@ impl Rectifier {
         let v2 = z_mean.cross(&v1);
         let v3 = v1.cross(&v2);
         if v2.norm() < 1e-9 * v1.norm() {
-            return Err(Error::InvalidCalibration("baseline is parallel to the optical axes: cannot rectify".into()));
+            return Err(Error::InvalidCalibration(
+                "baseline is parallel to the optical axes: cannot rectify".into(),
+            ));
         }
         let rnew = Matrix3::from_rows(&[
             v1.normalize().transpose(),
@@ -215,7 +237,15 @@ impl Rectifier {
         let (ur, vr) = centre_shift(&r_rect_right);
         let cx = (rig.left.cx + rig.right.cx) * 0.5 - 0.5 * (ul + ur);
         let cy = (rig.left.cy + rig.right.cy) * 0.5 - 0.5 * (vl + vr);
-        let geometry = RectifiedStereo { fx, fy, cx, cy, baseline: c2.norm(), width: w, height: h };
+        let geometry = RectifiedStereo {
+            fx,
+            fy,
+            cx,
+            cy,
+            baseline: c2.norm(),
+            width: w,
+            height: h,
+        };
         let map_for = |cam: &Camera, r_rect: &Matrix3<f64>| {
             let r_back = r_rect.transpose();
             WarpMap::from_fn(w, h, cam.width, cam.height, |x, y| {
@@ -223,8 +253,16 @@ impl Rectifier {
                 cam.project(&ray).map(|p| (p.x, p.y))
             })
         };
-        let maps = Some((map_for(&rig.left, &r_rect_left), map_for(&rig.right, &r_rect_right)));
-        Ok(Self { geometry, r_rect_left, r_rect_right, maps })
+        let maps = Some((
+            map_for(&rig.left, &r_rect_left),
+            map_for(&rig.right, &r_rect_right),
+        ));
+        Ok(Self {
+            geometry,
+            r_rect_left,
+            r_rect_right,
+            maps,
+        })
     }
 
     /// True when images are used as they are.
@@ -296,7 +334,12 @@ mod tests {
         let rect = Rectifier::new(&rig).unwrap();
         assert!((rect.geometry.baseline - 20.0).abs() < 1e-9);
         let mut worst: f64 = 0.0;
-        for &(x, y, z) in &[(0.0, 20.0, 100.0), (-30.0, 10.0, 90.0), (40.0, -15.0, 150.0), (5.0, 24.7, 300.0)] {
+        for &(x, y, z) in &[
+            (0.0, 20.0, 100.0),
+            (-30.0, 10.0, 90.0),
+            (40.0, -15.0, 150.0),
+            (5.0, 24.7, 300.0),
+        ] {
             let p = Vector3::new(x, y, z);
             let (l, r) = rect.project_rectified(&p).unwrap();
             // The same point, seen through the physical right camera then rotated into its rectified frame.

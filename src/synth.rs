@@ -16,9 +16,17 @@ use crate::pose::{iso_from_rt, rot_x, rot_y, Pose};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
     /// Infinite plane through `origin` spanned by the orthogonal unit axes `u`, `v`.
-    Plane { origin: Vector3<f64>, u: Vector3<f64>, v: Vector3<f64> },
+    Plane {
+        origin: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+    },
     /// Rectangle with corner `origin` and orthogonal edge vectors `u`, `v`.
-    Quad { origin: Vector3<f64>, u: Vector3<f64>, v: Vector3<f64> },
+    Quad {
+        origin: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+    },
 }
 
 /// A textured surface: shape, texture seed and texture scale (world units per coarse block).
@@ -51,7 +59,11 @@ pub struct RenderParams {
 
 impl Default for RenderParams {
     fn default() -> Self {
-        Self { supersample: 2, noise_sigma: 0.0, noise_seed: 1 }
+        Self {
+            supersample: 2,
+            noise_sigma: 0.0,
+            noise_seed: 1,
+        }
     }
 }
 
@@ -94,29 +106,61 @@ fn texture(s: f64, t: f64, scale: f64, seed: u64) -> f64 {
     let block = |f: f64| smoothstep(0.4, 0.6, f);
     let smooth = |f: f64| f * f * f * (f * (f * 6.0 - 15.0) + 10.0);
     0.45 * lattice(s, t, scale, seed, block)
-        + 0.25 * lattice(s + 0.37 * scale, t + 0.11 * scale, 0.45 * scale, seed ^ 0xA5, block)
+        + 0.25
+            * lattice(
+                s + 0.37 * scale,
+                t + 0.11 * scale,
+                0.45 * scale,
+                seed ^ 0xA5,
+                block,
+            )
         + 0.2 * lattice(s, t, 0.3 * scale, seed ^ 0x5A, smooth)
         + 0.1 * lattice(s, t, 0.15 * scale, seed ^ 0x33, smooth)
 }
 
 impl Scene {
-    pub fn add_plane(&mut self, origin: Vector3<f64>, u: Vector3<f64>, v: Vector3<f64>, seed: u64, scale: f64) {
-        self.surfaces.push(Surface { shape: Shape::Plane { origin, u: u.normalize(), v: v.normalize() }, seed, scale, gain: 1.0 });
+    pub fn add_plane(
+        &mut self,
+        origin: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+        seed: u64,
+        scale: f64,
+    ) {
+        self.surfaces.push(Surface {
+            shape: Shape::Plane {
+                origin,
+                u: u.normalize(),
+                v: v.normalize(),
+            },
+            seed,
+            scale,
+            gain: 1.0,
+        });
     }
 
     /// Adds an axis-aligned box (in the scene frame) from its minimum corner and size.
     pub fn add_box(&mut self, min: Vector3<f64>, size: Vector3<f64>, seed: u64, scale: f64) {
-        let (ex, ey, ez) = (Vector3::x() * size.x, Vector3::y() * size.y, Vector3::z() * size.z);
+        let (ex, ey, ez) = (
+            Vector3::x() * size.x,
+            Vector3::y() * size.y,
+            Vector3::z() * size.z,
+        );
         let faces = [
-            (min, ex, ey, 1.0),           // front (facing -z)
-            (min + ez, ex, ey, 0.8),      // back
-            (min, ez, ey, 0.85),          // left side
-            (min + ex, ez, ey, 0.9),      // right side
-            (min, ex, ez, 1.1),           // top (y is down: min.y is the top)
-            (min + ey, ex, ez, 0.7),      // bottom
+            (min, ex, ey, 1.0),      // front (facing -z)
+            (min + ez, ex, ey, 0.8), // back
+            (min, ez, ey, 0.85),     // left side
+            (min + ex, ez, ey, 0.9), // right side
+            (min, ex, ez, 1.1),      // top (y is down: min.y is the top)
+            (min + ey, ex, ez, 0.7), // bottom
         ];
         for (k, (o, u, v, gain)) in faces.into_iter().enumerate() {
-            self.surfaces.push(Surface { shape: Shape::Quad { origin: o, u, v }, seed: seed.wrapping_add(k as u64 * 7919), scale, gain });
+            self.surfaces.push(Surface {
+                shape: Shape::Quad { origin: o, u, v },
+                seed: seed.wrapping_add(k as u64 * 7919),
+                scale,
+                gain,
+            });
         }
     }
 
@@ -155,7 +199,13 @@ impl Scene {
     }
 
     /// Renders what `cam`, posed at `t_world_cam`, sees into `out`.
-    pub fn render_into(&self, cam: &Camera, t_world_cam: &Isometry3<f64>, p: &RenderParams, out: &mut GrayImage) {
+    pub fn render_into(
+        &self,
+        cam: &Camera,
+        t_world_cam: &Isometry3<f64>,
+        p: &RenderParams,
+        out: &mut GrayImage,
+    ) {
         let (w, h) = (cam.width, cam.height);
         out.resize(w, h);
         let n = p.supersample.max(1);
@@ -176,7 +226,9 @@ impl Scene {
                 let mut val = acc / (n * n) as f64;
                 if p.noise_sigma > 0.0 {
                     // Sum of four uniforms: close to Gaussian, exactly reproducible.
-                    let s: f64 = (0..4).map(|k| hash3(x as i64 * 4 + k, y as i64, p.noise_seed) - 0.5).sum();
+                    let s: f64 = (0..4)
+                        .map(|k| hash3(x as i64 * 4 + k, y as i64, p.noise_seed) - 0.5)
+                        .sum();
                     val += s * p.noise_sigma * 3f64.sqrt();
                 }
                 *px = val.round().clamp(0.0, 255.0) as u8;
@@ -185,12 +237,20 @@ impl Scene {
     }
 
     /// Renders a stereo pair with the left camera at `t_world_left`.
-    pub fn render_stereo(&self, rig: &StereoRig, t_world_left: &Isometry3<f64>, p: &RenderParams) -> (GrayImage, GrayImage) {
+    pub fn render_stereo(
+        &self,
+        rig: &StereoRig,
+        t_world_left: &Isometry3<f64>,
+        p: &RenderParams,
+    ) -> (GrayImage, GrayImage) {
         let mut l = GrayImage::default();
         let mut r = GrayImage::default();
         let t_world_right = t_world_left * rig.t_right_left.inverse();
         self.render_into(&rig.left, t_world_left, p, &mut l);
-        let pr = RenderParams { noise_seed: p.noise_seed.wrapping_mul(31).wrapping_add(7), ..*p };
+        let pr = RenderParams {
+            noise_seed: p.noise_seed.wrapping_mul(31).wrapping_add(7),
+            ..*p
+        };
         self.render_into(&rig.right, &t_world_right, &pr, &mut r);
         (l, r)
     }
@@ -200,9 +260,21 @@ impl Scene {
 /// each camera pitched 10° down and yawed 5° inward. Units: cm.
 pub fn paper_rig() -> StereoRig {
     // Constructed from constants known to be valid.
-    let cam = Camera { fx: 0.85 / 0.465e-3, fy: 0.85 / 0.465e-3, cx: 695.5, cy: 519.5, width: 1392, height: 1040, distortion: Default::default() };
+    let cam = Camera {
+        fx: 0.85 / 0.465e-3,
+        fy: 0.85 / 0.465e-3,
+        cx: 695.5,
+        cy: 519.5,
+        width: 1392,
+        height: 1040,
+        distortion: Default::default(),
+    };
     let (t_rover_l, t_rover_r) = paper_mounts();
-    StereoRig { left: cam, right: cam, t_right_left: t_rover_r.inverse() * t_rover_l }
+    StereoRig {
+        left: cam,
+        right: cam,
+        t_right_left: t_rover_r.inverse() * t_rover_l,
+    }
 }
 
 /// Poses of the paper's left and right cameras in the rover frame (origin at the left camera,
@@ -210,20 +282,58 @@ pub fn paper_rig() -> StereoRig {
 pub fn paper_mounts() -> (Isometry3<f64>, Isometry3<f64>) {
     let pitch = rot_x(-10f64.to_radians());
     let l = iso_from_rt(&(rot_y(5f64.to_radians()) * pitch), &Vector3::zeros());
-    let r = iso_from_rt(&(rot_y(-5f64.to_radians()) * pitch), &Vector3::new(20.0, 0.0, 0.0));
+    let r = iso_from_rt(
+        &(rot_y(-5f64.to_radians()) * pitch),
+        &Vector3::new(20.0, 0.0, 0.0),
+    );
     (l, r)
 }
 
 /// The paper's scene in the rover frame at the reference time: a textured ground 24.7 cm below
 /// the cameras, boxes 90-150 cm ahead, a back wall at 260 cm. Units: cm.
 pub fn paper_scene() -> Scene {
-    let mut s = Scene { background: 20, ..Default::default() };
-    s.add_plane(Vector3::new(0.0, 24.7, 0.0), Vector3::x(), Vector3::z(), 11, 3.0);
-    s.add_box(Vector3::new(-45.0, -20.0, 90.0), Vector3::new(28.0, 44.7, 25.0), 21, 3.5);
-    s.add_box(Vector3::new(5.0, -5.0, 110.0), Vector3::new(30.0, 29.7, 30.0), 31, 3.0);
-    s.add_box(Vector3::new(40.0, -30.0, 125.0), Vector3::new(35.0, 54.7, 25.0), 41, 4.0);
-    s.add_box(Vector3::new(-20.0, 0.0, 135.0), Vector3::new(20.0, 24.7, 15.0), 51, 2.5);
-    s.add_plane(Vector3::new(0.0, 0.0, 260.0), Vector3::x(), Vector3::y(), 61, 6.0);
+    let mut s = Scene {
+        background: 20,
+        ..Default::default()
+    };
+    s.add_plane(
+        Vector3::new(0.0, 24.7, 0.0),
+        Vector3::x(),
+        Vector3::z(),
+        11,
+        3.0,
+    );
+    s.add_box(
+        Vector3::new(-45.0, -20.0, 90.0),
+        Vector3::new(28.0, 44.7, 25.0),
+        21,
+        3.5,
+    );
+    s.add_box(
+        Vector3::new(5.0, -5.0, 110.0),
+        Vector3::new(30.0, 29.7, 30.0),
+        31,
+        3.0,
+    );
+    s.add_box(
+        Vector3::new(40.0, -30.0, 125.0),
+        Vector3::new(35.0, 54.7, 25.0),
+        41,
+        4.0,
+    );
+    s.add_box(
+        Vector3::new(-20.0, 0.0, 135.0),
+        Vector3::new(20.0, 24.7, 15.0),
+        51,
+        2.5,
+    );
+    s.add_plane(
+        Vector3::new(0.0, 0.0, 260.0),
+        Vector3::x(),
+        Vector3::y(),
+        61,
+        6.0,
+    );
     s
 }
 
@@ -246,11 +356,23 @@ pub fn render_sequence(
     rover_poses: &[Isometry3<f64>],
     p: &RenderParams,
 ) -> SyntheticSequence {
-    let mut seq = SyntheticSequence { rig: *rig, left: vec![], right: vec![], poses: vec![] };
+    let mut seq = SyntheticSequence {
+        rig: *rig,
+        left: vec![],
+        right: vec![],
+        poses: vec![],
+    };
     let mut first: Option<Isometry3<f64>> = None;
     for (i, tr) in rover_poses.iter().enumerate() {
         let t_w_l = tr * t_rover_left;
-        let (l, r) = scene.render_stereo(rig, &t_w_l, &RenderParams { noise_seed: p.noise_seed.wrapping_add(i as u64 * 1000), ..*p });
+        let (l, r) = scene.render_stereo(
+            rig,
+            &t_w_l,
+            &RenderParams {
+                noise_seed: p.noise_seed.wrapping_add(i as u64 * 1000),
+                ..*p
+            },
+        );
         seq.left.push(l);
         seq.right.push(r);
         let f = *first.get_or_insert(t_w_l);
@@ -264,10 +386,25 @@ pub fn render_sequence(
 pub fn paper_cases() -> Vec<(&'static str, Isometry3<f64>)> {
     let id = nalgebra::Matrix3::identity();
     vec![
-        ("translate x 5 cm", iso_from_rt(&id, &Vector3::new(5.0, 0.0, 0.0))),
-        ("translate x 5 cm + z 5 cm", iso_from_rt(&id, &Vector3::new(5.0, 0.0, 5.0))),
-        ("yaw 5 deg", iso_from_rt(&rot_y(5f64.to_radians()), &Vector3::zeros())),
-        ("pitch 4 deg + yaw 5 deg", iso_from_rt(&(rot_y(5f64.to_radians()) * rot_x(4f64.to_radians())), &Vector3::zeros())),
+        (
+            "translate x 5 cm",
+            iso_from_rt(&id, &Vector3::new(5.0, 0.0, 0.0)),
+        ),
+        (
+            "translate x 5 cm + z 5 cm",
+            iso_from_rt(&id, &Vector3::new(5.0, 0.0, 5.0)),
+        ),
+        (
+            "yaw 5 deg",
+            iso_from_rt(&rot_y(5f64.to_radians()), &Vector3::zeros()),
+        ),
+        (
+            "pitch 4 deg + yaw 5 deg",
+            iso_from_rt(
+                &(rot_y(5f64.to_radians()) * rot_x(4f64.to_radians())),
+                &Vector3::zeros(),
+            ),
+        ),
     ]
 }
 
@@ -280,16 +417,35 @@ pub fn demo_sequence(n: usize) -> SyntheticSequence {
     let mut yaw = 0.0f64;
     let mut pos = Vector3::new(0.0, 0.0, -30.0);
     for i in 0..n {
-        poses.push(iso_from_rt(&(rot_y(yaw) * rot_x(0.003 * (i as f64 * 0.7).sin())), &(pos + Vector3::new(0.0, 0.15 * (i as f64 * 0.9).sin(), 0.0))));
+        poses.push(iso_from_rt(
+            &(rot_y(yaw) * rot_x(0.003 * (i as f64 * 0.7).sin())),
+            &(pos + Vector3::new(0.0, 0.15 * (i as f64 * 0.9).sin(), 0.0)),
+        ));
         yaw += 0.3f64.to_radians();
         pos += rot_y(yaw) * Vector3::new(0.0, 0.0, 2.0);
     }
-    render_sequence(&paper_scene(), &rig, &t_rover_left, &poses, &RenderParams { noise_sigma: 1.0, ..Default::default() })
+    render_sequence(
+        &paper_scene(),
+        &rig,
+        &t_rover_left,
+        &poses,
+        &RenderParams {
+            noise_sigma: 1.0,
+            supersample: 1,
+            ..Default::default()
+        },
+    )
 }
 
 /// Projects a scene point (rover/scene frame at the reference time) for tests.
-pub fn project_point(cam: &Camera, t_world_cam: &Isometry3<f64>, p: &Vector3<f64>) -> Option<nalgebra::Vector2<f64>> {
-    let pc = t_world_cam.inverse_transform_point(&Point3::from(*p)).coords;
+pub fn project_point(
+    cam: &Camera,
+    t_world_cam: &Isometry3<f64>,
+    p: &Vector3<f64>,
+) -> Option<nalgebra::Vector2<f64>> {
+    let pc = t_world_cam
+        .inverse_transform_point(&Point3::from(*p))
+        .coords;
     cam.project(&pc)
 }
 
@@ -301,7 +457,11 @@ mod tests {
     fn rendering_is_deterministic_and_textured() {
         let rig = paper_rig();
         let (l, _) = paper_mounts();
-        let p = RenderParams { supersample: 1, noise_sigma: 2.0, noise_seed: 5 };
+        let p = RenderParams {
+            supersample: 1,
+            noise_sigma: 2.0,
+            noise_seed: 5,
+        };
         let mut cam = rig.left;
         cam.width = 160;
         cam.height = 120;
@@ -316,7 +476,12 @@ mod tests {
         scene.render_into(&cam, &l, &p, &mut b);
         assert_eq!(a, b);
         let mean = a.as_slice().iter().map(|&v| v as f64).sum::<f64>() / a.as_slice().len() as f64;
-        let var = a.as_slice().iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / a.as_slice().len() as f64;
+        let var = a
+            .as_slice()
+            .iter()
+            .map(|&v| (v as f64 - mean).powi(2))
+            .sum::<f64>()
+            / a.as_slice().len() as f64;
         assert!(var.sqrt() > 20.0, "texture contrast {}", var.sqrt());
     }
 }

@@ -45,13 +45,19 @@ impl Default for TemporalParams {
 impl TemporalParams {
     pub fn validate(&self) -> Result<()> {
         if self.radius == 0 || self.radius > 20 {
-            return Err(Error::param("temporal.radius", format!("must be in 1..=20, got {}", self.radius)));
+            return Err(Error::param(
+                "temporal.radius",
+                format!("must be in 1..=20, got {}", self.radius),
+            ));
         }
         if self.search_radius == 0 || self.search_radius_predicted == 0 {
             return Err(Error::param("temporal.search_radius", "must be > 0"));
         }
         if !(self.min_score > -1.0 && self.min_score <= 1.0) {
-            return Err(Error::param("temporal.min_score", format!("must be in (-1, 1], got {}", self.min_score)));
+            return Err(Error::param(
+                "temporal.min_score",
+                format!("must be in (-1, 1], got {}", self.min_score),
+            ));
         }
         Ok(())
     }
@@ -59,7 +65,13 @@ impl TemporalParams {
 
 /// Writes the zero-mean, unit-norm (2r+1)² patch at integer (x, y) into `out`; false if the
 /// patch leaves the image or is flat.
-pub fn patch_descriptor(img: &ImageView<'_>, x: usize, y: usize, r: usize, out: &mut [f32]) -> bool {
+pub fn patch_descriptor(
+    img: &ImageView<'_>,
+    x: usize,
+    y: usize,
+    r: usize,
+    out: &mut [f32],
+) -> bool {
     if x < r || y < r || x + r >= img.width() || y + r >= img.height() {
         return false;
     }
@@ -117,7 +129,13 @@ pub struct GridIndex {
 }
 
 impl GridIndex {
-    pub fn build(&mut self, pts: impl Iterator<Item = (f32, f32)> + Clone, width: usize, height: usize, cell: f32) {
+    pub fn build(
+        &mut self,
+        pts: impl Iterator<Item = (f32, f32)> + Clone,
+        width: usize,
+        height: usize,
+        cell: f32,
+    ) {
         self.cell = cell.max(1.0);
         self.cols = ((width as f32 / self.cell).ceil() as usize).max(1);
         self.rows = ((height as f32 / self.cell).ceil() as usize).max(1);
@@ -236,14 +254,26 @@ mod tests {
     fn mutual_matching_pairs_identical_descriptors() {
         // Three distinct descriptors, current positions shifted by (5, -3), listed in another order.
         let dim = 4;
-        let d = [[1.0f32, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.7071, 0.7071]];
+        let d = [
+            [1.0f32, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 0.7071, 0.7071],
+        ];
         let ref_desc: Vec<f32> = d.iter().flatten().copied().collect();
         let cur_desc: Vec<f32> = [2, 0, 1].iter().flat_map(|&k| d[k]).collect();
         let pos = [(10.0f32, 10.0f32), (50.0, 20.0), (80.0, 60.0)];
-        let cur_pos: Vec<(f32, f32)> = [2, 0, 1].iter().map(|&k| (pos[k].0 + 5.0, pos[k].1 - 3.0)).collect();
+        let cur_pos: Vec<(f32, f32)> = [2, 0, 1]
+            .iter()
+            .map(|&k| (pos[k].0 + 5.0, pos[k].1 - 3.0))
+            .collect();
         let p = TemporalParams::default();
         let mut g = GridIndex::default();
-        let m = match_descriptors(&ref_desc, &pos, &cur_desc, &cur_pos, dim, 10.0, &p, &mut g, 100, 100);
-        assert_eq!(m.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>(), vec![(0, 1), (1, 2), (2, 0)]);
+        let m = match_descriptors(
+            &ref_desc, &pos, &cur_desc, &cur_pos, dim, 10.0, &p, &mut g, 100, 100,
+        );
+        assert_eq!(
+            m.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>(),
+            vec![(0, 1), (1, 2), (2, 0)]
+        );
     }
 }

@@ -13,7 +13,11 @@ pub fn triangulate(g: &RectifiedStereo, u: f64, v: f64, d: f64) -> Option<Vector
         return None;
     }
     let z = g.fx * g.baseline / d;
-    Some(Vector3::new((u - g.cx) * z / g.fx, (v - g.cy) * z / g.fy, z))
+    Some(Vector3::new(
+        (u - g.cx) * z / g.fx,
+        (v - g.cy) * z / g.fy,
+        z,
+    ))
 }
 
 /// Projects a rectified-left point into the left and right rectified images:
@@ -24,7 +28,11 @@ pub fn project_stereo(g: &RectifiedStereo, p: &Vector3<f64>) -> Option<[f64; 3]>
         return None;
     }
     let iz = 1.0 / p.z;
-    Some([g.fx * p.x * iz + g.cx, g.fy * p.y * iz + g.cy, g.fx * (p.x - g.baseline) * iz + g.cx])
+    Some([
+        g.fx * p.x * iz + g.cx,
+        g.fy * p.y * iz + g.cy,
+        g.fx * (p.x - g.baseline) * iz + g.cx,
+    ])
 }
 
 /// Standard deviation of depth for a disparity standard deviation `sigma_d` (px).
@@ -39,7 +47,15 @@ mod tests {
 
     #[test]
     fn triangulate_inverts_projection() {
-        let g = RectifiedStereo { fx: 707.0, fy: 707.0, cx: 601.0, cy: 183.0, baseline: 0.537, width: 1226, height: 370 };
+        let g = RectifiedStereo {
+            fx: 707.0,
+            fy: 707.0,
+            cx: 601.0,
+            cy: 183.0,
+            baseline: 0.537,
+            width: 1226,
+            height: 370,
+        };
         let p = Vector3::new(1.5, -0.4, 12.0);
         let [u, v, ur] = project_stereo(&g, &p).unwrap();
         let q = triangulate(&g, u, v, u - ur).unwrap();

@@ -5,13 +5,21 @@
 
 use nalgebra::Isometry3;
 use stereovo::pose::rotation_angle_deg;
-use stereovo::synth::{paper_cases, paper_mounts, paper_rig, paper_scene, render_sequence, RenderParams};
+use stereovo::synth::{
+    paper_cases, paper_mounts, paper_rig, paper_scene, render_sequence, RenderParams,
+};
 use stereovo::{estimate_pose, Params};
 
 fn run_case(motion: &Isometry3<f64>, params: &Params) -> (f64, f64, usize) {
     let rig = paper_rig();
     let (t_rover_left, _) = paper_mounts();
-    let seq = render_sequence(&paper_scene(), &rig, &t_rover_left, &[Isometry3::identity(), *motion], &RenderParams::default());
+    let seq = render_sequence(
+        &paper_scene(),
+        &rig,
+        &t_rover_left,
+        &[Isometry3::identity(), *motion],
+        &RenderParams::default(),
+    );
     let est = estimate_pose(
         &seq.left[0].view().unwrap(),
         &seq.right[0].view().unwrap(),

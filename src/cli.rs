@@ -1,0 +1,424 @@
+//! The `stereovo` command line: `run` over a recording, `demo` on the embedded synthetic
+//! sequence, `eval` of a trajectory against ground truth. Lives in the library (behind the `cli`
+//! feature) so that both the Rust binary and the Python wheel's `stereovo` entry point run it.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::calib::{load_rig, CalibFormat};
+use crate::error::{Error, Result};
+use crate::eval::evaluate;
+use crate::image::load_gray;
+use crate::pipeline::{StereoOdometry, TrackingStatus};
+use crate::pose::Pose;
+use crate::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat, TrajectoryWriter};
+use crate::Params;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "stereovo",
+    version,
+    about = "Stereo visual odometry (Harris + NCC + QUEST, refined)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+enum Fmt {
+    Kitti,
+    Tum,
+}
+
+impl From<Fmt> for TrajectoryFormat {
+    fn from(f: Fmt) -> Self {
+        match f {
+            Fmt::Kitti => TrajectoryFormat::Kitti,
+            Fmt::Tum => TrajectoryFormat::Tum,
+        }
+    }
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+enum OnBadImage {
+    /// Report the file and skip the frame.
+    Skip,
+    /// Report the file and stop the run (the trajectory so far is kept).
+    Stop,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct Tuning {
+    /// Largest disparity searched (px).
+    #[arg(long)]
+    max_disparity: Option<usize>,
+    /// The paper's pure QUEST (no uncertainty weighting, no reprojection refinement).
+    #[arg(long)]
+    pure_quest: bool,
+    /// RANSAC seed.
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+impl Tuning {
+    fn apply(&self, mut p: Params) -> Params {
+        if let Some(d) = self.max_disparity {
+            p.stereo.max_disparity = d;
+        }
+        if self.pure_quest {
+            p.motion.uncertainty_weighting = false;
+            p.motion.refine = false;
+        }
+        if let Some(s) = self.seed {
+            p.motion.seed = s;
+        }
+        p
+    }
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run visual odometry over two folders of rectified or raw stereo images.
+    Run {
+        /// Calibration: KITTI calib.txt or a stereovo rig file (.toml/.yaml).
+        #[arg(long)]
+        calib: PathBuf,
+        /// Calibration format (default: detected).
+        #[arg(long)]
+        calib_format: Option<String>,
+        /// Folder of left images (PNG/PGM, sorted by name).
+        #[arg(long)]
+        left: PathBuf,
+        /// Folder of right images.
+        #[arg(long)]
+        right: PathBuf,
+        /// Output trajectory.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_enum, default_value_t = Fmt::Kitti)]
+        format: Fmt,
+        /// Per-frame log (CSV: frame, status, features, matches, inliers, rms_px, ms).
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// Process at most this many frames.
+        #[arg(long)]
+        max_frames: Option<usize>,
+        /// Continue an interrupted run from the partial trajectory next to --out.
+        #[arg(long)]
+        resume: bool,
+        #[arg(long, value_enum, default_value_t = OnBadImage::Skip)]
+        on_bad_image: OnBadImage,
+        /// No progress bar.
+        #[arg(long, short)]
+        quiet: bool,
+        #[command(flatten)]
+        tuning: Tuning,
+    },
+    /// Render the embedded synthetic sequence (the paper's rig), run it, print the error.
+    Demo {
+        /// Number of frames.
+        #[arg(long, default_value_t = 16)]
+        frames: usize,
+        /// Also write the estimated trajectory.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, value_enum, default_value_t = Fmt::Kitti)]
+        format: Fmt,
+        /// Also write the ground truth.
+        #[arg(long)]
+        gt_out: Option<PathBuf>,
+        #[command(flatten)]
+        tuning: Tuning,
+    },
+    /// Evaluate an estimated trajectory against ground truth (KITTI or TUM files).
+    Eval {
+        #[arg(long)]
+        gt: PathBuf,
+        #[arg(long)]
+        est: PathBuf,
+    },
+}
+
+/// Runs the CLI with `args` (args[0] is the program name); returns the process exit code.
+pub fn main_with_args(args: Vec<String>) -> i32 {
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    match dispatch(cli.command) {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("stereovo: error: {e}");
+            1
+        }
+    }
+}
+
+fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let ext = p
+                .extension()
+                .and_then(|e| e.to_str())
+                .unwrap_or("")
+                .to_ascii_lowercase();
+            matches!(ext.as_str(), "png" | "pgm" | "ppm" | "pnm")
+        })
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        return Err(Error::InvalidInput(format!(
+            "{}: no PNG/PGM images",
+            dir.display()
+        )));
+    }
+    Ok(v)
+}
+
+fn partial_path(out: &Path) -> PathBuf {
+    let mut s = out.as_os_str().to_owned();
+    s.push(".partial");
+    PathBuf::from(s)
+}
+
+fn status_summary(statuses: &[TrackingStatus], skipped: usize) -> String {
+    let count = |s: TrackingStatus| statuses.iter().filter(|&&x| x == s).count();
+    format!(
+        "frames {}: ok {}, few_matches {}, degenerate {}, lost {}, unreadable {}",
+        statuses.len() + skipped,
+        count(TrackingStatus::Ok),
+        count(TrackingStatus::FewMatches),
+        count(TrackingStatus::Degenerate),
+        count(TrackingStatus::Lost),
+        skipped
+    )
+}
+
+fn dispatch(cmd: Command) -> Result<()> {
+    match cmd {
+        Command::Run {
+            calib,
+            calib_format,
+            left,
+            right,
+            out,
+            format,
+            log,
+            max_frames,
+            resume,
+            on_bad_image,
+            quiet,
+            tuning,
+        } => {
+            let lefts = list_images(&left)?;
+            let rights = list_images(&right)?;
+            if lefts.len() != rights.len() {
+                return Err(Error::InvalidInput(format!(
+                    "{} left images but {} right images",
+                    lefts.len(),
+                    rights.len()
+                )));
+            }
+            let n = max_frames.map_or(lefts.len(), |m| m.min(lefts.len()));
+            let first = load_gray(&lefts[0])?;
+            let fmt = calib_format
+                .as_deref()
+                .map(str::parse::<CalibFormat>)
+                .transpose()?;
+            let rig = load_rig(&calib, fmt, Some((first.width(), first.height())))?;
+            let params = tuning.apply(Params::default());
+            let mut vo = StereoOdometry::new(&rig, &params)?;
+            let partial = partial_path(&out);
+            let tfmt: TrajectoryFormat = format.into();
+            // Resume: keep the poses already written, restart tracking on the last one's frame.
+            let mut start = 0;
+            if resume && partial.exists() {
+                let (done, _) = load_trajectory(&partial)?;
+                if let Some(last) = done.last() {
+                    start = done.len() - 1;
+                    vo.resume_from(*last);
+                    eprintln!("resuming after {} frames", done.len());
+                }
+            }
+            let mut writer = TrajectoryWriter::create(&partial, tfmt, start > 0)?;
+            let mut log_w = match &log {
+                Some(p) => {
+                    let mut w = TrajectoryLog::create(p, start > 0)?;
+                    if start == 0 {
+                        w.header()?;
+                    }
+                    Some(w)
+                }
+                None => None,
+            };
+            let bar = if quiet {
+                indicatif::ProgressBar::hidden()
+            } else {
+                indicatif::ProgressBar::new(n as u64)
+            };
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} {pos}/{len} frames  {per_sec}  eta {eta}  {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar.set_position(start as u64);
+            let mut skipped = 0;
+            let t_all = Instant::now();
+            for i in start..n {
+                let pair = load_gray(&lefts[i]).and_then(|l| load_gray(&rights[i]).map(|r| (l, r)));
+                let (l, r) = match pair {
+                    Ok(p) => p,
+                    Err(e) => match on_bad_image {
+                        OnBadImage::Skip => {
+                            bar.println(format!("skipping frame {i}: {e}"));
+                            skipped += 1;
+                            bar.inc(1);
+                            continue;
+                        }
+                        OnBadImage::Stop => {
+                            bar.abandon();
+                            return Err(Error::InvalidInput(format!(
+                                "frame {i}: {e}; trajectory so far in {}",
+                                partial.display()
+                            )));
+                        }
+                    },
+                };
+                let t0 = Instant::now();
+                let est = vo.process(&l.view()?, &r.view()?)?;
+                let ms = t0.elapsed().as_secs_f64() * 1e3;
+                let pose = *vo.trajectory().last().unwrap_or(&Pose::identity());
+                // On resume the restart frame's pose is already in the file.
+                if !(i == start && start > 0) {
+                    writer.write(&pose, i as f64)?;
+                    if let Some(w) = log_w.as_mut() {
+                        w.row(i, est.as_ref(), ms)?;
+                    }
+                }
+                if let Some(e) = &est {
+                    if !e.ok() {
+                        bar.println(format!("frame {i}: {} ({})", e.status, e.reason));
+                    }
+                    bar.set_message(format!("{} inliers", e.num_inliers));
+                }
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+            drop(writer);
+            std::fs::rename(&partial, &out).map_err(|e| Error::io(&out, e))?;
+            let secs = t_all.elapsed().as_secs_f64();
+            eprintln!("{}", status_summary(vo.statuses(), skipped));
+            eprintln!(
+                "wrote {} ({:.1} ms/frame)",
+                out.display(),
+                1e3 * secs / (n - start).max(1) as f64
+            );
+            Ok(())
+        }
+        Command::Demo {
+            frames,
+            out,
+            format,
+            gt_out,
+            tuning,
+        } => {
+            if frames < 2 {
+                return Err(Error::param("frames", "need at least 2"));
+            }
+            let t0 = Instant::now();
+            let seq = crate::synth::demo_sequence(frames);
+            let t_render = t0.elapsed().as_secs_f64();
+            let params = tuning.apply(Params::paper_rig());
+            let mut vo = StereoOdometry::new(&seq.rig, &params)?;
+            let t1 = Instant::now();
+            for (l, r) in seq.left.iter().zip(&seq.right) {
+                if let Some(e) = vo.process(&l.view()?, &r.view()?)? {
+                    if !e.ok() {
+                        println!("frame: {} ({})", e.status, e.reason);
+                    }
+                }
+            }
+            let t_vo = t1.elapsed().as_secs_f64();
+            let ev = evaluate(&seq.poses, vo.trajectory())?;
+            println!("stereovo demo: the paper's rig (f = 1828 px, 20 cm baseline, toed in) over a synthetic scene, units cm");
+            println!(
+                "rendered {frames} stereo pairs in {t_render:.1} s; odometry {:.1} ms/frame",
+                1e3 * t_vo / frames as f64
+            );
+            println!("{}", status_summary(vo.statuses(), 0));
+            println!("{ev}");
+            if let Some(p) = out {
+                save_trajectory(&p, vo.trajectory(), format.into(), None)?;
+                println!("wrote {}", p.display());
+            }
+            if let Some(p) = gt_out {
+                save_trajectory(&p, &seq.poses, format.into(), None)?;
+                println!("wrote {}", p.display());
+            }
+            Ok(())
+        }
+        Command::Eval { gt, est } => {
+            let (g, _) = load_trajectory(&gt)?;
+            let (e, _) = load_trajectory(&est)?;
+            let n = g.len().min(e.len());
+            if g.len() != e.len() {
+                eprintln!(
+                    "note: comparing the first {n} poses ({} in ground truth, {} estimated)",
+                    g.len(),
+                    e.len()
+                );
+            }
+            println!("{}", evaluate(&g[..n], &e[..n])?);
+            Ok(())
+        }
+    }
+}
+
+/// Per-frame CSV log, flushed per line.
+struct TrajectoryLog {
+    w: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+}
+
+impl TrajectoryLog {
+    fn create(path: &Path, append: bool) -> Result<Self> {
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .write(true)
+            .append(append)
+            .truncate(!append)
+            .open(path)
+            .map_err(|e| Error::io(path, e))?;
+        Ok(Self {
+            w: std::io::BufWriter::new(f),
+            path: path.to_path_buf(),
+        })
+    }
+    fn line(&mut self, s: &str) -> Result<()> {
+        use std::io::Write;
+        writeln!(self.w, "{s}")
+            .and_then(|_| self.w.flush())
+            .map_err(|e| Error::io(&self.path, e))
+    }
+    fn header(&mut self) -> Result<()> {
+        self.line("frame,status,features,matches,inliers,rms_px,ms")
+    }
+    fn row(&mut self, i: usize, e: Option<&crate::PoseEstimate>, ms: f64) -> Result<()> {
+        match e {
+            Some(e) => self.line(&format!(
+                "{i},{},{},{},{},{:.4},{ms:.2}",
+                e.status, e.num_features, e.num_matches, e.num_inliers, e.rms_error
+            )),
+            None => self.line(&format!("{i},first,,,,,{ms:.2}")),
+        }
+    }
+}

@@ -1,0 +1,186 @@
+//! Trajectory evaluation: the KITTI odometry devkit metrics (translational error in % and
+//! rotational error in deg/m, averaged over all sub-sequences of 100, 200, ..., 800 m starting
+//! every 10 frames), per-frame relative pose error, final drift as a percentage of path length,
+//! final rotation error and ATE RMSE (no alignment: both trajectories start at the identity,
+//! as `evo_ape` computes it without `--align`).
+
+use crate::error::{Error, Result};
+use crate::pose::{rotation_angle_deg, Pose};
+
+/// Evaluation summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evaluation {
+    pub frames: usize,
+    pub path_length: f64,
+    /// |t_est(N) - t_gt(N)| / path length · 100.
+    pub final_drift_percent: f64,
+    /// Geodesic angle between the final estimated and true orientations (deg).
+    pub final_rotation_error_deg: f64,
+    /// Mean per-frame relative rotation / translation error.
+    pub mean_rpe_rotation_deg: f64,
+    pub mean_rpe_translation: f64,
+    pub max_rpe_rotation_deg: f64,
+    pub ate_rmse: f64,
+    /// KITTI devkit averages, when the path is at least 100 units long.
+    pub kitti_translation_percent: Option<f64>,
+    pub kitti_rotation_deg_per_m: Option<f64>,
+    /// Per-frame (i-1 → i) relative errors: (translation, rotation deg); entry 0 is for frame 1.
+    pub rpe: Vec<(f64, f64)>,
+}
+
+fn relative(a: &Pose, b: &Pose) -> Pose {
+    Pose(a.0.inverse() * b.0)
+}
+
+/// Evaluates `est` against `gt` (same length, `T_0_i` poses).
+pub fn evaluate(gt: &[Pose], est: &[Pose]) -> Result<Evaluation> {
+    if gt.len() != est.len() {
+        return Err(Error::InvalidInput(format!(
+            "ground truth has {} poses, estimate {}",
+            gt.len(),
+            est.len()
+        )));
+    }
+    if gt.len() < 2 {
+        return Err(Error::InvalidInput(
+            "need at least two poses to evaluate".into(),
+        ));
+    }
+    let n = gt.len();
+    let mut dist = vec![0.0; n];
+    for i in 1..n {
+        dist[i] =
+            dist[i - 1] + (gt[i].0.translation.vector - gt[i - 1].0.translation.vector).norm();
+    }
+    let path_length = dist[n - 1];
+    let mut rpe = Vec::with_capacity(n - 1);
+    for i in 1..n {
+        let e = relative(
+            &relative(&gt[i - 1], &gt[i]),
+            &relative(&est[i - 1], &est[i]),
+        );
+        rpe.push((
+            e.0.translation.vector.norm(),
+            rotation_angle_deg(&e.0.rotation.to_rotation_matrix().into_inner()),
+        ));
+    }
+    let ate = (gt
+        .iter()
+        .zip(est)
+        .map(|(g, e)| (g.0.translation.vector - e.0.translation.vector).norm_squared())
+        .sum::<f64>()
+        / n as f64)
+        .sqrt();
+    let last = relative(&gt[n - 1], &est[n - 1]);
+    let final_drift = (gt[n - 1].0.translation.vector - est[n - 1].0.translation.vector).norm();
+    // KITTI devkit (evaluate_odometry.cpp): segments from every 10th frame.
+    let (mut ts, mut rs, mut cnt) = (0.0, 0.0, 0usize);
+    for len in [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0] {
+        for first in (0..n).step_by(10) {
+            let Some(last_i) = (first..n).find(|&j| dist[j] > dist[first] + len) else {
+                continue;
+            };
+            let e = relative(
+                &relative(&gt[first], &gt[last_i]),
+                &relative(&est[first], &est[last_i]),
+            );
+            ts += e.0.translation.vector.norm() / len;
+            rs += rotation_angle_deg(&e.0.rotation.to_rotation_matrix().into_inner()) / len;
+            cnt += 1;
+        }
+    }
+    let m = (n - 1) as f64;
+    Ok(Evaluation {
+        frames: n,
+        path_length,
+        final_drift_percent: if path_length > 0.0 {
+            100.0 * final_drift / path_length
+        } else {
+            f64::NAN
+        },
+        final_rotation_error_deg: rotation_angle_deg(
+            &last.0.rotation.to_rotation_matrix().into_inner(),
+        ),
+        mean_rpe_rotation_deg: rpe.iter().map(|r| r.1).sum::<f64>() / m,
+        mean_rpe_translation: rpe.iter().map(|r| r.0).sum::<f64>() / m,
+        max_rpe_rotation_deg: rpe.iter().map(|r| r.1).fold(0.0, f64::max),
+        ate_rmse: ate,
+        kitti_translation_percent: (cnt > 0).then(|| 100.0 * ts / cnt as f64),
+        kitti_rotation_deg_per_m: (cnt > 0).then(|| rs / cnt as f64),
+        rpe,
+    })
+}
+
+impl std::fmt::Display for Evaluation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "frames                      {}", self.frames)?;
+        writeln!(f, "path length                 {:.4}", self.path_length)?;
+        writeln!(
+            f,
+            "final drift                 {:.4} % of path length",
+            self.final_drift_percent
+        )?;
+        writeln!(
+            f,
+            "final rotation error        {:.4} deg",
+            self.final_rotation_error_deg
+        )?;
+        writeln!(
+            f,
+            "mean per-frame rot. error   {:.5} deg (max {:.5})",
+            self.mean_rpe_rotation_deg, self.max_rpe_rotation_deg
+        )?;
+        writeln!(
+            f,
+            "mean per-frame trans. error {:.5}",
+            self.mean_rpe_translation
+        )?;
+        writeln!(f, "ATE RMSE                    {:.5}", self.ate_rmse)?;
+        match (
+            self.kitti_translation_percent,
+            self.kitti_rotation_deg_per_m,
+        ) {
+            (Some(t), Some(r)) => write!(f, "KITTI segments 100..800     {t:.4} %  {r:.6} deg/m"),
+            _ => write!(f, "KITTI segments 100..800     n/a (path shorter than 100)"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::iso_from_rt;
+    use nalgebra::{Matrix3, Vector3};
+
+    #[test]
+    fn perfect_and_scaled_trajectories() {
+        let gt: Vec<Pose> = (0..200)
+            .map(|i| {
+                Pose(iso_from_rt(
+                    &Matrix3::identity(),
+                    &Vector3::new(0.0, 0.0, i as f64),
+                ))
+            })
+            .collect();
+        let e = evaluate(&gt, &gt).unwrap();
+        assert_eq!(e.final_drift_percent, 0.0);
+        assert_eq!(e.kitti_translation_percent, Some(0.0));
+        // 1 % too long everywhere: 1 % drift, 1 % KITTI translational error.
+        let est: Vec<Pose> = gt
+            .iter()
+            .map(|p| {
+                Pose(iso_from_rt(
+                    &Matrix3::identity(),
+                    &(p.0.translation.vector * 1.01),
+                ))
+            })
+            .collect();
+        let e = evaluate(&gt, &est).unwrap();
+        assert!((e.final_drift_percent - 1.0).abs() < 1e-9);
+        // The devkit divides by the nominal length while the segment runs one frame past it
+        // (101 m for 100 m here), so the figure is slightly above 1 %.
+        let k = e.kitti_translation_percent.unwrap();
+        assert!(k > 1.0 && k < 1.011, "{k}");
+        assert!(evaluate(&gt[..3], &gt[..2]).is_err());
+    }
+}
