@@ -18,6 +18,8 @@ pub mod params;
 pub mod pipeline;
 pub mod pose;
 pub mod preprocess;
+#[cfg(feature = "python")]
+mod python;
 pub mod quest;
 pub mod rectify;
 pub mod synth;

@@ -1,0 +1,54 @@
+"""stereovo: stereo visual odometry with a Rust core.
+
+Conventions: camera axes x right, y down, z forward; ``T_a_b`` maps points of frame b into
+frame a; motions are reported for the physical left camera in its own axes, as
+``P_cur = R @ P_ref + t``; ``pose`` is the current left camera in the reference one.
+"""
+
+from ._stereovo_rs import (
+    Camera,
+    EstimationError,
+    Evaluation,
+    HarrisParams,
+    ImageDecodeError,
+    LkParams,
+    MotionParams,
+    Params,
+    ParseError,
+    PoseEstimate,
+    PreprocessParams,
+    StereoOdometry,
+    StereoParams,
+    StereoRig,
+    StereoVOError,
+    TemporalParams,
+    estimate_pose,
+    evaluate,
+    load_trajectory,
+    quest,
+)
+from . import synth
+
+__all__ = [
+    "Camera",
+    "EstimationError",
+    "Evaluation",
+    "HarrisParams",
+    "ImageDecodeError",
+    "LkParams",
+    "MotionParams",
+    "Params",
+    "ParseError",
+    "PoseEstimate",
+    "PreprocessParams",
+    "StereoOdometry",
+    "StereoParams",
+    "StereoRig",
+    "StereoVOError",
+    "TemporalParams",
+    "estimate_pose",
+    "evaluate",
+    "load_trajectory",
+    "quest",
+    "synth",
+]

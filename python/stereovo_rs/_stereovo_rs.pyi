@@ -1,0 +1,272 @@
+"""Type stubs of the compiled extension (checked with mypy.stubtest)."""
+
+import os
+import types
+from typing import Optional, Sequence, Tuple, Union, final
+
+import numpy as np
+import numpy.typing as npt
+
+_Image = npt.NDArray[np.uint8]
+_ArrayLike = Union[npt.ArrayLike, Sequence[Sequence[float]]]
+_Path = Union[str, "os.PathLike[str]"]
+
+synth: types.ModuleType
+
+class StereoVOError(RuntimeError):
+    """Base class of stereovo's own errors."""
+
+class EstimationError(StereoVOError):
+    """Motion could not be estimated."""
+
+class ParseError(StereoVOError):
+    """A calibration or trajectory file could not be parsed (message names file, line, field)."""
+
+class ImageDecodeError(StereoVOError):
+    """An image file could not be decoded."""
+
+@final
+class Camera:
+    """A pinhole camera. Pixel (0, 0) is the centre of the top-left pixel."""
+
+    def __new__(cls, K: _ArrayLike, width: int, height: int) -> "Camera": ...
+    @staticmethod
+    def from_physical(
+        focal_length: float,
+        pixel_width: float,
+        pixel_height: float,
+        width: int,
+        height: int,
+        principal_point: Optional[Tuple[float, float]] = None,
+    ) -> "Camera":
+        """From focal length and pixel size in one unit (fx = f / pixel_width); the principal
+        point defaults to the image centre ((W-1)/2, (H-1)/2)."""
+    @property
+    def fx(self) -> float: ...
+    @property
+    def fy(self) -> float: ...
+    @property
+    def cx(self) -> float: ...
+    @property
+    def cy(self) -> float: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def height(self) -> int: ...
+    @property
+    def K(self) -> npt.NDArray[np.float64]: ...
+
+@final
+class StereoRig:
+    """Two cameras and T_right_left, which maps left-camera points into the right camera."""
+
+    def __new__(cls, left: Camera, right: Camera, T_right_left: _ArrayLike) -> "StereoRig": ...
+    @staticmethod
+    def rectified(K: _ArrayLike, baseline: float, width: int, height: int) -> "StereoRig":
+        """An already rectified pair sharing K, the right camera `baseline` to the right."""
+    @staticmethod
+    def from_file(
+        path: _Path, format: Optional[str] = None, image_size: Optional[Tuple[int, int]] = None
+    ) -> "StereoRig":
+        """KITTI calib.txt (needs image_size=(width, height)) or a stereovo rig file (.toml/.yaml)."""
+    @property
+    def left(self) -> Camera: ...
+    @property
+    def right(self) -> Camera: ...
+    @property
+    def T_right_left(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def baseline(self) -> float: ...
+    @property
+    def is_rectified(self) -> bool: ...
+    def to_toml(self) -> str:
+        """The rig in stereovo's TOML rig-file format."""
+
+@final
+class PreprocessParams:
+    equalize_histogram: bool
+    denoise_sigma: float
+    def __new__(cls) -> "PreprocessParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
+class HarrisParams:
+    k: float
+    sigma: float
+    nms_radius: int
+    quality: float
+    bucket_size: int
+    max_per_bucket: int
+    max_corners: int
+    border: int
+    subpixel: bool
+    def __new__(cls) -> "HarrisParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
+class StereoParams:
+    radius: int
+    min_disparity: int
+    max_disparity: int
+    min_score: float
+    uniqueness_margin: float
+    lr_tolerance: float
+    min_patch_std: float
+    def __new__(cls) -> "StereoParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
+class LkParams:
+    radius: int
+    max_iterations: int
+    epsilon: float
+    max_shift: float
+    def __new__(cls) -> "LkParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
+class TemporalParams:
+    radius: int
+    search_radius: int
+    search_radius_predicted: int
+    min_score: float
+    uniqueness_margin: float
+    circular_tolerance: float
+    def __new__(cls) -> "TemporalParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
+class MotionParams:
+    ransac_iterations: int
+    ransac_confidence: float
+    inlier_threshold: float
+    min_inliers: int
+    seed: int
+    uncertainty_weighting: bool
+    refine: bool
+    refine_iterations: int
+    huber: float
+    def __new__(cls) -> "MotionParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
+class Params:
+    """All pipeline parameters, nested by stage; defaults come from Rust."""
+
+    preprocess: PreprocessParams
+    harris: HarrisParams
+    stereo: StereoParams
+    lk: LkParams
+    temporal: TemporalParams
+    motion: MotionParams
+    def __new__(cls) -> "Params": ...
+    @staticmethod
+    def paper_rig() -> "Params":
+        """Settings for the paper's rig (wide disparity range and search windows)."""
+    @staticmethod
+    def paper_quest() -> "Params":
+        """The paper's pure QUEST (no uncertainty weighting, no reprojection refinement)."""
+    def validate(self) -> None:
+        """Raises ValueError naming the first invalid field."""
+
+@final
+class PoseEstimate:
+    """Motion of the left camera between two stereo frames: P_cur = R @ P_ref + t."""
+
+    @property
+    def rotation(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def translation(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def pose(self) -> npt.NDArray[np.float64]:
+        """4x4 pose of the current left camera in the reference left camera."""
+    @property
+    def motion(self) -> npt.NDArray[np.float64]:
+        """4x4 [R t; 0 1]."""
+    @property
+    def quaternion(self) -> Tuple[float, float, float, float]:
+        """(w, x, y, z) of rotation."""
+    @property
+    def euler_deg(self) -> Tuple[float, float, float]:
+        """(theta, phi, psi) about X, Y, Z in degrees; R = Rz(psi) Ry(phi) Rx(theta)."""
+    @property
+    def ok(self) -> bool: ...
+    @property
+    def status(self) -> str:
+        """'ok', 'few_matches', 'degenerate' or 'lost'."""
+    @property
+    def reason(self) -> str: ...
+    @property
+    def num_features(self) -> int: ...
+    @property
+    def num_matches(self) -> int: ...
+    @property
+    def num_inliers(self) -> int: ...
+    @property
+    def rms_error(self) -> float: ...
+
+@final
+class StereoOdometry:
+    """Visual odometry over a sequence of stereo pairs."""
+
+    def __new__(cls, rig: StereoRig, params: Optional[Params] = None) -> "StereoOdometry": ...
+    def process(self, left: _Image, right: _Image) -> Optional[PoseEstimate]:
+        """None for the first frame, else the motion from the previous frame."""
+    @property
+    def trajectory(self) -> npt.NDArray[np.float64]:
+        """(N, 4, 4) poses of left camera i in left camera 0."""
+    @property
+    def statuses(self) -> list[str]: ...
+    def save_trajectory(
+        self, path: _Path, format: str = "kitti", timestamps: Optional[Sequence[float]] = None
+    ) -> None: ...
+    def reset(self) -> None: ...
+    def __len__(self) -> int: ...
+
+@final
+class Evaluation:
+    """Trajectory metrics: KITTI devkit segments, final drift, RPE, ATE."""
+
+    @property
+    def frames(self) -> int: ...
+    @property
+    def path_length(self) -> float: ...
+    @property
+    def final_drift_percent(self) -> float: ...
+    @property
+    def final_rotation_error_deg(self) -> float: ...
+    @property
+    def mean_rpe_rotation_deg(self) -> float: ...
+    @property
+    def mean_rpe_translation(self) -> float: ...
+    @property
+    def max_rpe_rotation_deg(self) -> float: ...
+    @property
+    def ate_rmse(self) -> float: ...
+    @property
+    def kitti_translation_percent(self) -> Optional[float]: ...
+    @property
+    def kitti_rotation_deg_per_m(self) -> Optional[float]: ...
+
+def estimate_pose(
+    ref_left: _Image,
+    ref_right: _Image,
+    cur_left: _Image,
+    cur_right: _Image,
+    rig: StereoRig,
+    params: Optional[Params] = None,
+) -> PoseEstimate:
+    """Motion of the left camera from a reference stereo pair to a current one."""
+
+def quest(
+    v_cur: _ArrayLike, v_ref: _ArrayLike, weights: Optional[Sequence[float]] = None
+) -> Tuple[float, float, float, float]:
+    """QUEST: (w, x, y, z) of R minimising sum w_i |v_cur_i - R v_ref_i|^2."""
+
+def evaluate(gt: npt.ArrayLike, est: npt.ArrayLike) -> Evaluation:
+    """Evaluates (N, 4, 4) estimated poses against (N, 4, 4) ground truth."""
+
+def load_trajectory(path: _Path) -> npt.NDArray[np.float64]:
+    """Reads a KITTI or TUM trajectory file as (N, 4, 4) poses."""
+
+def _cli_main(argv: list[str]) -> int: ...
