@@ -1,1 +1,197 @@
-fn main() {}
+//! Criterion benches of each stage and of the whole frame. Inputs are rendered by the project's
+//! synthetic renderer (paper rig, 1392x1040) or read from the KITTI subset when present
+//! ($STEREOVO_KITTI_DIR or ../shared/data/...). Report ratios, not lone milliseconds.
+
+use std::hint::black_box;
+use std::path::PathBuf;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use nalgebra::Isometry3;
+use stereovo::calib::load_rig;
+use stereovo::harris::{HarrisDetector, HarrisParams};
+use stereovo::image::{load_gray, GrayImage};
+use stereovo::motion::{estimate_motion, Correspondence, MotionParams, StereoObs};
+use stereovo::ncc::{StereoMatcher, StereoParams};
+use stereovo::pose::iso_from_rt;
+use stereovo::rectify::{RectifiedStereo, Rectifier};
+use stereovo::synth::{paper_mounts, paper_rig, paper_scene, render_sequence, RenderParams};
+use stereovo::triangulate::{project_stereo, triangulate};
+use stereovo::{Params, StereoOdometry};
+
+fn kitti_dir() -> Option<PathBuf> {
+    let d = std::env::var("STEREOVO_KITTI_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("../shared/data/kitti_odometry/KITTI_sequence_1")
+        });
+    d.join("calib.txt").exists().then_some(d)
+}
+
+fn paper_pair() -> (GrayImage, GrayImage) {
+    let (t_rl, _) = paper_mounts();
+    let seq = render_sequence(
+        &paper_scene(),
+        &paper_rig(),
+        &t_rl,
+        &[Isometry3::identity()],
+        &RenderParams {
+            supersample: 1,
+            ..Default::default()
+        },
+    );
+    (seq.left[0].clone(), seq.right[0].clone())
+}
+
+fn kitti_pair(i: usize) -> Option<(GrayImage, GrayImage)> {
+    let d = kitti_dir()?;
+    Some((
+        load_gray(&d.join(format!("image_l/{i:06}.png"))).ok()?,
+        load_gray(&d.join(format!("image_r/{i:06}.png"))).ok()?,
+    ))
+}
+
+fn bench_harris(c: &mut Criterion) {
+    let mut g = c.benchmark_group("harris_response_nms");
+    let (paper_l, _) = paper_pair();
+    let mut imgs = vec![("1392x1040", paper_l)];
+    if let Some((l, _)) = kitti_pair(0) {
+        imgs.push(("1226x370", l));
+    }
+    for (name, img) in &imgs {
+        let mut det = HarrisDetector::new(HarrisParams::default()).unwrap();
+        let mut out = Vec::new();
+        let v = img.view().unwrap();
+        g.bench_function(*name, |b| {
+            b.iter(|| det.detect_into(black_box(&v), &mut out))
+        });
+    }
+    g.finish();
+}
+
+fn bench_stereo(c: &mut Criterion) {
+    let Some((l, r)) = kitti_pair(0) else { return };
+    let (lv, rv) = (l.view().unwrap(), r.view().unwrap());
+    let mut det = HarrisDetector::new(HarrisParams::default()).unwrap();
+    let corners = det.detect(&lv);
+    let mut g = c.benchmark_group("ncc_stereo_kitti");
+    for n in [100usize, 300, 1000] {
+        let pts: Vec<_> = corners
+            .iter()
+            .take(n)
+            .map(|c| (c.ix as usize, c.iy as usize))
+            .collect();
+        let mut m = StereoMatcher::new(StereoParams::default()).unwrap();
+        m.set_images(&lv, &rv);
+        g.bench_with_input(BenchmarkId::from_parameter(pts.len()), &pts, |b, pts| {
+            b.iter(|| {
+                pts.iter()
+                    .filter(|&&(x, y)| m.match_point(&lv, &rv, x, y).is_some())
+                    .count()
+            })
+        });
+    }
+    g.finish();
+}
+
+fn bench_motion(c: &mut Criterion) {
+    let g0 = RectifiedStereo {
+        fx: 707.0,
+        fy: 707.0,
+        cx: 601.0,
+        cy: 183.0,
+        baseline: 0.537,
+        width: 1226,
+        height: 370,
+    };
+    let truth = iso_from_rt(
+        &stereovo::pose::so3_exp(&nalgebra::Vector3::new(0.001, 0.01, 0.0)),
+        &nalgebra::Vector3::new(0.02, 0.0, -1.2),
+    );
+    let mut grp = c.benchmark_group("quest_ransac_refine");
+    for n in [100usize, 300, 1000] {
+        let mut corrs = Vec::new();
+        let mut s = 1u64;
+        let mut u = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        while corrs.len() < n {
+            let p = nalgebra::Vector3::new((u() - 0.5) * 30.0, (u() - 0.5) * 5.0, 5.0 + 40.0 * u());
+            let q = truth.transform_point(&p.into()).coords;
+            let (Some(a), Some(b)) = (project_stereo(&g0, &p), project_stereo(&g0, &q)) else {
+                continue;
+            };
+            let outlier = corrs.len() % 5 == 0;
+            let ro = StereoObs {
+                u: a[0],
+                v: a[1],
+                ur: a[2],
+            };
+            let co = StereoObs {
+                u: b[0] + if outlier { 20.0 } else { 0.1 * (u() - 0.5) },
+                v: b[1],
+                ur: b[2],
+            };
+            let (Some(pr), Some(pc)) = (
+                triangulate(&g0, ro.u, ro.v, ro.u - ro.ur),
+                triangulate(&g0, co.u, co.v, co.u - co.ur),
+            ) else {
+                continue;
+            };
+            corrs.push(Correspondence {
+                ref_obs: ro,
+                cur_obs: co,
+                p_ref: pr,
+                p_cur: pc,
+            });
+        }
+        grp.bench_with_input(BenchmarkId::from_parameter(n), &corrs, |b, corrs| {
+            b.iter(|| estimate_motion(&g0, corrs, &MotionParams::default(), None).unwrap())
+        });
+    }
+    grp.finish();
+}
+
+fn bench_rectify(c: &mut Criterion) {
+    let (l, r) = paper_pair();
+    let rect = Rectifier::new(&paper_rig()).unwrap();
+    let (mut ol, mut or) = (GrayImage::default(), GrayImage::default());
+    let (lv, rv) = (l.view().unwrap(), r.view().unwrap());
+    c.bench_function("rectify_warp_pair_1392x1040", |b| {
+        b.iter(|| rect.rectify_into(&lv, &rv, &mut ol, &mut or).unwrap())
+    });
+}
+
+fn bench_full_frame(c: &mut Criterion) {
+    let Some(d) = kitti_dir() else { return };
+    let first = load_gray(&d.join("image_l/000000.png")).unwrap();
+    let rig = load_rig(
+        &d.join("calib.txt"),
+        None,
+        Some((first.width(), first.height())),
+    )
+    .unwrap();
+    let frames: Vec<_> = (0..51).filter_map(kitti_pair).collect();
+    let mut vo = StereoOdometry::new(&rig, &Params::default()).unwrap();
+    let mut i = 0;
+    c.bench_function("stereo_odometry_process_kitti_frame", |b| {
+        b.iter(|| {
+            let (l, r) = &frames[i % frames.len()];
+            if i % frames.len() == 0 {
+                vo.reset();
+            }
+            i += 1;
+            vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap()
+        })
+    });
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(20).measurement_time(std::time::Duration::from_secs(3));
+    targets = bench_harris, bench_stereo, bench_motion, bench_rectify, bench_full_frame
+}
+criterion_main!(benches);

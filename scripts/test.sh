@@ -9,12 +9,13 @@ cargo test --release --all-targets 2>&1
 
 VENV="${STEREOVO_TEST_VENV:-target/test-venv}"
 python3 -m venv "$VENV"
+VENV="$(cd "$VENV" && pwd)"
 "$VENV/bin/pip" install --quiet --upgrade pip
 "$VENV/bin/pip" install --quiet "maturin>=1.7,<2" numpy pytest mypy
 rm -rf target/wheels
 "$VENV/bin/maturin" build --release --quiet --out target/wheels 2>&1
 "$VENV/bin/pip" install --quiet --force-reinstall --no-deps target/wheels/*.whl
 # Run from tests/python so the installed wheel (not the source tree) is imported.
-(cd tests/python && "../../$VENV/bin/python" -m pytest -q . )
-(cd tests/python && "../../$VENV/bin/python" -m mypy.stubtest stereovo_rs._stereovo_rs --allowlist ../../python/stubtest-allowlist.txt)
+(cd tests/python && "$VENV/bin/python" -m pytest -q . )
+(cd tests/python && "$VENV/bin/python" -m mypy.stubtest stereovo_rs._stereovo_rs --allowlist ../../python/stubtest-allowlist.txt)
 "$VENV/bin/stereovo" --version

@@ -48,6 +48,10 @@ pub struct MotionParams {
     pub refine_iterations: usize,
     /// Huber threshold of the refinement, in pixels.
     pub huber: f64,
+    /// Refine each 3-D point together with the motion (two-view bundle adjustment, Schur
+    /// complement) instead of holding the triangulated points fixed: removes the scale bias that
+    /// noisy far-point depths otherwise cause.
+    pub refine_structure: bool,
 }
 
 impl Default for MotionParams {
@@ -62,6 +66,7 @@ impl Default for MotionParams {
             refine: true,
             refine_iterations: 20,
             huber: 0.7,
+            refine_structure: true,
         }
     }
 }
@@ -318,7 +323,11 @@ pub fn estimate_motion(
     if params.refine {
         for _ in 0..2 {
             classify(g, &m, corrs, params.inlier_threshold * 2.0, &mut inl);
-            m = refine_motion(g, corrs, &inl, &m, params.refine_iterations, params.huber);
+            m = if params.refine_structure {
+                refine_two_view(g, corrs, &inl, &m, params.refine_iterations, params.huber)
+            } else {
+                refine_motion(g, corrs, &inl, &m, params.refine_iterations, params.huber)
+            };
         }
     }
     let (k2, sum) = classify(g, &m, corrs, params.inlier_threshold, &mut inl);
@@ -418,6 +427,130 @@ pub fn refine_motion(
         }
     }
     // Re-orthonormalise through the quaternion.
+    iso_from_rt(&r, &t)
+}
+
+/// Jacobian of the rectified stereo projection (u, v, u_r) with respect to the point.
+#[inline]
+fn stereo_jacobian(g: &RectifiedStereo, p: &Vector3<f64>) -> Matrix3<f64> {
+    let iz = 1.0 / p.z;
+    Matrix3::new(
+        g.fx * iz,
+        0.0,
+        -g.fx * p.x * iz * iz,
+        0.0,
+        g.fy * iz,
+        -g.fy * p.y * iz * iz,
+        g.fx * iz,
+        0.0,
+        -g.fx * (p.x - g.baseline) * iz * iz,
+    )
+}
+
+#[inline]
+fn residual(g: &RectifiedStereo, p: &Vector3<f64>, o: &StereoObs) -> Option<Vector3<f64>> {
+    let pr = project_stereo(g, p)?;
+    Some(Vector3::new(pr[0] - o.u, pr[1] - o.v, pr[2] - o.ur))
+}
+
+#[inline]
+fn huber_weights(r: &Vector3<f64>, k: f64) -> Matrix3<f64> {
+    Matrix3::from_diagonal(&r.map(|e| if e.abs() <= k { 1.0 } else { k / e.abs() }))
+}
+
+/// Two-view bundle adjustment: motion ξ (left perturbation) and every flagged point X_i (in the
+/// reference frame) minimise the Huber-weighted stereo reprojection error in both pairs. Each
+/// point's 3x3 block is eliminated (Schur complement), so an iteration costs O(N).
+pub fn refine_two_view(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    use_it: &[bool],
+    init: &Isometry3<f64>,
+    iterations: usize,
+    huber: f64,
+) -> Isometry3<f64> {
+    let mut r: Matrix3<f64> = init.rotation.to_rotation_matrix().into_inner();
+    let mut t: Vector3<f64> = init.translation.vector;
+    let idx: Vec<usize> = (0..corrs.len()).filter(|&i| use_it[i]).collect();
+    if idx.len() < 3 {
+        return *init;
+    }
+    // Start each point at the inverse-variance blend of its two triangulations.
+    let mut pts: Vec<Vector3<f64>> = idx
+        .iter()
+        .map(|&i| {
+            let c = &corrs[i];
+            let back = r.transpose() * (c.p_cur - t);
+            let (wa, wb) = (1.0 / c.p_ref.z.powi(4), 1.0 / c.p_cur.z.powi(4));
+            (c.p_ref * wa + back * wb) / (wa + wb)
+        })
+        .collect();
+    let mut blocks: Vec<(nalgebra::Matrix6x3<f64>, Matrix3<f64>, Vector3<f64>)> =
+        Vec::with_capacity(idx.len());
+    for _ in 0..iterations {
+        let mut h = Matrix6::<f64>::zeros();
+        let mut b = Vector6::<f64>::zeros();
+        blocks.clear();
+        for (k, &i) in idx.iter().enumerate() {
+            let c = &corrs[i];
+            let x = pts[k];
+            let p = r * x + t;
+            let (Some(rr), Some(rc)) = (residual(g, &x, &c.ref_obs), residual(g, &p, &c.cur_obs))
+            else {
+                blocks.push((
+                    nalgebra::Matrix6x3::zeros(),
+                    Matrix3::identity(),
+                    Vector3::zeros(),
+                ));
+                continue;
+            };
+            let jr = stereo_jacobian(g, &x);
+            let jp = stereo_jacobian(g, &p);
+            let jcx = jp * r;
+            let mut dp = nalgebra::Matrix3x6::<f64>::zeros();
+            dp.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&Matrix3::identity());
+            dp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(&p)));
+            let jcxi = jp * dp;
+            let (wr, wc) = (huber_weights(&rr, huber), huber_weights(&rc, huber));
+            let hxx = jr.transpose() * wr * jr + jcx.transpose() * wc * jcx;
+            let hxix: nalgebra::Matrix6x3<f64> = jcxi.transpose() * wc * jcx;
+            let bx = jr.transpose() * wr * rr + jcx.transpose() * wc * rc;
+            h += jcxi.transpose() * wc * jcxi;
+            b += jcxi.transpose() * wc * rc;
+            let Some(hinv) = hxx.try_inverse() else {
+                blocks.push((
+                    nalgebra::Matrix6x3::zeros(),
+                    Matrix3::identity(),
+                    Vector3::zeros(),
+                ));
+                continue;
+            };
+            // Schur complement: eliminate the point.
+            h -= hxix * hinv * hxix.transpose();
+            b -= hxix * hinv * bx;
+            blocks.push((hxix, hinv, bx));
+        }
+        let Some(dxi) = h.cholesky().map(|c| c.solve(&(-b))) else {
+            break;
+        };
+        if dxi.iter().any(|v| !v.is_finite()) {
+            break;
+        }
+        for (k, (hxix, hinv, bx)) in blocks.iter().enumerate() {
+            // H_XX δX = -(b_X + H_Xξ δξ)
+            let dx = -(hinv * (bx + hxix.transpose() * dxi));
+            if dx.iter().all(|v| v.is_finite()) {
+                pts[k] += dx;
+            }
+        }
+        let dr = so3_exp(&Vector3::new(dxi[3], dxi[4], dxi[5]));
+        r = dr * r;
+        t = dr * t + Vector3::new(dxi[0], dxi[1], dxi[2]);
+        if dxi.norm() < 1e-10 {
+            break;
+        }
+    }
     iso_from_rt(&r, &t)
 }
 

@@ -385,7 +385,7 @@ section!(PyTemporalParams, crate::temporal::TemporalParams, "TemporalParams", {
 });
 section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
     ransac_iterations: usize, ransac_confidence: f64, inlier_threshold: f64, min_inliers: usize, seed: u64,
-    uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64
+    uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64, refine_structure: bool
 });
 
 /// All pipeline parameters, nested by stage. Defaults are Rust's `Params::default()`.

@@ -146,6 +146,7 @@ class MotionParams:
     refine: bool
     refine_iterations: int
     huber: float
+    refine_structure: bool
     def __new__(cls) -> "MotionParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
