@@ -345,6 +345,16 @@ pub fn estimate_motion(
     })
 }
 
+/// d(exp(ξ) P)/dξ at ξ = 0 for ξ = (v, ω): [I, -[P]x].
+#[inline]
+fn d_point_d_xi(p: &Vector3<f64>) -> nalgebra::Matrix3x6<f64> {
+    let mut d = nalgebra::Matrix3x6::<f64>::zeros();
+    d.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&Matrix3::identity());
+    d.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(p)));
+    d
+}
+
 /// Gauss-Newton on SE(3) (left perturbation T ← exp(ξ) T, ξ = (v, ω)) of the stereo reprojection
 /// error in both directions, Huber-weighted, over the flagged correspondences.
 pub fn refine_motion(
@@ -374,10 +384,7 @@ pub fn refine_motion(
                 continue;
             }
             count += 1;
-            let mut dp = nalgebra::Matrix3x6::<f64>::zeros();
-            dp.fixed_view_mut::<3, 3>(0, 0)
-                .copy_from(&Matrix3::identity());
-            dp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(&p)));
+            let dp = d_point_d_xi(&p);
             let mut dq = nalgebra::Matrix3x6::<f64>::zeros();
             dq.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-r.transpose()));
             dq.fixed_view_mut::<3, 3>(0, 3)
@@ -507,10 +514,7 @@ pub fn refine_two_view(
             let jr = stereo_jacobian(g, &x);
             let jp = stereo_jacobian(g, &p);
             let jcx = jp * r;
-            let mut dp = nalgebra::Matrix3x6::<f64>::zeros();
-            dp.fixed_view_mut::<3, 3>(0, 0)
-                .copy_from(&Matrix3::identity());
-            dp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(&p)));
+            let dp = d_point_d_xi(&p);
             let jcxi = jp * dp;
             let (wr, wc) = (huber_weights(&rr, huber), huber_weights(&rc, huber));
             let hxx = jr.transpose() * wr * jr + jcx.transpose() * wc * jcx;
