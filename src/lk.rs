@@ -59,13 +59,15 @@ impl LkRefiner {
 
     /// Samples the template of A around (ax, ay) with a one-pixel margin, zero-mean, and its
     /// central-difference gradients. Returns false if it does not fit or is flat.
-    fn load_template(&mut self, a: &ImageView<'_>, ax: f32, ay: f32) -> bool {
+    fn load_template(&mut self, a: &ImageView<'_>, ax: f32, ay: f32, scale: f32) -> bool {
         let r = self.params.radius as isize;
         let side = (2 * r + 3) as usize;
+        // Template pixel w of B's frame shows A at ax + w / scale (B sees the patch `scale` times larger).
+        let inv = 1.0 / scale;
         self.raw.clear();
         for dy in -r - 1..=r + 1 {
             for dx in -r - 1..=r + 1 {
-                match bilinear(a, ax + dx as f32, ay + dy as f32) {
+                match bilinear(a, ax + dx as f32 * inv, ay + dy as f32 * inv) {
                     Some(v) => self.raw.push(v),
                     None => return false,
                 }
@@ -133,7 +135,27 @@ impl LkRefiner {
         by: f32,
         horizontal_only: bool,
     ) -> Option<LkResult> {
-        if !self.load_template(a, ax, ay) {
+        self.refine_scaled(a, ax, ay, 1.0, b, bx, by, horizontal_only)
+    }
+
+    /// As [`LkRefiner::refine`] for a patch that appears `scale` times larger in B than in A
+    /// (forward motion: scale = Z_A / Z_B). Warping the template by the predicted scale removes
+    /// the bias a translation-only fit has on an expanding patch.
+    #[allow(clippy::too_many_arguments)]
+    pub fn refine_scaled(
+        &mut self,
+        a: &ImageView<'_>,
+        ax: f32,
+        ay: f32,
+        scale: f32,
+        b: &ImageView<'_>,
+        bx: f32,
+        by: f32,
+        horizontal_only: bool,
+    ) -> Option<LkResult> {
+        if !(scale.is_finite() && scale > 0.25 && scale < 4.0)
+            || !self.load_template(a, ax, ay, scale)
+        {
             return None;
         }
         // Hessian of the template (constant: inverse compositional).
@@ -214,6 +236,45 @@ mod tests {
             "{res:?}"
         );
         assert!(res.zncc > 0.99);
+    }
+
+    /// A smooth texture zoomed by `s` about (cx, cy).
+    fn zoomed(w: usize, h: usize, s: f32, cx: f32, cy: f32) -> GrayImage {
+        let mut img = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (cx + (x as f32 - cx) / s, cy + (y as f32 - cy) / s);
+                let val = 128.0
+                    + 60.0 * (u * 0.35).sin() * (v * 0.21).cos()
+                    + 45.0 * ((u * 0.5 - v) * 0.19).sin();
+                img.set(x, y, val.round().clamp(0.0, 255.0) as u8);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn scaled_template_removes_zoom_bias() {
+        // B is A zoomed by 1.25 about (45, 38): the point (40, 40) of A moves to (38.75, 40.5).
+        let a = zoomed(90, 90, 1.0, 45.0, 38.0);
+        let b = zoomed(90, 90, 1.25, 45.0, 38.0);
+        let (av, bv) = (a.view().unwrap(), b.view().unwrap());
+        let (tx, ty): (f32, f32) = (45.0 + (40.0 - 45.0) * 1.25, 38.0 + (40.0 - 38.0) * 1.25);
+        let mut lk = LkRefiner::new(LkParams::default());
+        let scaled = lk
+            .refine_scaled(&av, 40.0, 40.0, 1.25, &bv, tx.round(), ty.round(), false)
+            .unwrap();
+        let err = |r: &LkResult| ((r.x - tx).powi(2) + (r.y - ty).powi(2)).sqrt();
+        assert!(err(&scaled) < 0.03, "scaled {scaled:?}");
+        // A translation-only fit of the unscaled template is off (or does not converge at all).
+        if let Some(plain) = lk.refine(&av, 40.0, 40.0, &bv, tx.round(), ty.round(), false) {
+            assert!(
+                err(&scaled) < err(&plain),
+                "plain {} scaled {}",
+                err(&plain),
+                err(&scaled)
+            );
+        }
     }
 
     #[test]

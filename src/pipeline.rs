@@ -234,6 +234,7 @@ impl Frontend {
         reference: &FrameData,
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
+        scale_motion: Option<&Isometry3<f64>>,
     ) -> Result<Vec<Correspondence>> {
         let g = self.rect.geometry;
         let tp = self.params.temporal;
@@ -277,11 +278,21 @@ impl Frontend {
         let mut corrs = Vec::with_capacity(matches.len());
         for (i, j, _) in matches {
             let (rf, cf) = (&reference.feats[i], &current.feats[j]);
+            // Predicted apparent growth of the patch: Z_ref / Z_cur.
+            let scale = scale_motion.map_or(1.0, |m| {
+                let z = m.transform_point(&rf.p.into()).z;
+                if z > 0.0 {
+                    (rf.p.z / z).clamp(0.5, 2.0) as f32
+                } else {
+                    1.0
+                }
+            });
             // Sub-pixel position of the reference anchor in the current left image.
-            let Some(a) = self.lk.refine(
+            let Some(a) = self.lk.refine_scaled(
                 &rl,
                 rf.obs.u as f32,
                 rf.obs.v as f32,
+                scale,
                 &cl,
                 cf.obs.u as f32,
                 cf.obs.v as f32,
@@ -302,10 +313,16 @@ impl Frontend {
             }
             if tp.circular_tolerance >= 0.0 {
                 // Reference right → current right must land where the stereo match did.
-                let Some(c) =
-                    self.lk
-                        .refine(&rr, rf.obs.ur as f32, rf.obs.v as f32, &cr, b.x, a.y, false)
-                else {
+                let Some(c) = self.lk.refine_scaled(
+                    &rr,
+                    rf.obs.ur as f32,
+                    rf.obs.v as f32,
+                    scale,
+                    &cr,
+                    b.x,
+                    a.y,
+                    false,
+                ) else {
                     continue;
                 };
                 if (c.x - b.x).abs() > tp.circular_tolerance
@@ -358,7 +375,13 @@ impl Frontend {
                 ),
             ));
         }
-        let corrs = self.correspondences(reference, current, prior)?;
+        let scale_aware = self.params.temporal.scale_aware;
+        let mut corrs = self.correspondences(
+            reference,
+            current,
+            prior,
+            if scale_aware { prior } else { None },
+        )?;
         if corrs.len() < mp.min_inliers {
             return Ok((
                 None,
@@ -374,7 +397,23 @@ impl Frontend {
                 ),
             ));
         }
-        match estimate_motion(&self.rect.geometry, &corrs, &mp, prior) {
+        let mut result = estimate_motion(&self.rect.geometry, &corrs, &mp, prior);
+        if scale_aware {
+            // Second pass: refine every match again with the scale change the first estimate
+            // predicts, then re-estimate from there.
+            if let Ok(first) = &result {
+                let m = first.motion;
+                let again = self.correspondences(reference, current, Some(&m), Some(&m))?;
+                if again.len() >= mp.min_inliers {
+                    if let Ok(second) = estimate_motion(&self.rect.geometry, &again, &mp, Some(&m))
+                    {
+                        corrs = again;
+                        result = Ok(second);
+                    }
+                }
+            }
+        }
+        match result {
             Ok(est) => {
                 let motion = self.to_physical(&est.motion);
                 let pe = PoseEstimate {

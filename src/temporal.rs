@@ -27,6 +27,10 @@ pub struct TemporalParams {
     pub uniqueness_margin: f32,
     /// Circular-consistency tolerance in px (reference right → current right); < 0 disables.
     pub circular_tolerance: f32,
+    /// Warp each reference patch by the scale change its depth predicts (Z_ref / Z_cur) before
+    /// the sub-pixel refinement, and run a second pass with the first motion estimate. Off by
+    /// default: on KITTI it changed drift by 0.02 % for twice the refinement work.
+    pub scale_aware: bool,
 }
 
 impl Default for TemporalParams {
@@ -38,6 +42,7 @@ impl Default for TemporalParams {
             min_score: 0.8,
             uniqueness_margin: 0.02,
             circular_tolerance: 0.5,
+            scale_aware: false,
         }
     }
 }

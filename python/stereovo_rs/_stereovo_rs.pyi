@@ -132,6 +132,7 @@ class TemporalParams:
     min_score: float
     uniqueness_margin: float
     circular_tolerance: float
+    scale_aware: bool
     def __new__(cls) -> "TemporalParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
