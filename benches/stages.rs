@@ -86,7 +86,7 @@ fn bench_stereo(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::from_parameter(pts.len()), &pts, |b, pts| {
             b.iter(|| {
                 pts.iter()
-                    .filter(|&&(x, y)| m.match_point(&lv, &rv, x, y).is_some())
+                    .filter(|&&(x, y)| m.match_point(x, y).is_some())
                     .count()
             })
         });

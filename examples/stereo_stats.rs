@@ -20,7 +20,7 @@ fn main() {
     let (mut dys, mut dds) = (vec![], vec![]);
     for c in &corners {
         let (x, y) = (c.ix as usize, c.iy as usize);
-        let Some(mm) = m.match_point(&lv, &rv, x, y) else {
+        let Some(mm) = m.match_point(x, y) else {
             continue;
         };
         let xr = x as f32 - mm.disparity;

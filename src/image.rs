@@ -208,6 +208,44 @@ pub fn bilinear(img: &ImageView<'_>, x: f32, y: f32) -> Option<f32> {
     Some(a + fy * (b - a))
 }
 
+/// Samples the (2r+1)² patch centred on sub-pixel (cx, cy) into `out` (row-major). A translated
+/// patch shares one set of bilinear weights, so this costs four multiply-adds per pixel with a
+/// single bounds check. Returns false when the patch (plus its interpolation margin) leaves the
+/// image.
+pub fn sample_patch(img: &ImageView<'_>, cx: f32, cy: f32, r: usize, out: &mut Vec<f32>) -> bool {
+    let (x0f, y0f) = ((cx - r as f32).floor(), (cy - r as f32).floor());
+    if !(x0f >= 0.0 && y0f >= 0.0) {
+        return false;
+    }
+    let (x0, y0) = (x0f as usize, y0f as usize);
+    let side = 2 * r + 1;
+    if x0 + side >= img.width() || y0 + side >= img.height() {
+        return false;
+    }
+    let fx = cx - r as f32 - x0f;
+    let fy = cy - r as f32 - y0f;
+    let (w00, w01, w10, w11) = (
+        (1.0 - fx) * (1.0 - fy),
+        fx * (1.0 - fy),
+        (1.0 - fx) * fy,
+        fx * fy,
+    );
+    out.clear();
+    for dy in 0..side {
+        let a = &img.row(y0 + dy)[x0..x0 + side + 1];
+        let b = &img.row(y0 + dy + 1)[x0..x0 + side + 1];
+        for k in 0..side {
+            out.push(
+                w00 * a[k] as f32
+                    + w01 * a[k + 1] as f32
+                    + w10 * b[k] as f32
+                    + w11 * b[k + 1] as f32,
+            );
+        }
+    }
+    true
+}
+
 /// Converts an interleaved HxWxC (C = 3 or 4) u8 buffer to grey (ITU-R BT.601 luma).
 pub fn rgb_to_gray(data: &[u8], width: usize, height: usize, channels: usize) -> Result<GrayImage> {
     if channels != 3 && channels != 4 {
@@ -260,6 +298,25 @@ mod tests {
         assert!(ImageView::new(&[0; 5], 2, 3).is_err());
         assert!(ImageView::with_stride(&[0; 12], 4, 3, 3).is_err());
         assert!(ImageView::new(&[0; 6], 2, 3).is_ok());
+    }
+
+    #[test]
+    fn sample_patch_matches_bilinear() {
+        let data: Vec<u8> = (0..400u32).map(|i| ((i * 37) % 251) as u8).collect();
+        let img = GrayImage::from_vec(data, 20, 20).unwrap();
+        let v = img.view().unwrap();
+        let mut out = Vec::new();
+        assert!(sample_patch(&v, 9.3, 8.7, 3, &mut out));
+        let mut k = 0;
+        for dy in -3..=3 {
+            for dx in -3..=3 {
+                let b = bilinear(&v, 9.3 + dx as f32, 8.7 + dy as f32).unwrap();
+                assert!((out[k] - b).abs() < 1e-3, "{} vs {b}", out[k]);
+                k += 1;
+            }
+        }
+        assert!(!sample_patch(&v, 2.5, 10.0, 3, &mut out));
+        assert!(!sample_patch(&v, 16.5, 10.0, 3, &mut out));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! parabola fit is biased towards integer positions ("pixel locking"); this removes it, which is
 //! what makes the depth, and so the motion, accurate.
 
-use crate::image::{bilinear, ImageView};
+use crate::image::{bilinear, sample_patch, ImageView};
 
 /// Refinement settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,13 +63,19 @@ impl LkRefiner {
         let r = self.params.radius as isize;
         let side = (2 * r + 3) as usize;
         // Template pixel w of B's frame shows A at ax + w / scale (B sees the patch `scale` times larger).
-        let inv = 1.0 / scale;
-        self.raw.clear();
-        for dy in -r - 1..=r + 1 {
-            for dx in -r - 1..=r + 1 {
-                match bilinear(a, ax + dx as f32 * inv, ay + dy as f32 * inv) {
-                    Some(v) => self.raw.push(v),
-                    None => return false,
+        if scale == 1.0 {
+            if !sample_patch(a, ax, ay, (r + 1) as usize, &mut self.raw) {
+                return false;
+            }
+        } else {
+            let inv = 1.0 / scale;
+            self.raw.clear();
+            for dy in -r - 1..=r + 1 {
+                for dx in -r - 1..=r + 1 {
+                    match bilinear(a, ax + dx as f32 * inv, ay + dy as f32 * inv) {
+                        Some(v) => self.raw.push(v),
+                        None => return false,
+                    }
                 }
             }
         }
@@ -98,13 +104,8 @@ impl LkRefiner {
 
     /// Samples B around (bx, by) into `warped`, zero-mean and scaled to the template's energy.
     fn load_warped(&mut self, b: &ImageView<'_>, bx: f32, by: f32) -> Option<f32> {
-        let r = self.params.radius as isize;
-        self.warped.clear();
-        for dy in -r..=r {
-            for dx in -r..=r {
-                self.warped
-                    .push(bilinear(b, bx + dx as f32, by + dy as f32)?);
-            }
+        if !sample_patch(b, bx, by, self.params.radius, &mut self.warped) {
+            return None;
         }
         let n = self.warped.len() as f32;
         let mean = self.warped.iter().sum::<f32>() / n;

@@ -154,6 +154,9 @@ pub struct StereoMatcher {
     params: StereoParams,
     int_left: IntegralImage,
     int_right: IntegralImage,
+    /// f32 copies of the pair, so the inner loops do no conversions.
+    left_f: Vec<f32>,
+    right_f: Vec<f32>,
     patch: Vec<f32>,
     scores: Vec<f32>,
 }
@@ -175,21 +178,17 @@ impl StereoMatcher {
     pub fn set_images(&mut self, left: &ImageView<'_>, right: &ImageView<'_>) {
         self.int_left.compute_into(left);
         self.int_right.compute_into(right);
+        to_f32_into(left, &mut self.left_f);
+        to_f32_into(right, &mut self.right_f);
     }
 
-    /// Matches the left pixel (x, y) along row y of the right image. `set_images` must have been
-    /// called with the same pair. Returns `None` when no match passes the checks.
-    pub fn match_point(
-        &mut self,
-        left: &ImageView<'_>,
-        right: &ImageView<'_>,
-        x: usize,
-        y: usize,
-    ) -> Option<RowMatch> {
+    /// Matches the left pixel (x, y) along row y of the right image of the pair last given to
+    /// `set_images`. Returns `None` when no match passes the checks.
+    pub fn match_point(&mut self, x: usize, y: usize) -> Option<RowMatch> {
         let p = self.params;
         let r = p.radius;
-        let (w, h) = (left.width(), left.height());
-        if x < r || y < r || x + r >= w || y + r >= h || x < r + p.min_disparity {
+        let (w, h) = (self.int_left.width, self.int_left.height);
+        if w == 0 || x < r || y < r || x + r >= w || y + r >= h || x < r + p.min_disparity {
             return None;
         }
         let d_hi = p.max_disparity.min(x - r);
@@ -203,8 +202,7 @@ impl StereoMatcher {
             &mut self.scores,
             &self.int_left,
             &self.int_right,
-            left,
-            right,
+            (&self.left_f, &self.right_f, w),
             x,
             y,
             x - d_hi,
@@ -224,8 +222,7 @@ impl StereoMatcher {
                 &mut self.scores,
                 &self.int_right,
                 &self.int_left,
-                right,
-                left,
+                (&self.right_f, &self.left_f, w),
                 best_xr,
                 y,
                 lo,
@@ -240,6 +237,13 @@ impl StereoMatcher {
     }
 }
 
+fn to_f32_into(img: &ImageView<'_>, out: &mut Vec<f32>) {
+    out.clear();
+    for y in 0..img.height() {
+        out.extend(img.row(y).iter().map(|&v| v as f32));
+    }
+}
+
 /// ZNCC of the patch of `a` at (x, y) against row y of `b` at positions [lo, hi]. Returns the
 /// best position, its score and the parabola sub-pixel offset.
 #[allow(clippy::too_many_arguments)]
@@ -248,8 +252,53 @@ fn search_row(
     scores: &mut Vec<f32>,
     int_a: &IntegralImage,
     int_b: &IntegralImage,
-    a: &ImageView<'_>,
-    b: &ImageView<'_>,
+    (a, b, w): (&[f32], &[f32], usize),
+    x: usize,
+    y: usize,
+    lo: usize,
+    hi: usize,
+    p: &StereoParams,
+) -> Option<(usize, f32, f32)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the running CPU supports AVX2 (checked just above).
+            return unsafe {
+                search_row_avx2(patch, scores, int_a, int_b, (a, b, w), x, y, lo, hi, p)
+            };
+        }
+    }
+    search_row_impl(patch, scores, int_a, int_b, (a, b, w), x, y, lo, hi, p)
+}
+
+/// The same code compiled for AVX2: 8-lane multiply-adds, bit-identical results (no FMA
+/// contraction happens without explicit `mul_add`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn search_row_avx2(
+    patch: &mut Vec<f32>,
+    scores: &mut Vec<f32>,
+    int_a: &IntegralImage,
+    int_b: &IntegralImage,
+    (a, b, w): (&[f32], &[f32], usize),
+    x: usize,
+    y: usize,
+    lo: usize,
+    hi: usize,
+    p: &StereoParams,
+) -> Option<(usize, f32, f32)> {
+    search_row_impl(patch, scores, int_a, int_b, (a, b, w), x, y, lo, hi, p)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn search_row_impl(
+    patch: &mut Vec<f32>,
+    scores: &mut Vec<f32>,
+    int_a: &IntegralImage,
+    int_b: &IntegralImage,
+    (a, b, w): (&[f32], &[f32], usize),
     x: usize,
     y: usize,
     lo: usize,
@@ -267,19 +316,24 @@ fn search_row(
     let mean_a = (sa / n) as f32;
     patch.clear();
     for yy in y - r..=y + r {
-        patch.extend(a.row(yy)[x - r..=x + r].iter().map(|&v| v as f32 - mean_a));
+        patch.extend(
+            a[yy * w + x - r..=yy * w + x + r]
+                .iter()
+                .map(|&v| v - mean_a),
+        );
     }
     let m = hi - lo + 1;
     scores.clear();
     scores.resize(m, 0.0);
     // Cross term: for each patch pixel, one contiguous multiply-add over all m candidates.
     for dy in 0..side {
-        let row = &b.row(y - r + dy)[lo - r..hi + r + 1];
+        let yy = y - r + dy;
+        let row = &b[yy * w + lo - r..yy * w + hi + r + 1];
         for dx in 0..side {
             let pv = patch[dy * side + dx];
             let src = &row[dx..dx + m];
             for (s, &v) in scores.iter_mut().zip(src) {
-                *s += pv * v as f32;
+                *s += pv * v;
             }
         }
     }
@@ -380,7 +434,7 @@ mod tests {
         m.set_images(&lv, &rv);
         let mut found = 0;
         for x in (80..180).step_by(10) {
-            if let Some(rm) = m.match_point(&lv, &rv, x, 20) {
+            if let Some(rm) = m.match_point(x, 20) {
                 assert!((rm.disparity - 17.0).abs() < 0.05, "{rm:?}");
                 assert!(rm.score > 0.99);
                 found += 1;
@@ -395,7 +449,7 @@ mod tests {
         let v = img.view().unwrap();
         let mut m = StereoMatcher::new(StereoParams::default()).unwrap();
         m.set_images(&v, &v);
-        assert!(m.match_point(&v, &v, 60, 15).is_none());
+        assert!(m.match_point(60, 15).is_none());
     }
 
     #[test]

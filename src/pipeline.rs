@@ -195,7 +195,7 @@ impl Frontend {
         let min_score = self.params.stereo.min_score;
         for c in &self.corners {
             let (x, y) = (c.ix as usize, c.iy as usize);
-            let Some(m) = self.stereo.match_point(&lv, &rv, x, y) else {
+            let Some(m) = self.stereo.match_point(x, y) else {
                 continue;
             };
             let xr0 = x as f32 - m.disparity;

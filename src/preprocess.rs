@@ -42,23 +42,26 @@ pub fn separable_filter_into(
             }
         }
     }
-    // Horizontal pass: interior with direct indexing, borders replicated.
+    // Horizontal pass: interior as one multiply-add sweep per tap (vectorises), borders replicated.
     for y in 0..h {
         let row = &tmp.data[y * w..(y + 1) * w];
         let dst = &mut out.data[y * w..(y + 1) * w];
-        for x in 0..w {
-            if x >= r && x + r < w {
-                let win = &row[x - r..=x + r];
-                dst[x] = win.iter().zip(kernel).map(|(a, b)| a * b).sum();
-            } else {
-                let mut acc = 0.0;
-                for (j, &kv) in kernel.iter().enumerate() {
-                    let sx =
-                        (x as isize + j as isize - r as isize).clamp(0, w as isize - 1) as usize;
-                    acc += kv * row[sx];
+        if w > 2 * r {
+            let inner = &mut dst[r..w - r];
+            inner.fill(0.0);
+            for (j, &kv) in kernel.iter().enumerate() {
+                for (d, &s) in inner.iter_mut().zip(&row[j..j + w - 2 * r]) {
+                    *d += kv * s;
                 }
-                dst[x] = acc;
             }
+        }
+        for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+            let mut acc = 0.0;
+            for (j, &kv) in kernel.iter().enumerate() {
+                let sx = (x as isize + j as isize - r as isize).clamp(0, w as isize - 1) as usize;
+                acc += kv * row[sx];
+            }
+            dst[x] = acc;
         }
     }
 }

@@ -288,8 +288,8 @@ impl Rectifier {
                 mr.apply_into(right, out_right)
             }
             None => {
-                *out_left = left.to_owned();
-                *out_right = right.to_owned();
+                copy_into(left, out_left);
+                copy_into(right, out_right);
                 Ok(())
             }
         }
@@ -307,6 +307,15 @@ impl Rectifier {
             [g.fx * pl.x / pl.z + g.cx, g.fy * pl.y / pl.z + g.cy],
             [g.fx * pr.x / pr.z + g.cx, g.fy * pr.y / pr.z + g.cy],
         ))
+    }
+}
+
+/// Copies a view into a reusable packed buffer (no allocation once the buffer has the size).
+fn copy_into(src: &ImageView<'_>, dst: &mut GrayImage) {
+    let w = src.width();
+    dst.resize(w, src.height());
+    for (y, d) in dst.data.chunks_exact_mut(w).enumerate() {
+        d.copy_from_slice(src.row(y));
     }
 }
 
