@@ -61,6 +61,9 @@ struct Tuning {
     /// RANSAC seed.
     #[arg(long)]
     seed: Option<u64>,
+    /// Worker threads (1 = single-threaded, 0 = all cores). Results do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 impl Tuning {
@@ -74,6 +77,9 @@ impl Tuning {
         }
         if let Some(s) = self.seed {
             p.motion.seed = s;
+        }
+        if let Some(t) = self.threads {
+            p.threads = t;
         }
         p
     }

@@ -188,7 +188,13 @@ impl HarrisDetector {
             let row = &resp[y * w..(y + 1) * w];
             for x in border..w - border {
                 let v = row[x];
-                if v <= thresh || v < row[x - 1] || v < row[x + 1] {
+                // Cheap 3x3 rejection before the full window (most pixels fail here).
+                if v <= thresh
+                    || v < row[x - 1]
+                    || v < row[x + 1]
+                    || v < resp[(y - 1) * w + x]
+                    || v < resp[(y + 1) * w + x]
+                {
                     continue;
                 }
                 // Full NMS window; ties are broken towards the first pixel in raster order.

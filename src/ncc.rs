@@ -37,8 +37,8 @@ pub fn zncc(a: &[f32], b: &[f32]) -> f32 {
 /// Summed-area tables of an image and of its squares (one extra leading row and column of 0).
 #[derive(Debug, Clone, Default)]
 pub struct IntegralImage {
-    width: usize,
-    height: usize,
+    pub(crate) width: usize,
+    pub(crate) height: usize,
     sum: Vec<u32>,
     sq: Vec<u64>,
 }
@@ -49,11 +49,15 @@ impl IntegralImage {
         self.width = w;
         self.height = h;
         let s = w + 1;
-        self.sum.clear();
+        // Every entry is written below except row 0 and column 0, which are zeroed explicitly:
+        // no full memset per frame.
         self.sum.resize(s * (h + 1), 0);
-        self.sq.clear();
         self.sq.resize(s * (h + 1), 0);
+        self.sum[..s].fill(0);
+        self.sq[..s].fill(0);
         for y in 0..h {
+            self.sum[(y + 1) * s] = 0;
+            self.sq[(y + 1) * s] = 0;
             let row = img.row(y);
             let (mut rs, mut rq) = (0u32, 0u64);
             for x in 0..w {
@@ -157,6 +161,12 @@ pub struct StereoMatcher {
     /// f32 copies of the pair, so the inner loops do no conversions.
     left_f: Vec<f32>,
     right_f: Vec<f32>,
+    scratch: MatchScratch,
+}
+
+/// Per-thread scratch buffers of the row search.
+#[derive(Debug, Clone, Default)]
+pub struct MatchScratch {
     patch: Vec<f32>,
     scores: Vec<f32>,
 }
@@ -185,6 +195,20 @@ impl StereoMatcher {
     /// Matches the left pixel (x, y) along row y of the right image of the pair last given to
     /// `set_images`. Returns `None` when no match passes the checks.
     pub fn match_point(&mut self, x: usize, y: usize) -> Option<RowMatch> {
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let m = self.match_point_with(&mut scratch, x, y);
+        self.scratch = scratch;
+        m
+    }
+
+    /// As [`StereoMatcher::match_point`] with caller-owned scratch space, so that several threads
+    /// can match against one prepared pair.
+    pub fn match_point_with(
+        &self,
+        scratch: &mut MatchScratch,
+        x: usize,
+        y: usize,
+    ) -> Option<RowMatch> {
         let p = self.params;
         let r = p.radius;
         let (w, h) = (self.int_left.width, self.int_left.height);
@@ -198,8 +222,8 @@ impl StereoMatcher {
         }
         // Forward: left patch against right positions xr = x - d for d in [d_lo, d_hi].
         let (best_xr, score, sub) = search_row(
-            &mut self.patch,
-            &mut self.scores,
+            &mut scratch.patch,
+            &mut scratch.scores,
             &self.int_left,
             &self.int_right,
             (&self.left_f, &self.right_f, w),
@@ -218,8 +242,8 @@ impl StereoMatcher {
                 return None;
             }
             let (bx, _, bsub) = search_row(
-                &mut self.patch,
-                &mut self.scores,
+                &mut scratch.patch,
+                &mut scratch.scores,
                 &self.int_right,
                 &self.int_left,
                 (&self.right_f, &self.left_f, w),
@@ -323,19 +347,35 @@ fn search_row_impl(
         );
     }
     let m = hi - lo + 1;
-    scores.clear();
-    scores.resize(m, 0.0);
-    // Cross term: for each patch pixel, one contiguous multiply-add over all m candidates.
-    for dy in 0..side {
-        let yy = y - r + dy;
-        let row = &b[yy * w + lo - r..yy * w + hi + r + 1];
-        for dx in 0..side {
-            let pv = patch[dy * side + dx];
-            let src = &row[dx..dx + m];
-            for (s, &v) in scores.iter_mut().zip(src) {
-                *s += pv * v;
+    scores.resize(m, 0.0); // every entry is overwritten below
+                           // Cross term, register-blocked: BLK candidates accumulate across all patch pixels before one
+                           // store. The summation order per candidate (dy outer, dx inner) is the same as a plain loop.
+    const BLK: usize = 16;
+    let mut i0 = 0;
+    while i0 + BLK <= m {
+        let mut acc = [0.0f32; BLK];
+        for dy in 0..side {
+            let base = (y - r + dy) * w + lo - r + i0;
+            let row = &b[base..base + side - 1 + BLK];
+            for (dx, &pv) in patch[dy * side..(dy + 1) * side].iter().enumerate() {
+                let src = &row[dx..dx + BLK];
+                for l in 0..BLK {
+                    acc[l] += pv * src[l];
+                }
             }
         }
+        scores[i0..i0 + BLK].copy_from_slice(&acc);
+        i0 += BLK;
+    }
+    for (i, sc) in scores.iter_mut().enumerate().skip(i0) {
+        let mut acc = 0.0f32;
+        for dy in 0..side {
+            let base = (y - r + dy) * w + lo - r + i;
+            for (dx, &pv) in patch[dy * side..(dy + 1) * side].iter().enumerate() {
+                acc += pv * b[base + dx];
+            }
+        }
+        *sc = acc;
     }
     let inv_na = 1.0 / var_a.sqrt();
     let min_var_b = (p.min_patch_std as f64).powi(2) * n;

@@ -10,7 +10,7 @@ use crate::preprocess::PreprocessParams;
 use crate::temporal::TemporalParams;
 
 /// Parameters of the whole pipeline.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]
 pub struct Params {
     pub preprocess: PreprocessParams,
@@ -19,6 +19,23 @@ pub struct Params {
     pub lk: LkParams,
     pub temporal: TemporalParams,
     pub motion: MotionParams,
+    /// Worker threads for the per-feature stages: 1 = single-threaded, 0 = all cores. Results
+    /// are bit-identical for every value.
+    pub threads: usize,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            preprocess: Default::default(),
+            harris: Default::default(),
+            stereo: Default::default(),
+            lk: Default::default(),
+            temporal: Default::default(),
+            motion: Default::default(),
+            threads: 0,
+        }
+    }
 }
 
 impl Params {

@@ -12,13 +12,14 @@ use crate::harris::{Corner, HarrisDetector};
 use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::{estimate_motion, Correspondence, StereoObs};
-use crate::ncc::StereoMatcher;
+use crate::ncc::{MatchScratch, StereoMatcher};
 use crate::params::Params;
 use crate::pose::{iso_from_rt, Motion, Pose};
 use crate::preprocess::{equalize_histogram_into, gaussian_blur_into};
 use crate::rectify::{RectifiedStereo, Rectifier};
 use crate::temporal::{match_descriptors, patch_descriptor, GridIndex};
 use crate::triangulate::{project_stereo, triangulate};
+use rayon::prelude::*;
 
 /// How a frame was tracked.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -111,6 +112,70 @@ struct FrameData {
     desc: Vec<f32>,
 }
 
+/// Scratch space of the per-feature stereo step (one per thread).
+#[derive(Debug, Clone, Default)]
+struct StereoScratch {
+    matcher: MatchScratch,
+    lk: Option<LkRefiner>,
+    desc: Vec<f32>,
+}
+
+/// What the per-feature stereo step reads: the prepared matcher and the rectified pair.
+struct StereoCtx<'a> {
+    g: RectifiedStereo,
+    matcher: &'a StereoMatcher,
+    left: ImageView<'a>,
+    right: ImageView<'a>,
+    radius: usize,
+    min_score: f32,
+    lk: crate::lk::LkParams,
+}
+
+impl StereoCtx<'_> {
+    /// Stereo-matches, refines, triangulates and describes each corner of `corners`, appending
+    /// the survivors to `feats`/`desc`.
+    fn match_chunk(
+        &self,
+        corners: &[Corner],
+        s: &mut StereoScratch,
+        feats: &mut Vec<StereoFeature>,
+        desc: &mut Vec<f32>,
+    ) {
+        let r = self.radius;
+        s.desc.resize((2 * r + 1) * (2 * r + 1), 0.0);
+        let lk = s.lk.get_or_insert_with(|| LkRefiner::new(self.lk));
+        let (lv, rv) = (&self.left, &self.right);
+        for c in corners {
+            let (x, y) = (c.ix as usize, c.iy as usize);
+            let Some(m) = self.matcher.match_point_with(&mut s.matcher, x, y) else {
+                continue;
+            };
+            let xr0 = x as f32 - m.disparity;
+            let Some(res) = lk.refine(lv, x as f32, y as f32, rv, xr0, y as f32, true) else {
+                continue;
+            };
+            if res.zncc < self.min_score {
+                continue;
+            }
+            let Some(p) = triangulate(&self.g, x as f64, y as f64, x as f64 - res.x as f64) else {
+                continue;
+            };
+            if !patch_descriptor(lv, x, y, r, &mut s.desc) {
+                continue;
+            }
+            feats.push(StereoFeature {
+                obs: StereoObs {
+                    u: x as f64,
+                    v: y as f64,
+                    ur: res.x as f64,
+                },
+                p,
+            });
+            desc.extend_from_slice(&s.desc);
+        }
+    }
+}
+
 /// Per-frame processing with reusable stage buffers.
 #[derive(Debug, Clone)]
 struct Frontend {
@@ -121,7 +186,10 @@ struct Frontend {
     lk: LkRefiner,
     corners: Vec<Corner>,
     grid: GridIndex,
-    scratch: GrayImage,
+    scratch_img: GrayImage,
+    scratch: StereoScratch,
+    /// Worker pool when `params.threads != 1`.
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
 }
 
 impl Frontend {
@@ -135,7 +203,17 @@ impl Frontend {
             lk: LkRefiner::new(params.lk),
             corners: Vec::new(),
             grid: GridIndex::default(),
-            scratch: GrayImage::default(),
+            scratch_img: GrayImage::default(),
+            scratch: StereoScratch::default(),
+            pool: match params.threads {
+                1 => None,
+                n => Some(std::sync::Arc::new(
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(n) // 0 = rayon's default: all available cores
+                        .build()
+                        .map_err(|e| Error::param("threads", e.to_string()))?,
+                )),
+            },
         })
     }
 
@@ -160,12 +238,12 @@ impl Frontend {
     fn preprocess(&mut self, img: &mut GrayImage) -> Result<()> {
         let pp = self.params.preprocess;
         if pp.equalize_histogram {
-            equalize_histogram_into(&img.view()?, &mut self.scratch);
-            std::mem::swap(img, &mut self.scratch);
+            equalize_histogram_into(&img.view()?, &mut self.scratch_img);
+            std::mem::swap(img, &mut self.scratch_img);
         }
         if pp.denoise_sigma > 0.0 {
-            gaussian_blur_into(&img.view()?, pp.denoise_sigma, &mut self.scratch)?;
-            std::mem::swap(img, &mut self.scratch);
+            gaussian_blur_into(&img.view()?, pp.denoise_sigma, &mut self.scratch_img)?;
+            std::mem::swap(img, &mut self.scratch_img);
         }
         Ok(())
     }
@@ -184,46 +262,62 @@ impl Frontend {
         self.preprocess(&mut out.left)?;
         self.preprocess(&mut out.right)?;
         let (lv, rv) = (out.left.view()?, out.right.view()?);
-        self.harris.detect_into(&lv, &mut self.corners);
-        self.stereo.set_images(&lv, &rv);
-        let g = self.rect.geometry;
-        let r = self.params.temporal.radius;
-        let dim = (2 * r + 1) * (2 * r + 1);
+        let (harris, corners, stereo) = (&mut self.harris, &mut self.corners, &mut self.stereo);
+        match &self.pool {
+            // Detection and the matcher's integral images are independent: overlap them.
+            Some(pool) => pool.install(|| {
+                rayon::join(
+                    || harris.detect_into(&lv, corners),
+                    || stereo.set_images(&lv, &rv),
+                );
+            }),
+            None => {
+                harris.detect_into(&lv, corners);
+                stereo.set_images(&lv, &rv);
+            }
+        }
+        let ctx = StereoCtx {
+            g: self.rect.geometry,
+            matcher: &self.stereo,
+            left: lv,
+            right: rv,
+            radius: self.params.temporal.radius,
+            min_score: self.params.stereo.min_score,
+            lk: self.params.lk,
+        };
         out.feats.clear();
         out.desc.clear();
-        let mut desc = vec![0.0f32; dim];
-        let min_score = self.params.stereo.min_score;
-        for c in &self.corners {
-            let (x, y) = (c.ix as usize, c.iy as usize);
-            let Some(m) = self.stereo.match_point(x, y) else {
-                continue;
-            };
-            let xr0 = x as f32 - m.disparity;
-            let Some(res) = self
-                .lk
-                .refine(&lv, x as f32, y as f32, &rv, xr0, y as f32, true)
-            else {
-                continue;
-            };
-            if res.zncc < min_score {
-                continue;
+        match &self.pool {
+            None => {
+                ctx.match_chunk(
+                    &self.corners,
+                    &mut self.scratch,
+                    &mut out.feats,
+                    &mut out.desc,
+                );
             }
-            let d = x as f64 - res.x as f64;
-            let Some(p) = triangulate(&g, x as f64, y as f64, d) else {
-                continue;
-            };
-            if !patch_descriptor(&lv, x, y, r, &mut desc) {
-                continue;
+            Some(pool) => {
+                // Chunks in parallel, concatenated in order: identical to the sequential result.
+                let chunk = self
+                    .corners
+                    .len()
+                    .div_ceil(4 * pool.current_num_threads())
+                    .max(16);
+                let parts: Vec<(Vec<StereoFeature>, Vec<f32>)> = pool.install(|| {
+                    self.corners
+                        .par_chunks(chunk)
+                        .map_init(StereoScratch::default, |scratch, cs| {
+                            let (mut f, mut d) = (Vec::new(), Vec::new());
+                            ctx.match_chunk(cs, scratch, &mut f, &mut d);
+                            (f, d)
+                        })
+                        .collect()
+                });
+                for (f, d) in parts {
+                    out.feats.extend(f);
+                    out.desc.extend(d);
+                }
             }
-            out.feats.push(StereoFeature {
-                obs: StereoObs {
-                    u: x as f64,
-                    v: y as f64,
-                    ur: res.x as f64,
-                },
-                p,
-            });
-            out.desc.extend_from_slice(&desc);
         }
         Ok(())
     }

@@ -30,16 +30,46 @@ pub fn separable_filter_into(
     let r = kernel.len() / 2;
     tmp.resize(w, h);
     out.resize(w, h);
-    // Vertical pass: whole rows at a time so the inner loop runs along memory and vectorises.
+    // Vertical pass, register-blocked over BLK columns; taps summed in kernel order.
+    const BLK: usize = 16;
     for y in 0..h {
         let dst = &mut tmp.data[y * w..(y + 1) * w];
-        dst.fill(0.0);
-        for (j, &kv) in kernel.iter().enumerate() {
-            let sy = (y as isize + j as isize - r as isize).clamp(0, h as isize - 1) as usize;
-            let row = &src.data[sy * w..(sy + 1) * w];
-            for (d, s) in dst.iter_mut().zip(row) {
-                *d += kv * s;
+        let rows: [usize; 32] = {
+            let mut a = [0usize; 32];
+            for (j, v) in a.iter_mut().enumerate().take(kernel.len().min(32)) {
+                *v = (y as isize + j as isize - r as isize).clamp(0, h as isize - 1) as usize * w;
             }
+            a
+        };
+        if kernel.len() > 32 {
+            // Very wide kernels (sigma > 10) take the plain path.
+            dst.fill(0.0);
+            for (j, &kv) in kernel.iter().enumerate() {
+                let sy = (y as isize + j as isize - r as isize).clamp(0, h as isize - 1) as usize;
+                for (d, s) in dst.iter_mut().zip(&src.data[sy * w..(sy + 1) * w]) {
+                    *d += kv * s;
+                }
+            }
+            continue;
+        }
+        let mut x0 = 0;
+        while x0 + BLK <= w {
+            let mut acc = [0.0f32; BLK];
+            for (j, &kv) in kernel.iter().enumerate() {
+                let s = &src.data[rows[j] + x0..rows[j] + x0 + BLK];
+                for l in 0..BLK {
+                    acc[l] += kv * s[l];
+                }
+            }
+            dst[x0..x0 + BLK].copy_from_slice(&acc);
+            x0 += BLK;
+        }
+        for x in x0..w {
+            let mut acc = 0.0f32;
+            for (j, &kv) in kernel.iter().enumerate() {
+                acc += kv * src.data[rows[j] + x];
+            }
+            dst[x] = acc;
         }
     }
     // Horizontal pass: interior as one multiply-add sweep per tap (vectorises), borders replicated.
@@ -47,12 +77,25 @@ pub fn separable_filter_into(
         let row = &tmp.data[y * w..(y + 1) * w];
         let dst = &mut out.data[y * w..(y + 1) * w];
         if w > 2 * r {
-            let inner = &mut dst[r..w - r];
-            inner.fill(0.0);
-            for (j, &kv) in kernel.iter().enumerate() {
-                for (d, &s) in inner.iter_mut().zip(&row[j..j + w - 2 * r]) {
-                    *d += kv * s;
+            let n = w - 2 * r;
+            let mut x0 = 0;
+            while x0 + BLK <= n {
+                let mut acc = [0.0f32; BLK];
+                for (j, &kv) in kernel.iter().enumerate() {
+                    let s = &row[x0 + j..x0 + j + BLK];
+                    for l in 0..BLK {
+                        acc[l] += kv * s[l];
+                    }
                 }
+                dst[r + x0..r + x0 + BLK].copy_from_slice(&acc);
+                x0 += BLK;
+            }
+            for x in x0..n {
+                let mut acc = 0.0f32;
+                for (j, &kv) in kernel.iter().enumerate() {
+                    acc += kv * row[x + j];
+                }
+                dst[r + x] = acc;
             }
         }
         for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {

@@ -403,6 +403,9 @@ struct PyParams {
     temporal: Py<PyTemporalParams>,
     #[pyo3(get, set)]
     motion: Py<PyMotionParams>,
+    /// Worker threads: 1 = single-threaded, 0 = all cores (results are identical).
+    #[pyo3(get, set)]
+    threads: usize,
 }
 
 impl PyParams {
@@ -419,6 +422,7 @@ impl PyParams {
             lk: Py::new(py, PyLkParams { inner: p.lk })?,
             temporal: Py::new(py, PyTemporalParams { inner: p.temporal })?,
             motion: Py::new(py, PyMotionParams { inner: p.motion })?,
+            threads: p.threads,
         })
     }
     fn to_rust(&self, py: Python<'_>) -> crate::Params {
@@ -429,6 +433,7 @@ impl PyParams {
         p.lk = self.lk.borrow(py).inner;
         p.temporal = self.temporal.borrow(py).inner;
         p.motion = self.motion.borrow(py).inner;
+        p.threads = self.threads;
         p
     }
 }
@@ -455,13 +460,14 @@ impl PyParams {
     }
     fn __repr__(&self, py: Python<'_>) -> String {
         format!(
-            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={})",
+            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  threads={})",
             self.preprocess.borrow(py).__repr__(),
             self.harris.borrow(py).__repr__(),
             self.stereo.borrow(py).__repr__(),
             self.lk.borrow(py).__repr__(),
             self.temporal.borrow(py).__repr__(),
-            self.motion.borrow(py).__repr__()
+            self.motion.borrow(py).__repr__(),
+            self.threads
         )
     }
 }

@@ -161,6 +161,8 @@ class Params:
     lk: LkParams
     temporal: TemporalParams
     motion: MotionParams
+    threads: int
+    """Worker threads: 1 = single-threaded, 0 = all cores (results are identical)."""
     def __new__(cls) -> "Params": ...
     @staticmethod
     def paper_rig() -> "Params":
