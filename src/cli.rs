@@ -286,6 +286,9 @@ fn dispatch(cmd: Command) -> Result<()> {
                     Err(e) => match on_bad_image {
                         OnBadImage::Skip => {
                             bar.println(format!("skipping frame {i}: {e}"));
+                            if let Some(w) = log_w.as_mut() {
+                                w.line(&format!("{i},unreadable,,,,,"))?;
+                            }
                             skipped += 1;
                             bar.inc(1);
                             continue;

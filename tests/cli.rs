@@ -1,0 +1,177 @@
+//! The CLI end to end on a small synthetic recording written to a temporary folder: a full run,
+//! an interrupted run resumed with --resume, and corrupt image files (skip or stop).
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Matrix3, Vector3};
+use stereovo::calib::rig_to_toml;
+use stereovo::cli::main_with_args;
+use stereovo::image::save_gray;
+use stereovo::pose::{iso_from_rt, rot_y};
+use stereovo::synth::{paper_scene, render_sequence, RenderParams};
+use stereovo::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat};
+use stereovo::StereoRig;
+
+/// A rectified 640x480 rig (f = 600 px, 20 cm baseline, units cm) driving 8 frames forward.
+fn recording(dir: &Path) -> Vec<stereovo::Pose> {
+    let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
+    let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
+    let mount = iso_from_rt(
+        &stereovo::pose::rot_x(-10f64.to_radians()),
+        &Vector3::zeros(),
+    );
+    let poses: Vec<Isometry3<f64>> = (0..8)
+        .map(|i| {
+            iso_from_rt(
+                &rot_y((0.2 * i as f64).to_radians()),
+                &Vector3::new(0.3 * i as f64, 0.0, -20.0 + 2.0 * i as f64),
+            )
+        })
+        .collect();
+    let seq = render_sequence(
+        &paper_scene(),
+        &rig,
+        &mount,
+        &poses,
+        &RenderParams {
+            supersample: 2,
+            noise_sigma: 0.5,
+            noise_seed: 3,
+        },
+    );
+    for side in ["left", "right"] {
+        std::fs::create_dir_all(dir.join(side)).unwrap();
+    }
+    for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
+        save_gray(l, &dir.join(format!("left/{i:06}.png"))).unwrap();
+        save_gray(r, &dir.join(format!("right/{i:06}.png"))).unwrap();
+    }
+    std::fs::write(dir.join("rig.toml"), rig_to_toml(&rig)).unwrap();
+    seq.poses
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("stereovo-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run(dir: &Path, out: &Path, extra: &[&str]) -> i32 {
+    let mut args: Vec<String> = ["stereovo", "run", "--quiet", "--calib"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    for a in [
+        dir.join("rig.toml"),
+        PathBuf::from("--left"),
+        dir.join("left"),
+        PathBuf::from("--right"),
+        dir.join("right"),
+        PathBuf::from("--out"),
+        out.to_path_buf(),
+    ] {
+        args.push(a.display().to_string());
+    }
+    args.extend(extra.iter().map(|s| s.to_string()));
+    main_with_args(args)
+}
+
+#[test]
+fn full_run_interrupted_run_and_corrupt_images() {
+    let dir = tmpdir("rec");
+    let gt = recording(&dir);
+    let out = dir.join("est.txt");
+    assert_eq!(
+        run(
+            &dir,
+            &out,
+            &["--log", dir.join("log.csv").to_str().unwrap()]
+        ),
+        0
+    );
+    let (full, _) = load_trajectory(&out).unwrap();
+    assert_eq!(full.len(), 8);
+    let ev = stereovo::eval::evaluate(&gt, &full).unwrap();
+    // Measured: ~0.05 % drift on this 14 cm path; bound 10x.
+    assert!(ev.final_drift_percent < 1.0, "{ev}");
+    assert!(
+        !dir.join("est.txt.partial").exists(),
+        "partial file renamed at the end"
+    );
+
+    // Interrupted after 4 frames: the partial file holds them; --resume finishes the run.
+    let out2 = dir.join("est2.txt");
+    let partial = dir.join("est2.txt.partial");
+    save_trajectory(&partial, &full[..4], TrajectoryFormat::Kitti, None).unwrap();
+    assert_eq!(run(&dir, &out2, &["--resume"]), 0);
+    let (resumed, _) = load_trajectory(&out2).unwrap();
+    assert_eq!(resumed.len(), 8);
+    for (a, b) in full[..4].iter().zip(&resumed[..4]) {
+        assert!(
+            (a.matrix() - b.matrix()).amax() < 1e-8,
+            "kept poses are unchanged"
+        );
+    }
+    let ev = stereovo::eval::evaluate(&gt, &resumed).unwrap();
+    assert!(ev.final_drift_percent < 1.0, "resumed run: {ev}");
+
+    // A corrupt image: skipped (and logged) by default, or the run stops naming the file.
+    std::fs::write(dir.join("left/000005.png"), b"not a png").unwrap();
+    let out3 = dir.join("est3.txt");
+    let log3 = dir.join("log3.csv");
+    assert_eq!(run(&dir, &out3, &["--log", log3.to_str().unwrap()]), 0);
+    assert_eq!(load_trajectory(&out3).unwrap().0.len(), 7);
+    assert!(std::fs::read_to_string(&log3)
+        .unwrap()
+        .contains("5,unreadable"));
+    let out4 = dir.join("est4.txt");
+    assert_eq!(run(&dir, &out4, &["--on-bad-image", "stop"]), 1);
+    assert_eq!(
+        load_trajectory(&dir.join("est4.txt.partial"))
+            .unwrap()
+            .0
+            .len(),
+        5,
+        "frames before the bad one are kept"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_arguments_fail_cleanly() {
+    let dir = tmpdir("bad");
+    let out = dir.join("o.txt");
+    // Missing folders and unknown calibration files are errors with exit code 1, never panics.
+    let code = main_with_args(
+        [
+            "stereovo",
+            "run",
+            "--calib",
+            "/nonexistent/calib.txt",
+            "--left",
+            "/nonexistent/l",
+            "--right",
+            "/nonexistent/r",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.display().to_string()])
+        .collect(),
+    );
+    assert_eq!(code, 1);
+    assert_eq!(
+        main_with_args(vec!["stereovo".into(), "frobnicate".into()]),
+        2
+    );
+    assert_eq!(
+        main_with_args(vec![
+            "stereovo".into(),
+            "demo".into(),
+            "--frames".into(),
+            "1".into()
+        ]),
+        1
+    );
+}
