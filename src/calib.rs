@@ -35,6 +35,12 @@ pub enum CalibFormat {
     Kitti,
     RigToml,
     RigYaml,
+    /// OpenCV FileStorage stereo YAML (`K1 D1 K2 D2 R T`, or `M1`/`M2`).
+    OpenCv,
+    /// Kalibr camchain (`cam0`/`cam1` with `intrinsics`, `distortion_coeffs`, `T_cn_cnm1`).
+    Kalibr,
+    /// A pair of ROS camera_info YAML files (see [`load_ros_pair`]).
+    Ros,
 }
 
 impl std::str::FromStr for CalibFormat {
@@ -44,9 +50,14 @@ impl std::str::FromStr for CalibFormat {
             "kitti" => Ok(Self::Kitti),
             "toml" | "rig" | "rig-toml" => Ok(Self::RigToml),
             "yaml" | "yml" | "rig-yaml" => Ok(Self::RigYaml),
+            "opencv" => Ok(Self::OpenCv),
+            "kalibr" => Ok(Self::Kalibr),
+            "ros" => Ok(Self::Ros),
             other => Err(Error::param(
                 "format",
-                format!("unknown calibration format `{other}` (kitti, toml, yaml)"),
+                format!(
+                    "unknown calibration format `{other}` (kitti, toml, yaml, opencv, kalibr, ros)"
+                ),
             )),
         }
     }
@@ -70,7 +81,7 @@ pub fn detect_format(path: &Path, text: &str) -> CalibFormat {
         .to_ascii_lowercase();
     match ext.as_str() {
         "toml" => CalibFormat::RigToml,
-        "yaml" | "yml" => CalibFormat::RigYaml,
+        "yaml" | "yml" => yaml_flavour(text),
         _ => {
             let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
             let numeric = first.split_whitespace().all(|t| t.parse::<f64>().is_ok());
@@ -79,10 +90,313 @@ pub fn detect_format(path: &Path, text: &str) -> CalibFormat {
             } else if text.contains("T_right_left") && text.contains('=') {
                 CalibFormat::RigToml
             } else {
-                CalibFormat::RigYaml
+                yaml_flavour(text)
             }
         }
     }
+}
+
+/// Which YAML calibration this is, from its content.
+fn yaml_flavour(text: &str) -> CalibFormat {
+    if text.contains("opencv-matrix") || text.trim_start().starts_with("%YAML:1.0") {
+        CalibFormat::OpenCv
+    } else if text.contains("T_cn_cnm1") || (text.contains("cam0:") && text.contains("intrinsics"))
+    {
+        CalibFormat::Kalibr
+    } else if text.contains("camera_matrix") && text.contains("projection_matrix") {
+        CalibFormat::Ros
+    } else {
+        CalibFormat::RigYaml
+    }
+}
+
+/// A YAML document with the text kept for error line numbers.
+struct Yaml<'a> {
+    name: &'a str,
+    text: &'a str,
+    root: serde_yaml_ng::Value,
+}
+
+impl<'a> Yaml<'a> {
+    fn parse(text: &'a str, name: &'a str) -> Result<Self> {
+        let root = serde_yaml_ng::from_str(text).map_err(|e| {
+            parse_err(
+                name,
+                e.location().map_or(0, |l| l.line()),
+                "yaml",
+                e.to_string(),
+            )
+        })?;
+        Ok(Self { name, text, root })
+    }
+    /// 1-based line of the first `key:` in the text (0 if absent), for error messages.
+    fn line_of(&self, key: &str) -> usize {
+        let pat = format!("{key}:");
+        self.text
+            .lines()
+            .position(|l| l.trim_start().starts_with(&pat))
+            .map_or(0, |i| i + 1)
+    }
+    fn err(&self, key: &str, reason: impl Into<String>) -> Error {
+        parse_err(
+            self.name,
+            self.line_of(key.rsplit('.').next().unwrap_or(key)),
+            key,
+            reason,
+        )
+    }
+    /// Looks up a dotted path.
+    fn get(&self, path: &str) -> Option<&serde_yaml_ng::Value> {
+        path.split('.').try_fold(&self.root, |v, k| v.get(k))
+    }
+    fn numbers(&self, path: &str) -> Result<Vec<f64>> {
+        let v = self.get(path).ok_or_else(|| self.err(path, "missing"))?;
+        // OpenCV and ROS matrices are {rows, cols, data: [...]}; Kalibr uses plain (nested) lists.
+        let data = v.get("data").unwrap_or(v);
+        let mut out = Vec::new();
+        flatten_numbers(data, &mut out).map_err(|r| self.err(path, r))?;
+        if out.iter().any(|x| !x.is_finite()) {
+            return Err(self.err(path, "non-finite value"));
+        }
+        Ok(out)
+    }
+    fn matrix<const R: usize, const C: usize>(
+        &self,
+        path: &str,
+    ) -> Result<nalgebra::SMatrix<f64, R, C>> {
+        let v = self.numbers(path)?;
+        if v.len() != R * C {
+            return Err(self.err(
+                path,
+                format!("expected {R}x{C} = {} numbers, found {}", R * C, v.len()),
+            ));
+        }
+        Ok(nalgebra::SMatrix::<f64, R, C>::from_row_slice(&v))
+    }
+    fn first_of(&self, paths: &[&'static str]) -> Option<&'static str> {
+        paths.iter().copied().find(|p| self.get(p).is_some())
+    }
+}
+
+fn flatten_numbers(
+    v: &serde_yaml_ng::Value,
+    out: &mut Vec<f64>,
+) -> std::result::Result<(), String> {
+    match v {
+        serde_yaml_ng::Value::Number(n) => {
+            out.push(n.as_f64().ok_or("number out of range")?);
+            Ok(())
+        }
+        serde_yaml_ng::Value::Sequence(s) => s.iter().try_for_each(|x| flatten_numbers(x, out)),
+        other => Err(format!("expected numbers, found {other:?}")),
+    }
+}
+
+fn distortion_from(y: &Yaml<'_>, path: &str, model: &str) -> Result<Distortion> {
+    let c = y.numbers(path)?;
+    let get = |i: usize| c.get(i).copied().unwrap_or(0.0);
+    match model.to_ascii_lowercase().as_str() {
+        "radtan" | "plumb_bob" | "rational_polynomial" if c.len() >= 4 => {
+            if c.len() > 5 && c[5..].iter().any(|v| *v != 0.0) {
+                return Err(y.err(
+                    path,
+                    "only k1 k2 p1 p2 k3 are supported (rational/thin-prism terms are not)",
+                ));
+            }
+            Ok(Distortion::RadTan {
+                k1: get(0),
+                k2: get(1),
+                p1: get(2),
+                p2: get(3),
+                k3: get(4),
+            })
+        }
+        "equidistant" | "fisheye" | "equi" if c.len() == 4 => Ok(Distortion::Equidistant {
+            k1: c[0],
+            k2: c[1],
+            k3: c[2],
+            k4: c[3],
+        }),
+        _ if c.iter().all(|v| *v == 0.0) => Ok(Distortion::None),
+        m => Err(y.err(
+            path,
+            format!(
+                "distortion model `{m}` with {} coefficients is not supported",
+                c.len()
+            ),
+        )),
+    }
+}
+
+/// OpenCV FileStorage stereo calibration (`cv::stereoCalibrate` output): `K1 D1 K2 D2 R T`
+/// (or `M1 M2`), x_right = R x_left + T. The image size comes from `image_width`/`image_height`,
+/// `imageSize`/`image_size`, or the caller.
+pub fn parse_opencv(
+    text: &str,
+    name: &str,
+    image_size: Option<(usize, usize)>,
+) -> Result<StereoRig> {
+    // FileStorage's `%YAML:1.0` directive and `!!opencv-matrix` tags are not YAML 1.2. Lines are
+    // kept (blanked) so that error line numbers still match the file.
+    let cleaned: String = text
+        .lines()
+        .map(|l| {
+            if l.trim_start().starts_with("%YAML") {
+                ""
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+        .replace("!!opencv-matrix", "")
+        .replace("!!opencv-nd-matrix", "");
+    let y = Yaml::parse(&cleaned, name)?;
+    let size = match (
+        y.get("image_width"),
+        y.get("image_height"),
+        y.first_of(&["imageSize", "image_size"]),
+    ) {
+        (Some(w), Some(h), _) => (
+            w.as_u64().unwrap_or(0) as usize,
+            h.as_u64().unwrap_or(0) as usize,
+        ),
+        (_, _, Some(k)) => {
+            let v = y.numbers(k)?;
+            if v.len() != 2 {
+                return Err(y.err(k, "expected [width, height]"));
+            }
+            (v[0] as usize, v[1] as usize)
+        }
+        _ => image_size.ok_or_else(|| y.err("image_width", "missing; give the image size"))?,
+    };
+    let kl = y
+        .first_of(&["K1", "M1", "cameraMatrix1"])
+        .ok_or_else(|| y.err("K1", "missing (K1 or M1)"))?;
+    let kr = y
+        .first_of(&["K2", "M2", "cameraMatrix2"])
+        .ok_or_else(|| y.err("K2", "missing (K2 or M2)"))?;
+    let mk = |k: &str, d: Option<&'static str>| -> Result<Camera> {
+        let km = y.matrix::<3, 3>(k)?;
+        let cam = Camera::from_k(&km, size.0, size.1).map_err(|e| y.err(k, e.to_string()))?;
+        match d {
+            Some(d) => {
+                let n = y.numbers(d)?.len();
+                let model = if n == 4 && y.get("fisheye").is_some() {
+                    "fisheye"
+                } else {
+                    "plumb_bob"
+                };
+                cam.with_distortion(distortion_from(&y, d, model)?)
+                    .map_err(|e| y.err(d, e.to_string()))
+            }
+            None => Ok(cam),
+        }
+    };
+    let left = mk(kl, y.first_of(&["D1", "distCoeffs1"]))?;
+    let right = mk(kr, y.first_of(&["D2", "distCoeffs2"]))?;
+    let r = y.matrix::<3, 3>("R")?;
+    let t = y.numbers("T")?;
+    if t.len() != 3 {
+        return Err(y.err("T", format!("expected 3 numbers, found {}", t.len())));
+    }
+    crate::pose::check_rotation(&r, "R").map_err(|e| y.err("R", e.to_string()))?;
+    let iso = crate::pose::iso_from_rt(&r, &nalgebra::Vector3::new(t[0], t[1], t[2]));
+    StereoRig::from_isometry(left, right, iso).map_err(|e| y.err("T", e.to_string()))
+}
+
+/// Kalibr camchain: `cam0`, `cam1` with `intrinsics: [fu, fv, pu, pv]`, `resolution: [w, h]`,
+/// `distortion_model`/`distortion_coeffs`, and `cam1.T_cn_cnm1` (maps cam0 points into cam1).
+pub fn parse_kalibr(text: &str, name: &str) -> Result<StereoRig> {
+    let y = Yaml::parse(text, name)?;
+    let cam = |c: &str| -> Result<Camera> {
+        let model = y
+            .get(&format!("{c}.camera_model"))
+            .and_then(|v| v.as_str())
+            .unwrap_or("pinhole");
+        if model != "pinhole" {
+            return Err(y.err(
+                &format!("{c}.camera_model"),
+                format!("`{model}` is not supported (pinhole only)"),
+            ));
+        }
+        let i = y.numbers(&format!("{c}.intrinsics"))?;
+        let res = y.numbers(&format!("{c}.resolution"))?;
+        if i.len() != 4 {
+            return Err(y.err(&format!("{c}.intrinsics"), "expected [fu, fv, pu, pv]"));
+        }
+        if res.len() != 2 {
+            return Err(y.err(&format!("{c}.resolution"), "expected [width, height]"));
+        }
+        let cam = Camera::new(i[0], i[1], i[2], i[3], res[0] as usize, res[1] as usize)
+            .map_err(|e| y.err(&format!("{c}.intrinsics"), e.to_string()))?;
+        let dpath = format!("{c}.distortion_coeffs");
+        if y.get(&dpath).is_none() {
+            return Ok(cam);
+        }
+        let dm = y
+            .get(&format!("{c}.distortion_model"))
+            .and_then(|v| v.as_str())
+            .unwrap_or("radtan")
+            .to_string();
+        cam.with_distortion(distortion_from(&y, &dpath, &dm)?)
+            .map_err(|e| y.err(&dpath, e.to_string()))
+    };
+    let left = cam("cam0")?;
+    let right = cam("cam1")?;
+    let t = y.matrix::<4, 4>("cam1.T_cn_cnm1")?;
+    StereoRig::new(left, right, &t).map_err(|e| y.err("cam1.T_cn_cnm1", e.to_string()))
+}
+
+/// A stereo rig from the two ROS camera_info YAML files of a calibrated pair
+/// (`camera_calibration` output): K, D, the rectification rotations R and the right projection
+/// matrix, whose P[0,3] = -f' B gives the baseline.
+pub fn load_ros_pair(left: &Path, right: &Path) -> Result<StereoRig> {
+    let lt = std::fs::read_to_string(left).map_err(|e| Error::io(left, e))?;
+    let rt = std::fs::read_to_string(right).map_err(|e| Error::io(right, e))?;
+    let (ln, rn) = (left.display().to_string(), right.display().to_string());
+    let (ly, ry) = (Yaml::parse(&lt, &ln)?, Yaml::parse(&rt, &rn)?);
+    type Info = (Camera, Matrix3<f64>, nalgebra::SMatrix<f64, 3, 4>);
+    let cam = |y: &Yaml<'_>| -> Result<Info> {
+        let dim = |k: &str| {
+            y.get(k)
+                .and_then(|v| v.as_u64())
+                .map(|v| v as usize)
+                .ok_or_else(|| y.err(k, "missing"))
+        };
+        let (w, h) = (dim("image_width")?, dim("image_height")?);
+        let k = y.matrix::<3, 3>("camera_matrix")?;
+        let mut c = Camera::from_k(&k, w, h).map_err(|e| y.err("camera_matrix", e.to_string()))?;
+        if y.get("distortion_coefficients").is_some() {
+            let model = y
+                .get("distortion_model")
+                .and_then(|v| v.as_str())
+                .unwrap_or("plumb_bob")
+                .to_string();
+            let d = distortion_from(y, "distortion_coefficients", &model)?;
+            c = c
+                .with_distortion(d)
+                .map_err(|e| y.err("distortion_coefficients", e.to_string()))?;
+        }
+        let r = y.matrix::<3, 3>("rectification_matrix")?;
+        crate::pose::check_rotation(&r, "rectification_matrix")
+            .map_err(|e| y.err("rectification_matrix", e.to_string()))?;
+        Ok((c, r, y.matrix::<3, 4>("projection_matrix")?))
+    };
+    let (lc, rl, _) = cam(&ly)?;
+    let (rc, rr, pr) = cam(&ry)?;
+    let baseline = -pr[(0, 3)] / pr[(0, 0)];
+    if !(baseline.is_finite() && baseline > 0.0) {
+        return Err(ry.err(
+            "projection_matrix",
+            format!("P[0,3] must be -fx * baseline < 0 for the right camera (baseline {baseline})"),
+        ));
+    }
+    // p_rect_r = p_rect_l - (B, 0, 0) and p_rect = R p_cam, so p_r = Rrᵀ (Rl p_l - (B, 0, 0)).
+    let rot = rr.transpose() * rl;
+    let t = rr.transpose() * nalgebra::Vector3::new(-baseline, 0.0, 0.0);
+    StereoRig::from_isometry(lc, rc, crate::pose::iso_from_rt(&rot, &t))
+        .map_err(|e| ry.err("projection_matrix", e.to_string()))
 }
 
 /// Reads a calibration file; `format` overrides detection. `width`/`height` are required for
@@ -122,6 +436,14 @@ pub fn load_rig(
             })?;
             f.into_rig(&name)
         }
+        CalibFormat::OpenCv => parse_opencv(&text, &name, image_size),
+        CalibFormat::Kalibr => parse_kalibr(&text, &name),
+        CalibFormat::Ros => Err(parse_err(
+            &name,
+            0,
+            "camera_info",
+            "a ROS camera_info file holds one camera: load the pair with load_ros_pair(left, right)",
+        )),
     }
 }
 
@@ -337,6 +659,86 @@ pub fn rig_to_toml(rig: &StereoRig) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    const OPENCV: &str = "%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\nK1: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 500., 0., 319.5, 0., 500., 239.5, 0., 0., 1. ]\nD1: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ -0.1, 0.01, 0., 0., 0. ]\nK2: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 505., 0., 320.5, 0., 505., 240.5, 0., 0., 1. ]\nD2: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ -0.12, 0.02, 0., 0., 0. ]\nR: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 1., 0., 0., 0., 1., 0., 0., 0., 1. ]\nT: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ -0.12, 0., 0. ]\n";
+
+    const KALIBR: &str = "cam0:\n  camera_model: pinhole\n  intrinsics: [458.654, 457.296, 367.215, 248.375]\n  distortion_model: radtan\n  distortion_coeffs: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]\n  resolution: [752, 480]\n  rostopic: /cam0/image_raw\ncam1:\n  T_cn_cnm1:\n  - [0.9999972, -0.0023171, -0.0002343, -0.1100741]\n  - [0.0023174, 0.9999834, 0.0053433, 0.0003993]\n  - [0.0002219, -0.0053439, 0.9999857, -0.000853]\n  - [0.0, 0.0, 0.0, 1.0]\n  camera_model: pinhole\n  intrinsics: [457.587, 456.134, 379.999, 255.238]\n  distortion_model: radtan\n  distortion_coeffs: [-0.28368365, 0.07451284, -0.00010473, -3.55590700e-05]\n  resolution: [752, 480]\n";
+
+    fn ros(name: &str, tx: f64) -> String {
+        format!("image_width: 640\nimage_height: 480\ncamera_name: {name}\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [500, 0, 320, 0, 500, 240, 0, 0, 1]\ndistortion_model: plumb_bob\ndistortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [-0.05, 0.01, 0, 0, 0]\nrectification_matrix:\n  rows: 3\n  cols: 3\n  data: [0.9998477, 0, 0.0174524, 0, 1, 0, -0.0174524, 0, 0.9998477]\nprojection_matrix:\n  rows: 3\n  cols: 4\n  data: [480, 0, 320, {tx}, 0, 480, 240, 0, 0, 0, 1, 0]\n")
+    }
+
+    #[test]
+    fn opencv_kalibr_and_ros_formats() {
+        let dir = std::env::temp_dir().join(format!("stereovo-calib-fmt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = write(&dir, "stereo.yml", OPENCV);
+        assert_eq!(detect_format(&p, OPENCV), CalibFormat::OpenCv);
+        let rig = load_rig(&p, None, None).unwrap();
+        assert!(
+            (rig.baseline() - 0.12).abs() < 1e-12 && rig.right.fx == 505.0 && !rig.is_rectified()
+        );
+        assert!(matches!(rig.left.distortion, Distortion::RadTan { k1, .. } if k1 == -0.1));
+
+        let p = write(&dir, "camchain.yaml", KALIBR);
+        assert_eq!(detect_format(&p, KALIBR), CalibFormat::Kalibr);
+        let rig = load_rig(&p, None, None).unwrap();
+        assert!((rig.baseline() - 0.1100775).abs() < 1e-4);
+        assert_eq!((rig.left.width, rig.left.height), (752, 480));
+
+        let (l, r) = (
+            write(&dir, "left.yaml", &ros("left", 0.0)),
+            write(&dir, "right.yaml", &ros("right", -48.0)),
+        );
+        let rig = load_ros_pair(&l, &r).unwrap();
+        assert!((rig.baseline() - 0.1).abs() < 1e-9, "{}", rig.baseline());
+        assert!(load_rig(&l, None, None)
+            .unwrap_err()
+            .to_string()
+            .contains("load_ros_pair"));
+        let bad_r = write(&dir, "right_bad.yaml", &ros("right", 48.0));
+        let e = load_ros_pair(&l, &bad_r).unwrap_err().to_string();
+        assert!(
+            e.contains("right_bad.yaml") && e.contains("projection_matrix"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn yaml_errors_name_file_line_and_field() {
+        let dir = std::env::temp_dir().join(format!("stereovo-calib-err-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = OPENCV.replace("data: [ -0.12, 0., 0. ]", "data: [ -0.12, 0. ]");
+        let e = load_rig(&write(&dir, "s.yml", &bad), None, None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("s.yml:") && e.contains("`T`") && e.contains("3 numbers"),
+            "{e}"
+        );
+        let bad = KALIBR.replace(
+            "intrinsics: [458.654, 457.296, 367.215, 248.375]",
+            "intrinsics: [458.654, 457.296]",
+        );
+        let e = load_rig(&write(&dir, "c.yaml", &bad), None, None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("c.yaml:3") && e.contains("cam0.intrinsics"),
+            "{e}"
+        );
+        let bad = OPENCV.replace("K2:", "Kx:");
+        let e = load_rig(&write(&dir, "m.yml", &bad), None, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("K2") && e.contains("missing"), "{e}");
+    }
 
     const KITTI: &str = "7.070912e+02 0 6.018873e+02 0 0 7.070912e+02 1.831104e+02 0 0 0 1 0\n7.070912e+02 0 6.018873e+02 -3.798145e+02 0 7.070912e+02 1.831104e+02 0 0 0 1 0";
 

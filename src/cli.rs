@@ -92,9 +92,21 @@ enum Command {
         /// Calibration: KITTI calib.txt or a stereovo rig file (.toml/.yaml).
         #[arg(long)]
         calib: PathBuf,
-        /// Calibration format (default: detected).
+        /// Calibration format: kitti, toml, yaml, opencv, kalibr (default: detected).
         #[arg(long)]
         calib_format: Option<String>,
+        /// The right camera's ROS camera_info file (--calib is then the left one).
+        #[arg(long)]
+        calib_right: Option<PathBuf>,
+        /// TUM timestamps: a times.txt with one time (s) per frame.
+        #[arg(long, conflicts_with_all = ["rate", "mtime"])]
+        times: Option<PathBuf>,
+        /// TUM timestamps from a frame rate (Hz): t = frame / rate.
+        #[arg(long, conflicts_with = "mtime")]
+        rate: Option<f64>,
+        /// TUM timestamps from the left images' modification times.
+        #[arg(long)]
+        mtime: bool,
         /// Folder of left images (PNG/PGM, sorted by name).
         #[arg(long)]
         left: PathBuf,
@@ -189,6 +201,63 @@ fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(v)
 }
 
+/// One timestamp per frame: from times.txt, a rate, file modification times, or the index.
+fn frame_times(
+    images: &[PathBuf],
+    times: Option<&Path>,
+    rate: Option<f64>,
+    mtime: bool,
+) -> Result<Vec<f64>> {
+    if let Some(p) = times {
+        let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
+        let v: Vec<f64> = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+            .map(|(i, l)| {
+                l.split_whitespace()
+                    .next()
+                    .unwrap_or("")
+                    .parse::<f64>()
+                    .map_err(|_| Error::Parse {
+                        path: p.display().to_string(),
+                        line: i + 1,
+                        field: "time".into(),
+                        reason: format!("`{}` is not a number", l.trim()),
+                    })
+            })
+            .collect::<Result<_>>()?;
+        if v.len() < images.len() {
+            return Err(Error::InvalidInput(format!(
+                "{}: {} times for {} frames",
+                p.display(),
+                v.len(),
+                images.len()
+            )));
+        }
+        return Ok(v);
+    }
+    if let Some(r) = rate {
+        if !(r > 0.0 && r.is_finite()) {
+            return Err(Error::param("rate", format!("must be > 0, got {r}")));
+        }
+        return Ok((0..images.len()).map(|i| i as f64 / r).collect());
+    }
+    if mtime {
+        return images
+            .iter()
+            .map(|p| {
+                let m = std::fs::metadata(p)
+                    .and_then(|m| m.modified())
+                    .map_err(|e| Error::io(p, e))?;
+                Ok(m.duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64()))
+            })
+            .collect();
+    }
+    Ok((0..images.len()).map(|i| i as f64).collect())
+}
+
 fn partial_path(out: &Path) -> PathBuf {
     let mut s = out.as_os_str().to_owned();
     s.push(".partial");
@@ -213,6 +282,10 @@ fn dispatch(cmd: Command) -> Result<()> {
         Command::Run {
             calib,
             calib_format,
+            calib_right,
+            times,
+            rate,
+            mtime,
             left,
             right,
             out,
@@ -239,7 +312,11 @@ fn dispatch(cmd: Command) -> Result<()> {
                 .as_deref()
                 .map(str::parse::<CalibFormat>)
                 .transpose()?;
-            let rig = load_rig(&calib, fmt, Some((first.width(), first.height())))?;
+            let rig = match calib_right {
+                Some(r) => crate::calib::load_ros_pair(&calib, &r)?,
+                None => load_rig(&calib, fmt, Some((first.width(), first.height())))?,
+            };
+            let stamps = frame_times(&lefts, times.as_deref(), rate, mtime)?;
             let params = tuning.apply(Params::default());
             let mut vo = StereoOdometry::new(&rig, &params)?;
             let partial = partial_path(&out);
@@ -308,7 +385,7 @@ fn dispatch(cmd: Command) -> Result<()> {
                 let pose = *vo.trajectory().last().unwrap_or(&Pose::identity());
                 // On resume the restart frame's pose is already in the file.
                 if !(i == start && start > 0) {
-                    writer.write(&pose, i as f64)?;
+                    writer.write(&pose, stamps[i])?;
                     if let Some(w) = log_w.as_mut() {
                         w.row(i, est.as_ref(), ms)?;
                     }

@@ -300,6 +300,14 @@ impl PyStereoRig {
         })
     }
 
+    /// From the two ROS camera_info YAML files of a calibrated pair.
+    #[staticmethod]
+    fn from_ros(left: std::path::PathBuf, right: std::path::PathBuf) -> PyResult<Self> {
+        Ok(Self {
+            inner: crate::calib::load_ros_pair(&left, &right).py()?,
+        })
+    }
+
     #[getter]
     fn left(&self) -> PyCamera {
         PyCamera {

@@ -68,7 +68,12 @@ class StereoRig:
     def from_file(
         path: _Path, format: Optional[str] = None, image_size: Optional[Tuple[int, int]] = None
     ) -> "StereoRig":
-        """KITTI calib.txt (needs image_size=(width, height)) or a stereovo rig file (.toml/.yaml)."""
+        """KITTI calib.txt (needs image_size=(width, height)), OpenCV stereo YAML, Kalibr camchain
+        or a stereovo rig file (.toml/.yaml); format is detected unless given ("kitti", "toml",
+        "yaml", "opencv", "kalibr")."""
+    @staticmethod
+    def from_ros(left: _Path, right: _Path) -> "StereoRig":
+        """From the two ROS camera_info YAML files of a calibrated pair."""
     @property
     def left(self) -> Camera: ...
     @property
