@@ -11,7 +11,7 @@ VENV="${STEREOVO_TEST_VENV:-target/test-venv}"
 python3 -m venv "$VENV"
 VENV="$(cd "$VENV" && pwd)"
 "$VENV/bin/pip" install --quiet --upgrade pip
-"$VENV/bin/pip" install --quiet "maturin>=1.7,<2" numpy pytest mypy
+"$VENV/bin/pip" install --quiet "maturin>=1.7,<2" numpy pytest mypy evo
 rm -rf target/wheels
 "$VENV/bin/maturin" build --release --quiet --out target/wheels 2>&1
 "$VENV/bin/pip" install --quiet --force-reinstall --no-deps target/wheels/*.whl
@@ -19,3 +19,14 @@ rm -rf target/wheels
 (cd tests/python && "$VENV/bin/python" -m pytest -q . )
 (cd tests/python && "$VENV/bin/python" -m mypy.stubtest stereovo_rs._stereovo_rs --allowlist ../../python/stubtest-allowlist.txt)
 "$VENV/bin/stereovo" --version
+
+# The wheel alone in a fresh venv: pip must pull in numpy and nothing else, and the installed
+# `stereovo` command must run the embedded demo.
+WVENV="$(dirname "$VENV")/wheel-only-venv"
+rm -rf "$WVENV"
+python3 -m venv "$WVENV"
+"$WVENV/bin/pip" install --quiet target/wheels/*.whl
+extra="$("$WVENV/bin/pip" list --format=freeze | grep -viE '^(numpy|stereovo-rs|stereovo_rs|pip|setuptools)==' || true)"
+if [ -n "$extra" ]; then echo "wheel pulled in unexpected packages: $extra"; exit 1; fi
+"$WVENV/bin/stereovo" demo --frames 3 | tail -3
+(cd /tmp && "$WVENV/bin/python" -c "import stereovo_rs as s; print('wheel-only import ok:', s.Params().stereo.max_disparity)")

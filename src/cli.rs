@@ -151,6 +151,11 @@ enum Command {
         #[command(flatten)]
         tuning: Tuning,
     },
+    /// Draw a trajectory: provided by the Python package (`pip install stereovo-rs[plot]`).
+    Plot {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+        args: Vec<String>,
+    },
     /// Evaluate an estimated trajectory against ground truth (KITTI or TUM files).
     Eval {
         #[arg(long)]
@@ -452,6 +457,9 @@ fn dispatch(cmd: Command) -> Result<()> {
             }
             Ok(())
         }
+        Command::Plot { .. } => Err(Error::InvalidInput(
+            "plotting uses matplotlib and lives in the Python package: pip install 'stereovo-rs[plot]' and run its `stereovo plot`".into(),
+        )),
         Command::Eval { gt, est } => {
             let (g, _) = load_trajectory(&gt)?;
             let (e, _) = load_trajectory(&est)?;

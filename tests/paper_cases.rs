@@ -55,18 +55,50 @@ fn paper_cases_meet_accuracy_targets() {
 fn distorted_cameras_give_the_same_poses() {
     use stereovo::camera::Distortion;
     let mut rig = paper_rig();
-    rig.left = rig.left.with_distortion(Distortion::RadTan { k1: -0.12, k2: 0.04, p1: 8e-4, p2: -5e-4, k3: 0.0 }).unwrap();
-    rig.right = rig.right.with_distortion(Distortion::RadTan { k1: -0.1, k2: 0.03, p1: -6e-4, p2: 4e-4, k3: 0.0 }).unwrap();
+    rig.left = rig
+        .left
+        .with_distortion(Distortion::RadTan {
+            k1: -0.12,
+            k2: 0.04,
+            p1: 8e-4,
+            p2: -5e-4,
+            k3: 0.0,
+        })
+        .unwrap();
+    rig.right = rig
+        .right
+        .with_distortion(Distortion::RadTan {
+            k1: -0.1,
+            k2: 0.03,
+            p1: -6e-4,
+            p2: 4e-4,
+            k3: 0.0,
+        })
+        .unwrap();
     assert!(!rig.is_rectified());
     let (t_rover_left, _) = paper_mounts();
     let params = Params::paper_rig();
     for (name, m) in paper_cases().into_iter().skip(1).step_by(2) {
-        let seq = render_sequence(&paper_scene(), &rig, &t_rover_left, &[Isometry3::identity(), m], &RenderParams::default());
-        let (l0, r0, l1, r1) = (seq.left[0].view().unwrap(), seq.right[0].view().unwrap(), seq.left[1].view().unwrap(), seq.right[1].view().unwrap());
+        let seq = render_sequence(
+            &paper_scene(),
+            &rig,
+            &t_rover_left,
+            &[Isometry3::identity(), m],
+            &RenderParams::default(),
+        );
+        let (l0, r0, l1, r1) = (
+            seq.left[0].view().unwrap(),
+            seq.right[0].view().unwrap(),
+            seq.left[1].view().unwrap(),
+            seq.right[1].view().unwrap(),
+        );
         let est = estimate_pose(&l0, &r0, &l1, &r1, &rig, &params).unwrap();
         assert!(est.ok(), "{name}: {est:?}");
         let d = est.motion.0.inverse() * seq.poses[1].to_motion().0;
-        let (t, r) = (d.translation.vector.norm(), rotation_angle_deg(&d.rotation.to_rotation_matrix().into_inner()));
+        let (t, r) = (
+            d.translation.vector.norm(),
+            rotation_angle_deg(&d.rotation.to_rotation_matrix().into_inner()),
+        );
         println!("distorted {name:28} translation error {t:.5} cm  rotation error {r:.5} deg");
         assert!(t <= 0.02 && r <= 0.01, "{name}: {t} cm, {r} deg");
     }
