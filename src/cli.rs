@@ -118,7 +118,8 @@ enum Command {
         out: PathBuf,
         #[arg(long, value_enum, default_value_t = Fmt::Kitti)]
         format: Fmt,
-        /// Per-frame log (CSV: frame, status, features, matches, inliers, rms_px, ms).
+        /// Per-frame log: CSV (frame, status, features, matches, inliers, rms_px, ms), or JSON
+        /// Lines when the path ends in .json/.jsonl.
         #[arg(long)]
         log: Option<PathBuf>,
         /// Process at most this many frames.
@@ -369,7 +370,7 @@ fn dispatch(cmd: Command) -> Result<()> {
                         OnBadImage::Skip => {
                             bar.println(format!("skipping frame {i}: {e}"));
                             if let Some(w) = log_w.as_mut() {
-                                w.line(&format!("{i},unreadable,,,,,"))?;
+                                w.unreadable(i)?;
                             }
                             skipped += 1;
                             bar.inc(1);
@@ -481,6 +482,8 @@ fn dispatch(cmd: Command) -> Result<()> {
 struct TrajectoryLog {
     w: std::io::BufWriter<std::fs::File>,
     path: PathBuf,
+    /// JSON Lines (one object per frame) for a `.json`/`.jsonl` path, else CSV.
+    json: bool,
 }
 
 impl TrajectoryLog {
@@ -492,9 +495,15 @@ impl TrajectoryLog {
             .truncate(!append)
             .open(path)
             .map_err(|e| Error::io(path, e))?;
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_ascii_lowercase();
         Ok(Self {
             w: std::io::BufWriter::new(f),
             path: path.to_path_buf(),
+            json: ext == "json" || ext == "jsonl",
         })
     }
     fn line(&mut self, s: &str) -> Result<()> {
@@ -504,15 +513,39 @@ impl TrajectoryLog {
             .map_err(|e| Error::io(&self.path, e))
     }
     fn header(&mut self) -> Result<()> {
+        if self.json {
+            return Ok(());
+        }
         self.line("frame,status,features,matches,inliers,rms_px,ms")
     }
+    /// A frame whose image could not be read.
+    fn unreadable(&mut self, i: usize) -> Result<()> {
+        if self.json {
+            self.line(&format!("{{\"frame\": {i}, \"status\": \"unreadable\"}}"))
+        } else {
+            self.line(&format!("{i},unreadable,,,,,"))
+        }
+    }
     fn row(&mut self, i: usize, e: Option<&crate::PoseEstimate>, ms: f64) -> Result<()> {
-        match e {
-            Some(e) => self.line(&format!(
+        let line = match (e, self.json) {
+            (Some(e), false) => format!(
                 "{i},{},{},{},{},{:.4},{ms:.2}",
                 e.status, e.num_features, e.num_matches, e.num_inliers, e.rms_error
-            )),
-            None => self.line(&format!("{i},first,,,,,{ms:.2}")),
-        }
+            ),
+            (None, false) => format!("{i},first,,,,,{ms:.2}"),
+            (Some(e), true) => {
+                let rms = if e.rms_error.is_finite() {
+                    format!("{:.4}", e.rms_error)
+                } else {
+                    "null".into()
+                };
+                format!(
+                    "{{\"frame\": {i}, \"status\": \"{}\", \"features\": {}, \"matches\": {}, \"inliers\": {}, \"rms_px\": {rms}, \"ms\": {ms:.2}, \"reason\": {:?}}}",
+                    e.status, e.num_features, e.num_matches, e.num_inliers, e.reason
+                )
+            }
+            (None, true) => format!("{{\"frame\": {i}, \"status\": \"first\", \"ms\": {ms:.2}}}"),
+        };
+        self.line(&line)
     }
 }

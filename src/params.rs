@@ -9,6 +9,22 @@ use crate::ncc::StereoParams;
 use crate::preprocess::PreprocessParams;
 use crate::temporal::TemporalParams;
 
+/// When a new frame replaces the reference (key) frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct KeyframeParams {
+    /// A frame whose inliers moved less than this (mean, px) from the keyframe is measured
+    /// against the keyframe but does not replace it, so a standing or creeping vehicle does not
+    /// integrate per-frame noise. 0 makes every frame a keyframe.
+    pub min_flow_px: f64,
+}
+
+impl Default for KeyframeParams {
+    fn default() -> Self {
+        Self { min_flow_px: 1.0 }
+    }
+}
+
 /// Parameters of the whole pipeline.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]
@@ -19,6 +35,7 @@ pub struct Params {
     pub lk: LkParams,
     pub temporal: TemporalParams,
     pub motion: MotionParams,
+    pub keyframe: KeyframeParams,
     /// Worker threads for the per-feature stages: 1 = single-threaded, 0 = all cores. Results
     /// are bit-identical for every value.
     pub threads: usize,
@@ -33,6 +50,7 @@ impl Default for Params {
             lk: Default::default(),
             temporal: Default::default(),
             motion: Default::default(),
+            keyframe: Default::default(),
             threads: 0,
         }
     }
@@ -49,6 +67,12 @@ impl Params {
             return Err(crate::Error::param(
                 "preprocess.denoise_sigma",
                 "must be in [0, 10]",
+            ));
+        }
+        if !(self.keyframe.min_flow_px >= 0.0 && self.keyframe.min_flow_px.is_finite()) {
+            return Err(crate::Error::param(
+                "keyframe.min_flow_px",
+                "must be finite and >= 0",
             ));
         }
         if self.lk.radius == 0 || self.lk.radius > 20 {

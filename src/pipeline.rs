@@ -67,6 +67,12 @@ pub struct PoseEstimate {
     pub rms_error: f64,
     /// Why the frame was not `Ok` (empty when it is).
     pub reason: String,
+    /// Mean image motion of the inliers between the reference and the current left image (px);
+    /// NaN when not `Ok`. Drives the keyframe rule.
+    pub mean_flow: f64,
+    /// Index of the frame the motion was measured against (the current keyframe; in
+    /// `StereoOdometry` the reported `motion` is still the step from the previous frame).
+    pub reference_frame: usize,
 }
 
 impl PoseEstimate {
@@ -91,6 +97,8 @@ impl PoseEstimate {
             num_inliers: 0,
             rms_error: f64::NAN,
             reason,
+            mean_flow: f64::NAN,
+            reference_frame: 0,
         }
     }
 }
@@ -510,6 +518,15 @@ impl Frontend {
         match result {
             Ok(est) => {
                 let motion = self.to_physical(&est.motion);
+                let flows = corrs
+                    .iter()
+                    .zip(&est.inliers)
+                    .filter(|(_, &k)| k)
+                    .map(|(c, _)| {
+                        ((c.cur_obs.u - c.ref_obs.u).powi(2) + (c.cur_obs.v - c.ref_obs.v).powi(2))
+                            .sqrt()
+                    });
+                let mean_flow = flows.sum::<f64>() / est.num_inliers.max(1) as f64;
                 let pe = PoseEstimate {
                     motion: Motion(motion),
                     status: TrackingStatus::Ok,
@@ -518,6 +535,8 @@ impl Frontend {
                     num_inliers: est.num_inliers,
                     rms_error: est.rms_error,
                     reason: String::new(),
+                    mean_flow,
+                    reference_frame: 0,
                 };
                 Ok((Some(est.motion), pe))
             }
@@ -570,6 +589,8 @@ pub struct StereoOdometry {
     statuses: Vec<TrackingStatus>,
     /// Pose given to the next first frame (set by `resume_from`).
     origin: Option<Pose>,
+    /// Trajectory index of the reference (key) frame.
+    keyframe: usize,
 }
 
 impl StereoOdometry {
@@ -582,6 +603,7 @@ impl StereoOdometry {
             trajectory: Vec::new(),
             statuses: Vec::new(),
             origin: None,
+            keyframe: 0,
         })
     }
 
@@ -611,27 +633,47 @@ impl StereoOdometry {
                 .unwrap_or_else(Pose::identity);
             self.trajectory.push(start);
             self.statuses.push(TrackingStatus::Ok);
+            self.keyframe = self.trajectory.len() - 1;
             return Ok(None);
         };
-        let (rect_motion, est) =
+        let (rect_motion, mut est) =
             self.frontend
                 .estimate(&reference, &cur, self.velocity.as_ref())?;
-        let step = match rect_motion {
+        let last = *self.trajectory.last().unwrap_or(&Pose::identity());
+        let kf_pose = self.trajectory.get(self.keyframe).copied().unwrap_or(last);
+        est.reference_frame = self.keyframe;
+        let (pose, keep_keyframe) = match rect_motion {
             Some(m) => {
                 self.velocity = Some(m);
-                est.motion
+                // Measured against the keyframe; below the flow threshold the keyframe stays.
+                (
+                    kf_pose.then(&est.motion.to_pose()),
+                    est.mean_flow < self.frontend.params.keyframe.min_flow_px,
+                )
             }
-            // Lost: carry on at constant velocity so the path does not jump back.
-            None => Motion(
-                self.velocity
-                    .map_or(Isometry3::identity(), |v| self.frontend.to_physical(&v)),
-            ),
+            // Lost: carry on at constant velocity so the path does not jump back, and
+            // re-initialise on this frame.
+            None => {
+                let v = self
+                    .velocity
+                    .map_or(Isometry3::identity(), |v| self.frontend.to_physical(&v));
+                (last.then(&Motion(v).to_pose()), false)
+            }
         };
-        let last = *self.trajectory.last().unwrap_or(&Pose::identity());
-        self.trajectory.push(last.then(&step.to_pose()));
+        if est.ok() {
+            // Report the step from the previous frame, whatever the keyframe.
+            est.motion = Pose(last.0.inverse() * pose.0).to_motion();
+        }
+        self.trajectory.push(pose);
         self.statuses.push(est.status);
-        self.spare = reference;
-        self.reference = Some(cur);
+        if keep_keyframe {
+            self.spare = cur;
+            self.reference = Some(reference);
+        } else {
+            self.spare = reference;
+            self.reference = Some(cur);
+            self.keyframe = self.trajectory.len() - 1;
+        }
         Ok(Some(est))
     }
 

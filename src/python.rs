@@ -396,6 +396,8 @@ section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
     uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64, refine_structure: bool
 });
 
+section!(PyKeyframeParams, crate::params::KeyframeParams, "KeyframeParams", { min_flow_px: f64 });
+
 /// All pipeline parameters, nested by stage. Defaults are Rust's `Params::default()`.
 #[pyclass(name = "Params", module = "stereovo_rs")]
 struct PyParams {
@@ -411,6 +413,8 @@ struct PyParams {
     temporal: Py<PyTemporalParams>,
     #[pyo3(get, set)]
     motion: Py<PyMotionParams>,
+    #[pyo3(get, set)]
+    keyframe: Py<PyKeyframeParams>,
     /// Worker threads: 1 = single-threaded, 0 = all cores (results are identical).
     #[pyo3(get, set)]
     threads: usize,
@@ -430,6 +434,7 @@ impl PyParams {
             lk: Py::new(py, PyLkParams { inner: p.lk })?,
             temporal: Py::new(py, PyTemporalParams { inner: p.temporal })?,
             motion: Py::new(py, PyMotionParams { inner: p.motion })?,
+            keyframe: Py::new(py, PyKeyframeParams { inner: p.keyframe })?,
             threads: p.threads,
         })
     }
@@ -441,6 +446,7 @@ impl PyParams {
         p.lk = self.lk.borrow(py).inner;
         p.temporal = self.temporal.borrow(py).inner;
         p.motion = self.motion.borrow(py).inner;
+        p.keyframe = self.keyframe.borrow(py).inner;
         p.threads = self.threads;
         p
     }
@@ -560,6 +566,16 @@ impl PyPoseEstimate {
     #[getter]
     fn rms_error(&self) -> f64 {
         self.inner.rms_error
+    }
+    /// Mean inlier image motion from the reference frame (px).
+    #[getter]
+    fn mean_flow(&self) -> f64 {
+        self.inner.mean_flow
+    }
+    /// Index of the (key) frame the motion was measured against.
+    #[getter]
+    fn reference_frame(&self) -> usize {
+        self.inner.reference_frame
     }
     fn __repr__(&self) -> String {
         let t = self.inner.motion.translation();
@@ -903,6 +919,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyLkParams>()?;
     m.add_class::<PyTemporalParams>()?;
     m.add_class::<PyMotionParams>()?;
+    m.add_class::<PyKeyframeParams>()?;
     m.add_class::<PyPoseEstimate>()?;
     m.add_class::<PyStereoOdometry>()?;
     m.add_class::<PyEvaluation>()?;
@@ -918,5 +935,144 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     synth.add_function(wrap_pyfunction!(render_paper_scene, &synth)?)?;
     synth.add_function(wrap_pyfunction!(demo_sequence, &synth)?)?;
     m.add_submodule(&synth)?;
+    let st = PyModule::new(py, "_stages")?;
+    st.add_function(wrap_pyfunction!(stages::harris, &st)?)?;
+    st.add_function(wrap_pyfunction!(stages::stereo_match, &st)?)?;
+    st.add_function(wrap_pyfunction!(stages::rectify_maps, &st)?)?;
+    st.add_function(wrap_pyfunction!(stages::rectify, &st)?)?;
+    m.add_submodule(&st)?;
     Ok(())
+}
+
+/// Stage kernels for side-by-side benchmarks (`benches/compare_opencv.py`); not a stable API.
+/// Each runs its kernel `repeats` times with reused buffers, as the pipeline does.
+mod stages {
+    use super::*;
+
+    /// Harris response + NMS + bucketing with one reused detector: (N, 3) array of
+    /// (x, y, response) of the last run; sub-pixel refinement off.
+    #[pyfunction]
+    #[pyo3(signature = (img, max_corners=1500, bucket_size=50, repeats=1))]
+    pub fn harris<'py>(
+        py: Python<'py>,
+        img: &Bound<'py, PyAny>,
+        max_corners: usize,
+        bucket_size: usize,
+        repeats: usize,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let im = image_arg(img, "img")?;
+        let p = crate::harris::HarrisParams {
+            max_corners,
+            bucket_size,
+            subpixel: false,
+            ..Default::default()
+        };
+        let corners = py
+            .detach(|| -> crate::Result<Vec<crate::harris::Corner>> {
+                let mut det = crate::harris::HarrisDetector::new(p)?;
+                let v = im.view()?;
+                let mut out = Vec::new();
+                for _ in 0..repeats.max(1) {
+                    det.detect_into(&v, &mut out);
+                }
+                Ok(out)
+            })
+            .py()?;
+        let a = Array2::from_shape_fn((corners.len(), 3), |(i, j)| match j {
+            0 => corners[i].ix as f64,
+            1 => corners[i].iy as f64,
+            _ => corners[i].response as f64,
+        });
+        Ok(a.into_pyarray(py))
+    }
+
+    /// Row-search NCC stereo matching of integer points (N, 2): disparities (NaN = no match).
+    /// The matcher's set-up (integral images of the pair) is part of every repetition.
+    #[pyfunction]
+    #[pyo3(signature = (left, right, points, max_disparity=256, radius=5, lr_check=true, repeats=1))]
+    #[allow(clippy::too_many_arguments)]
+    pub fn stereo_match<'py>(
+        py: Python<'py>,
+        left: &Bound<'py, PyAny>,
+        right: &Bound<'py, PyAny>,
+        points: Vec<(usize, usize)>,
+        max_disparity: usize,
+        radius: usize,
+        lr_check: bool,
+        repeats: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (l, r) = (image_arg(left, "left")?, image_arg(right, "right")?);
+        let mut p = crate::ncc::StereoParams {
+            max_disparity,
+            radius,
+            ..Default::default()
+        };
+        if !lr_check {
+            p.lr_tolerance = -1.0;
+        }
+        let out = py
+            .detach(|| -> crate::Result<Vec<f64>> {
+                let mut m = crate::ncc::StereoMatcher::new(p)?;
+                let (lv, rv) = (l.view()?, r.view()?);
+                let mut out = Vec::new();
+                for _ in 0..repeats.max(1) {
+                    m.set_images(&lv, &rv);
+                    out = points
+                        .iter()
+                        .map(|&(x, y)| m.match_point(x, y).map_or(f64::NAN, |d| d.disparity as f64))
+                        .collect();
+                }
+                Ok(out)
+            })
+            .py()?;
+        Ok(out.into_pyarray(py))
+    }
+
+    /// A rig's rectification: [map_x_left, map_y_left, map_x_right, map_y_right] float32 maps
+    /// (source coordinates per rectified pixel, -1 outside), or None for a rectified rig.
+    #[pyfunction]
+    pub fn rectify_maps<'py>(
+        py: Python<'py>,
+        rig: PyRef<'py, PyStereoRig>,
+    ) -> PyResult<Option<Vec<Bound<'py, PyArray2<f32>>>>> {
+        let r = crate::rectify::Rectifier::new(&rig.inner).py()?;
+        let Some((ml, mr)) = r.maps() else {
+            return Ok(None);
+        };
+        let mut out = Vec::new();
+        for m in [ml, mr] {
+            let (x, y) = m.to_float_maps();
+            for v in [x, y] {
+                let a = Array2::from_shape_vec((m.height(), m.width()), v)
+                    .map_err(|e| PyValueError::new_err(e.to_string()))?;
+                out.push(a.into_pyarray(py));
+            }
+        }
+        Ok(Some(out))
+    }
+
+    /// Builds the rig's maps once, then rectifies the raw pair `repeats` times; returns the
+    /// last pair.
+    #[pyfunction]
+    #[pyo3(signature = (rig, left, right, repeats=1))]
+    pub fn rectify<'py>(
+        py: Python<'py>,
+        rig: PyRef<'py, PyStereoRig>,
+        left: &Bound<'py, PyAny>,
+        right: &Bound<'py, PyAny>,
+        repeats: usize,
+    ) -> PyResult<(Bound<'py, PyArray2<u8>>, Bound<'py, PyArray2<u8>>)> {
+        let (l, r) = (image_arg(left, "left")?, image_arg(right, "right")?);
+        let rect = crate::rectify::Rectifier::new(&rig.inner).py()?;
+        let (a, b) = py
+            .detach(|| -> crate::Result<(GrayImage, GrayImage)> {
+                let (mut a, mut b) = (GrayImage::default(), GrayImage::default());
+                for _ in 0..repeats.max(1) {
+                    rect.rectify_into(&l.view()?, &r.view()?, &mut a, &mut b)?;
+                }
+                Ok((a, b))
+            })
+            .py()?;
+        Ok((gray_to_np(py, &a)?, gray_to_np(py, &b)?))
+    }
 }

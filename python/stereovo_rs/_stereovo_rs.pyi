@@ -12,6 +12,7 @@ _ArrayLike = Union[npt.ArrayLike, Sequence[Sequence[float]]]
 _Path = Union[str, "os.PathLike[str]"]
 
 synth: types.ModuleType
+_stages: types.ModuleType
 
 class StereoVOError(RuntimeError):
     """Base class of stereovo's own errors."""
@@ -157,6 +158,12 @@ class MotionParams:
     def to_dict(self) -> dict[str, object]: ...
 
 @final
+class KeyframeParams:
+    min_flow_px: float
+    def __new__(cls) -> "KeyframeParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
 class Params:
     """All pipeline parameters, nested by stage; defaults come from Rust."""
 
@@ -166,6 +173,7 @@ class Params:
     lk: LkParams
     temporal: TemporalParams
     motion: MotionParams
+    keyframe: KeyframeParams
     threads: int
     """Worker threads: 1 = single-threaded, 0 = all cores (results are identical)."""
     def __new__(cls) -> "Params": ...
@@ -213,6 +221,12 @@ class PoseEstimate:
     def num_inliers(self) -> int: ...
     @property
     def rms_error(self) -> float: ...
+    @property
+    def mean_flow(self) -> float:
+        """Mean inlier image motion from the reference frame (px)."""
+    @property
+    def reference_frame(self) -> int:
+        """Index of the (key) frame the motion was measured against."""
 
 @final
 class StereoOdometry:

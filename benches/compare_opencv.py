@@ -1,0 +1,105 @@
+#!/usr/bin/env python3
+"""Times stereovo's stages against their OpenCV equivalents in one run, on the same images, and
+prints ratios (OpenCV time / stereovo time: > 1 means stereovo is faster). Machines here are
+shared and noisy: read the ratios, not the milliseconds.
+
+    python benches/compare_opencv.py [--threads-opencv 1] [--repeats 15]
+
+Needs numpy, opencv-python(-headless) and the stereovo_rs package. Images: the KITTI subset
+($STEREOVO_KITTI_DIR or ../shared/data/...) when present, plus a synthetic 1392x1040 pair from
+the paper's toed-in rig for the rectification warp.
+"""
+
+import argparse
+import os
+import statistics
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+import stereovo_rs as svo
+from stereovo_rs import _stereovo_rs
+
+stages = _stereovo_rs._stages
+
+
+def timeit(fn, repeats, inner=1):
+    """Median ms per repetition of fn (which itself runs `inner` repetitions)."""
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t) / inner)
+    return statistics.median(ts) * 1e3
+
+
+INNER = 10
+
+
+def opencv_ncc(left, right, pts, dmax, r):
+    out = []
+    for x, y in pts:
+        lo = max(x - dmax, r)
+        hi = x - 1
+        if hi - lo < 2 or y < r or y + r >= left.shape[0]:
+            out.append(np.nan)
+            continue
+        tmpl = left[y - r : y + r + 1, x - r : x + r + 1]
+        strip = right[y - r : y + r + 1, lo - r : hi + r + 1]
+        res = cv2.matchTemplate(strip, tmpl, cv2.TM_CCOEFF_NORMED)
+        _, best, _, loc = cv2.minMaxLoc(res)
+        out.append(x - (lo + loc[0]))
+    return np.array(out)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads-opencv", type=int, default=1, help="cv2.setNumThreads (1 = same single core as stereovo's kernels)")
+    ap.add_argument("--repeats", type=int, default=15)
+    a = ap.parse_args()
+    cv2.setNumThreads(a.threads_opencv)
+    kdir = Path(os.environ.get("STEREOVO_KITTI_DIR", Path(__file__).resolve().parents[1] / ".." / "shared/data/kitti_odometry/KITTI_sequence_1"))
+    rows = []
+    if (kdir / "image_l/000000.png").exists():
+        left = cv2.imread(str(kdir / "image_l/000000.png"), cv2.IMREAD_GRAYSCALE)
+        right = cv2.imread(str(kdir / "image_r/000000.png"), cv2.IMREAD_GRAYSCALE)
+        src = "KITTI 1226x370"
+    else:
+        seq = svo.synth.demo_sequence(2)
+        left, right = seq.left[0], seq.right[0]
+        src = f"synthetic {left.shape[1]}x{left.shape[0]}"
+    # Harris: stereovo's response + NMS + bucketing vs cv2.cornerHarris alone (7x7 window ~ our
+    # Gaussian sigma 1, radius 3; Sobel 3; k = 0.04).
+    t_s = timeit(lambda: stages.harris(left, repeats=INNER), a.repeats, INNER)
+    t_c = timeit(lambda: [cv2.cornerHarris(left, 7, 3, 0.04) for _ in range(INNER)], a.repeats, INNER)
+    rows.append((f"Harris response + NMS ({src})", t_s, "cv2.cornerHarris alone", t_c))
+    pts = [(int(x), int(y)) for x, y, _ in stages.harris(left)]
+    for n in (100, 300, len(pts)):
+        p = pts[:n]
+        t_s = timeit(lambda: stages.stereo_match(left, right, p, 256, 5, False, INNER), a.repeats, INNER)
+        t_l = timeit(lambda: stages.stereo_match(left, right, p, 256, 5, True, INNER), a.repeats, INNER)
+        t_c = timeit(lambda: opencv_ncc(left, right, p, 256, 5), a.repeats)
+        rows.append((f"NCC stereo, {len(p)} features, 256 px range, 11x11", t_s, "cv2.matchTemplate per feature", t_c))
+        rows.append((f"  same + left-right check (2 searches)", t_l, "(OpenCV: forward only)", t_c))
+    # Rectification warp of a raw toed-in 1392x1040 pair.
+    rig = svo.synth.paper_rig()
+    raw = svo.synth.render_paper_scene(np.eye(4)[None], supersample=1)
+    rl, rr = raw.left[0], raw.right[0]
+    mxl, myl, mxr, myr = stages.rectify_maps(rig)
+    # The Rust call builds its maps once, then warps: time 1 and INNER + 1 warps, take the difference.
+    t_build = timeit(lambda: stages.rectify(rig, rl, rr, 1), 5)
+    t_many = timeit(lambda: stages.rectify(rig, rl, rr, INNER + 1), 5)
+    t_s = (t_many - t_build) / INNER
+    t_c = timeit(lambda: [(cv2.remap(rl, mxl, myl, cv2.INTER_LINEAR), cv2.remap(rr, mxr, myr, cv2.INTER_LINEAR)) for _ in range(INNER)], a.repeats, INNER)
+    rows.append(("rectification warp, 1392x1040 pair", t_s, "cv2.remap x2 (float maps)", t_c))
+    print(f"OpenCV {cv2.__version__}, cv2 threads {cv2.getNumThreads()}, median of {a.repeats}")
+    print(f"{'stage':52s} {'stereovo ms':>12s} {'OpenCV equivalent':>30s} {'OpenCV ms':>10s} {'ratio':>7s}")
+    for name, ts, cname, tc in rows:
+        print(f"{name:52s} {ts:12.3f} {cname:>30s} {tc:10.3f} {tc / ts:7.2f}")
+
+
+if __name__ == "__main__":
+    main()
