@@ -5,7 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::image::{ImageF32, ImageView};
-use crate::preprocess::{gaussian_kernel, separable_filter_into};
+use crate::preprocess::gaussian_kernel;
 
 /// Harris detector parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -101,10 +101,6 @@ pub struct HarrisDetector {
     ixx: ImageF32,
     iyy: ImageF32,
     ixy: ImageF32,
-    sxx: ImageF32,
-    syy: ImageF32,
-    sxy: ImageF32,
-    tmp: ImageF32,
     response: ImageF32,
     candidates: Vec<Corner>,
     bucket_count: Vec<u32>,
@@ -132,38 +128,28 @@ impl HarrisDetector {
     /// Computes the Harris response of `img` into the detector's response buffer.
     pub fn compute_response(&mut self, img: &ImageView<'_>) {
         let (w, h) = (img.width(), img.height());
+        sobel_into(img, &mut self.gx, &mut self.gy);
         for b in [
-            &mut self.gx,
-            &mut self.gy,
             &mut self.ixx,
             &mut self.iyy,
             &mut self.ixy,
+            &mut self.response,
         ] {
             b.resize(w, h);
         }
-        sobel_into(img, &mut self.gx, &mut self.gy);
-        for i in 0..w * h {
-            let (a, b) = (self.gx.data[i], self.gy.data[i]);
-            self.ixx.data[i] = a * a;
-            self.iyy.data[i] = b * b;
-            self.ixy.data[i] = a * b;
-        }
-        separable_filter_into(&self.ixx, &self.kernel, &mut self.tmp, &mut self.sxx);
-        separable_filter_into(&self.iyy, &self.kernel, &mut self.tmp, &mut self.syy);
-        separable_filter_into(&self.ixy, &self.kernel, &mut self.tmp, &mut self.sxy);
-        self.response.resize(w, h);
-        let k = self.params.k;
-        for (((r, &a), &b), &c) in self
-            .response
-            .data
-            .iter_mut()
-            .zip(&self.sxx.data)
-            .zip(&self.syy.data)
-            .zip(&self.sxy.data)
-        {
-            let tr = a + b;
-            *r = a * b - c * c - k * tr * tr;
-        }
+        // Fused structure tensor: products inside the vertical Gaussian pass, the response
+        // inside the horizontal pass; no product or smoothed image is ever written.
+        let (vxx, vyy, vxy) = (&mut self.ixx, &mut self.iyy, &mut self.ixy);
+        tensor_response(
+            &self.gx,
+            &self.gy,
+            &self.kernel,
+            self.params.k,
+            vxx,
+            vyy,
+            vxy,
+            &mut self.response,
+        );
     }
 
     /// Detects corners in `img` into `out` (cleared first), strongest first.
@@ -274,15 +260,173 @@ pub fn harris_corners(img: &ImageView<'_>, params: &HarrisParams) -> Result<Vec<
     Ok(HarrisDetector::new(*params)?.detect(img))
 }
 
+/// Gaussian-weighted structure tensor and Harris response from the gradients. `v*` receive the
+/// vertically filtered products (scratch); `out` the response det - k trace². Borders replicate.
+#[allow(clippy::too_many_arguments)]
+fn tensor_response(
+    gx: &ImageF32,
+    gy: &ImageF32,
+    kernel: &[f32],
+    k: f32,
+    vxx: &mut ImageF32,
+    vyy: &mut ImageF32,
+    vxy: &mut ImageF32,
+    out: &mut ImageF32,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the running CPU supports AVX2 (checked just above).
+            return unsafe { tensor_response_avx2(gx, gy, kernel, k, vxx, vyy, vxy, out) };
+        }
+    }
+    tensor_response_impl(gx, gy, kernel, k, vxx, vyy, vxy, out)
+}
+
+/// AVX2 build of the same code (bit-identical: no FMA contraction).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tensor_response_avx2(
+    gx: &ImageF32,
+    gy: &ImageF32,
+    kernel: &[f32],
+    k: f32,
+    vxx: &mut ImageF32,
+    vyy: &mut ImageF32,
+    vxy: &mut ImageF32,
+    out: &mut ImageF32,
+) {
+    tensor_response_impl(gx, gy, kernel, k, vxx, vyy, vxy, out)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn tensor_response_impl(
+    gx: &ImageF32,
+    gy: &ImageF32,
+    kernel: &[f32],
+    k: f32,
+    vxx: &mut ImageF32,
+    vyy: &mut ImageF32,
+    vxy: &mut ImageF32,
+    out: &mut ImageF32,
+) {
+    const BLK: usize = 16;
+    let (w, h) = (gx.width, gx.height);
+    let r = kernel.len() / 2;
+    let row_of = |y: usize, j: usize| {
+        (y as isize + j as isize - r as isize).clamp(0, h as isize - 1) as usize * w
+    };
+    // Vertical pass of the three products, register-blocked over BLK columns.
+    for y in 0..h {
+        let o = y * w;
+        let mut x0 = 0;
+        while x0 + BLK <= w {
+            let (mut axx, mut ayy, mut axy) = ([0.0f32; BLK], [0.0f32; BLK], [0.0f32; BLK]);
+            for (j, &kv) in kernel.iter().enumerate() {
+                let ro = row_of(y, j) + x0;
+                let (a, b) = (&gx.data[ro..ro + BLK], &gy.data[ro..ro + BLK]);
+                for l in 0..BLK {
+                    axx[l] += kv * (a[l] * a[l]);
+                    ayy[l] += kv * (b[l] * b[l]);
+                    axy[l] += kv * (a[l] * b[l]);
+                }
+            }
+            vxx.data[o + x0..o + x0 + BLK].copy_from_slice(&axx);
+            vyy.data[o + x0..o + x0 + BLK].copy_from_slice(&ayy);
+            vxy.data[o + x0..o + x0 + BLK].copy_from_slice(&axy);
+            x0 += BLK;
+        }
+        for x in x0..w {
+            let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
+            for (j, &kv) in kernel.iter().enumerate() {
+                let (a, b) = (gx.data[row_of(y, j) + x], gy.data[row_of(y, j) + x]);
+                axx += kv * (a * a);
+                ayy += kv * (b * b);
+                axy += kv * (a * b);
+            }
+            vxx.data[o + x] = axx;
+            vyy.data[o + x] = ayy;
+            vxy.data[o + x] = axy;
+        }
+    }
+    // Horizontal pass and response.
+    let resp = |a: f32, b: f32, c: f32| {
+        let tr = a + b;
+        a * b - c * c - k * tr * tr
+    };
+    for y in 0..h {
+        let o = y * w;
+        let (rxx, ryy, rxy) = (
+            &vxx.data[o..o + w],
+            &vyy.data[o..o + w],
+            &vxy.data[o..o + w],
+        );
+        let dst = &mut out.data[o..o + w];
+        if w > 2 * r {
+            let n = w - 2 * r;
+            let mut x0 = 0;
+            while x0 + BLK <= n {
+                let (mut axx, mut ayy, mut axy) = ([0.0f32; BLK], [0.0f32; BLK], [0.0f32; BLK]);
+                for (j, &kv) in kernel.iter().enumerate() {
+                    let (a, b, c) = (
+                        &rxx[x0 + j..x0 + j + BLK],
+                        &ryy[x0 + j..x0 + j + BLK],
+                        &rxy[x0 + j..x0 + j + BLK],
+                    );
+                    for l in 0..BLK {
+                        axx[l] += kv * a[l];
+                        ayy[l] += kv * b[l];
+                        axy[l] += kv * c[l];
+                    }
+                }
+                for l in 0..BLK {
+                    dst[r + x0 + l] = resp(axx[l], ayy[l], axy[l]);
+                }
+                x0 += BLK;
+            }
+            for x in x0..n {
+                let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
+                for (j, &kv) in kernel.iter().enumerate() {
+                    axx += kv * rxx[x + j];
+                    ayy += kv * ryy[x + j];
+                    axy += kv * rxy[x + j];
+                }
+                dst[r + x] = resp(axx, ayy, axy);
+            }
+        }
+        for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+            let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
+            for (j, &kv) in kernel.iter().enumerate() {
+                let sx = (x as isize + j as isize - r as isize).clamp(0, w as isize - 1) as usize;
+                axx += kv * rxx[sx];
+                ayy += kv * ryy[sx];
+                axy += kv * rxy[sx];
+            }
+            dst[x] = resp(axx, ayy, axy);
+        }
+    }
+}
+
 /// 3x3 Sobel gradients (scaled by 1/8 so they are in grey levels per pixel); borders are 0.
 pub fn sobel_into(img: &ImageView<'_>, gx: &mut ImageF32, gy: &mut ImageF32) {
     let (w, h) = (img.width(), img.height());
     gx.resize(w, h);
     gy.resize(w, h);
-    gx.data.fill(0.0);
-    gy.data.fill(0.0);
     if w < 3 || h < 3 {
+        gx.data.fill(0.0);
+        gy.data.fill(0.0);
         return;
+    }
+    // Only the one-pixel border is not written below.
+    for g in [&mut *gx, &mut *gy] {
+        g.data[..w].fill(0.0);
+        g.data[(h - 1) * w..].fill(0.0);
+        for y in 1..h - 1 {
+            g.data[y * w] = 0.0;
+            g.data[y * w + w - 1] = 0.0;
+        }
     }
     for y in 1..h - 1 {
         let (r0, r1, r2) = (img.row(y - 1), img.row(y), img.row(y + 1));
