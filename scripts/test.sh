@@ -17,6 +17,7 @@ rm -rf target/wheels
 "$VENV/bin/pip" install --quiet --force-reinstall --no-deps target/wheels/*.whl
 # Run from tests/python so the installed wheel (not the source tree) is imported.
 (cd tests/python && "$VENV/bin/python" -m pytest -q . )
+python3 scripts/gen_api_docs.py --check
 (cd tests/python && "$VENV/bin/python" -m mypy.stubtest stereovo_rs._stereovo_rs --allowlist ../../python/stubtest-allowlist.txt)
 "$VENV/bin/stereovo" --version
 
