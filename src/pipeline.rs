@@ -73,6 +73,8 @@ pub struct PoseEstimate {
     /// Index of the frame the motion was measured against (the current keyframe; in
     /// `StereoOdometry` the reported `motion` is still the step from the previous frame).
     pub reference_frame: usize,
+    /// The inliers' 3-D points in the current (physical) left camera frame.
+    pub points: Vec<[f64; 3]>,
 }
 
 impl PoseEstimate {
@@ -99,6 +101,7 @@ impl PoseEstimate {
             reason,
             mean_flow: f64::NAN,
             reference_frame: 0,
+            points: Vec::new(),
         }
     }
 }
@@ -537,6 +540,18 @@ impl Frontend {
                     reason: String::new(),
                     mean_flow,
                     reference_frame: 0,
+                    points: {
+                        let q = self.rect.r_rect_left.transpose();
+                        corrs
+                            .iter()
+                            .zip(&est.inliers)
+                            .filter(|(_, &k)| k)
+                            .map(|(c, _)| {
+                                let p = q * c.p_cur;
+                                [p.x, p.y, p.z]
+                            })
+                            .collect()
+                    },
                 };
                 Ok((Some(est.motion), pe))
             }

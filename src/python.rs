@@ -567,6 +567,12 @@ impl PyPoseEstimate {
     fn rms_error(&self) -> f64 {
         self.inner.rms_error
     }
+    /// (N, 3) inlier 3-D points in the current left camera frame.
+    #[getter]
+    fn points<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let p = &self.inner.points;
+        Array2::from_shape_fn((p.len(), 3), |(i, j)| p[i][j]).into_pyarray(py)
+    }
     /// Mean inlier image motion from the reference frame (px).
     #[getter]
     fn mean_flow(&self) -> f64 {
@@ -780,6 +786,16 @@ fn evaluate(gt: &Bound<'_, PyAny>, est: &Bound<'_, PyAny>) -> PyResult<PyEvaluat
     })
 }
 
+/// Reads a PNG/PGM image file as a 2-D uint8 array (colour converted to grey).
+#[pyfunction]
+fn load_image<'py>(
+    py: Python<'py>,
+    path: std::path::PathBuf,
+) -> PyResult<Bound<'py, PyArray2<u8>>> {
+    let img = py.detach(|| crate::image::load_gray(&path)).py()?;
+    gray_to_np(py, &img)
+}
+
 /// Reads a KITTI or TUM trajectory file as (N, 4, 4) poses.
 #[pyfunction]
 fn load_trajectory<'py>(
@@ -927,6 +943,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(load_trajectory, m)?)?;
+    m.add_function(wrap_pyfunction!(load_image, m)?)?;
     m.add_function(wrap_pyfunction!(_cli_main, m)?)?;
     let synth = PyModule::new(py, "synth")?;
     synth.add_class::<PySequence>()?;

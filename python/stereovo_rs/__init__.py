@@ -25,6 +25,7 @@ from ._stereovo_rs import (
     TemporalParams,
     estimate_pose,
     evaluate,
+    load_image,
     load_trajectory,
     quest,
 )
@@ -50,6 +51,7 @@ __all__ = [
     "TemporalParams",
     "estimate_pose",
     "evaluate",
+    "load_image",
     "load_trajectory",
     "quest",
     "synth",

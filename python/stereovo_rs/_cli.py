@@ -1,5 +1,5 @@
-"""`stereovo` console script: the Rust CLI run through the extension module, plus `plot` and
-`--plot FILE` (matplotlib, an optional extra) handled here."""
+"""`stereovo` console script: the Rust CLI run through the extension module, plus `plot`,
+`--plot FILE` (matplotlib) and `--rerun FILE.rrd` (rerun-sdk), optional extras handled here."""
 
 from __future__ import annotations
 
@@ -38,10 +38,55 @@ def _take(argv: List[str], flag: str) -> Optional[str]:
     return None
 
 
+def _rerun_main(args: List[str], out_rrd: str) -> int:
+    """`demo`/`run` with --rerun: the odometry runs here through the API so that every frame's
+    cameras, images and 3-D points can be logged."""
+    from . import Params, StereoRig, load_image, load_trajectory, synth
+    from .viz import record_rerun
+
+    if args[0] == "demo":
+        ap = argparse.ArgumentParser(prog="stereovo demo --rerun")
+        ap.add_argument("--frames", type=int, default=16)
+        ap.add_argument("--out")
+        a, _ = ap.parse_known_args(args[1:])
+        seq = synth.demo_sequence(a.frames)
+        vo = record_rerun(zip(seq.left, seq.right), seq.rig, out_rrd, Params.paper_rig(), gt=seq.poses)
+    else:
+        ap = argparse.ArgumentParser(prog="stereovo run --rerun")
+        for f in ("--calib", "--left", "--right", "--out"):
+            ap.add_argument(f, required=True)
+        ap.add_argument("--calib-format")
+        ap.add_argument("--calib-right")
+        ap.add_argument("--gt")
+        ap.add_argument("--max-frames", type=int)
+        a, _ = ap.parse_known_args(args[1:])
+        exts = (".png", ".pgm", ".ppm", ".pnm")
+        lefts = sorted(p for p in Path(a.left).iterdir() if p.suffix.lower() in exts)
+        rights = sorted(p for p in Path(a.right).iterdir() if p.suffix.lower() in exts)
+        if a.max_frames:
+            lefts, rights = lefts[: a.max_frames], rights[: a.max_frames]
+        first = load_image(str(lefts[0]))
+        if a.calib_right:
+            rig = StereoRig.from_ros(a.calib, a.calib_right)
+        else:
+            rig = StereoRig.from_file(a.calib, format=a.calib_format, image_size=(first.shape[1], first.shape[0]))
+        gt = load_trajectory(a.gt) if a.gt else None
+        frames = ((load_image(str(l)), load_image(str(r))) for l, r in zip(lefts, rights))
+        vo = record_rerun(frames, rig, out_rrd, gt=gt)
+    if a.out:
+        vo.save_trajectory(a.out)
+        print(f"wrote {a.out}")
+    print(f"wrote {out_rrd} ({len(vo)} frames; statuses: {sorted(set(vo.statuses))}); open it with `rerun {out_rrd}`")
+    return 0
+
+
 def main(argv: Optional[List[str]] = None) -> None:
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["plot"]:
         sys.exit(_plot_main(args[1:]))
+    rrd = _take(args, "--rerun") if args[:1] in (["run"], ["demo"]) else None
+    if rrd is not None:
+        sys.exit(_rerun_main(args, rrd))
     plot = _take(args, "--plot") if args[:1] in (["run"], ["demo"]) else None
     if plot is None:
         sys.exit(_cli_main(["stereovo", *args]))

@@ -222,6 +222,9 @@ class PoseEstimate:
     @property
     def rms_error(self) -> float: ...
     @property
+    def points(self) -> npt.NDArray[np.float64]:
+        """(N, 3) inlier 3-D points in the current left camera frame."""
+    @property
     def mean_flow(self) -> float:
         """Mean inlier image motion from the reference frame (px)."""
     @property
@@ -288,6 +291,9 @@ def quest(
 
 def evaluate(gt: npt.ArrayLike, est: npt.ArrayLike) -> Evaluation:
     """Evaluates (N, 4, 4) estimated poses against (N, 4, 4) ground truth."""
+
+def load_image(path: _Path) -> _Image:
+    """Reads a PNG/PGM image file as a 2-D uint8 array (colour converted to grey)."""
 
 def load_trajectory(path: _Path) -> npt.NDArray[np.float64]:
     """Reads a KITTI or TUM trajectory file as (N, 4, 4) poses."""
