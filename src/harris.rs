@@ -260,44 +260,20 @@ pub fn harris_corners(img: &ImageView<'_>, params: &HarrisParams) -> Result<Vec<
     Ok(HarrisDetector::new(*params)?.detect(img))
 }
 
-/// Gaussian-weighted structure tensor and Harris response from the gradients. `v*` receive the
-/// vertically filtered products (scratch); `out` the response det - k trace². Borders replicate.
-#[allow(clippy::too_many_arguments)]
-fn tensor_response(
-    gx: &ImageF32,
-    gy: &ImageF32,
-    kernel: &[f32],
-    k: f32,
-    vxx: &mut ImageF32,
-    vyy: &mut ImageF32,
-    vxy: &mut ImageF32,
-    out: &mut ImageF32,
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the running CPU supports AVX2 (checked just above).
-            return unsafe { tensor_response_avx2(gx, gy, kernel, k, vxx, vyy, vxy, out) };
-        }
-    }
-    tensor_response_impl(gx, gy, kernel, k, vxx, vyy, vxy, out)
-}
-
-/// AVX2 build of the same code (bit-identical: no FMA contraction).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tensor_response_avx2(
-    gx: &ImageF32,
-    gy: &ImageF32,
-    kernel: &[f32],
-    k: f32,
-    vxx: &mut ImageF32,
-    vyy: &mut ImageF32,
-    vxy: &mut ImageF32,
-    out: &mut ImageF32,
-) {
-    tensor_response_impl(gx, gy, kernel, k, vxx, vyy, vxy, out)
+crate::simd::avx2_dispatch! {
+    /// Gaussian-weighted structure tensor and Harris response from the gradients. `v*` receive
+    /// the vertically filtered products (scratch); `out` the response det - k trace². Borders
+    /// replicate.
+    fn tensor_response(
+        gx: &ImageF32,
+        gy: &ImageF32,
+        kernel: &[f32],
+        k: f32,
+        vxx: &mut ImageF32,
+        vyy: &mut ImageF32,
+        vxy: &mut ImageF32,
+        out: &mut ImageF32,
+    ) -> () => tensor_response_impl
 }
 
 #[inline(always)]

@@ -3,6 +3,8 @@
 //! (Shuster & Oh 1981), extended with sub-pixel Lucas-Kanade refinement, robust RANSAC and a
 //! reprojection-error refinement.
 
+#[macro_use]
+mod simd;
 pub mod calib;
 pub mod camera;
 #[cfg(feature = "cli")]

@@ -268,51 +268,21 @@ fn to_f32_into(img: &ImageView<'_>, out: &mut Vec<f32>) {
     }
 }
 
-/// ZNCC of the patch of `a` at (x, y) against row y of `b` at positions [lo, hi]. Returns the
-/// best position, its score and the parabola sub-pixel offset.
-#[allow(clippy::too_many_arguments)]
-fn search_row(
-    patch: &mut Vec<f32>,
-    scores: &mut Vec<f32>,
-    int_a: &IntegralImage,
-    int_b: &IntegralImage,
-    (a, b, w): (&[f32], &[f32], usize),
-    x: usize,
-    y: usize,
-    lo: usize,
-    hi: usize,
-    p: &StereoParams,
-) -> Option<(usize, f32, f32)> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the running CPU supports AVX2 (checked just above).
-            return unsafe {
-                search_row_avx2(patch, scores, int_a, int_b, (a, b, w), x, y, lo, hi, p)
-            };
-        }
-    }
-    search_row_impl(patch, scores, int_a, int_b, (a, b, w), x, y, lo, hi, p)
-}
-
-/// The same code compiled for AVX2: 8-lane multiply-adds, bit-identical results (no FMA
-/// contraction happens without explicit `mul_add`).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn search_row_avx2(
-    patch: &mut Vec<f32>,
-    scores: &mut Vec<f32>,
-    int_a: &IntegralImage,
-    int_b: &IntegralImage,
-    (a, b, w): (&[f32], &[f32], usize),
-    x: usize,
-    y: usize,
-    lo: usize,
-    hi: usize,
-    p: &StereoParams,
-) -> Option<(usize, f32, f32)> {
-    search_row_impl(patch, scores, int_a, int_b, (a, b, w), x, y, lo, hi, p)
+crate::simd::avx2_dispatch! {
+    /// ZNCC of the patch of `a` at (x, y) against row y of `b` at positions [lo, hi]. Returns
+    /// the best position, its score and the parabola sub-pixel offset.
+    fn search_row(
+        patch: &mut Vec<f32>,
+        scores: &mut Vec<f32>,
+        int_a: &IntegralImage,
+        int_b: &IntegralImage,
+        imgs: (&[f32], &[f32], usize),
+        x: usize,
+        y: usize,
+        lo: usize,
+        hi: usize,
+        p: &StereoParams,
+    ) -> Option<(usize, f32, f32)> => search_row_impl
 }
 
 #[inline(always)]

@@ -18,14 +18,14 @@ pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
     k
 }
 
-/// Separable convolution of an f32 image with the same symmetric kernel along y then x, with
-/// border replication. `tmp` is scratch space; `out` is resized to the input's size.
-pub fn separable_filter_into(
-    src: &ImageF32,
-    kernel: &[f32],
-    tmp: &mut ImageF32,
-    out: &mut ImageF32,
-) {
+crate::simd::avx2_dispatch! {
+    /// Separable convolution of an f32 image with the same symmetric kernel along y then x,
+    /// with border replication. `tmp` is scratch space; `out` is resized to the input's size.
+    pub fn separable_filter_into(src: &ImageF32, kernel: &[f32], tmp: &mut ImageF32, out: &mut ImageF32) -> () => separable_filter_impl
+}
+
+#[inline(always)]
+fn separable_filter_impl(src: &ImageF32, kernel: &[f32], tmp: &mut ImageF32, out: &mut ImageF32) {
     let (w, h) = (src.width, src.height);
     let r = kernel.len() / 2;
     tmp.resize(w, h);

@@ -1,0 +1,30 @@
+//! Runtime CPU dispatch. Wheels target baseline x86-64 (SSE2); the hot kernels are written as
+//! plain, register-blocked Rust and compiled a second time with AVX2 enabled, chosen at run
+//! time. Without explicit `mul_add` the compiler never fuses multiply-adds, so both builds give
+//! bit-identical results.
+
+/// Defines `fn $name(args) -> ret` that calls `$imp(args)` compiled for AVX2 when the running
+/// CPU has it, and the baseline build otherwise. `$imp` should be `#[inline(always)]`.
+macro_rules! avx2_dispatch {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) -> $ret:ty => $imp:ident) => {
+        $(#[$m])*
+        #[allow(clippy::too_many_arguments, clippy::unused_unit)]
+        $vis fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                #[allow(clippy::too_many_arguments, clippy::unused_unit)]
+                unsafe fn avx2($($arg: $ty),*) -> $ret {
+                    $imp($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the running CPU supports AVX2 (checked just above).
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $imp($($arg),*)
+        }
+    };
+}
+
+pub(crate) use avx2_dispatch;
