@@ -3,6 +3,9 @@
 //! (Shuster & Oh 1981), extended with sub-pixel Lucas-Kanade refinement, robust RANSAC and a
 //! reprojection-error refinement.
 
+// `!(x > 0.0)` is used on purpose: it is true for NaN, which must be rejected too.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 #[macro_use]
 mod simd;
 pub mod calib;

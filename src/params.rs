@@ -26,7 +26,7 @@ impl Default for KeyframeParams {
 }
 
 /// Parameters of the whole pipeline.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[non_exhaustive]
 pub struct Params {
     pub preprocess: PreprocessParams,
@@ -36,24 +36,9 @@ pub struct Params {
     pub temporal: TemporalParams,
     pub motion: MotionParams,
     pub keyframe: KeyframeParams,
-    /// Worker threads for the per-feature stages: 1 = single-threaded, 0 = all cores. Results
-    /// are bit-identical for every value.
+    /// Worker threads for the per-feature stages: 1 = single-threaded, 0 (the default) = all
+    /// cores. Results are bit-identical for every value.
     pub threads: usize,
-}
-
-impl Default for Params {
-    fn default() -> Self {
-        Self {
-            preprocess: Default::default(),
-            harris: Default::default(),
-            stereo: Default::default(),
-            lk: Default::default(),
-            temporal: Default::default(),
-            motion: Default::default(),
-            keyframe: Default::default(),
-            threads: 0,
-        }
-    }
 }
 
 impl Params {

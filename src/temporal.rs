@@ -262,7 +262,12 @@ mod tests {
         let d = [
             [1.0f32, 0.0, 0.0, 0.0],
             [0.0, 1.0, 0.0, 0.0],
-            [0.0, 0.0, 0.7071, 0.7071],
+            [
+                0.0,
+                0.0,
+                std::f32::consts::FRAC_1_SQRT_2,
+                std::f32::consts::FRAC_1_SQRT_2,
+            ],
         ];
         let ref_desc: Vec<f32> = d.iter().flatten().copied().collect();
         let cur_desc: Vec<f32> = [2, 0, 1].iter().flat_map(|&k| d[k]).collect();

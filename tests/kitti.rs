@@ -30,7 +30,7 @@ fn kitti_dir() -> Option<PathBuf> {
     None
 }
 
-fn run(d: &PathBuf, params: &Params) -> (stereovo::eval::Evaluation, Vec<TrackingStatus>) {
+fn run(d: &std::path::Path, params: &Params) -> (stereovo::eval::Evaluation, Vec<TrackingStatus>) {
     let first = load_gray(&d.join("image_l/000000.png")).unwrap();
     let rig = load_rig(
         &d.join("calib.txt"),
