@@ -52,6 +52,9 @@ pub struct MotionParams {
     /// complement) instead of holding the triangulated points fixed: removes the scale bias that
     /// noisy far-point depths otherwise cause.
     pub refine_structure: bool,
+    /// Also estimate a constant disparity offset (residual calibration error) in the two-view
+    /// bundle adjustment; reported per frame, not applied to later frames.
+    pub estimate_disparity_offset: bool,
 }
 
 impl Default for MotionParams {
@@ -67,6 +70,7 @@ impl Default for MotionParams {
             refine_iterations: 20,
             huber: 0.7,
             refine_structure: true,
+            estimate_disparity_offset: false,
         }
     }
 }
@@ -109,6 +113,8 @@ pub struct MotionEstimate {
     pub num_inliers: usize,
     /// RMS stereo reprojection error of the inliers (px).
     pub rms_error: f64,
+    /// Estimated disparity offset (px) when `estimate_disparity_offset`, else 0.
+    pub disparity_offset: f64,
 }
 
 /// A small deterministic generator (SplitMix64) so RANSAC is reproducible from its seed.
@@ -320,10 +326,23 @@ pub fn estimate_motion(
             }
         }
     }
+    let mut offset = 0.0;
     if params.refine {
         for _ in 0..2 {
             classify(g, &m, corrs, params.inlier_threshold * 2.0, &mut inl);
-            m = if params.refine_structure {
+            m = if params.refine_structure && params.estimate_disparity_offset {
+                let (m2, d) = refine_two_view_offset(
+                    g,
+                    corrs,
+                    &inl,
+                    &m,
+                    params.refine_iterations,
+                    params.huber,
+                    offset,
+                );
+                offset = d;
+                m2
+            } else if params.refine_structure {
                 refine_two_view(g, corrs, &inl, &m, params.refine_iterations, params.huber)
             } else {
                 refine_motion(g, corrs, &inl, &m, params.refine_iterations, params.huber)
@@ -342,6 +361,7 @@ pub fn estimate_motion(
         inliers: inl,
         num_inliers: k,
         rms_error: (sum / k as f64).sqrt(),
+        disparity_offset: offset,
     })
 }
 
@@ -556,6 +576,105 @@ pub fn refine_two_view(
         }
     }
     iso_from_rt(&r, &t)
+}
+
+/// As [`refine_two_view`] with one more unknown: a constant offset δ of every right-image
+/// column (predicted u_r = f (X - b) / Z + c_x - δ), i.e. a disparity bias from residual
+/// calibration error. Points at different depths disagree on the motion unless δ is right,
+/// which makes it observable from one frame pair. Returns the motion and δ (px).
+pub fn refine_two_view_offset(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    use_it: &[bool],
+    init: &Isometry3<f64>,
+    iterations: usize,
+    huber: f64,
+    delta0: f64,
+) -> (Isometry3<f64>, f64) {
+    type M7 = nalgebra::SMatrix<f64, 7, 7>;
+    type V7 = nalgebra::SVector<f64, 7>;
+    type M73 = nalgebra::SMatrix<f64, 7, 3>;
+    let mut r: Matrix3<f64> = init.rotation.to_rotation_matrix().into_inner();
+    let mut t: Vector3<f64> = init.translation.vector;
+    let mut delta = delta0;
+    let idx: Vec<usize> = (0..corrs.len()).filter(|&i| use_it[i]).collect();
+    if idx.len() < 8 {
+        return (*init, delta);
+    }
+    let mut pts: Vec<Vector3<f64>> = idx
+        .iter()
+        .map(|&i| {
+            let c = &corrs[i];
+            let back = r.transpose() * (c.p_cur - t);
+            let (wa, wb) = (1.0 / c.p_ref.z.powi(4), 1.0 / c.p_cur.z.powi(4));
+            (c.p_ref * wa + back * wb) / (wa + wb)
+        })
+        .collect();
+    let jd = Vector3::new(0.0, 0.0, -1.0);
+    let mut blocks: Vec<Option<(M73, Matrix3<f64>, Vector3<f64>)>> = Vec::with_capacity(idx.len());
+    for _ in 0..iterations {
+        let mut h = M7::zeros();
+        let mut b = V7::zeros();
+        blocks.clear();
+        for (k, &i) in idx.iter().enumerate() {
+            let c = &corrs[i];
+            let x = pts[k];
+            let p = r * x + t;
+            let (Some(rr), Some(rc)) = (residual(g, &x, &c.ref_obs), residual(g, &p, &c.cur_obs))
+            else {
+                blocks.push(None);
+                continue;
+            };
+            let (rr, rc) = (
+                rr - Vector3::new(0.0, 0.0, delta),
+                rc - Vector3::new(0.0, 0.0, delta),
+            );
+            let jr = stereo_jacobian(g, &x);
+            let jp = stereo_jacobian(g, &p);
+            let jcx = jp * r;
+            let mut jct = nalgebra::SMatrix::<f64, 3, 7>::zeros();
+            jct.fixed_view_mut::<3, 6>(0, 0)
+                .copy_from(&(jp * d_point_d_xi(&p)));
+            jct.set_column(6, &jd);
+            let mut jrt = nalgebra::SMatrix::<f64, 3, 7>::zeros();
+            jrt.set_column(6, &jd);
+            let (wr, wc) = (huber_weights(&rr, huber), huber_weights(&rc, huber));
+            let hxx = jr.transpose() * wr * jr + jcx.transpose() * wc * jcx;
+            let htx: M73 = jct.transpose() * wc * jcx + jrt.transpose() * wr * jr;
+            let bx = jr.transpose() * wr * rr + jcx.transpose() * wc * rc;
+            h += jct.transpose() * wc * jct + jrt.transpose() * wr * jrt;
+            b += jct.transpose() * wc * rc + jrt.transpose() * wr * rr;
+            let Some(hinv) = hxx.try_inverse() else {
+                blocks.push(None);
+                continue;
+            };
+            h -= htx * hinv * htx.transpose();
+            b -= htx * hinv * bx;
+            blocks.push(Some((htx, hinv, bx)));
+        }
+        let Some(d) = h.cholesky().map(|c| c.solve(&(-b))) else {
+            break;
+        };
+        if d.iter().any(|v| !v.is_finite()) {
+            break;
+        }
+        for (k, blk) in blocks.iter().enumerate() {
+            if let Some((htx, hinv, bx)) = blk {
+                let dx = -(hinv * (bx + htx.transpose() * d));
+                if dx.iter().all(|v| v.is_finite()) {
+                    pts[k] += dx;
+                }
+            }
+        }
+        let dr = so3_exp(&Vector3::new(d[3], d[4], d[5]));
+        r = dr * r;
+        t = dr * t + Vector3::new(d[0], d[1], d[2]);
+        delta += d[6];
+        if d.norm() < 1e-10 {
+            break;
+        }
+    }
+    (iso_from_rt(&r, &t), delta)
 }
 
 #[cfg(test)]

@@ -75,6 +75,8 @@ pub struct PoseEstimate {
     pub reference_frame: usize,
     /// The inliers' 3-D points in the current (physical) left camera frame.
     pub points: Vec<[f64; 3]>,
+    /// Disparity offset (px) estimated with `motion.estimate_disparity_offset`, else 0.
+    pub disparity_offset: f64,
 }
 
 impl PoseEstimate {
@@ -102,6 +104,7 @@ impl PoseEstimate {
             mean_flow: f64::NAN,
             reference_frame: 0,
             points: Vec::new(),
+            disparity_offset: 0.0,
         }
     }
 }
@@ -540,6 +543,7 @@ impl Frontend {
                     reason: String::new(),
                     mean_flow,
                     reference_frame: 0,
+                    disparity_offset: est.disparity_offset,
                     points: {
                         let q = self.rect.r_rect_left.transpose();
                         corrs

@@ -393,7 +393,7 @@ section!(PyTemporalParams, crate::temporal::TemporalParams, "TemporalParams", {
 });
 section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
     ransac_iterations: usize, ransac_confidence: f64, inlier_threshold: f64, min_inliers: usize, seed: u64,
-    uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64, refine_structure: bool
+    uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64, refine_structure: bool, estimate_disparity_offset: bool
 });
 
 section!(PyKeyframeParams, crate::params::KeyframeParams, "KeyframeParams", { min_flow_px: f64 });
@@ -572,6 +572,11 @@ impl PyPoseEstimate {
     fn points<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         let p = &self.inner.points;
         Array2::from_shape_fn((p.len(), 3), |(i, j)| p[i][j]).into_pyarray(py)
+    }
+    /// Disparity offset (px) estimated with `motion.estimate_disparity_offset`, else 0.
+    #[getter]
+    fn disparity_offset(&self) -> f64 {
+        self.inner.disparity_offset
     }
     /// Mean inlier image motion from the reference frame (px).
     #[getter]

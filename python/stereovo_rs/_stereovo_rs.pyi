@@ -154,6 +154,7 @@ class MotionParams:
     refine_iterations: int
     huber: float
     refine_structure: bool
+    estimate_disparity_offset: bool
     def __new__(cls) -> "MotionParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
@@ -224,6 +225,9 @@ class PoseEstimate:
     @property
     def points(self) -> npt.NDArray[np.float64]:
         """(N, 3) inlier 3-D points in the current left camera frame."""
+    @property
+    def disparity_offset(self) -> float:
+        """Disparity offset (px) estimated with motion.estimate_disparity_offset, else 0."""
     @property
     def mean_flow(self) -> float:
         """Mean inlier image motion from the reference frame (px)."""
