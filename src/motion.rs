@@ -768,6 +768,55 @@ mod tests {
     }
 
     #[test]
+    fn recovers_a_disparity_offset() {
+        // Every right column observed 0.3 px too far left (u_r,obs = u_r - 0.3): disparities
+        // 0.3 px too large, depths too short, the motion's scale biased.
+        let truth = iso_from_rt(
+            &so3_exp(&Vector3::new(0.002, 0.01, 0.0)),
+            &Vector3::new(0.05, 0.0, -1.2),
+        );
+        let mut corrs = synthetic(300, &truth, 0, 0.05);
+        let g = geom();
+        for c in corrs.iter_mut() {
+            c.ref_obs.ur -= 0.3;
+            c.cur_obs.ur -= 0.3;
+            c.p_ref = crate::triangulate::triangulate(
+                &g,
+                c.ref_obs.u,
+                c.ref_obs.v,
+                c.ref_obs.u - c.ref_obs.ur,
+            )
+            .unwrap();
+            c.p_cur = crate::triangulate::triangulate(
+                &g,
+                c.cur_obs.u,
+                c.cur_obs.v,
+                c.cur_obs.u - c.cur_obs.ur,
+            )
+            .unwrap();
+        }
+        let terr = |m: &Isometry3<f64>| (m.inverse() * truth).translation.vector.norm();
+        let plain = estimate_motion(&g, &corrs, &MotionParams::default(), None).unwrap();
+        let p = MotionParams {
+            estimate_disparity_offset: true,
+            ..Default::default()
+        };
+        let with = estimate_motion(&g, &corrs, &p, None).unwrap();
+        // Model: predicted u_r = f (X - b) / Z + c_x - δ, so the injected shift is δ = +0.3.
+        assert!(
+            (with.disparity_offset - 0.3).abs() < 0.02,
+            "offset {}",
+            with.disparity_offset
+        );
+        assert!(
+            terr(&with.motion) < 0.2 * terr(&plain.motion),
+            "{} vs {}",
+            terr(&with.motion),
+            terr(&plain.motion)
+        );
+    }
+
+    #[test]
     fn too_few_is_an_error() {
         let corrs = synthetic(5, &Isometry3::identity(), 0, 0.0);
         assert!(estimate_motion(&geom(), &corrs, &MotionParams::default(), None).is_err());
