@@ -29,6 +29,9 @@ pub struct HarrisParams {
     pub border: usize,
     /// Apply the Förstner sub-pixel refinement.
     pub subpixel: bool,
+    /// Detect on a 2x2-averaged half-resolution image (4x fewer pixels); corners are mapped back
+    /// to full-resolution anchors. Sizes above stay in full-resolution pixels.
+    pub half_resolution: bool,
 }
 
 impl Default for HarrisParams {
@@ -43,6 +46,7 @@ impl Default for HarrisParams {
             max_corners: 1500,
             border: 8,
             subpixel: true,
+            half_resolution: false,
         }
     }
 }
@@ -104,6 +108,7 @@ pub struct HarrisDetector {
     response: ImageF32,
     candidates: Vec<Corner>,
     bucket_count: Vec<u32>,
+    half: crate::image::GrayImage,
 }
 
 impl HarrisDetector {
@@ -154,6 +159,33 @@ impl HarrisDetector {
 
     /// Detects corners in `img` into `out` (cleared first), strongest first.
     pub fn detect_into(&mut self, img: &ImageView<'_>, out: &mut Vec<Corner>) {
+        if self.params.half_resolution && img.width() >= 32 && img.height() >= 32 {
+            let mut half = std::mem::take(&mut self.half);
+            downsample2_into(img, &mut half);
+            let full = self.params;
+            // Detect at half scale with the sizes halved, then map back (pixel (i, j) of the half
+            // image covers (2i..2i+1, 2j..2j+1): its centre is (2i + 0.5, 2j + 0.5)).
+            self.params = HarrisParams {
+                half_resolution: false,
+                bucket_size: full.bucket_size / 2,
+                border: full.border.div_ceil(2),
+                nms_radius: full.nms_radius.div_ceil(2).max(1),
+                ..full
+            };
+            if let Ok(v) = half.view() {
+                self.detect_into(&v, out);
+            }
+            self.params = full;
+            self.half = half;
+            let (w, h) = (img.width() as u32, img.height() as u32);
+            for c in out.iter_mut() {
+                c.ix = (2 * c.ix + 1).min(w - 1);
+                c.iy = (2 * c.iy + 1).min(h - 1);
+                c.x = 2.0 * c.x + 0.5;
+                c.y = 2.0 * c.y + 0.5;
+            }
+            return;
+        }
         out.clear();
         self.compute_response(img);
         let (w, h) = (img.width(), img.height());
@@ -252,6 +284,19 @@ impl HarrisDetector {
         let mut v = Vec::new();
         self.detect_into(img, &mut v);
         v
+    }
+}
+
+/// 2x2 box average into a half-size image (odd last row/column dropped).
+pub fn downsample2_into(img: &ImageView<'_>, out: &mut crate::image::GrayImage) {
+    let (w, h) = (img.width() / 2, img.height() / 2);
+    out.resize(w, h);
+    for y in 0..h {
+        let (a, b) = (img.row(2 * y), img.row(2 * y + 1));
+        for (x, o) in out.data[y * w..(y + 1) * w].iter_mut().enumerate() {
+            let s = a[2 * x] as u32 + a[2 * x + 1] as u32 + b[2 * x] as u32 + b[2 * x + 1] as u32;
+            *o = ((s + 2) / 4) as u8;
+        }
     }
 }
 
@@ -514,6 +559,32 @@ mod tests {
         assert!(matched >= 30, "only {matched} inner corners checked");
         // Measured: worst error about 0.02 px; the requirement is 0.1 px.
         assert!(worst < 0.1, "worst corner error {worst} px");
+    }
+
+    #[test]
+    fn half_resolution_maps_corners_back() {
+        let (sq, ox, oy) = (16.0, 4.3, 7.7);
+        let img = checkerboard(160, 120, sq, ox, oy);
+        let params = HarrisParams {
+            bucket_size: 0,
+            max_corners: 200,
+            half_resolution: true,
+            ..Default::default()
+        };
+        let corners = harris_corners(&img.view().unwrap(), &params).unwrap();
+        assert!(corners.len() >= 20, "{}", corners.len());
+        // Every anchor lies within ~1 px of a true grid corner (the anchor need not be exact:
+        // matching refines the anchor pixel's correspondence, not the corner).
+        for c in &corners {
+            let (gx, gy) = ((c.ix as f64 - ox) / sq, (c.iy as f64 - oy) / sq);
+            let d = ((gx - gx.round()).abs().max((gy - gy.round()).abs())) * sq;
+            assert!(
+                d <= 1.6,
+                "anchor ({}, {}) is {d} px from a grid corner",
+                c.ix,
+                c.iy
+            );
+        }
     }
 
     #[test]

@@ -106,6 +106,7 @@ class HarrisParams:
     max_corners: int
     border: int
     subpixel: bool
+    half_resolution: bool
     def __new__(cls) -> "HarrisParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
