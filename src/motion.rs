@@ -496,86 +496,7 @@ pub fn refine_two_view(
     iterations: usize,
     huber: f64,
 ) -> Isometry3<f64> {
-    let mut r: Matrix3<f64> = init.rotation.to_rotation_matrix().into_inner();
-    let mut t: Vector3<f64> = init.translation.vector;
-    let idx: Vec<usize> = (0..corrs.len()).filter(|&i| use_it[i]).collect();
-    if idx.len() < 3 {
-        return *init;
-    }
-    // Start each point at the inverse-variance blend of its two triangulations.
-    let mut pts: Vec<Vector3<f64>> = idx
-        .iter()
-        .map(|&i| {
-            let c = &corrs[i];
-            let back = r.transpose() * (c.p_cur - t);
-            let (wa, wb) = (1.0 / c.p_ref.z.powi(4), 1.0 / c.p_cur.z.powi(4));
-            (c.p_ref * wa + back * wb) / (wa + wb)
-        })
-        .collect();
-    let mut blocks: Vec<(nalgebra::Matrix6x3<f64>, Matrix3<f64>, Vector3<f64>)> =
-        Vec::with_capacity(idx.len());
-    for _ in 0..iterations {
-        let mut h = Matrix6::<f64>::zeros();
-        let mut b = Vector6::<f64>::zeros();
-        blocks.clear();
-        for (k, &i) in idx.iter().enumerate() {
-            let c = &corrs[i];
-            let x = pts[k];
-            let p = r * x + t;
-            let (Some(rr), Some(rc)) = (residual(g, &x, &c.ref_obs), residual(g, &p, &c.cur_obs))
-            else {
-                blocks.push((
-                    nalgebra::Matrix6x3::zeros(),
-                    Matrix3::identity(),
-                    Vector3::zeros(),
-                ));
-                continue;
-            };
-            let jr = stereo_jacobian(g, &x);
-            let jp = stereo_jacobian(g, &p);
-            let jcx = jp * r;
-            let dp = d_point_d_xi(&p);
-            let jcxi = jp * dp;
-            let (wr, wc) = (huber_weights(&rr, huber), huber_weights(&rc, huber));
-            let hxx = jr.transpose() * wr * jr + jcx.transpose() * wc * jcx;
-            let hxix: nalgebra::Matrix6x3<f64> = jcxi.transpose() * wc * jcx;
-            let bx = jr.transpose() * wr * rr + jcx.transpose() * wc * rc;
-            h += jcxi.transpose() * wc * jcxi;
-            b += jcxi.transpose() * wc * rc;
-            let Some(hinv) = hxx.try_inverse() else {
-                blocks.push((
-                    nalgebra::Matrix6x3::zeros(),
-                    Matrix3::identity(),
-                    Vector3::zeros(),
-                ));
-                continue;
-            };
-            // Schur complement: eliminate the point.
-            h -= hxix * hinv * hxix.transpose();
-            b -= hxix * hinv * bx;
-            blocks.push((hxix, hinv, bx));
-        }
-        let Some(dxi) = h.cholesky().map(|c| c.solve(&(-b))) else {
-            break;
-        };
-        if dxi.iter().any(|v| !v.is_finite()) {
-            break;
-        }
-        for (k, (hxix, hinv, bx)) in blocks.iter().enumerate() {
-            // H_XX δX = -(b_X + H_Xξ δξ)
-            let dx = -(hinv * (bx + hxix.transpose() * dxi));
-            if dx.iter().all(|v| v.is_finite()) {
-                pts[k] += dx;
-            }
-        }
-        let dr = so3_exp(&Vector3::new(dxi[3], dxi[4], dxi[5]));
-        r = dr * r;
-        t = dr * t + Vector3::new(dxi[0], dxi[1], dxi[2]);
-        if dxi.norm() < 1e-10 {
-            break;
-        }
-    }
-    iso_from_rt(&r, &t)
+    two_view_ba(g, corrs, use_it, init, iterations, huber, None).0
 }
 
 /// As [`refine_two_view`] with one more unknown: a constant offset δ of every right-image
@@ -591,14 +512,28 @@ pub fn refine_two_view_offset(
     huber: f64,
     delta0: f64,
 ) -> (Isometry3<f64>, f64) {
+    two_view_ba(g, corrs, use_it, init, iterations, huber, Some(delta0))
+}
+
+/// The two-view bundle adjustment behind both: `delta0 = None` keeps δ = 0 and solves only the
+/// motion block (the δ row and column are then exact zeros, so this is the plain 6-DoF solve).
+fn two_view_ba(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    use_it: &[bool],
+    init: &Isometry3<f64>,
+    iterations: usize,
+    huber: f64,
+    delta0: Option<f64>,
+) -> (Isometry3<f64>, f64) {
     type M7 = nalgebra::SMatrix<f64, 7, 7>;
     type V7 = nalgebra::SVector<f64, 7>;
     type M73 = nalgebra::SMatrix<f64, 7, 3>;
     let mut r: Matrix3<f64> = init.rotation.to_rotation_matrix().into_inner();
     let mut t: Vector3<f64> = init.translation.vector;
-    let mut delta = delta0;
+    let mut delta = delta0.unwrap_or(0.0);
     let idx: Vec<usize> = (0..corrs.len()).filter(|&i| use_it[i]).collect();
-    if idx.len() < 8 {
+    if idx.len() < if delta0.is_some() { 8 } else { 3 } {
         return (*init, delta);
     }
     let mut pts: Vec<Vector3<f64>> = idx
@@ -652,9 +587,19 @@ pub fn refine_two_view_offset(
             b -= htx * hinv * bx;
             blocks.push(Some((htx, hinv, bx)));
         }
-        let Some(d) = h.cholesky().map(|c| c.solve(&(-b))) else {
-            break;
+        let d = if delta0.is_some() {
+            h.cholesky().map(|c| c.solve(&(-b)))
+        } else {
+            let (h6, b6) = (
+                h.fixed_view::<6, 6>(0, 0).into_owned(),
+                b.fixed_rows::<6>(0).into_owned(),
+            );
+            h6.cholesky().map(|c| {
+                let d6 = c.solve(&(-b6));
+                V7::from_fn(|i, _| if i < 6 { d6[i] } else { 0.0 })
+            })
         };
+        let Some(d) = d else { break };
         if d.iter().any(|v| !v.is_finite()) {
             break;
         }
