@@ -488,20 +488,14 @@ struct TrajectoryLog {
 
 impl TrajectoryLog {
     fn create(path: &Path, append: bool) -> Result<Self> {
-        let f = std::fs::OpenOptions::new()
-            .create(true)
-            .write(true)
-            .append(append)
-            .truncate(!append)
-            .open(path)
-            .map_err(|e| Error::io(path, e))?;
+        let w = crate::trajectory::open_line_file(path, append)?;
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
             .unwrap_or("")
             .to_ascii_lowercase();
         Ok(Self {
-            w: std::io::BufWriter::new(f),
+            w,
             path: path.to_path_buf(),
             json: ext == "json" || ext == "jsonl",
         })

@@ -158,6 +158,18 @@ pub fn load_trajectory(path: &Path) -> Result<(Vec<Pose>, Option<Vec<f64>>)> {
     ))
 }
 
+/// Opens a text file for line-by-line writing: appended to (resume) or truncated.
+pub fn open_line_file(path: &Path, append: bool) -> Result<std::io::BufWriter<std::fs::File>> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(append)
+        .truncate(!append)
+        .open(path)
+        .map_err(|e| Error::io(path, e))?;
+    Ok(std::io::BufWriter::new(file))
+}
+
 /// Appends poses to a file as they come, flushing each line (for interrupted runs).
 pub struct TrajectoryWriter {
     file: std::io::BufWriter<std::fs::File>,
@@ -167,15 +179,8 @@ pub struct TrajectoryWriter {
 
 impl TrajectoryWriter {
     pub fn create(path: &Path, format: TrajectoryFormat, append: bool) -> Result<Self> {
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .write(true)
-            .append(append)
-            .truncate(!append)
-            .open(path)
-            .map_err(|e| Error::io(path, e))?;
         Ok(Self {
-            file: std::io::BufWriter::new(file),
+            file: open_line_file(path, append)?,
             path: path.to_path_buf(),
             format,
         })
