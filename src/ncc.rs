@@ -101,6 +101,10 @@ pub struct StereoParams {
     pub lr_tolerance: f32,
     /// Patches with a grey-level standard deviation below this are not matched (textureless).
     pub min_patch_std: f32,
+    /// Half-width (px) of the right-to-left search around the original pixel; 0 searches the
+    /// whole disparity range (the strict check). The forward search's uniqueness margin already
+    /// covers the whole range, so a bounded back-search mainly saves time.
+    pub lr_search_radius: usize,
 }
 
 impl Default for StereoParams {
@@ -113,6 +117,7 @@ impl Default for StereoParams {
             uniqueness_margin: 0.01,
             lr_tolerance: 1.0,
             min_patch_std: 2.0,
+            lr_search_radius: 0,
         }
     }
 }
@@ -236,8 +241,11 @@ impl StereoMatcher {
         let disparity = (x as f32) - (best_xr as f32 + sub);
         if p.lr_tolerance >= 0.0 {
             // Backward: the right patch at best_xr against left positions xr + d.
-            let lo = best_xr + d_lo;
-            let hi = (best_xr + d_hi).min(w - 1 - r);
+            let (mut lo, mut hi) = (best_xr + d_lo, (best_xr + d_hi).min(w - 1 - r));
+            if p.lr_search_radius > 0 {
+                lo = lo.max(x.saturating_sub(p.lr_search_radius));
+                hi = hi.min(x + p.lr_search_radius);
+            }
             if hi < lo + 2 {
                 return None;
             }

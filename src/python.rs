@@ -385,7 +385,7 @@ section!(PyHarrisParams, crate::harris::HarrisParams, "HarrisParams", {
     k: f32, sigma: f32, nms_radius: usize, quality: f32, bucket_size: usize, max_per_bucket: usize, max_corners: usize, border: usize, subpixel: bool, half_resolution: bool
 });
 section!(PyStereoParams, crate::ncc::StereoParams, "StereoParams", {
-    radius: usize, min_disparity: usize, max_disparity: usize, min_score: f32, uniqueness_margin: f32, lr_tolerance: f32, min_patch_std: f32
+    radius: usize, min_disparity: usize, max_disparity: usize, min_score: f32, uniqueness_margin: f32, lr_tolerance: f32, min_patch_std: f32, lr_search_radius: usize
 });
 section!(PyLkParams, crate::lk::LkParams, "LkParams", { radius: usize, max_iterations: usize, epsilon: f32, max_shift: f32 });
 section!(PyTemporalParams, crate::temporal::TemporalParams, "TemporalParams", {

@@ -119,6 +119,7 @@ class StereoParams:
     uniqueness_margin: float
     lr_tolerance: float
     min_patch_std: float
+    lr_search_radius: int
     def __new__(cls) -> "StereoParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
