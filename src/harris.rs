@@ -109,6 +109,8 @@ pub struct HarrisDetector {
     candidates: Vec<Corner>,
     bucket_count: Vec<u32>,
     half: crate::image::GrayImage,
+    /// Gaussian weights of the Förstner window (computed once).
+    forstner_w: Vec<f64>,
 }
 
 impl HarrisDetector {
@@ -117,6 +119,7 @@ impl HarrisDetector {
         Ok(Self {
             params,
             kernel: gaussian_kernel(params.sigma),
+            forstner_w: forstner_weights(FORSTNER_RADIUS),
             ..Default::default()
         })
     }
@@ -269,9 +272,13 @@ impl HarrisDetector {
         }
         if p.subpixel {
             for c in out.iter_mut() {
-                if let Some((x, y)) =
-                    forstner_refine(&self.gx, &self.gy, c.ix as usize, c.iy as usize, 5)
-                {
+                if let Some((x, y)) = forstner_refine(
+                    &self.gx,
+                    &self.gy,
+                    c.ix as usize,
+                    c.iy as usize,
+                    &self.forstner_w,
+                ) {
                     c.x = x;
                     c.y = y;
                 }
@@ -466,23 +473,38 @@ pub fn sobel_into(img: &ImageView<'_>, gx: &mut ImageF32, gy: &mut ImageF32) {
 /// Förstner / cornerSubPix refinement: q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p over a (2r+1)² window,
 /// iterated on the window centre. Returns `None` when the tensor is singular or the point moves
 /// more than one pixel (not a corner).
+const FORSTNER_RADIUS: usize = 5;
+
+/// Gaussian window weights (sigma = 0.6 r) of the Förstner refinement, row-major (2r+1)².
+fn forstner_weights(r: usize) -> Vec<f64> {
+    let sigma2 = (r as f64 * 0.6).powi(2);
+    let side = 2 * r + 1;
+    (0..side * side)
+        .map(|i| {
+            let (dx, dy) = ((i % side) as f64 - r as f64, (i / side) as f64 - r as f64);
+            (-(dx * dx + dy * dy) / (2.0 * sigma2)).exp()
+        })
+        .collect()
+}
+
 fn forstner_refine(
     gx: &ImageF32,
     gy: &ImageF32,
     ix: usize,
     iy: usize,
-    r: usize,
+    weights: &[f64],
 ) -> Option<(f32, f32)> {
+    let side = (weights.len() as f64).sqrt() as usize;
+    let r = side / 2;
     let (w, h) = (gx.width, gx.height);
     if ix < r + 1 || iy < r + 1 || ix + r + 1 >= w || iy + r + 1 >= h {
         return None;
     }
-    let sigma2 = (r as f64 * 0.6).powi(2);
     let (mut a, mut b, mut c, mut bx, mut by) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
     for y in iy - r..=iy + r {
         for x in ix - r..=ix + r {
             let (dx, dy) = (x as f64 - ix as f64, y as f64 - iy as f64);
-            let wgt = (-(dx * dx + dy * dy) / (2.0 * sigma2)).exp();
+            let wgt = weights[(y + r - iy) * side + (x + r - ix)];
             let (u, v) = (gx.get(x, y) as f64, gy.get(x, y) as f64);
             let (uu, vv, uv) = (wgt * u * u, wgt * v * v, wgt * u * v);
             a += uu;

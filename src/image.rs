@@ -230,17 +230,12 @@ pub fn sample_patch(img: &ImageView<'_>, cx: f32, cy: f32, r: usize, out: &mut V
         (1.0 - fx) * fy,
         fx * fy,
     );
-    out.clear();
-    for dy in 0..side {
+    out.resize(side * side, 0.0);
+    for (dy, o) in out.chunks_exact_mut(side).enumerate() {
         let a = &img.row(y0 + dy)[x0..x0 + side + 1];
         let b = &img.row(y0 + dy + 1)[x0..x0 + side + 1];
-        for k in 0..side {
-            out.push(
-                w00 * a[k] as f32
-                    + w01 * a[k + 1] as f32
-                    + w10 * b[k] as f32
-                    + w11 * b[k + 1] as f32,
-            );
+        for ((o, a), b) in o.iter_mut().zip(a.windows(2)).zip(b.windows(2)) {
+            *o = w00 * a[0] as f32 + w01 * a[1] as f32 + w10 * b[0] as f32 + w11 * b[1] as f32;
         }
     }
     true

@@ -56,16 +56,26 @@ impl IntegralImage {
         self.sum[..s].fill(0);
         self.sq[..s].fill(0);
         for y in 0..h {
-            self.sum[(y + 1) * s] = 0;
-            self.sq[(y + 1) * s] = 0;
-            let row = img.row(y);
+            // Row y+1 = row y + running sums of image row y; split borrows avoid index checks.
+            let (done, rest) = self.sum.split_at_mut((y + 1) * s);
+            let (prev, cur) = (&done[y * s..], &mut rest[..s]);
+            let (qdone, qrest) = self.sq.split_at_mut((y + 1) * s);
+            let (qprev, qcur) = (&qdone[y * s..], &mut qrest[..s]);
+            cur[0] = 0;
+            qcur[0] = 0;
             let (mut rs, mut rq) = (0u32, 0u64);
-            for x in 0..w {
-                let v = row[x] as u32;
+            for ((((c, &p), q), &qp), &v) in cur[1..]
+                .iter_mut()
+                .zip(&prev[1..])
+                .zip(qcur[1..].iter_mut())
+                .zip(&qprev[1..])
+                .zip(img.row(y))
+            {
+                let v = v as u32;
                 rs += v;
                 rq += (v * v) as u64;
-                self.sum[(y + 1) * s + x + 1] = self.sum[y * s + x + 1] + rs;
-                self.sq[(y + 1) * s + x + 1] = self.sq[y * s + x + 1] + rq;
+                *c = p + rs;
+                *q = qp + rq;
             }
         }
     }

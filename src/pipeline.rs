@@ -8,7 +8,7 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 
 use crate::camera::StereoRig;
 use crate::error::{Error, Result};
-use crate::harris::{Corner, HarrisDetector};
+use crate::harris::{Corner, HarrisDetector, HarrisParams};
 use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::{estimate_motion, Correspondence, StereoObs};
@@ -212,7 +212,12 @@ impl Frontend {
         Ok(Self {
             params: *params,
             rect: Rectifier::new(rig)?,
-            harris: HarrisDetector::new(params.harris)?,
+            // Patches are anchored at integer pixels and LK gives the sub-pixel correspondences,
+            // so the detector's own sub-pixel refinement would be unused work.
+            harris: HarrisDetector::new(HarrisParams {
+                subpixel: false,
+                ..params.harris
+            })?,
             stereo: StereoMatcher::new(params.stereo)?,
             lk: LkRefiner::new(params.lk),
             corners: Vec::new(),
