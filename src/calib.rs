@@ -1,8 +1,9 @@
 //! Calibration files → `StereoRig`.
 //!
 //! Formats: KITTI `calib.txt` (`P0:`/`P1:` labelled lines, or the two unlabelled 3x4 lines of the
-//! odometry subsets: rectified projection matrices P = K [I | t], baseline = -P1[0,3] / fx), and
-//! the project's own rig file in TOML or YAML:
+//! odometry subsets: rectified projection matrices P = K [I | t], baseline = -P1[0,3] / fx),
+//! OpenCV FileStorage stereo YAML (`K1 D1 K2 D2 R T`), Kalibr camchains (`T_cn_cnm1`), pairs of
+//! ROS camera_info files ([`load_ros_pair`]), and the project's own rig file in TOML or YAML:
 //!
 //! ```toml
 //! # stereovo rig file; units are whatever T_right_left uses (m, cm...)
