@@ -387,7 +387,6 @@ pub fn refine_motion(
 ) -> Isometry3<f64> {
     let mut r: Matrix3<f64> = init.rotation.to_rotation_matrix().into_inner();
     let mut t: Vector3<f64> = init.translation.vector;
-    let (fx, fy, b) = (g.fx, g.fy, g.baseline);
     for _ in 0..iterations {
         let mut h = Matrix6::<f64>::zeros();
         let mut grad = Vector6::<f64>::zeros();
@@ -410,30 +409,13 @@ pub fn refine_motion(
             dq.fixed_view_mut::<3, 3>(0, 3)
                 .copy_from(&(r.transpose() * skew(&c.p_cur)));
             for (pt, d, obs) in [(p, dp, c.cur_obs), (q, dq, c.ref_obs)] {
-                let iz = 1.0 / pt.z;
-                let pr = [
-                    fx * pt.x * iz + g.cx,
-                    fy * pt.y * iz + g.cy,
-                    fx * (pt.x - b) * iz + g.cx,
-                ];
-                let res = [pr[0] - obs.u, pr[1] - obs.v, pr[2] - obs.ur];
-                let jproj = [
-                    [fx * iz, 0.0, -fx * pt.x * iz * iz],
-                    [0.0, fy * iz, -fy * pt.y * iz * iz],
-                    [fx * iz, 0.0, -fx * (pt.x - b) * iz * iz],
-                ];
-                for k in 0..3 {
-                    let jp = Vector3::new(jproj[k][0], jproj[k][1], jproj[k][2]);
-                    let j: Vector6<f64> = (jp.transpose() * d).transpose();
-                    let e = res[k];
-                    let wgt = if e.abs() <= huber {
-                        1.0
-                    } else {
-                        huber / e.abs()
-                    };
-                    h += wgt * j * j.transpose();
-                    grad += wgt * j * e;
-                }
+                let Some(res) = residual(g, &pt, &obs) else {
+                    continue;
+                };
+                let j = stereo_jacobian(g, &pt) * d;
+                let w = huber_weights(&res, huber);
+                h += j.transpose() * w * j;
+                grad += j.transpose() * w * res;
             }
         }
         if count < 3 {

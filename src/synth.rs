@@ -5,7 +5,7 @@
 //! averages an n x n grid of rays (anti-aliasing); optional Gaussian-like pixel noise is hashed
 //! from (frame seed, pixel). It feeds the tests, benches and `stereovo demo`.
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Vector3};
 use rayon::prelude::*;
 
 use crate::camera::{Camera, StereoRig};
@@ -435,18 +435,6 @@ pub fn demo_sequence(n: usize) -> SyntheticSequence {
             ..Default::default()
         },
     )
-}
-
-/// Projects a scene point (rover/scene frame at the reference time) for tests.
-pub fn project_point(
-    cam: &Camera,
-    t_world_cam: &Isometry3<f64>,
-    p: &Vector3<f64>,
-) -> Option<nalgebra::Vector2<f64>> {
-    let pc = t_world_cam
-        .inverse_transform_point(&Point3::from(*p))
-        .coords;
-    cam.project(&pc)
 }
 
 #[cfg(test)]
