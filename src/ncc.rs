@@ -40,7 +40,9 @@ pub struct IntegralImage {
     pub(crate) width: usize,
     pub(crate) height: usize,
     sum: Vec<u32>,
-    sq: Vec<u64>,
+    /// Wrapping sums of squares: a window's value is exact from wrapping differences as long as
+    /// it stays below 2³² (41 x 41 windows of 255² = 1.1e8), and u32 keeps the row loads narrow.
+    sq: Vec<u32>,
 }
 
 impl IntegralImage {
@@ -63,7 +65,7 @@ impl IntegralImage {
             let (qprev, qcur) = (&qdone[y * s..], &mut qrest[..s]);
             cur[0] = 0;
             qcur[0] = 0;
-            let (mut rs, mut rq) = (0u32, 0u64);
+            let (mut rs, mut rq) = (0u32, 0u32);
             for ((((c, &p), q), &qp), &v) in cur[1..]
                 .iter_mut()
                 .zip(&prev[1..])
@@ -72,26 +74,25 @@ impl IntegralImage {
                 .zip(img.row(y))
             {
                 let v = v as u32;
-                rs += v;
-                rq += (v * v) as u64;
-                *c = p + rs;
-                *q = qp + rq;
+                rs = rs.wrapping_add(v);
+                rq = rq.wrapping_add(v * v);
+                *c = p.wrapping_add(rs);
+                *q = qp.wrapping_add(rq);
             }
         }
     }
 
-    /// Sum and sum of squares over the window [x0, x1) x [y0, y1).
+    /// Sum and sum of squares over the window [x0, x1) x [y0, y1) (windows up to 41 x 41).
     #[inline]
     pub fn window(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> (f64, f64) {
         let s = self.width + 1;
-        let a = self.sum[y1 * s + x1] as i64
-            - self.sum[y0 * s + x1] as i64
-            - self.sum[y1 * s + x0] as i64
-            + self.sum[y0 * s + x0] as i64;
-        let q =
-            self.sq[y1 * s + x1] as i64 - self.sq[y0 * s + x1] as i64 - self.sq[y1 * s + x0] as i64
-                + self.sq[y0 * s + x0] as i64;
-        (a as f64, q as f64)
+        let box_sum = |t: &[u32]| {
+            t[y1 * s + x1]
+                .wrapping_sub(t[y0 * s + x1])
+                .wrapping_sub(t[y1 * s + x0])
+                .wrapping_add(t[y0 * s + x0])
+        };
+        (box_sum(&self.sum) as f64, box_sum(&self.sq) as f64)
     }
 }
 
@@ -335,25 +336,19 @@ fn search_row_impl(
         );
     }
     let m = hi - lo + 1;
-    scores.resize(m, 0.0); // every entry is overwritten below
-                           // Cross term, register-blocked: BLK candidates accumulate across all patch pixels before one
-                           // store. The summation order per candidate (dy outer, dx inner) is the same as a plain loop.
-    const BLK: usize = 16;
+    // Every entry is overwritten below: cross terms, BLK candidates at a time.
+    scores.resize(m, 0.0);
+    let row0 = (y - r) * w + lo - r;
     let mut i0 = 0;
     while i0 + BLK <= m {
-        let mut acc = [0.0f32; BLK];
-        for dy in 0..side {
-            let base = (y - r + dy) * w + lo - r + i0;
-            let row = &b[base..base + side - 1 + BLK];
-            for (dx, &pv) in patch[dy * side..(dy + 1) * side].iter().enumerate() {
-                let src = &row[dx..dx + BLK];
-                for l in 0..BLK {
-                    acc[l] += pv * src[l];
-                }
-            }
-        }
-        scores[i0..i0 + BLK].copy_from_slice(&acc);
+        cross_block(patch, b, w, side, row0 + i0, &mut scores[i0..i0 + BLK]);
         i0 += BLK;
+    }
+    if i0 < m && m >= BLK {
+        // The tail as one block overlapping the previous: each candidate's sum is computed in
+        // the same order, so the overlap rewrites identical values.
+        cross_block(patch, b, w, side, row0 + m - BLK, &mut scores[m - BLK..]);
+        i0 = m;
     }
     for (i, sc) in scores.iter_mut().enumerate().skip(i0) {
         let mut acc = 0.0f32;
@@ -367,29 +362,44 @@ fn search_row_impl(
     }
     let inv_na = 1.0 / var_a.sqrt();
     let min_var_b = (p.min_patch_std as f64).powi(2) * n;
-    for (i, s) in scores.iter_mut().enumerate() {
-        let xb = lo + i;
-        let (sb, qb) = int_b.window(xb - r, y - r, xb + r + 1, y + r + 1);
-        let var_b = qb - sb * sb / n;
-        *s = if var_b <= min_var_b {
-            -1.0
-        } else {
-            (*s as f64 * inv_na / var_b.sqrt()) as f32
-        };
+    // Window sums of every candidate from four integral-image rows, as equal-length slices so
+    // that the loop vectorises (same arithmetic as `IntegralImage::window`, bit-identical).
+    let s = int_b.width + 1;
+    let (top, bot, c0) = ((y - r) * s, (y + r + 1) * s, lo - r);
+    fn rows(t: &[u32], top: usize, bot: usize, c: usize, side: usize, m: usize) -> [&[u32]; 4] {
+        [
+            &t[top + c..top + c + m],
+            &t[top + c + side..top + c + side + m],
+            &t[bot + c..bot + c + m],
+            &t[bot + c + side..bot + c + side + m],
+        ]
     }
-    let (bi, &best) = scores
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))?;
+    let [s_tl, s_tr, s_bl, s_br] = rows(&int_b.sum, top, bot, c0, side, m);
+    let [q_tl, q_tr, q_bl, q_br] = rows(&int_b.sq, top, bot, c0, side, m);
+    let scores = &mut scores[..m];
+    for i in 0..m {
+        let sb = s_br[i]
+            .wrapping_sub(s_tr[i])
+            .wrapping_sub(s_bl[i])
+            .wrapping_add(s_tl[i]) as i32 as f64; // < 2³¹: signed converts vectorise
+        let qb = q_br[i]
+            .wrapping_sub(q_tr[i])
+            .wrapping_sub(q_bl[i])
+            .wrapping_add(q_tl[i]) as i32 as f64;
+        let var_b = qb - sb * sb / n;
+        let v = (scores[i] as f64 * inv_na / var_b.sqrt()) as f32;
+        scores[i] = if var_b <= min_var_b { -1.0 } else { v };
+    }
+    // Scores are never NaN (flat windows score -1), so plain comparisons give the first
+    // maximum, as a scan would.
+    let best = max_f32(scores);
+    let bi = scores.iter().position(|&v| v == best)?;
     if best < p.min_score {
         return None;
     }
-    let second = scores
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| i.abs_diff(bi) > 1)
-        .map(|(_, &s)| s)
-        .fold(-1.0f32, f32::max);
+    let second = max_f32(&scores[..bi.saturating_sub(1)])
+        .max(max_f32(&scores[(bi + 2).min(m)..]))
+        .max(-1.0);
     if best - second < p.uniqueness_margin {
         return None;
     }
@@ -399,6 +409,46 @@ fn search_row_impl(
     }
     let sub = parabola_peak(scores[bi - 1], best, scores[bi + 1]);
     Some((lo + bi, best, sub))
+}
+
+/// Register block of the row search: candidates processed together.
+const BLK: usize = 32;
+
+/// Cross terms Σ patch·b of BLK consecutive candidates whose windows start at `start` in `b`:
+/// they accumulate across all patch pixels before one store, per candidate in the same order
+/// (dy outer, dx inner) as a plain loop.
+#[inline(always)]
+fn cross_block(patch: &[f32], b: &[f32], w: usize, side: usize, start: usize, out: &mut [f32]) {
+    let mut acc = [0.0f32; BLK];
+    for dy in 0..side {
+        let base = start + dy * w;
+        let row = &b[base..base + side - 1 + BLK];
+        for (dx, &pv) in patch[dy * side..(dy + 1) * side].iter().enumerate() {
+            let src = &row[dx..dx + BLK];
+            for l in 0..BLK {
+                acc[l] += pv * src[l];
+            }
+        }
+    }
+    out[..BLK].copy_from_slice(&acc);
+}
+
+/// Largest value of `v` (NEG_INFINITY when empty; no NaN expected), written as eight lanes so
+/// that the compiler vectorises it.
+#[inline(always)]
+fn max_f32(v: &[f32]) -> f32 {
+    let mut lanes = [f32::NEG_INFINITY; 8];
+    let chunks = v.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..8 {
+            lanes[l] = if c[l] > lanes[l] { c[l] } else { lanes[l] };
+        }
+    }
+    lanes
+        .iter()
+        .chain(rest)
+        .fold(f32::NEG_INFINITY, |m, &x| if x > m { x } else { m })
 }
 
 /// Offset in (-0.5, 0.5) of the vertex of the parabola through (-1, a), (0, b), (1, c).
@@ -440,6 +490,32 @@ mod tests {
             })
             .collect();
         GrayImage::from_vec(data, w, h).unwrap()
+    }
+
+    #[test]
+    fn integral_windows_exact_past_u32_totals() {
+        // 400 x 400 bright noise: the image's sum of squares (~1e10) wraps u32 several times,
+        // window values must still be exact.
+        let mut img = noise_image(400, 400, 3);
+        for v in img.as_mut_slice() {
+            *v = v.saturating_add(128);
+        }
+        let mut ii = IntegralImage::default();
+        ii.compute_into(&img.view().unwrap());
+        let total: u64 = img.as_slice().iter().map(|&v| (v as u64).pow(2)).sum();
+        assert!(total > u32::MAX as u64);
+        let v = img.view().unwrap();
+        for &(x0, y0) in &[(0, 0), (359, 359), (200, 17), (388, 390)] {
+            let (x1, y1) = (x0 + 41.min(400 - x0), y0 + 41.min(400 - y0));
+            let (mut s, mut q) = (0f64, 0f64);
+            for y in y0..y1 {
+                for &p in &v.row(y)[x0..x1] {
+                    s += p as f64;
+                    q += (p as f64).powi(2);
+                }
+            }
+            assert_eq!(ii.window(x0, y0, x1, y1), (s, q));
+        }
     }
 
     #[test]
