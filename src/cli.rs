@@ -167,6 +167,15 @@ enum Command {
 }
 
 /// Runs the CLI with `args` (args[0] is the program name); returns the process exit code.
+/// `println!` that reports a closed stdout (e.g. `stereovo eval ... | head`) as an error
+/// instead of panicking.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout(), $($arg)*).map_err(|e| Error::io("<stdout>", e))?
+    }};
+}
+
 pub fn main_with_args(args: Vec<String>) -> i32 {
     let cli = match Cli::try_parse_from(args) {
         Ok(c) => c,
@@ -177,6 +186,8 @@ pub fn main_with_args(args: Vec<String>) -> i32 {
     };
     match dispatch(cli.command) {
         Ok(()) => 0,
+        // The reader of our output went away: nothing left to say, as for other Unix tools.
+        Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::BrokenPipe => 0,
         Err(e) => {
             eprintln!("stereovo: error: {e}");
             1
@@ -435,26 +446,26 @@ fn dispatch(cmd: Command) -> Result<()> {
             for (l, r) in seq.left.iter().zip(&seq.right) {
                 if let Some(e) = vo.process(&l.view()?, &r.view()?)? {
                     if !e.ok() {
-                        println!("frame: {} ({})", e.status, e.reason);
+                        say!("frame: {} ({})", e.status, e.reason);
                     }
                 }
             }
             let t_vo = t1.elapsed().as_secs_f64();
             let ev = evaluate(&seq.poses, vo.trajectory())?;
-            println!("stereovo demo: the paper's rig (f = 1828 px, 20 cm baseline, toed in) over a synthetic scene, units cm");
-            println!(
+            say!("stereovo demo: the paper's rig (f = 1828 px, 20 cm baseline, toed in) over a synthetic scene, units cm");
+            say!(
                 "rendered {frames} stereo pairs in {t_render:.1} s; odometry {:.1} ms/frame",
                 1e3 * t_vo / frames as f64
             );
-            println!("{}", status_summary(vo.statuses(), 0));
-            println!("{ev}");
+            say!("{}", status_summary(vo.statuses(), 0));
+            say!("{ev}");
             if let Some(p) = out {
                 save_trajectory(&p, vo.trajectory(), format.into(), None)?;
-                println!("wrote {}", p.display());
+                say!("wrote {}", p.display());
             }
             if let Some(p) = gt_out {
                 save_trajectory(&p, &seq.poses, format.into(), None)?;
-                println!("wrote {}", p.display());
+                say!("wrote {}", p.display());
             }
             Ok(())
         }
@@ -472,7 +483,7 @@ fn dispatch(cmd: Command) -> Result<()> {
                     e.len()
                 );
             }
-            println!("{}", evaluate(&g[..n], &e[..n])?);
+            say!("{}", evaluate(&g[..n], &e[..n])?);
             Ok(())
         }
     }

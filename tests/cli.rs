@@ -175,3 +175,34 @@ fn bad_arguments_fail_cleanly() {
         1
     );
 }
+
+#[test]
+fn closed_stdout_is_not_a_panic() {
+    // `stereovo eval ... | head -1`: once the reader is gone, writes fail with EPIPE; the tool
+    // must stop quietly instead of panicking in println!.
+    let dir = tmpdir("pipe");
+    let poses: Vec<stereovo::Pose> = (0..5)
+        .map(|i| {
+            stereovo::Pose(iso_from_rt(
+                &Matrix3::identity(),
+                &Vector3::new(0.0, 0.0, i as f64),
+            ))
+        })
+        .collect();
+    let traj = dir.join("t.txt");
+    save_trajectory(&traj, &poses, TrajectoryFormat::Kitti, None).unwrap();
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_stereovo"))
+        .args(["eval", "--gt"])
+        .arg(&traj)
+        .arg("--est")
+        .arg(&traj)
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+}
