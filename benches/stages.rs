@@ -175,18 +175,25 @@ fn bench_full_frame(c: &mut Criterion) {
     )
     .unwrap();
     let frames: Vec<_> = (0..51).filter_map(kitti_pair).collect();
-    let mut vo = StereoOdometry::new(&rig, &Params::default()).unwrap();
-    let mut i = 0;
-    c.bench_function("stereo_odometry_process_kitti_frame", |b| {
-        b.iter(|| {
-            let (l, r) = &frames[i % frames.len()];
-            if i % frames.len() == 0 {
-                vo.reset();
-            }
-            i += 1;
-            vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap()
-        })
-    });
+    // The target is single-threaded; `threads_all` uses every core (the default).
+    let mut g = c.benchmark_group("stereo_odometry_process_kitti_frame");
+    for (name, threads) in [("threads_1", 1), ("threads_all", 0)] {
+        let mut params = Params::default();
+        params.threads = threads;
+        let mut vo = StereoOdometry::new(&rig, &params).unwrap();
+        let mut i = 0;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let (l, r) = &frames[i % frames.len()];
+                if i % frames.len() == 0 {
+                    vo.reset();
+                }
+                i += 1;
+                vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap()
+            })
+        });
+    }
+    g.finish();
 }
 
 criterion_group! {

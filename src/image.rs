@@ -208,13 +208,13 @@ pub fn bilinear(img: &ImageView<'_>, x: f32, y: f32) -> Option<f32> {
     Some(a + fy * (b - a))
 }
 
-/// Samples the (2r+1)² patch centred on sub-pixel (cx, cy) into `out` (row-major). A translated
-/// patch shares one set of bilinear weights, so this costs four multiply-adds per pixel with a
-/// single bounds check. Returns false when the patch (plus its interpolation margin) leaves the
-/// image.
+/// Samples the (2r+1)² patch centred on sub-pixel (cx, cy) into `out` (row-major), r ≤ 20. A
+/// translated patch shares one set of bilinear weights, so it is interpolated separably: along
+/// each source row once, then between consecutive rows. Returns false when the patch (plus its
+/// interpolation margin) leaves the image or r is too large.
 pub fn sample_patch(img: &ImageView<'_>, cx: f32, cy: f32, r: usize, out: &mut Vec<f32>) -> bool {
     let (x0f, y0f) = ((cx - r as f32).floor(), (cy - r as f32).floor());
-    if !(x0f >= 0.0 && y0f >= 0.0) {
+    if !(x0f >= 0.0 && y0f >= 0.0) || r > MAX_PATCH_RADIUS {
         return false;
     }
     let (x0, y0) = (x0f as usize, y0f as usize);
@@ -222,23 +222,60 @@ pub fn sample_patch(img: &ImageView<'_>, cx: f32, cy: f32, r: usize, out: &mut V
     if x0 + side >= img.width() || y0 + side >= img.height() {
         return false;
     }
-    let fx = cx - r as f32 - x0f;
-    let fy = cy - r as f32 - y0f;
-    let (w00, w01, w10, w11) = (
-        (1.0 - fx) * (1.0 - fy),
-        fx * (1.0 - fy),
-        (1.0 - fx) * fy,
-        fx * fy,
-    );
     out.resize(side * side, 0.0);
-    for (dy, o) in out.chunks_exact_mut(side).enumerate() {
-        let a = &img.row(y0 + dy)[x0..x0 + side + 1];
-        let b = &img.row(y0 + dy + 1)[x0..x0 + side + 1];
-        for ((o, a), b) in o.iter_mut().zip(a.windows(2)).zip(b.windows(2)) {
-            *o = w00 * a[0] as f32 + w01 * a[1] as f32 + w10 * b[0] as f32 + w11 * b[1] as f32;
-        }
-    }
+    sample_rows(
+        img,
+        x0,
+        y0,
+        side,
+        cx - r as f32 - x0f,
+        cy - r as f32 - y0f,
+        out,
+    );
     true
+}
+
+/// Largest patch radius [`sample_patch`] serves (its row buffers live on the stack).
+pub const MAX_PATCH_RADIUS: usize = 20;
+
+const PATCH_CAP: usize = 2 * MAX_PATCH_RADIUS + 1;
+
+/// h[i] = a[i] + fx (a[i+1] - a[i]): one source row interpolated at the patch's x offset.
+#[inline(always)]
+fn along_row(a: &[u8], fx: f32, h: &mut [f32]) {
+    for ((h, &p), &q) in h.iter_mut().zip(a).zip(&a[1..]) {
+        let p = p as f32;
+        *h = p + fx * (q as f32 - p);
+    }
+}
+
+crate::simd::avx2_dispatch! {
+    fn sample_rows(img: &ImageView<'_>, x0: usize, y0: usize, side: usize, fx: f32, fy: f32, out: &mut [f32]) -> () => sample_rows_impl
+}
+
+#[inline(always)]
+fn sample_rows_impl(
+    img: &ImageView<'_>,
+    x0: usize,
+    y0: usize,
+    side: usize,
+    fx: f32,
+    fy: f32,
+    out: &mut [f32],
+) {
+    let (mut prev, mut next) = ([0.0f32; PATCH_CAP], [0.0f32; PATCH_CAP]);
+    along_row(&img.row(y0)[x0..x0 + side + 1], fx, &mut prev[..side]);
+    for (dy, o) in out.chunks_exact_mut(side).enumerate() {
+        along_row(
+            &img.row(y0 + dy + 1)[x0..x0 + side + 1],
+            fx,
+            &mut next[..side],
+        );
+        for ((o, &p), &q) in o.iter_mut().zip(&prev[..side]).zip(&next[..side]) {
+            *o = p + fy * (q - p);
+        }
+        std::mem::swap(&mut prev, &mut next);
+    }
 }
 
 /// Converts an interleaved HxWxC (C = 3 or 4) u8 buffer to grey (ITU-R BT.601 luma).

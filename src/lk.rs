@@ -39,6 +39,61 @@ pub struct LkRefiner {
     gy: Vec<f32>,
     warped: Vec<f32>,
     raw: Vec<f32>,
+    /// Constants of the template: raw mean, Σt², Σt (≈ 0), Σgx, Σgy, Σgx·t, Σgy·t.
+    t_mean: f32,
+    t_energy: f32,
+    t_sum: f32,
+    g_sum: (f32, f32),
+    gt_sum: (f32, f32),
+}
+
+crate::simd::avx2_dispatch! {
+    /// Centres `w` on `c` in place and returns Σw, Σw², Σw·t, Σw·gx, Σw·gy.
+    fn patch_sums(w: &mut [f32], t: &[f32], gx: &[f32], gy: &[f32], c: f32) -> [f32; 5] => patch_sums_impl
+}
+
+#[inline(always)]
+fn patch_sums_impl(w: &mut [f32], t: &[f32], gx: &[f32], gy: &[f32], c: f32) -> [f32; 5] {
+    w.iter_mut().for_each(|v| *v -= c);
+    let w = &*w;
+    [
+        dot8(w, None),
+        dot8(w, Some(w)),
+        dot8(w, Some(t)),
+        dot8(w, Some(gx)),
+        dot8(w, Some(gy)),
+    ]
+}
+
+/// Σ a·b (Σ a without `b`) in eight independent lanes combined in a fixed order: one simple
+/// reduction per call vectorises cleanly, and every build (SSE2 or AVX2) adds in the same
+/// order, so results do not depend on the CPU.
+#[inline(always)]
+fn dot8(a: &[f32], b: Option<&[f32]>) -> f32 {
+    const L: usize = 8;
+    let mut acc = [0.0f32; L];
+    let (ac, a_tail) = a.as_chunks::<L>();
+    let mut total = 0.0;
+    match b {
+        Some(b) => {
+            let (bc, b_tail) = b.as_chunks::<L>();
+            for (x, y) in ac.iter().zip(bc) {
+                for l in 0..L {
+                    acc[l] += x[l] * y[l];
+                }
+            }
+            total += a_tail.iter().zip(b_tail).map(|(x, y)| x * y).sum::<f32>();
+        }
+        None => {
+            for x in ac {
+                for l in 0..L {
+                    acc[l] += x[l];
+                }
+            }
+            total += a_tail.iter().sum::<f32>();
+        }
+    }
+    acc.iter().sum::<f32>() + total
 }
 
 /// Result of a refinement: the position in B and the final normalised residual correlation.
@@ -94,34 +149,52 @@ impl LkRefiner {
         }
         let n = self.tmpl.len() as f32;
         let mean = self.tmpl.iter().sum::<f32>() / n;
-        let mut var = 0.0;
-        for t in self.tmpl.iter_mut() {
-            *t -= mean;
-            var += *t * *t;
+        self.tmpl.iter_mut().for_each(|t| *t -= mean);
+        let (mut var, mut ts, mut gxs, mut gys, mut gxt, mut gyt) =
+            (0.0f32, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for ((&t, &gx), &gy) in self.tmpl.iter().zip(&self.gx).zip(&self.gy) {
+            var += t * t;
+            ts += t;
+            gxs += gx;
+            gys += gy;
+            gxt += gx * t;
+            gyt += gy * t;
         }
+        self.t_mean = mean;
+        self.t_energy = var;
+        self.t_sum = ts;
+        self.g_sum = (gxs, gys);
+        self.gt_sum = (gxt, gyt);
         var / n > 1.0
     }
 
-    /// Samples B around (bx, by) into `warped`, zero-mean and scaled to the template's energy.
-    fn load_warped(&mut self, b: &ImageView<'_>, bx: f32, by: f32) -> Option<f32> {
+    /// Samples B around (bx, by) and compares it with the template, gain and offset removed
+    /// (the patch scaled to the template's energy, as ZNCC does). Returns the ZNCC and the
+    /// gradient-weighted residual (Σ gx·e, Σ gy·e) with e = s·(w - w̄) - t, from one pass of
+    /// sums over the raw samples (w centred on the template mean for precision).
+    fn compare(&mut self, b: &ImageView<'_>, bx: f32, by: f32) -> Option<(f32, f32, f32)> {
         if !sample_patch(b, bx, by, self.params.radius, &mut self.warped) {
             return None;
         }
         let n = self.warped.len() as f32;
-        let mean = self.warped.iter().sum::<f32>() / n;
-        let (mut vb, mut vt, mut cross) = (0.0f32, 0.0f32, 0.0f32);
-        for (w, t) in self.warped.iter_mut().zip(&self.tmpl) {
-            *w -= mean;
-            vb += *w * *w;
-            vt += t * t;
-            cross += *w * t;
-        }
+        let [s1, s2, swt, sgx, sgy] = patch_sums(
+            &mut self.warped,
+            &self.tmpl,
+            &self.gx,
+            &self.gy,
+            self.t_mean,
+        );
+        let mean = s1 / n;
+        let vb = s2 - s1 * mean;
         if vb <= 1e-6 {
             return None;
         }
+        let vt = self.t_energy;
         let s = (vt / vb).sqrt();
-        self.warped.iter_mut().for_each(|w| *w *= s);
-        Some(cross / (vb * vt).sqrt())
+        let cross = swt - mean * self.t_sum;
+        let ex = s * (sgx - mean * self.g_sum.0) - self.gt_sum.0;
+        let ey = s * (sgy - mean * self.g_sum.1) - self.gt_sum.1;
+        Some((cross / (vb * vt).sqrt(), ex, ey))
     }
 
     /// Refines the position in B of the point (ax, ay) of A, starting from (bx, by). With
@@ -174,18 +247,8 @@ impl LkRefiner {
         let (mut x, mut y) = (bx, by);
         let mut score = 0.0;
         for _ in 0..self.params.max_iterations {
-            score = self.load_warped(b, x, y)?;
-            let (mut ex, mut ey) = (0.0f32, 0.0f32);
-            for ((w, t), (gx, gy)) in self
-                .warped
-                .iter()
-                .zip(&self.tmpl)
-                .zip(self.gx.iter().zip(&self.gy))
-            {
-                let e = w - t;
-                ex += gx * e;
-                ey += gy * e;
-            }
+            let (zncc, ex, ey) = self.compare(b, x, y)?;
+            score = zncc;
             let (dx, dy) = if horizontal_only {
                 (ex / hxx, 0.0)
             } else {
@@ -197,7 +260,7 @@ impl LkRefiner {
                 return None;
             }
             if dx.abs() < self.params.epsilon && dy.abs() < self.params.epsilon {
-                score = self.load_warped(b, x, y)?;
+                score = self.compare(b, x, y)?.0;
                 break;
             }
         }
