@@ -597,7 +597,13 @@ fn two_view_ba(
         r = dr * r;
         t = dr * t + Vector3::new(d[0], d[1], d[2]);
         delta += d[6];
-        if d.norm() < 1e-10 {
+        // Converged when the step is far below any measurable motion: 1e-7 rad, and 1e-7 of
+        // the rig's scale in translation (units are the calibration's).
+        let scale = t.norm() + g.baseline;
+        if Vector3::new(d[3], d[4], d[5]).norm() < 1e-7
+            && Vector3::new(d[0], d[1], d[2]).norm() < 1e-7 * scale
+            && d[6].abs() < 1e-6
+        {
             break;
         }
     }
