@@ -102,9 +102,9 @@ pub struct HarrisDetector {
     kernel: Vec<f32>,
     gx: ImageF32,
     gy: ImageF32,
-    ixx: ImageF32,
-    iyy: ImageF32,
-    ixy: ImageF32,
+    /// Gradient products of the last 2r+1 rows (ring), and one vertically filtered row.
+    ring: Vec<f32>,
+    vrow: Vec<f32>,
     response: ImageF32,
     candidates: Vec<Corner>,
     bucket_count: Vec<u32>,
@@ -137,25 +137,17 @@ impl HarrisDetector {
     pub fn compute_response(&mut self, img: &ImageView<'_>) {
         let (w, h) = (img.width(), img.height());
         sobel_into(img, &mut self.gx, &mut self.gy);
-        for b in [
-            &mut self.ixx,
-            &mut self.iyy,
-            &mut self.ixy,
-            &mut self.response,
-        ] {
-            b.resize(w, h);
-        }
-        // Fused structure tensor: products inside the vertical Gaussian pass, the response
-        // inside the horizontal pass; no product or smoothed image is ever written.
-        let (vxx, vyy, vxy) = (&mut self.ixx, &mut self.iyy, &mut self.ixy);
+        self.response.resize(w, h);
+        // Row-pipelined structure tensor: each gradient row's products go once into a ring of
+        // 2r+1 rows, the vertical Gaussian makes one row from the ring, the horizontal pass
+        // turns it into a response row. Nothing image-sized besides gradients and response.
         tensor_response(
             &self.gx,
             &self.gy,
             &self.kernel,
             self.params.k,
-            vxx,
-            vyy,
-            vxy,
+            &mut self.ring,
+            &mut self.vrow,
             &mut self.response,
         );
     }
@@ -312,128 +304,165 @@ pub fn harris_corners(img: &ImageView<'_>, params: &HarrisParams) -> Result<Vec<
     Ok(HarrisDetector::new(*params)?.detect(img))
 }
 
+/// Longest Gaussian kernel: sigma <= 10 gives 2·30 + 1 taps.
+const MAX_TAPS: usize = 64;
+
 crate::simd::avx2_dispatch! {
-    /// Gaussian-weighted structure tensor and Harris response from the gradients. `v*` receive
-    /// the vertically filtered products (scratch); `out` the response det - k trace². Borders
-    /// replicate.
+    /// Gaussian-weighted structure tensor and Harris response from the gradients into `out`
+    /// (det - k trace²), borders replicated. `ring` and `vrow` are scratch space.
     fn tensor_response(
         gx: &ImageF32,
         gy: &ImageF32,
         kernel: &[f32],
         k: f32,
-        vxx: &mut ImageF32,
-        vyy: &mut ImageF32,
-        vxy: &mut ImageF32,
+        ring: &mut Vec<f32>,
+        vrow: &mut Vec<f32>,
         out: &mut ImageF32,
     ) -> () => tensor_response_impl
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn tensor_response_impl(
     gx: &ImageF32,
     gy: &ImageF32,
     kernel: &[f32],
     k: f32,
-    vxx: &mut ImageF32,
-    vyy: &mut ImageF32,
-    vxy: &mut ImageF32,
+    ring: &mut Vec<f32>,
+    vrow: &mut Vec<f32>,
     out: &mut ImageF32,
 ) {
     const BLK: usize = 16;
     let (w, h) = (gx.width, gx.height);
-    let r = kernel.len() / 2;
-    let row_of = |y: usize, j: usize| {
-        (y as isize + j as isize - r as isize).clamp(0, h as isize - 1) as usize * w
+    let taps = kernel.len();
+    let r = taps / 2;
+    if w == 0 || h == 0 || taps == 0 || taps > MAX_TAPS {
+        return;
+    }
+    ring.resize(3 * taps * w, 0.0);
+    vrow.resize(3 * w, 0.0);
+    let (pxx, rest) = ring.split_at_mut(taps * w);
+    let (pyy, pxy) = rest.split_at_mut(taps * w);
+    let (rxx, rest) = vrow.split_at_mut(w);
+    let (ryy, rxy) = rest.split_at_mut(w);
+    // Source row of tap j for output row y (replicated border); it lives in ring slot src % taps:
+    // the rows one output row needs span at most `taps` consecutive rows, so slots never clash.
+    let src = |y: usize, j: usize| {
+        (y as isize + j as isize - r as isize).clamp(0, h as isize - 1) as usize
     };
-    // Vertical pass of the three products, register-blocked over BLK columns.
+    let mut next = 0; // first gradient row whose products are not in the ring yet
     for y in 0..h {
-        let o = y * w;
+        while next <= (y + r).min(h - 1) {
+            let (o, slot) = (next * w, (next % taps) * w);
+            let (a, b) = (&gx.data[o..o + w], &gy.data[o..o + w]);
+            let (xx, yy, xy) = (
+                &mut pxx[slot..slot + w],
+                &mut pyy[slot..slot + w],
+                &mut pxy[slot..slot + w],
+            );
+            for x in 0..w {
+                xx[x] = a[x] * a[x];
+                yy[x] = b[x] * b[x];
+                xy[x] = a[x] * b[x];
+            }
+            next += 1;
+        }
+        // Vertical pass, register-blocked over BLK columns (taps in order, as a plain loop).
+        let mut slot_of = [0usize; MAX_TAPS];
+        for (j, o) in slot_of[..taps].iter_mut().enumerate() {
+            *o = (src(y, j) % taps) * w;
+        }
+        let slots = &slot_of[..taps];
         let mut x0 = 0;
         while x0 + BLK <= w {
             let (mut axx, mut ayy, mut axy) = ([0.0f32; BLK], [0.0f32; BLK], [0.0f32; BLK]);
-            for (j, &kv) in kernel.iter().enumerate() {
-                let ro = row_of(y, j) + x0;
-                let (a, b) = (&gx.data[ro..ro + BLK], &gy.data[ro..ro + BLK]);
+            for (&kv, &so) in kernel.iter().zip(slots) {
+                let so = so + x0;
+                let (a, b, c) = (&pxx[so..so + BLK], &pyy[so..so + BLK], &pxy[so..so + BLK]);
                 for l in 0..BLK {
-                    axx[l] += kv * (a[l] * a[l]);
-                    ayy[l] += kv * (b[l] * b[l]);
-                    axy[l] += kv * (a[l] * b[l]);
+                    axx[l] += kv * a[l];
+                    ayy[l] += kv * b[l];
+                    axy[l] += kv * c[l];
                 }
             }
-            vxx.data[o + x0..o + x0 + BLK].copy_from_slice(&axx);
-            vyy.data[o + x0..o + x0 + BLK].copy_from_slice(&ayy);
-            vxy.data[o + x0..o + x0 + BLK].copy_from_slice(&axy);
+            rxx[x0..x0 + BLK].copy_from_slice(&axx);
+            ryy[x0..x0 + BLK].copy_from_slice(&ayy);
+            rxy[x0..x0 + BLK].copy_from_slice(&axy);
             x0 += BLK;
         }
         for x in x0..w {
             let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
-            for (j, &kv) in kernel.iter().enumerate() {
-                let (a, b) = (gx.data[row_of(y, j) + x], gy.data[row_of(y, j) + x]);
-                axx += kv * (a * a);
-                ayy += kv * (b * b);
-                axy += kv * (a * b);
+            for (&kv, &so) in kernel.iter().zip(slots) {
+                let so = so + x;
+                axx += kv * pxx[so];
+                ayy += kv * pyy[so];
+                axy += kv * pxy[so];
             }
-            vxx.data[o + x] = axx;
-            vyy.data[o + x] = ayy;
-            vxy.data[o + x] = axy;
+            rxx[x] = axx;
+            ryy[x] = ayy;
+            rxy[x] = axy;
         }
+        horizontal_response(rxx, ryy, rxy, kernel, k, &mut out.data[y * w..(y + 1) * w]);
     }
-    // Horizontal pass and response.
+}
+
+/// Horizontal Gaussian pass of one vertically filtered row and the response det - k trace².
+#[inline(always)]
+fn horizontal_response(
+    rxx: &[f32],
+    ryy: &[f32],
+    rxy: &[f32],
+    kernel: &[f32],
+    k: f32,
+    dst: &mut [f32],
+) {
+    const BLK: usize = 16;
+    let w = dst.len();
+    let r = kernel.len() / 2;
     let resp = |a: f32, b: f32, c: f32| {
         let tr = a + b;
         a * b - c * c - k * tr * tr
     };
-    for y in 0..h {
-        let o = y * w;
-        let (rxx, ryy, rxy) = (
-            &vxx.data[o..o + w],
-            &vyy.data[o..o + w],
-            &vxy.data[o..o + w],
-        );
-        let dst = &mut out.data[o..o + w];
-        if w > 2 * r {
-            let n = w - 2 * r;
-            let mut x0 = 0;
-            while x0 + BLK <= n {
-                let (mut axx, mut ayy, mut axy) = ([0.0f32; BLK], [0.0f32; BLK], [0.0f32; BLK]);
-                for (j, &kv) in kernel.iter().enumerate() {
-                    let (a, b, c) = (
-                        &rxx[x0 + j..x0 + j + BLK],
-                        &ryy[x0 + j..x0 + j + BLK],
-                        &rxy[x0 + j..x0 + j + BLK],
-                    );
-                    for l in 0..BLK {
-                        axx[l] += kv * a[l];
-                        ayy[l] += kv * b[l];
-                        axy[l] += kv * c[l];
-                    }
-                }
+    if w > 2 * r {
+        let n = w - 2 * r;
+        let mut x0 = 0;
+        while x0 + BLK <= n {
+            let (mut axx, mut ayy, mut axy) = ([0.0f32; BLK], [0.0f32; BLK], [0.0f32; BLK]);
+            for (j, &kv) in kernel.iter().enumerate() {
+                let (a, b, c) = (
+                    &rxx[x0 + j..x0 + j + BLK],
+                    &ryy[x0 + j..x0 + j + BLK],
+                    &rxy[x0 + j..x0 + j + BLK],
+                );
                 for l in 0..BLK {
-                    dst[r + x0 + l] = resp(axx[l], ayy[l], axy[l]);
+                    axx[l] += kv * a[l];
+                    ayy[l] += kv * b[l];
+                    axy[l] += kv * c[l];
                 }
-                x0 += BLK;
             }
-            for x in x0..n {
-                let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
-                for (j, &kv) in kernel.iter().enumerate() {
-                    axx += kv * rxx[x + j];
-                    ayy += kv * ryy[x + j];
-                    axy += kv * rxy[x + j];
-                }
-                dst[r + x] = resp(axx, ayy, axy);
+            for l in 0..BLK {
+                dst[r + x0 + l] = resp(axx[l], ayy[l], axy[l]);
             }
+            x0 += BLK;
         }
-        for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+        for x in x0..n {
             let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
             for (j, &kv) in kernel.iter().enumerate() {
-                let sx = (x as isize + j as isize - r as isize).clamp(0, w as isize - 1) as usize;
-                axx += kv * rxx[sx];
-                ayy += kv * ryy[sx];
-                axy += kv * rxy[sx];
+                axx += kv * rxx[x + j];
+                ayy += kv * ryy[x + j];
+                axy += kv * rxy[x + j];
             }
-            dst[x] = resp(axx, ayy, axy);
+            dst[r + x] = resp(axx, ayy, axy);
         }
+    }
+    for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+        let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
+        for (j, &kv) in kernel.iter().enumerate() {
+            let sx = (x as isize + j as isize - r as isize).clamp(0, w as isize - 1) as usize;
+            axx += kv * rxx[sx];
+            ayy += kv * ryy[sx];
+            axy += kv * rxy[sx];
+        }
+        dst[x] = resp(axx, ayy, axy);
     }
 }
 
@@ -457,16 +486,35 @@ pub fn sobel_into(img: &ImageView<'_>, gx: &mut ImageF32, gy: &mut ImageF32) {
         }
     }
     for y in 1..h - 1 {
-        let (r0, r1, r2) = (img.row(y - 1), img.row(y), img.row(y + 1));
-        let ox = &mut gx.data[y * w..(y + 1) * w];
-        let oy = &mut gy.data[y * w..(y + 1) * w];
-        for x in 1..w - 1 {
-            let (a, b, c) = (r0[x - 1] as i32, r0[x] as i32, r0[x + 1] as i32);
-            let (d, f) = (r1[x - 1] as i32, r1[x + 1] as i32);
-            let (g, hh, i) = (r2[x - 1] as i32, r2[x] as i32, r2[x + 1] as i32);
-            ox[x] = ((c - a) + 2 * (f - d) + (i - g)) as f32 * 0.125;
-            oy[x] = ((g - a) + 2 * (hh - b) + (i - c)) as f32 * 0.125;
-        }
+        sobel_row(
+            img.row(y - 1),
+            img.row(y),
+            img.row(y + 1),
+            &mut gx.data[y * w + 1..(y + 1) * w - 1],
+            &mut gy.data[y * w + 1..(y + 1) * w - 1],
+        );
+    }
+}
+
+crate::simd::avx2_dispatch! {
+    /// Interior of one Sobel row: `ox[i]`, `oy[i]` are the gradients at column i + 1.
+    fn sobel_row(r0: &[u8], r1: &[u8], r2: &[u8], ox: &mut [f32], oy: &mut [f32]) -> () => sobel_row_impl
+}
+
+#[inline(always)]
+fn sobel_row_impl(r0: &[u8], r1: &[u8], r2: &[u8], ox: &mut [f32], oy: &mut [f32]) {
+    let n = ox.len().min(oy.len());
+    // Equal-length shifted views (left, centre, right) so the loop has no bounds checks.
+    let (a, b, c) = (&r0[..n], &r0[1..n + 1], &r0[2..n + 2]);
+    let (d, f) = (&r1[..n], &r1[2..n + 2]);
+    let (g, hh, i) = (&r2[..n], &r2[1..n + 1], &r2[2..n + 2]);
+    let (ox, oy) = (&mut ox[..n], &mut oy[..n]);
+    for x in 0..n {
+        let (a, b, c) = (a[x] as i32, b[x] as i32, c[x] as i32);
+        let (d, f) = (d[x] as i32, f[x] as i32);
+        let (g, hh, i) = (g[x] as i32, hh[x] as i32, i[x] as i32);
+        ox[x] = ((c - a) + 2 * (f - d) + (i - g)) as f32 * 0.125;
+        oy[x] = ((g - a) + 2 * (hh - b) + (i - c)) as f32 * 0.125;
     }
 }
 
