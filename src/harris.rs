@@ -107,6 +107,8 @@ pub struct HarrisDetector {
     vrow: Vec<f32>,
     response: ImageF32,
     candidates: Vec<Corner>,
+    /// Per-row flags of the 3x3 pre-filter of the non-maximum suppression.
+    nms_pass: Vec<u8>,
     bucket_count: Vec<u32>,
     half: crate::image::GrayImage,
     /// Gaussian weights of the Förstner window (computed once).
@@ -197,19 +199,31 @@ impl HarrisDetector {
         self.candidates.clear();
         let r = p.nms_radius as isize;
         let resp = &self.response.data;
+        let mut pass = std::mem::take(&mut self.nms_pass);
         for y in border..h - border {
             let row = &resp[y * w..(y + 1) * w];
-            for x in border..w - border {
+            // Cheap 3x3 rejection before the full window (most pixels fail here), as a
+            // vectorised mask over the row.
+            let (x0, x1) = (border, w - border);
+            nms_prefilter(
+                &row[x0 - 1..x1 + 1],
+                &resp[(y - 1) * w + x0..(y - 1) * w + x1],
+                &resp[(y + 1) * w + x0..(y + 1) * w + x1],
+                thresh,
+                &mut pass,
+            );
+            // Skip eight rejected pixels at a time.
+            let (chunks, _) = pass.as_chunks::<8>();
+            let survivors = chunks
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| u64::from_ne_bytes(**c) != 0)
+                .flat_map(|(k, _)| 8 * k..8 * k + 8)
+                .chain(8 * chunks.len()..pass.len())
+                .filter(|&i| pass[i] != 0);
+            for i in survivors {
+                let x = x0 + i;
                 let v = row[x];
-                // Cheap 3x3 rejection before the full window (most pixels fail here).
-                if v <= thresh
-                    || v < row[x - 1]
-                    || v < row[x + 1]
-                    || v < resp[(y - 1) * w + x]
-                    || v < resp[(y + 1) * w + x]
-                {
-                    continue;
-                }
                 // Full NMS window; ties are broken towards the first pixel in raster order.
                 let mut is_max = true;
                 'win: for dy in -r..=r {
@@ -237,6 +251,7 @@ impl HarrisDetector {
                 }
             }
         }
+        self.nms_pass = pass;
         // Strongest first; deterministic tie-break on position.
         self.candidates.sort_unstable_by(|a, b| {
             b.response
@@ -302,6 +317,25 @@ pub fn downsample2_into(img: &ImageView<'_>, out: &mut crate::image::GrayImage) 
 /// One-shot corner detection with fresh buffers.
 pub fn harris_corners(img: &ImageView<'_>, params: &HarrisParams) -> Result<Vec<Corner>> {
     Ok(HarrisDetector::new(*params)?.detect(img))
+}
+
+crate::simd::avx2_dispatch! {
+    /// pass[i] = 1 where mid[i + 1] is above `thresh` and not below its four neighbours
+    /// (mid[i], mid[i + 2], up[i], down[i]).
+    fn nms_prefilter(mid: &[f32], up: &[f32], down: &[f32], thresh: f32, pass: &mut Vec<u8>) -> () => nms_prefilter_impl
+}
+
+#[inline(always)]
+fn nms_prefilter_impl(mid: &[f32], up: &[f32], down: &[f32], thresh: f32, pass: &mut Vec<u8>) {
+    let n = up.len().min(down.len()).min(mid.len().saturating_sub(2));
+    pass.resize(n, 0);
+    let (l, c, r) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
+    let (u, d, out) = (&up[..n], &down[..n], &mut pass[..n]);
+    for i in 0..n {
+        let v = c[i];
+        // Non-short-circuit `&`: branch-free, so the loop vectorises.
+        out[i] = ((v > thresh) & (v >= l[i]) & (v >= r[i]) & (v >= u[i]) & (v >= d[i])) as u8;
+    }
 }
 
 /// Longest Gaussian kernel: sigma <= 10 gives 2·30 + 1 taps.
