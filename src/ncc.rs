@@ -58,27 +58,15 @@ impl IntegralImage {
         self.sum[..s].fill(0);
         self.sq[..s].fill(0);
         for y in 0..h {
-            // Row y+1 = row y + running sums of image row y; split borrows avoid index checks.
             let (done, rest) = self.sum.split_at_mut((y + 1) * s);
-            let (prev, cur) = (&done[y * s..], &mut rest[..s]);
             let (qdone, qrest) = self.sq.split_at_mut((y + 1) * s);
-            let (qprev, qcur) = (&qdone[y * s..], &mut qrest[..s]);
-            cur[0] = 0;
-            qcur[0] = 0;
-            let (mut rs, mut rq) = (0u32, 0u32);
-            for ((((c, &p), q), &qp), &v) in cur[1..]
-                .iter_mut()
-                .zip(&prev[1..])
-                .zip(qcur[1..].iter_mut())
-                .zip(&qprev[1..])
-                .zip(img.row(y))
-            {
-                let v = v as u32;
-                rs = rs.wrapping_add(v);
-                rq = rq.wrapping_add(v * v);
-                *c = p.wrapping_add(rs);
-                *q = qp.wrapping_add(rq);
-            }
+            integral_row(
+                img.row(y),
+                &done[y * s..],
+                &mut rest[..s],
+                &qdone[y * s..],
+                &mut qrest[..s],
+            );
         }
     }
 
@@ -93,6 +81,34 @@ impl IntegralImage {
                 .wrapping_add(t[y0 * s + x0])
         };
         (box_sum(&self.sum) as f64, box_sum(&self.sq) as f64)
+    }
+}
+
+crate::simd::avx2_dispatch! {
+    /// One integral-image row: running sums of `row` (serial), then the previous row added
+    /// (a separate, vectorised pass). Wrapping arithmetic, see [`IntegralImage`].
+    fn integral_row(row: &[u8], prev: &[u32], cur: &mut [u32], qprev: &[u32], qcur: &mut [u32]) -> () => integral_row_impl
+}
+
+#[inline(always)]
+fn integral_row_impl(row: &[u8], prev: &[u32], cur: &mut [u32], qprev: &[u32], qcur: &mut [u32]) {
+    let n = row.len();
+    let (cur, qcur) = (&mut cur[..n + 1], &mut qcur[..n + 1]);
+    cur[0] = 0;
+    qcur[0] = 0;
+    let (mut rs, mut rq) = (0u32, 0u32);
+    for ((c, q), &v) in cur[1..].iter_mut().zip(qcur[1..].iter_mut()).zip(row) {
+        let v = v as u32;
+        rs = rs.wrapping_add(v);
+        rq = rq.wrapping_add(v * v);
+        *c = rs;
+        *q = rq;
+    }
+    for (c, &p) in cur[1..].iter_mut().zip(&prev[1..n + 1]) {
+        *c = c.wrapping_add(p);
+    }
+    for (q, &p) in qcur[1..].iter_mut().zip(&qprev[1..n + 1]) {
+        *q = q.wrapping_add(p);
     }
 }
 
@@ -281,9 +297,21 @@ impl StereoMatcher {
 }
 
 fn to_f32_into(img: &ImageView<'_>, out: &mut Vec<f32>) {
-    out.clear();
-    for y in 0..img.height() {
-        out.extend(img.row(y).iter().map(|&v| v as f32));
+    let w = img.width();
+    out.resize(w * img.height(), 0.0);
+    for (y, o) in out.chunks_exact_mut(w.max(1)).enumerate() {
+        u8_to_f32(img.row(y), o);
+    }
+}
+
+crate::simd::avx2_dispatch! {
+    fn u8_to_f32(src: &[u8], dst: &mut [f32]) -> () => u8_to_f32_impl
+}
+
+#[inline(always)]
+fn u8_to_f32_impl(src: &[u8], dst: &mut [f32]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = s as f32;
     }
 }
 
