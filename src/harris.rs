@@ -473,8 +473,9 @@ fn horizontal_response(
                     axy[l] += kv * c[l];
                 }
             }
+            let d = &mut dst[r + x0..r + x0 + BLK];
             for l in 0..BLK {
-                dst[r + x0 + l] = resp(axx[l], ayy[l], axy[l]);
+                d[l] = resp(axx[l], ayy[l], axy[l]);
             }
             x0 += BLK;
         }
