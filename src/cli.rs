@@ -64,6 +64,9 @@ struct Tuning {
     /// Worker threads (1 = single-threaded, 0 = all cores). Results do not depend on it.
     #[arg(long)]
     threads: Option<usize>,
+    /// Re-detect and match every frame's features instead of tracking them (temporal.track).
+    #[arg(long)]
+    no_track: bool,
 }
 
 impl Tuning {
@@ -80,6 +83,9 @@ impl Tuning {
         }
         if let Some(t) = self.threads {
             p.threads = t;
+        }
+        if self.no_track {
+            p.temporal.track = false;
         }
         p
     }

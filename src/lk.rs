@@ -13,7 +13,9 @@ pub struct LkParams {
     /// Window half-size.
     pub radius: usize,
     pub max_iterations: usize,
-    /// Stop when the update is smaller than this (px).
+    /// Stop when the update is smaller than this (px). 0.01 px is well below the matching
+    /// noise (~0.1 px); 0.001 gave the same KITTI trajectory (drift 0.892 % vs 0.894 %) for 6 %
+    /// more instructions per frame.
     pub epsilon: f32,
     /// Reject if the solution moved further than this from the start (px).
     pub max_shift: f32,
@@ -24,7 +26,7 @@ impl Default for LkParams {
         Self {
             radius: 5,
             max_iterations: 12,
-            epsilon: 1e-3,
+            epsilon: 0.01,
             max_shift: 2.0,
         }
     }

@@ -55,6 +55,12 @@ pub struct MotionParams {
     /// Also estimate a constant disparity offset (residual calibration error) in the two-view
     /// bundle adjustment; reported per frame, not applied to later frames.
     pub estimate_disparity_offset: bool,
+    /// After the first refinement pass, keep for the second only the correspondences within
+    /// three times the median residual (capped at twice `inlier_threshold`): the cut follows
+    /// the data's own noise (about 3.2 sigma for Gaussian errors) instead of a fixed pixel
+    /// count, so slightly wrong matches (occlusion edges, drifting tracks) stop pulling the
+    /// solution where the noise is low.
+    pub adaptive_threshold: bool,
 }
 
 impl Default for MotionParams {
@@ -71,6 +77,7 @@ impl Default for MotionParams {
             huber: 0.7,
             refine_structure: true,
             estimate_disparity_offset: false,
+            adaptive_threshold: true,
         }
     }
 }
@@ -328,8 +335,12 @@ pub fn estimate_motion(
     }
     let mut offset = 0.0;
     if params.refine {
-        for _ in 0..2 {
-            classify(g, &m, corrs, params.inlier_threshold * 2.0, &mut inl);
+        let mut thr = params.inlier_threshold * 2.0;
+        for pass in 0..2 {
+            if pass == 1 && params.adaptive_threshold {
+                thr = adaptive_threshold(g, &m, corrs, &inl, thr, params.min_inliers);
+            }
+            classify(g, &m, corrs, thr, &mut inl);
             m = if params.refine_structure && params.estimate_disparity_offset {
                 let (m2, d) = refine_two_view_offset(
                     g,
@@ -363,6 +374,36 @@ pub fn estimate_motion(
         rms_error: (sum / k as f64).sqrt(),
         disparity_offset: offset,
     })
+}
+
+/// Three times the median reprojection error of the flagged correspondences under `m`, at most
+/// `cap`; `cap` when that would keep fewer than `min_inliers` or half of them.
+fn adaptive_threshold(
+    g: &RectifiedStereo,
+    m: &Isometry3<f64>,
+    corrs: &[Correspondence],
+    inl: &[bool],
+    cap: f64,
+    min_inliers: usize,
+) -> f64 {
+    let mut e: Vec<f64> = corrs
+        .iter()
+        .zip(inl)
+        .filter(|(_, &f)| f)
+        .map(|(c, _)| reprojection_error(g, m, c))
+        .collect();
+    if e.len() < min_inliers.max(3) {
+        return cap;
+    }
+    let mid = e.len() / 2;
+    let (_, &mut med, _) = e.select_nth_unstable_by(mid, f64::total_cmp);
+    let thr = (3.0 * med).min(cap);
+    let kept = e.iter().filter(|&&v| v < thr).count();
+    if kept < min_inliers || 2 * kept < e.len() {
+        cap
+    } else {
+        thr
+    }
 }
 
 /// d(exp(ξ) P)/dξ at ξ = 0 for ξ = (v, ω): [I, -[P]x].

@@ -190,6 +190,90 @@ impl StereoCtx<'_> {
     }
 }
 
+/// Sub-pixel correspondence of the reference feature `rf` in the current pair, `imgs` =
+/// [reference left, reference right, current left, current right]: Lucas-Kanade from `init`
+/// (u, v, disparity) in the current left image, then along the row in the current right image,
+/// then the circular check (reference right → current right must land where the stereo step
+/// did). `scale` warps the reference patches by the predicted growth Z_ref / Z_cur.
+fn refine_correspondence(
+    lk: &mut LkRefiner,
+    g: &RectifiedStereo,
+    tp: &crate::temporal::TemporalParams,
+    rf: &StereoFeature,
+    (u0, v0, d0): (f32, f32, f32),
+    scale: f32,
+    imgs: &[ImageView<'_>; 4],
+) -> Option<Correspondence> {
+    let [rl, rr, cl, cr] = imgs;
+    let (ru, rv, rur) = (rf.obs.u as f32, rf.obs.v as f32, rf.obs.ur as f32);
+    let a = lk.refine_scaled(rl, ru, rv, scale, cl, u0, v0, false)?;
+    if a.zncc < tp.min_score {
+        return None;
+    }
+    let b = lk.refine(cl, a.x, a.y, cr, a.x - d0, a.y, true)?;
+    if b.zncc < tp.min_score {
+        return None;
+    }
+    if tp.circular_tolerance >= 0.0 {
+        let c = lk.refine_scaled(rr, rur, rv, scale, cr, b.x, a.y, false)?;
+        if (c.x - b.x).abs() > tp.circular_tolerance || (c.y - a.y).abs() > tp.circular_tolerance {
+            return None;
+        }
+    }
+    let cur_obs = StereoObs {
+        u: a.x as f64,
+        v: a.y as f64,
+        ur: b.x as f64,
+    };
+    let p_cur = triangulate(g, cur_obs.u, cur_obs.v, cur_obs.u - cur_obs.ur)?;
+    Some(Correspondence {
+        ref_obs: rf.obs,
+        cur_obs,
+        p_ref: rf.p,
+        p_cur,
+    })
+}
+
+/// The detector's bucket grid (one bucket when bucketing is off).
+#[derive(Debug, Clone, Copy)]
+struct Buckets {
+    size: usize,
+    cols: usize,
+    rows: usize,
+}
+
+impl Buckets {
+    fn new(size: usize, width: usize, height: usize) -> Self {
+        match size {
+            0 => Self {
+                size: 0,
+                cols: 1,
+                rows: 1,
+            },
+            s => Self {
+                size: s,
+                cols: width.div_ceil(s).max(1),
+                rows: height.div_ceil(s).max(1),
+            },
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.cols * self.rows
+    }
+
+    fn of(&self, x: f32, y: f32) -> usize {
+        if self.size == 0 {
+            return 0;
+        }
+        let (bx, by) = (
+            (x.max(0.0) as usize) / self.size,
+            (y.max(0.0) as usize) / self.size,
+        );
+        by.min(self.rows - 1) * self.cols + bx.min(self.cols - 1)
+    }
+}
+
 /// Per-frame processing with reusable stage buffers.
 #[derive(Debug, Clone)]
 struct Frontend {
@@ -198,8 +282,12 @@ struct Frontend {
     harris: HarrisDetector,
     stereo: StereoMatcher,
     lk: LkRefiner,
+    /// LK for tracks started from a predicted position (wider `max_shift`).
+    lk_track: LkRefiner,
     corners: Vec<Corner>,
     grid: GridIndex,
+    /// Tracked features per detection bucket (scratch of `drop_occupied`).
+    bucket_count: Vec<usize>,
     scratch_img: GrayImage,
     scratch: StereoScratch,
     /// Worker pool when `params.threads != 1`.
@@ -220,8 +308,13 @@ impl Frontend {
             })?,
             stereo: StereoMatcher::new(params.stereo)?,
             lk: LkRefiner::new(params.lk),
+            lk_track: LkRefiner::new(crate::lk::LkParams {
+                max_shift: params.temporal.track_max_shift,
+                ..params.lk
+            }),
             corners: Vec::new(),
             grid: GridIndex::default(),
+            bucket_count: Vec::new(),
             scratch_img: GrayImage::default(),
             scratch: StereoScratch::default(),
             pool: match params.threads {
@@ -274,12 +367,31 @@ impl Frontend {
         right: &ImageView<'_>,
         out: &mut FrameData,
     ) -> Result<()> {
+        self.prepare(left, right, out)?;
+        out.feats.clear();
+        out.desc.clear();
+        self.detect_and_match(out)
+    }
+
+    /// Checks, rectifies and pre-processes one pair into `out.left` / `out.right`.
+    fn prepare(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        out: &mut FrameData,
+    ) -> Result<()> {
         self.check_size(left, "left")?;
         self.check_size(right, "right")?;
         self.rect
             .rectify_into(left, right, &mut out.left, &mut out.right)?;
         self.preprocess(&mut out.left)?;
-        self.preprocess(&mut out.right)?;
+        self.preprocess(&mut out.right)
+    }
+
+    /// Detects corners in the prepared pair of `out` and stereo-matches them, appending to
+    /// `out.feats`. Features already there (tracks) keep their buckets: corners in full buckets
+    /// or within the NMS radius of a track are not matched again.
+    fn detect_and_match(&mut self, out: &mut FrameData) -> Result<()> {
         let (lv, rv) = (out.left.view()?, out.right.view()?);
         let (harris, corners, stereo) = (&mut self.harris, &mut self.corners, &mut self.stereo);
         match &self.pool {
@@ -295,6 +407,9 @@ impl Frontend {
                 stereo.set_images(&lv, &rv);
             }
         }
+        if !out.feats.is_empty() {
+            self.drop_occupied(&out.feats);
+        }
         let ctx = StereoCtx {
             g: self.rect.geometry,
             matcher: &self.stereo,
@@ -304,8 +419,6 @@ impl Frontend {
             min_score: self.params.stereo.min_score,
             lk: self.params.lk,
         };
-        out.feats.clear();
-        out.desc.clear();
         match &self.pool {
             None => {
                 ctx.match_chunk(
@@ -339,6 +452,137 @@ impl Frontend {
             }
         }
         Ok(())
+    }
+
+    /// Removes from `self.corners` those whose bucket the tracks already fill, or that lie
+    /// within the NMS radius of a track (the same corner, already followed).
+    fn drop_occupied(&mut self, tracks: &[StereoFeature]) {
+        let hp = self.params.harris;
+        let g = self.rect.geometry;
+        let near = hp.nms_radius.max(1) as f32;
+        let bs = hp.bucket_size;
+        let bucket = Buckets::new(bs, g.width, g.height);
+        self.bucket_count.clear();
+        self.bucket_count.resize(bucket.len(), 0);
+        for f in tracks {
+            self.bucket_count[bucket.of(f.obs.u as f32, f.obs.v as f32)] += 1;
+        }
+        let pos = |j: usize| (tracks[j].obs.u as f32, tracks[j].obs.v as f32);
+        self.grid.build(
+            (0..tracks.len()).map(pos),
+            g.width,
+            g.height,
+            (4.0 * near).max(8.0),
+        );
+        let (grid, counts) = (&self.grid, &mut self.bucket_count);
+        self.corners.retain(|c| {
+            let b = bucket.of(c.x, c.y);
+            if bs > 0 && counts[b] >= hp.max_per_bucket {
+                return false;
+            }
+            let mut close = false;
+            grid.for_each_near(c.x, c.y, near, |j| {
+                let (x, y) = pos(j);
+                close |= (x - c.x).abs() <= near && (y - c.y).abs() <= near;
+            });
+            if close {
+                return false;
+            }
+            counts[b] += 1;
+            true
+        });
+    }
+
+    /// Follows every reference feature into the prepared pair of `current`, starting from the
+    /// position `prior` predicts: Lucas-Kanade in the left image, along the row in the right
+    /// image from the predicted disparity, and the same circular check as matched features.
+    /// The survivors become the first features of `current`; their correspondences are
+    /// returned.
+    fn track(
+        &mut self,
+        reference: &FrameData,
+        current: &mut FrameData,
+        prior: &Isometry3<f64>,
+    ) -> Result<Vec<Correspondence>> {
+        let tp = self.params.temporal;
+        let r = tp.radius;
+        let FrameData {
+            left,
+            right,
+            feats,
+            desc,
+        } = current;
+        let imgs = [
+            reference.left.view()?,
+            reference.right.view()?,
+            left.view()?,
+            right.view()?,
+        ];
+        let d = &mut self.scratch.desc;
+        d.resize((2 * r + 1) * (2 * r + 1), 0.0);
+        let stereo_min_score = self.params.stereo.min_score;
+        let (hp, g) = (self.params.harris, self.rect.geometry);
+        let bucket = Buckets::new(hp.bucket_size, g.width, g.height);
+        self.bucket_count.clear();
+        self.bucket_count.resize(bucket.len(), 0);
+        let mut corrs = Vec::with_capacity(reference.feats.len());
+        for rf in &reference.feats {
+            let q = prior.transform_point(&rf.p.into()).coords;
+            let Some(pr) = project_stereo(&g, &q) else {
+                continue;
+            };
+            let scale = if tp.scale_aware && q.z > 0.0 {
+                (rf.p.z / q.z).clamp(0.5, 2.0) as f32
+            } else {
+                1.0
+            };
+            let init = (pr[0] as f32, pr[1] as f32, (pr[0] - pr[2]) as f32);
+            let Some(c) =
+                refine_correspondence(&mut self.lk_track, &g, &tp, rf, init, scale, &imgs)
+            else {
+                continue;
+            };
+            corrs.push(c);
+            // The track continues from the nearest whole pixel, stereo-matched there like a
+            // detected corner: templates stay on the pixel grid (a template re-sampled at a
+            // fractional position is smoothed by the interpolation, which biases the next
+            // match), and a descriptor is ready should a later frame lose the tracks.
+            let (xf, yf) = (c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
+            // Tracks bunch up where the view converges: continue at most max_per_bucket per
+            // bucket (the oldest first), as detection would.
+            let b = bucket.of(xf, yf);
+            if hp.bucket_size > 0 && self.bucket_count[b] >= hp.max_per_bucket {
+                continue;
+            }
+            self.bucket_count[b] += 1;
+            let d_cur = (c.cur_obs.u - c.cur_obs.ur) as f32;
+            let Some(s) = self
+                .lk
+                .refine(&imgs[2], xf, yf, &imgs[3], xf - d_cur, yf, true)
+            else {
+                continue;
+            };
+            if s.zncc < stereo_min_score {
+                continue;
+            }
+            let (xi, yi) = (xf as usize, yf as usize);
+            let Some(p) = triangulate(&g, xf as f64, yf as f64, (xf - s.x) as f64) else {
+                continue;
+            };
+            if !patch_descriptor(&imgs[2], xi, yi, r, d) {
+                continue;
+            }
+            feats.push(StereoFeature {
+                obs: StereoObs {
+                    u: xf as f64,
+                    v: yf as f64,
+                    ur: s.x as f64,
+                },
+                p,
+            });
+            desc.extend_from_slice(d);
+        }
+        Ok(corrs)
     }
 
     /// Temporal correspondences from `reference` into `current`.
@@ -385,9 +629,12 @@ impl Frontend {
             g.width,
             g.height,
         );
-        let (rl, rr) = (reference.left.view()?, reference.right.view()?);
-        let (cl, cr) = (current.left.view()?, current.right.view()?);
-        let min_score = tp.min_score;
+        let imgs = [
+            reference.left.view()?,
+            reference.right.view()?,
+            current.left.view()?,
+            current.right.view()?,
+        ];
         let mut corrs = Vec::with_capacity(matches.len());
         for (i, j, _) in matches {
             let (rf, cf) = (&reference.feats[i], &current.feats[j]);
@@ -400,74 +647,27 @@ impl Frontend {
                     1.0
                 }
             });
-            // Sub-pixel position of the reference anchor in the current left image.
-            let Some(a) = self.lk.refine_scaled(
-                &rl,
-                rf.obs.u as f32,
-                rf.obs.v as f32,
-                scale,
-                &cl,
+            let init = (
                 cf.obs.u as f32,
                 cf.obs.v as f32,
-                false,
-            ) else {
-                continue;
-            };
-            if a.zncc < min_score {
-                continue;
+                (cf.obs.u - cf.obs.ur) as f32,
+            );
+            if let Some(c) = refine_correspondence(&mut self.lk, &g, &tp, rf, init, scale, &imgs) {
+                corrs.push(c);
             }
-            // The same point in the current right image, along the row.
-            let d0 = (cf.obs.u - cf.obs.ur) as f32;
-            let Some(b) = self.lk.refine(&cl, a.x, a.y, &cr, a.x - d0, a.y, true) else {
-                continue;
-            };
-            if b.zncc < min_score {
-                continue;
-            }
-            if tp.circular_tolerance >= 0.0 {
-                // Reference right → current right must land where the stereo match did.
-                let Some(c) = self.lk.refine_scaled(
-                    &rr,
-                    rf.obs.ur as f32,
-                    rf.obs.v as f32,
-                    scale,
-                    &cr,
-                    b.x,
-                    a.y,
-                    false,
-                ) else {
-                    continue;
-                };
-                if (c.x - b.x).abs() > tp.circular_tolerance
-                    || (c.y - a.y).abs() > tp.circular_tolerance
-                {
-                    continue;
-                }
-            }
-            let cur_obs = StereoObs {
-                u: a.x as f64,
-                v: a.y as f64,
-                ur: b.x as f64,
-            };
-            let Some(p_cur) = triangulate(&g, cur_obs.u, cur_obs.v, cur_obs.u - cur_obs.ur) else {
-                continue;
-            };
-            corrs.push(Correspondence {
-                ref_obs: rf.obs,
-                cur_obs,
-                p_ref: rf.p,
-                p_cur,
-            });
         }
         Ok(corrs)
     }
 
     /// Motion between two processed frames, in the rectified left frame, with diagnostics.
+    /// `tracked`: correspondences already found by [`Frontend::track`]; otherwise descriptors
+    /// are matched.
     fn estimate(
         &mut self,
         reference: &FrameData,
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
+        tracked: Option<Vec<Correspondence>>,
     ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
         let mp = self.params.motion;
         let nf = current.feats.len();
@@ -488,13 +688,17 @@ impl Frontend {
                 ),
             ));
         }
+        let was_tracked = tracked.is_some();
         let scale_aware = self.params.temporal.scale_aware;
-        let mut corrs = self.correspondences(
-            reference,
-            current,
-            prior,
-            if scale_aware { prior } else { None },
-        )?;
+        let mut corrs = match tracked {
+            Some(c) => c,
+            None => self.correspondences(
+                reference,
+                current,
+                prior,
+                if scale_aware { prior } else { None },
+            )?,
+        };
         if corrs.len() < mp.min_inliers {
             return Ok((
                 None,
@@ -511,7 +715,7 @@ impl Frontend {
             ));
         }
         let mut result = estimate_motion(&self.rect.geometry, &corrs, &mp, prior);
-        if scale_aware {
+        if scale_aware && !was_tracked {
             // Second pass: refine every match again with the scale change the first estimate
             // predicts, then re-estimate from there.
             if let Ok(first) = &result {
@@ -597,7 +801,7 @@ pub fn estimate_pose(
     let mut b = FrameData::default();
     fe.process(ref_left, ref_right, &mut a)?;
     fe.process(cur_left, cur_right, &mut b)?;
-    Ok(fe.estimate(&a, &b, None)?.1)
+    Ok(fe.estimate(&a, &b, None, None)?.1)
 }
 
 /// Visual odometry over a sequence: keeps the previous frame's features and 3-D points and
@@ -646,7 +850,7 @@ impl StereoOdometry {
         right: &ImageView<'_>,
     ) -> Result<Option<PoseEstimate>> {
         let mut cur = std::mem::take(&mut self.spare);
-        self.frontend.process(left, right, &mut cur)?;
+        let tracked = self.track_or_detect(left, right, &mut cur)?;
         let Some(reference) = self.reference.take() else {
             self.reference = Some(cur);
             // After a reset the trajectory continues from its last pose.
@@ -662,7 +866,7 @@ impl StereoOdometry {
         };
         let (rect_motion, mut est) =
             self.frontend
-                .estimate(&reference, &cur, self.velocity.as_ref())?;
+                .estimate(&reference, &cur, self.velocity.as_ref(), tracked)?;
         let last = *self.trajectory.last().unwrap_or(&Pose::identity());
         let kf_pose = self.trajectory.get(self.keyframe).copied().unwrap_or(last);
         est.reference_frame = self.keyframe;
@@ -699,6 +903,36 @@ impl StereoOdometry {
             self.keyframe = self.trajectory.len() - 1;
         }
         Ok(Some(est))
+    }
+
+    /// Fills `cur` from the pair. With a reference, a motion prior and `temporal.track`, the
+    /// reference features are tracked first and new corners fill the free buckets; the tracks'
+    /// correspondences are returned. Otherwise (or when fewer than three times
+    /// `motion.min_inliers` tracks survive) every corner is detected and stereo-matched anew.
+    fn track_or_detect(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        cur: &mut FrameData,
+    ) -> Result<Option<Vec<Correspondence>>> {
+        let fe = &mut self.frontend;
+        let (Some(reference), Some(prior), true) =
+            (&self.reference, &self.velocity, fe.params.temporal.track)
+        else {
+            fe.process(left, right, cur)?;
+            return Ok(None);
+        };
+        fe.prepare(left, right, cur)?;
+        cur.feats.clear();
+        cur.desc.clear();
+        let corrs = fe.track(reference, cur, prior)?;
+        let tracked = corrs.len() >= 3 * fe.params.motion.min_inliers;
+        if !tracked {
+            cur.feats.clear();
+            cur.desc.clear();
+        }
+        fe.detect_and_match(cur)?;
+        Ok(tracked.then_some(corrs))
     }
 
     /// Poses `T_0_i` of the left camera, one per processed frame.

@@ -389,11 +389,11 @@ section!(PyStereoParams, crate::ncc::StereoParams, "StereoParams", {
 });
 section!(PyLkParams, crate::lk::LkParams, "LkParams", { radius: usize, max_iterations: usize, epsilon: f32, max_shift: f32 });
 section!(PyTemporalParams, crate::temporal::TemporalParams, "TemporalParams", {
-    radius: usize, search_radius: usize, search_radius_predicted: usize, min_score: f32, uniqueness_margin: f32, circular_tolerance: f32, scale_aware: bool
+    radius: usize, search_radius: usize, search_radius_predicted: usize, min_score: f32, uniqueness_margin: f32, circular_tolerance: f32, scale_aware: bool, track: bool, track_max_shift: f32
 });
 section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
     ransac_iterations: usize, ransac_confidence: f64, inlier_threshold: f64, min_inliers: usize, seed: u64,
-    uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64, refine_structure: bool, estimate_disparity_offset: bool
+    uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64, refine_structure: bool, estimate_disparity_offset: bool, adaptive_threshold: bool
 });
 
 section!(PyKeyframeParams, crate::params::KeyframeParams, "KeyframeParams", { min_flow_px: f64 });

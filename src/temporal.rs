@@ -31,6 +31,14 @@ pub struct TemporalParams {
     /// the sub-pixel refinement, and run a second pass with the first motion estimate. Off by
     /// default: on KITTI it changed drift by 0.02 % for twice the refinement work.
     pub scale_aware: bool,
+    /// Track the reference features into the current frame by Lucas-Kanade from the position
+    /// the previous motion predicts, instead of re-detecting and matching descriptors; fresh
+    /// corners (full stereo search) only fill buckets the tracks leave free. Used whenever a
+    /// motion prior exists; the descriptor matching remains for the first pair, after a loss,
+    /// and when too few features survive tracking.
+    pub track: bool,
+    /// Largest distance (px) a track may move from its predicted position.
+    pub track_max_shift: f32,
 }
 
 impl Default for TemporalParams {
@@ -43,6 +51,8 @@ impl Default for TemporalParams {
             uniqueness_margin: 0.02,
             circular_tolerance: 0.5,
             scale_aware: false,
+            track: true,
+            track_max_shift: 3.0,
         }
     }
 }
@@ -57,6 +67,12 @@ impl TemporalParams {
         }
         if self.search_radius == 0 || self.search_radius_predicted == 0 {
             return Err(Error::param("temporal.search_radius", "must be > 0"));
+        }
+        if !(self.track_max_shift > 0.0 && self.track_max_shift <= 50.0) {
+            return Err(Error::param(
+                "temporal.track_max_shift",
+                format!("must be in (0, 50], got {}", self.track_max_shift),
+            ));
         }
         if !(self.min_score > -1.0 && self.min_score <= 1.0) {
             return Err(Error::param(

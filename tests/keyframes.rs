@@ -27,9 +27,10 @@ fn standing_still_does_not_drift() {
             )
         })
         .collect();
-    let run = |min_flow: f64| {
+    let run = |min_flow: f64, track: bool| {
         let mut p = Params::default();
         p.keyframe.min_flow_px = min_flow;
+        p.temporal.track = track;
         let mut vo = StereoOdometry::new(&rig, &p).unwrap();
         let mut refs = Vec::new();
         for (l, r) in &frames {
@@ -45,8 +46,9 @@ fn standing_still_does_not_drift() {
             refs,
         )
     };
-    let (t_kf, r_kf, refs_kf) = run(1.0);
-    let (t_all, r_all, refs_all) = run(0.0);
+    // Re-detected features (no tracking): every chained measurement adds its own noise.
+    let (t_kf, r_kf, refs_kf) = run(1.0, false);
+    let (t_all, r_all, refs_all) = run(0.0, false);
     println!("keyframes: {t_kf:.5} cm {r_kf:.5} deg, refs {refs_kf:?}; every frame: {t_all:.5} cm {r_all:.5} deg");
     assert!(
         refs_kf.iter().all(|&r| r == 0),
@@ -60,4 +62,11 @@ fn standing_still_does_not_drift() {
     );
     // Measured: a few thousandths of a cm; bound 10x.
     assert!(t_kf < 0.05, "{t_kf}");
+    // With tracking (the default) the chained noise partly telescopes, since consecutive
+    // measurements share their observations, so the two modes end close; the keyframe still
+    // holds. Measured 0.0032 cm / 0.0022 deg; bounds about 3x.
+    let (t_tr, r_tr, refs_tr) = run(1.0, true);
+    println!("tracking with keyframes: {t_tr:.5} cm {r_tr:.5} deg");
+    assert!(refs_tr.iter().all(|&r| r == 0), "{refs_tr:?}");
+    assert!(t_tr < 0.01 && r_tr < 0.007, "{t_tr} cm {r_tr} deg");
 }

@@ -141,6 +141,8 @@ class TemporalParams:
     uniqueness_margin: float
     circular_tolerance: float
     scale_aware: bool
+    track: bool
+    track_max_shift: float
     def __new__(cls) -> "TemporalParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
@@ -157,6 +159,7 @@ class MotionParams:
     huber: float
     refine_structure: bool
     estimate_disparity_offset: bool
+    adaptive_threshold: bool
     def __new__(cls) -> "MotionParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
