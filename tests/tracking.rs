@@ -1,0 +1,71 @@
+//! Feature tracking across frames (temporal.track) on a synthetic drive: tracks are followed,
+//! so each frame has more correspondences than re-detection gives, and the path is as accurate.
+
+use nalgebra::{Isometry3, Matrix3, Vector3};
+use stereovo::eval::evaluate;
+use stereovo::pose::{iso_from_rt, rot_x, rot_y};
+use stereovo::synth::{paper_scene, render_sequence, RenderParams};
+use stereovo::{Params, StereoOdometry, StereoRig};
+
+#[test]
+fn tracks_give_more_matches_and_an_accurate_path() {
+    // A rectified 640x480 rig (f = 600 px, 20 cm baseline, units cm) driving 10 frames
+    // forward while turning.
+    let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
+    let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
+    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
+    let poses: Vec<Isometry3<f64>> = (0..10)
+        .map(|i| {
+            iso_from_rt(
+                &rot_y((0.3 * i as f64).to_radians()),
+                &Vector3::new(0.2 * i as f64, 0.0, -20.0 + 1.5 * i as f64),
+            )
+        })
+        .collect();
+    let seq = render_sequence(
+        &paper_scene(),
+        &rig,
+        &mount,
+        &poses,
+        &RenderParams {
+            supersample: 2,
+            noise_sigma: 0.5,
+            noise_seed: 5,
+        },
+    );
+    let run = |track: bool| {
+        let mut p = Params::default();
+        p.temporal.track = track;
+        let mut vo = StereoOdometry::new(&rig, &p).unwrap();
+        let mut matches = Vec::new();
+        for (l, r) in seq.left.iter().zip(&seq.right) {
+            if let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() {
+                assert!(e.ok(), "{e:?}");
+                matches.push(e.num_matches);
+            }
+        }
+        let ev = evaluate(&seq.poses, vo.trajectory()).unwrap();
+        (matches, ev)
+    };
+    let (m_det, ev_det) = run(false);
+    let (m_trk, ev_trk) = run(true);
+    println!(
+        "re-detected: matches {m_det:?}, drift {:.4} %, final rot {:.4} deg",
+        ev_det.final_drift_percent, ev_det.final_rotation_error_deg
+    );
+    println!(
+        "tracked:     matches {m_trk:?}, drift {:.4} %, final rot {:.4} deg",
+        ev_trk.final_drift_percent, ev_trk.final_rotation_error_deg
+    );
+    // The first pair has no motion prior and is matched by descriptors in both modes.
+    assert_eq!(m_det[0], m_trk[0]);
+    // From the second pair on, tracks carry more correspondences than re-detection.
+    let (sd, st): (usize, usize) = (m_det[1..].iter().sum(), m_trk[1..].iter().sum());
+    assert!(st > sd, "tracked {st} vs re-detected {sd}");
+    // Measured (13.6 cm path): drift 0.270 % / 0.267 %, final rotation 0.016 / 0.013 deg for
+    // re-detection / tracking, ~1.7 and ~2.6 times the matches; bounds about 2x.
+    for ev in [&ev_det, &ev_trk] {
+        assert!(ev.final_drift_percent < 0.6, "{ev:?}");
+        assert!(ev.final_rotation_error_deg < 0.035, "{ev:?}");
+    }
+}
