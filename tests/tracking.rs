@@ -63,7 +63,7 @@ fn tracks_give_more_matches_and_an_accurate_path() {
     let (sd, st): (usize, usize) = (m_det[1..].iter().sum(), m_trk[1..].iter().sum());
     assert!(st > sd, "tracked {st} vs re-detected {sd}");
     // Measured (13.6 cm path): drift 0.270 % / 0.267 %, final rotation 0.016 / 0.013 deg for
-    // re-detection / tracking, ~1.7 and ~2.6 times the matches; bounds about 2x.
+    // re-detection / tracking (tracking has ~1.5 times the matches); bounds about 2x.
     for ev in [&ev_det, &ev_trk] {
         assert!(ev.final_drift_percent < 0.6, "{ev:?}");
         assert!(ev.final_rotation_error_deg < 0.035, "{ev:?}");
