@@ -47,6 +47,45 @@ pub struct LkRefiner {
     t_sum: f32,
     g_sum: (f32, f32),
     gt_sum: (f32, f32),
+    /// Σgx², Σgx·gy, Σgy² (the inverse-compositional Hessian).
+    hessian: (f32, f32, f32),
+}
+
+/// The inner `inner`² template of a `side`² sample block (one-pixel margin) and its central
+/// differences, written row by row with slices so the loops vectorise.
+fn template_rows(
+    raw: &[f32],
+    side: usize,
+    inner: usize,
+    tmpl: &mut Vec<f32>,
+    gx: &mut Vec<f32>,
+    gy: &mut Vec<f32>,
+) {
+    let n = inner * inner;
+    for v in [&mut *tmpl, &mut *gx, &mut *gy] {
+        v.resize(n, 0.0);
+    }
+    for y in 0..inner {
+        let (up, mid, down) = (
+            &raw[y * side..(y + 1) * side],
+            &raw[(y + 1) * side..(y + 2) * side],
+            &raw[(y + 2) * side..(y + 3) * side],
+        );
+        let o = y * inner..(y + 1) * inner;
+        let (t, hx, hy) = (&mut tmpl[o.clone()], &mut gx[o.clone()], &mut gy[o]);
+        let (c, l, r, u, d) = (
+            &mid[1..=inner],
+            &mid[..inner],
+            &mid[2..inner + 2],
+            &up[1..=inner],
+            &down[1..=inner],
+        );
+        for x in 0..inner {
+            t[x] = c[x];
+            hx[x] = 0.5 * (r[x] - l[x]);
+            hy[x] = 0.5 * (d[x] - u[x]);
+        }
+    }
 }
 
 crate::simd::avx2_dispatch! {
@@ -137,36 +176,25 @@ impl LkRefiner {
             }
         }
         let inner = (2 * r + 1) as usize;
-        self.tmpl.clear();
-        self.gx.clear();
-        self.gy.clear();
-        for y in 1..=inner {
-            for x in 1..=inner {
-                self.tmpl.push(self.raw[y * side + x]);
-                self.gx
-                    .push(0.5 * (self.raw[y * side + x + 1] - self.raw[y * side + x - 1]));
-                self.gy
-                    .push(0.5 * (self.raw[(y + 1) * side + x] - self.raw[(y - 1) * side + x]));
-            }
-        }
+        template_rows(
+            &self.raw,
+            side,
+            inner,
+            &mut self.tmpl,
+            &mut self.gx,
+            &mut self.gy,
+        );
         let n = self.tmpl.len() as f32;
-        let mean = self.tmpl.iter().sum::<f32>() / n;
+        let mean = dot8(&self.tmpl, None) / n;
         self.tmpl.iter_mut().for_each(|t| *t -= mean);
-        let (mut var, mut ts, mut gxs, mut gys, mut gxt, mut gyt) =
-            (0.0f32, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for ((&t, &gx), &gy) in self.tmpl.iter().zip(&self.gx).zip(&self.gy) {
-            var += t * t;
-            ts += t;
-            gxs += gx;
-            gys += gy;
-            gxt += gx * t;
-            gyt += gy * t;
-        }
+        let (t, gx, gy) = (&self.tmpl, &self.gx, &self.gy);
+        let var = dot8(t, Some(t));
         self.t_mean = mean;
         self.t_energy = var;
-        self.t_sum = ts;
-        self.g_sum = (gxs, gys);
-        self.gt_sum = (gxt, gyt);
+        self.t_sum = dot8(t, None);
+        self.g_sum = (dot8(gx, None), dot8(gy, None));
+        self.gt_sum = (dot8(gx, Some(t)), dot8(gy, Some(t)));
+        self.hessian = (dot8(gx, Some(gx)), dot8(gx, Some(gy)), dot8(gy, Some(gy)));
         var / n > 1.0
     }
 
@@ -235,12 +263,7 @@ impl LkRefiner {
             return None;
         }
         // Hessian of the template (constant: inverse compositional).
-        let (mut hxx, mut hxy, mut hyy) = (0.0f32, 0.0f32, 0.0f32);
-        for (gx, gy) in self.gx.iter().zip(&self.gy) {
-            hxx += gx * gx;
-            hxy += gx * gy;
-            hyy += gy * gy;
-        }
+        let (hxx, hxy, hyy) = self.hessian;
         let det = hxx * hyy - hxy * hxy;
         if hxx <= 1e-6 || (!horizontal_only && det <= 1e-6 * (hxx + hyy).powi(2)) {
             return None;
