@@ -28,8 +28,10 @@ pub struct TemporalParams {
     /// Circular-consistency tolerance in px (reference right → current right); < 0 disables.
     pub circular_tolerance: f32,
     /// Warp each reference patch by the scale change its depth predicts (Z_ref / Z_cur) before
-    /// the sub-pixel refinement, and run a second pass with the first motion estimate. Off by
-    /// default: on KITTI it changed drift by 0.02 % for twice the refinement work.
+    /// the sub-pixel refinement (forward motion enlarges near patches). Tracks use the motion
+    /// prior's prediction; descriptor matches run a second pass with the first estimate. With
+    /// tracking, on KITTI_sequence_1: drift 0.77 % instead of 0.80 %, final rotation error
+    /// 0.79° instead of 0.84°, for ~3 % more time per frame.
     pub scale_aware: bool,
     /// Track the reference features into the current frame by Lucas-Kanade from the position
     /// the previous motion predicts, instead of re-detecting and matching descriptors; fresh
@@ -50,7 +52,7 @@ impl Default for TemporalParams {
             min_score: 0.8,
             uniqueness_margin: 0.02,
             circular_tolerance: 0.5,
-            scale_aware: false,
+            scale_aware: true,
             track: true,
             track_max_shift: 3.0,
         }
