@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Runs stereovo over the KITTI subset with the full pipeline and with the paper's pure QUEST,
-# and prints the evaluation of each (final drift, per-frame rotation error, ATE...).
+# Runs stereovo over the KITTI subset with the full pipeline, without feature tracking, and with
+# the paper's pure QUEST, and prints the evaluation of each (final drift, per-frame rotation
+# error, ATE...), so the gain of each stage is visible.
 # Usage: scripts/kitti_eval.sh [KITTI_DIR]   (default: $STEREOVO_KITTI_DIR or ../shared/data/...)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -8,8 +9,9 @@ K="${1:-${STEREOVO_KITTI_DIR:-../shared/data/kitti_odometry/KITTI_sequence_1}}"
 cargo build --release --quiet
 OUT="${TMPDIR:-/tmp}/stereovo-kitti-eval"
 mkdir -p "$OUT"
-for mode in full pure-quest; do
+for mode in full no-track pure-quest; do
   flag=""
+  [ "$mode" = no-track ] && flag="--no-track"
   [ "$mode" = pure-quest ] && flag="--pure-quest"
   echo "== $mode"
   ./target/release/stereovo run --calib "$K/calib.txt" --left "$K/image_l" --right "$K/image_r" \

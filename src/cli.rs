@@ -55,7 +55,7 @@ struct Tuning {
     /// Largest disparity searched (px).
     #[arg(long)]
     max_disparity: Option<usize>,
-    /// The paper's pure QUEST (no uncertainty weighting, no reprojection refinement).
+    /// The paper's pure QUEST: re-detected features, no uncertainty weighting, no reprojection refinement.
     #[arg(long)]
     pure_quest: bool,
     /// RANSAC seed.
@@ -75,8 +75,7 @@ impl Tuning {
             p.stereo.max_disparity = d;
         }
         if self.pure_quest {
-            p.motion.uncertainty_weighting = false;
-            p.motion.refine = false;
+            p = p.with_paper_quest();
         }
         if let Some(s) = self.seed {
             p.motion.seed = s;

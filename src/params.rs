@@ -66,13 +66,21 @@ impl Params {
         Ok(())
     }
 
-    /// The paper's pure method: QUEST on 3-D-3-D pairs, no weighting and no reprojection
-    /// refinement (sub-pixel LK matching stays on).
+    /// The paper's pure method: QUEST on 3-D-3-D pairs of features re-detected in every frame,
+    /// no weighting, no reprojection refinement, no scale-aware patches (sub-pixel LK matching
+    /// stays on).
     pub fn paper_quest() -> Self {
-        let mut p = Self::default();
-        p.motion.uncertainty_weighting = false;
-        p.motion.refine = false;
-        p
+        Self::default().with_paper_quest()
+    }
+
+    /// These parameters with the stages the paper does not have switched off (see
+    /// [`Params::paper_quest`]).
+    pub fn with_paper_quest(mut self) -> Self {
+        self.motion.uncertainty_weighting = false;
+        self.motion.refine = false;
+        self.temporal.track = false;
+        self.temporal.scale_aware = false;
+        self
     }
 
     /// Settings for the paper's rig (1392 x 1040, f ≈ 1828 px, 20 cm baseline, objects from
