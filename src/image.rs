@@ -235,6 +235,52 @@ pub fn sample_patch(img: &ImageView<'_>, cx: f32, cy: f32, r: usize, out: &mut V
     true
 }
 
+/// Samples the (2r+1)² grid (cx + i·step, cy + j·step), i, j in -r..=r, bilinearly into `out`
+/// (row-major): a patch zoomed by 1/step. The grid is separable, so the integer positions and
+/// weights of its columns and rows are computed once and the bounds are checked once. Returns
+/// false when the grid (plus its interpolation margin) leaves the image or r is too large.
+pub fn sample_scaled_patch(
+    img: &ImageView<'_>,
+    cx: f32,
+    cy: f32,
+    r: usize,
+    step: f32,
+    out: &mut Vec<f32>,
+) -> bool {
+    if r > MAX_PATCH_RADIUS || !(step.is_finite() && step > 0.0) {
+        return false;
+    }
+    let side = 2 * r + 1;
+    let (x_min, y_min) = (cx - r as f32 * step, cy - r as f32 * step);
+    let (x_max, y_max) = (cx + r as f32 * step, cy + r as f32 * step);
+    if !(x_min >= 0.0 && y_min >= 0.0)
+        || x_max.floor() as usize + 1 >= img.width()
+        || y_max.floor() as usize + 1 >= img.height()
+    {
+        return false;
+    }
+    let (mut xi, mut fx) = ([0usize; PATCH_CAP], [0.0f32; PATCH_CAP]);
+    for i in 0..side {
+        let x = x_min + i as f32 * step;
+        let xf = x.floor();
+        xi[i] = xf as usize;
+        fx[i] = x - xf;
+    }
+    out.resize(side * side, 0.0);
+    for (j, o) in out.chunks_exact_mut(side).enumerate() {
+        let y = y_min + j as f32 * step;
+        let yf = y.floor();
+        let fy = y - yf;
+        let (a, b) = (img.row(yf as usize), img.row(yf as usize + 1));
+        for ((o, &x), &f) in o.iter_mut().zip(&xi[..side]).zip(&fx[..side]) {
+            let top = a[x] as f32 + f * (a[x + 1] as f32 - a[x] as f32);
+            let bot = b[x] as f32 + f * (b[x + 1] as f32 - b[x] as f32);
+            *o = top + fy * (bot - top);
+        }
+    }
+    true
+}
+
 /// Largest patch radius [`sample_patch`] serves (its row buffers live on the stack).
 pub const MAX_PATCH_RADIUS: usize = 20;
 
@@ -349,6 +395,29 @@ mod tests {
         }
         assert!(!sample_patch(&v, 2.5, 10.0, 3, &mut out));
         assert!(!sample_patch(&v, 16.5, 10.0, 3, &mut out));
+    }
+
+    #[test]
+    fn scaled_patch_matches_bilinear() {
+        let data: Vec<u8> = (0..400u32).map(|i| ((i * 37) % 251) as u8).collect();
+        let img = GrayImage::from_vec(data, 20, 20).unwrap();
+        let v = img.view().unwrap();
+        let mut out = Vec::new();
+        let step = 0.8;
+        assert!(sample_scaled_patch(&v, 9.3, 8.7, 4, step, &mut out));
+        let mut k = 0;
+        for dy in -4..=4 {
+            for dx in -4..=4 {
+                let (x, y) = (9.3 + dx as f32 * step, 8.7 + dy as f32 * step);
+                let b = bilinear(&v, x, y).unwrap();
+                assert!((out[k] - b).abs() < 1e-3, "({x}, {y}): {} vs {b}", out[k]);
+                k += 1;
+            }
+        }
+        // The grid plus its interpolation margin must fit.
+        assert!(!sample_scaled_patch(&v, 3.0, 10.0, 4, step, &mut out));
+        assert!(!sample_scaled_patch(&v, 16.0, 10.0, 4, step, &mut out));
+        assert!(!sample_scaled_patch(&v, 9.0, 9.0, 4, f32::NAN, &mut out));
     }
 
     #[test]

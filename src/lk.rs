@@ -4,7 +4,7 @@
 //! parabola fit is biased towards integer positions ("pixel locking"); this removes it, which is
 //! what makes the depth, and so the motion, accurate.
 
-use crate::image::{bilinear, sample_patch, ImageView};
+use crate::image::{sample_patch, sample_scaled_patch, ImageView};
 
 /// Refinement settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -158,22 +158,15 @@ impl LkRefiner {
     fn load_template(&mut self, a: &ImageView<'_>, ax: f32, ay: f32, scale: f32) -> bool {
         let r = self.params.radius as isize;
         let side = (2 * r + 3) as usize;
-        // Template pixel w of B's frame shows A at ax + w / scale (B sees the patch `scale` times larger).
-        if scale == 1.0 {
-            if !sample_patch(a, ax, ay, (r + 1) as usize, &mut self.raw) {
-                return false;
-            }
+        // Template pixel w of B's frame shows A at ax + w / scale (B sees the patch `scale` times
+        // larger). A zoom that moves the outermost sample by under 0.001 px is no zoom.
+        let ok = if (scale - 1.0).abs() * (r + 1) as f32 <= 1e-3 {
+            sample_patch(a, ax, ay, (r + 1) as usize, &mut self.raw)
         } else {
-            let inv = 1.0 / scale;
-            self.raw.clear();
-            for dy in -r - 1..=r + 1 {
-                for dx in -r - 1..=r + 1 {
-                    match bilinear(a, ax + dx as f32 * inv, ay + dy as f32 * inv) {
-                        Some(v) => self.raw.push(v),
-                        None => return false,
-                    }
-                }
-            }
+            sample_scaled_patch(a, ax, ay, (r + 1) as usize, 1.0 / scale, &mut self.raw)
+        };
+        if !ok {
+            return false;
         }
         let inner = (2 * r + 1) as usize;
         template_rows(
