@@ -286,8 +286,9 @@ struct Frontend {
     lk_track: LkRefiner,
     corners: Vec<Corner>,
     grid: GridIndex,
-    /// Tracked features per detection bucket (scratch of `drop_occupied`).
+    /// Tracked features per detection bucket, and corners added to it (scratch).
     bucket_count: Vec<usize>,
+    bucket_new: Vec<usize>,
     scratch_img: GrayImage,
     scratch: StereoScratch,
     /// Worker pool when `params.threads != 1`.
@@ -315,6 +316,7 @@ impl Frontend {
             corners: Vec::new(),
             grid: GridIndex::default(),
             bucket_count: Vec::new(),
+            bucket_new: Vec::new(),
             scratch_img: GrayImage::default(),
             scratch: StereoScratch::default(),
             pool: match params.threads {
@@ -474,10 +476,13 @@ impl Frontend {
             g.height,
             (4.0 * near).max(8.0),
         );
-        let (grid, counts) = (&self.grid, &mut self.bucket_count);
+        self.bucket_new.clear();
+        self.bucket_new.resize(bucket.len(), 0);
+        let new_cap = self.params.temporal.new_per_bucket;
+        let (grid, counts, added) = (&self.grid, &mut self.bucket_count, &mut self.bucket_new);
         self.corners.retain(|c| {
             let b = bucket.of(c.x, c.y);
-            if bs > 0 && counts[b] >= hp.max_per_bucket {
+            if bs > 0 && (counts[b] >= hp.max_per_bucket || added[b] >= new_cap) {
                 return false;
             }
             let mut close = false;
@@ -489,6 +494,7 @@ impl Frontend {
                 return false;
             }
             counts[b] += 1;
+            added[b] += 1;
             true
         });
     }

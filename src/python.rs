@@ -389,7 +389,7 @@ section!(PyStereoParams, crate::ncc::StereoParams, "StereoParams", {
 });
 section!(PyLkParams, crate::lk::LkParams, "LkParams", { radius: usize, max_iterations: usize, epsilon: f32, max_shift: f32 });
 section!(PyTemporalParams, crate::temporal::TemporalParams, "TemporalParams", {
-    radius: usize, search_radius: usize, search_radius_predicted: usize, min_score: f32, uniqueness_margin: f32, circular_tolerance: f32, scale_aware: bool, track: bool, track_max_shift: f32
+    radius: usize, search_radius: usize, search_radius_predicted: usize, min_score: f32, uniqueness_margin: f32, circular_tolerance: f32, scale_aware: bool, track: bool, track_max_shift: f32, new_per_bucket: usize
 });
 section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
     ransac_iterations: usize, ransac_confidence: f64, inlier_threshold: f64, min_inliers: usize, seed: u64,

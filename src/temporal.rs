@@ -41,6 +41,11 @@ pub struct TemporalParams {
     pub track: bool,
     /// Largest distance (px) a track may move from its predicted position.
     pub track_max_shift: f32,
+    /// With tracking, at most this many new corners join a detection bucket per frame (up to
+    /// `harris.max_per_bucket` with its tracks): buckets refill over a few frames and most
+    /// full stereo searches are saved. On KITTI_sequence_1, 2 instead of no limit: drift
+    /// 0.781 % vs 0.769 %, final rotation error 0.785° vs 0.791°, 5 % fewer instructions.
+    pub new_per_bucket: usize,
 }
 
 impl Default for TemporalParams {
@@ -55,6 +60,7 @@ impl Default for TemporalParams {
             scale_aware: true,
             track: true,
             track_max_shift: 3.0,
+            new_per_bucket: 2,
         }
     }
 }
@@ -69,6 +75,12 @@ impl TemporalParams {
         }
         if self.search_radius == 0 || self.search_radius_predicted == 0 {
             return Err(Error::param("temporal.search_radius", "must be > 0"));
+        }
+        if self.new_per_bucket == 0 {
+            return Err(Error::param(
+                "temporal.new_per_bucket",
+                "must be > 0 (new features could never replace lost tracks)",
+            ));
         }
         if !(self.track_max_shift > 0.0 && self.track_max_shift <= 50.0) {
             return Err(Error::param(

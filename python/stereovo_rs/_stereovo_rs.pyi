@@ -143,6 +143,7 @@ class TemporalParams:
     scale_aware: bool
     track: bool
     track_max_shift: float
+    new_per_bucket: int
     def __new__(cls) -> "TemporalParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
