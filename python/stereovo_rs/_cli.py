@@ -99,9 +99,10 @@ def main(argv: Optional[List[str]] = None) -> None:
         code = _cli_main(["stereovo", *args, "--out", est, "--gt-out", gt])
         log = None
     else:
-        est = _take(args, "--out")
-        if est is None:
+        given = _take(args, "--out")
+        if given is None:
             sys.exit("stereovo run: --out is required")
+        est = given
         log = _take(args, "--log") or str(tmp / "log.csv")
         code = _cli_main(["stereovo", *args, "--out", est, "--log", log])
         gt = None

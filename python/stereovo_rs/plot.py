@@ -28,8 +28,8 @@ def plot_run(
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-    except ImportError as e:  # pragma: no cover - depends on the optional extra
-        raise ImportError("plotting needs matplotlib: pip install 'stereovo-rs[plot]'") from e
+    except ImportError as err:  # pragma: no cover - depends on the optional extra
+        raise ImportError("plotting needs matplotlib: pip install 'stereovo-rs[plot]'") from err
     e = load_trajectory(str(est))
     g = load_trajectory(str(gt)) if gt is not None else None
     rows = []
@@ -58,7 +58,10 @@ def plot_run(
             dg = np.linalg.inv(g[i - 1]) @ g[i]
             de = np.linalg.inv(e[i - 1]) @ e[i]
             d = np.linalg.inv(dg) @ de
-            rot.append(np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))))
+            # atan2 of sine and cosine: acos((tr - 1) / 2) loses half the digits near 0.
+            r = d[:3, :3]
+            sin = 0.5 * np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+            rot.append(np.degrees(np.arctan2(sin, (np.trace(r) - 1) / 2)))
             trans.append(np.linalg.norm(d[:3, 3]))
         ax.plot(range(1, n), rot, color="tab:red", label="rotation (deg)")
         ax2 = ax.twinx()
