@@ -165,26 +165,19 @@ impl StereoCtx<'_> {
                 continue;
             };
             let xr0 = x as f32 - m.disparity;
-            let Some(res) = lk.refine(lv, x as f32, y as f32, rv, xr0, y as f32, true) else {
+            let Some(f) = anchored_feature(
+                lk,
+                &self.g,
+                [lv, rv],
+                (x, y),
+                xr0,
+                self.min_score,
+                r,
+                &mut s.desc,
+            ) else {
                 continue;
             };
-            if res.zncc < self.min_score {
-                continue;
-            }
-            let Some(p) = triangulate(&self.g, x as f64, y as f64, x as f64 - res.x as f64) else {
-                continue;
-            };
-            if !patch_descriptor(lv, x, y, r, &mut s.desc) {
-                continue;
-            }
-            feats.push(StereoFeature {
-                obs: StereoObs {
-                    u: x as f64,
-                    v: y as f64,
-                    ur: res.x as f64,
-                },
-                p,
-            });
+            feats.push(f);
             desc.extend_from_slice(&s.desc);
         }
     }
@@ -231,6 +224,39 @@ fn refine_correspondence(
         cur_obs,
         p_ref: rf.p,
         p_cur,
+    })
+}
+
+/// A stereo feature anchored at the whole pixel `(x, y)` of the left image: Lucas-Kanade along
+/// the row of the right image from `xr0`, ZNCC at least `min_score`, triangulated, and its
+/// (2r+1)² descriptor written to `desc`.
+#[allow(clippy::too_many_arguments)]
+fn anchored_feature(
+    lk: &mut LkRefiner,
+    g: &RectifiedStereo,
+    [left, right]: [&ImageView<'_>; 2],
+    (x, y): (usize, usize),
+    xr0: f32,
+    min_score: f32,
+    r: usize,
+    desc: &mut [f32],
+) -> Option<StereoFeature> {
+    let (xf, yf) = (x as f32, y as f32);
+    let res = lk.refine(left, xf, yf, right, xr0, yf, true)?;
+    if res.zncc < min_score {
+        return None;
+    }
+    let p = triangulate(g, x as f64, y as f64, x as f64 - res.x as f64)?;
+    if !patch_descriptor(left, x, y, r, desc) {
+        return None;
+    }
+    Some(StereoFeature {
+        obs: StereoObs {
+            u: x as f64,
+            v: y as f64,
+            ur: res.x as f64,
+        },
+        p,
     })
 }
 
@@ -562,30 +588,21 @@ impl Frontend {
             }
             self.bucket_count[b] += 1;
             let d_cur = (c.cur_obs.u - c.cur_obs.ur) as f32;
-            let Some(s) = self
-                .lk
-                .refine(&imgs[2], xf, yf, &imgs[3], xf - d_cur, yf, true)
-            else {
+            let anchor = (xf as usize, yf as usize);
+            let pair = [&imgs[2], &imgs[3]];
+            let Some(f) = anchored_feature(
+                &mut self.lk,
+                &g,
+                pair,
+                anchor,
+                xf - d_cur,
+                stereo_min_score,
+                r,
+                d,
+            ) else {
                 continue;
             };
-            if s.zncc < stereo_min_score {
-                continue;
-            }
-            let (xi, yi) = (xf as usize, yf as usize);
-            let Some(p) = triangulate(&g, xf as f64, yf as f64, (xf - s.x) as f64) else {
-                continue;
-            };
-            if !patch_descriptor(&imgs[2], xi, yi, r, d) {
-                continue;
-            }
-            feats.push(StereoFeature {
-                obs: StereoObs {
-                    u: xf as f64,
-                    v: yf as f64,
-                    ur: s.x as f64,
-                },
-                p,
-            });
+            feats.push(f);
             desc.extend_from_slice(d);
         }
         Ok(corrs)

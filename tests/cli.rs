@@ -3,42 +3,18 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix3, Vector3};
+mod common;
+
+use nalgebra::{Matrix3, Vector3};
 use stereovo::calib::rig_to_toml;
 use stereovo::cli::main_with_args;
 use stereovo::image::save_gray;
-use stereovo::pose::{iso_from_rt, rot_y};
-use stereovo::synth::{paper_scene, render_sequence, RenderParams};
+use stereovo::pose::iso_from_rt;
 use stereovo::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat};
-use stereovo::StereoRig;
 
-/// A rectified 640x480 rig (f = 600 px, 20 cm baseline, units cm) driving 8 frames forward.
+/// The shared synthetic drive (8 frames forward while turning) written as a recording.
 fn recording(dir: &Path) -> Vec<stereovo::Pose> {
-    let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
-    let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
-    let mount = iso_from_rt(
-        &stereovo::pose::rot_x(-10f64.to_radians()),
-        &Vector3::zeros(),
-    );
-    let poses: Vec<Isometry3<f64>> = (0..8)
-        .map(|i| {
-            iso_from_rt(
-                &rot_y((0.2 * i as f64).to_radians()),
-                &Vector3::new(0.3 * i as f64, 0.0, -20.0 + 2.0 * i as f64),
-            )
-        })
-        .collect();
-    let seq = render_sequence(
-        &paper_scene(),
-        &rig,
-        &mount,
-        &poses,
-        &RenderParams {
-            supersample: 2,
-            noise_sigma: 0.5,
-            noise_seed: 3,
-        },
-    );
+    let (rig, seq) = common::synthetic_drive(8, 0.2, Vector3::new(0.3, 0.0, 2.0), 3);
     for side in ["left", "right"] {
         std::fs::create_dir_all(dir.join(side)).unwrap();
     }

@@ -1,38 +1,16 @@
 //! Feature tracking across frames (temporal.track) on a synthetic drive: tracks are followed,
 //! so each frame has more correspondences than re-detection gives, and the path is as accurate.
 
-use nalgebra::{Isometry3, Matrix3, Vector3};
+use nalgebra::Vector3;
 use stereovo::eval::evaluate;
-use stereovo::pose::{iso_from_rt, rot_x, rot_y};
-use stereovo::synth::{paper_scene, render_sequence, RenderParams};
-use stereovo::{Params, StereoOdometry, StereoRig};
+use stereovo::{Params, StereoOdometry};
+
+mod common;
 
 #[test]
 fn tracks_give_more_matches_and_an_accurate_path() {
-    // A rectified 640x480 rig (f = 600 px, 20 cm baseline, units cm) driving 10 frames
-    // forward while turning.
-    let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
-    let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
-    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
-    let poses: Vec<Isometry3<f64>> = (0..10)
-        .map(|i| {
-            iso_from_rt(
-                &rot_y((0.3 * i as f64).to_radians()),
-                &Vector3::new(0.2 * i as f64, 0.0, -20.0 + 1.5 * i as f64),
-            )
-        })
-        .collect();
-    let seq = render_sequence(
-        &paper_scene(),
-        &rig,
-        &mount,
-        &poses,
-        &RenderParams {
-            supersample: 2,
-            noise_sigma: 0.5,
-            noise_seed: 5,
-        },
-    );
+    // The shared synthetic drive: 10 frames forward while turning.
+    let (rig, seq) = common::synthetic_drive(10, 0.3, Vector3::new(0.2, 0.0, 1.5), 5);
     let run = |track: bool| {
         let mut p = Params::default();
         p.temporal.track = track;
