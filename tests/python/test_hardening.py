@@ -213,6 +213,8 @@ def test_bad_params_and_quest_inputs(seq):
         ("motion", "inlier_threshold", -1.0, "inlier_threshold"),
         ("temporal", "min_score", 2.0, "min_score"),
         ("lk", "radius", 0, "lk.radius"),
+        ("temporal", "new_per_bucket", 0, "temporal.new_per_bucket"),
+        ("temporal", "track_max_shift", float("nan"), "temporal.track_max_shift"),
     ]:
         p = svo.Params()
         setattr(getattr(p, section), field, value)
