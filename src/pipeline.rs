@@ -131,6 +131,8 @@ struct FrameData {
 struct StereoScratch {
     matcher: MatchScratch,
     lk: Option<LkRefiner>,
+    /// LK for tracks started from a predicted position (wider `max_shift`).
+    lk_track: Option<LkRefiner>,
     desc: Vec<f32>,
 }
 
@@ -260,6 +262,81 @@ fn anchored_feature(
     })
 }
 
+/// What tracking a run of reference features gives, in their order: the correspondences, and
+/// for each the feature that continues the track (`None` if its anchor did not match), with
+/// the descriptors of the `Some` ones.
+#[derive(Debug, Default)]
+struct TrackChunk {
+    corrs: Vec<Correspondence>,
+    anchors: Vec<Option<StereoFeature>>,
+    desc: Vec<f32>,
+}
+
+/// What tracking reads: the geometry, the prior and the four images.
+struct TrackCtx<'a> {
+    g: RectifiedStereo,
+    tp: crate::temporal::TemporalParams,
+    prior: &'a Isometry3<f64>,
+    /// [reference left, reference right, current left, current right]
+    imgs: [ImageView<'a>; 4],
+    stereo_min_score: f32,
+    lk: crate::lk::LkParams,
+}
+
+impl TrackCtx<'_> {
+    /// Follows each of `feats` from its predicted position (see [`Frontend::track`]).
+    fn track_chunk(&self, feats: &[StereoFeature], s: &mut StereoScratch, out: &mut TrackChunk) {
+        let (g, tp, r) = (&self.g, &self.tp, self.tp.radius);
+        s.desc.resize((2 * r + 1) * (2 * r + 1), 0.0);
+        let lk_track = s.lk_track.get_or_insert_with(|| {
+            LkRefiner::new(crate::lk::LkParams {
+                max_shift: tp.track_max_shift,
+                ..self.lk
+            })
+        });
+        let lk = s.lk.get_or_insert_with(|| LkRefiner::new(self.lk));
+        for rf in feats {
+            let q = self.prior.transform_point(&rf.p.into()).coords;
+            let Some(pr) = project_stereo(g, &q) else {
+                continue;
+            };
+            let scale = if tp.scale_aware && q.z > 0.0 {
+                (rf.p.z / q.z).clamp(0.5, 2.0) as f32
+            } else {
+                1.0
+            };
+            let init = (pr[0] as f32, pr[1] as f32, (pr[0] - pr[2]) as f32);
+            let Some(c) = refine_correspondence(lk_track, g, tp, rf, init, scale, &self.imgs)
+            else {
+                continue;
+            };
+            // The track continues from the nearest whole pixel, stereo-matched there like a
+            // detected corner: templates stay on the pixel grid (a template re-sampled at a
+            // fractional position is smoothed by the interpolation, which biases the next
+            // match), and a descriptor is ready should a later frame lose the tracks.
+            let (xf, yf) = (c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
+            let d_cur = (c.cur_obs.u - c.cur_obs.ur) as f32;
+            let pair = [&self.imgs[2], &self.imgs[3]];
+            let anchor = (xf as usize, yf as usize);
+            let f = anchored_feature(
+                lk,
+                g,
+                pair,
+                anchor,
+                xf - d_cur,
+                self.stereo_min_score,
+                r,
+                &mut s.desc,
+            );
+            if f.is_some() {
+                out.desc.extend_from_slice(&s.desc);
+            }
+            out.corrs.push(c);
+            out.anchors.push(f);
+        }
+    }
+}
+
 /// The detector's bucket grid (one bucket when bucketing is off).
 #[derive(Debug, Clone, Copy)]
 struct Buckets {
@@ -308,8 +385,6 @@ struct Frontend {
     harris: HarrisDetector,
     stereo: StereoMatcher,
     lk: LkRefiner,
-    /// LK for tracks started from a predicted position (wider `max_shift`).
-    lk_track: LkRefiner,
     corners: Vec<Corner>,
     grid: GridIndex,
     /// Tracked features per detection bucket, and corners added to it (scratch).
@@ -335,10 +410,6 @@ impl Frontend {
             })?,
             stereo: StereoMatcher::new(params.stereo)?,
             lk: LkRefiner::new(params.lk),
-            lk_track: LkRefiner::new(crate::lk::LkParams {
-                max_shift: params.temporal.track_max_shift,
-                ..params.lk
-            }),
             corners: Vec::new(),
             grid: GridIndex::default(),
             bucket_count: Vec::new(),
@@ -537,73 +608,74 @@ impl Frontend {
         prior: &Isometry3<f64>,
     ) -> Result<Vec<Correspondence>> {
         let tp = self.params.temporal;
-        let r = tp.radius;
+        let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
         let FrameData {
             left,
             right,
             feats,
             desc,
         } = current;
-        let imgs = [
-            reference.left.view()?,
-            reference.right.view()?,
-            left.view()?,
-            right.view()?,
-        ];
-        let d = &mut self.scratch.desc;
-        d.resize((2 * r + 1) * (2 * r + 1), 0.0);
-        let stereo_min_score = self.params.stereo.min_score;
-        let (hp, g) = (self.params.harris, self.rect.geometry);
-        let bucket = Buckets::new(hp.bucket_size, g.width, g.height);
+        let ctx = TrackCtx {
+            g: self.rect.geometry,
+            tp,
+            prior,
+            imgs: [
+                reference.left.view()?,
+                reference.right.view()?,
+                left.view()?,
+                right.view()?,
+            ],
+            stereo_min_score: self.params.stereo.min_score,
+            lk: self.params.lk,
+        };
+        let chunks: Vec<TrackChunk> = match &self.pool {
+            None => {
+                let mut out = TrackChunk::default();
+                ctx.track_chunk(&reference.feats, &mut self.scratch, &mut out);
+                vec![out]
+            }
+            // Chunks in parallel, merged in order below: identical to the sequential result.
+            Some(pool) => {
+                let chunk = reference
+                    .feats
+                    .len()
+                    .div_ceil(4 * pool.current_num_threads())
+                    .max(16);
+                pool.install(|| {
+                    reference
+                        .feats
+                        .par_chunks(chunk)
+                        .map_init(StereoScratch::default, |scratch, fs| {
+                            let mut out = TrackChunk::default();
+                            ctx.track_chunk(fs, scratch, &mut out);
+                            out
+                        })
+                        .collect()
+                })
+            }
+        };
+        let hp = self.params.harris;
+        let bucket = Buckets::new(hp.bucket_size, ctx.g.width, ctx.g.height);
         self.bucket_count.clear();
         self.bucket_count.resize(bucket.len(), 0);
         let mut corrs = Vec::with_capacity(reference.feats.len());
-        for rf in &reference.feats {
-            let q = prior.transform_point(&rf.p.into()).coords;
-            let Some(pr) = project_stereo(&g, &q) else {
-                continue;
-            };
-            let scale = if tp.scale_aware && q.z > 0.0 {
-                (rf.p.z / q.z).clamp(0.5, 2.0) as f32
-            } else {
-                1.0
-            };
-            let init = (pr[0] as f32, pr[1] as f32, (pr[0] - pr[2]) as f32);
-            let Some(c) =
-                refine_correspondence(&mut self.lk_track, &g, &tp, rf, init, scale, &imgs)
-            else {
-                continue;
-            };
-            corrs.push(c);
-            // The track continues from the nearest whole pixel, stereo-matched there like a
-            // detected corner: templates stay on the pixel grid (a template re-sampled at a
-            // fractional position is smoothed by the interpolation, which biases the next
-            // match), and a descriptor is ready should a later frame lose the tracks.
-            let (xf, yf) = (c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
-            // Tracks bunch up where the view converges: continue at most max_per_bucket per
-            // bucket (the oldest first), as detection would.
-            let b = bucket.of(xf, yf);
-            if hp.bucket_size > 0 && self.bucket_count[b] >= hp.max_per_bucket {
-                continue;
+        for chunk in chunks {
+            let mut next_desc = chunk.desc.chunks_exact(dim);
+            for (c, anchor) in chunk.corrs.into_iter().zip(chunk.anchors) {
+                let d = anchor.as_ref().and_then(|_| next_desc.next());
+                // Tracks bunch up where the view converges: continue at most max_per_bucket
+                // per bucket (the oldest first), as detection would.
+                let b = bucket.of(c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
+                corrs.push(c);
+                if hp.bucket_size > 0 && self.bucket_count[b] >= hp.max_per_bucket {
+                    continue;
+                }
+                self.bucket_count[b] += 1;
+                if let (Some(f), Some(d)) = (anchor, d) {
+                    feats.push(f);
+                    desc.extend_from_slice(d);
+                }
             }
-            self.bucket_count[b] += 1;
-            let d_cur = (c.cur_obs.u - c.cur_obs.ur) as f32;
-            let anchor = (xf as usize, yf as usize);
-            let pair = [&imgs[2], &imgs[3]];
-            let Some(f) = anchored_feature(
-                &mut self.lk,
-                &g,
-                pair,
-                anchor,
-                xf - d_cur,
-                stereo_min_score,
-                r,
-                d,
-            ) else {
-                continue;
-            };
-            feats.push(f);
-            desc.extend_from_slice(d);
         }
         Ok(corrs)
     }
