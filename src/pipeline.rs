@@ -1,7 +1,9 @@
 //! The end-to-end method: per stereo pair rectify → (pre-process) → Harris → NCC row matching
-//! with Lucas-Kanade sub-pixel refinement → triangulation; between pairs, temporal matching and
-//! robust QUEST motion (+ reprojection refinement). `estimate_pose` handles two pairs,
-//! `StereoOdometry` a sequence, chaining motions into the trajectory of the left camera.
+//! with Lucas-Kanade sub-pixel refinement → triangulation; between pairs, the reference
+//! features are tracked by LK from the constant-velocity prediction (descriptor matching when
+//! there is no prediction or too few tracks survive), new corners fill the free buckets, and
+//! robust QUEST gives the motion (+ reprojection refinement). `estimate_pose` handles two
+//! pairs, `StereoOdometry` a sequence, chaining motions into the trajectory of the left camera.
 //! Every motion is reported for the physical left camera in its own (unrectified) axes.
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
