@@ -252,10 +252,15 @@ pub fn sample_scaled_patch(
     }
     let side = 2 * r + 1;
     let (x_min, y_min) = (cx - r as f32 * step, cy - r as f32 * step);
-    let (x_max, y_max) = (cx + r as f32 * step, cy + r as f32 * step);
+    // The last sample exactly as the loops below compute it (not cx + r·step, which may round
+    // to the other side of a pixel boundary).
+    let (x_last, y_last) = (
+        x_min + (side - 1) as f32 * step,
+        y_min + (side - 1) as f32 * step,
+    );
     if !(x_min >= 0.0 && y_min >= 0.0)
-        || x_max.floor() as usize + 1 >= img.width()
-        || y_max.floor() as usize + 1 >= img.height()
+        || !(x_last.floor() + 1.0 < img.width() as f32
+            && y_last.floor() + 1.0 < img.height() as f32)
     {
         return false;
     }
