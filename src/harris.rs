@@ -260,12 +260,11 @@ impl HarrisDetector {
                 .then(a.ix.cmp(&b.ix))
         });
         if p.bucket_size > 0 {
-            let bw = w.div_ceil(p.bucket_size);
-            let bh = h.div_ceil(p.bucket_size);
+            let buckets = Buckets::new(p.bucket_size, w, h);
             self.bucket_count.clear();
-            self.bucket_count.resize(bw * bh, 0);
+            self.bucket_count.resize(buckets.len(), 0);
             for c in &self.candidates {
-                let b = (c.iy as usize / p.bucket_size) * bw + c.ix as usize / p.bucket_size;
+                let b = buckets.of(c.ix as f32, c.iy as f32);
                 if (self.bucket_count[b] as usize) < p.max_per_bucket {
                     self.bucket_count[b] += 1;
                     out.push(*c);
@@ -311,6 +310,47 @@ pub fn downsample2_into(img: &ImageView<'_>, out: &mut crate::image::GrayImage) 
             let s = a[2 * x] as u32 + a[2 * x + 1] as u32 + b[2 * x] as u32 + b[2 * x + 1] as u32;
             *o = ((s + 2) / 4) as u8;
         }
+    }
+}
+
+/// The detector's bucket grid (one bucket when bucketing is off); the pipeline uses the same
+/// grid to share buckets between tracks and new corners.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Buckets {
+    size: usize,
+    cols: usize,
+    rows: usize,
+}
+
+impl Buckets {
+    pub(crate) fn new(size: usize, width: usize, height: usize) -> Self {
+        match size {
+            0 => Self {
+                size: 0,
+                cols: 1,
+                rows: 1,
+            },
+            s => Self {
+                size: s,
+                cols: width.div_ceil(s).max(1),
+                rows: height.div_ceil(s).max(1),
+            },
+        }
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.cols * self.rows
+    }
+
+    pub(crate) fn of(&self, x: f32, y: f32) -> usize {
+        if self.size == 0 {
+            return 0;
+        }
+        let (bx, by) = (
+            (x.max(0.0) as usize) / self.size,
+            (y.max(0.0) as usize) / self.size,
+        );
+        by.min(self.rows - 1) * self.cols + bx.min(self.cols - 1)
     }
 }
 

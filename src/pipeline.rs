@@ -10,7 +10,7 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 
 use crate::camera::StereoRig;
 use crate::error::{Error, Result};
-use crate::harris::{Corner, HarrisDetector, HarrisParams};
+use crate::harris::{Buckets, Corner, HarrisDetector, HarrisParams};
 use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::{estimate_motion, Correspondence, StereoObs};
@@ -336,46 +336,6 @@ impl TrackCtx<'_> {
             out.corrs.push(c);
             out.anchors.push(f);
         }
-    }
-}
-
-/// The detector's bucket grid (one bucket when bucketing is off).
-#[derive(Debug, Clone, Copy)]
-struct Buckets {
-    size: usize,
-    cols: usize,
-    rows: usize,
-}
-
-impl Buckets {
-    fn new(size: usize, width: usize, height: usize) -> Self {
-        match size {
-            0 => Self {
-                size: 0,
-                cols: 1,
-                rows: 1,
-            },
-            s => Self {
-                size: s,
-                cols: width.div_ceil(s).max(1),
-                rows: height.div_ceil(s).max(1),
-            },
-        }
-    }
-
-    fn len(&self) -> usize {
-        self.cols * self.rows
-    }
-
-    fn of(&self, x: f32, y: f32) -> usize {
-        if self.size == 0 {
-            return 0;
-        }
-        let (bx, by) = (
-            (x.max(0.0) as usize) / self.size,
-            (y.max(0.0) as usize) / self.size,
-        );
-        by.min(self.rows - 1) * self.cols + bx.min(self.cols - 1)
     }
 }
 
