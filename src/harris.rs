@@ -191,7 +191,7 @@ impl HarrisDetector {
         if w <= 2 * border || h <= 2 * border {
             return;
         }
-        let max_r = max_value(&self.response.data);
+        let max_r = crate::simd::max_or(&self.response.data, 0.0); // 0 for all-negative
         if max_r <= 0.0 {
             return; // a flat image has no corners
         }
@@ -593,24 +593,6 @@ fn sobel_row_impl(r0: &[u8], r1: &[u8], r2: &[u8], ox: &mut [f32], oy: &mut [f32
     }
 }
 
-/// Förstner / cornerSubPix refinement: q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p over a (2r+1)² window,
-/// iterated on the window centre. Returns `None` when the tensor is singular or the point moves
-/// more than one pixel (not a corner).
-/// Largest value (0 for an empty or all-negative slice); 16 independent lanes so it vectorises.
-fn max_value(v: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 16];
-    let chunks = v.chunks_exact(16);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for l in 0..16 {
-            acc[l] = if c[l] > acc[l] { c[l] } else { acc[l] };
-        }
-    }
-    rest.iter()
-        .chain(acc.iter())
-        .fold(0.0f32, |m, &x| if x > m { x } else { m })
-}
-
 const FORSTNER_RADIUS: usize = 5;
 
 /// Gaussian window weights (sigma = 0.6 r) of the Förstner refinement, row-major (2r+1)².
@@ -625,6 +607,9 @@ fn forstner_weights(r: usize) -> Vec<f64> {
         .collect()
 }
 
+/// Förstner / cornerSubPix refinement: q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p over a (2r+1)² window,
+/// iterated on the window centre. Returns `None` when the tensor is singular or the point moves
+/// more than one pixel (not a corner).
 fn forstner_refine(
     gx: &ImageF32,
     gy: &ImageF32,

@@ -11,6 +11,7 @@
 
 use crate::error::{Error, Result};
 use crate::image::ImageView;
+use crate::simd::max_or;
 
 /// Zero-mean normalised cross-correlation of two equally long sample vectors; 0 if either is flat.
 pub fn zncc(a: &[f32], b: &[f32]) -> f32 {
@@ -420,13 +421,13 @@ fn search_row_impl(
     }
     // Scores are never NaN (flat windows score -1), so plain comparisons give the first
     // maximum, as a scan would.
-    let best = max_f32(scores);
+    let best = max_or(scores, f32::NEG_INFINITY);
     let bi = scores.iter().position(|&v| v == best)?;
     if best < p.min_score {
         return None;
     }
-    let second = max_f32(&scores[..bi.saturating_sub(1)])
-        .max(max_f32(&scores[(bi + 2).min(m)..]))
+    let second = max_or(&scores[..bi.saturating_sub(1)], f32::NEG_INFINITY)
+        .max(max_or(&scores[(bi + 2).min(m)..], f32::NEG_INFINITY))
         .max(-1.0);
     if best - second < p.uniqueness_margin {
         return None;
@@ -459,24 +460,6 @@ fn cross_block(patch: &[f32], b: &[f32], w: usize, side: usize, start: usize, ou
         }
     }
     out[..BLK].copy_from_slice(&acc);
-}
-
-/// Largest value of `v` (NEG_INFINITY when empty; no NaN expected), written as eight lanes so
-/// that the compiler vectorises it.
-#[inline(always)]
-fn max_f32(v: &[f32]) -> f32 {
-    let mut lanes = [f32::NEG_INFINITY; 8];
-    let chunks = v.chunks_exact(8);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for l in 0..8 {
-            lanes[l] = if c[l] > lanes[l] { c[l] } else { lanes[l] };
-        }
-    }
-    lanes
-        .iter()
-        .chain(rest)
-        .fold(f32::NEG_INFINITY, |m, &x| if x > m { x } else { m })
 }
 
 /// Offset in (-0.5, 0.5) of the vertex of the parabola through (-1, a), (0, b), (1, c).

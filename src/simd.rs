@@ -28,3 +28,20 @@ macro_rules! avx2_dispatch {
 }
 
 pub(crate) use avx2_dispatch;
+
+/// The largest of `floor` and the values of `v` (no NaN expected), as eight independent lanes
+/// so that the compiler vectorises it; max is exact, so the lane order does not matter.
+#[inline(always)]
+pub(crate) fn max_or(v: &[f32], floor: f32) -> f32 {
+    let mut lanes = [floor; 8];
+    let (chunks, rest) = v.as_chunks::<8>();
+    for c in chunks {
+        for l in 0..8 {
+            lanes[l] = if c[l] > lanes[l] { c[l] } else { lanes[l] };
+        }
+    }
+    lanes
+        .iter()
+        .chain(rest)
+        .fold(floor, |m, &x| if x > m { x } else { m })
+}
