@@ -18,3 +18,7 @@ for mode in full no-track pure-quest; do
       --out "$OUT/$mode.txt" --log "$OUT/$mode.csv" --quiet $flag
   ./target/release/stereovo eval --gt "$K/poses.txt" --est "$OUT/$mode.txt"
 done
+# The ground truth's frames 1-12 are interpolated (see scripts/kitti_crosscheck.py): the
+# default run from frame 12 on, re-based there.
+echo "== full, frames 12-50"
+./target/release/stereovo eval --gt "$K/poses.txt" --est "$OUT/full.txt" --from 12

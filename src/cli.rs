@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use crate::calib::{load_rig, CalibFormat};
 use crate::error::{Error, Result};
-use crate::eval::evaluate;
+use crate::eval::{evaluate, evaluate_range};
 use crate::image::load_gray;
 use crate::pipeline::{StereoOdometry, TrackingStatus};
 use crate::pose::Pose;
@@ -168,6 +168,12 @@ enum Command {
         gt: PathBuf,
         #[arg(long)]
         est: PathBuf,
+        /// Evaluate from this frame on, both trajectories re-based there (a segment's own drift).
+        #[arg(long, default_value_t = 0)]
+        from: usize,
+        /// Last frame evaluated (default: the last one both files have).
+        #[arg(long)]
+        to: Option<usize>,
     },
 }
 
@@ -477,7 +483,7 @@ fn dispatch(cmd: Command) -> Result<()> {
         Command::Plot { .. } => Err(Error::InvalidInput(
             "plotting uses matplotlib and lives in the Python package: pip install 'stereovo-rs[plot]' and run its `stereovo plot`".into(),
         )),
-        Command::Eval { gt, est } => {
+        Command::Eval { gt, est, from, to } => {
             let (g, _) = load_trajectory(&gt)?;
             let (e, _) = load_trajectory(&est)?;
             let n = g.len().min(e.len());
@@ -488,7 +494,12 @@ fn dispatch(cmd: Command) -> Result<()> {
                     e.len()
                 );
             }
-            say!("{}", evaluate(&g[..n], &e[..n])?);
+            let last = to.unwrap_or(n.saturating_sub(1));
+            if from == 0 && last + 1 == n {
+                say!("{}", evaluate(&g[..n], &e[..n])?);
+            } else {
+                say!("{}", evaluate_range(&g[..n], &e[..n], from, last)?);
+            }
             Ok(())
         }
     }

@@ -32,6 +32,32 @@ fn relative(a: &Pose, b: &Pose) -> Pose {
     Pose(a.0.inverse() * b.0)
 }
 
+/// Evaluates frames `first..=last` of `est` against the same frames of `gt`, both re-based so
+/// that frame `first` is the identity (a segment's own drift, as if the run had started there).
+pub fn evaluate_range(gt: &[Pose], est: &[Pose], first: usize, last: usize) -> Result<Evaluation> {
+    if gt.len() != est.len() {
+        return Err(Error::InvalidInput(format!(
+            "ground truth has {} poses, estimate {}",
+            gt.len(),
+            est.len()
+        )));
+    }
+    if first >= last || last >= gt.len() {
+        return Err(Error::InvalidInput(format!(
+            "frame range {first}..={last} is not within 0..={} with at least two frames",
+            gt.len().saturating_sub(1)
+        )));
+    }
+    let rebase = |poses: &[Pose]| -> Vec<Pose> {
+        let inv = poses[first].0.inverse();
+        poses[first..=last]
+            .iter()
+            .map(|p| Pose(inv * p.0))
+            .collect()
+    };
+    evaluate(&rebase(gt), &rebase(est))
+}
+
 /// Evaluates `est` against `gt` (same length, `T_0_i` poses).
 pub fn evaluate(gt: &[Pose], est: &[Pose]) -> Result<Evaluation> {
     if gt.len() != est.len() {
@@ -182,5 +208,48 @@ mod tests {
         let k = e.kitti_translation_percent.unwrap();
         assert!(k > 1.0 && k < 1.011, "{k}");
         assert!(evaluate(&gt[..3], &gt[..2]).is_err());
+    }
+
+    #[test]
+    fn range_is_rebased_on_its_first_frame() {
+        // Truth: straight 1 m steps. Estimate: a 0.1 rad yaw error on the first step only, so
+        // the full run drifts sideways while frames 1.. are exact relative to frame 1.
+        let gt: Vec<Pose> = (0..20)
+            .map(|i| {
+                Pose(iso_from_rt(
+                    &Matrix3::identity(),
+                    &Vector3::new(0.0, 0.0, i as f64),
+                ))
+            })
+            .collect();
+        let yaw = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), 0.1).into_inner();
+        let tilt = Pose(iso_from_rt(&yaw, &Vector3::new(0.0, 0.0, 1.0)));
+        let est: Vec<Pose> = std::iter::once(gt[0])
+            .chain(gt[..19].iter().map(|g| Pose(tilt.0 * g.0)))
+            .collect();
+        let full = evaluate(&gt, &est).unwrap();
+        assert!(
+            full.final_drift_percent > 5.0,
+            "{}",
+            full.final_drift_percent
+        );
+        let tail = evaluate_range(&gt, &est, 1, 19).unwrap();
+        assert_eq!(tail.frames, 19);
+        assert!(
+            tail.final_drift_percent < 1e-9,
+            "{}",
+            tail.final_drift_percent
+        );
+        assert!(tail.final_rotation_error_deg < 1e-9);
+        // The range's per-frame errors are the full run's, minus the frames outside it.
+        assert_eq!(tail.rpe.len(), full.rpe.len() - 1);
+        for (a, b) in tail.rpe.iter().zip(&full.rpe[1..]) {
+            assert!(
+                (a.0 - b.0).abs() < 1e-12 && (a.1 - b.1).abs() < 1e-9,
+                "{a:?} {b:?}"
+            );
+        }
+        assert!(evaluate_range(&gt, &est, 5, 5).is_err());
+        assert!(evaluate_range(&gt, &est, 0, 20).is_err());
     }
 }

@@ -781,14 +781,25 @@ impl PyEvaluation {
     }
 }
 
-/// Evaluates (N, 4, 4) estimated poses against (N, 4, 4) ground truth.
+/// Evaluates (N, 4, 4) estimated poses against (N, 4, 4) ground truth; with `start`/`end`,
+/// only frames start..=end, both trajectories re-based on frame `start`.
 #[pyfunction]
-fn evaluate(gt: &Bound<'_, PyAny>, est: &Bound<'_, PyAny>) -> PyResult<PyEvaluation> {
+#[pyo3(signature = (gt, est, start = 0, end = None))]
+fn evaluate(
+    gt: &Bound<'_, PyAny>,
+    est: &Bound<'_, PyAny>,
+    start: usize,
+    end: Option<usize>,
+) -> PyResult<PyEvaluation> {
     let g = poses_arg(gt, "gt")?;
     let e = poses_arg(est, "est")?;
-    Ok(PyEvaluation {
-        inner: crate::eval::evaluate(&g, &e).py()?,
-    })
+    let inner = match (start, end) {
+        (0, None) => crate::eval::evaluate(&g, &e),
+        (s, end) => {
+            crate::eval::evaluate_range(&g, &e, s, end.unwrap_or(g.len().saturating_sub(1)))
+        }
+    };
+    Ok(PyEvaluation { inner: inner.py()? })
 }
 
 /// Reads a PNG/PGM image file as a 2-D uint8 array (colour converted to grey).

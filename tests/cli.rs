@@ -182,3 +182,50 @@ fn closed_stdout_is_not_a_panic() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(out.status.code(), Some(0), "{stderr}");
 }
+
+#[test]
+fn eval_over_a_frame_range() {
+    // An estimate whose first step is 10 % too long and then exact: the whole run drifts, the
+    // range from frame 1 on (re-based there) does not; a range past the end is an error.
+    let dir = tmpdir("range");
+    let step = |i: usize, first: f64| {
+        stereovo::Pose(iso_from_rt(
+            &Matrix3::identity(),
+            &Vector3::new(0.0, 0.0, if i == 0 { 0.0 } else { first + (i - 1) as f64 }),
+        ))
+    };
+    let gt: Vec<_> = (0..6).map(|i| step(i, 1.0)).collect();
+    let est: Vec<_> = (0..6).map(|i| step(i, 1.1)).collect();
+    let (g, e) = (dir.join("gt.txt"), dir.join("est.txt"));
+    save_trajectory(&g, &gt, TrajectoryFormat::Kitti, None).unwrap();
+    save_trajectory(&e, &est, TrajectoryFormat::Kitti, None).unwrap();
+    let eval = |extra: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_stereovo"))
+            .args(["eval", "--gt"])
+            .arg(&g)
+            .arg("--est")
+            .arg(&e)
+            .args(extra)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let drift = |s: &str| -> f64 {
+        let line = s.lines().find(|l| l.starts_with("final drift")).unwrap();
+        line.split_whitespace().nth(2).unwrap().parse().unwrap()
+    };
+    let (code, full, _) = eval(&[]);
+    assert_eq!(code, Some(0));
+    assert!((drift(&full) - 2.0).abs() < 1e-3, "{full}"); // 0.1 of 5
+    let (code, tail, _) = eval(&["--from", "1"]);
+    assert_eq!(code, Some(0));
+    assert!(tail.starts_with("frames                      5"), "{tail}");
+    assert!(drift(&tail).abs() < 1e-6, "{tail}");
+    let (code, _, err) = eval(&["--from", "2", "--to", "9"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("frame range"), "{err}");
+}

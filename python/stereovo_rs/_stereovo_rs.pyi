@@ -299,8 +299,11 @@ def quest(
 ) -> Tuple[float, float, float, float]:
     """QUEST: (w, x, y, z) of R minimising sum w_i |v_cur_i - R v_ref_i|^2."""
 
-def evaluate(gt: npt.ArrayLike, est: npt.ArrayLike) -> Evaluation:
-    """Evaluates (N, 4, 4) estimated poses against (N, 4, 4) ground truth."""
+def evaluate(
+    gt: npt.ArrayLike, est: npt.ArrayLike, start: int = 0, end: Optional[int] = None
+) -> Evaluation:
+    """Evaluates (N, 4, 4) estimated poses against (N, 4, 4) ground truth; with `start`/`end`,
+    only frames start..=end, both trajectories re-based on frame `start`."""
 
 def load_image(path: _Path) -> _Image:
     """Reads a PNG/PGM image file as a 2-D uint8 array (colour converted to grey)."""

@@ -71,3 +71,27 @@ def test_evo_rpe_matches_ours_on_kitti(tmp_path):
     assert rpe.get_statistic(evo_metrics.StatisticsType.mean) == pytest.approx(ours.mean_rpe_rotation_deg, rel=1e-3)
     assert evo_ape_rmse(k / "poses.txt", est, "kitti") == pytest.approx(ours.ate_rmse, rel=1e-3)
     assert rig.baseline == pytest.approx(0.53715, abs=1e-4)
+
+
+def test_evo_agrees_on_a_frame_range(demo_run):
+    """evaluate(start=, end=) re-bases both trajectories on `start`: evo's APE after
+    reduce_to_ids + align_origin computes the same thing, and its RPE over the range too."""
+    d, seq, vo = demo_run
+    est_path, gt_path = d / "est_range.txt", d / "gt_range.txt"
+    vo.save_trajectory(str(est_path), format="kitti")
+    np.savetxt(gt_path, np.asarray(seq.poses)[:, :3, :].reshape(-1, 12), fmt="%.12e")
+    ours = svo.evaluate(svo.load_trajectory(str(gt_path)), svo.load_trajectory(str(est_path)), start=2, end=6)
+    assert ours.frames == 5
+    ref = file_interface.read_kitti_poses_file(str(gt_path))
+    est = file_interface.read_kitti_poses_file(str(est_path))
+    ref.reduce_to_ids(list(range(2, 7)))
+    est.reduce_to_ids(list(range(2, 7)))
+    est.align_origin(ref)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    assert ape.get_statistic(evo_metrics.StatisticsType.rmse) == pytest.approx(ours.ate_rmse, rel=1e-3, abs=1e-9)
+    rpe = evo_metrics.RPE(evo_metrics.PoseRelation.rotation_angle_deg, delta=1, delta_unit=evo_metrics.Unit.frames)
+    rpe.process_data((ref, est))
+    assert rpe.get_statistic(evo_metrics.StatisticsType.mean) == pytest.approx(ours.mean_rpe_rotation_deg, rel=1e-3)
+    with pytest.raises(ValueError, match="frame range"):
+        svo.evaluate(seq.poses, vo.trajectory, start=6, end=6)
