@@ -5,7 +5,10 @@ Levenberg-Marquardt; nothing shared with stereovo but the images and calib.txt) 
 segment, each one's per-frame error against the ground truth and their disagreement with each
 other. Where two unrelated estimators agree with each other far better than either agrees with
 the ground truth, the difference is in the ground truth (or in the calibration both read), not
-in the estimator.
+in the estimator. A second, estimator-free check follows: distant corners (disparity 1-12 px)
+are followed by chained pyramidal LK from frame a to frame b, and each trajectory's motion
+a -> b (with SGBM depth) predicts where they land: the median miss in pixels says which
+trajectory the images support.
 
     python scripts/kitti_crosscheck.py [KITTI_DIR] [--split 12]
 
@@ -74,6 +77,36 @@ def opencv_steps(left, right, P0: np.ndarray, baseline: float) -> list[np.ndarra
     return steps
 
 
+def far_point_miss(left, right, P0: np.ndarray, baseline: float, a: int, b: int, trajectories):
+    """Median (du, dv) in px between where distant corners of frame a are seen in frame b and
+    where each trajectory's motion a -> b puts them; also the number of corners."""
+    K = P0[:, :3]
+    f, cx, cy = K[0, 0], K[0, 2], K[1, 2]
+    sgbm = cv2.StereoSGBM_create(  # type: ignore[attr-defined]
+        0, 128, 5, P1=200, P2=800, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2
+    )
+    disp = sgbm.compute(left[a], right[a]).astype(np.float32) / 16.0
+    pts = cv2.goodFeaturesToTrack(left[a], 4000, 0.005, 5).reshape(-1, 2).astype(np.float32)
+    cur, ok = pts.copy(), np.ones(len(pts), bool)
+    for i in range(a + 1, b + 1):
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(left[i - 1], left[i], cur, None, winSize=(21, 21), maxLevel=3)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(left[i], left[i - 1], nxt, None, winSize=(21, 21), maxLevel=3)
+        ok &= (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - cur, axis=1) < 0.3)
+        cur = nxt
+    ix = np.round(pts).astype(int)
+    d = disp[ix[:, 1], ix[:, 0]]
+    sel = ok & (d > 1) & (d < 12)
+    p, q, d = pts[sel], cur[sel], d[sel]
+    Z = f * baseline / d
+    X = np.c_[(p[:, 0] - cx) * Z / f, (p[:, 1] - cy) * Z / f, Z, np.ones(len(Z))]
+    out = []
+    for traj in trajectories:
+        Y = (np.linalg.inv(traj[b]) @ traj[a] @ X.T).T
+        u, v = f * Y[:, 0] / Y[:, 2] + cx, f * Y[:, 1] / Y[:, 2] + cy
+        out.append((float(np.median(q[:, 0] - u)), float(np.median(q[:, 1] - v))))
+    return out, int(sel.sum())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     default = os.environ.get("STEREOVO_KITTI_DIR", str(Path(__file__).parent.parent / "../shared/data/kitti_odometry/KITTI_sequence_1"))
@@ -119,6 +152,14 @@ def main() -> None:
     for i in range(a.split):
         print(f"  {i + 1:3d} {rotvec_deg(truth[i][:3, :3])[1]:+.3f} {rotvec_deg(ours[i][:3, :3])[1]:+.3f}"
               f" {rotvec_deg(cv[i][:3, :3])[1]:+.3f}")
+    print("distant corners followed a -> b: median miss (du, dv) in px of each trajectory's prediction")
+    last = len(gt) - 1
+    for s0, s1 in [(0, a.split), (a.split, 2 * a.split), (2 * a.split, 3 * a.split), (last - a.split, last)]:
+        if s1 > last:
+            continue
+        (mg, ms), count = far_point_miss(left, right, P0, rig.baseline, s0, s1, [gt, traj])
+        print(f"  frames {s0:2d} -> {s1:2d} ({count} corners): ground truth ({mg[0]:+5.2f}, {mg[1]:+5.2f})"
+              f"   stereovo ({ms[0]:+5.2f}, {ms[1]:+5.2f})")
 
 
 if __name__ == "__main__":
