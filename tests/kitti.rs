@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use stereovo::calib::load_rig;
-use stereovo::eval::evaluate;
+use stereovo::eval::{evaluate, evaluate_range, Evaluation};
 use stereovo::image::load_gray;
 use stereovo::trajectory::load_trajectory;
 use stereovo::{Params, StereoOdometry, TrackingStatus};
@@ -30,7 +30,9 @@ fn kitti_dir() -> Option<PathBuf> {
     None
 }
 
-fn run(d: &std::path::Path, params: &Params) -> (stereovo::eval::Evaluation, Vec<TrackingStatus>) {
+/// The whole sequence's evaluation, frames 12-50's (the ground truth's frames 1-12 are
+/// interpolated, see scripts/kitti_crosscheck.py), and the statuses.
+fn run(d: &std::path::Path, params: &Params) -> (Evaluation, Evaluation, Vec<TrackingStatus>) {
     let first = load_gray(&d.join("image_l/000000.png")).unwrap();
     let rig = load_rig(
         &d.join("calib.txt"),
@@ -47,6 +49,7 @@ fn run(d: &std::path::Path, params: &Params) -> (stereovo::eval::Evaluation, Vec
     let (gt, _) = load_trajectory(&d.join("poses.txt")).unwrap();
     (
         evaluate(&gt, vo.trajectory()).unwrap(),
+        evaluate_range(&gt, vo.trajectory(), 12, 50).unwrap(),
         vo.statuses().to_vec(),
     )
 }
@@ -54,18 +57,37 @@ fn run(d: &std::path::Path, params: &Params) -> (stereovo::eval::Evaluation, Vec
 #[test]
 fn kitti_sequence_accuracy() {
     let Some(d) = kitti_dir() else { return };
-    let (ev, statuses) = run(&d, &Params::default());
-    println!("full pipeline:\n{ev}");
+    let (ev, tail, statuses) = run(&d, &Params::default());
+    println!("full pipeline:\n{ev}\nframes 12-50:\n{tail}");
     assert!(
         statuses.iter().all(|s| *s == TrackingStatus::Ok),
         "{statuses:?}"
     );
-    // Measured ~0.96 % / 0.042 deg per frame; libviso2 scores 1.04 % / 0.054.
-    assert!(ev.final_drift_percent < 2.0, "{}", ev.final_drift_percent);
+    // Measured 0.781 % / 0.0397 deg per frame / 0.785 deg final (libviso2: 1.04 % / 0.054 /
+    // 1.58); re-detecting every frame gives 0.83 %. The bounds sit between the two pipelines'
+    // figures and libviso2's.
+    assert!(ev.final_drift_percent < 1.0, "{}", ev.final_drift_percent);
     assert!(
-        ev.mean_rpe_rotation_deg < 0.08,
+        ev.mean_rpe_rotation_deg < 0.05,
         "{}",
         ev.mean_rpe_rotation_deg
     );
+    assert!(
+        ev.final_rotation_error_deg < 1.2,
+        "{}",
+        ev.final_rotation_error_deg
+    );
     assert!((ev.path_length - 59.86).abs() < 0.1);
+    // Frames 12-50, where the ground truth is not interpolated: measured 0.579 % and
+    // 0.0177 deg per frame.
+    assert!(
+        tail.final_drift_percent < 0.8,
+        "{}",
+        tail.final_drift_percent
+    );
+    assert!(
+        tail.mean_rpe_rotation_deg < 0.025,
+        "{}",
+        tail.mean_rpe_rotation_deg
+    );
 }
