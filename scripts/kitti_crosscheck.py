@@ -154,7 +154,11 @@ def main() -> None:
               f" {rotvec_deg(cv[i][:3, :3])[1]:+.3f}")
     print("distant corners followed a -> b: median miss (du, dv) in px of each trajectory's prediction")
     last = len(gt) - 1
-    for s0, s1 in [(0, a.split), (a.split, 2 * a.split), (2 * a.split, 3 * a.split), (last - a.split, last)]:
+    q = max(a.split // 4, 1)
+    windows = [(i, min(i + q, a.split)) for i in range(0, a.split, q)] + [
+        (0, a.split), (a.split, 2 * a.split), (2 * a.split, 3 * a.split), (last - a.split, last)
+    ]
+    for s0, s1 in windows:
         if s1 > last:
             continue
         (mg, ms), count = far_point_miss(left, right, P0, rig.baseline, s0, s1, [gt, traj])
