@@ -537,23 +537,35 @@ impl TrajectoryLog {
         if self.json {
             return Ok(());
         }
-        self.line("frame,status,features,matches,inliers,rms_px,ms")
+        self.line("frame,status,features,matches,inliers,rms_px,sigma_t,sigma_r_deg,ms")
     }
     /// A frame whose image could not be read.
     fn unreadable(&mut self, i: usize) -> Result<()> {
         if self.json {
             self.line(&format!("{{\"frame\": {i}, \"status\": \"unreadable\"}}"))
         } else {
-            self.line(&format!("{i},unreadable,,,,,"))
+            self.line(&format!("{i},unreadable,,,,,,,"))
         }
     }
     fn row(&mut self, i: usize, e: Option<&crate::PoseEstimate>, ms: f64) -> Result<()> {
+        // One-sigma sizes of the motion's covariance: translation (calibration units) and
+        // rotation (deg), each the root of its block's trace.
+        let sigmas = e.and_then(|e| e.covariance).map(|c| {
+            let t = (c[(0, 0)] + c[(1, 1)] + c[(2, 2)]).sqrt();
+            let r = (c[(3, 3)] + c[(4, 4)] + c[(5, 5)]).sqrt().to_degrees();
+            (format!("{t:.3e}"), format!("{r:.3e}"))
+        });
+        let (st, sr) = match (&sigmas, self.json) {
+            (Some((t, r)), _) => (t.clone(), r.clone()),
+            (None, true) => ("null".into(), "null".into()),
+            (None, false) => (String::new(), String::new()),
+        };
         let line = match (e, self.json) {
             (Some(e), false) => format!(
-                "{i},{},{},{},{},{:.4},{ms:.2}",
+                "{i},{},{},{},{},{:.4},{st},{sr},{ms:.2}",
                 e.status, e.num_features, e.num_matches, e.num_inliers, e.rms_error
             ),
-            (None, false) => format!("{i},first,,,,,{ms:.2}"),
+            (None, false) => format!("{i},first,,,,,,,{ms:.2}"),
             (Some(e), true) => {
                 let rms = if e.rms_error.is_finite() {
                     format!("{:.4}", e.rms_error)
@@ -561,7 +573,7 @@ impl TrajectoryLog {
                     "null".into()
                 };
                 format!(
-                    "{{\"frame\": {i}, \"status\": \"{}\", \"features\": {}, \"matches\": {}, \"inliers\": {}, \"rms_px\": {rms}, \"ms\": {ms:.2}, \"reason\": {:?}}}",
+                    "{{\"frame\": {i}, \"status\": \"{}\", \"features\": {}, \"matches\": {}, \"inliers\": {}, \"rms_px\": {rms}, \"sigma_t\": {st}, \"sigma_r_deg\": {sr}, \"ms\": {ms:.2}, \"reason\": {:?}}}",
                     e.status, e.num_features, e.num_matches, e.num_inliers, e.reason
                 )
             }

@@ -122,6 +122,10 @@ pub struct MotionEstimate {
     pub rms_error: f64,
     /// Estimated disparity offset (px) when `estimate_disparity_offset`, else 0.
     pub disparity_offset: f64,
+    /// Covariance of the left perturbation ξ = (v, ω) (motion_true = exp(ξ) · motion), from the
+    /// bundle adjustment's Gauss-Newton information with the points marginalised and the
+    /// residual variance estimated from the inliers; `None` without the structure refinement.
+    pub covariance: Option<Matrix6<f64>>,
 }
 
 /// A small deterministic generator (SplitMix64) so RANSAC is reproducible from its seed.
@@ -334,6 +338,7 @@ pub fn estimate_motion(
         }
     }
     let mut offset = 0.0;
+    let mut covariance = None;
     if params.refine {
         let mut thr = params.inlier_threshold * 2.0;
         for pass in 0..2 {
@@ -349,13 +354,12 @@ pub fn estimate_motion(
             } else {
                 params.refine_iterations
             };
-            m = if params.refine_structure && params.estimate_disparity_offset {
-                let (m2, d) =
-                    refine_two_view_offset(g, corrs, &inl, &m, iterations, params.huber, offset);
-                offset = d;
-                m2
-            } else if params.refine_structure {
-                refine_two_view(g, corrs, &inl, &m, iterations, params.huber)
+            m = if params.refine_structure {
+                let delta0 = params.estimate_disparity_offset.then_some(offset);
+                let ba = two_view_ba(g, corrs, &inl, &m, iterations, params.huber, delta0);
+                offset = ba.delta;
+                covariance = ba.covariance;
+                ba.motion
             } else {
                 refine_motion(g, corrs, &inl, &m, iterations, params.huber)
             };
@@ -374,6 +378,7 @@ pub fn estimate_motion(
         num_inliers: k,
         rms_error: (sum / k as f64).sqrt(),
         disparity_offset: offset,
+        covariance,
     })
 }
 
@@ -520,7 +525,7 @@ pub fn refine_two_view(
     iterations: usize,
     huber: f64,
 ) -> Isometry3<f64> {
-    two_view_ba(g, corrs, use_it, init, iterations, huber, None).0
+    two_view_ba(g, corrs, use_it, init, iterations, huber, None).motion
 }
 
 /// As [`refine_two_view`] with one more unknown: a constant offset δ of every right-image
@@ -536,11 +541,22 @@ pub fn refine_two_view_offset(
     huber: f64,
     delta0: f64,
 ) -> (Isometry3<f64>, f64) {
-    two_view_ba(g, corrs, use_it, init, iterations, huber, Some(delta0))
+    let ba = two_view_ba(g, corrs, use_it, init, iterations, huber, Some(delta0));
+    (ba.motion, ba.delta)
+}
+
+/// What [`two_view_ba`] gives.
+struct TwoViewBa {
+    motion: Isometry3<f64>,
+    delta: f64,
+    /// Covariance of the motion's left perturbation (v, ω), δ and the points marginalised.
+    covariance: Option<Matrix6<f64>>,
 }
 
 /// The two-view bundle adjustment behind both: `delta0 = None` keeps δ = 0 and solves only the
 /// motion block (the δ row and column are then exact zeros, so this is the plain 6-DoF solve).
+/// The covariance is σ² H⁻¹ of the last linearisation, H the reduced (Schur) information of the
+/// motion (and δ), σ² the weighted residual sum over its degrees of freedom, 6N - 3N - 6 (- 1).
 fn two_view_ba(
     g: &RectifiedStereo,
     corrs: &[Correspondence],
@@ -549,7 +565,7 @@ fn two_view_ba(
     iterations: usize,
     huber: f64,
     delta0: Option<f64>,
-) -> (Isometry3<f64>, f64) {
+) -> TwoViewBa {
     type M7 = nalgebra::SMatrix<f64, 7, 7>;
     type V7 = nalgebra::SVector<f64, 7>;
     type M73 = nalgebra::SMatrix<f64, 7, 3>;
@@ -558,8 +574,13 @@ fn two_view_ba(
     let mut delta = delta0.unwrap_or(0.0);
     let idx: Vec<usize> = (0..corrs.len()).filter(|&i| use_it[i]).collect();
     if idx.len() < if delta0.is_some() { 8 } else { 3 } {
-        return (*init, delta);
+        return TwoViewBa {
+            motion: *init,
+            delta,
+            covariance: None,
+        };
     }
+    let mut covariance = None;
     let mut pts: Vec<Vector3<f64>> = idx
         .iter()
         .map(|&i| {
@@ -574,6 +595,7 @@ fn two_view_ba(
     for _ in 0..iterations {
         let mut h = M7::zeros();
         let mut b = V7::zeros();
+        let (mut ssr, mut used) = (0.0, 0usize);
         blocks.clear();
         for (k, &i) in idx.iter().enumerate() {
             let c = &corrs[i];
@@ -598,6 +620,8 @@ fn two_view_ba(
             let mut jrt = nalgebra::SMatrix::<f64, 3, 7>::zeros();
             jrt.set_column(6, &jd);
             let (wr, wc) = (huber_weights(&rr, huber), huber_weights(&rc, huber));
+            ssr += rr.norm_squared() + rc.norm_squared();
+            used += 1;
             let hxx = jr.transpose() * wr * jr + jcx.transpose() * wc * jcx;
             let htx: M73 = jct.transpose() * wc * jcx + jrt.transpose() * wr * jr;
             let bx = jr.transpose() * wr * rr + jcx.transpose() * wc * rc;
@@ -611,6 +635,19 @@ fn two_view_ba(
             b -= htx * hinv * bx;
             blocks.push(Some((htx, hinv, bx)));
         }
+        let unknowns = if delta0.is_some() { 7 } else { 6 };
+        let dof = (3 * used).saturating_sub(unknowns);
+        let sigma2 = ssr / dof.max(1) as f64;
+        covariance = if delta0.is_some() {
+            h.try_inverse()
+                .map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned() * sigma2)
+        } else {
+            h.fixed_view::<6, 6>(0, 0)
+                .into_owned()
+                .try_inverse()
+                .map(|hi| hi * sigma2)
+        }
+        .filter(|c| c.iter().all(|v| v.is_finite()));
         let d = if delta0.is_some() {
             h.cholesky().map(|c| c.solve(&(-b)))
         } else {
@@ -649,7 +686,11 @@ fn two_view_ba(
             break;
         }
     }
-    (iso_from_rt(&r, &t), delta)
+    TwoViewBa {
+        motion: iso_from_rt(&r, &t),
+        delta,
+        covariance,
+    }
 }
 
 #[cfg(test)]
@@ -670,8 +711,20 @@ mod tests {
     }
 
     fn synthetic(n: usize, m: &Isometry3<f64>, outliers: usize, noise: f64) -> Vec<Correspondence> {
+        synthetic_seeded(n, m, outliers, noise, 3)
+    }
+
+    /// `n` random points seen in both pairs, every observation with uniform noise of width
+    /// `noise` px, the first `outliers` current observations 25 px off.
+    fn synthetic_seeded(
+        n: usize,
+        m: &Isometry3<f64>,
+        outliers: usize,
+        noise: f64,
+        seed: u64,
+    ) -> Vec<Correspondence> {
         let g = geom();
-        let mut rng = SplitMix64::new(3);
+        let mut rng = SplitMix64::new(seed);
         let mut u = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
         let mut out = Vec::new();
         for i in 0..n {
@@ -727,6 +780,55 @@ mod tests {
                 "refine={refine}: {terr} m, {rerr} deg"
             );
         }
+    }
+
+    /// Mean normalised error ξᵀ Σ⁻¹ ξ over `draws` noisy scenes of one motion.
+    fn mean_nees(params: &MotionParams, draws: u64) -> f64 {
+        let truth = iso_from_rt(
+            &so3_exp(&Vector3::new(0.004, -0.02, 0.002)),
+            &Vector3::new(0.05, -0.02, -1.2),
+        );
+        let mut sum = 0.0;
+        for seed in 0..draws {
+            let corrs = synthetic_seeded(150, &truth, 10, 0.6, 100 + seed);
+            let est = estimate_motion(&geom(), &corrs, params, None).unwrap();
+            let cov = est
+                .covariance
+                .expect("the bundle adjustment gives a covariance");
+            // motion_true = exp(ξ) motion_est  =>  ξ ≈ (translation, rotation vector) of
+            // truth · est⁻¹.
+            let d = truth * est.motion.inverse();
+            let w = d.rotation.scaled_axis();
+            let t = d.translation.vector;
+            let xi = Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z);
+            sum += (xi.transpose() * cov.try_inverse().unwrap() * xi)[0];
+        }
+        sum / draws as f64
+    }
+
+    #[test]
+    fn covariance_matches_the_actual_errors() {
+        // A consistent covariance gives a mean normalised error of 6 (χ² with 6 degrees of
+        // freedom; standard error of a mean of 500: 0.15). Measured with the fixed inlier
+        // cut: 5.82 (5.99 over 1000 draws). The adaptive cut drops the largest residuals, so
+        // the noise it estimates from the rest is a little low: measured 6.50 (6.70 over 1000;
+        // about 5 % optimistic in sigma). A covariance off by 1.3x in sigma lands outside.
+        let fixed = MotionParams {
+            adaptive_threshold: false,
+            ..Default::default()
+        };
+        let m = mean_nees(&fixed, 500);
+        assert!((5.4..6.6).contains(&m), "fixed cut: mean NEES {m}");
+        let m = mean_nees(&MotionParams::default(), 500);
+        assert!((6.0..7.4).contains(&m), "adaptive cut: mean NEES {m}");
+        // No covariance without the bundle adjustment.
+        let truth = iso_from_rt(&Matrix3::identity(), &Vector3::new(0.0, 0.0, -1.0));
+        let quest_only = MotionParams {
+            refine: false,
+            ..Default::default()
+        };
+        let est = estimate_motion(&geom(), &synthetic(100, &truth, 0, 0.2), &quest_only, None);
+        assert!(est.unwrap().covariance.is_none());
     }
 
     #[test]

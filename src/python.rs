@@ -578,6 +578,14 @@ impl PyPoseEstimate {
     fn disparity_offset(&self) -> f64 {
         self.inner.disparity_offset
     }
+    /// (6, 6) covariance of ξ = (tx, ty, tz, rx, ry, rz), T_true = pose · exp(ξ), of the
+    /// measurement against `reference_frame`; None when not ok or without the bundle adjustment.
+    #[getter]
+    fn covariance<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
+        self.inner
+            .covariance
+            .map(|c| Array2::from_shape_fn((6, 6), |(i, j)| c[(i, j)]).into_pyarray(py))
+    }
     /// Mean inlier image motion from the reference frame (px).
     #[getter]
     fn mean_flow(&self) -> f64 {

@@ -235,6 +235,10 @@ class PoseEstimate:
     def disparity_offset(self) -> float:
         """Disparity offset (px) estimated with motion.estimate_disparity_offset, else 0."""
     @property
+    def covariance(self) -> Optional[npt.NDArray[np.float64]]:
+        """(6, 6) covariance of xi = (tx, ty, tz, rx, ry, rz), T_true = pose @ exp(xi), of the
+        measurement against reference_frame; None when not ok or without the bundle adjustment."""
+    @property
     def mean_flow(self) -> float:
         """Mean inlier image motion from the reference frame (px)."""
     @property

@@ -124,3 +124,24 @@ def test_blank_frame_gives_status_not_garbage(yaw_case):
     est = svo.estimate_pose(seq.left[0], seq.right[0], black, black, seq.rig, svo.Params.paper_rig())
     assert not est.ok and est.status == "lost"
     np.testing.assert_allclose(est.pose, np.eye(4))
+    assert est.covariance is None
+
+
+def test_covariance_is_a_covariance_of_the_right_size(yaw_case):
+    seq = yaw_case
+    est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, svo.Params.paper_rig())
+    c = est.covariance
+    assert c is not None and c.shape == (6, 6)
+    np.testing.assert_allclose(c, c.T, rtol=1e-9, atol=1e-30)
+    assert np.linalg.eigvalsh(c).min() > 0
+    # The error it describes: pose_true = pose @ exp(xi), xi = (t, rotation vector).
+    truth = np.linalg.inv(seq.poses[0]) @ seq.poses[1]
+    d = np.linalg.inv(est.pose) @ truth
+    sig_t = np.sqrt(np.trace(c[:3, :3]))
+    # Measured on this pair: translation error 1.2x sigma, rotation 0.75x, NEES 6.5 (6 for a
+    # consistent covariance). 10 sigma leaves room for other pairs' correlated image errors.
+    assert np.linalg.norm(d[:3, 3]) < 10 * sig_t
+    p = svo.Params.paper_rig()
+    p.motion.refine = False
+    est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, p)
+    assert est.ok and est.covariance is None
