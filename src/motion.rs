@@ -580,7 +580,8 @@ fn two_view_ba(
             covariance: None,
         };
     }
-    let mut covariance = None;
+    // Reduced information and residual variance of the last linearisation.
+    let mut information: Option<(M7, f64)> = None;
     let mut pts: Vec<Vector3<f64>> = idx
         .iter()
         .map(|&i| {
@@ -637,17 +638,7 @@ fn two_view_ba(
         }
         let unknowns = if delta0.is_some() { 7 } else { 6 };
         let dof = (3 * used).saturating_sub(unknowns);
-        let sigma2 = ssr / dof.max(1) as f64;
-        covariance = if delta0.is_some() {
-            h.try_inverse()
-                .map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned() * sigma2)
-        } else {
-            h.fixed_view::<6, 6>(0, 0)
-                .into_owned()
-                .try_inverse()
-                .map(|hi| hi * sigma2)
-        }
-        .filter(|c| c.iter().all(|v| v.is_finite()));
+        information = Some((h, ssr / dof.max(1) as f64));
         let d = if delta0.is_some() {
             h.cholesky().map(|c| c.solve(&(-b)))
         } else {
@@ -686,6 +677,17 @@ fn two_view_ba(
             break;
         }
     }
+    let covariance = information
+        .and_then(|(h, sigma2)| {
+            if delta0.is_some() {
+                h.try_inverse()
+                    .map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned() * sigma2)
+            } else {
+                let h6 = h.fixed_view::<6, 6>(0, 0).into_owned();
+                h6.try_inverse().map(|hi| hi * sigma2)
+            }
+        })
+        .filter(|c| c.iter().all(|v| v.is_finite()));
     TwoViewBa {
         motion: iso_from_rt(&r, &t),
         delta,
