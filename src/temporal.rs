@@ -39,7 +39,10 @@ pub struct TemporalParams {
     /// motion prior exists; the descriptor matching remains for the first pair, after a loss,
     /// and when too few features survive tracking.
     pub track: bool,
-    /// Largest distance (px) a track may move from its predicted position.
+    /// Largest distance (px) a track may move from its predicted position. The prediction is
+    /// the constant-velocity prior, so this bounds the change of image motion between frames:
+    /// the paper rig's demo (f = 1828 px, pitching and bobbing) needs 4-5 px, where 3 px lost
+    /// 98 % of the tracks on two frames.
     pub track_max_shift: f32,
     /// With tracking, at most this many new corners join a detection bucket per frame (up to
     /// `harris.max_per_bucket` with its tracks): buckets refill over a few frames and most
@@ -59,7 +62,7 @@ impl Default for TemporalParams {
             circular_tolerance: 0.5,
             scale_aware: true,
             track: true,
-            track_max_shift: 3.0,
+            track_max_shift: 5.0,
             new_per_bucket: 2,
         }
     }

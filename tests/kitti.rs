@@ -63,7 +63,7 @@ fn kitti_sequence_accuracy() {
         statuses.iter().all(|s| *s == TrackingStatus::Ok),
         "{statuses:?}"
     );
-    // Measured 0.781 % / 0.0397 deg per frame / 0.785 deg final (libviso2: 1.04 % / 0.054 /
+    // Measured 0.781 % / 0.0397 deg per frame / 0.791 deg final (libviso2: 1.04 % / 0.054 /
     // 1.58); re-detecting every frame gives 0.83 %. The bounds sit between the two pipelines'
     // figures and libviso2's.
     assert!(ev.final_drift_percent < 1.0, "{}", ev.final_drift_percent);
@@ -79,7 +79,7 @@ fn kitti_sequence_accuracy() {
     );
     assert!((ev.path_length - 59.86).abs() < 0.1);
     // Frames 12-50, where the ground truth is not interpolated: measured 0.579 % and
-    // 0.0177 deg per frame.
+    // 0.0178 deg per frame.
     assert!(
         tail.final_drift_percent < 0.8,
         "{}",

@@ -1,5 +1,6 @@
 //! Feature tracking across frames (temporal.track) on a synthetic drive: tracks are followed,
-//! so each frame has more correspondences than re-detection gives, and the path is as accurate.
+//! so each frame has more correspondences than re-detection gives, and the path is as accurate;
+//! on the bumpy demo drive the tracks survive the prediction errors.
 
 use nalgebra::Vector3;
 use stereovo::eval::evaluate;
@@ -40,10 +41,33 @@ fn tracks_give_more_matches_and_an_accurate_path() {
     // From the second pair on, tracks carry more correspondences than re-detection.
     let (sd, st): (usize, usize) = (m_det[1..].iter().sum(), m_trk[1..].iter().sum());
     assert!(st > sd, "tracked {st} vs re-detected {sd}");
-    // Measured (13.6 cm path): drift 0.270 % / 0.267 %, final rotation 0.016 / 0.013 deg for
-    // re-detection / tracking (tracking has ~1.5 times the matches); bounds about 2x.
+    // Measured (13.6 cm path): drift 0.202 % / 0.162 %, final rotation 0.0135 / 0.0086 deg for
+    // re-detection / tracking (tracking has ~1.5 times the matches); bounds about 3x.
     for ev in [&ev_det, &ev_trk] {
         assert!(ev.final_drift_percent < 0.6, "{ev:?}");
         assert!(ev.final_rotation_error_deg < 0.035, "{ev:?}");
     }
+}
+
+#[test]
+fn tracks_survive_the_demo_rovers_bumps() {
+    // The embedded demo (paper rig, f = 1828 px) pitches and bobs, so the constant-velocity
+    // prediction is off by a few pixels on some frames. Measured inliers per frame with the
+    // 5 px track bound: 541 at the fewest from frame 3 on; a 3 px bound lost 98 % of the
+    // tracks on frames 12-13 (descriptor fallback, 276 inliers) and doubled the final drift.
+    let seq = stereovo::synth::demo_sequence(16);
+    let mut vo = StereoOdometry::new(&seq.rig, &Params::paper_rig()).unwrap();
+    let mut inliers = Vec::new();
+    for (l, r) in seq.left.iter().zip(&seq.right) {
+        if let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() {
+            assert!(e.ok(), "{e:?}");
+            inliers.push(e.num_inliers);
+        }
+    }
+    println!("inliers per frame: {inliers:?}");
+    let fewest = inliers[2..].iter().min().copied().unwrap_or(0);
+    assert!(fewest >= 450, "{inliers:?}");
+    let ev = evaluate(&seq.poses, vo.trajectory()).unwrap();
+    // Measured 0.019 % / 0.0045 deg.
+    assert!(ev.final_drift_percent < 0.05, "{ev:?}");
 }
