@@ -40,14 +40,26 @@ def angle_deg(R: np.ndarray) -> float:
     return float(np.linalg.norm(rotvec_deg(R)))
 
 
+def make_sgbm():
+    return cv2.StereoSGBM_create(  # type: ignore[attr-defined]
+        0, 128, 5, P1=8 * 25, P2=32 * 25, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_HH,
+    )
+
+
+def track_fb(prev: np.ndarray, cur: np.ndarray, pts: np.ndarray, tol: float):
+    """Pyramidal LK prev -> cur with a forward-backward check: (new positions, ok mask)."""
+    nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, pts, None, winSize=(21, 21), maxLevel=3)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, nxt, None, winSize=(21, 21), maxLevel=3)
+    ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - pts, axis=1) < tol)
+    return nxt, ok
+
+
 def opencv_steps(left, right, P0: np.ndarray, baseline: float) -> list[np.ndarray]:
     """Relative poses T_(i-1)_i of the OpenCV pipeline."""
     K = P0[:, :3]
     f, cx, cy = K[0, 0], K[0, 2], K[1, 2]
-    sgbm = cv2.StereoSGBM_create(  # type: ignore[attr-defined]
-        0, 128, 5, P1=8 * 25, P2=32 * 25, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_HH,
-    )
+    sgbm = make_sgbm()
     steps = []
     prev = None
     for l, r in zip(left, right):
@@ -55,9 +67,7 @@ def opencv_steps(left, right, P0: np.ndarray, baseline: float) -> list[np.ndarra
         if prev is not None:
             pl, pdisp = prev
             pts = cv2.goodFeaturesToTrack(pl, 3000, 0.01, 7).reshape(-1, 2).astype(np.float32)
-            nxt, st, _ = cv2.calcOpticalFlowPyrLK(pl, l, pts, None, winSize=(21, 21), maxLevel=3)
-            back, st2, _ = cv2.calcOpticalFlowPyrLK(l, pl, nxt, None, winSize=(21, 21), maxLevel=3)
-            ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - pts, axis=1) < 0.5)
+            nxt, ok = track_fb(pl, l, pts, 0.5)
             ix = np.round(pts).astype(int)
             d = pdisp[ix[:, 1], ix[:, 0]]
             ok &= d > 2
@@ -82,17 +92,12 @@ def far_point_miss(left, right, P0: np.ndarray, baseline: float, a: int, b: int,
     where each trajectory's motion a -> b puts them; also the number of corners."""
     K = P0[:, :3]
     f, cx, cy = K[0, 0], K[0, 2], K[1, 2]
-    sgbm = cv2.StereoSGBM_create(  # type: ignore[attr-defined]
-        0, 128, 5, P1=200, P2=800, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2
-    )
-    disp = sgbm.compute(left[a], right[a]).astype(np.float32) / 16.0
+    disp = make_sgbm().compute(left[a], right[a]).astype(np.float32) / 16.0
     pts = cv2.goodFeaturesToTrack(left[a], 4000, 0.005, 5).reshape(-1, 2).astype(np.float32)
     cur, ok = pts.copy(), np.ones(len(pts), bool)
     for i in range(a + 1, b + 1):
-        nxt, st, _ = cv2.calcOpticalFlowPyrLK(left[i - 1], left[i], cur, None, winSize=(21, 21), maxLevel=3)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(left[i], left[i - 1], nxt, None, winSize=(21, 21), maxLevel=3)
-        ok &= (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - cur, axis=1) < 0.3)
-        cur = nxt
+        cur, step_ok = track_fb(left[i - 1], left[i], cur, 0.3)
+        ok &= step_ok
     ix = np.round(pts).astype(int)
     d = disp[ix[:, 1], ix[:, 0]]
     sel = ok & (d > 1) & (d < 12)
