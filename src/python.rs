@@ -777,6 +777,18 @@ impl PyEvaluation {
     fn kitti_rotation_deg_per_m(&self) -> Option<f64> {
         self.inner.kitti_rotation_deg_per_m
     }
+    /// (N-1,) per-frame relative translation error; entry 0 is frame 0 -> 1.
+    #[getter]
+    fn rpe_translation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let v: Vec<f64> = self.inner.rpe.iter().map(|r| r.0).collect();
+        v.into_pyarray(py)
+    }
+    /// (N-1,) per-frame relative rotation error (deg); entry 0 is frame 0 -> 1.
+    #[getter]
+    fn rpe_rotation_deg<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let v: Vec<f64> = self.inner.rpe.iter().map(|r| r.1).collect();
+        v.into_pyarray(py)
+    }
     fn __repr__(&self) -> String {
         let e = &self.inner;
         format!(

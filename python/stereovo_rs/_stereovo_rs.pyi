@@ -287,6 +287,12 @@ class Evaluation:
     def kitti_translation_percent(self) -> Optional[float]: ...
     @property
     def kitti_rotation_deg_per_m(self) -> Optional[float]: ...
+    @property
+    def rpe_translation(self) -> npt.NDArray[np.float64]:
+        """(N-1,) per-frame relative translation error; entry 0 is frame 0 -> 1."""
+    @property
+    def rpe_rotation_deg(self) -> npt.NDArray[np.float64]:
+        """(N-1,) per-frame relative rotation error (deg); entry 0 is frame 0 -> 1."""
 
 def estimate_pose(
     ref_left: _Image,

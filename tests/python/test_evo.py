@@ -69,6 +69,8 @@ def test_evo_rpe_matches_ours_on_kitti(tmp_path):
     rpe = evo_metrics.RPE(evo_metrics.PoseRelation.rotation_angle_deg, delta=1, delta_unit=evo_metrics.Unit.frames)
     rpe.process_data((ref, e))
     assert rpe.get_statistic(evo_metrics.StatisticsType.mean) == pytest.approx(ours.mean_rpe_rotation_deg, rel=1e-3)
+    # Frame by frame too (the file's 9 digits limit the agreement on the smallest errors).
+    np.testing.assert_allclose(rpe.error, ours.rpe_rotation_deg, rtol=1e-3, atol=1e-5)
     assert evo_ape_rmse(k / "poses.txt", est, "kitti") == pytest.approx(ours.ate_rmse, rel=1e-3)
     assert rig.baseline == pytest.approx(0.53715, abs=1e-4)
 
@@ -93,5 +95,8 @@ def test_evo_agrees_on_a_frame_range(demo_run):
     rpe = evo_metrics.RPE(evo_metrics.PoseRelation.rotation_angle_deg, delta=1, delta_unit=evo_metrics.Unit.frames)
     rpe.process_data((ref, est))
     assert rpe.get_statistic(evo_metrics.StatisticsType.mean) == pytest.approx(ours.mean_rpe_rotation_deg, rel=1e-3)
+    full = svo.evaluate(svo.load_trajectory(str(gt_path)), svo.load_trajectory(str(est_path)))
+    np.testing.assert_allclose(ours.rpe_rotation_deg, full.rpe_rotation_deg[2:6], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(ours.rpe_translation, full.rpe_translation[2:6], rtol=1e-6, atol=1e-12)
     with pytest.raises(ValueError, match="frame range"):
         svo.evaluate(seq.poses, vo.trajectory, start=6, end=6)
