@@ -550,15 +550,14 @@ impl TrajectoryLog {
     fn row(&mut self, i: usize, e: Option<&crate::PoseEstimate>, ms: f64) -> Result<()> {
         // One-sigma sizes of the motion's covariance: translation (calibration units) and
         // rotation (deg), each the root of its block's trace.
-        let sigmas = e.and_then(|e| e.covariance).map(|c| {
-            let t = (c[(0, 0)] + c[(1, 1)] + c[(2, 2)]).sqrt();
-            let r = (c[(3, 3)] + c[(4, 4)] + c[(5, 5)]).sqrt().to_degrees();
-            (format!("{t:.3e}"), format!("{r:.3e}"))
-        });
-        let (st, sr) = match (&sigmas, self.json) {
-            (Some((t, r)), _) => (t.clone(), r.clone()),
-            (None, true) => ("null".into(), "null".into()),
-            (None, false) => (String::new(), String::new()),
+        let (st, sr) = match e.and_then(|e| e.covariance) {
+            Some(c) => {
+                let t = (c[(0, 0)] + c[(1, 1)] + c[(2, 2)]).sqrt();
+                let r = (c[(3, 3)] + c[(4, 4)] + c[(5, 5)]).sqrt().to_degrees();
+                (format!("{t:.3e}"), format!("{r:.3e}"))
+            }
+            None if self.json => ("null".into(), "null".into()),
+            None => (String::new(), String::new()),
         };
         let line = match (e, self.json) {
             (Some(e), false) => format!(

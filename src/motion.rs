@@ -556,7 +556,7 @@ struct TwoViewBa {
 /// The two-view bundle adjustment behind both: `delta0 = None` keeps δ = 0 and solves only the
 /// motion block (the δ row and column are then exact zeros, so this is the plain 6-DoF solve).
 /// The covariance is σ² H⁻¹ of the last linearisation, H the reduced (Schur) information of the
-/// motion (and δ), σ² the weighted residual sum over its degrees of freedom, 6N - 3N - 6 (- 1).
+/// motion (and δ), σ² the residual sum of squares over its degrees of freedom, 3N - 6 (- 1).
 fn two_view_ba(
     g: &RectifiedStereo,
     corrs: &[Correspondence],

@@ -84,8 +84,9 @@ pub struct PoseEstimate {
     /// of the physical left camera (a twist in the current camera's axes; translation first,
     /// as ROS orders it; calibration units and radians). From the bundle adjustment's
     /// information with the points marginalised; `None` when not `Ok` or without
-    /// `motion.refine_structure`. Measured on synthetic data: consistent with the actual errors
-    /// to about 5 % in sigma.
+    /// `motion.refine_structure`. It assumes independent pixel errors: consistent with the
+    /// actual errors to about 5 % in sigma when they are (synthetic correspondences), optimistic
+    /// where image errors correlate (real images: inflate it before fusing).
     pub covariance: Option<Matrix6<f64>>,
 }
 
