@@ -1,0 +1,89 @@
+//! Independently moving objects in view: a textured box driving ahead at the camera's speed
+//! (a lead vehicle: no image motion) or crossing the view must not bias the motion while the
+//! static scene keeps the majority of the matches; RANSAC rejects the box's matches.
+
+use nalgebra::{Isometry3, Matrix3, Vector3};
+use stereovo::eval::{evaluate, Evaluation};
+use stereovo::pose::{iso_from_rt, rot_x};
+use stereovo::synth::{paper_scene, RenderParams};
+use stereovo::{Params, Pose, StereoOdometry, StereoRig};
+
+/// Drives 8 frames 1.5 cm forward through the paper's scene (rectified 640x480 rig, f = 600
+/// px, 20 cm baseline, pitched 10° down), optionally with a 30 x 24 x 10 cm box 65 cm ahead that
+/// moves by `object` per frame. Returns the evaluation and (matches, inliers, inliers on the
+/// box) per frame.
+fn drive(object: Option<Vector3<f64>>) -> (Evaluation, Vec<(usize, usize, usize)>) {
+    let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
+    let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
+    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
+    let mut vo = StereoOdometry::new(&rig, &Params::default()).unwrap();
+    let (mut poses, mut counts) = (Vec::new(), Vec::new());
+    let mut first: Option<Isometry3<f64>> = None;
+    for i in 0..8 {
+        let mut scene = paper_scene();
+        let size = Vector3::new(30.0, 24.0, 10.0);
+        let min = Vector3::new(-15.0, -9.0, 45.0) + object.unwrap_or_default() * i as f64;
+        if object.is_some() {
+            scene.add_box(min, size, 77, 2.0);
+        }
+        let rover = Vector3::new(0.0, 0.0, -20.0 + 1.5 * i as f64);
+        let t_w_l = iso_from_rt(&Matrix3::identity(), &rover) * mount;
+        let p = RenderParams {
+            supersample: 2,
+            noise_sigma: 0.5,
+            noise_seed: 9 + i as u64 * 1000,
+        };
+        let (l, r) = scene.render_stereo(&rig, &t_w_l, &p);
+        let f = *first.get_or_insert(t_w_l);
+        poses.push(Pose(f.inverse() * t_w_l));
+        if let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() {
+            assert!(e.ok(), "frame {i}: {e:?}");
+            // Inlier points (current left camera) that lie on the box, 1 cm margin.
+            let on_box = e
+                .points
+                .iter()
+                .filter(|p| {
+                    let w = t_w_l.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
+                    (0..3).all(|a| w[a] > min[a] - 1.0 && w[a] < min[a] + size[a] + 1.0)
+                })
+                .count();
+            counts.push((e.num_matches, e.num_inliers, on_box));
+        }
+    }
+    (evaluate(&poses, vo.trajectory()).unwrap(), counts)
+}
+
+#[test]
+fn moving_objects_do_not_bias_the_motion() {
+    let runs = [
+        ("static scene", drive(None)),
+        ("lead box", drive(Some(Vector3::new(0.0, 0.0, 1.5)))),
+        ("crossing box", drive(Some(Vector3::new(2.0, 0.0, 0.0)))),
+    ];
+    for (name, (ev, counts)) in &runs {
+        println!(
+            "{name}: drift {:.4} %, final rot {:.4} deg, (matches, inliers, on box) {counts:?}",
+            ev.final_drift_percent, ev.final_rotation_error_deg
+        );
+    }
+    // Measured: drift 0.225 % (static), 0.122 % (lead), 0.221 % (crossing); final rotation
+    // 0.011, 0.009, 0.006 deg; 43 % / 40 % of the first pair's matches rejected; inliers on
+    // the box: none for the lead box, at most 2 of ~140 a frame for the crossing one (on its
+    // silhouette, where patches mix box and background). A larger box (34 x 27 cm, 62 % of the matches) wins the
+    // consensus and the estimate follows it, as any majority vote must.
+    for (name, (ev, counts)) in &runs {
+        assert!(ev.final_drift_percent < 0.5, "{name}: {ev:?}");
+        assert!(ev.final_rotation_error_deg < 0.05, "{name}: {ev:?}");
+        assert!(
+            counts.iter().all(|c| 100 * c.2 <= 3 * c.1),
+            "{name}: inliers on the box: {counts:?}"
+        );
+        if *name != "static scene" {
+            let (m, k, _) = counts[0];
+            assert!(
+                m - k >= m / 4,
+                "{name}: box matches not rejected: {counts:?}"
+            );
+        }
+    }
+}
