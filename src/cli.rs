@@ -123,8 +123,8 @@ enum Command {
         out: PathBuf,
         #[arg(long, value_enum, default_value_t = Fmt::Kitti)]
         format: Fmt,
-        /// Per-frame log: CSV (frame, status, features, matches, inliers, rms_px, sigma_t, sigma_r_deg, ms), or JSON
-        /// Lines when the path ends in .json/.jsonl.
+        /// Per-frame log: CSV (frame, status, features, matches, inliers, rms_px, sigma_t,
+        /// sigma_r_deg, ms), or JSON Lines when the path ends in .json/.jsonl.
         #[arg(long)]
         log: Option<PathBuf>,
         /// Process at most this many frames.
