@@ -8,7 +8,9 @@ the ground truth, the difference is in the ground truth (or in the calibration b
 in the estimator. A second, estimator-free check follows: distant corners (disparity 1-12 px)
 are followed by chained pyramidal LK from frame a to frame b, and each trajectory's motion
 a -> b (with SGBM depth) predicts where they land: the median miss in pixels says which
-trajectory the images support.
+trajectory the images support. With three measurements of each frame's motion (stereovo,
+OpenCV, ground truth), the three-cornered hat turns their pairwise RMS differences into each
+one's own error.
 
     python scripts/kitti_crosscheck.py [KITTI_DIR] [--split 12]
 
@@ -153,6 +155,24 @@ def main() -> None:
         fmt = lambda v: " ".join(f"{x:+5.1f}" for x in v.mean(0))  # noqa: E731
         print(f"  {name:20}{fmt(trans_err_mm(ours[s], truth[s])):>18}{fmt(trans_err_mm(cv[s], truth[s])):>16}"
               f"{fmt(trans_err_mm(ours[s], cv[s])):>22}")
+    # Three-cornered hat (Grubbs): with three independent measurements of the same quantity,
+    # the mean squared differences of the pairs give each one's own mean squared error.
+    def rms(v):
+        return float(np.sqrt(np.mean(v**2)))
+
+    print("each one's own per-frame error, frames "
+          f"{a.split + 1}-{n} (three-cornered hat over the pairwise RMS differences)")
+    second = slice(a.split, n)
+    for what, diff, unit in [("rotation", rot_err, "deg"),
+                             ("translation", lambda x, y: np.linalg.norm(trans_err_mm(x, y), axis=1), "mm")]:
+        d_sg, d_cg, d_sc = (rms(diff(x[second], y[second])) for x, y in [(ours, truth), (cv, truth), (ours, cv)])
+        own = {
+            "stereovo": (d_sg**2 + d_sc**2 - d_cg**2) / 2,
+            "OpenCV": (d_cg**2 + d_sc**2 - d_sg**2) / 2,
+            "ground truth (and what both estimators share)": (d_sg**2 + d_cg**2 - d_sc**2) / 2,
+        }
+        print(f"  {what} ({unit}): " + ", ".join(
+            f"{k} {np.sqrt(v):.4f}" if v > 0 else f"{k} below resolution" for k, v in own.items()))
     print("per-frame yaw (deg, rotation about y) of the first segment: GT / stereovo / OpenCV")
     for i in range(a.split):
         print(f"  {i + 1:3d} {rotvec_deg(truth[i][:3, :3])[1]:+.3f} {rotvec_deg(ours[i][:3, :3])[1]:+.3f}"
