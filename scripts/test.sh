@@ -6,6 +6,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 cargo test --release --all-targets 2>&1
+# Lints, warnings as errors (the Python bindings included), where clippy is installed.
+if cargo clippy --version >/dev/null 2>&1; then
+  cargo clippy --release --all-targets --features python --quiet -- -D warnings 2>&1
+else
+  echo "note: cargo clippy not installed; lints skipped"
+fi
 
 VENV="${STEREOVO_TEST_VENV:-target/test-venv}"
 python3 -m venv "$VENV"

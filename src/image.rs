@@ -258,9 +258,10 @@ pub fn sample_scaled_patch(
         x_min + (side - 1) as f32 * step,
         y_min + (side - 1) as f32 * step,
     );
-    if !(x_min >= 0.0 && y_min >= 0.0)
-        || !(x_last.floor() + 1.0 < img.width() as f32
-            && y_last.floor() + 1.0 < img.height() as f32)
+    if !(x_min >= 0.0
+        && y_min >= 0.0
+        && x_last.floor() + 1.0 < img.width() as f32
+        && y_last.floor() + 1.0 < img.height() as f32)
     {
         return false;
     }

@@ -222,6 +222,7 @@ impl LkRefiner {
 
     /// Refines the position in B of the point (ax, ay) of A, starting from (bx, by). With
     /// `horizontal_only` the search is 1-D along the row (rectified stereo).
+    #[allow(clippy::too_many_arguments)]
     pub fn refine(
         &mut self,
         a: &ImageView<'_>,
@@ -250,8 +251,11 @@ impl LkRefiner {
         by: f32,
         horizontal_only: bool,
     ) -> Option<LkResult> {
-        if !(scale.is_finite() && scale > 0.25 && scale < 4.0)
-            || !self.load_template(a, ax, ay, scale)
+        // The template is loaded only for a sane scale (the && short-circuits).
+        if !(scale.is_finite()
+            && scale > 0.25
+            && scale < 4.0
+            && self.load_template(a, ax, ay, scale))
         {
             return None;
         }

@@ -592,7 +592,10 @@ fn two_view_ba(
         })
         .collect();
     let jd = Vector3::new(0.0, 0.0, -1.0);
-    let mut blocks: Vec<Option<(M73, Matrix3<f64>, Vector3<f64>)>> = Vec::with_capacity(idx.len());
+    // Per point: its motion-point coupling, inverse point block and point gradient, kept for
+    // the back-substitution.
+    type PointBlock = (M73, Matrix3<f64>, Vector3<f64>);
+    let mut blocks: Vec<Option<PointBlock>> = Vec::with_capacity(idx.len());
     for _ in 0..iterations {
         let mut h = M7::zeros();
         let mut b = V7::zeros();

@@ -64,12 +64,12 @@ fn separable_filter_impl(src: &ImageF32, kernel: &[f32], tmp: &mut ImageF32, out
             dst[x0..x0 + BLK].copy_from_slice(&acc);
             x0 += BLK;
         }
-        for x in x0..w {
+        for (x, d) in dst[..w].iter_mut().enumerate().skip(x0) {
             let mut acc = 0.0f32;
             for (j, &kv) in kernel.iter().enumerate() {
                 acc += kv * src.data[rows[j] + x];
             }
-            dst[x] = acc;
+            *d = acc;
         }
     }
     // Horizontal pass: interior as one multiply-add sweep per tap (vectorises), borders replicated.

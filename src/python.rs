@@ -439,16 +439,16 @@ impl PyParams {
         })
     }
     fn to_rust(&self, py: Python<'_>) -> crate::Params {
-        let mut p = crate::Params::default();
-        p.preprocess = self.preprocess.borrow(py).inner;
-        p.harris = self.harris.borrow(py).inner;
-        p.stereo = self.stereo.borrow(py).inner;
-        p.lk = self.lk.borrow(py).inner;
-        p.temporal = self.temporal.borrow(py).inner;
-        p.motion = self.motion.borrow(py).inner;
-        p.keyframe = self.keyframe.borrow(py).inner;
-        p.threads = self.threads;
-        p
+        crate::Params {
+            preprocess: self.preprocess.borrow(py).inner,
+            harris: self.harris.borrow(py).inner,
+            stereo: self.stereo.borrow(py).inner,
+            lk: self.lk.borrow(py).inner,
+            temporal: self.temporal.borrow(py).inner,
+            motion: self.motion.borrow(py).inner,
+            keyframe: self.keyframe.borrow(py).inner,
+            threads: self.threads,
+        }
     }
 }
 
@@ -1002,6 +1002,9 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
 mod stages {
     use super::*;
 
+    /// A rectified (left, right) pair as two uint8 arrays.
+    type ImagePair<'py> = (Bound<'py, PyArray2<u8>>, Bound<'py, PyArray2<u8>>);
+
     /// Harris response + NMS + bucketing with one reused detector: (N, 3) array of
     /// (x, y, response) of the last run; sub-pixel refinement off.
     #[pyfunction]
@@ -1114,7 +1117,7 @@ mod stages {
         left: &Bound<'py, PyAny>,
         right: &Bound<'py, PyAny>,
         repeats: usize,
-    ) -> PyResult<(Bound<'py, PyArray2<u8>>, Bound<'py, PyArray2<u8>>)> {
+    ) -> PyResult<ImagePair<'py>> {
         let (l, r) = (image_arg(left, "left")?, image_arg(right, "right")?);
         let rect = crate::rectify::Rectifier::new(&rig.inner).py()?;
         let (a, b) = py
