@@ -178,16 +178,21 @@ mod tests {
     use crate::pose::iso_from_rt;
     use nalgebra::{Matrix3, Vector3};
 
-    #[test]
-    fn perfect_and_scaled_trajectories() {
-        let gt: Vec<Pose> = (0..200)
+    /// `n` poses 1 unit apart straight ahead.
+    fn straight(n: usize) -> Vec<Pose> {
+        (0..n)
             .map(|i| {
                 Pose(iso_from_rt(
                     &Matrix3::identity(),
                     &Vector3::new(0.0, 0.0, i as f64),
                 ))
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn perfect_and_scaled_trajectories() {
+        let gt = straight(200);
         let e = evaluate(&gt, &gt).unwrap();
         assert_eq!(e.final_drift_percent, 0.0);
         assert_eq!(e.kitti_translation_percent, Some(0.0));
@@ -214,14 +219,7 @@ mod tests {
     fn range_is_rebased_on_its_first_frame() {
         // Truth: straight 1 m steps. Estimate: a 0.1 rad yaw error on the first step only, so
         // the full run drifts sideways while frames 1.. are exact relative to frame 1.
-        let gt: Vec<Pose> = (0..20)
-            .map(|i| {
-                Pose(iso_from_rt(
-                    &Matrix3::identity(),
-                    &Vector3::new(0.0, 0.0, i as f64),
-                ))
-            })
-            .collect();
+        let gt = straight(20);
         let yaw = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), 0.1).into_inner();
         let tilt = Pose(iso_from_rt(&yaw, &Vector3::new(0.0, 0.0, 1.0)));
         let est: Vec<Pose> = std::iter::once(gt[0])
