@@ -1,6 +1,7 @@
 //! Independently moving objects in view: a textured box driving ahead at the camera's speed
 //! (a lead vehicle: no image motion) or crossing the view must not bias the motion while the
-//! static scene keeps the majority of the matches; RANSAC rejects the box's matches.
+//! static scene keeps the majority of the matches; RANSAC rejects the box's matches. A box
+//! that holds most of the matches is followed, and dropped once it leaves the view.
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
 use stereovo::eval::{evaluate, Evaluation};
@@ -86,4 +87,49 @@ fn moving_objects_do_not_bias_the_motion() {
             );
         }
     }
+}
+
+#[test]
+fn the_motion_recovers_once_a_dominant_moving_object_leaves() {
+    // A 34 x 27 cm box holding most of the matches drives ahead at the camera's speed for five
+    // frames, then leaves the view sideways (12 cm a frame). Majority consensus follows the box
+    // while it dominates (measured steps 0.33, 0.33, 0.00, 0.00, 0.00 cm for 1.5 cm; 9.0 cm on
+    // the frame it swerves away); once it is gone the estimate is right again (frames 7-13:
+    // 1.499-1.506 cm) and every frame stays `ok`.
+    let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
+    let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
+    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
+    let mut vo = StereoOdometry::new(&rig, &Params::default()).unwrap();
+    let mut poses = Vec::new();
+    let mut first: Option<Isometry3<f64>> = None;
+    let mut box_min = Vector3::new(-17.0, -10.5, 45.0);
+    let mut steps = Vec::new();
+    for i in 0..14 {
+        if i > 0 {
+            box_min += Vector3::new(if i <= 5 { 0.0 } else { 12.0 }, 0.0, 1.5);
+        }
+        let mut scene = paper_scene();
+        scene.add_box(box_min, Vector3::new(34.0, 27.0, 10.0), 77, 2.0);
+        let rover = Vector3::new(0.0, 0.0, -20.0 + 1.5 * i as f64);
+        let t_w_l = iso_from_rt(&Matrix3::identity(), &rover) * mount;
+        let p = RenderParams {
+            supersample: 2,
+            noise_sigma: 0.5,
+            noise_seed: 9 + i as u64 * 1000,
+        };
+        let (l, r) = scene.render_stereo(&rig, &t_w_l, &p);
+        let f = *first.get_or_insert(t_w_l);
+        poses.push(Pose(f.inverse() * t_w_l));
+        if let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() {
+            assert!(e.ok(), "frame {i}: {e:?}");
+            steps.push(e.motion.translation().norm());
+        }
+    }
+    println!("estimated steps (cm, truth 1.5): {steps:?}");
+    // Only the recovery is asserted: following a dominant object is a limit, not a promise.
+    // Frames 7-13 (steps[6..]): within 1 % of the true 1.5 cm.
+    assert!(
+        steps[6..].iter().all(|s| (s - 1.5).abs() < 0.015),
+        "{steps:?}"
+    );
 }
