@@ -7,24 +7,30 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 use stereovo::eval::{evaluate, Evaluation};
 use stereovo::pose::{iso_from_rt, rot_x};
 use stereovo::synth::{paper_scene, RenderParams};
-use stereovo::{Params, Pose, StereoOdometry, StereoRig};
+use stereovo::{Params, Pose, PoseEstimate, StereoOdometry, StereoRig};
 
-/// Drives 8 frames 1.5 cm forward through the paper's scene (rectified 640x480 rig, f = 600
-/// px, 20 cm baseline, pitched 10° down), optionally with a 30 x 24 x 10 cm box 65 cm ahead that
-/// moves by `object` per frame. Returns the evaluation and (matches, inliers, inliers on the
-/// box) per frame.
-fn drive(object: Option<Vector3<f64>>) -> (Evaluation, Vec<(usize, usize, usize)>) {
+/// A box in the scene: its minimum corner and size (cm).
+type BoxAt = Option<(Vector3<f64>, Vector3<f64>)>;
+
+/// Drives `frames` frames 1.5 cm forward through the paper's scene (rectified 640x480 rig,
+/// f = 600 px, 20 cm baseline, pitched 10° down), with the textured box `box_at(i)` in frame
+/// i. Every frame must be `ok`; `each` sees each estimate with the left camera's pose in the
+/// scene and the box. Returns the evaluation.
+fn drive(
+    frames: usize,
+    box_at: impl Fn(usize) -> BoxAt,
+    mut each: impl FnMut(&PoseEstimate, &Isometry3<f64>, BoxAt),
+) -> Evaluation {
     let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
     let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
     let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
     let mut vo = StereoOdometry::new(&rig, &Params::default()).unwrap();
-    let (mut poses, mut counts) = (Vec::new(), Vec::new());
+    let mut poses = Vec::new();
     let mut first: Option<Isometry3<f64>> = None;
-    for i in 0..8 {
+    for i in 0..frames {
         let mut scene = paper_scene();
-        let size = Vector3::new(30.0, 24.0, 10.0);
-        let min = Vector3::new(-15.0, -9.0, 45.0) + object.unwrap_or_default() * i as f64;
-        if object.is_some() {
+        let object = box_at(i);
+        if let Some((min, size)) = object {
             scene.add_box(min, size, 77, 2.0);
         }
         let rover = Vector3::new(0.0, 0.0, -20.0 + 1.5 * i as f64);
@@ -39,27 +45,47 @@ fn drive(object: Option<Vector3<f64>>) -> (Evaluation, Vec<(usize, usize, usize)
         poses.push(Pose(f.inverse() * t_w_l));
         if let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() {
             assert!(e.ok(), "frame {i}: {e:?}");
-            // Inlier points (current left camera) that lie on the box, 1 cm margin.
-            let on_box = e
-                .points
+            each(&e, &t_w_l, object);
+        }
+    }
+    evaluate(&poses, vo.trajectory()).unwrap()
+}
+
+/// 8 frames, optionally with a 30 x 24 x 10 cm box 65 cm ahead that moves by `object` per
+/// frame. Returns the evaluation and (matches, inliers, inliers on the box) per frame.
+fn drive_with_box(object: Option<Vector3<f64>>) -> (Evaluation, Vec<(usize, usize, usize)>) {
+    let size = Vector3::new(30.0, 24.0, 10.0);
+    let box_at =
+        |i: usize| object.map(|step| (Vector3::new(-15.0, -9.0, 45.0) + step * i as f64, size));
+    let mut counts = Vec::new();
+    let ev = drive(8, box_at, |e, t_w_l, object| {
+        // Inlier points (current left camera) that lie on the box, 1 cm margin.
+        let on_box = object.map_or(0, |(min, size)| {
+            e.points
                 .iter()
                 .filter(|p| {
                     let w = t_w_l.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
                     (0..3).all(|a| w[a] > min[a] - 1.0 && w[a] < min[a] + size[a] + 1.0)
                 })
-                .count();
-            counts.push((e.num_matches, e.num_inliers, on_box));
-        }
-    }
-    (evaluate(&poses, vo.trajectory()).unwrap(), counts)
+                .count()
+        });
+        counts.push((e.num_matches, e.num_inliers, on_box));
+    });
+    (ev, counts)
 }
 
 #[test]
 fn moving_objects_do_not_bias_the_motion() {
     let runs = [
-        ("static scene", drive(None)),
-        ("lead box", drive(Some(Vector3::new(0.0, 0.0, 1.5)))),
-        ("crossing box", drive(Some(Vector3::new(2.0, 0.0, 0.0)))),
+        ("static scene", drive_with_box(None)),
+        (
+            "lead box",
+            drive_with_box(Some(Vector3::new(0.0, 0.0, 1.5))),
+        ),
+        (
+            "crossing box",
+            drive_with_box(Some(Vector3::new(2.0, 0.0, 0.0))),
+        ),
     ];
     for (name, (ev, counts)) in &runs {
         println!(
@@ -96,35 +122,15 @@ fn the_motion_recovers_once_a_dominant_moving_object_leaves() {
     // while it dominates (measured steps 0.33, 0.33, 0.00, 0.00, 0.00 cm for 1.5 cm; 9.0 cm on
     // the frame it swerves away); once it is gone the estimate is right again (frames 7-13:
     // 1.499-1.506 cm) and every frame stays `ok`.
-    let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
-    let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
-    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
-    let mut vo = StereoOdometry::new(&rig, &Params::default()).unwrap();
-    let mut poses = Vec::new();
-    let mut first: Option<Isometry3<f64>> = None;
-    let mut box_min = Vector3::new(-17.0, -10.5, 45.0);
+    let box_at = |i: usize| {
+        let swerve = 12.0 * i.saturating_sub(5) as f64;
+        let min = Vector3::new(-17.0 + swerve, -10.5, 45.0 + 1.5 * i as f64);
+        Some((min, Vector3::new(34.0, 27.0, 10.0)))
+    };
     let mut steps = Vec::new();
-    for i in 0..14 {
-        if i > 0 {
-            box_min += Vector3::new(if i <= 5 { 0.0 } else { 12.0 }, 0.0, 1.5);
-        }
-        let mut scene = paper_scene();
-        scene.add_box(box_min, Vector3::new(34.0, 27.0, 10.0), 77, 2.0);
-        let rover = Vector3::new(0.0, 0.0, -20.0 + 1.5 * i as f64);
-        let t_w_l = iso_from_rt(&Matrix3::identity(), &rover) * mount;
-        let p = RenderParams {
-            supersample: 2,
-            noise_sigma: 0.5,
-            noise_seed: 9 + i as u64 * 1000,
-        };
-        let (l, r) = scene.render_stereo(&rig, &t_w_l, &p);
-        let f = *first.get_or_insert(t_w_l);
-        poses.push(Pose(f.inverse() * t_w_l));
-        if let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() {
-            assert!(e.ok(), "frame {i}: {e:?}");
-            steps.push(e.motion.translation().norm());
-        }
-    }
+    drive(14, box_at, |e, _, _| {
+        steps.push(e.motion.translation().norm())
+    });
     println!("estimated steps (cm, truth 1.5): {steps:?}");
     // Only the recovery is asserted: following a dominant object is a limit, not a promise.
     // Frames 7-13 (steps[6..]): within 1 % of the true 1.5 cm.
