@@ -349,6 +349,12 @@ impl TrackCtx<'_> {
     }
 }
 
+/// Chunk length for splitting `n` features over `pool`: about four chunks per thread (load
+/// balance), at least 16 features each (scheduling overhead).
+fn par_chunk_len(n: usize, pool: &rayon::ThreadPool) -> usize {
+    n.div_ceil(4 * pool.current_num_threads()).max(16)
+}
+
 /// Per-frame processing with reusable stage buffers.
 #[derive(Debug, Clone)]
 struct Frontend {
@@ -501,11 +507,7 @@ impl Frontend {
             }
             Some(pool) => {
                 // Chunks in parallel, concatenated in order: identical to the sequential result.
-                let chunk = self
-                    .corners
-                    .len()
-                    .div_ceil(4 * pool.current_num_threads())
-                    .max(16);
+                let chunk = par_chunk_len(self.corners.len(), pool);
                 let parts: Vec<(Vec<StereoFeature>, Vec<f32>)> = pool.install(|| {
                     self.corners
                         .par_chunks(chunk)
@@ -608,11 +610,7 @@ impl Frontend {
             }
             // Chunks in parallel, merged in order below: identical to the sequential result.
             Some(pool) => {
-                let chunk = reference
-                    .feats
-                    .len()
-                    .div_ceil(4 * pool.current_num_threads())
-                    .max(16);
+                let chunk = par_chunk_len(reference.feats.len(), pool);
                 pool.install(|| {
                     reference
                         .feats
