@@ -403,6 +403,41 @@ pub fn load_ros_pair(left: &Path, right: &Path) -> Result<StereoRig> {
 /// Reads a calibration file; `format` overrides detection. `width`/`height` are required for
 /// KITTI files (which do not store the image size); pass `None` to use KITTI's 1226 x 370
 /// odometry size... only when the caller knows nothing better.
+/// For calibrations that record no image size (KITTI `calib.txt`): an error when a camera's
+/// principal point lies outside its image, naming both; a warning (returned) when it lies
+/// far from the image centre (more than 15 % of the width or height), which usually means
+/// the images are not the size the calibration was made for.
+pub fn principal_point_check(rig: &StereoRig) -> Result<Option<String>> {
+    let mut warning = None;
+    for (which, c) in [("left", &rig.left), ("right", &rig.right)] {
+        let (w, h) = (c.width as f64, c.height as f64);
+        if !(c.cx >= 0.0 && c.cx <= w - 1.0 && c.cy >= 0.0 && c.cy <= h - 1.0) {
+            return Err(Error::InvalidCalibration(format!(
+                "the {which} principal point ({:.1}, {:.1}) lies outside the {}x{} image: the \
+                 images are not the size this calibration was made for",
+                c.cx, c.cy, c.width, c.height
+            )));
+        }
+        let (dx, dy) = (c.cx - (w - 1.0) / 2.0, c.cy - (h - 1.0) / 2.0);
+        if warning.is_none() && (dx.abs() > 0.15 * w || dy.abs() > 0.15 * h) {
+            warning = Some(format!(
+                "the {which} principal point ({:.1}, {:.1}) is {:+.0} px / {:+.0} px from the centre \
+                 of the {}x{} image ({:.0} % / {:.0} % of its size): are the images the size the \
+                 calibration was made for?",
+                c.cx,
+                c.cy,
+                dx,
+                dy,
+                c.width,
+                c.height,
+                100.0 * dx.abs() / w,
+                100.0 * dy.abs() / h
+            ));
+        }
+    }
+    Ok(warning)
+}
+
 pub fn load_rig(
     path: &Path,
     format: Option<CalibFormat>,
@@ -419,7 +454,10 @@ pub fn load_rig(
                     "KITTI calib.txt has no image size; give it (e.g. from the first image)",
                 )
             })?;
-            parse_kitti(&text, &name, w, h)
+            let rig = parse_kitti(&text, &name, w, h)?;
+            // calib.txt records no size: a principal point outside the image is the one
+            // sign that the images are not the calibrated ones.
+            principal_point_check(&rig).map(|_| rig)
         }
         CalibFormat::RigToml => {
             let f: RigFile = toml::from_str(&text).map_err(|e| {

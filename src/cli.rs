@@ -72,7 +72,7 @@ struct Tuning {
 impl Tuning {
     fn apply(&self, mut p: Params) -> Params {
         if let Some(d) = self.max_disparity {
-            p.stereo.max_disparity = d;
+            p.stereo.max_disparity = Some(d);
         }
         if self.pure_quest {
             p = p.with_paper_quest();
@@ -292,17 +292,56 @@ fn partial_path(out: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
-fn status_summary(statuses: &[TrackingStatus], skipped: usize) -> String {
+fn status_summary(statuses: &[TrackingStatus], unreadable: usize) -> String {
     let count = |s: TrackingStatus| statuses.iter().filter(|&&x| x == s).count();
     format!(
         "frames {}: ok {}, few_matches {}, degenerate {}, lost {}, unreadable {}",
-        statuses.len() + skipped,
+        statuses.len(),
         count(TrackingStatus::Ok),
         count(TrackingStatus::FewMatches),
         count(TrackingStatus::Degenerate),
-        count(TrackingStatus::Lost),
-        skipped
+        count(TrackingStatus::Lost).saturating_sub(unreadable),
+        unreadable
     )
+}
+
+/// How often each self-check fired over a run.
+#[derive(Debug, Default)]
+struct CheckCounts {
+    weak_inliers: usize,
+    weak_ratio: usize,
+    prediction: usize,
+    first_failed: usize,
+    retried: usize,
+    rejected: usize,
+}
+
+impl CheckCounts {
+    fn add(&mut self, e: &crate::PoseEstimate) {
+        let c = e.check;
+        self.weak_inliers += c.weak_inliers as usize;
+        self.weak_ratio += c.weak_ratio as usize;
+        self.prediction += c.prediction as usize;
+        self.first_failed += c.first_failed as usize;
+        self.retried += c.retried as usize;
+        self.rejected += c.rejected as usize;
+    }
+}
+
+impl std::fmt::Display for CheckCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
+             first measurement failed {}), rejected {}",
+            self.retried,
+            self.weak_inliers,
+            self.weak_ratio,
+            self.prediction,
+            self.first_failed,
+            self.rejected
+        )
+    }
 }
 
 fn dispatch(cmd: Command) -> Result<()> {
@@ -344,6 +383,11 @@ fn dispatch(cmd: Command) -> Result<()> {
                 Some(r) => crate::calib::load_ros_pair(&calib, &r)?,
                 None => load_rig(&calib, fmt, Some((first.width(), first.height())))?,
             };
+            let mut warnings: Vec<String> = Vec::new();
+            if let Some(w) = crate::calib::principal_point_check(&rig)? {
+                eprintln!("warning: {w}");
+                warnings.push(w);
+            }
             let stamps = frame_times(&lefts, times.as_deref(), rate, mtime)?;
             let params = tuning.apply(Params::default());
             let mut vo = StereoOdometry::new(&rig, &params)?;
@@ -383,6 +427,7 @@ fn dispatch(cmd: Command) -> Result<()> {
             );
             bar.set_position(start as u64);
             let mut skipped = 0;
+            let mut checks = CheckCounts::default();
             let t_all = Instant::now();
             for i in start..n {
                 let pair = load_gray(&lefts[i]).and_then(|l| load_gray(&rights[i]).map(|r| (l, r)));
@@ -390,7 +435,15 @@ fn dispatch(cmd: Command) -> Result<()> {
                     Ok(p) => p,
                     Err(e) => match on_bad_image {
                         OnBadImage::Skip => {
-                            bar.println(format!("skipping frame {i}: {e}"));
+                            // Always on stderr (not through the bar, which is hidden off a
+                            // terminal and with -q).
+                            bar.suspend(|| {
+                                eprintln!("frame {i}: unreadable, pose extrapolated: {e}")
+                            });
+                            // Line i of the trajectory stays frame i: the extrapolated pose.
+                            vo.skip_frame();
+                            let pose = *vo.trajectory().last().unwrap_or(&Pose::identity());
+                            writer.write(&pose, stamps[i])?;
                             if let Some(w) = log_w.as_mut() {
                                 w.unreadable(i)?;
                             }
@@ -408,8 +461,15 @@ fn dispatch(cmd: Command) -> Result<()> {
                     },
                 };
                 let t0 = Instant::now();
+                let had_health = vo.calibration_health().is_some();
                 let est = vo.process(&l.view()?, &r.view()?)?;
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
+                if !had_health {
+                    if let Some(w) = vo.calibration_health().and_then(|h| h.warning.clone()) {
+                        bar.suspend(|| eprintln!("warning: {w}"));
+                        warnings.push(w);
+                    }
+                }
                 let pose = *vo.trajectory().last().unwrap_or(&Pose::identity());
                 // On resume the restart frame's pose is already in the file.
                 if !(i == start && start > 0) {
@@ -419,8 +479,9 @@ fn dispatch(cmd: Command) -> Result<()> {
                     }
                 }
                 if let Some(e) = &est {
-                    if !e.ok() {
-                        bar.println(format!("frame {i}: {} ({})", e.status, e.reason));
+                    checks.add(e);
+                    if !e.ok() && !quiet {
+                        bar.suspend(|| eprintln!("frame {i}: {} ({})", e.status, e.reason));
                     }
                     bar.set_message(format!("{} inliers", e.num_inliers));
                 }
@@ -431,6 +492,10 @@ fn dispatch(cmd: Command) -> Result<()> {
             std::fs::rename(&partial, &out).map_err(|e| Error::io(&out, e))?;
             let secs = t_all.elapsed().as_secs_f64();
             eprintln!("{}", status_summary(vo.statuses(), skipped));
+            eprintln!("{checks}");
+            for w in &warnings {
+                eprintln!("warning: {w}");
+            }
             eprintln!(
                 "wrote {} ({:.1} ms/frame)",
                 out.display(),
@@ -451,7 +516,7 @@ fn dispatch(cmd: Command) -> Result<()> {
             let t0 = Instant::now();
             let seq = crate::synth::demo_sequence(frames);
             let t_render = t0.elapsed().as_secs_f64();
-            let params = tuning.apply(Params::paper_rig());
+            let params = tuning.apply(Params::default());
             let mut vo = StereoOdometry::new(&seq.rig, &params)?;
             let t1 = Instant::now();
             for (l, r) in seq.left.iter().zip(&seq.right) {

@@ -19,8 +19,13 @@ pub struct HarrisParams {
     pub nms_radius: usize,
     /// Keep responses above this fraction of the image's strongest response.
     pub quality: f32,
-    /// Bucket size in pixels (square); 0 disables bucketing.
-    pub bucket_size: usize,
+    /// Bucket size in pixels (square); `Some(0)` disables bucketing. `None` (the default)
+    /// derives it from the image: the side of `buckets` equal squares covering it, so that the
+    /// number of corners, and the time, follow the scene and not the pixel count (KITTI's
+    /// 1226x370 gives 50 px, the paper's 1392x1040 89 px, 848x480 48 px).
+    pub bucket_size: Option<usize>,
+    /// About how many buckets the image is divided into when `bucket_size` is `None`.
+    pub buckets: usize,
     /// At most this many corners per bucket.
     pub max_per_bucket: usize,
     /// At most this many corners in all (strongest first).
@@ -41,7 +46,8 @@ impl Default for HarrisParams {
             sigma: 1.0,
             nms_radius: 3,
             quality: 1e-4,
-            bucket_size: 50,
+            bucket_size: None,
+            buckets: 180,
             max_per_bucket: 4,
             max_corners: 1500,
             border: 8,
@@ -52,6 +58,19 @@ impl Default for HarrisParams {
 }
 
 impl HarrisParams {
+    /// The bucket side (px) for a `width` x `height` image: `bucket_size` when set, else the
+    /// side of `buckets` squares covering the image (at least 8 px). 0 = no bucketing.
+    pub fn bucket_size_for(&self, width: usize, height: usize) -> usize {
+        match self.bucket_size {
+            Some(s) => s,
+            None => {
+                let area = (width * height) as f64 / self.buckets.max(1) as f64;
+                (area.sqrt().round() as usize).max(8)
+            }
+        }
+    }
+
+    /// Checks the values; the error names the offending field.
     pub fn validate(&self) -> Result<()> {
         if !(self.k > 0.0 && self.k < 0.25) {
             return Err(Error::param(
@@ -74,7 +93,13 @@ impl HarrisParams {
         if self.max_corners == 0 {
             return Err(Error::param("harris.max_corners", "must be > 0"));
         }
-        if self.bucket_size > 0 && self.max_per_bucket == 0 {
+        if self.bucket_size.is_none() && self.buckets == 0 {
+            return Err(Error::param(
+                "harris.buckets",
+                "must be > 0 when bucket_size is derived (None)",
+            ));
+        }
+        if self.bucket_size != Some(0) && self.max_per_bucket == 0 {
             return Err(Error::param(
                 "harris.max_per_bucket",
                 "must be > 0 when bucketing",
@@ -164,7 +189,7 @@ impl HarrisDetector {
             // image covers (2i..2i+1, 2j..2j+1): its centre is (2i + 0.5, 2j + 0.5)).
             self.params = HarrisParams {
                 half_resolution: false,
-                bucket_size: full.bucket_size / 2,
+                bucket_size: Some(full.bucket_size_for(img.width(), img.height()) / 2),
                 border: full.border.div_ceil(2),
                 nms_radius: full.nms_radius.div_ceil(2).max(1),
                 ..full
@@ -259,8 +284,9 @@ impl HarrisDetector {
                 .then(a.iy.cmp(&b.iy))
                 .then(a.ix.cmp(&b.ix))
         });
-        if p.bucket_size > 0 {
-            let buckets = Buckets::new(p.bucket_size, w, h);
+        let bucket_size = p.bucket_size_for(w, h);
+        if bucket_size > 0 {
+            let buckets = Buckets::new(bucket_size, w, h);
             self.bucket_count.clear();
             self.bucket_count.resize(buckets.len(), 0);
             for c in &self.candidates {
@@ -680,7 +706,7 @@ mod tests {
         let (s, ox, oy) = (16.0, 4.3, 7.7);
         let img = checkerboard(160, 120, s, ox, oy);
         let params = HarrisParams {
-            bucket_size: 0,
+            bucket_size: Some(0),
             max_corners: 200,
             ..Default::default()
         };
@@ -711,7 +737,7 @@ mod tests {
         let (sq, ox, oy) = (16.0, 4.3, 7.7);
         let img = checkerboard(160, 120, sq, ox, oy);
         let params = HarrisParams {
-            bucket_size: 0,
+            bucket_size: Some(0),
             max_corners: 200,
             half_resolution: true,
             ..Default::default()
@@ -746,7 +772,7 @@ mod tests {
     fn bucketing_limits_per_cell() {
         let img = checkerboard(200, 200, 8.0, 0.0, 0.0);
         let params = HarrisParams {
-            bucket_size: 50,
+            bucket_size: Some(50),
             max_per_bucket: 2,
             ..Default::default()
         };

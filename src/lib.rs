@@ -27,6 +27,7 @@ pub mod preprocess;
 mod python;
 pub mod quest;
 pub mod rectify;
+pub mod scenarios;
 pub mod synth;
 pub mod temporal;
 pub mod trajectory;

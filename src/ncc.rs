@@ -120,7 +120,10 @@ pub struct StereoParams {
     /// Patch half-size: the window is (2r+1)².
     pub radius: usize,
     pub min_disparity: usize,
-    pub max_disparity: usize,
+    /// Largest disparity searched (px). `None` (the default) derives it from the rig: the
+    /// disparity of the nearest depth `scene.min_depth_baselines` (f / that many baselines,
+    /// at most the image width); a standalone matcher then searches the whole row.
+    pub max_disparity: Option<usize>,
     /// Minimum ZNCC of the best match.
     pub min_score: f32,
     /// The best score must exceed the best score outside ±1 px of it by this much.
@@ -140,7 +143,7 @@ impl Default for StereoParams {
         Self {
             radius: 5,
             min_disparity: 1,
-            max_disparity: 256,
+            max_disparity: None,
             min_score: 0.8,
             uniqueness_margin: 0.01,
             lr_tolerance: 1.0,
@@ -158,14 +161,13 @@ impl StereoParams {
                 format!("must be in 1..=20, got {}", self.radius),
             ));
         }
-        if self.max_disparity <= self.min_disparity {
-            return Err(Error::param(
-                "stereo.max_disparity",
-                format!(
-                    "must exceed min_disparity ({} <= {})",
-                    self.max_disparity, self.min_disparity
-                ),
-            ));
+        if let Some(d) = self.max_disparity {
+            if d <= self.min_disparity {
+                return Err(Error::param(
+                    "stereo.max_disparity",
+                    format!("must exceed min_disparity ({d} <= {})", self.min_disparity),
+                ));
+            }
         }
         if !(self.min_score > -1.0 && self.min_score <= 1.0) {
             return Err(Error::param(
@@ -242,17 +244,55 @@ impl StereoMatcher {
         x: usize,
         y: usize,
     ) -> Option<RowMatch> {
+        self.match_point_in(scratch, x, y, None)
+    }
+
+    /// As [`StereoMatcher::match_point_with`], searching only the disparities `range`
+    /// (inclusive, clipped to the full range) when given. A best score on the border of a
+    /// bounded range means the peak may lie outside it: the whole range is searched then, so
+    /// a bound narrows the work, not what can be found.
+    pub fn match_point_in(
+        &self,
+        scratch: &mut MatchScratch,
+        x: usize,
+        y: usize,
+        range: Option<(usize, usize)>,
+    ) -> Option<RowMatch> {
         let p = self.params;
         let r = p.radius;
         let (w, h) = (self.int_left.width, self.int_left.height);
         if w == 0 || x < r || y < r || x + r >= w || y + r >= h || x < r + p.min_disparity {
             return None;
         }
-        let d_hi = p.max_disparity.min(x - r);
-        let d_lo = p.min_disparity;
-        if d_hi < d_lo + 2 {
+        let full = (
+            p.min_disparity,
+            p.max_disparity.unwrap_or(usize::MAX).min(x - r),
+        );
+        if full.1 < full.0 + 2 {
             return None;
         }
+        if let Some((lo, hi)) = range {
+            let b = (lo.max(full.0), hi.min(full.1));
+            if b != full && b.1 >= b.0 + 2 {
+                match self.search_pair(scratch, x, y, b) {
+                    Err(Miss::Border) => {}
+                    res => return res.ok(),
+                }
+            }
+        }
+        self.search_pair(scratch, x, y, full).ok()
+    }
+
+    /// Forward search over disparities `(d_lo, d_hi)` and the left-right check.
+    fn search_pair(
+        &self,
+        scratch: &mut MatchScratch,
+        x: usize,
+        y: usize,
+        (d_lo, d_hi): (usize, usize),
+    ) -> std::result::Result<RowMatch, Miss> {
+        let p = self.params;
+        let (r, w) = (p.radius, self.int_left.width);
         // Forward: left patch against right positions xr = x - d for d in [d_lo, d_hi].
         let (best_xr, score, sub) = search_row(
             &mut scratch.patch,
@@ -275,7 +315,7 @@ impl StereoMatcher {
                 hi = hi.min(x + p.lr_search_radius);
             }
             if hi < lo + 2 {
-                return None;
+                return Err(Miss::Weak);
             }
             let (bx, _, bsub) = search_row(
                 &mut scratch.patch,
@@ -288,13 +328,61 @@ impl StereoMatcher {
                 lo,
                 hi,
                 &p,
-            )?;
+            )
+            .map_err(|_| Miss::Weak)?;
             if ((bx as f32 + bsub) - x as f32).abs() > p.lr_tolerance {
-                return None;
+                return Err(Miss::Weak);
             }
         }
-        Some(RowMatch { disparity, score })
+        Ok(RowMatch { disparity, score })
     }
+
+    /// Disparity of the best match of the left pixel (x, y) over shifts of either sign (the
+    /// right image searched from x - `max_shift` to x + `max_shift`), without the left-right
+    /// check: the sign of the disparities tells whether the two images are in the right order
+    /// (a left/right swap makes them negative).
+    pub fn signed_disparity_with(
+        &self,
+        scratch: &mut MatchScratch,
+        x: usize,
+        y: usize,
+        max_shift: usize,
+    ) -> Option<f32> {
+        let r = self.params.radius;
+        let (w, h) = (self.int_left.width, self.int_left.height);
+        if w == 0 || x < r || y < r || x + r >= w || y + r >= h {
+            return None;
+        }
+        let lo = x.saturating_sub(max_shift).max(r);
+        let hi = (x + max_shift).min(w - 1 - r);
+        if hi < lo + 2 {
+            return None;
+        }
+        let (xr, _, sub) = search_row(
+            &mut scratch.patch,
+            &mut scratch.scores,
+            &self.int_left,
+            &self.int_right,
+            (&self.left_f, &self.right_f, w),
+            x,
+            y,
+            lo,
+            hi,
+            &self.params,
+        )
+        .ok()?;
+        Some(x as f32 - (xr as f32 + sub))
+    }
+}
+
+/// Why a row search found no match.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Miss {
+    /// The patch is textureless, the best score is too low, not unique, or fails the
+    /// left-right check.
+    Weak,
+    /// The best score lies on the border of the searched range.
+    Border,
 }
 
 fn to_f32_into(img: &ImageView<'_>, out: &mut Vec<f32>) {
@@ -330,7 +418,7 @@ crate::simd::avx2_dispatch! {
         lo: usize,
         hi: usize,
         p: &StereoParams,
-    ) -> Option<(usize, f32, f32)> => search_row_impl
+    ) -> std::result::Result<(usize, f32, f32), Miss> => search_row_impl
 }
 
 #[inline(always)]
@@ -346,14 +434,14 @@ fn search_row_impl(
     lo: usize,
     hi: usize,
     p: &StereoParams,
-) -> Option<(usize, f32, f32)> {
+) -> std::result::Result<(usize, f32, f32), Miss> {
     let r = p.radius;
     let side = 2 * r + 1;
     let n = (side * side) as f64;
     let (sa, qa) = int_a.window(x - r, y - r, x + r + 1, y + r + 1);
     let var_a = qa - sa * sa / n;
     if var_a <= (p.min_patch_std as f64).powi(2) * n {
-        return None;
+        return Err(Miss::Weak);
     }
     let mean_a = (sa / n) as f32;
     patch.clear();
@@ -422,22 +510,23 @@ fn search_row_impl(
     // Scores are never NaN (flat windows score -1), so plain comparisons give the first
     // maximum, as a scan would.
     let best = max_or(scores, f32::NEG_INFINITY);
-    let bi = scores.iter().position(|&v| v == best)?;
+    let bi = scores.iter().position(|&v| v == best).ok_or(Miss::Weak)?;
+    // A peak on the border of the range is not a peak (the true one may lie beyond, however
+    // low the border's own score).
+    if bi == 0 || bi + 1 == m {
+        return Err(Miss::Border);
+    }
     if best < p.min_score {
-        return None;
+        return Err(Miss::Weak);
     }
     let second = max_or(&scores[..bi.saturating_sub(1)], f32::NEG_INFINITY)
         .max(max_or(&scores[(bi + 2).min(m)..], f32::NEG_INFINITY))
         .max(-1.0);
     if best - second < p.uniqueness_margin {
-        return None;
-    }
-    // A peak on the border of the range is not a peak.
-    if bi == 0 || bi + 1 == m {
-        return None;
+        return Err(Miss::Weak);
     }
     let sub = parabola_peak(scores[bi - 1], best, scores[bi + 1]);
-    Some((lo + bi, best, sub))
+    Ok((lo + bi, best, sub))
 }
 
 /// Register block of the row search: candidates processed together.
@@ -542,7 +631,7 @@ mod tests {
         }
         let (lv, rv) = (left.view().unwrap(), right.view().unwrap());
         let mut m = StereoMatcher::new(StereoParams {
-            max_disparity: 60,
+            max_disparity: Some(60),
             ..Default::default()
         })
         .unwrap();

@@ -1,5 +1,10 @@
 //! All tunable parameters, nested by stage. `Default` here is the single source of truth; the
 //! Python `Params()` reads these values from Rust.
+//!
+//! No default is in pixels of one camera: every pixel-valued search range is `None` by
+//! default and [`Params::resolve`] derives it from the rectified rig (focal length, baseline,
+//! image size) and the unit-free scene limits of [`SceneParams`]; a value set explicitly is
+//! kept as it is.
 
 use crate::error::Result;
 use crate::harris::HarrisParams;
@@ -7,7 +12,76 @@ use crate::lk::LkParams;
 use crate::motion::MotionParams;
 use crate::ncc::StereoParams;
 use crate::preprocess::PreprocessParams;
+use crate::rectify::RectifiedStereo;
 use crate::temporal::TemporalParams;
+
+/// Physical, unit-free limits of the scene and the motion, from which the pixel search ranges
+/// follow for any rig (see [`Params::resolve`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct SceneParams {
+    /// Nearest depth that must be matched, in baselines. The disparity range reaches
+    /// f / `min_depth_baselines` (capped by the image width): 2 baselines is 40 cm for the
+    /// paper's 20 cm rig (914 px), 1.1 m for KITTI (353 px), 10 cm for a 5 cm depth camera.
+    pub min_depth_baselines: f64,
+    /// Largest image motion between two frames without a motion prior, as a fraction of the
+    /// image width (the first pair, after a loss).
+    pub max_flow: f64,
+    /// Largest error of the constant-velocity prediction, as a fraction of the image width.
+    pub predicted_flow: f64,
+}
+
+impl Default for SceneParams {
+    fn default() -> Self {
+        Self {
+            min_depth_baselines: 2.0,
+            max_flow: 0.18,
+            predicted_flow: 0.04,
+        }
+    }
+}
+
+/// The per-frame self-check of `StereoOdometry`: a motion is reported `ok` only when its
+/// support is consistent with the recent frames and with the constant-velocity prediction;
+/// a frame that fails is measured again with the full search (every corner re-detected,
+/// the whole disparity range, descriptor matching without the prior) before it is declared
+/// `degenerate`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct CheckParams {
+    /// Run the check (off: every estimate with `motion.min_inliers` inliers is `ok`).
+    pub enabled: bool,
+    /// Weak support: fewer inliers than this fraction of the median of the recent `ok`
+    /// frames.
+    pub min_inlier_fraction: f64,
+    /// Weak support: an inlier ratio (inliers / matches) below this fraction of the recent
+    /// median ratio.
+    pub min_ratio_fraction: f64,
+    /// The motion disagrees with the constant-velocity prediction when its change exceeds
+    /// this many sigmas (translation or rotation; sigma combines the estimate's covariance
+    /// with the spread of the recent changes).
+    pub prediction_gate: f64,
+    /// Smallest change always allowed, as a fraction of the predicted step's translation.
+    pub min_step_change: f64,
+    /// Smallest rotation change always allowed (deg).
+    pub min_rotation_change_deg: f64,
+    /// Recent `ok` frames the check compares with.
+    pub history: usize,
+}
+
+impl Default for CheckParams {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_inlier_fraction: 0.3,
+            min_ratio_fraction: 0.5,
+            prediction_gate: 5.0,
+            min_step_change: 0.05,
+            min_rotation_change_deg: 0.05,
+            history: 10,
+        }
+    }
+}
 
 /// When a new frame replaces the reference (key) frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -36,6 +110,8 @@ pub struct Params {
     pub temporal: TemporalParams,
     pub motion: MotionParams,
     pub keyframe: KeyframeParams,
+    pub scene: SceneParams,
+    pub check: CheckParams,
     /// Worker threads for the per-feature stages: 1 = single-threaded, 0 (the default) = all
     /// cores. Results are bit-identical for every value.
     pub threads: usize,
@@ -63,7 +139,86 @@ impl Params {
         if self.lk.radius == 0 || self.lk.radius > 20 {
             return Err(crate::Error::param("lk.radius", "must be in 1..=20"));
         }
+        let sc = &self.scene;
+        if !(sc.min_depth_baselines > 0.0 && sc.min_depth_baselines.is_finite()) {
+            return Err(crate::Error::param(
+                "scene.min_depth_baselines",
+                format!("must be finite and > 0, got {}", sc.min_depth_baselines),
+            ));
+        }
+        for (name, v) in [
+            ("scene.max_flow", sc.max_flow),
+            ("scene.predicted_flow", sc.predicted_flow),
+        ] {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(crate::Error::param(
+                    name,
+                    format!("must be in (0, 1] (a fraction of the image width), got {v}"),
+                ));
+            }
+        }
+        let c = &self.check;
+        for (name, v) in [
+            ("check.min_inlier_fraction", c.min_inlier_fraction),
+            ("check.min_ratio_fraction", c.min_ratio_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(crate::Error::param(
+                    name,
+                    format!("must be in [0, 1], got {v}"),
+                ));
+            }
+        }
+        for (name, v) in [
+            ("check.prediction_gate", c.prediction_gate),
+            ("check.min_step_change", c.min_step_change),
+            ("check.min_rotation_change_deg", c.min_rotation_change_deg),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(crate::Error::param(
+                    name,
+                    format!("must be finite and > 0, got {v}"),
+                ));
+            }
+        }
+        if c.history < 2 {
+            return Err(crate::Error::param(
+                "check.history",
+                format!("must be >= 2, got {}", c.history),
+            ));
+        }
         Ok(())
+    }
+
+    /// These parameters with every pixel range that is `None` derived from the rectified rig
+    /// `g` and the scene limits:
+    /// - `stereo.max_disparity` = f / `scene.min_depth_baselines`, within the image;
+    /// - `temporal.search_radius` = `scene.max_flow` x width, `search_radius_predicted` =
+    ///   `scene.predicted_flow` x width;
+    /// - `harris.bucket_size` from `harris.buckets` (see
+    ///   [`HarrisParams::bucket_size_for`](crate::harris::HarrisParams::bucket_size_for)).
+    ///
+    /// Values set explicitly are kept. `StereoOdometry::params` returns the resolved set.
+    pub fn resolve(&self, g: &RectifiedStereo) -> Params {
+        let mut p = *self;
+        let w = g.width as f64;
+        if p.stereo.max_disparity.is_none() {
+            // Patches need 2r+1 columns in both images, so no disparity beyond this exists.
+            let widest = g.width.saturating_sub(2 * p.stereo.radius + 2);
+            let d = (g.fx / p.scene.min_depth_baselines).ceil() as usize;
+            p.stereo.max_disparity = Some(d.min(widest).max(p.stereo.min_disparity + 3));
+        }
+        if p.temporal.search_radius.is_none() {
+            p.temporal.search_radius = Some(((p.scene.max_flow * w) as usize).max(1));
+        }
+        if p.temporal.search_radius_predicted.is_none() {
+            p.temporal.search_radius_predicted =
+                Some(((p.scene.predicted_flow * w) as usize).max(1));
+        }
+        if p.harris.bucket_size.is_none() {
+            p.harris.bucket_size = Some(p.harris.bucket_size_for(g.width, g.height));
+        }
+        p
     }
 
     /// The paper's pure method: QUEST on 3-D-3-D pairs of features re-detected in every frame,
@@ -83,14 +238,16 @@ impl Params {
         self
     }
 
-    /// Settings for the paper's rig (1392 x 1040, f ≈ 1828 px, 20 cm baseline, objects from
-    /// 90 cm): disparities up to ~420 px and large inter-frame image motion.
+    /// The paper's rig (1392 x 1040, f ≈ 1828 px, 20 cm baseline) with its pixel ranges
+    /// written out: the values the defaults derive for it (914 px of disparity, 250 / 55 px
+    /// temporal windows, 90 px buckets), so both give the same results. Kept for scripts
+    /// that name it; the defaults need no preset.
     pub fn paper_rig() -> Self {
         let mut p = Self::default();
-        p.stereo.max_disparity = 480;
-        p.temporal.search_radius = 260;
-        p.temporal.search_radius_predicted = 60;
-        p.harris.bucket_size = 64;
+        p.stereo.max_disparity = Some(914);
+        p.temporal.search_radius = Some(250);
+        p.temporal.search_radius_predicted = Some(55);
+        p.harris.bucket_size = Some(90);
         p
     }
 }

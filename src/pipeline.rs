@@ -88,9 +88,43 @@ pub struct PoseEstimate {
     /// actual errors to about 5 % in sigma when they are (synthetic correspondences), optimistic
     /// where image errors correlate (real images: inflate it before fusing).
     pub covariance: Option<Matrix6<f64>>,
+    /// What the per-frame self-check of `StereoOdometry` found (all false for
+    /// `estimate_pose`, which has no sequence to compare with).
+    pub check: SelfCheck,
+}
+
+/// The self-check's findings for one frame (see `CheckParams`): which checks the first
+/// measurement failed, whether the frame was measured again with the full search, and
+/// whether the check rejected it in the end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub struct SelfCheck {
+    /// Fewer inliers than `check.min_inlier_fraction` of the recent median.
+    pub weak_inliers: bool,
+    /// Inlier ratio below `check.min_ratio_fraction` of the recent median.
+    pub weak_ratio: bool,
+    /// The motion's change from the constant-velocity prediction exceeds the gate.
+    pub prediction: bool,
+    /// The first measurement failed outright (too few features, matches or inliers).
+    pub first_failed: bool,
+    /// The frame was measured again: corners re-detected, the whole disparity range,
+    /// descriptor matching without the prior.
+    pub retried: bool,
+    /// The check rejected the frame (status `degenerate` although a motion was found).
+    pub rejected: bool,
+}
+
+impl SelfCheck {
+    /// Whether any check fired on the first measurement.
+    pub fn fired(&self) -> bool {
+        self.weak_inliers || self.weak_ratio || self.prediction || self.first_failed
+    }
 }
 
 impl PoseEstimate {
+    fn with_check(self, check: SelfCheck) -> Self {
+        Self { check, ..self }
+    }
     pub fn ok(&self) -> bool {
         self.status == TrackingStatus::Ok
     }
@@ -117,6 +151,7 @@ impl PoseEstimate {
             points: Vec::new(),
             disparity_offset: 0.0,
             covariance: None,
+            check: SelfCheck::default(),
         }
     }
 }
@@ -157,6 +192,8 @@ struct StereoCtx<'a> {
     radius: usize,
     min_score: f32,
     lk: crate::lk::LkParams,
+    /// Disparities searched first (see [`StereoMatcher::match_point_in`]); `None`: all.
+    range: Option<(usize, usize)>,
 }
 
 impl StereoCtx<'_> {
@@ -175,7 +212,10 @@ impl StereoCtx<'_> {
         let (lv, rv) = (&self.left, &self.right);
         for c in corners {
             let (x, y) = (c.ix as usize, c.iy as usize);
-            let Some(m) = self.matcher.match_point_with(&mut s.matcher, x, y) else {
+            let Some(m) = self
+                .matcher
+                .match_point_in(&mut s.matcher, x, y, self.range)
+            else {
                 continue;
             };
             let xr0 = x as f32 - m.disparity;
@@ -377,9 +417,12 @@ struct Frontend {
 impl Frontend {
     fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
         params.validate()?;
+        let rect = Rectifier::new(rig)?;
+        // Every pixel range the user left open follows from the rectified rig.
+        let params = &params.resolve(&rect.geometry);
         Ok(Self {
             params: *params,
-            rect: Rectifier::new(rig)?,
+            rect,
             // Patches are anchored at integer pixels and LK gives the sub-pixel correspondences,
             // so the detector's own sub-pixel refinement would be unused work.
             harris: HarrisDetector::new(HarrisParams {
@@ -445,9 +488,37 @@ impl Frontend {
         out: &mut FrameData,
     ) -> Result<()> {
         self.prepare(left, right, out)?;
+        self.redetect(out)
+    }
+
+    /// Forgets the features of the prepared pair `out` and detects and stereo-matches every
+    /// corner over the whole disparity range.
+    fn redetect(&mut self, out: &mut FrameData) -> Result<()> {
         out.feats.clear();
         out.desc.clear();
-        self.detect_and_match(out)
+        self.detect_and_match(out, None)
+    }
+
+    /// The disparities new corners are searched at first, from `feats` (the frame's tracks,
+    /// or the reference frame's features): their span widened by half on either side plus
+    /// the patch size, as a corner seen for the first time is most likely at a depth already
+    /// seen nearby; a match on the border of the span is searched again over the whole range.
+    /// `None` (search everything) with fewer than 20 features.
+    fn disparity_range(&self, feats: &[StereoFeature]) -> Option<(usize, usize)> {
+        if feats.len() < 20 {
+            return None;
+        }
+        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+        for f in feats {
+            let d = f.obs.u - f.obs.ur;
+            lo = lo.min(d);
+            hi = hi.max(d);
+        }
+        let pad = (2 * self.params.stereo.radius + 1) as f64;
+        Some((
+            (lo / 1.5 - pad).max(0.0).floor() as usize,
+            (hi * 1.5 + pad).ceil() as usize,
+        ))
     }
 
     /// Checks, rectifies and pre-processes one pair into `out.left` / `out.right`.
@@ -468,7 +539,11 @@ impl Frontend {
     /// Detects corners in the prepared pair of `out` and stereo-matches them, appending to
     /// `out.feats`. Features already there (tracks) keep their buckets: corners in full buckets
     /// or within the NMS radius of a track are not matched again.
-    fn detect_and_match(&mut self, out: &mut FrameData) -> Result<()> {
+    fn detect_and_match(
+        &mut self,
+        out: &mut FrameData,
+        range: Option<(usize, usize)>,
+    ) -> Result<()> {
         let (lv, rv) = (out.left.view()?, out.right.view()?);
         let (harris, corners, stereo) = (&mut self.harris, &mut self.corners, &mut self.stereo);
         match &self.pool {
@@ -495,6 +570,7 @@ impl Frontend {
             radius: self.params.temporal.radius,
             min_score: self.params.stereo.min_score,
             lk: self.params.lk,
+            range,
         };
         match &self.pool {
             None => {
@@ -533,7 +609,7 @@ impl Frontend {
         let hp = self.params.harris;
         let g = self.rect.geometry;
         let near = hp.nms_radius.max(1) as f32;
-        let bs = hp.bucket_size;
+        let bs = hp.bucket_size_for(g.width, g.height);
         let bucket = Buckets::new(bs, g.width, g.height);
         self.bucket_count.clear();
         self.bucket_count.resize(bucket.len(), 0);
@@ -625,7 +701,8 @@ impl Frontend {
             }
         };
         let hp = self.params.harris;
-        let bucket = Buckets::new(hp.bucket_size, ctx.g.width, ctx.g.height);
+        let bs = hp.bucket_size_for(ctx.g.width, ctx.g.height);
+        let bucket = Buckets::new(bs, ctx.g.width, ctx.g.height);
         self.bucket_count.clear();
         self.bucket_count.resize(bucket.len(), 0);
         let mut corrs = Vec::with_capacity(reference.feats.len());
@@ -637,7 +714,7 @@ impl Frontend {
                 // per bucket (the oldest first), as detection would.
                 let b = bucket.of(c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
                 corrs.push(c);
-                if hp.bucket_size > 0 && self.bucket_count[b] >= hp.max_per_bucket {
+                if bs > 0 && self.bucket_count[b] >= hp.max_per_bucket {
                     continue;
                 }
                 self.bucket_count[b] += 1;
@@ -677,11 +754,13 @@ impl Frontend {
             .iter()
             .map(|f| (f.obs.u as f32, f.obs.v as f32))
             .collect();
+        // Resolved in `Frontend::new`: always set here.
         let radius = if prior.is_some() {
             tp.search_radius_predicted
         } else {
             tp.search_radius
-        } as f32;
+        }
+        .unwrap_or(g.width) as f32;
         let matches = match_descriptors(
             &reference.desc,
             &pred,
@@ -819,6 +898,7 @@ impl Frontend {
                     reference_frame: 0,
                     disparity_offset: est.disparity_offset,
                     covariance: est.covariance.map(|c| self.covariance_to_physical(&c)),
+                    check: SelfCheck::default(),
                     points: {
                         let q = self.rect.r_rect_left.transpose();
                         corrs
@@ -840,6 +920,101 @@ impl Frontend {
             )),
             Err(e) => Err(e),
         }
+    }
+
+    /// Measures how well the calibration fits the pair last detected (`frame`, with
+    /// `self.corners` and the matcher's images from it): up to 300 corners are matched over
+    /// disparities of either sign, then refined in 2-D by Lucas-Kanade, which gives how far
+    /// their rows disagree after rectification. Most disparities negative: the images are
+    /// swapped, an error that says so.
+    fn calibration_check(&mut self, frame: &FrameData) -> Result<CalibrationHealth> {
+        let (lv, rv) = (frame.left.view()?, frame.right.view()?);
+        let max_shift = self
+            .params
+            .stereo
+            .max_disparity
+            .unwrap_or(self.rect.geometry.width);
+        let step = self.corners.len().div_ceil(300).max(1);
+        let (mut pos, mut neg) = (0usize, 0usize);
+        let mut rows: Vec<(f32, f32, f32)> = Vec::new();
+        let mut scratch = MatchScratch::default();
+        let min_score = self.params.stereo.min_score;
+        let sampled = self.corners.len().div_ceil(step);
+        for c in self.corners.iter().step_by(step) {
+            let (x, y) = (c.ix as usize, c.iy as usize);
+            let Some(d) = self
+                .stereo
+                .signed_disparity_with(&mut scratch, x, y, max_shift)
+            else {
+                continue;
+            };
+            if d <= -0.5 {
+                neg += 1;
+                continue;
+            }
+            if d < 0.5 {
+                continue;
+            }
+            pos += 1;
+            let (xf, yf) = (x as f32, y as f32);
+            if let Some(r) = self.lk.refine(&lv, xf, yf, &rv, xf - d, yf, false) {
+                if r.zncc >= min_score {
+                    rows.push((xf, yf, r.y - yf));
+                }
+            }
+        }
+        let decided = pos + neg;
+        if decided >= 20 && neg * 10 > decided * 6 {
+            return Err(Error::InvalidInput(format!(
+                "left and right look swapped: {neg} of {decided} stereo matches have negative \
+                 disparity (the scene appears shifted right in the right image); swap the left \
+                 and right images (--left and --right)"
+            )));
+        }
+        let g = self.rect.geometry;
+        let med = |v: &mut Vec<f32>| -> Option<f64> {
+            if v.is_empty() {
+                return None;
+            }
+            v.sort_by(f32::total_cmp);
+            Some(v[v.len() / 2] as f64)
+        };
+        let part = |keep: &dyn Fn(&(f32, f32, f32)) -> bool| {
+            let mut v: Vec<f32> = rows.iter().filter(|r| keep(r)).map(|r| r.2).collect();
+            if v.len() < 5 {
+                None
+            } else {
+                med(&mut v)
+            }
+        };
+        let (cx, cy) = ((g.width as f32 - 1.0) / 2.0, (g.height as f32 - 1.0) / 2.0);
+        let halves = [
+            (part(&|r| r.0 < cx), part(&|r| r.0 >= cx)),
+            (part(&|r| r.1 < cy), part(&|r| r.1 >= cy)),
+        ];
+        let spread = halves
+            .iter()
+            .filter_map(|h| match h {
+                (Some(a), Some(b)) => Some((a - b).abs()),
+                _ => None,
+            })
+            .fold(0.0, f64::max);
+        let mut all: Vec<f32> = rows.iter().map(|r| r.2).collect();
+        let median = med(&mut all).unwrap_or(f64::NAN);
+        let mut h = CalibrationHealth {
+            row_offset_px: median,
+            row_spread_px: spread,
+            negative_fraction: if decided > 0 {
+                neg as f64 / decided as f64
+            } else {
+                f64::NAN
+            },
+            matches: rows.len(),
+            sampled,
+            warning: None,
+        };
+        h.warning = h.assess();
+        Ok(h)
     }
 
     /// Covariance of a rectified-frame motion's left perturbation → the physical camera's:
@@ -865,6 +1040,53 @@ impl Frontend {
     }
 }
 
+/// How well the calibration fits the images, measured on the first stereo pair of a run:
+/// after rectification a point must lie on the same row in both images, at a positive
+/// disparity.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct CalibrationHealth {
+    /// Median vertical offset of the matches (right row minus left row, px).
+    pub row_offset_px: f64,
+    /// Largest difference of that median between the image's left and right halves, or its
+    /// top and bottom halves (px): a rotation error between the cameras shows here.
+    pub row_spread_px: f64,
+    /// Fraction of the decided matches whose disparity is negative.
+    pub negative_fraction: f64,
+    /// Matches the row offset was measured on, of `sampled` corners.
+    pub matches: usize,
+    pub sampled: usize,
+    /// Why the calibration looks wrong for these images; `None` when it fits.
+    pub warning: Option<String>,
+}
+
+impl CalibrationHealth {
+    /// Rows that disagree by more than this (px) mean the calibration does not fit.
+    pub const MAX_ROW_ERROR_PX: f64 = 0.5;
+
+    fn assess(&self) -> Option<String> {
+        let lim = Self::MAX_ROW_ERROR_PX;
+        if self.sampled >= 50 && self.matches * 10 < self.sampled {
+            return Some(format!(
+                "calibration does not fit these images: only {} of {} corners found a stereo \
+                 match on their row (rows may disagree by more than 2 px: wrong calibration file, \
+                 or images of another size or camera)",
+                self.matches, self.sampled
+            ));
+        }
+        if self.row_offset_px.abs() > lim || self.row_spread_px > lim {
+            return Some(format!(
+                "calibration does not fit these images: after rectification matched rows \
+                 disagree by {:+.2} px (median of {} matches), by up to {:.2} px between image \
+                 halves (limit {lim} px); check the calibration (rotation between the cameras, \
+                 principal points) and that the images are the calibrated size",
+                self.row_offset_px, self.matches, self.row_spread_px
+            ));
+        }
+        None
+    }
+}
+
 /// Motion of the left camera between a reference and a current stereo pair.
 pub fn estimate_pose(
     ref_left: &ImageView<'_>,
@@ -878,8 +1100,20 @@ pub fn estimate_pose(
     let mut a = FrameData::default();
     let mut b = FrameData::default();
     fe.process(ref_left, ref_right, &mut a)?;
+    // Swapped images are an error, not a failed estimate.
+    fe.calibration_check(&a)?;
     fe.process(cur_left, cur_right, &mut b)?;
     Ok(fe.estimate(&a, &b, None, None)?.1)
+}
+
+/// A recent `ok` frame, as the self-check remembers it.
+#[derive(Debug, Clone, Copy)]
+struct CheckSample {
+    inliers: usize,
+    ratio: f64,
+    /// Change of the motion from the prediction: translation (calibration units), rotation
+    /// (rad); `None` without a prediction.
+    change: Option<(f64, f64)>,
 }
 
 /// Visual odometry over a sequence: keeps the previous frame's features and 3-D points and
@@ -897,6 +1131,13 @@ pub struct StereoOdometry {
     origin: Option<Pose>,
     /// Trajectory index of the reference (key) frame.
     keyframe: usize,
+    /// Recent `ok` frames, oldest first (at most `check.history`).
+    history: std::collections::VecDeque<CheckSample>,
+    /// Measured on the first pair.
+    health: Option<CalibrationHealth>,
+    /// Frames skipped since the reference (`skip_frame`): the next measurement spans
+    /// `skipped + 1` frame intervals.
+    skipped: usize,
 }
 
 impl StereoOdometry {
@@ -910,6 +1151,9 @@ impl StereoOdometry {
             statuses: Vec::new(),
             origin: None,
             keyframe: 0,
+            history: Default::default(),
+            health: None,
+            skipped: 0,
         })
     }
 
@@ -918,18 +1162,41 @@ impl StereoOdometry {
         self.frontend.geometry()
     }
 
+    /// The parameters in use: the given ones with every pixel range derived from the rig
+    /// (see [`Params::resolve`]).
+    pub fn params(&self) -> &Params {
+        &self.frontend.params
+    }
+
+    /// How well the calibration fits the images, measured on the first pair (`None` before
+    /// it).
+    pub fn calibration_health(&self) -> Option<&CalibrationHealth> {
+        self.health.as_ref()
+    }
+
     /// Processes the next stereo pair. Returns `None` for the first frame, else the motion from
     /// the previous frame. A frame that cannot be tracked yields an estimate with `ok() == false`;
     /// its pose is extrapolated at constant velocity, the odometry re-initialises on it and the
-    /// run goes on. Errors are reserved for bad input (wrong image size, ...).
+    /// run goes on. Errors are reserved for bad input (wrong image size, left and right
+    /// swapped, ...).
     pub fn process(
         &mut self,
         left: &ImageView<'_>,
         right: &ImageView<'_>,
     ) -> Result<Option<PoseEstimate>> {
         let mut cur = std::mem::take(&mut self.spare);
-        let tracked = self.track_or_detect(left, right, &mut cur)?;
+        let span = self.skipped + 1;
+        self.skipped = 0;
+        // Over skipped frames the constant-velocity prior spans several intervals.
+        let per_frame = self.velocity;
+        if span > 1 {
+            self.velocity = self.velocity.map(|v| power(&v, span as f64));
+        }
+        let (tracked, narrowed) = self.track_or_detect(left, right, &mut cur)?;
         let Some(reference) = self.reference.take() else {
+            if self.health.is_none() {
+                self.health = Some(self.frontend.calibration_check(&cur)?);
+            }
             self.reference = Some(cur);
             // After a reset the trajectory continues from its last pose.
             let start = self
@@ -942,15 +1209,23 @@ impl StereoOdometry {
             self.keyframe = self.trajectory.len() - 1;
             return Ok(None);
         };
-        let (rect_motion, mut est) =
+        let (mut rect_motion, mut est) =
             self.frontend
                 .estimate(&reference, &cur, self.velocity.as_ref(), tracked)?;
+        if self.frontend.params.check.enabled {
+            (rect_motion, est) =
+                self.self_check(&reference, &mut cur, rect_motion, est, narrowed)?;
+        }
         let last = *self.trajectory.last().unwrap_or(&Pose::identity());
         let kf_pose = self.trajectory.get(self.keyframe).copied().unwrap_or(last);
         est.reference_frame = self.keyframe;
         let (pose, keep_keyframe) = match rect_motion {
             Some(m) => {
-                self.velocity = Some(m);
+                self.velocity = Some(if span > 1 {
+                    power(&m, 1.0 / span as f64)
+                } else {
+                    m
+                });
                 // Measured against the keyframe; below the flow threshold the keyframe stays.
                 (
                     kf_pose.then(&est.motion.to_pose()),
@@ -960,6 +1235,7 @@ impl StereoOdometry {
             // Lost: carry on at constant velocity so the path does not jump back, and
             // re-initialise on this frame.
             None => {
+                self.velocity = per_frame;
                 let v = self
                     .velocity
                     .map_or(Isometry3::identity(), |v| self.frontend.to_physical(&v));
@@ -983,34 +1259,250 @@ impl StereoOdometry {
         Ok(Some(est))
     }
 
+    /// The self-check (see `CheckParams`): judges the first measurement against the recent
+    /// frames and the prediction; when it fails (or the first measurement failed on features
+    /// found with narrowed searches) the frame is measured again with the full search, and
+    /// that measurement is accepted only with the usual support and either agreement with
+    /// the prediction, agreement with the first measurement, or strong support of its own.
+    fn self_check(
+        &mut self,
+        reference: &FrameData,
+        cur: &mut FrameData,
+        first_motion: Option<Isometry3<f64>>,
+        first: PoseEstimate,
+        narrowed: bool,
+    ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
+        let mut check = SelfCheck::default();
+        let prior = self.velocity;
+        match first_motion {
+            Some(m) => {
+                let j = self.judge(&first, &m, prior.as_ref());
+                check.weak_inliers = j.weak_inliers;
+                check.weak_ratio = j.weak_ratio;
+                check.prediction = j.prediction;
+                if !check.fired() {
+                    self.remember(&first, j.change);
+                    return Ok((first_motion, PoseEstimate { check, ..first }));
+                }
+            }
+            None => {
+                check.first_failed = true;
+                // Nothing a full search could add: the first measurement was one.
+                if !narrowed && prior.is_none() {
+                    return Ok((None, PoseEstimate { check, ..first }));
+                }
+            }
+        }
+        check.retried = true;
+        self.frontend.redetect(cur)?;
+        let (second_motion, second) = self.frontend.estimate(reference, cur, None, None)?;
+        let Some(m2) = second_motion else {
+            let reason = match first_motion {
+                Some(_) => format!(
+                    "self-check: {}; the full re-match failed too: {}",
+                    self.describe(&first, &check),
+                    second.reason
+                ),
+                None => second.reason.clone(),
+            };
+            check.rejected = first_motion.is_some();
+            return Ok((
+                None,
+                PoseEstimate {
+                    reason,
+                    check,
+                    ..second
+                },
+            ));
+        };
+        let j = self.judge(&second, &m2, prior.as_ref());
+        let agrees = first_motion.is_some_and(|m1| self.agree(&m1, &first, &m2, &second));
+        let strong = first_motion.is_none() && j.strong;
+        if !(j.weak_inliers || j.weak_ratio) && (!j.prediction || agrees || strong) {
+            self.remember(&second, j.change);
+            return Ok((second_motion, PoseEstimate { check, ..second }));
+        }
+        check.rejected = true;
+        let reason = format!(
+            "self-check: {}; the full re-match ({} inliers of {} matches) {}",
+            self.describe(&first, &check),
+            second.num_inliers,
+            second.num_matches,
+            if j.weak_inliers || j.weak_ratio {
+                "has weak support too"
+            } else {
+                "disagrees with both the prediction and the first measurement"
+            }
+        );
+        Ok((
+            None,
+            PoseEstimate::failed(
+                TrackingStatus::Degenerate,
+                second.num_features,
+                second.num_matches,
+                reason,
+            )
+            .with_check(check),
+        ))
+    }
+
+    /// What fired on the first measurement, in words with its numbers.
+    fn describe(&self, e: &PoseEstimate, c: &SelfCheck) -> String {
+        let (mi, mr) = self.recent_support();
+        let mut parts = Vec::new();
+        if c.first_failed {
+            parts.push(format!("first measurement failed ({})", e.reason));
+        }
+        if c.weak_inliers {
+            parts.push(format!(
+                "{} inliers against a recent median of {mi:.0}",
+                e.num_inliers
+            ));
+        }
+        if c.weak_ratio {
+            parts.push(format!(
+                "inlier ratio {:.2} against a recent median of {mr:.2}",
+                e.num_inliers as f64 / e.num_matches.max(1) as f64
+            ));
+        }
+        if c.prediction {
+            parts.push("motion far from the constant-velocity prediction".into());
+        }
+        parts.join(", ")
+    }
+
+    /// Medians of the recent frames' inlier counts and ratios (NaN without history).
+    fn recent_support(&self) -> (f64, f64) {
+        if self.history.is_empty() {
+            return (f64::NAN, f64::NAN);
+        }
+        let med = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        (
+            med(self.history.iter().map(|h| h.inliers as f64).collect()),
+            med(self.history.iter().map(|h| h.ratio).collect()),
+        )
+    }
+
+    /// Judges one measurement (`m` in the rectified frame) against the history and `prior`.
+    fn judge(
+        &self,
+        e: &PoseEstimate,
+        m: &Isometry3<f64>,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Judgement {
+        let c = self.frontend.params.check;
+        let ratio = e.num_inliers as f64 / e.num_matches.max(1) as f64;
+        let mut j = Judgement::default();
+        // Support needs a few frames to compare with.
+        if self.history.len() >= 3 {
+            let (mi, mr) = self.recent_support();
+            j.weak_inliers = (e.num_inliers as f64) < c.min_inlier_fraction * mi;
+            j.weak_ratio = ratio < c.min_ratio_fraction * mr;
+            j.strong = e.num_inliers as f64 >= 2.0 * c.min_inlier_fraction * mi
+                && ratio >= 0.5 * (1.0 + c.min_ratio_fraction) * mr;
+        } else {
+            j.strong = true;
+        }
+        if let Some(p) = prior {
+            let (dt, dr) = motion_change(p, m);
+            j.change = Some((dt, dr));
+            let (var_t, var_r) = covariance_traces(e.covariance.as_ref());
+            let rms = |f: &dyn Fn(&(f64, f64)) -> f64| {
+                let v: Vec<f64> = self
+                    .history
+                    .iter()
+                    .filter_map(|h| h.change.as_ref().map(f))
+                    .collect();
+                if v.is_empty() {
+                    0.0
+                } else {
+                    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+                }
+            };
+            let b = self.frontend.rect.geometry.baseline;
+            let step = p.translation.vector.norm();
+            let proc_t = rms(&|c| c.0).max(c.min_step_change * step).max(2e-3 * b);
+            let proc_r = rms(&|c| c.1).max(c.min_rotation_change_deg.to_radians());
+            let sig_t = (var_t + proc_t * proc_t).sqrt();
+            let sig_r = (var_r + proc_r * proc_r).sqrt();
+            j.prediction = dt > c.prediction_gate * sig_t || dr > c.prediction_gate * sig_r;
+        }
+        j
+    }
+
+    /// Whether two measurements of the same motion agree within the gate (their covariances
+    /// and the smallest always-allowed change).
+    fn agree(
+        &self,
+        m1: &Isometry3<f64>,
+        e1: &PoseEstimate,
+        m2: &Isometry3<f64>,
+        e2: &PoseEstimate,
+    ) -> bool {
+        let c = self.frontend.params.check;
+        let (dt, dr) = motion_change(m1, m2);
+        let (t1, r1) = covariance_traces(e1.covariance.as_ref());
+        let (t2, r2) = covariance_traces(e2.covariance.as_ref());
+        let step = m2.translation.vector.norm();
+        let b = self.frontend.rect.geometry.baseline;
+        dt <= c.prediction_gate * (t1 + t2).sqrt() + c.min_step_change * step + 2e-3 * b
+            && dr <= c.prediction_gate * (r1 + r2).sqrt() + c.min_rotation_change_deg.to_radians()
+    }
+
+    fn remember(&mut self, e: &PoseEstimate, change: Option<(f64, f64)>) {
+        let n = self.frontend.params.check.history;
+        self.history.push_back(CheckSample {
+            inliers: e.num_inliers,
+            ratio: e.num_inliers as f64 / e.num_matches.max(1) as f64,
+            change,
+        });
+        while self.history.len() > n {
+            self.history.pop_front();
+        }
+    }
+
     /// Fills `cur` from the pair. With a reference, a motion prior and `temporal.track`, the
     /// reference features are tracked first and new corners fill the free buckets; the tracks'
     /// correspondences are returned. Otherwise (or when fewer than three times
     /// `motion.min_inliers` tracks survive) every corner is detected and stereo-matched anew.
+    /// New corners are searched first at the disparities the tracks (or, without tracking,
+    /// the reference frame) show. The flag says whether anything was narrowed that way, so
+    /// that a full search could find more.
     fn track_or_detect(
         &mut self,
         left: &ImageView<'_>,
         right: &ImageView<'_>,
         cur: &mut FrameData,
-    ) -> Result<Option<Vec<Correspondence>>> {
+    ) -> Result<(Option<Vec<Correspondence>>, bool)> {
         let fe = &mut self.frontend;
-        let (Some(reference), Some(prior), true) =
-            (&self.reference, &self.velocity, fe.params.temporal.track)
-        else {
+        let Some(reference) = &self.reference else {
             fe.process(left, right, cur)?;
-            return Ok(None);
+            return Ok((None, false));
         };
         fe.prepare(left, right, cur)?;
         cur.feats.clear();
         cur.desc.clear();
+        let (Some(prior), true) = (&self.velocity, fe.params.temporal.track) else {
+            let range = fe.disparity_range(&reference.feats);
+            fe.detect_and_match(cur, range)?;
+            return Ok((None, range.is_some()));
+        };
         let corrs = fe.track(reference, cur, prior)?;
         let tracked = corrs.len() >= 3 * fe.params.motion.min_inliers;
         if !tracked {
             cur.feats.clear();
             cur.desc.clear();
         }
-        fe.detect_and_match(cur)?;
-        Ok(tracked.then_some(corrs))
+        let range = if tracked {
+            fe.disparity_range(&cur.feats)
+        } else {
+            fe.disparity_range(&reference.feats)
+        };
+        fe.detect_and_match(cur, range)?;
+        Ok((tracked.then_some(corrs), true))
     }
 
     /// Poses `T_0_i` of the left camera, one per processed frame.
@@ -1021,6 +1513,24 @@ impl StereoOdometry {
     /// Status of each processed frame (the first is `Ok`).
     pub fn statuses(&self) -> &[TrackingStatus] {
         &self.statuses
+    }
+
+    /// Records a frame that could not be read (or was dropped) so that the trajectory keeps
+    /// one pose per input frame: its pose is extrapolated at constant velocity, the frame is
+    /// `lost`, and tracking re-initialises on the next pair.
+    pub fn skip_frame(&mut self) {
+        let last = *self.trajectory.last().unwrap_or(&Pose::identity());
+        let pose = match (self.trajectory.is_empty(), self.velocity) {
+            (true, _) => self.origin.take().unwrap_or(last),
+            (false, Some(v)) => last.then(&Motion(self.frontend.to_physical(&v)).to_pose()),
+            (false, None) => last,
+        };
+        self.trajectory.push(pose);
+        self.statuses.push(TrackingStatus::Lost);
+        // The next pair is measured against the same reference, over one more frame.
+        if self.reference.is_some() {
+            self.skipped += 1;
+        }
     }
 
     /// Restarts tracking with the next frame placed at `pose` (e.g. the last pose of an
@@ -1037,6 +1547,41 @@ impl StereoOdometry {
     }
 }
 
+/// What the self-check found on one measurement.
+#[derive(Debug, Clone, Copy, Default)]
+struct Judgement {
+    weak_inliers: bool,
+    weak_ratio: bool,
+    prediction: bool,
+    /// Support well above the weak limits (or no history to compare with).
+    strong: bool,
+    change: Option<(f64, f64)>,
+}
+
+/// `m` raised to the power `k` along its screw (rotation angle and translation scaled by `k`;
+/// exact for the constant-velocity use here up to the screw's pitch).
+fn power(m: &Isometry3<f64>, k: f64) -> Isometry3<f64> {
+    let r = nalgebra::UnitQuaternion::from_scaled_axis(m.rotation.scaled_axis() * k);
+    Isometry3::from_parts((m.translation.vector * k).into(), r)
+}
+
+/// Size of the difference of two motions: |translation| and rotation angle (rad) of
+/// `b · a⁻¹`.
+fn motion_change(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    let d = b * a.inverse();
+    (d.translation.vector.norm(), d.rotation.angle())
+}
+
+/// Traces of the translation and rotation blocks of a pose covariance (0 without one).
+fn covariance_traces(c: Option<&Matrix6<f64>>) -> (f64, f64) {
+    c.map_or((0.0, 0.0), |c| {
+        (
+            c[(0, 0)] + c[(1, 1)] + c[(2, 2)],
+            c[(3, 3)] + c[(4, 4)] + c[(5, 5)],
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1045,7 +1590,7 @@ mod tests {
     #[test]
     fn covariance_follows_the_motion_into_physical_axes() {
         // The paper's toed-in rig: the rectified frame is rotated against the physical camera.
-        let fe = Frontend::new(&crate::synth::paper_rig(), &Params::paper_rig()).unwrap();
+        let fe = Frontend::new(&crate::synth::paper_rig(), &Params::default()).unwrap();
         assert!(rotation_angle(&fe.rect.r_rect_left) > 0.05);
         let m = iso_from_rt(
             &so3_exp(&Vector3::new(0.01, -0.05, 0.02)),

@@ -349,6 +349,25 @@ impl PyStereoRig {
     }
 }
 
+/// A field value as Python writes it (`None`, `True`, `256`).
+trait PyRepr {
+    fn py_repr(&self) -> String;
+}
+macro_rules! py_repr_debug {
+    ($($t:ty),*) => { $(impl PyRepr for $t { fn py_repr(&self) -> String { format!("{self:?}") } })* };
+}
+py_repr_debug!(usize, u64, f32, f64);
+impl PyRepr for bool {
+    fn py_repr(&self) -> String {
+        if *self { "True" } else { "False" }.into()
+    }
+}
+impl<T: PyRepr> PyRepr for Option<T> {
+    fn py_repr(&self) -> String {
+        self.as_ref().map_or_else(|| "None".into(), PyRepr::py_repr)
+    }
+}
+
 /// Generates a parameter-section class with a property per field (defaults from Rust).
 macro_rules! section {
     ($py:ident, $rust:ty, $name:literal, { $($field:ident : $t:ty),* $(,)? }) => {
@@ -372,7 +391,7 @@ macro_rules! section {
                     Ok(d)
                 }
                 fn __repr__(&self) -> String {
-                    let parts: Vec<String> = vec![$(format!("{}={:?}", stringify!($field), self.inner.$field)),*];
+                    let parts: Vec<String> = vec![$(format!("{}={}", stringify!($field), self.inner.$field.py_repr())),*];
                     format!("{}({})", $name, parts.join(", "))
                 }
             }
@@ -382,14 +401,14 @@ macro_rules! section {
 
 section!(PyPreprocessParams, crate::preprocess::PreprocessParams, "PreprocessParams", { equalize_histogram: bool, denoise_sigma: f32 });
 section!(PyHarrisParams, crate::harris::HarrisParams, "HarrisParams", {
-    k: f32, sigma: f32, nms_radius: usize, quality: f32, bucket_size: usize, max_per_bucket: usize, max_corners: usize, border: usize, subpixel: bool, half_resolution: bool
+    k: f32, sigma: f32, nms_radius: usize, quality: f32, bucket_size: Option<usize>, buckets: usize, max_per_bucket: usize, max_corners: usize, border: usize, subpixel: bool, half_resolution: bool
 });
 section!(PyStereoParams, crate::ncc::StereoParams, "StereoParams", {
-    radius: usize, min_disparity: usize, max_disparity: usize, min_score: f32, uniqueness_margin: f32, lr_tolerance: f32, min_patch_std: f32, lr_search_radius: usize
+    radius: usize, min_disparity: usize, max_disparity: Option<usize>, min_score: f32, uniqueness_margin: f32, lr_tolerance: f32, min_patch_std: f32, lr_search_radius: usize
 });
 section!(PyLkParams, crate::lk::LkParams, "LkParams", { radius: usize, max_iterations: usize, epsilon: f32, max_shift: f32 });
 section!(PyTemporalParams, crate::temporal::TemporalParams, "TemporalParams", {
-    radius: usize, search_radius: usize, search_radius_predicted: usize, min_score: f32, uniqueness_margin: f32, circular_tolerance: f32, scale_aware: bool, track: bool, track_max_shift: f32, new_per_bucket: usize
+    radius: usize, search_radius: Option<usize>, search_radius_predicted: Option<usize>, min_score: f32, uniqueness_margin: f32, circular_tolerance: f32, scale_aware: bool, track: bool, track_max_shift: f32, new_per_bucket: usize
 });
 section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
     ransac_iterations: usize, ransac_confidence: f64, inlier_threshold: f64, min_inliers: usize, seed: u64,
@@ -397,6 +416,10 @@ section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
 });
 
 section!(PyKeyframeParams, crate::params::KeyframeParams, "KeyframeParams", { min_flow_px: f64 });
+section!(PySceneParams, crate::params::SceneParams, "SceneParams", { min_depth_baselines: f64, max_flow: f64, predicted_flow: f64 });
+section!(PyCheckParams, crate::params::CheckParams, "CheckParams", {
+    enabled: bool, min_inlier_fraction: f64, min_ratio_fraction: f64, prediction_gate: f64, min_step_change: f64, min_rotation_change_deg: f64, history: usize
+});
 
 /// All pipeline parameters, nested by stage. Defaults are Rust's `Params::default()`.
 #[pyclass(name = "Params", module = "stereovo_rs")]
@@ -415,6 +438,10 @@ struct PyParams {
     motion: Py<PyMotionParams>,
     #[pyo3(get, set)]
     keyframe: Py<PyKeyframeParams>,
+    #[pyo3(get, set)]
+    scene: Py<PySceneParams>,
+    #[pyo3(get, set)]
+    check: Py<PyCheckParams>,
     /// Worker threads: 1 = single-threaded, 0 = all cores (results are identical).
     #[pyo3(get, set)]
     threads: usize,
@@ -435,6 +462,8 @@ impl PyParams {
             temporal: Py::new(py, PyTemporalParams { inner: p.temporal })?,
             motion: Py::new(py, PyMotionParams { inner: p.motion })?,
             keyframe: Py::new(py, PyKeyframeParams { inner: p.keyframe })?,
+            scene: Py::new(py, PySceneParams { inner: p.scene })?,
+            check: Py::new(py, PyCheckParams { inner: p.check })?,
             threads: p.threads,
         })
     }
@@ -447,6 +476,8 @@ impl PyParams {
             temporal: self.temporal.borrow(py).inner,
             motion: self.motion.borrow(py).inner,
             keyframe: self.keyframe.borrow(py).inner,
+            scene: self.scene.borrow(py).inner,
+            check: self.check.borrow(py).inner,
             threads: self.threads,
         }
     }
@@ -458,7 +489,7 @@ impl PyParams {
     fn new(py: Python<'_>) -> PyResult<Self> {
         Self::from_rust(py, &crate::Params::default())
     }
-    /// Settings for the paper's rig (wide disparity range and search windows).
+    /// The paper's rig with its pixel ranges written out (what the defaults derive for it).
     #[staticmethod]
     fn paper_rig(py: Python<'_>) -> PyResult<Self> {
         Self::from_rust(py, &crate::Params::paper_rig())
@@ -474,13 +505,16 @@ impl PyParams {
     }
     fn __repr__(&self, py: Python<'_>) -> String {
         format!(
-            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  threads={})",
+            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  keyframe={},\n  scene={},\n  check={},\n  threads={})",
             self.preprocess.borrow(py).__repr__(),
             self.harris.borrow(py).__repr__(),
             self.stereo.borrow(py).__repr__(),
             self.lk.borrow(py).__repr__(),
             self.temporal.borrow(py).__repr__(),
             self.motion.borrow(py).__repr__(),
+            self.keyframe.borrow(py).__repr__(),
+            self.scene.borrow(py).__repr__(),
+            self.check.borrow(py).__repr__(),
             self.threads
         )
     }
@@ -596,12 +630,120 @@ impl PyPoseEstimate {
     fn reference_frame(&self) -> usize {
         self.inner.reference_frame
     }
+    /// What the per-frame self-check of StereoOdometry found.
+    #[getter]
+    fn check(&self) -> PySelfCheck {
+        PySelfCheck {
+            inner: self.inner.check,
+        }
+    }
     fn __repr__(&self) -> String {
         let t = self.inner.motion.translation();
         let e = euler_xyz_deg(&self.inner.motion.rotation());
         format!(
             "PoseEstimate(status={:?}, translation=[{:.6}, {:.6}, {:.6}], euler_deg=[{:.5}, {:.5}, {:.5}], matches={}, inliers={}, rms_error={:.3})",
             self.inner.status.as_str(), t.x, t.y, t.z, e[0], e[1], e[2], self.inner.num_matches, self.inner.num_inliers, self.inner.rms_error
+        )
+    }
+}
+
+/// The self-check's findings for one frame.
+#[pyclass(name = "SelfCheck", module = "stereovo_rs", frozen)]
+struct PySelfCheck {
+    inner: crate::pipeline::SelfCheck,
+}
+
+#[pymethods]
+impl PySelfCheck {
+    /// Fewer inliers than check.min_inlier_fraction of the recent median.
+    #[getter]
+    fn weak_inliers(&self) -> bool {
+        self.inner.weak_inliers
+    }
+    /// Inlier ratio below check.min_ratio_fraction of the recent median.
+    #[getter]
+    fn weak_ratio(&self) -> bool {
+        self.inner.weak_ratio
+    }
+    /// The motion's change from the constant-velocity prediction exceeded the gate.
+    #[getter]
+    fn prediction(&self) -> bool {
+        self.inner.prediction
+    }
+    /// The first measurement failed outright.
+    #[getter]
+    fn first_failed(&self) -> bool {
+        self.inner.first_failed
+    }
+    /// The frame was measured again with the full search.
+    #[getter]
+    fn retried(&self) -> bool {
+        self.inner.retried
+    }
+    /// The check rejected the frame.
+    #[getter]
+    fn rejected(&self) -> bool {
+        self.inner.rejected
+    }
+    /// Whether any check fired on the first measurement.
+    #[getter]
+    fn fired(&self) -> bool {
+        self.inner.fired()
+    }
+    fn __repr__(&self) -> String {
+        let c = &self.inner;
+        format!(
+            "SelfCheck(weak_inliers={}, weak_ratio={}, prediction={}, first_failed={}, retried={}, rejected={})",
+            c.weak_inliers.py_repr(), c.weak_ratio.py_repr(), c.prediction.py_repr(),
+            c.first_failed.py_repr(), c.retried.py_repr(), c.rejected.py_repr()
+        )
+    }
+}
+
+/// How well the calibration fits the images, measured on the first stereo pair.
+#[pyclass(name = "CalibrationHealth", module = "stereovo_rs", frozen)]
+struct PyCalibrationHealth {
+    inner: crate::pipeline::CalibrationHealth,
+}
+
+#[pymethods]
+impl PyCalibrationHealth {
+    /// Median vertical offset of the stereo matches after rectification (px).
+    #[getter]
+    fn row_offset_px(&self) -> f64 {
+        self.inner.row_offset_px
+    }
+    /// Largest difference of that median between image halves (px).
+    #[getter]
+    fn row_spread_px(&self) -> f64 {
+        self.inner.row_spread_px
+    }
+    /// Fraction of the matches with negative disparity.
+    #[getter]
+    fn negative_fraction(&self) -> f64 {
+        self.inner.negative_fraction
+    }
+    /// Matches the row offset was measured on.
+    #[getter]
+    fn matches(&self) -> usize {
+        self.inner.matches
+    }
+    /// Corners sampled.
+    #[getter]
+    fn sampled(&self) -> usize {
+        self.inner.sampled
+    }
+    /// Why the calibration looks wrong for these images; None when it fits.
+    #[getter]
+    fn warning(&self) -> Option<String> {
+        self.inner.warning.clone()
+    }
+    fn __repr__(&self) -> String {
+        let h = &self.inner;
+        format!(
+            "CalibrationHealth(row_offset_px={:.3}, row_spread_px={:.3}, negative_fraction={:.3}, matches={}, sampled={}, warning={})",
+            h.row_offset_px, h.row_spread_px, h.negative_fraction, h.matches, h.sampled,
+            h.warning.as_ref().map_or("None".to_string(), |w| format!("{w:?}"))
         )
     }
 }
@@ -700,6 +842,36 @@ impl PyStereoOdometry {
     #[getter]
     fn statuses(&self) -> Vec<&'static str> {
         self.inner.statuses().iter().map(|s| s.as_str()).collect()
+    }
+
+    /// The parameters in use: the given ones with every pixel range derived from the rig.
+    #[getter]
+    fn params(&self, py: Python<'_>) -> PyResult<PyParams> {
+        PyParams::from_rust(py, self.inner.params())
+    }
+
+    /// How well the calibration fits the images (measured on the first pair; None before).
+    #[getter]
+    fn calibration_health(&self) -> Option<PyCalibrationHealth> {
+        self.inner
+            .calibration_health()
+            .map(|h| PyCalibrationHealth { inner: h.clone() })
+    }
+
+    /// Warnings about the input so far (calibration that does not fit the images).
+    #[getter]
+    fn warnings(&self) -> Vec<String> {
+        self.inner
+            .calibration_health()
+            .and_then(|h| h.warning.clone())
+            .into_iter()
+            .collect()
+    }
+
+    /// Records an input frame that could not be read: its pose is extrapolated at constant
+    /// velocity and its status is "lost", so the trajectory keeps one pose per input frame.
+    fn skip_frame(&mut self) {
+        self.inner.skip_frame();
     }
 
     /// Writes the trajectory as KITTI (12 numbers a line) or TUM (t tx ty tz qx qy qz qw).
@@ -972,6 +1144,10 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTemporalParams>()?;
     m.add_class::<PyMotionParams>()?;
     m.add_class::<PyKeyframeParams>()?;
+    m.add_class::<PySceneParams>()?;
+    m.add_class::<PyCheckParams>()?;
+    m.add_class::<PySelfCheck>()?;
+    m.add_class::<PyCalibrationHealth>()?;
     m.add_class::<PyPoseEstimate>()?;
     m.add_class::<PyStereoOdometry>()?;
     m.add_class::<PyEvaluation>()?;
@@ -1019,7 +1195,7 @@ mod stages {
         let im = image_arg(img, "img")?;
         let p = crate::harris::HarrisParams {
             max_corners,
-            bucket_size,
+            bucket_size: Some(bucket_size),
             subpixel: false,
             ..Default::default()
         };
@@ -1059,7 +1235,7 @@ mod stages {
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let (l, r) = (image_arg(left, "left")?, image_arg(right, "right")?);
         let mut p = crate::ncc::StereoParams {
-            max_disparity,
+            max_disparity: Some(max_disparity),
             radius,
             ..Default::default()
         };

@@ -29,6 +29,21 @@ pub enum Shape {
     },
 }
 
+/// What a surface's texture looks like.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Pattern {
+    /// Soft-edged random blocks at several scales over smooth noise (`scale` per coarse
+    /// block): corners of every size, nothing repeats.
+    #[default]
+    Blocks,
+    /// A brick wall: bricks of `scale` x `scale`/3 in half-offset courses, light mortar
+    /// joints, each brick a little different: strongly periodic along both axes.
+    Bricks,
+    /// Gravel: stones of about `scale` across, scattered one per cell, over dark sand:
+    /// fine, statistically repetitive texture.
+    Gravel,
+}
+
 /// A textured surface: shape, texture seed and texture scale (world units per coarse block).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Surface {
@@ -37,6 +52,7 @@ pub struct Surface {
     pub scale: f64,
     /// Brightness gain (1 = neutral), so faces of a box differ like lit faces do.
     pub gain: f64,
+    pub pattern: Pattern,
 }
 
 /// A scene of textured surfaces.
@@ -118,7 +134,87 @@ fn texture(s: f64, t: f64, scale: f64, seed: u64) -> f64 {
         + 0.1 * lattice(s, t, 0.15 * scale, seed ^ 0x33, smooth)
 }
 
+/// Brick wall texture in [0, 1]: courses of height `scale`/3, bricks `scale` long, offset by
+/// half a brick every other course; joints 1/12 of a course wide.
+fn bricks(s: f64, t: f64, scale: f64, seed: u64) -> f64 {
+    let (bw, bh) = (scale, scale / 3.0);
+    let row = (t / bh).floor();
+    let shift = if (row as i64).rem_euclid(2) == 1 {
+        0.5 * bw
+    } else {
+        0.0
+    };
+    let col = ((s + shift) / bw).floor();
+    let (fs, ft) = ((s + shift) / bw - col, t / bh - row);
+    let joint = bh / 12.0;
+    let (ds, dt) = ((fs.min(1.0 - fs)) * bw, (ft.min(1.0 - ft)) * bh);
+    let smooth = |f: f64| f * f * f * (f * (f * 6.0 - 15.0) + 10.0);
+    let grain = 0.08 * lattice(s, t, 0.05 * scale, seed ^ 0x77, smooth);
+    // A soft edge on the joints, as a rendered (not aliased) line.
+    let mortar = 1.0 - smoothstep(0.5 * joint, joint, ds.min(dt));
+    let brick = 0.3 + 0.25 * hash3(col as i64, row as i64, seed) + grain;
+    brick + (0.8 - brick) * mortar
+}
+
+/// Gravel texture in [0, 1]: in every `scale`-sized cell one stone (a soft disc of hashed
+/// position, radius and brightness) over dark, fine-grained sand.
+fn gravel(s: f64, t: f64, scale: f64, seed: u64) -> f64 {
+    let smooth = |f: f64| f * f * f * (f * (f * 6.0 - 15.0) + 10.0);
+    let mut v = 0.15 + 0.1 * lattice(s, t, 0.2 * scale, seed ^ 0x19, smooth);
+    let (cs, ct) = ((s / scale).floor() as i64, (t / scale).floor() as i64);
+    for dj in -1..=1 {
+        for di in -1..=1 {
+            let (i, j) = (cs + di, ct + dj);
+            let px = (i as f64 + hash3(i, j, seed)) * scale;
+            let py = (j as f64 + hash3(i, j, seed ^ 0x3C)) * scale;
+            let rad = scale * (0.35 + 0.25 * hash3(i, j, seed ^ 0x5D));
+            let d = ((s - px).powi(2) + (t - py).powi(2)).sqrt();
+            let cover = 1.0 - smoothstep(0.8 * rad, rad, d);
+            if cover > 0.0 {
+                // Stones are lit from above: brighter towards one side.
+                let shade = 0.1 * (py - t) / rad;
+                let stone = 0.45 + 0.4 * hash3(i, j, seed ^ 0x7E) + shade;
+                v += (stone - v) * cover;
+            }
+        }
+    }
+    v.clamp(0.0, 1.0)
+}
+
 impl Scene {
+    /// Adds a plane with the given texture pattern.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_plane_with(
+        &mut self,
+        origin: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+        seed: u64,
+        scale: f64,
+        pattern: Pattern,
+    ) {
+        self.add_plane(origin, u, v, seed, scale);
+        if let Some(last) = self.surfaces.last_mut() {
+            last.pattern = pattern;
+        }
+    }
+
+    /// Adds a box (see [`Scene::add_box`]) whose faces have the given texture pattern.
+    pub fn add_box_with(
+        &mut self,
+        min: Vector3<f64>,
+        size: Vector3<f64>,
+        seed: u64,
+        scale: f64,
+        pattern: Pattern,
+    ) {
+        let n = self.surfaces.len();
+        self.add_box(min, size, seed, scale);
+        for f in &mut self.surfaces[n..] {
+            f.pattern = pattern;
+        }
+    }
+
     pub fn add_plane(
         &mut self,
         origin: Vector3<f64>,
@@ -136,6 +232,7 @@ impl Scene {
             seed,
             scale,
             gain: 1.0,
+            pattern: Pattern::Blocks,
         });
     }
 
@@ -160,6 +257,7 @@ impl Scene {
                 seed: seed.wrapping_add(k as u64 * 7919),
                 scale,
                 gain,
+                pattern: Pattern::Blocks,
             });
         }
     }
@@ -193,7 +291,12 @@ impl Scene {
                 (p.dot(&u), p.dot(&v))
             };
             best_t = t;
-            val = (25.0 + 210.0 * texture(a, b, s.scale, s.seed) * s.gain).clamp(0.0, 255.0);
+            let tex = match s.pattern {
+                Pattern::Blocks => texture(a, b, s.scale, s.seed),
+                Pattern::Bricks => bricks(a, b, s.scale, s.seed),
+                Pattern::Gravel => gravel(a, b, s.scale, s.seed),
+            };
+            val = (25.0 + 210.0 * tex * s.gain).clamp(0.0, 255.0);
         }
         val
     }

@@ -18,10 +18,12 @@ use crate::image::ImageView;
 pub struct TemporalParams {
     /// Descriptor patch half-size.
     pub radius: usize,
-    /// Search half-window (px) around the predicted position when there is no motion prior.
-    pub search_radius: usize,
-    /// Search half-window (px) when the position is predicted from the previous motion.
-    pub search_radius_predicted: usize,
+    /// Search half-window (px) around the same pixel when there is no motion prior. `None`
+    /// (the default) derives it from the image: `scene.max_flow` of the image width.
+    pub search_radius: Option<usize>,
+    /// Search half-window (px) around the position the previous motion predicts. `None` (the
+    /// default): `scene.predicted_flow` of the image width.
+    pub search_radius_predicted: Option<usize>,
     pub min_score: f32,
     /// Best score must beat the runner-up by this margin.
     pub uniqueness_margin: f32,
@@ -55,8 +57,8 @@ impl Default for TemporalParams {
     fn default() -> Self {
         Self {
             radius: 5,
-            search_radius: 220,
-            search_radius_predicted: 40,
+            search_radius: None,
+            search_radius_predicted: None,
             min_score: 0.8,
             uniqueness_margin: 0.02,
             circular_tolerance: 0.5,
@@ -76,8 +78,14 @@ impl TemporalParams {
                 format!("must be in 1..=20, got {}", self.radius),
             ));
         }
-        if self.search_radius == 0 || self.search_radius_predicted == 0 {
+        if self.search_radius == Some(0) {
             return Err(Error::param("temporal.search_radius", "must be > 0"));
+        }
+        if self.search_radius_predicted == Some(0) {
+            return Err(Error::param(
+                "temporal.search_radius_predicted",
+                "must be > 0",
+            ));
         }
         if self.new_per_bucket == 0 {
             return Err(Error::param(

@@ -97,7 +97,13 @@ fn full_run_interrupted_run_and_corrupt_images() {
     let out3 = dir.join("est3.txt");
     let log3 = dir.join("log3.csv");
     assert_eq!(run(&dir, &out3, &["--log", log3.to_str().unwrap()]), 0);
-    assert_eq!(load_trajectory(&out3).unwrap().0.len(), 7);
+    // One line per input frame: the unreadable frame gets the extrapolated pose, so every
+    // later line still belongs to its ground-truth frame.
+    let (skipping, _) = load_trajectory(&out3).unwrap();
+    assert_eq!(skipping.len(), 8);
+    let ev = stereovo::eval::evaluate(&gt, &skipping).unwrap();
+    // Frame 6 is measured against frame 4, over two intervals; bound as for the full run.
+    assert!(ev.final_drift_percent < 1.0, "with a skipped frame: {ev}");
     assert!(std::fs::read_to_string(&log3)
         .unwrap()
         .contains("5,unreadable"));
@@ -111,6 +117,28 @@ fn full_run_interrupted_run_and_corrupt_images() {
         5,
         "frames before the bad one are kept"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn swapped_cameras_are_an_error() {
+    let dir = tmpdir("swap");
+    recording(&dir);
+    let args: Vec<String> = [
+        "stereovo".into(),
+        "run".into(),
+        "--quiet".into(),
+        "--calib".into(),
+        dir.join("rig.toml").display().to_string(),
+        "--left".into(),
+        dir.join("right").display().to_string(),
+        "--right".into(),
+        dir.join("left").display().to_string(),
+        "--out".into(),
+        dir.join("est.txt").display().to_string(),
+    ]
+    .to_vec();
+    assert_eq!(main_with_args(args), 1);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -1,0 +1,297 @@
+//! Rendered drives with several rigs, so that every default is tried on more than one camera:
+//! the paper's toed-in rover closing in on brick boxes over gravel, a KITTI-like car, a
+//! handheld 5 cm depth camera in a room, and a 1 m-baseline 1920x1080 rig. Each returns a
+//! [`SyntheticSequence`] (ground truth included) from the deterministic renderer; `frames`
+//! sets the length. [`step_errors`] compares an estimate's per-frame motions with the truth.
+
+use nalgebra::{Isometry3, Matrix3, Vector3};
+
+use crate::camera::StereoRig;
+use crate::pose::{iso_from_rt, rot_x, rot_y, Motion, Pose};
+use crate::synth::SyntheticSequence;
+use crate::synth::{paper_mounts, paper_rig, render_sequence, Pattern, RenderParams, Scene};
+
+/// A rectified rig from intrinsics (constants known to be valid).
+fn rectified(f: f64, baseline: f64, width: usize, height: usize) -> StereoRig {
+    let k = Matrix3::new(
+        f,
+        0.0,
+        (width as f64 - 1.0) / 2.0,
+        0.0,
+        f,
+        (height as f64 - 1.0) / 2.0,
+        0.0,
+        0.0,
+        1.0,
+    );
+    match StereoRig::rectified(&k, baseline, width, height) {
+        Ok(r) => r,
+        Err(e) => unreachable!("constant rig is valid: {e}"),
+    }
+}
+
+fn render(
+    scene: &Scene,
+    rig: &StereoRig,
+    mount: &Isometry3<f64>,
+    poses: &[Isometry3<f64>],
+    noise: f64,
+) -> SyntheticSequence {
+    render_sequence(
+        scene,
+        rig,
+        mount,
+        poses,
+        &RenderParams {
+            supersample: 1,
+            noise_sigma: noise,
+            noise_seed: 3,
+        },
+    )
+}
+
+/// The paper's toed-in rig (1392x1040, f = 1828 px, 20 cm baseline, 24.7 cm above the ground;
+/// cm) driving 3 cm per frame over gravel towards brick-textured boxes, with a slight
+/// curve and bob: the front box starts 160 cm ahead and ends at 160 - 3 (frames - 1) cm
+/// (37 frames: 52 cm, within 2.6 baselines).
+pub fn paper_rover(frames: usize) -> SyntheticSequence {
+    let mut s = Scene {
+        background: 20,
+        ..Default::default()
+    };
+    s.add_plane_with(
+        Vector3::new(0.0, 24.7, 0.0),
+        Vector3::x(),
+        Vector3::z(),
+        11,
+        1.5,
+        Pattern::Gravel,
+    );
+    s.add_box_with(
+        Vector3::new(-25.0, -20.0, 160.0),
+        Vector3::new(50.0, 44.7, 30.0),
+        21,
+        21.0,
+        Pattern::Bricks,
+    );
+    s.add_box_with(
+        Vector3::new(40.0, -10.0, 200.0),
+        Vector3::new(40.0, 34.7, 30.0),
+        31,
+        21.0,
+        Pattern::Bricks,
+    );
+    s.add_box_with(
+        Vector3::new(-80.0, -30.0, 230.0),
+        Vector3::new(40.0, 54.7, 30.0),
+        41,
+        6.0,
+        Pattern::Blocks,
+    );
+    s.add_plane_with(
+        Vector3::new(0.0, 0.0, 400.0),
+        Vector3::x(),
+        Vector3::y(),
+        61,
+        21.0,
+        Pattern::Bricks,
+    );
+    let poses: Vec<Isometry3<f64>> = (0..frames)
+        .map(|i| {
+            let f = i as f64;
+            iso_from_rt(
+                &(rot_y((0.1 * f).to_radians()) * rot_x(0.002 * (0.8 * f).sin())),
+                &Vector3::new(0.02 * f * f / 10.0, 0.1 * (0.9 * f).sin(), 3.0 * f),
+            )
+        })
+        .collect();
+    render(&s, &paper_rig(), &paper_mounts().0, &poses, 1.0)
+}
+
+/// A KITTI-like car rig (1241x376, f = 718.9 px, 0.54 m baseline, 1.65 m above the road; m)
+/// driving 1 m per frame through a street with brick walls 7 m to either side and parked
+/// cars, turning 0.5° per frame.
+pub fn car(frames: usize) -> SyntheticSequence {
+    let rig = rectified(718.856, 0.537, 1241, 376);
+    let mut s = Scene {
+        background: 40,
+        ..Default::default()
+    };
+    s.add_plane(
+        Vector3::new(0.0, 1.65, 0.0),
+        Vector3::x(),
+        Vector3::z(),
+        5,
+        0.6,
+    );
+    for (x, seed) in [(-7.0, 7), (7.0, 8)] {
+        s.add_plane_with(
+            Vector3::new(x, 0.0, 0.0),
+            Vector3::z(),
+            Vector3::y(),
+            seed,
+            0.5,
+            Pattern::Bricks,
+        );
+    }
+    for k in 0..8 {
+        let z = 6.0 + 7.0 * k as f64;
+        let x = if k % 2 == 0 { -4.5 } else { 2.8 };
+        s.add_box(
+            Vector3::new(x, 0.15, z),
+            Vector3::new(1.7, 1.5, 4.2),
+            100 + k,
+            0.4,
+        );
+    }
+    let poses: Vec<Isometry3<f64>> = (0..frames)
+        .map(|i| {
+            let yaw = (0.5 * i as f64).to_radians();
+            iso_from_rt(
+                &rot_y(yaw),
+                &Vector3::new(-0.004 * (i * i) as f64, 0.0, i as f64),
+            )
+        })
+        .collect();
+    render(&s, &rig, &Isometry3::identity(), &poses, 1.0)
+}
+
+/// A handheld 5 cm-baseline depth camera (848x480, f = 425 px; m) in a room: a carpet 1.3 m
+/// below, brick walls, a textured box whose front is 0.4 m away at the start; the hand moves
+/// 1 cm per frame sideways and forward and shakes by about half a degree.
+pub fn handheld(frames: usize) -> SyntheticSequence {
+    let rig = rectified(425.0, 0.05, 848, 480);
+    let mut s = Scene {
+        background: 30,
+        ..Default::default()
+    };
+    s.add_plane_with(
+        Vector3::new(0.0, 1.3, 0.0),
+        Vector3::x(),
+        Vector3::z(),
+        13,
+        0.03,
+        Pattern::Gravel,
+    );
+    s.add_plane_with(
+        Vector3::new(0.0, 0.0, 3.0),
+        Vector3::x(),
+        Vector3::y(),
+        14,
+        0.25,
+        Pattern::Bricks,
+    );
+    for (x, seed) in [(-2.0, 15), (2.0, 16)] {
+        s.add_plane(
+            Vector3::new(x, 0.0, 0.0),
+            Vector3::z(),
+            Vector3::y(),
+            seed,
+            0.3,
+        );
+    }
+    s.add_box(
+        Vector3::new(-0.15, -0.1, 0.4),
+        Vector3::new(0.3, 0.3, 0.3),
+        17,
+        0.05,
+    );
+    s.add_box(
+        Vector3::new(0.3, 0.1, 1.2),
+        Vector3::new(0.5, 1.2, 0.5),
+        18,
+        0.12,
+    );
+    let poses: Vec<Isometry3<f64>> = (0..frames)
+        .map(|i| {
+            let f = i as f64;
+            let shake = rot_y((0.5 * (1.3 * f).sin()).to_radians())
+                * rot_x((0.4 * (0.9 * f + 1.0).sin()).to_radians());
+            iso_from_rt(
+                &shake,
+                &Vector3::new(-0.007 * f, 0.002 * (0.7 * f).sin(), -0.1 - 0.007 * f),
+            )
+        })
+        .collect();
+    render(&s, &rig, &Isometry3::identity(), &poses, 1.0)
+}
+
+/// A 1 m-baseline rig (1920x1080, f = 1400 px; m) 2.5 m above the ground, driving 1.5 m per
+/// frame with buildings 30-80 m ahead and boxes from 4 m (350 px of disparity) to 15 m.
+pub fn wide_baseline(frames: usize) -> SyntheticSequence {
+    let rig = rectified(1400.0, 1.0, 1920, 1080);
+    let mut s = Scene {
+        background: 60,
+        ..Default::default()
+    };
+    s.add_plane(
+        Vector3::new(0.0, 2.5, 0.0),
+        Vector3::x(),
+        Vector3::z(),
+        21,
+        0.8,
+    );
+    s.add_box_with(
+        Vector3::new(-20.0, -15.0, 40.0),
+        Vector3::new(18.0, 17.5, 10.0),
+        22,
+        2.0,
+        Pattern::Bricks,
+    );
+    s.add_box_with(
+        Vector3::new(5.0, -25.0, 70.0),
+        Vector3::new(30.0, 27.5, 10.0),
+        23,
+        4.0,
+        Pattern::Blocks,
+    );
+    s.add_box(
+        Vector3::new(-3.5, 0.5, 4.0 + 1.5 * frames as f64),
+        Vector3::new(2.0, 2.0, 2.0),
+        24,
+        0.3,
+    );
+    s.add_box(
+        Vector3::new(2.0, 0.0, 12.0),
+        Vector3::new(2.5, 2.5, 2.5),
+        25,
+        0.4,
+    );
+    s.add_box(
+        Vector3::new(-6.0, -1.0, 25.0),
+        Vector3::new(3.0, 3.5, 3.0),
+        26,
+        0.6,
+    );
+    let poses: Vec<Isometry3<f64>> = (0..frames)
+        .map(|i| {
+            let f = i as f64;
+            iso_from_rt(
+                &rot_y((0.3 * f).to_radians()),
+                &Vector3::new(0.0, 0.0, 1.5 * f),
+            )
+        })
+        .collect();
+    render(&s, &rig, &Isometry3::identity(), &poses, 1.0)
+}
+
+/// Per-frame error of the estimated step: `(translation error / true step length, rotation
+/// error in degrees)` for each frame i >= 1, from the trajectories `T_0_i`.
+pub fn step_errors(truth: &[Pose], est: &[Pose]) -> Vec<(f64, f64)> {
+    let n = truth.len().min(est.len());
+    (1..n)
+        .map(|i| {
+            let g = Pose(truth[i - 1].0.inverse() * truth[i].0).to_motion();
+            let e = Pose(est[i - 1].0.inverse() * est[i].0).to_motion();
+            step_error(&g, &e)
+        })
+        .collect()
+}
+
+/// `(translation error / true step length, rotation error in degrees)` of motion `e` against
+/// the true motion `g`.
+pub fn step_error(g: &Motion, e: &Motion) -> (f64, f64) {
+    let dt = (e.translation() - g.translation()).norm() / g.translation().norm().max(1e-12);
+    let dr = crate::pose::rotation_angle_deg(&(e.rotation() * g.rotation().transpose()));
+    (dt, dr)
+}
