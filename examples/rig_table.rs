@@ -20,10 +20,16 @@ fn old_defaults() -> Params {
             .and_then(|v| v.parse().ok())
             .unwrap_or(256),
     );
-    p.temporal.search_radius = Some(220);
-    p.temporal.search_radius_predicted = Some(40);
-    p.harris.bucket_size = Some(50);
-    p.check.enabled = false;
+    let env = |k: &str, d: usize| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    p.temporal.search_radius = Some(env("OLD_SEARCH_RADIUS", 220));
+    p.temporal.search_radius_predicted = Some(env("OLD_SEARCH_RADIUS_PREDICTED", 40));
+    p.harris.bucket_size = Some(env("OLD_BUCKET", 50));
+    p.check.enabled = std::env::var("OLD_CHECK").is_ok();
     p
 }
 
@@ -87,7 +93,7 @@ fn main() {
     let wanted: Vec<&str> = args
         .iter()
         .map(String::as_str)
-        .filter(|a| ["paper", "car", "handheld", "wide"].contains(a))
+        .filter(|a| ["paper", "car", "handheld", "wide", "demo"].contains(a))
         .collect();
     let all = ["paper", "car", "handheld", "wide"];
     let names = if wanted.is_empty() {
@@ -102,6 +108,7 @@ fn main() {
             "paper" => scenarios::paper_rover(37),
             "car" => scenarios::car(20),
             "handheld" => scenarios::handheld(25),
+            "demo" => stereovo::synth::demo_sequence(16),
             _ => scenarios::wide_baseline(12),
         };
         if let Some(dir) = args

@@ -55,8 +55,12 @@ fn tracks_survive_the_demo_rovers_bumps() {
     // prediction is off by a few pixels on some frames. Measured inliers per frame with the
     // 5 px track bound: 541 at the fewest from frame 3 on; a 3 px bound lost 98 % of the
     // tracks on frames 12-13 (descriptor fallback, 276 inliers) and doubled the final drift.
+    // 64 px buckets (the paper-rig tuning these figures were measured with; the default
+    // derives 90 px and gives ~360 inliers a frame).
     let seq = stereovo::synth::demo_sequence(16);
-    let mut vo = StereoOdometry::new(&seq.rig, &Params::paper_rig()).unwrap();
+    let mut p = Params::default();
+    p.harris.bucket_size = Some(64);
+    let mut vo = StereoOdometry::new(&seq.rig, &p).unwrap();
     let mut inliers = Vec::new();
     for (l, r) in seq.left.iter().zip(&seq.right) {
         if let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() {
@@ -68,6 +72,7 @@ fn tracks_survive_the_demo_rovers_bumps() {
     let fewest = inliers[2..].iter().min().copied().unwrap_or(0);
     assert!(fewest >= 450, "{inliers:?}");
     let ev = evaluate(&seq.poses, vo.trajectory()).unwrap();
-    // Measured 0.019 % / 0.0045 deg.
-    assert!(ev.final_drift_percent < 0.05, "{ev:?}");
+    // Measured 0.030 % / 0.0012 deg per frame (0.019 % before the disparity range reached
+    // 914 px).
+    assert!(ev.final_drift_percent < 0.06, "{ev:?}");
 }

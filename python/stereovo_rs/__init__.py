@@ -6,7 +6,9 @@ frame a; motions are reported for the physical left camera in its own axes, as
 """
 
 from ._stereovo_rs import (
+    CalibrationHealth,
     Camera,
+    CheckParams,
     EstimationError,
     Evaluation,
     HarrisParams,
@@ -18,6 +20,8 @@ from ._stereovo_rs import (
     ParseError,
     PoseEstimate,
     PreprocessParams,
+    SceneParams,
+    SelfCheck,
     StereoOdometry,
     StereoParams,
     StereoRig,
@@ -32,7 +36,9 @@ from ._stereovo_rs import (
 from . import synth
 
 __all__ = [
+    "CalibrationHealth",
     "Camera",
+    "CheckParams",
     "EstimationError",
     "Evaluation",
     "HarrisParams",
@@ -44,6 +50,8 @@ __all__ = [
     "ParseError",
     "PoseEstimate",
     "PreprocessParams",
+    "SceneParams",
+    "SelfCheck",
     "StereoOdometry",
     "StereoParams",
     "StereoRig",

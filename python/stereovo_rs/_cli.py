@@ -50,7 +50,7 @@ def _rerun_main(args: List[str], out_rrd: str) -> int:
         ap.add_argument("--out")
         a, _ = ap.parse_known_args(args[1:])
         seq = synth.demo_sequence(a.frames)
-        vo = record_rerun(zip(seq.left, seq.right), seq.rig, out_rrd, Params.paper_rig(), gt=seq.poses)
+        vo = record_rerun(zip(seq.left, seq.right), seq.rig, out_rrd, Params(), gt=seq.poses)
     else:
         ap = argparse.ArgumentParser(prog="stereovo run --rerun")
         for f in ("--calib", "--left", "--right", "--out"):

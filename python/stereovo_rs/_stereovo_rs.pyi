@@ -101,7 +101,9 @@ class HarrisParams:
     sigma: float
     nms_radius: int
     quality: float
-    bucket_size: int
+    bucket_size: Optional[int]
+    """Bucket side (px); 0 disables bucketing; None derives it from the image (`buckets` squares)."""
+    buckets: int
     max_per_bucket: int
     max_corners: int
     border: int
@@ -114,7 +116,8 @@ class HarrisParams:
 class StereoParams:
     radius: int
     min_disparity: int
-    max_disparity: int
+    max_disparity: Optional[int]
+    """None: f / scene.min_depth_baselines for the rig, within the image."""
     min_score: float
     uniqueness_margin: float
     lr_tolerance: float
@@ -135,8 +138,10 @@ class LkParams:
 @final
 class TemporalParams:
     radius: int
-    search_radius: int
-    search_radius_predicted: int
+    search_radius: Optional[int]
+    """None: scene.max_flow of the image width."""
+    search_radius_predicted: Optional[int]
+    """None: scene.predicted_flow of the image width."""
     min_score: float
     uniqueness_margin: float
     circular_tolerance: float
@@ -171,6 +176,66 @@ class KeyframeParams:
     def to_dict(self) -> dict[str, object]: ...
 
 @final
+class SceneParams:
+    """Unit-free scene limits from which the pixel search ranges follow for any rig."""
+
+    min_depth_baselines: float
+    max_flow: float
+    predicted_flow: float
+    def __new__(cls) -> "SceneParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
+class CheckParams:
+    """The per-frame self-check of StereoOdometry."""
+
+    enabled: bool
+    min_inlier_fraction: float
+    min_ratio_fraction: float
+    prediction_gate: float
+    min_step_change: float
+    min_rotation_change_deg: float
+    history: int
+    def __new__(cls) -> "CheckParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
+class SelfCheck:
+    """The self-check's findings for one frame."""
+
+    @property
+    def weak_inliers(self) -> bool: ...
+    @property
+    def weak_ratio(self) -> bool: ...
+    @property
+    def prediction(self) -> bool: ...
+    @property
+    def first_failed(self) -> bool: ...
+    @property
+    def retried(self) -> bool: ...
+    @property
+    def rejected(self) -> bool: ...
+    @property
+    def fired(self) -> bool: ...
+
+@final
+class CalibrationHealth:
+    """How well the calibration fits the images, measured on the first stereo pair."""
+
+    @property
+    def row_offset_px(self) -> float: ...
+    @property
+    def row_spread_px(self) -> float: ...
+    @property
+    def negative_fraction(self) -> float: ...
+    @property
+    def matches(self) -> int: ...
+    @property
+    def sampled(self) -> int: ...
+    @property
+    def warning(self) -> Optional[str]: ...
+
+@final
 class Params:
     """All pipeline parameters, nested by stage; defaults come from Rust."""
 
@@ -181,12 +246,14 @@ class Params:
     temporal: TemporalParams
     motion: MotionParams
     keyframe: KeyframeParams
+    scene: SceneParams
+    check: CheckParams
     threads: int
     """Worker threads: 1 = single-threaded, 0 = all cores (results are identical)."""
     def __new__(cls) -> "Params": ...
     @staticmethod
     def paper_rig() -> "Params":
-        """Settings for the paper's rig (wide disparity range and search windows)."""
+        """The paper's rig with its pixel ranges written out (what the defaults derive for it)."""
     @staticmethod
     def paper_quest() -> "Params":
         """The paper's pure QUEST (no uncertainty weighting, no reprojection refinement)."""
@@ -244,6 +311,9 @@ class PoseEstimate:
     @property
     def reference_frame(self) -> int:
         """Index of the (key) frame the motion was measured against."""
+    @property
+    def check(self) -> SelfCheck:
+        """What the per-frame self-check of StereoOdometry found."""
 
 @final
 class StereoOdometry:
@@ -257,6 +327,17 @@ class StereoOdometry:
         """(N, 4, 4) poses of left camera i in left camera 0."""
     @property
     def statuses(self) -> list[str]: ...
+    @property
+    def params(self) -> Params:
+        """The parameters in use, with every pixel range derived from the rig."""
+    @property
+    def calibration_health(self) -> Optional[CalibrationHealth]:
+        """Measured on the first pair; None before it."""
+    @property
+    def warnings(self) -> list[str]:
+        """Warnings about the input so far (a calibration that does not fit the images)."""
+    def skip_frame(self) -> None:
+        """Records an unreadable input frame: extrapolated pose, status 'lost'."""
     def save_trajectory(
         self, path: _Path, format: str = "kitti", timestamps: Optional[Sequence[float]] = None
     ) -> None: ...

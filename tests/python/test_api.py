@@ -27,7 +27,14 @@ def test_paper_camera_from_physical():
 
 def test_defaults_come_from_rust_and_are_mutable():
     p = svo.Params()
-    assert p.stereo.max_disparity == 256
+    # Pixel ranges are derived from the rig unless set: None until resolved.
+    assert p.stereo.max_disparity is None and p.harris.bucket_size is None
+    assert p.scene.min_depth_baselines == 2.0 and p.check.enabled is True
+    vo = svo.StereoOdometry(svo.synth.paper_rig(), p)
+    # f / 2 baselines for the paper's rig (f = 1828 px), and 90 px buckets on 1392x1040.
+    assert vo.params.stereo.max_disparity == 914 and vo.params.harris.bucket_size == 90
+    assert vo.params.stereo.max_disparity == svo.Params.paper_rig().stereo.max_disparity
+    assert "max_disparity=None" in repr(p.stereo) and "enabled=True" in repr(p.check)
     p.stereo.max_disparity = 300
     assert p.stereo.max_disparity == 300
     assert svo.Params.paper_quest().motion.refine is False
@@ -38,7 +45,7 @@ def test_defaults_come_from_rust_and_are_mutable():
 
 def test_estimate_pose_yaw(yaw_case):
     seq = yaw_case
-    est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, svo.Params.paper_rig())
+    est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, svo.Params())
     assert est.ok and est.status == "ok"
     gt = seq.poses[1]
     # Measured: 0.004 cm / 0.002 deg; bound from the issue's targets.
@@ -59,7 +66,7 @@ def test_estimate_pose_yaw(yaw_case):
 def test_rgb_input_is_converted(yaw_case):
     seq = yaw_case
     rgb = [np.repeat(im[:, :, None], 3, axis=2) for im in (seq.left[0], seq.right[0], seq.left[1], seq.right[1])]
-    est = svo.estimate_pose(*rgb, seq.rig, svo.Params.paper_rig())
+    est = svo.estimate_pose(*rgb, seq.rig, svo.Params())
     assert est.ok
 
 
@@ -75,7 +82,7 @@ def test_quest_matches_rotation():
 
 def test_odometry_on_demo_and_trajectory_files(tmp_path):
     seq = svo.synth.demo_sequence(6)
-    vo = svo.StereoOdometry(seq.rig, svo.Params.paper_rig())
+    vo = svo.StereoOdometry(seq.rig, svo.Params())
     assert vo.process(seq.left[0], seq.right[0]) is None
     for l, r in zip(seq.left[1:], seq.right[1:]):
         est = vo.process(l, r)
@@ -121,7 +128,7 @@ def test_bad_inputs_raise_typed_errors(yaw_case):
 def test_blank_frame_gives_status_not_garbage(yaw_case):
     seq = yaw_case
     black = np.zeros_like(seq.left[0])
-    est = svo.estimate_pose(seq.left[0], seq.right[0], black, black, seq.rig, svo.Params.paper_rig())
+    est = svo.estimate_pose(seq.left[0], seq.right[0], black, black, seq.rig, svo.Params())
     assert not est.ok and est.status == "lost"
     np.testing.assert_allclose(est.pose, np.eye(4))
     assert est.covariance is None
@@ -129,7 +136,7 @@ def test_blank_frame_gives_status_not_garbage(yaw_case):
 
 def test_covariance_is_a_covariance_of_the_right_size(yaw_case):
     seq = yaw_case
-    est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, svo.Params.paper_rig())
+    est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, svo.Params())
     c = est.covariance
     assert c is not None and c.shape == (6, 6)
     np.testing.assert_allclose(c, c.T, rtol=1e-9, atol=1e-30)
@@ -141,7 +148,31 @@ def test_covariance_is_a_covariance_of_the_right_size(yaw_case):
     # Measured on this pair: translation error 1.2x sigma, rotation 0.75x, NEES 6.5 (6 for a
     # consistent covariance). 10 sigma leaves room for other pairs' correlated image errors.
     assert np.linalg.norm(d[:3, 3]) < 10 * sig_t
-    p = svo.Params.paper_rig()
+    p = svo.Params()
     p.motion.refine = False
     est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, p)
     assert est.ok and est.covariance is None
+
+
+def test_swapped_cameras_raise_naming_the_fix(yaw_case):
+    seq = yaw_case
+    vo = svo.StereoOdometry(seq.rig)
+    with pytest.raises(ValueError, match="swap"):
+        vo.process(seq.right[0], seq.left[0])
+    with pytest.raises(ValueError, match="look swapped"):
+        svo.estimate_pose(seq.right[0], seq.left[0], seq.right[1], seq.left[1], seq.rig)
+
+
+def test_calibration_health_self_check_and_skipped_frames(yaw_case):
+    seq = yaw_case
+    vo = svo.StereoOdometry(seq.rig)
+    assert vo.calibration_health is None
+    vo.process(seq.left[0], seq.right[0])
+    h = vo.calibration_health
+    assert h is not None and h.warning is None and vo.warnings == []
+    assert abs(h.row_offset_px) < 0.1 and h.matches > 50, repr(h)
+    vo.skip_frame()
+    est = vo.process(seq.left[1], seq.right[1])
+    assert est is not None and est.ok, repr(est)
+    assert isinstance(est.check, svo.SelfCheck) and "retried=" in repr(est.check)
+    assert vo.statuses == ["ok", "lost", "ok"] and len(vo) == 3

@@ -26,7 +26,7 @@ def evo_ape_rmse(gt: Path, est: Path, fmt: str) -> float:
 def demo_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("evo")
     seq = svo.synth.demo_sequence(8)
-    vo = svo.StereoOdometry(seq.rig, svo.Params.paper_rig())
+    vo = svo.StereoOdometry(seq.rig, svo.Params())
     for l, r in zip(seq.left, seq.right):
         vo.process(l, r)
     return d, seq, vo

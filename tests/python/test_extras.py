@@ -10,7 +10,7 @@ from stereovo_rs._cli import main
 def test_plot_writes_png(tmp_path):
     pytest.importorskip("matplotlib")
     seq = svo.synth.demo_sequence(4)
-    vo = svo.StereoOdometry(seq.rig, svo.Params.paper_rig())
+    vo = svo.StereoOdometry(seq.rig, svo.Params())
     for l, r in zip(seq.left, seq.right):
         vo.process(l, r)
     est = tmp_path / "est.txt"
@@ -33,7 +33,7 @@ def test_rerun_recording(tmp_path):
 
 def test_points_and_load_image(tmp_path):
     seq = svo.synth.demo_sequence(2)
-    est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, svo.Params.paper_rig())
+    est = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, svo.Params())
     assert est.points.shape == (est.num_inliers, 3) and np.all(est.points[:, 2] > 0)
     with pytest.raises(OSError):
         svo.load_image(str(tmp_path / "missing.png"))

@@ -40,7 +40,7 @@ def brick_wall(h, w, shift):
     return np.where(mortar, 230, bricks).astype(np.uint8)
 
 
-P = svo.Params.paper_rig()
+P = svo.Params()
 
 
 def estimate(seq, cur_l, cur_r, ref=0):
@@ -130,7 +130,7 @@ def test_sequence_continues_through_a_lost_frame(seq):
 def test_determinism_across_runs_and_threads(seq):
     outs = []
     for threads in (1, 2, 0, 1):
-        p = svo.Params.paper_rig()
+        p = svo.Params()
         p.threads = threads
         vo = svo.StereoOdometry(seq.rig, p)
         for l, r in zip(seq.left[:4], seq.right[:4]):
@@ -215,6 +215,14 @@ def test_bad_params_and_quest_inputs(seq):
         ("lk", "radius", 0, "lk.radius"),
         ("temporal", "new_per_bucket", 0, "temporal.new_per_bucket"),
         ("temporal", "track_max_shift", float("nan"), "temporal.track_max_shift"),
+        ("temporal", "search_radius", 0, "temporal.search_radius"),
+        ("harris", "buckets", 0, "harris.buckets"),
+        ("scene", "min_depth_baselines", 0.0, "scene.min_depth_baselines"),
+        ("scene", "max_flow", 1.5, "scene.max_flow"),
+        ("scene", "predicted_flow", float("nan"), "scene.predicted_flow"),
+        ("check", "history", 1, "check.history"),
+        ("check", "min_inlier_fraction", -0.1, "check.min_inlier_fraction"),
+        ("check", "prediction_gate", 0.0, "check.prediction_gate"),
     ]:
         p = svo.Params()
         setattr(getattr(p, section), field, value)
