@@ -2,6 +2,7 @@
 regressions (the targets and the measured table live in scripts/kitti_eval.sh and the README)."""
 
 import numpy as np
+import pytest
 
 import stereovo_rs as svo
 from stereovo_rs._stereovo_rs import _cli_main
@@ -25,3 +26,18 @@ def test_kitti_run_and_eval(tmp_path):
     rows = (tmp_path / "log.csv").read_text().splitlines()
     assert rows[0].startswith("frame,status")
     assert all(",ok," in r for r in rows[2:]), "every frame should track"
+
+
+def test_kitti_swapped_cameras_raise_naming_the_fix():
+    d = kitti_dir()
+    rig = svo.StereoRig.from_file(str(d / "calib.txt"), image_size=(1226, 370))
+    left = svo.load_image(str(sorted((d / "image_l").iterdir())[0]))
+    right = svo.load_image(str(sorted((d / "image_r").iterdir())[0]))
+    vo = svo.StereoOdometry(rig)
+    with pytest.raises(ValueError, match="look swapped.*swap"):
+        vo.process(right, left)
+    vo = svo.StereoOdometry(rig)
+    vo.process(left, right)
+    h = vo.calibration_health
+    # Measured on frame 0: rows agree to a few hundredths of a pixel.
+    assert h is not None and h.warning is None and abs(h.row_offset_px) < 0.2, repr(h)
