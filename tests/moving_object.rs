@@ -118,10 +118,11 @@ fn moving_objects_do_not_bias_the_motion() {
 #[test]
 fn the_motion_recovers_once_a_dominant_moving_object_leaves() {
     // A 34 x 27 cm box holding most of the matches drives ahead at the camera's speed for five
-    // frames, then leaves the view sideways (12 cm a frame). Majority consensus follows the box
-    // while it dominates (measured steps 0.33, 0.33, 0.00, 0.00, 0.00 cm for 1.5 cm; 9.0 cm on
-    // the frame it swerves away); once it is gone the estimate is right again (frames 7-13:
-    // 1.499-1.506 cm) and every frame stays `ok`.
+    // frames, then leaves the view sideways (12 cm a frame). With the hand-tuned KITTI pixel
+    // ranges the consensus followed the box while it dominated (steps 0.33, 0.33, 0, 0, 0 cm
+    // for 1.5 cm; 9.0 cm on the swerve). With the ranges derived from this rig (41 px buckets,
+    // 300 px of disparity) the static scene keeps the majority: measured steps 1.495-1.505 cm
+    // on every frame, so every step is asserted within 1 % (no ok step may be off by 10 %).
     let box_at = |i: usize| {
         let swerve = 12.0 * i.saturating_sub(5) as f64;
         let min = Vector3::new(-17.0 + swerve, -10.5, 45.0 + 1.5 * i as f64);
@@ -132,10 +133,5 @@ fn the_motion_recovers_once_a_dominant_moving_object_leaves() {
         steps.push(e.motion.translation().norm())
     });
     println!("estimated steps (cm, truth 1.5): {steps:?}");
-    // Only the recovery is asserted: following a dominant object is a limit, not a promise.
-    // Frames 7-13 (steps[6..]): within 1 % of the true 1.5 cm.
-    assert!(
-        steps[6..].iter().all(|s| (s - 1.5).abs() < 0.015),
-        "{steps:?}"
-    );
+    assert!(steps.iter().all(|s| (s - 1.5).abs() < 0.015), "{steps:?}");
 }
