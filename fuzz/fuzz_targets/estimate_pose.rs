@@ -23,7 +23,7 @@ fuzz_target!(|data: &[u8]| {
     let Ok(rig) = stereovo::StereoRig::rectified(&k, b, w, h) else { return };
     let (a, bb, c, d) = (img(0), img(1), img(2), img(3));
     let mut p = stereovo::Params::default();
-    p.stereo.max_disparity = 1 + (data[5] as usize % 64);
+    p.stereo.max_disparity = Some(1 + (data[5] as usize % 64));
     p.threads = 1;
     if let Ok(est) = stereovo::estimate_pose(&a.view().unwrap(), &bb.view().unwrap(), &c.view().unwrap(), &d.view().unwrap(), &rig, &p) {
         assert!(est.motion.0.to_homogeneous().iter().all(|v| v.is_finite()), "non-finite pose");
