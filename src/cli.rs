@@ -305,45 +305,6 @@ fn status_summary(statuses: &[TrackingStatus], unreadable: usize) -> String {
     )
 }
 
-/// How often each self-check fired over a run.
-#[derive(Debug, Default)]
-struct CheckCounts {
-    weak_inliers: usize,
-    weak_ratio: usize,
-    prediction: usize,
-    first_failed: usize,
-    retried: usize,
-    rejected: usize,
-}
-
-impl CheckCounts {
-    fn add(&mut self, e: &crate::PoseEstimate) {
-        let c = e.check;
-        self.weak_inliers += c.weak_inliers as usize;
-        self.weak_ratio += c.weak_ratio as usize;
-        self.prediction += c.prediction as usize;
-        self.first_failed += c.first_failed as usize;
-        self.retried += c.retried as usize;
-        self.rejected += c.rejected as usize;
-    }
-}
-
-impl std::fmt::Display for CheckCounts {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
-             first measurement failed {}), rejected {}",
-            self.retried,
-            self.weak_inliers,
-            self.weak_ratio,
-            self.prediction,
-            self.first_failed,
-            self.rejected
-        )
-    }
-}
-
 fn dispatch(cmd: Command) -> Result<()> {
     match cmd {
         Command::Run {
@@ -427,7 +388,7 @@ fn dispatch(cmd: Command) -> Result<()> {
             );
             bar.set_position(start as u64);
             let mut skipped = 0;
-            let mut checks = CheckCounts::default();
+            let mut checks = crate::pipeline::CheckCounts::default();
             let t_all = Instant::now();
             for i in start..n {
                 let pair = load_gray(&lefts[i]).and_then(|l| load_gray(&rights[i]).map(|r| (l, r)));
@@ -479,7 +440,7 @@ fn dispatch(cmd: Command) -> Result<()> {
                     }
                 }
                 if let Some(e) = &est {
-                    checks.add(e);
+                    checks.add(&e.check);
                     if !e.ok() && !quiet {
                         bar.suspend(|| eprintln!("frame {i}: {} ({})", e.status, e.reason));
                     }

@@ -121,12 +121,57 @@ impl SelfCheck {
     }
 }
 
-impl PoseEstimate {
-    fn with_check(self, check: SelfCheck) -> Self {
-        Self { check, ..self }
+/// How often each self-check fired over a run: [`CheckCounts::add`] each frame's
+/// [`SelfCheck`]; `Display` gives the line `stereovo run` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub struct CheckCounts {
+    /// Frames on which any check fired.
+    pub fired: usize,
+    pub weak_inliers: usize,
+    pub weak_ratio: usize,
+    pub prediction: usize,
+    pub first_failed: usize,
+    pub retried: usize,
+    pub rejected: usize,
+}
+
+impl CheckCounts {
+    /// Counts one frame's findings.
+    pub fn add(&mut self, c: &SelfCheck) {
+        self.fired += c.fired() as usize;
+        self.weak_inliers += c.weak_inliers as usize;
+        self.weak_ratio += c.weak_ratio as usize;
+        self.prediction += c.prediction as usize;
+        self.first_failed += c.first_failed as usize;
+        self.retried += c.retried as usize;
+        self.rejected += c.rejected as usize;
     }
+}
+
+impl std::fmt::Display for CheckCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
+             first measurement failed {}), rejected {}",
+            self.retried,
+            self.weak_inliers,
+            self.weak_ratio,
+            self.prediction,
+            self.first_failed,
+            self.rejected
+        )
+    }
+}
+
+impl PoseEstimate {
     pub fn ok(&self) -> bool {
         self.status == TrackingStatus::Ok
+    }
+    /// Inliers per temporal match (0 without matches).
+    pub fn inlier_ratio(&self) -> f64 {
+        self.num_inliers as f64 / self.num_matches.max(1) as f64
     }
     /// Pose of the current left camera in the reference left camera.
     pub fn pose(&self) -> Pose {
@@ -936,7 +981,8 @@ impl Frontend {
             .unwrap_or(self.rect.geometry.width);
         let step = self.corners.len().div_ceil(300).max(1);
         let (mut pos, mut neg) = (0usize, 0usize);
-        let mut rows: Vec<(f32, f32, f32)> = Vec::new();
+        // (x, y, row offset) of each match refined in 2-D.
+        let mut rows: Vec<(f32, f32, f64)> = Vec::new();
         let mut scratch = MatchScratch::default();
         let min_score = self.params.stereo.min_score;
         let sampled = self.corners.len().div_ceil(step);
@@ -959,7 +1005,7 @@ impl Frontend {
             let (xf, yf) = (x as f32, y as f32);
             if let Some(r) = self.lk.refine(&lv, xf, yf, &rv, xf - d, yf, false) {
                 if r.zncc >= min_score {
-                    rows.push((xf, yf, r.y - yf));
+                    rows.push((xf, yf, (r.y - yf) as f64));
                 }
             }
         }
@@ -972,20 +1018,10 @@ impl Frontend {
             )));
         }
         let g = self.rect.geometry;
-        let med = |v: &mut Vec<f32>| -> Option<f64> {
-            if v.is_empty() {
-                return None;
-            }
-            v.sort_by(f32::total_cmp);
-            Some(v[v.len() / 2] as f64)
-        };
-        let part = |keep: &dyn Fn(&(f32, f32, f32)) -> bool| {
-            let mut v: Vec<f32> = rows.iter().filter(|r| keep(r)).map(|r| r.2).collect();
-            if v.len() < 5 {
-                None
-            } else {
-                med(&mut v)
-            }
+        // Median offset of the matches in a part of the image (None with fewer than 5).
+        let part = |keep: &dyn Fn(&(f32, f32, f64)) -> bool| {
+            let v: Vec<f64> = rows.iter().filter(|r| keep(r)).map(|r| r.2).collect();
+            (v.len() >= 5).then_some(v).and_then(median)
         };
         let (cx, cy) = ((g.width as f32 - 1.0) / 2.0, (g.height as f32 - 1.0) / 2.0);
         let halves = [
@@ -999,10 +1035,8 @@ impl Frontend {
                 _ => None,
             })
             .fold(0.0, f64::max);
-        let mut all: Vec<f32> = rows.iter().map(|r| r.2).collect();
-        let median = med(&mut all).unwrap_or(f64::NAN);
         let mut h = CalibrationHealth {
-            row_offset_px: median,
+            row_offset_px: median(rows.iter().map(|r| r.2).collect()).unwrap_or(f64::NAN),
             row_spread_px: spread,
             negative_fraction: if decided > 0 {
                 neg as f64 / decided as f64
@@ -1185,14 +1219,13 @@ impl StereoOdometry {
         right: &ImageView<'_>,
     ) -> Result<Option<PoseEstimate>> {
         let mut cur = std::mem::take(&mut self.spare);
-        let span = self.skipped + 1;
-        self.skipped = 0;
+        let span = std::mem::take(&mut self.skipped) + 1;
         // Over skipped frames the constant-velocity prior spans several intervals.
-        let per_frame = self.velocity;
-        if span > 1 {
-            self.velocity = self.velocity.map(|v| power(&v, span as f64));
-        }
-        let (tracked, narrowed) = self.track_or_detect(left, right, &mut cur)?;
+        let prior = match self.velocity {
+            Some(v) if span > 1 => Some(power(&v, span as f64)),
+            v => v,
+        };
+        let (tracked, narrowed) = self.track_or_detect(left, right, &mut cur, prior.as_ref())?;
         let Some(reference) = self.reference.take() else {
             if self.health.is_none() {
                 self.health = Some(self.frontend.calibration_check(&cur)?);
@@ -1211,10 +1244,10 @@ impl StereoOdometry {
         };
         let (mut rect_motion, mut est) =
             self.frontend
-                .estimate(&reference, &cur, self.velocity.as_ref(), tracked)?;
+                .estimate(&reference, &cur, prior.as_ref(), tracked)?;
         if self.frontend.params.check.enabled {
             (rect_motion, est) =
-                self.self_check(&reference, &mut cur, rect_motion, est, narrowed)?;
+                self.self_check(&reference, &mut cur, prior, rect_motion, est, narrowed)?;
         }
         let last = *self.trajectory.last().unwrap_or(&Pose::identity());
         let kf_pose = self.trajectory.get(self.keyframe).copied().unwrap_or(last);
@@ -1235,7 +1268,6 @@ impl StereoOdometry {
             // Lost: carry on at constant velocity so the path does not jump back, and
             // re-initialise on this frame.
             None => {
-                self.velocity = per_frame;
                 let v = self
                     .velocity
                     .map_or(Isometry3::identity(), |v| self.frontend.to_physical(&v));
@@ -1268,12 +1300,12 @@ impl StereoOdometry {
         &mut self,
         reference: &FrameData,
         cur: &mut FrameData,
+        prior: Option<Isometry3<f64>>,
         first_motion: Option<Isometry3<f64>>,
         first: PoseEstimate,
         narrowed: bool,
     ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
         let mut check = SelfCheck::default();
-        let prior = self.velocity;
         match first_motion {
             Some(m) => {
                 let j = self.judge(&first, &m, prior.as_ref());
@@ -1334,16 +1366,13 @@ impl StereoOdometry {
                 "disagrees with both the prediction and the first measurement"
             }
         );
-        Ok((
-            None,
-            PoseEstimate::failed(
-                TrackingStatus::Degenerate,
-                second.num_features,
-                second.num_matches,
-                reason,
-            )
-            .with_check(check),
-        ))
+        let failed = PoseEstimate::failed(
+            TrackingStatus::Degenerate,
+            second.num_features,
+            second.num_matches,
+            reason,
+        );
+        Ok((None, PoseEstimate { check, ..failed }))
     }
 
     /// What fired on the first measurement, in words with its numbers.
@@ -1362,7 +1391,7 @@ impl StereoOdometry {
         if c.weak_ratio {
             parts.push(format!(
                 "inlier ratio {:.2} against a recent median of {mr:.2}",
-                e.num_inliers as f64 / e.num_matches.max(1) as f64
+                e.inlier_ratio()
             ));
         }
         if c.prediction {
@@ -1376,14 +1405,9 @@ impl StereoOdometry {
         if self.history.is_empty() {
             return (f64::NAN, f64::NAN);
         }
-        let med = |mut v: Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        (
-            med(self.history.iter().map(|h| h.inliers as f64).collect()),
-            med(self.history.iter().map(|h| h.ratio).collect()),
-        )
+        let inliers = median(self.history.iter().map(|h| h.inliers as f64).collect());
+        let ratios = median(self.history.iter().map(|h| h.ratio).collect());
+        (inliers.unwrap_or(f64::NAN), ratios.unwrap_or(f64::NAN))
     }
 
     /// Judges one measurement (`m` in the rectified frame) against the history and `prior`.
@@ -1394,7 +1418,7 @@ impl StereoOdometry {
         prior: Option<&Isometry3<f64>>,
     ) -> Judgement {
         let c = self.frontend.params.check;
-        let ratio = e.num_inliers as f64 / e.num_matches.max(1) as f64;
+        let ratio = e.inlier_ratio();
         let mut j = Judgement::default();
         // Support needs a few frames to compare with.
         if self.history.len() >= 3 {
@@ -1410,22 +1434,19 @@ impl StereoOdometry {
             let (dt, dr) = motion_change(p, m);
             j.change = Some((dt, dr));
             let (var_t, var_r) = covariance_traces(e.covariance.as_ref());
-            let rms = |f: &dyn Fn(&(f64, f64)) -> f64| {
-                let v: Vec<f64> = self
-                    .history
-                    .iter()
-                    .filter_map(|h| h.change.as_ref().map(f))
-                    .collect();
-                if v.is_empty() {
-                    0.0
-                } else {
-                    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
-                }
-            };
+            // RMS of the recent changes, translation and rotation.
+            let (mut sq, mut n) = ((0.0, 0.0), 0usize);
+            for (t, r) in self.history.iter().filter_map(|h| h.change) {
+                sq = (sq.0 + t * t, sq.1 + r * r);
+                n += 1;
+            }
+            let rms = |s: f64| if n == 0 { 0.0 } else { (s / n as f64).sqrt() };
             let b = self.frontend.rect.geometry.baseline;
             let step = p.translation.vector.norm();
-            let proc_t = rms(&|c| c.0).max(c.min_step_change * step).max(2e-3 * b);
-            let proc_r = rms(&|c| c.1).max(c.min_rotation_change_deg.to_radians());
+            let proc_t = rms(sq.0)
+                .max(c.min_step_change * step)
+                .max(MIN_CHANGE_BASELINES * b);
+            let proc_r = rms(sq.1).max(c.min_rotation_change_deg.to_radians());
             let sig_t = (var_t + proc_t * proc_t).sqrt();
             let sig_r = (var_r + proc_r * proc_r).sqrt();
             j.prediction = dt > c.prediction_gate * sig_t || dr > c.prediction_gate * sig_r;
@@ -1448,7 +1469,9 @@ impl StereoOdometry {
         let (t2, r2) = covariance_traces(e2.covariance.as_ref());
         let step = m2.translation.vector.norm();
         let b = self.frontend.rect.geometry.baseline;
-        dt <= c.prediction_gate * (t1 + t2).sqrt() + c.min_step_change * step + 2e-3 * b
+        dt <= c.prediction_gate * (t1 + t2).sqrt()
+            + c.min_step_change * step
+            + MIN_CHANGE_BASELINES * b
             && dr <= c.prediction_gate * (r1 + r2).sqrt() + c.min_rotation_change_deg.to_radians()
     }
 
@@ -1456,7 +1479,7 @@ impl StereoOdometry {
         let n = self.frontend.params.check.history;
         self.history.push_back(CheckSample {
             inliers: e.num_inliers,
-            ratio: e.num_inliers as f64 / e.num_matches.max(1) as f64,
+            ratio: e.inlier_ratio(),
             change,
         });
         while self.history.len() > n {
@@ -1476,6 +1499,7 @@ impl StereoOdometry {
         left: &ImageView<'_>,
         right: &ImageView<'_>,
         cur: &mut FrameData,
+        prior: Option<&Isometry3<f64>>,
     ) -> Result<(Option<Vec<Correspondence>>, bool)> {
         let fe = &mut self.frontend;
         let Some(reference) = &self.reference else {
@@ -1485,7 +1509,7 @@ impl StereoOdometry {
         fe.prepare(left, right, cur)?;
         cur.feats.clear();
         cur.desc.clear();
-        let (Some(prior), true) = (&self.velocity, fe.params.temporal.track) else {
+        let (Some(prior), true) = (prior, fe.params.temporal.track) else {
             let range = fe.disparity_range(&reference.feats);
             fe.detect_and_match(cur, range)?;
             return Ok((None, range.is_some()));
@@ -1547,6 +1571,10 @@ impl StereoOdometry {
     }
 }
 
+/// A change of translation always allowed, in baselines (standing still, the step and its
+/// 5 % are zero; the estimate's own noise is about this size).
+const MIN_CHANGE_BASELINES: f64 = 2e-3;
+
 /// What the self-check found on one measurement.
 #[derive(Debug, Clone, Copy, Default)]
 struct Judgement {
@@ -1563,6 +1591,12 @@ struct Judgement {
 fn power(m: &Isometry3<f64>, k: f64) -> Isometry3<f64> {
     let r = nalgebra::UnitQuaternion::from_scaled_axis(m.rotation.scaled_axis() * k);
     Isometry3::from_parts((m.translation.vector * k).into(), r)
+}
+
+/// The upper median of `v` (`None` when empty).
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
 }
 
 /// Size of the difference of two motions: |translation| and rotation angle (rad) of

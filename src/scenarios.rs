@@ -2,11 +2,18 @@
 //! the paper's toed-in rover closing in on brick boxes over gravel, a KITTI-like car, a
 //! handheld 5 cm depth camera in a room, and a 1 m-baseline 1920x1080 rig. Each returns a
 //! [`SyntheticSequence`] (ground truth included) from the deterministic renderer; `frames`
-//! sets the length. [`step_errors`] compares an estimate's per-frame motions with the truth.
+//! sets the length. [`score`] runs the odometry over one and compares every step with the
+//! truth.
+
+use std::time::Instant;
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
 
 use crate::camera::StereoRig;
+use crate::error::Result;
+use crate::eval::{evaluate, Evaluation};
+use crate::params::Params;
+use crate::pipeline::{CheckCounts, StereoOdometry};
 use crate::pose::{iso_from_rt, rot_x, rot_y, Motion, Pose};
 use crate::synth::SyntheticSequence;
 use crate::synth::{paper_mounts, paper_rig, render_sequence, Pattern, RenderParams, Scene};
@@ -275,22 +282,61 @@ pub fn wide_baseline(frames: usize) -> SyntheticSequence {
     render(&s, &rig, &Isometry3::identity(), &poses, 1.0)
 }
 
-/// Per-frame error of the estimated step: `(translation error / true step length, rotation
-/// error in degrees)` for each frame i >= 1, from the trajectories `T_0_i`.
-pub fn step_errors(truth: &[Pose], est: &[Pose]) -> Vec<(f64, f64)> {
-    let n = truth.len().min(est.len());
-    (1..n)
-        .map(|i| {
-            let g = Pose(truth[i - 1].0.inverse() * truth[i].0).to_motion();
-            let e = Pose(est[i - 1].0.inverse() * est[i].0).to_motion();
-            step_error(&g, &e)
-        })
-        .collect()
+/// What a run of [`StereoOdometry`] over a rendered sequence gives.
+#[derive(Debug, Clone)]
+#[non_exhaustive]
+pub struct Score {
+    pub evaluation: Evaluation,
+    /// The worst step reported `ok`: (translation error / true step length, rotation error
+    /// in degrees).
+    pub worst_ok_step: (f64, f64),
+    /// Steps reported `ok` that are off by more than 10 % of the step or 0.2°.
+    pub wrong_ok_steps: usize,
+    /// Frames not `ok`.
+    pub not_ok: usize,
+    pub checks: CheckCounts,
+    /// Median time of `StereoOdometry::process` (ms).
+    pub median_ms: f64,
+    /// The parameters in use (pixel ranges resolved for the rig).
+    pub params: Params,
+}
+
+/// Runs `params` over `seq` and scores every step against the ground truth.
+pub fn score(seq: &SyntheticSequence, params: &Params) -> Result<Score> {
+    let mut vo = StereoOdometry::new(&seq.rig, params)?;
+    let (mut worst, mut wrong, mut not_ok) = ((0.0f64, 0.0f64), 0, 0);
+    let mut checks = CheckCounts::default();
+    let mut ms = Vec::with_capacity(seq.left.len());
+    for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
+        let t0 = Instant::now();
+        let est = vo.process(&l.view()?, &r.view()?)?;
+        ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        let Some(e) = est else { continue };
+        checks.add(&e.check);
+        if !e.ok() {
+            not_ok += 1;
+            continue;
+        }
+        let g = Pose(seq.poses[i - 1].0.inverse() * seq.poses[i].0).to_motion();
+        let (dt, dr) = step_error(&g, &e.motion);
+        worst = (worst.0.max(dt), worst.1.max(dr));
+        wrong += (dt > 0.1 || dr > 0.2) as usize;
+    }
+    ms.sort_by(f64::total_cmp);
+    Ok(Score {
+        evaluation: evaluate(&seq.poses, vo.trajectory())?,
+        worst_ok_step: worst,
+        wrong_ok_steps: wrong,
+        not_ok,
+        checks,
+        median_ms: ms.get(ms.len() / 2).copied().unwrap_or(f64::NAN),
+        params: *vo.params(),
+    })
 }
 
 /// `(translation error / true step length, rotation error in degrees)` of motion `e` against
 /// the true motion `g`.
-pub fn step_error(g: &Motion, e: &Motion) -> (f64, f64) {
+fn step_error(g: &Motion, e: &Motion) -> (f64, f64) {
     let dt = (e.translation() - g.translation()).norm() / g.translation().norm().max(1e-12);
     let dr = crate::pose::rotation_angle_deg(&(e.rotation() * g.rotation().transpose()));
     (dt, dr)

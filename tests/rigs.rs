@@ -10,99 +10,50 @@
 
 use std::sync::OnceLock;
 
-use stereovo::eval::evaluate;
-use stereovo::scenarios::{self, step_error};
+use stereovo::scenarios::{self, score, Score};
 use stereovo::synth::SyntheticSequence;
-use stereovo::{Params, Pose, StereoOdometry};
-
-/// What a run gives: drift (%), mean per-frame rotation error (deg), the worst `ok` step
-/// (fraction, deg), the number of `ok` steps beyond 10 % / 0.2°, and the frames not `ok`.
-#[derive(Debug)]
-struct Run {
-    drift: f64,
-    rot: f64,
-    #[allow(dead_code)] // printed with the run
-    worst: (f64, f64),
-    bad_ok: usize,
-    not_ok: usize,
-}
-
-fn run(seq: &SyntheticSequence, params: &Params) -> Run {
-    let mut vo = StereoOdometry::new(&seq.rig, params).unwrap();
-    let (mut worst, mut bad_ok, mut not_ok) = ((0.0f64, 0.0f64), 0, 0);
-    for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
-        let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() else {
-            continue;
-        };
-        if !e.ok() {
-            not_ok += 1;
-            continue;
-        }
-        let g = Pose(seq.poses[i - 1].0.inverse() * seq.poses[i].0).to_motion();
-        let (dt, dr) = step_error(&g, &e.motion);
-        worst = (worst.0.max(dt), worst.1.max(dr));
-        bad_ok += (dt > 0.1 || dr > 0.2) as usize;
-    }
-    let ev = evaluate(&seq.poses, vo.trajectory()).unwrap();
-    Run {
-        drift: ev.final_drift_percent,
-        rot: ev.mean_rpe_rotation_deg,
-        worst,
-        bad_ok,
-        not_ok,
-    }
-}
+use stereovo::{Params, StereoOdometry};
 
 fn paper() -> &'static SyntheticSequence {
     static S: OnceLock<SyntheticSequence> = OnceLock::new();
     S.get_or_init(|| scenarios::paper_rover(37))
 }
 
-fn assert_good(name: &str, r: &Run, drift: f64, rot: f64) {
+fn assert_good(name: &str, r: &Score, drift: f64, rot: f64) {
+    let ev = &r.evaluation;
     eprintln!("{name}: {r:?}");
     assert_eq!(r.not_ok, 0, "{name}: every frame must be ok: {r:?}");
-    assert_eq!(r.bad_ok, 0, "{name}: an ok step is wrong: {r:?}");
-    assert!(r.drift < drift, "{name}: drift {r:?}");
-    assert!(r.rot < rot, "{name}: rotation {r:?}");
+    assert_eq!(r.wrong_ok_steps, 0, "{name}: an ok step is wrong: {r:?}");
+    assert!(ev.final_drift_percent < drift, "{name}: drift {r:?}");
+    assert!(ev.mean_rpe_rotation_deg < rot, "{name}: rotation {r:?}");
 }
 
 #[test]
 fn paper_rover_closing_on_bricks_with_defaults() {
     // Measured: drift 0.048 %, 0.0028°/frame, worst step 0.9 % / 0.020°.
-    assert_good("paper", &run(paper(), &Params::default()), 0.15, 0.01);
+    let r = score(paper(), &Params::default()).unwrap();
+    assert_good("paper", &r, 0.15, 0.01);
 }
 
 #[test]
 fn kitti_like_car_with_defaults() {
     // Measured: drift 0.018 %, 0.0058°/frame, worst step 0.3 % / 0.015°.
-    assert_good(
-        "car",
-        &run(&scenarios::car(20), &Params::default()),
-        0.06,
-        0.02,
-    );
+    let r = score(&scenarios::car(20), &Params::default()).unwrap();
+    assert_good("car", &r, 0.06, 0.02);
 }
 
 #[test]
 fn handheld_depth_camera_with_defaults() {
     // Measured: drift 0.097 %, 0.0024°/frame, worst step 1.0 % / 0.013°.
-    assert_good(
-        "handheld",
-        &run(&scenarios::handheld(25), &Params::default()),
-        0.3,
-        0.01,
-    );
+    let r = score(&scenarios::handheld(25), &Params::default()).unwrap();
+    assert_good("handheld", &r, 0.3, 0.01);
 }
 
 #[test]
 fn wide_baseline_rig_with_defaults() {
     // Measured: drift 0.029 %, 0.0015°/frame, worst step 0.1 % / 0.003°.
-    assert_good(
-        "wide",
-        &run(&scenarios::wide_baseline(12), &Params::default()),
-        0.1,
-        0.006,
-    );
+    let r = score(&scenarios::wide_baseline(12), &Params::default()).unwrap();
+    assert_good("wide", &r, 0.1, 0.006);
 }
 
 #[test]
@@ -118,17 +69,17 @@ fn self_check_refuses_confident_wrong_motions() {
     p.temporal.search_radius_predicted = Some(40);
     p.harris.bucket_size = Some(50);
     p.check.enabled = false;
-    let unchecked = run(paper(), &p);
+    let unchecked = score(paper(), &p).unwrap();
     eprintln!("unchecked: {unchecked:?}");
     assert!(
-        unchecked.bad_ok >= 3,
+        unchecked.wrong_ok_steps >= 3,
         "the case must be hard: {unchecked:?}"
     );
     p.check.enabled = true;
-    let checked = run(paper(), &p);
+    let checked = score(paper(), &p).unwrap();
     eprintln!("checked: {checked:?}");
-    assert_eq!(checked.bad_ok, 0, "{checked:?}");
-    assert!(checked.drift < 5.0, "{checked:?}");
+    assert_eq!(checked.wrong_ok_steps, 0, "{checked:?}");
+    assert!(checked.evaluation.final_drift_percent < 5.0, "{checked:?}");
 }
 
 #[test]
