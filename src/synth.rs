@@ -182,7 +182,20 @@ fn gravel(s: f64, t: f64, scale: f64, seed: u64) -> f64 {
 }
 
 impl Scene {
-    /// Adds a plane with the given texture pattern.
+    /// Adds an infinite plane through `origin` spanned by `u`, `v`, with the default
+    /// [`Pattern::Blocks`] texture.
+    pub fn add_plane(
+        &mut self,
+        origin: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+        seed: u64,
+        scale: f64,
+    ) {
+        self.add_plane_with(origin, u, v, seed, scale, Pattern::Blocks);
+    }
+
+    /// As [`Scene::add_plane`] with the given texture pattern.
     #[allow(clippy::too_many_arguments)]
     pub fn add_plane_with(
         &mut self,
@@ -193,36 +206,6 @@ impl Scene {
         scale: f64,
         pattern: Pattern,
     ) {
-        self.add_plane(origin, u, v, seed, scale);
-        if let Some(last) = self.surfaces.last_mut() {
-            last.pattern = pattern;
-        }
-    }
-
-    /// Adds a box (see [`Scene::add_box`]) whose faces have the given texture pattern.
-    pub fn add_box_with(
-        &mut self,
-        min: Vector3<f64>,
-        size: Vector3<f64>,
-        seed: u64,
-        scale: f64,
-        pattern: Pattern,
-    ) {
-        let n = self.surfaces.len();
-        self.add_box(min, size, seed, scale);
-        for f in &mut self.surfaces[n..] {
-            f.pattern = pattern;
-        }
-    }
-
-    pub fn add_plane(
-        &mut self,
-        origin: Vector3<f64>,
-        u: Vector3<f64>,
-        v: Vector3<f64>,
-        seed: u64,
-        scale: f64,
-    ) {
         self.surfaces.push(Surface {
             shape: Shape::Plane {
                 origin,
@@ -232,12 +215,25 @@ impl Scene {
             seed,
             scale,
             gain: 1.0,
-            pattern: Pattern::Blocks,
+            pattern,
         });
     }
 
-    /// Adds an axis-aligned box (in the scene frame) from its minimum corner and size.
+    /// Adds an axis-aligned box (in the scene frame) from its minimum corner and size, with the
+    /// default [`Pattern::Blocks`] texture.
     pub fn add_box(&mut self, min: Vector3<f64>, size: Vector3<f64>, seed: u64, scale: f64) {
+        self.add_box_with(min, size, seed, scale, Pattern::Blocks);
+    }
+
+    /// As [`Scene::add_box`] with the given texture pattern on every face.
+    pub fn add_box_with(
+        &mut self,
+        min: Vector3<f64>,
+        size: Vector3<f64>,
+        seed: u64,
+        scale: f64,
+        pattern: Pattern,
+    ) {
         let (ex, ey, ez) = (
             Vector3::x() * size.x,
             Vector3::y() * size.y,
@@ -257,7 +253,7 @@ impl Scene {
                 seed: seed.wrapping_add(k as u64 * 7919),
                 scale,
                 gain,
-                pattern: Pattern::Blocks,
+                pattern,
             });
         }
     }
