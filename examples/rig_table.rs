@@ -1,5 +1,5 @@
 //! Runs the rendered rigs of `stereovo::scenarios` with the defaults (ranges derived from the
-//! rig, self-check on), with the old KITTI pixel defaults (256 px of disparity, 220 / 40 px
+//! rig, self-check on), the defaults without the self-check, the old KITTI pixel defaults (256 px of disparity, 220 / 40 px
 //! temporal windows, 50 px buckets, no self-check) and with those plus the self-check, and
 //! prints one table row per run: drift, per-frame rotation error, the worst step of an `ok`
 //! frame, how often each check fired, and the median time per frame.
@@ -98,6 +98,10 @@ fn main() {
         let mut old = old_defaults();
         old.threads = threads;
         row(name, "defaults", &seq, &new);
+        // What the self-check costs (and changes) on the same rig.
+        let mut unchecked = new;
+        unchecked.check.enabled = false;
+        row(name, "defaults, no check", &seq, &unchecked);
         row(name, "old defaults", &seq, &old);
         // The self-check alone, on the old ranges that are too narrow for the near rigs.
         old.check.enabled = true;

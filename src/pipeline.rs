@@ -967,6 +967,38 @@ impl Frontend {
         }
     }
 
+    /// The checks of a run's first pair (`left`, `right` as given, `frame` prepared from
+    /// them): [`Frontend::calibration_check`], then the hypothesis that the images are
+    /// swapped. A toed-in rig warps each image by its own camera's rectification, so swapped
+    /// inputs are not simply negative disparities (measured on the demo's rig: 35 % negative,
+    /// rows within 0.3 px, but only 61 of 229 corners matched); they are recognised by
+    /// fitting much better once the two are exchanged. Costs one more pair, once per run.
+    fn first_pair_check(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        frame: &FrameData,
+    ) -> Result<CalibrationHealth> {
+        let given = self.calibration_check(frame)?;
+        let mut exchanged = FrameData::default();
+        self.process(right, left, &mut exchanged)?;
+        // An error here says the exchanged order looks swapped: the given one is right.
+        if let Ok(h) = self.calibration_check(&exchanged) {
+            // Matched fractions, as the two orders sample different corners. Correct input
+            // scores the other way round: as given 0.59, exchanged 0.27 on the demo's rig.
+            let frac = |c: &CalibrationHealth| c.matches as f64 / c.sampled.max(1) as f64;
+            if h.warning.is_none() && h.matches >= 20 && frac(&h) >= 1.5 * frac(&given) {
+                return Err(Error::InvalidInput(format!(
+                    "left and right look swapped: with the images exchanged {} of {} corners \
+                     match on their rows, as given only {} of {}; swap the left and right images \
+                     (--left and --right)",
+                    h.matches, h.sampled, given.matches, given.sampled
+                )));
+            }
+        }
+        Ok(given)
+    }
+
     /// Measures how well the calibration fits the pair last detected (`frame`, with
     /// `self.corners` and the matcher's images from it): up to 300 corners are matched over
     /// disparities of either sign, then refined in 2-D by Lucas-Kanade, which gives how far
@@ -1135,7 +1167,7 @@ pub fn estimate_pose(
     let mut b = FrameData::default();
     fe.process(ref_left, ref_right, &mut a)?;
     // Swapped images are an error, not a failed estimate.
-    fe.calibration_check(&a)?;
+    fe.first_pair_check(ref_left, ref_right, &a)?;
     fe.process(cur_left, cur_right, &mut b)?;
     Ok(fe.estimate(&a, &b, None, None)?.1)
 }
@@ -1228,7 +1260,7 @@ impl StereoOdometry {
         let (tracked, narrowed) = self.track_or_detect(left, right, &mut cur, prior.as_ref())?;
         let Some(reference) = self.reference.take() else {
             if self.health.is_none() {
-                self.health = Some(self.frontend.calibration_check(&cur)?);
+                self.health = Some(self.frontend.first_pair_check(left, right, &cur)?);
             }
             self.reference = Some(cur);
             // After a reset the trajectory continues from its last pose.

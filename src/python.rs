@@ -290,14 +290,20 @@ impl PyStereoRig {
     #[staticmethod]
     #[pyo3(signature = (path, format=None, image_size=None))]
     fn from_file(
+        py: Python<'_>,
         path: std::path::PathBuf,
         format: Option<&str>,
         image_size: Option<(usize, usize)>,
     ) -> PyResult<Self> {
         let fmt = format.map(str::parse).transpose().py()?;
-        Ok(Self {
-            inner: crate::calib::load_rig(&path, fmt, image_size).py()?,
-        })
+        let inner = crate::calib::load_rig(&path, fmt, image_size).py()?;
+        // A principal point far from the centre: images of another size than calibrated?
+        if let Some(w) = crate::calib::principal_point_check(&inner).py()? {
+            let msg = std::ffi::CString::new(w).unwrap_or_default();
+            let category = py.get_type::<pyo3::exceptions::PyUserWarning>();
+            PyErr::warn(py, category.as_any(), &msg, 1)?;
+        }
+        Ok(Self { inner })
     }
 
     /// From the two ROS camera_info YAML files of a calibrated pair.

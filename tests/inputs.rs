@@ -1,5 +1,5 @@
-//! Inputs that cannot fit their calibration: swapped cameras are refused with an error that
-//! names the fix, a calibration whose rows do not agree on these images gives a warning with
+//! Inputs that cannot fit their calibration: swapped cameras (rectified or toed-in rigs) are
+//! refused with an error that names the fix, a calibration whose rows do not agree on these images gives a warning with
 //! the numbers, and a KITTI calib.txt used with images of another size is caught by its
 //! principal point.
 
@@ -37,6 +37,28 @@ fn swapped_cameras_are_refused_naming_the_fix() {
         "{h:?}"
     );
     assert!(h.negative_fraction < 0.2, "{h:?}");
+}
+
+#[test]
+fn swapped_toed_in_cameras_are_refused_too() {
+    // Each image is rectified by the other camera's rotation, so the disparities are not just
+    // negated (measured: 35 % negative, only 61 of 229 corners matched, no row warning);
+    // exchanging the images makes them fit again.
+    let seq = stereovo::synth::demo_sequence(1);
+    let mut vo = StereoOdometry::new(&seq.rig, &Params::default()).unwrap();
+    let err = vo
+        .process(&seq.right[0].view().unwrap(), &seq.left[0].view().unwrap())
+        .unwrap_err()
+        .to_string();
+    eprintln!("{err}");
+    assert!(
+        err.contains("look swapped") && err.contains("exchanged"),
+        "{err}"
+    );
+    let mut vo = StereoOdometry::new(&seq.rig, &Params::default()).unwrap();
+    vo.process(&seq.left[0].view().unwrap(), &seq.right[0].view().unwrap())
+        .unwrap();
+    assert!(vo.calibration_health().unwrap().warning.is_none());
 }
 
 #[test]

@@ -71,7 +71,9 @@ class StereoRig:
     ) -> "StereoRig":
         """KITTI calib.txt (needs image_size=(width, height)), OpenCV stereo YAML, Kalibr camchain
         or a stereovo rig file (.toml/.yaml); format is detected unless given ("kitti", "toml",
-        "yaml", "opencv", "kalibr")."""
+        "yaml", "opencv", "kalibr"). A principal point outside the image raises ValueError; one
+        more than 15 % of the size from the centre issues a UserWarning (images of another size
+        than calibrated?)."""
     @staticmethod
     def from_ros(left: _Path, right: _Path) -> "StereoRig":
         """From the two ROS camera_info YAML files of a calibrated pair."""

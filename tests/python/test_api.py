@@ -154,17 +154,15 @@ def test_covariance_is_a_covariance_of_the_right_size(yaw_case):
     assert est.ok and est.covariance is None
 
 
-def test_swapped_toed_in_cameras_are_not_ok_and_warned(yaw_case):
+def test_swapped_toed_in_cameras_raise_naming_the_fix(yaw_case):
     # On a toed-in rig each image is warped by the other camera's rectification, so the
-    # disparities are not simply negated: the rows stop agreeing (measured: 0.61 px between
-    # image halves, 79 of 287 corners matched) and no motion is reported ok. A rectified rig
-    # gets the "look swapped" error (test_kitti.py, tests/inputs.rs).
+    # disparities are not simply negated; the pair fits much better exchanged, which names it.
     seq = yaw_case
     vo = svo.StereoOdometry(seq.rig)
-    vo.process(seq.right[0], seq.left[0])
-    assert vo.warnings and "rows" in vo.warnings[0], vo.warnings
-    est = vo.process(seq.right[1], seq.left[1])
-    assert est is not None and not est.ok, repr(est)
+    with pytest.raises(ValueError, match="look swapped.*swap the left and right"):
+        vo.process(seq.right[0], seq.left[0])
+    with pytest.raises(ValueError, match="look swapped"):
+        svo.estimate_pose(seq.right[0], seq.left[0], seq.right[1], seq.left[1], seq.rig)
 
 
 def test_calibration_health_self_check_and_skipped_frames(yaw_case):

@@ -77,11 +77,9 @@ def test_repeated_texture_is_not_trusted():
 
 
 def test_left_right_swap_is_rejected(seq):
-    est = svo.estimate_pose(seq.right[0], seq.left[0], seq.right[1], seq.left[1], seq.rig, P)
-    # Swapped images have negative disparities: almost nothing triangulates, and what does
-    # (chance matches) admits no consistent motion.
-    assert not est.ok and est.status in ("lost", "few_matches", "degenerate"), est
-    np.testing.assert_allclose(est.pose, np.eye(4))
+    # A swap is wrong input, not a hard frame: an error that names the fix, never a pose.
+    with pytest.raises(ValueError, match="look swapped.*swap the left and right"):
+        svo.estimate_pose(seq.right[0], seq.left[0], seq.right[1], seq.left[1], seq.rig, P)
 
 
 def test_duplicated_frame_gives_zero_motion(seq):
@@ -243,3 +241,22 @@ def test_bad_params_and_quest_inputs(seq):
         svo.StereoOdometry(seq.rig, P).save_trajectory("/tmp/x.txt", format="csv")
     with pytest.raises(ValueError, match="ground truth has"):
         svo.evaluate(np.stack([np.eye(4)] * 3), np.stack([np.eye(4)] * 2))
+
+
+def test_kitti_calibration_with_images_of_another_size(tmp_path):
+    # KITTI's two unlabelled P lines (1226x370); calib.txt records no size, so the principal
+    # point (601.9, 183.1) is what tells images of another size.
+    calib = tmp_path / "calib.txt"
+    calib.write_text(
+        "7.070912e+02 0 6.018873e+02 0 0 7.070912e+02 1.831104e+02 0 0 0 1 0\n"
+        "7.070912e+02 0 6.018873e+02 -3.798145e+02 0 7.070912e+02 1.831104e+02 0 0 0 1 0\n"
+    )
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        svo.StereoRig.from_file(str(calib), format="kitti", image_size=(1226, 370))
+    with pytest.warns(UserWarning, match="613x185"):
+        svo.StereoRig.from_file(str(calib), format="kitti", image_size=(613, 185))
+    with pytest.raises(ValueError, match="outside the 306x92 image"):
+        svo.StereoRig.from_file(str(calib), format="kitti", image_size=(306, 92))
