@@ -93,8 +93,13 @@ impl Tuning {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run visual odometry over two folders of rectified or raw stereo images.
+    ///
+    /// The Python package's `stereovo run` also takes --plot OUT.png (matplotlib, extra
+    /// [plot]) and --rerun OUT.rrd (extra [rerun]).
     Run {
-        /// Calibration: KITTI calib.txt or a stereovo rig file (.toml/.yaml).
+        /// Calibration: KITTI calib.txt (P0/P1, labelled or the two unlabelled lines), OpenCV
+        /// stereo YAML (cv::stereoCalibrate), Kalibr camchain, a ROS camera_info (with
+        /// --calib-right), or a stereovo rig file (.toml/.yaml).
         #[arg(long)]
         calib: PathBuf,
         /// Calibration format: kitti, toml, yaml, opencv, kalibr (default: detected).
@@ -118,9 +123,10 @@ enum Command {
         /// Folder of right images.
         #[arg(long)]
         right: PathBuf,
-        /// Output trajectory.
+        /// Output trajectory (one line per input frame).
         #[arg(long)]
         out: PathBuf,
+        /// Trajectory format: kitti (12 numbers a line) or tum (t tx ty tz qx qy qz qw).
         #[arg(long, value_enum, default_value_t = Fmt::Kitti)]
         format: Fmt,
         /// Per-frame log: CSV (frame, status, features, matches, inliers, rms_px, sigma_t,
@@ -133,6 +139,7 @@ enum Command {
         /// Continue an interrupted run from the partial trajectory next to --out.
         #[arg(long)]
         resume: bool,
+        /// What to do with an image that cannot be read.
         #[arg(long, value_enum, default_value_t = OnBadImage::Skip)]
         on_bad_image: OnBadImage,
         /// No progress bar.
@@ -149,6 +156,7 @@ enum Command {
         /// Also write the estimated trajectory.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Trajectory format: kitti or tum.
         #[arg(long, value_enum, default_value_t = Fmt::Kitti)]
         format: Fmt,
         /// Also write the ground truth.
@@ -164,8 +172,10 @@ enum Command {
     },
     /// Evaluate an estimated trajectory against ground truth (KITTI or TUM files).
     Eval {
+        /// Ground-truth trajectory (KITTI or TUM file).
         #[arg(long)]
         gt: PathBuf,
+        /// Estimated trajectory (KITTI or TUM file), one pose per ground-truth frame.
         #[arg(long)]
         est: PathBuf,
         /// Evaluate from this frame on, both trajectories re-based there (a segment's own drift).

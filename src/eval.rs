@@ -140,7 +140,13 @@ pub fn evaluate(gt: &[Pose], est: &[Pose]) -> Result<Evaluation> {
 impl std::fmt::Display for Evaluation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(f, "frames                      {}", self.frames)?;
-        writeln!(f, "path length                 {:.4}", self.path_length)?;
+        // Trajectory files carry no units: translations are in the calibration's (m for
+        // KITTI, cm for the paper's rig).
+        writeln!(
+            f,
+            "path length                 {:.4} (trajectory units)",
+            self.path_length
+        )?;
         writeln!(
             f,
             "final drift                 {:.4} % of path length",
@@ -158,10 +164,14 @@ impl std::fmt::Display for Evaluation {
         )?;
         writeln!(
             f,
-            "mean per-frame trans. error {:.5}",
+            "mean per-frame trans. error {:.5} (trajectory units)",
             self.mean_rpe_translation
         )?;
-        writeln!(f, "ATE RMSE                    {:.5}", self.ate_rmse)?;
+        writeln!(
+            f,
+            "ATE RMSE                    {:.5} (trajectory units)",
+            self.ate_rmse
+        )?;
         match (
             self.kitti_translation_percent,
             self.kitti_rotation_deg_per_m,

@@ -6,7 +6,7 @@
 //! image size) and the unit-free scene limits of [`SceneParams`]; a value set explicitly is
 //! kept as it is.
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::harris::HarrisParams;
 use crate::lk::LkParams;
 use crate::motion::MotionParams;
@@ -125,23 +125,23 @@ impl Params {
         self.temporal.validate()?;
         self.motion.validate()?;
         if !(self.preprocess.denoise_sigma >= 0.0 && self.preprocess.denoise_sigma <= 10.0) {
-            return Err(crate::Error::param(
+            return Err(Error::param(
                 "preprocess.denoise_sigma",
                 "must be in [0, 10]",
             ));
         }
         if !(self.keyframe.min_flow_px >= 0.0 && self.keyframe.min_flow_px.is_finite()) {
-            return Err(crate::Error::param(
+            return Err(Error::param(
                 "keyframe.min_flow_px",
                 "must be finite and >= 0",
             ));
         }
         if self.lk.radius == 0 || self.lk.radius > 20 {
-            return Err(crate::Error::param("lk.radius", "must be in 1..=20"));
+            return Err(Error::param("lk.radius", "must be in 1..=20"));
         }
         let sc = &self.scene;
         if !(sc.min_depth_baselines > 0.0 && sc.min_depth_baselines.is_finite()) {
-            return Err(crate::Error::param(
+            return Err(Error::param(
                 "scene.min_depth_baselines",
                 format!("must be finite and > 0, got {}", sc.min_depth_baselines),
             ));
@@ -151,7 +151,7 @@ impl Params {
             ("scene.predicted_flow", sc.predicted_flow),
         ] {
             if !(v > 0.0 && v <= 1.0) {
-                return Err(crate::Error::param(
+                return Err(Error::param(
                     name,
                     format!("must be in (0, 1] (a fraction of the image width), got {v}"),
                 ));
@@ -163,10 +163,7 @@ impl Params {
             ("check.min_ratio_fraction", c.min_ratio_fraction),
         ] {
             if !(0.0..=1.0).contains(&v) {
-                return Err(crate::Error::param(
-                    name,
-                    format!("must be in [0, 1], got {v}"),
-                ));
+                return Err(Error::param(name, format!("must be in [0, 1], got {v}")));
             }
         }
         for (name, v) in [
@@ -175,14 +172,14 @@ impl Params {
             ("check.min_rotation_change_deg", c.min_rotation_change_deg),
         ] {
             if !(v > 0.0 && v.is_finite()) {
-                return Err(crate::Error::param(
+                return Err(Error::param(
                     name,
                     format!("must be finite and > 0, got {v}"),
                 ));
             }
         }
         if c.history < 2 {
-            return Err(crate::Error::param(
+            return Err(Error::param(
                 "check.history",
                 format!("must be >= 2, got {}", c.history),
             ));

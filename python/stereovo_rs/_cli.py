@@ -17,7 +17,7 @@ def _plot_main(argv: List[str]) -> int:
     ap.add_argument("--est", required=True, help="estimated trajectory (KITTI or TUM)")
     ap.add_argument("--gt", help="ground-truth trajectory")
     ap.add_argument("--log", help="per-frame CSV from `stereovo run --log`")
-    ap.add_argument("--out", default="trajectory.png")
+    ap.add_argument("--out", default="trajectory.png", help="image to write (PNG, SVG or PDF; default trajectory.png)")
     a = ap.parse_args(argv)
     from .plot import plot_run
 
@@ -81,6 +81,14 @@ def _rerun_main(args: List[str], out_rrd: str) -> int:
 
 
 def main(argv: Optional[List[str]] = None) -> None:
+    try:
+        _main(argv)
+    except ImportError as e:
+        # A missing optional extra: one line that names the fix, not a traceback.
+        sys.exit(f"stereovo: {e}")
+
+
+def _main(argv: Optional[List[str]]) -> None:
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["plot"]:
         sys.exit(_plot_main(args[1:]))

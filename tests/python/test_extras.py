@@ -41,3 +41,13 @@ def test_points_and_load_image(tmp_path):
     bad.write_bytes(b"not an image")
     with pytest.raises(svo.ImageDecodeError, match="bad.png"):
         svo.load_image(str(bad))
+
+
+def test_missing_plot_extra_is_one_line(tmp_path, monkeypatch):
+    # As if matplotlib were not installed: the command exits with the fix, no traceback.
+    monkeypatch.setitem(__import__("sys").modules, "matplotlib", None)
+    est = tmp_path / "est.txt"
+    est.write_text("1 0 0 0 0 1 0 0 0 0 1 0\n")
+    with pytest.raises(SystemExit) as e:
+        main(["plot", "--est", str(est), "--out", str(tmp_path / "p.png")])
+    assert str(e.value) == "stereovo: plotting needs matplotlib: pip install 'stereovo-rs[plot]'"
