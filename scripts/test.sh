@@ -6,6 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 cargo test --release --all-targets 2>&1
+echo "note: an 'error: unrecognized subcommand' line above is expected (tests/cli.rs feeds the CLI bad arguments)"
 # Lints, warnings as errors (the Python bindings included), where clippy is installed.
 if cargo clippy --version >/dev/null 2>&1; then
   cargo clippy --release --all-targets --features python --quiet -- -D warnings 2>&1
@@ -22,7 +23,7 @@ rm -rf target/wheels
 "$VENV/bin/maturin" build --release --quiet --out target/wheels 2>&1
 "$VENV/bin/pip" install --quiet --force-reinstall --no-deps target/wheels/*.whl
 # Run from tests/python so the installed wheel (not the source tree) is imported.
-(cd tests/python && "$VENV/bin/python" -m pytest -q . )
+(cd tests/python && "$VENV/bin/python" -m pytest -q -rs . )
 python3 scripts/gen_api_docs.py --check
 (cd tests/python && "$VENV/bin/python" -m mypy.stubtest stereovo_rs._stereovo_rs --allowlist ../../python/stubtest-allowlist.txt)
 "$VENV/bin/stereovo" --version
@@ -37,3 +38,11 @@ extra="$("$WVENV/bin/pip" list --format=freeze | grep -viE '^(numpy|stereovo-rs|
 if [ -n "$extra" ]; then echo "wheel pulled in unexpected packages: $extra"; exit 1; fi
 "$WVENV/bin/stereovo" demo --frames 3 | tail -3
 (cd /tmp && "$WVENV/bin/python" -c "import stereovo_rs as s; print('wheel-only import ok:', s.Params().stereo.max_disparity)")
+
+# What did not run, and why (pytest's own skips are listed above by -rs).
+KITTI="${STEREOVO_KITTI_DIR:-../shared/data/kitti_odometry/KITTI_sequence_1}"
+if [ -f "$KITTI/calib.txt" ]; then
+  echo "KITTI data found at $KITTI: its tests ran"
+else
+  echo "skipped: the KITTI tests (tests/kitti.rs, tests/python/test_kitti.py, test_evo.py): no data at $KITTI; set STEREOVO_KITTI_DIR"
+fi
