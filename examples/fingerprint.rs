@@ -19,7 +19,13 @@ fn print_pose(label: &str, m: &nalgebra::Matrix4<f64>) {
         .flat_map(|r| (0..4).map(move |c| (r, c)))
         .map(|(r, c)| format!("{:016x}", m[(r, c)].to_bits()))
         .collect();
-    println!("{label} t=({:.9} {:.9} {:.9}) {}", m[(0, 3)], m[(1, 3)], m[(2, 3)], bits.join(""));
+    println!(
+        "{label} t=({:.9} {:.9} {:.9}) {}",
+        m[(0, 3)],
+        m[(1, 3)],
+        m[(2, 3)],
+        bits.join("")
+    );
 }
 
 fn run(
@@ -57,7 +63,10 @@ fn main() -> stereovo::Result<()> {
             &rig,
             &Params::paper_rig(),
         )?;
-        print_pose(&format!("paper case {name}: {}", est.status), &est.pose().matrix());
+        print_pose(
+            &format!("paper case {name}: {}", est.status),
+            &est.pose().matrix(),
+        );
     }
     let seqs = [
         ("demo", stereovo::synth::demo_sequence(16)),
@@ -75,8 +84,14 @@ fn main() -> stereovo::Result<()> {
     let d = std::path::Path::new(&kitti);
     if d.join("calib.txt").exists() {
         let first = load_gray(&d.join("image_l/000000.png"))?;
-        let rig = load_rig(&d.join("calib.txt"), None, Some((first.width(), first.height())))?;
-        let n = std::fs::read_dir(d.join("image_l")).map(|r| r.count()).unwrap_or(0);
+        let rig = load_rig(
+            &d.join("calib.txt"),
+            None,
+            Some((first.width(), first.height())),
+        )?;
+        let n = std::fs::read_dir(d.join("image_l"))
+            .map(|r| r.count())
+            .unwrap_or(0);
         let frames = (0..n).filter_map(|i| {
             let l = load_gray(&d.join(format!("image_l/{i:06}.png"))).ok()?;
             let r = load_gray(&d.join(format!("image_r/{i:06}.png"))).ok()?;

@@ -8,7 +8,16 @@ use crate::image::{ImageF32, ImageView};
 use crate::preprocess::gaussian_kernel;
 
 /// Harris detector parameters.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct HarrisParams {
     /// Harris k in det - k trace^2.
@@ -19,12 +28,12 @@ pub struct HarrisParams {
     pub nms_radius: usize,
     /// Keep responses above this fraction of the image's strongest response.
     pub quality: f32,
-    /// Bucket size in pixels (square); `Some(0)` disables bucketing. `None` (the default)
+    /// Bucket size in pixels (square); 0 disables bucketing. Unset (`None`, the default)
     /// derives it from the image: the side of `buckets` equal squares covering it, so that the
     /// number of corners, and the time, follow the scene and not the pixel count (KITTI's
     /// 1226x370 gives 50 px, the paper's 1392x1040 89 px, 848x480 48 px).
     pub bucket_size: Option<usize>,
-    /// About how many buckets the image is divided into when `bucket_size` is `None`.
+    /// About how many buckets the image is divided into when `bucket_size` is unset.
     pub buckets: usize,
     /// At most this many corners per bucket.
     pub max_per_bucket: usize,

@@ -7,11 +7,21 @@
 use crate::image::{sample_patch, sample_scaled_patch, ImageView};
 
 /// Refinement settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct LkParams {
     /// Window half-size.
     pub radius: usize,
+    /// Gauss-Newton iterations at most per refinement.
     pub max_iterations: usize,
     /// Stop when the update is smaller than this (px). 0.01 px is well below the matching
     /// noise (~0.1 px); 0.001 gave the same KITTI trajectory (drift 0.892 % vs 0.894 %) for 6 %

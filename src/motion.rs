@@ -30,9 +30,19 @@ pub struct Correspondence {
 }
 
 /// Motion-estimation parameters.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct MotionParams {
+    /// RANSAC hypotheses drawn at most.
     pub ransac_iterations: usize,
     /// RANSAC stops early once this confidence of having drawn an all-inlier sample is reached.
     pub ransac_confidence: f64,
@@ -40,11 +50,13 @@ pub struct MotionParams {
     pub inlier_threshold: f64,
     /// Fewer inliers than this and the estimate is rejected.
     pub min_inliers: usize,
+    /// Seed of RANSAC's random sampling: the same seed gives the same result.
     pub seed: u64,
     /// Weight QUEST by each point's triangulation uncertainty (depth variance ∝ Z⁴).
     pub uncertainty_weighting: bool,
     /// Refine on reprojection error after QUEST; off reproduces the paper's pure QUEST result.
     pub refine: bool,
+    /// Gauss-Newton iterations of the refinement at most.
     pub refine_iterations: usize,
     /// Huber threshold of the refinement, in pixels.
     pub huber: f64,

@@ -114,13 +114,23 @@ fn integral_row_impl(row: &[u8], prev: &[u32], cur: &mut [u32], qprev: &[u32], q
 }
 
 /// Parameters of the left-right row search.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct StereoParams {
     /// Patch half-size: the window is (2r+1)².
     pub radius: usize,
+    /// Smallest disparity searched (px): points further than f·b / this are not matched.
     pub min_disparity: usize,
-    /// Largest disparity searched (px). `None` (the default) derives it from the rig: the
+    /// Largest disparity searched (px). Unset (`None`, the default) derives it from the rig: the
     /// disparity of the nearest depth `scene.min_depth_baselines` (f / that many baselines,
     /// at most the image width); a standalone matcher then searches the whole row.
     pub max_disparity: Option<usize>,

@@ -175,9 +175,20 @@ pub fn equalize_histogram(src: &ImageView<'_>) -> GrayImage {
 }
 
 /// Which pre-processing to apply before detection (off by default, as in the paper's option).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct PreprocessParams {
+    /// Equalise each image's histogram before detection and matching.
     pub equalize_histogram: bool,
     /// Gaussian denoising sigma in pixels; 0 disables it.
     pub denoise_sigma: f32,

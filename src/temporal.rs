@@ -13,17 +13,27 @@ use crate::error::{Error, Result};
 use crate::image::ImageView;
 
 /// Temporal matching parameters.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct TemporalParams {
     /// Descriptor patch half-size.
     pub radius: usize,
-    /// Search half-window (px) around the same pixel when there is no motion prior. `None`
+    /// Search half-window (px) around the same pixel when there is no motion prior. Unset
     /// (the default) derives it from the image: `scene.max_flow` of the image width.
     pub search_radius: Option<usize>,
-    /// Search half-window (px) around the position the previous motion predicts. `None` (the
+    /// Search half-window (px) around the position the previous motion predicts. Unset (the
     /// default): `scene.predicted_flow` of the image width.
     pub search_radius_predicted: Option<usize>,
+    /// Minimum ZNCC of a temporal match.
     pub min_score: f32,
     /// Best score must beat the runner-up by this margin.
     pub uniqueness_margin: f32,

@@ -257,3 +257,62 @@ fn eval_over_a_frame_range() {
     assert_eq!(code, Some(1));
     assert!(err.contains("frame range"), "{err}");
 }
+
+#[test]
+fn params_file_and_flags_over_it() {
+    let dir = tmpdir("params");
+    recording(&dir);
+    let args = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let defaults = dir.join("defaults.toml");
+    let code = main_with_args(args(&[
+        "stereovo",
+        "params",
+        "--out",
+        defaults.to_str().unwrap(),
+    ]));
+    assert_eq!(code, 0);
+    assert_eq!(
+        stereovo::Params::from_file(&defaults).unwrap(),
+        stereovo::Params::default()
+    );
+    let (a, b) = (dir.join("a.txt"), dir.join("b.txt"));
+    assert_eq!(run(&dir, &a, &[]), 0);
+    assert_eq!(run(&dir, &b, &["--params", defaults.to_str().unwrap()]), 0);
+    let text = |p: &Path| std::fs::read_to_string(p).unwrap();
+    assert_eq!(text(&a), text(&b), "the defaults' file must change nothing");
+
+    // A file that cripples the disparity search, then the flag that restores the value the
+    // defaults derive for this rig: the flag wins, and the run is the default one again.
+    let rig = stereovo::calib::load_rig(&dir.join("rig.toml"), None, None).unwrap();
+    let vo = stereovo::StereoOdometry::new(&rig, &stereovo::Params::default()).unwrap();
+    let derived = vo.params().stereo.max_disparity.unwrap().to_string();
+    let narrow = dir.join("narrow.toml");
+    std::fs::write(&narrow, "[stereo]\nmax_disparity = 6\n").unwrap();
+    let (c, d) = (dir.join("c.txt"), dir.join("d.txt"));
+    let narrow_s = narrow.to_str().unwrap();
+    assert_eq!(run(&dir, &c, &["--params", narrow_s]), 0);
+    assert_ne!(text(&a), text(&c), "the file must be applied");
+    assert_eq!(
+        run(
+            &dir,
+            &d,
+            &["--params", narrow_s, "--max-disparity", &derived]
+        ),
+        0
+    );
+    assert_eq!(text(&a), text(&d), "a flag overrides the file");
+
+    // A typo in the file is an error (exit 1), before any frame is run.
+    let typo = dir.join("typo.toml");
+    std::fs::write(&typo, "[stereo]\nmax_disparty = 6\n").unwrap();
+    assert_eq!(
+        run(
+            &dir,
+            &dir.join("e.txt"),
+            &["--params", typo.to_str().unwrap()]
+        ),
+        1
+    );
+    assert!(!dir.join("e.txt").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

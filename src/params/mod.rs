@@ -15,9 +15,20 @@ use crate::preprocess::PreprocessParams;
 use crate::rectify::RectifiedStereo;
 use crate::temporal::TemporalParams;
 
+mod file;
+
 /// Physical, unit-free limits of the scene and the motion, from which the pixel search ranges
 /// follow for any rig (see [`Params::resolve`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct SceneParams {
     /// Nearest depth that must be matched, in baselines. The disparity range reaches
@@ -46,7 +57,16 @@ impl Default for SceneParams {
 /// a frame that fails is measured again with the full search (every corner re-detected,
 /// the whole disparity range, descriptor matching without the prior) before it is declared
 /// `degenerate`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct CheckParams {
     /// Run the check (off: every estimate with `motion.min_inliers` inliers is `ok`).
@@ -84,7 +104,16 @@ impl Default for CheckParams {
 }
 
 /// When a new frame replaces the reference (key) frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct KeyframeParams {
     /// A frame whose inliers moved less than this (mean, px) from the keyframe is measured
@@ -100,17 +129,36 @@ impl Default for KeyframeParams {
 }
 
 /// Parameters of the whole pipeline.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    documented::DocumentedFields,
+)]
+#[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct Params {
+    /// Optional image pre-processing (the paper's histogram equalisation and denoising).
     pub preprocess: PreprocessParams,
+    /// Harris corner detection and its bucketing.
     pub harris: HarrisParams,
+    /// Left-right NCC matching along the rectified rows.
     pub stereo: StereoParams,
+    /// Lucas-Kanade sub-pixel refinement of every correspondence.
     pub lk: LkParams,
+    /// Matching and tracking the reference frame's features into the current frame.
     pub temporal: TemporalParams,
+    /// RANSAC around QUEST, then the refinement and the two-view bundle adjustment.
     pub motion: MotionParams,
+    /// When a frame becomes the new reference.
     pub keyframe: KeyframeParams,
+    /// The scene limits from which the pixel ranges are derived.
     pub scene: SceneParams,
+    /// The per-frame self-check of `StereoOdometry`.
     pub check: CheckParams,
     /// Worker threads for the per-feature stages: 1 = single-threaded, 0 (the default) = all
     /// cores. Results are bit-identical for every value.
