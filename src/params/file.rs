@@ -240,8 +240,10 @@ mod tests {
     fn an_empty_file_is_the_defaults_and_a_partial_one_changes_only_its_fields() {
         assert_eq!(Params::from_toml("").unwrap(), Params::default());
         let p = Params::from_toml("threads = 1\n[check]\nhistory = 4\n").unwrap();
-        let mut q = Params::default();
-        q.threads = 1;
+        let mut q = Params {
+            threads: 1,
+            ..Default::default()
+        };
         q.check.history = 4;
         assert_eq!(p, q);
     }
