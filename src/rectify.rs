@@ -8,11 +8,12 @@
 //! original pixels (through the inverse rotation and, if present, the lens distortion) is computed
 //! once and stored in fixed point, so each new pair costs one bilinear lookup per pixel.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 
 use crate::camera::{Camera, StereoRig};
 use crate::error::{Error, Result};
 use crate::image::{GrayImage, ImageView};
+use crate::pose::iso_from_rt;
 
 /// The ideal parallel stereo pair the pipeline works in: shared pinhole intrinsics and a pure x
 /// baseline (right camera at +baseline along x).
@@ -308,6 +309,34 @@ impl Rectifier {
             [g.fx * pr.x / pr.z + g.cx, g.fy * pr.y / pr.z + g.cy],
         ))
     }
+
+    /// A point in the rectified left frame -> the physical left camera's axes (same centre).
+    pub fn point_to_physical(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.r_rect_left.transpose() * p
+    }
+
+    /// A motion of the rectified left frame (`P_cur = M P_ref` in rectified axes) -> the
+    /// physical left camera's: R = Qᵀ R_M Q, t = Qᵀ t_M (Q = `r_rect_left`).
+    pub fn motion_to_physical(&self, m: &Isometry3<f64>) -> Isometry3<f64> {
+        let q = self.r_rect_left;
+        let r: Matrix3<f64> = m.rotation.to_rotation_matrix().into_inner();
+        iso_from_rt(
+            &(q.transpose() * r * q),
+            &(q.transpose() * m.translation.vector),
+        )
+    }
+
+    /// Covariance of a rectified-frame motion's left perturbation -> the physical camera's:
+    /// Qᵀ exp(ξ) M Q = exp((Qᵀ v, Qᵀ ω)) Qᵀ M Q, so both halves rotate by Qᵀ. The motion's left
+    /// perturbation is also the right perturbation of its inverse, the pose, by -ξ: same
+    /// covariance.
+    pub fn covariance_to_physical(&self, c: &Matrix6<f64>) -> Matrix6<f64> {
+        let qt = self.r_rect_left.transpose();
+        let mut a = Matrix6::zeros();
+        a.fixed_view_mut::<3, 3>(0, 0).copy_from(&qt);
+        a.fixed_view_mut::<3, 3>(3, 3).copy_from(&qt);
+        a * c * a.transpose()
+    }
 }
 
 /// Copies a view into a reusable packed buffer (no allocation once the buffer has the size).
@@ -322,7 +351,7 @@ fn copy_into(src: &ImageView<'_>, dst: &mut GrayImage) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pose::{rot_x, rot_y};
+    use crate::pose::{rot_x, rot_y, so3_exp};
     use nalgebra::Isometry3;
 
     /// The paper's toed-in rig: each camera pitched -10 deg, yawed 5 deg inward, baseline 20 cm.
@@ -378,5 +407,47 @@ mod tests {
         // Interpolating halfway between horizontal neighbours v and v+3 gives v+1.5 -> rounds up.
         assert_eq!(out.get(0, 0), 2);
         assert_eq!(out.get(7, 0), 0, "outside the source is 0");
+    }
+
+    #[test]
+    fn covariance_follows_the_motion_into_physical_axes() {
+        // The paper's toed-in rig: the rectified frame is rotated against the physical camera.
+        let rect = Rectifier::new(&crate::synth::paper_rig()).unwrap();
+        assert!(rotation_angle(&rect.r_rect_left) > 0.05);
+        let m = iso_from_rt(
+            &so3_exp(&Vector3::new(0.01, -0.05, 0.02)),
+            &Vector3::new(0.3, -0.1, 2.0),
+        );
+        let mp = rect.motion_to_physical(&m);
+        // A small left perturbation of the rectified motion, mapped to the physical motion's
+        // own left perturbation, must be the linear map the covariance uses.
+        for i in 0..6 {
+            let mut xi = nalgebra::Vector6::zeros();
+            xi[i] = 1e-6;
+            let dm = iso_from_rt(
+                &so3_exp(&Vector3::new(xi[3], xi[4], xi[5])),
+                &Vector3::new(xi[0], xi[1], xi[2]),
+            );
+            let d = rect.motion_to_physical(&(dm * m)) * mp.inverse();
+            let w = d.rotation.scaled_axis();
+            let got = nalgebra::Vector6::new(
+                d.translation.vector.x,
+                d.translation.vector.y,
+                d.translation.vector.z,
+                w.x,
+                w.y,
+                w.z,
+            );
+            // The covariance of e_i e_iᵀ maps to (A e_i)(A e_i)ᵀ.
+            let c = rect.covariance_to_physical(&(xi * xi.transpose()));
+            assert!(
+                (c - got * got.transpose()).norm() < 1e-15,
+                "{i}: {c} vs {got}"
+            );
+        }
+    }
+
+    fn rotation_angle(r: &Matrix3<f64>) -> f64 {
+        ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
     }
 }

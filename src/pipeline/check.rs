@@ -1,0 +1,329 @@
+//! The per-frame self-check of `StereoOdometry` (see `CheckParams`): a measurement is
+//! judged against the recent `ok` frames (inlier count and ratio) and against the
+//! constant-velocity prediction (a gate of a few sigma, the sigma combining the bundle
+//! adjustment's covariance with the spread of the recent changes); a frame that fails is
+//! measured again with the full search before it is declared `degenerate`.
+
+use nalgebra::{Isometry3, Matrix6};
+
+use super::frontend::FrameData;
+use super::{PoseEstimate, StereoOdometry, TrackingStatus};
+use crate::error::Result;
+
+/// The self-check's findings for one frame (see `CheckParams`): which checks the first
+/// measurement failed, whether the frame was measured again with the full search, and
+/// whether the check rejected it in the end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub struct SelfCheck {
+    /// Fewer inliers than `check.min_inlier_fraction` of the recent median.
+    pub weak_inliers: bool,
+    /// Inlier ratio below `check.min_ratio_fraction` of the recent median.
+    pub weak_ratio: bool,
+    /// The motion's change from the constant-velocity prediction exceeds the gate.
+    pub prediction: bool,
+    /// The first measurement failed outright (too few features, matches or inliers).
+    pub first_failed: bool,
+    /// The frame was measured again: corners re-detected, the whole disparity range,
+    /// descriptor matching without the prior.
+    pub retried: bool,
+    /// The check rejected the frame (status `degenerate` although a motion was found).
+    pub rejected: bool,
+}
+
+impl SelfCheck {
+    /// Whether any check fired on the first measurement.
+    pub fn fired(&self) -> bool {
+        self.weak_inliers || self.weak_ratio || self.prediction || self.first_failed
+    }
+}
+
+/// How often each self-check fired over a run: [`CheckCounts::add`] each frame's
+/// [`SelfCheck`]; `Display` gives the line `stereovo run` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub struct CheckCounts {
+    /// Frames on which any check fired.
+    pub fired: usize,
+    pub weak_inliers: usize,
+    pub weak_ratio: usize,
+    pub prediction: usize,
+    pub first_failed: usize,
+    pub retried: usize,
+    pub rejected: usize,
+}
+
+impl CheckCounts {
+    /// Counts one frame's findings.
+    pub fn add(&mut self, c: &SelfCheck) {
+        self.fired += c.fired() as usize;
+        self.weak_inliers += c.weak_inliers as usize;
+        self.weak_ratio += c.weak_ratio as usize;
+        self.prediction += c.prediction as usize;
+        self.first_failed += c.first_failed as usize;
+        self.retried += c.retried as usize;
+        self.rejected += c.rejected as usize;
+    }
+}
+
+impl std::fmt::Display for CheckCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
+             first measurement failed {}), rejected {}",
+            self.retried,
+            self.weak_inliers,
+            self.weak_ratio,
+            self.prediction,
+            self.first_failed,
+            self.rejected
+        )
+    }
+}
+
+/// A recent `ok` frame, as the self-check remembers it.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct CheckSample {
+    inliers: usize,
+    ratio: f64,
+    /// Change of the motion from the prediction: translation (calibration units), rotation
+    /// (rad); `None` without a prediction.
+    change: Option<(f64, f64)>,
+}
+
+impl StereoOdometry {
+    /// The self-check (see `CheckParams`): judges the first measurement against the recent
+    /// frames and the prediction; when it fails (or the first measurement failed on features
+    /// found with narrowed searches) the frame is measured again with the full search, and
+    /// that measurement is accepted only with the usual support and either agreement with
+    /// the prediction, agreement with the first measurement, or strong support of its own.
+    pub(super) fn self_check(
+        &mut self,
+        reference: &FrameData,
+        cur: &mut FrameData,
+        prior: Option<Isometry3<f64>>,
+        first_motion: Option<Isometry3<f64>>,
+        first: PoseEstimate,
+        narrowed: bool,
+    ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
+        let mut check = SelfCheck::default();
+        match first_motion {
+            Some(m) => {
+                let j = self.judge(&first, &m, prior.as_ref());
+                check.weak_inliers = j.weak_inliers;
+                check.weak_ratio = j.weak_ratio;
+                check.prediction = j.prediction;
+                if !check.fired() {
+                    self.remember(&first, j.change);
+                    return Ok((first_motion, PoseEstimate { check, ..first }));
+                }
+            }
+            None => {
+                check.first_failed = true;
+                // Nothing a full search could add: the first measurement was one.
+                if !narrowed && prior.is_none() {
+                    return Ok((None, PoseEstimate { check, ..first }));
+                }
+            }
+        }
+        check.retried = true;
+        self.frontend.redetect(cur)?;
+        let (second_motion, second) = self.frontend.estimate(reference, cur, None, None)?;
+        let Some(m2) = second_motion else {
+            let reason = match first_motion {
+                Some(_) => format!(
+                    "self-check: {}; the full re-match failed too: {}",
+                    self.describe(&first, &check),
+                    second.reason
+                ),
+                None => second.reason.clone(),
+            };
+            check.rejected = first_motion.is_some();
+            return Ok((
+                None,
+                PoseEstimate {
+                    reason,
+                    check,
+                    ..second
+                },
+            ));
+        };
+        let j = self.judge(&second, &m2, prior.as_ref());
+        let agrees = first_motion.is_some_and(|m1| self.agree(&m1, &first, &m2, &second));
+        let strong = first_motion.is_none() && j.strong;
+        if !(j.weak_inliers || j.weak_ratio) && (!j.prediction || agrees || strong) {
+            self.remember(&second, j.change);
+            return Ok((second_motion, PoseEstimate { check, ..second }));
+        }
+        check.rejected = true;
+        let reason = format!(
+            "self-check: {}; the full re-match ({} inliers of {} matches) {}",
+            self.describe(&first, &check),
+            second.num_inliers,
+            second.num_matches,
+            if j.weak_inliers || j.weak_ratio {
+                "has weak support too"
+            } else {
+                "disagrees with both the prediction and the first measurement"
+            }
+        );
+        let failed = PoseEstimate::failed(
+            TrackingStatus::Degenerate,
+            second.num_features,
+            second.num_matches,
+            reason,
+        );
+        Ok((None, PoseEstimate { check, ..failed }))
+    }
+
+    /// What fired on the first measurement, in words with its numbers.
+    fn describe(&self, e: &PoseEstimate, c: &SelfCheck) -> String {
+        let (mi, mr) = self.recent_support();
+        let mut parts = Vec::new();
+        if c.first_failed {
+            parts.push(format!("first measurement failed ({})", e.reason));
+        }
+        if c.weak_inliers {
+            parts.push(format!(
+                "{} inliers against a recent median of {mi:.0}",
+                e.num_inliers
+            ));
+        }
+        if c.weak_ratio {
+            parts.push(format!(
+                "inlier ratio {:.2} against a recent median of {mr:.2}",
+                e.inlier_ratio()
+            ));
+        }
+        if c.prediction {
+            parts.push("motion far from the constant-velocity prediction".into());
+        }
+        parts.join(", ")
+    }
+
+    /// Medians of the recent frames' inlier counts and ratios (NaN without history).
+    fn recent_support(&self) -> (f64, f64) {
+        if self.history.is_empty() {
+            return (f64::NAN, f64::NAN);
+        }
+        let inliers = median(self.history.iter().map(|h| h.inliers as f64).collect());
+        let ratios = median(self.history.iter().map(|h| h.ratio).collect());
+        (inliers.unwrap_or(f64::NAN), ratios.unwrap_or(f64::NAN))
+    }
+
+    /// Judges one measurement (`m` in the rectified frame) against the history and `prior`.
+    fn judge(
+        &self,
+        e: &PoseEstimate,
+        m: &Isometry3<f64>,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Judgement {
+        let c = self.frontend.params.check;
+        let ratio = e.inlier_ratio();
+        let mut j = Judgement::default();
+        // Support needs a few frames to compare with.
+        if self.history.len() >= 3 {
+            let (mi, mr) = self.recent_support();
+            j.weak_inliers = (e.num_inliers as f64) < c.min_inlier_fraction * mi;
+            j.weak_ratio = ratio < c.min_ratio_fraction * mr;
+            j.strong = e.num_inliers as f64 >= 2.0 * c.min_inlier_fraction * mi
+                && ratio >= 0.5 * (1.0 + c.min_ratio_fraction) * mr;
+        } else {
+            j.strong = true;
+        }
+        if let Some(p) = prior {
+            let (dt, dr) = motion_change(p, m);
+            j.change = Some((dt, dr));
+            let (var_t, var_r) = covariance_traces(e.covariance.as_ref());
+            // RMS of the recent changes, translation and rotation.
+            let (mut sq, mut n) = ((0.0, 0.0), 0usize);
+            for (t, r) in self.history.iter().filter_map(|h| h.change) {
+                sq = (sq.0 + t * t, sq.1 + r * r);
+                n += 1;
+            }
+            let rms = |s: f64| if n == 0 { 0.0 } else { (s / n as f64).sqrt() };
+            let b = self.frontend.rect.geometry.baseline;
+            let step = p.translation.vector.norm();
+            let proc_t = rms(sq.0)
+                .max(c.min_step_change * step)
+                .max(MIN_CHANGE_BASELINES * b);
+            let proc_r = rms(sq.1).max(c.min_rotation_change_deg.to_radians());
+            let sig_t = (var_t + proc_t * proc_t).sqrt();
+            let sig_r = (var_r + proc_r * proc_r).sqrt();
+            j.prediction = dt > c.prediction_gate * sig_t || dr > c.prediction_gate * sig_r;
+        }
+        j
+    }
+
+    /// Whether two measurements of the same motion agree within the gate (their covariances
+    /// and the smallest always-allowed change).
+    fn agree(
+        &self,
+        m1: &Isometry3<f64>,
+        e1: &PoseEstimate,
+        m2: &Isometry3<f64>,
+        e2: &PoseEstimate,
+    ) -> bool {
+        let c = self.frontend.params.check;
+        let (dt, dr) = motion_change(m1, m2);
+        let (t1, r1) = covariance_traces(e1.covariance.as_ref());
+        let (t2, r2) = covariance_traces(e2.covariance.as_ref());
+        let step = m2.translation.vector.norm();
+        let b = self.frontend.rect.geometry.baseline;
+        dt <= c.prediction_gate * (t1 + t2).sqrt()
+            + c.min_step_change * step
+            + MIN_CHANGE_BASELINES * b
+            && dr <= c.prediction_gate * (r1 + r2).sqrt() + c.min_rotation_change_deg.to_radians()
+    }
+
+    fn remember(&mut self, e: &PoseEstimate, change: Option<(f64, f64)>) {
+        let n = self.frontend.params.check.history;
+        self.history.push_back(CheckSample {
+            inliers: e.num_inliers,
+            ratio: e.inlier_ratio(),
+            change,
+        });
+        while self.history.len() > n {
+            self.history.pop_front();
+        }
+    }
+}
+
+/// A change of translation always allowed, in baselines (standing still, the step and its
+/// 5 % are zero; the estimate's own noise is about this size).
+const MIN_CHANGE_BASELINES: f64 = 2e-3;
+
+/// What the self-check found on one measurement.
+#[derive(Debug, Clone, Copy, Default)]
+struct Judgement {
+    weak_inliers: bool,
+    weak_ratio: bool,
+    prediction: bool,
+    /// Support well above the weak limits (or no history to compare with).
+    strong: bool,
+    change: Option<(f64, f64)>,
+}
+
+/// The upper median of `v` (`None` when empty).
+pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
+}
+
+/// Size of the difference of two motions: |translation| and rotation angle (rad) of
+/// `b · a⁻¹`.
+fn motion_change(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    let d = b * a.inverse();
+    (d.translation.vector.norm(), d.rotation.angle())
+}
+
+/// Traces of the translation and rotation blocks of a pose covariance (0 without one).
+fn covariance_traces(c: Option<&Matrix6<f64>>) -> (f64, f64) {
+    c.map_or((0.0, 0.0), |c| {
+        (
+            c[(0, 0)] + c[(1, 1)] + c[(2, 2)],
+            c[(3, 3)] + c[(4, 4)] + c[(5, 5)],
+        )
+    })
+}

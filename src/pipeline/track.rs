@@ -1,0 +1,297 @@
+//! Temporal correspondences, from the reference frame's features into the current pair:
+//! Lucas-Kanade tracking from the position the constant-velocity prior predicts, or, without
+//! a prior (or with too few surviving tracks), descriptor matching in a search window. Every
+//! correspondence is refined to sub-pixel in both current images and passes the circular
+//! check (reference right -> current right).
+
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+
+use super::frontend::{par_chunk_len, FrameData, Frontend, StereoFeature, StereoScratch};
+use super::stereo::anchored_feature;
+use crate::error::Result;
+use crate::harris::Buckets;
+use crate::image::ImageView;
+use crate::lk::LkRefiner;
+use crate::motion::{Correspondence, StereoObs};
+use crate::rectify::RectifiedStereo;
+use crate::temporal::match_descriptors;
+use crate::triangulate::{project_stereo, triangulate};
+
+/// Sub-pixel correspondence of the reference feature `rf` in the current pair, `imgs` =
+/// [reference left, reference right, current left, current right]: Lucas-Kanade from `init`
+/// (u, v, disparity) in the current left image, then along the row in the current right image,
+/// then the circular check (reference right → current right must land where the stereo step
+/// did). `scale` warps the reference patches by the predicted growth Z_ref / Z_cur.
+fn refine_correspondence(
+    lk: &mut LkRefiner,
+    g: &RectifiedStereo,
+    tp: &crate::temporal::TemporalParams,
+    rf: &StereoFeature,
+    (u0, v0, d0): (f32, f32, f32),
+    scale: f32,
+    imgs: &[ImageView<'_>; 4],
+) -> Option<Correspondence> {
+    let [rl, rr, cl, cr] = imgs;
+    let (ru, rv, rur) = (rf.obs.u as f32, rf.obs.v as f32, rf.obs.ur as f32);
+    let a = lk.refine_scaled(rl, ru, rv, scale, cl, u0, v0, false)?;
+    if a.zncc < tp.min_score {
+        return None;
+    }
+    let b = lk.refine(cl, a.x, a.y, cr, a.x - d0, a.y, true)?;
+    if b.zncc < tp.min_score {
+        return None;
+    }
+    if tp.circular_tolerance >= 0.0 {
+        let c = lk.refine_scaled(rr, rur, rv, scale, cr, b.x, a.y, false)?;
+        if (c.x - b.x).abs() > tp.circular_tolerance || (c.y - a.y).abs() > tp.circular_tolerance {
+            return None;
+        }
+    }
+    let cur_obs = StereoObs {
+        u: a.x as f64,
+        v: a.y as f64,
+        ur: b.x as f64,
+    };
+    let p_cur = triangulate(g, cur_obs.u, cur_obs.v, cur_obs.u - cur_obs.ur)?;
+    Some(Correspondence {
+        ref_obs: rf.obs,
+        cur_obs,
+        p_ref: rf.p,
+        p_cur,
+    })
+}
+
+/// What tracking a run of reference features gives, in their order: the correspondences, and
+/// for each the feature that continues the track (`None` if its anchor did not match), with
+/// the descriptors of the `Some` ones.
+#[derive(Debug, Default)]
+struct TrackChunk {
+    corrs: Vec<Correspondence>,
+    anchors: Vec<Option<StereoFeature>>,
+    desc: Vec<f32>,
+}
+
+/// What tracking reads: the geometry, the prior and the four images.
+struct TrackCtx<'a> {
+    g: RectifiedStereo,
+    tp: crate::temporal::TemporalParams,
+    prior: &'a Isometry3<f64>,
+    /// [reference left, reference right, current left, current right]
+    imgs: [ImageView<'a>; 4],
+    stereo_min_score: f32,
+    lk: crate::lk::LkParams,
+}
+
+impl TrackCtx<'_> {
+    /// Follows each of `feats` from its predicted position (see [`Frontend::track`]).
+    fn track_chunk(&self, feats: &[StereoFeature], s: &mut StereoScratch, out: &mut TrackChunk) {
+        let (g, tp, r) = (&self.g, &self.tp, self.tp.radius);
+        s.desc.resize((2 * r + 1) * (2 * r + 1), 0.0);
+        let lk_track = s.lk_track.get_or_insert_with(|| {
+            LkRefiner::new(crate::lk::LkParams {
+                max_shift: tp.track_max_shift,
+                ..self.lk
+            })
+        });
+        let lk = s.lk.get_or_insert_with(|| LkRefiner::new(self.lk));
+        for rf in feats {
+            let q = self.prior.transform_point(&rf.p.into()).coords;
+            let Some(pr) = project_stereo(g, &q) else {
+                continue;
+            };
+            let scale = if tp.scale_aware && q.z > 0.0 {
+                (rf.p.z / q.z).clamp(0.5, 2.0) as f32
+            } else {
+                1.0
+            };
+            let init = (pr[0] as f32, pr[1] as f32, (pr[0] - pr[2]) as f32);
+            let Some(c) = refine_correspondence(lk_track, g, tp, rf, init, scale, &self.imgs)
+            else {
+                continue;
+            };
+            // The track continues from the nearest whole pixel, stereo-matched there like a
+            // detected corner: templates stay on the pixel grid (a template re-sampled at a
+            // fractional position is smoothed by the interpolation, which biases the next
+            // match), and a descriptor is ready should a later frame lose the tracks.
+            let (xf, yf) = (c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
+            let d_cur = (c.cur_obs.u - c.cur_obs.ur) as f32;
+            let pair = [&self.imgs[2], &self.imgs[3]];
+            let anchor = (xf as usize, yf as usize);
+            let f = anchored_feature(
+                lk,
+                g,
+                pair,
+                anchor,
+                xf - d_cur,
+                self.stereo_min_score,
+                r,
+                &mut s.desc,
+            );
+            if f.is_some() {
+                out.desc.extend_from_slice(&s.desc);
+            }
+            out.corrs.push(c);
+            out.anchors.push(f);
+        }
+    }
+}
+
+impl Frontend {
+    /// Follows every reference feature into the prepared pair of `current`, starting from the
+    /// position `prior` predicts: Lucas-Kanade in the left image, along the row in the right
+    /// image from the predicted disparity, and the same circular check as matched features.
+    /// The survivors become the first features of `current`; their correspondences are
+    /// returned.
+    pub(super) fn track(
+        &mut self,
+        reference: &FrameData,
+        current: &mut FrameData,
+        prior: &Isometry3<f64>,
+    ) -> Result<Vec<Correspondence>> {
+        let tp = self.params.temporal;
+        let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
+        let FrameData {
+            left,
+            right,
+            feats,
+            desc,
+        } = current;
+        let ctx = TrackCtx {
+            g: self.rect.geometry,
+            tp,
+            prior,
+            imgs: [
+                reference.left.view()?,
+                reference.right.view()?,
+                left.view()?,
+                right.view()?,
+            ],
+            stereo_min_score: self.params.stereo.min_score,
+            lk: self.params.lk,
+        };
+        let chunks: Vec<TrackChunk> = match &self.pool {
+            None => {
+                let mut out = TrackChunk::default();
+                ctx.track_chunk(&reference.feats, &mut self.scratch, &mut out);
+                vec![out]
+            }
+            // Chunks in parallel, merged in order below: identical to the sequential result.
+            Some(pool) => {
+                let chunk = par_chunk_len(reference.feats.len(), pool);
+                pool.install(|| {
+                    reference
+                        .feats
+                        .par_chunks(chunk)
+                        .map_init(StereoScratch::default, |scratch, fs| {
+                            let mut out = TrackChunk::default();
+                            ctx.track_chunk(fs, scratch, &mut out);
+                            out
+                        })
+                        .collect()
+                })
+            }
+        };
+        let hp = self.params.harris;
+        let bs = hp.bucket_size_for(ctx.g.width, ctx.g.height);
+        let bucket = Buckets::new(bs, ctx.g.width, ctx.g.height);
+        self.bucket_count.clear();
+        self.bucket_count.resize(bucket.len(), 0);
+        let mut corrs = Vec::with_capacity(reference.feats.len());
+        for chunk in chunks {
+            let mut next_desc = chunk.desc.chunks_exact(dim);
+            for (c, anchor) in chunk.corrs.into_iter().zip(chunk.anchors) {
+                let d = anchor.as_ref().and_then(|_| next_desc.next());
+                // Tracks bunch up where the view converges: continue at most max_per_bucket
+                // per bucket (the oldest first), as detection would.
+                let b = bucket.of(c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
+                corrs.push(c);
+                if bs > 0 && self.bucket_count[b] >= hp.max_per_bucket {
+                    continue;
+                }
+                self.bucket_count[b] += 1;
+                if let (Some(f), Some(d)) = (anchor, d) {
+                    feats.push(f);
+                    desc.extend_from_slice(d);
+                }
+            }
+        }
+        Ok(corrs)
+    }
+
+    /// Temporal correspondences from `reference` into `current`.
+    pub(super) fn correspondences(
+        &mut self,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+        scale_motion: Option<&Isometry3<f64>>,
+    ) -> Result<Vec<Correspondence>> {
+        let g = self.rect.geometry;
+        let tp = self.params.temporal;
+        let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
+        let pred: Vec<(f32, f32)> = reference
+            .feats
+            .iter()
+            .map(|f| match prior {
+                Some(m) => {
+                    let q = m.transform_point(&f.p.into()).coords;
+                    project_stereo(&g, &q).map_or((-1e6, -1e6), |p| (p[0] as f32, p[1] as f32))
+                }
+                None => (f.obs.u as f32, f.obs.v as f32),
+            })
+            .collect();
+        let cur_pos: Vec<(f32, f32)> = current
+            .feats
+            .iter()
+            .map(|f| (f.obs.u as f32, f.obs.v as f32))
+            .collect();
+        // Resolved in `Frontend::new`: always set here.
+        let radius = if prior.is_some() {
+            tp.search_radius_predicted
+        } else {
+            tp.search_radius
+        }
+        .unwrap_or(g.width) as f32;
+        let matches = match_descriptors(
+            &reference.desc,
+            &pred,
+            &current.desc,
+            &cur_pos,
+            dim,
+            radius,
+            &tp,
+            &mut self.grid,
+            g.width,
+            g.height,
+        );
+        let imgs = [
+            reference.left.view()?,
+            reference.right.view()?,
+            current.left.view()?,
+            current.right.view()?,
+        ];
+        let mut corrs = Vec::with_capacity(matches.len());
+        for (i, j, _) in matches {
+            let (rf, cf) = (&reference.feats[i], &current.feats[j]);
+            // Predicted apparent growth of the patch: Z_ref / Z_cur.
+            let scale = scale_motion.map_or(1.0, |m| {
+                let z = m.transform_point(&rf.p.into()).z;
+                if z > 0.0 {
+                    (rf.p.z / z).clamp(0.5, 2.0) as f32
+                } else {
+                    1.0
+                }
+            });
+            let init = (
+                cf.obs.u as f32,
+                cf.obs.v as f32,
+                (cf.obs.u - cf.obs.ur) as f32,
+            );
+            if let Some(c) = refine_correspondence(&mut self.lk, &g, &tp, rf, init, scale, &imgs) {
+                corrs.push(c);
+            }
+        }
+        Ok(corrs)
+    }
+}
