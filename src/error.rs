@@ -38,9 +38,97 @@ pub enum Error {
     /// An image file could not be decoded.
     #[error("{path}: cannot decode image: {reason}")]
     ImageDecode { path: PathBuf, reason: String },
-    /// The motion estimate could not be computed (too few correspondences, degenerate geometry).
+    /// The motion estimate could not be computed (too few correspondences, degenerate
+    /// geometry); the failure says which, with its counts.
     #[error("estimation failed: {0}")]
-    Estimation(String),
+    Estimation(EstimationFailure),
+}
+
+/// Why no motion could be estimated between two frames, with the counts. A
+/// `PoseEstimate` that is not `ok` carries one (`failure`) beside its readable `reason`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum EstimationFailure {
+    /// Too few stereo features in the reference or the current frame (status `lost`).
+    #[error("only {found} stereo features in the {frame} frame")]
+    FewFeatures {
+        /// `"reference"` or `"current"`.
+        frame: &'static str,
+        /// Stereo features in that frame.
+        found: usize,
+        /// `motion.min_inliers`.
+        need: usize,
+    },
+    /// Too few temporal matches between the frames (status `few_matches`).
+    #[error("only {found} temporal matches (need {need})")]
+    FewMatches {
+        /// Temporal correspondences found.
+        found: usize,
+        /// `motion.min_inliers`.
+        need: usize,
+    },
+    /// Too few correspondences given to the motion estimator.
+    #[error("only {found} correspondences (need {need})")]
+    FewCorrespondences {
+        /// Correspondences given.
+        found: usize,
+        /// `motion.min_inliers` (at least 3).
+        need: usize,
+    },
+    /// No RANSAC sample gave a motion (degenerate point set).
+    #[error("RANSAC found no valid hypothesis (degenerate point set)")]
+    NoHypothesis,
+    /// The best motion explains too few correspondences.
+    #[error("only {inliers} inliers of {matches} (need {need})")]
+    FewInliers {
+        /// Inliers of the best hypothesis.
+        inliers: usize,
+        /// Correspondences.
+        matches: usize,
+        /// `motion.min_inliers`.
+        need: usize,
+    },
+    /// Too few inliers remain after the refinement.
+    #[error("only {inliers} inliers of {matches} after refinement")]
+    FewInliersAfterRefinement {
+        /// Inliers after the refinement.
+        inliers: usize,
+        /// Correspondences.
+        matches: usize,
+        /// `motion.min_inliers`.
+        need: usize,
+    },
+    /// Every correspondence has zero weight.
+    #[error("all weights are zero")]
+    ZeroWeights,
+    /// QUEST's vectors leave the rotation undetermined (collinear, or no eigen-solution).
+    #[error("quest: {0}")]
+    Quest(&'static str),
+    /// The per-frame self-check rejected the motion (the reason gives the numbers).
+    #[error("rejected by the self-check ({inliers} inliers of {matches} matches)")]
+    RejectedByCheck {
+        /// Inliers of the last measurement.
+        inliers: usize,
+        /// Its correspondences.
+        matches: usize,
+    },
+}
+
+impl EstimationFailure {
+    /// A stable snake_case name of the kind, for logs and Python (`few_inliers`, ...).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::FewFeatures { .. } => "few_features",
+            Self::FewMatches { .. } => "few_matches",
+            Self::FewCorrespondences { .. } => "few_correspondences",
+            Self::NoHypothesis => "no_hypothesis",
+            Self::FewInliers { .. } => "few_inliers",
+            Self::FewInliersAfterRefinement { .. } => "few_inliers_after_refinement",
+            Self::ZeroWeights => "zero_weights",
+            Self::Quest(_) => "quest",
+            Self::RejectedByCheck { .. } => "rejected_by_check",
+        }
+    }
 }
 
 impl Error {

@@ -34,7 +34,7 @@ pub mod trajectory;
 pub mod triangulate;
 
 pub use camera::{Camera, Distortion, StereoRig};
-pub use error::{Error, Result};
+pub use error::{Error, EstimationFailure, Result};
 pub use image::{GrayImage, ImageView};
 pub use params::Params;
 pub use pipeline::{estimate_pose, PoseEstimate, StereoOdometry, TrackingStatus};

@@ -13,7 +13,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, EstimationFailure, Result};
 
 /// Outcome of the characteristic-equation solve on one (possibly pre-rotated) frame.
 struct QuestSolution {
@@ -155,11 +155,12 @@ pub fn quest_matrix(
     let mut sv_sorted = [sv[0], sv[1], sv[2]];
     sv_sorted.sort_by(|a, b| b.total_cmp(a));
     if sv_sorted[1] < 1e-10 * sv_sorted[0].max(1e-300) {
-        return Err(Error::Estimation(
-            "quest: vectors are collinear; rotation is not determined".into(),
-        ));
+        return Err(Error::Estimation(EstimationFailure::Quest(
+            "vectors are collinear; rotation is not determined",
+        )));
     }
-    let mut best = solve(&b, 1.0).ok_or_else(|| Error::Estimation("quest: no solution".into()))?;
+    let mut best =
+        solve(&b, 1.0).ok_or(Error::Estimation(EstimationFailure::Quest("no solution")))?;
     let mut undo = Matrix3::identity();
     // Sequential rotation: the frame turned by 180° about some axis in which q₄ is largest gives
     // the best-conditioned solve. At least one of the four frames has |q₄| >= 1/2.

@@ -276,7 +276,15 @@ fn params_file_and_flags_over_it() {
         stereovo::Params::default()
     );
     let (a, b) = (dir.join("a.txt"), dir.join("b.txt"));
-    assert_eq!(run(&dir, &a, &[]), 0);
+    let log = dir.join("a.jsonl");
+    assert_eq!(run(&dir, &a, &["--log", log.to_str().unwrap()]), 0);
+    // JSON Lines: every measured frame names its failure kind (null when ok).
+    let lines: Vec<String> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(String::from)
+        .collect();
+    assert!(lines.len() > 2 && lines[1..].iter().all(|l| l.contains("\"failure\": ")));
     assert_eq!(run(&dir, &b, &["--params", defaults.to_str().unwrap()]), 0);
     let text = |p: &Path| std::fs::read_to_string(p).unwrap();
     assert_eq!(text(&a), text(&b), "the defaults' file must change nothing");

@@ -93,3 +93,34 @@ fn principal_point_tells_images_of_another_size() {
     let e = principal_point_check(&quarter).unwrap_err().to_string();
     assert!(e.contains("outside the 306x92 image"), "{e}");
 }
+
+/// A frame that cannot be measured carries the typed failure with its counts, and the
+/// status follows from it.
+#[test]
+fn failures_are_typed_with_their_counts() {
+    use stereovo::{estimate_pose, EstimationFailure, GrayImage, TrackingStatus};
+    let (rig, seq) = common::synthetic_drive(2, 0.0, Vector3::new(0.0, 0.0, 0.5), 1);
+    let (l, r) = (seq.left[0].view().unwrap(), seq.right[0].view().unwrap());
+    let black = GrayImage::new(l.width(), l.height());
+    let b = black.view().unwrap();
+    let est = estimate_pose(&l, &r, &b, &b, &rig, &Params::default()).unwrap();
+    assert_eq!(est.status, TrackingStatus::Lost);
+    match est.failure {
+        Some(EstimationFailure::FewFeatures { frame, found, need }) => {
+            assert_eq!((frame, found, need), ("current", 0, 12));
+        }
+        ref f => panic!("{f:?}"),
+    }
+    assert_eq!(est.reason, "only 0 stereo features in the current frame");
+    assert_eq!(est.failure.as_ref().map(|f| f.kind()), Some("few_features"));
+    let ok = estimate_pose(
+        &l,
+        &r,
+        &seq.left[1].view().unwrap(),
+        &seq.right[1].view().unwrap(),
+        &rig,
+        &Params::default(),
+    )
+    .unwrap();
+    assert!(ok.ok() && ok.failure.is_none() && ok.reason.is_empty());
+}

@@ -2,7 +2,7 @@
 
 import os
 import types
-from typing import Optional, Sequence, Tuple, Union, final
+from typing import List, Optional, Sequence, Tuple, Union, final
 
 import numpy as np
 import numpy.typing as npt
@@ -259,6 +259,20 @@ class Params:
     @staticmethod
     def paper_quest() -> "Params":
         """The paper's pure QUEST (no uncertainty weighting, no reprojection refinement)."""
+    def to_toml(self) -> str:
+        """The parameters as TOML, each field under its description (what `stereovo params`
+        prints); pixel ranges left unset are written commented out."""
+    @staticmethod
+    def from_toml(text: str) -> "Params":
+        """Parameters from TOML text: missing fields keep their defaults; an unknown key or a
+        wrong type raises ParseError naming the line and the field."""
+    @staticmethod
+    def from_file(path: _Path) -> "Params":
+        """Parameters from a TOML file (for example configs/paper_rig.toml)."""
+    @staticmethod
+    def field_names() -> List[str]:
+        """Every field's dotted name ('threads', 'stereo.max_disparity', ...)."""
+    def __eq__(self, value: object, /) -> bool: ...
     def validate(self) -> None:
         """Raises ValueError naming the first invalid field."""
 
@@ -288,7 +302,13 @@ class PoseEstimate:
     def status(self) -> str:
         """'ok', 'few_matches', 'degenerate' or 'lost'."""
     @property
-    def reason(self) -> str: ...
+    def reason(self) -> str:
+        """Why the frame was not ok, in words with the numbers ('' when ok)."""
+    @property
+    def failure(self) -> Optional[str]:
+        """The kind of failure ('few_features', 'few_matches', 'few_correspondences',
+        'no_hypothesis', 'few_inliers', 'few_inliers_after_refinement', 'zero_weights', 'quest',
+        'rejected_by_check'); None when ok."""
     @property
     def num_features(self) -> int: ...
     @property

@@ -70,8 +70,12 @@ impl TrajectoryLog {
                 } else {
                     "null".into()
                 };
+                let failure = e
+                    .failure
+                    .as_ref()
+                    .map_or("null".to_string(), |f| format!("\"{}\"", f.kind()));
                 format!(
-                    "{{\"frame\": {i}, \"status\": \"{}\", \"features\": {}, \"matches\": {}, \"inliers\": {}, \"rms_px\": {rms}, \"sigma_t\": {st}, \"sigma_r_deg\": {sr}, \"ms\": {ms:.2}, \"reason\": {:?}}}",
+                    "{{\"frame\": {i}, \"status\": \"{}\", \"features\": {}, \"matches\": {}, \"inliers\": {}, \"rms_px\": {rms}, \"sigma_t\": {st}, \"sigma_r_deg\": {sr}, \"ms\": {ms:.2}, \"reason\": {:?}, \"failure\": {failure}}}",
                     e.status, e.num_features, e.num_matches, e.num_inliers, e.reason
                 )
             }

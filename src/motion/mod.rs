@@ -10,7 +10,7 @@ mod refine;
 
 use nalgebra::{Isometry3, Matrix6, Vector3};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, EstimationFailure, Result};
 use crate::rectify::RectifiedStereo;
 use crate::triangulate::project_stereo;
 use ba::two_view_ba;
@@ -209,23 +209,22 @@ pub fn estimate_motion(
     params.validate()?;
     let n = corrs.len();
     if n < params.min_inliers.max(3) {
-        return Err(Error::Estimation(format!(
-            "only {n} correspondences (need {})",
-            params.min_inliers
-        )));
+        return Err(Error::Estimation(EstimationFailure::FewCorrespondences {
+            found: n,
+            need: params.min_inliers.max(3),
+        }));
     }
     let solver = QuestSolver;
     let mut inl = vec![false; n];
     let Some((mut m, mut k)) = ransac(&solver, g, corrs, params, prior, &mut inl) else {
-        return Err(Error::Estimation(
-            "RANSAC found no valid hypothesis (degenerate point set)".into(),
-        ));
+        return Err(Error::Estimation(EstimationFailure::NoHypothesis));
     };
     if k < params.min_inliers {
-        return Err(Error::Estimation(format!(
-            "only {k} inliers of {n} (need {})",
-            params.min_inliers
-        )));
+        return Err(Error::Estimation(EstimationFailure::FewInliers {
+            inliers: k,
+            matches: n,
+            need: params.min_inliers,
+        }));
     }
     let weights = if params.uncertainty_weighting {
         Some(uncertainty_weights(corrs))
@@ -278,9 +277,13 @@ pub fn estimate_motion(
     let (k2, sum) = classify(g, &m, corrs, params.inlier_threshold, &mut inl);
     k = k2;
     if k < params.min_inliers {
-        return Err(Error::Estimation(format!(
-            "only {k} inliers of {n} after refinement"
-        )));
+        return Err(Error::Estimation(
+            EstimationFailure::FewInliersAfterRefinement {
+                inliers: k,
+                matches: n,
+                need: params.min_inliers,
+            },
+        ));
     }
     Ok(MotionEstimate {
         motion: m,
@@ -294,8 +297,8 @@ pub fn estimate_motion(
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use super::ransac::SplitMix64;
+    use super::*;
     use crate::pose::{iso_from_rt, rotation_angle_deg, so3_exp};
     use nalgebra::{Matrix3, Vector6};
 

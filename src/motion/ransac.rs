@@ -5,7 +5,7 @@
 use nalgebra::{Isometry3, Vector3};
 
 use super::{classify, Correspondence, MotionParams};
-use crate::error::{Error, Result};
+use crate::error::{Error, EstimationFailure, Result};
 use crate::pose::iso_from_rt;
 use crate::quest::quest_matrix;
 use crate::rectify::RectifiedStereo;
@@ -54,7 +54,7 @@ impl MotionSolver for QuestSolver {
         let w = |k: usize| weights.map_or(1.0, |w| w[idx[k]]);
         let total: f64 = (0..idx.len()).map(w).sum();
         if !(total > 0.0) {
-            return Err(Error::Estimation("all weights are zero".into()));
+            return Err(Error::Estimation(EstimationFailure::ZeroWeights));
         }
         let mut c_ref = Vector3::zeros();
         let mut c_cur = Vector3::zeros();

@@ -54,6 +54,31 @@ impl Params {
         out
     }
 
+    /// Every field's dotted name (`threads`, `stereo.max_disparity`, ...), in the order of
+    /// [`Params::to_toml`].
+    pub fn field_names() -> Vec<String> {
+        let mut v = Vec::new();
+        for top in field_names::<Params>() {
+            let sub = match *top {
+                "preprocess" => field_names::<crate::preprocess::PreprocessParams>(),
+                "harris" => field_names::<crate::harris::HarrisParams>(),
+                "stereo" => field_names::<crate::ncc::StereoParams>(),
+                "lk" => field_names::<crate::lk::LkParams>(),
+                "temporal" => field_names::<crate::temporal::TemporalParams>(),
+                "motion" => field_names::<crate::motion::MotionParams>(),
+                "keyframe" => field_names::<super::KeyframeParams>(),
+                "scene" => field_names::<super::SceneParams>(),
+                "check" => field_names::<super::CheckParams>(),
+                _ => &[],
+            };
+            if sub.is_empty() {
+                v.push(top.to_string());
+            }
+            v.extend(sub.iter().map(|f| format!("{top}.{f}")));
+        }
+        v
+    }
+
     /// Parameters from TOML text; `name` (a file name) labels the errors. Missing fields keep
     /// their defaults; the result is validated.
     pub fn from_toml_named(text: &str, name: &str) -> Result<Params> {
@@ -274,6 +299,19 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("check.history"), "{e}");
+    }
+
+    #[test]
+    fn field_names_cover_every_written_field() {
+        let names = Params::field_names();
+        assert!(names.contains(&"threads".to_string()));
+        assert!(names.contains(&"check.history".to_string()));
+        let text = Params::default().to_toml();
+        let written = text
+            .lines()
+            .filter(|l| l.contains(" = ") && (!l.starts_with('#') || l.contains("(unset")))
+            .count();
+        assert_eq!(written, names.len());
     }
 
     #[test]

@@ -7,8 +7,8 @@
 use nalgebra::{Isometry3, Matrix6};
 
 use super::frontend::FrameData;
-use super::{PoseEstimate, StereoOdometry, TrackingStatus};
-use crate::error::Result;
+use super::{PoseEstimate, StereoOdometry};
+use crate::error::{EstimationFailure, Result};
 
 /// The self-check's findings for one frame (see `CheckParams`): which checks the first
 /// measurement failed, whether the frame was measured again with the full search, and
@@ -168,13 +168,19 @@ impl StereoOdometry {
                 "disagrees with both the prediction and the first measurement"
             }
         );
-        let failed = PoseEstimate::failed(
-            TrackingStatus::Degenerate,
-            second.num_features,
-            second.num_matches,
-            reason,
-        );
-        Ok((None, PoseEstimate { check, ..failed }))
+        let failure = EstimationFailure::RejectedByCheck {
+            inliers: second.num_inliers,
+            matches: second.num_matches,
+        };
+        let failed = PoseEstimate::failed(failure, second.num_features, second.num_matches);
+        Ok((
+            None,
+            PoseEstimate {
+                check,
+                reason,
+                ..failed
+            },
+        ))
     }
 
     /// What fired on the first measurement, in words with its numbers.

@@ -7,17 +7,24 @@ use nalgebra::Isometry3;
 
 use super::frontend::{FrameData, Frontend};
 use super::{PoseEstimate, SelfCheck, TrackingStatus};
-use crate::error::{Error, Result};
+use crate::error::{Error, EstimationFailure, Result};
 use crate::motion::{estimate_motion, Correspondence};
 use crate::pose::Motion;
 
 impl PoseEstimate {
+    /// A frame without a motion: its status follows from the failure (too few features:
+    /// `lost`, too few matches: `few_matches`, otherwise `degenerate`), and the reason is the
+    /// failure in words.
     pub(super) fn failed(
-        status: TrackingStatus,
+        failure: EstimationFailure,
         num_features: usize,
         num_matches: usize,
-        reason: String,
     ) -> Self {
+        let status = match failure {
+            EstimationFailure::FewFeatures { .. } => TrackingStatus::Lost,
+            EstimationFailure::FewMatches { .. } => TrackingStatus::FewMatches,
+            _ => TrackingStatus::Degenerate,
+        };
         Self {
             motion: Motion::identity(),
             status,
@@ -25,7 +32,8 @@ impl PoseEstimate {
             num_matches,
             num_inliers: 0,
             rms_error: f64::NAN,
-            reason,
+            reason: failure.to_string(),
+            failure: Some(failure),
             mean_flow: f64::NAN,
             reference_frame: 0,
             points: Vec::new(),
@@ -55,16 +63,12 @@ impl Frontend {
             } else {
                 "reference"
             };
-            let n = nf.min(reference.feats.len());
-            return Ok((
-                None,
-                PoseEstimate::failed(
-                    TrackingStatus::Lost,
-                    nf,
-                    0,
-                    format!("only {n} stereo features in the {which} frame"),
-                ),
-            ));
+            let failure = EstimationFailure::FewFeatures {
+                frame: which,
+                found: nf.min(reference.feats.len()),
+                need: mp.min_inliers,
+            };
+            return Ok((None, PoseEstimate::failed(failure, nf, 0)));
         }
         let was_tracked = tracked.is_some();
         let scale_aware = self.params.temporal.scale_aware;
@@ -78,19 +82,11 @@ impl Frontend {
             )?,
         };
         if corrs.len() < mp.min_inliers {
-            return Ok((
-                None,
-                PoseEstimate::failed(
-                    TrackingStatus::FewMatches,
-                    nf,
-                    corrs.len(),
-                    format!(
-                        "only {} temporal matches (need {})",
-                        corrs.len(),
-                        mp.min_inliers
-                    ),
-                ),
-            ));
+            let failure = EstimationFailure::FewMatches {
+                found: corrs.len(),
+                need: mp.min_inliers,
+            };
+            return Ok((None, PoseEstimate::failed(failure, nf, corrs.len())));
         }
         let mut result = estimate_motion(&self.rect.geometry, &corrs, &mp, prior);
         if scale_aware && !was_tracked {
@@ -128,6 +124,7 @@ impl Frontend {
                     num_inliers: est.num_inliers,
                     rms_error: est.rms_error,
                     reason: String::new(),
+                    failure: None,
                     mean_flow,
                     reference_frame: 0,
                     disparity_offset: est.disparity_offset,
@@ -145,10 +142,9 @@ impl Frontend {
                 };
                 Ok((Some(est.motion), pe))
             }
-            Err(Error::Estimation(msg)) => Ok((
-                None,
-                PoseEstimate::failed(TrackingStatus::Degenerate, nf, corrs.len(), msg),
-            )),
+            Err(Error::Estimation(failure)) => {
+                Ok((None, PoseEstimate::failed(failure, nf, corrs.len())))
+            }
             Err(e) => Err(e),
         }
     }

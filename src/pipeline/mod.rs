@@ -16,7 +16,7 @@ mod track;
 use nalgebra::{Isometry3, Matrix6};
 
 use crate::camera::StereoRig;
-use crate::error::Result;
+use crate::error::{EstimationFailure, Result};
 use crate::image::ImageView;
 use crate::motion::Correspondence;
 use crate::params::Params;
@@ -72,8 +72,12 @@ pub struct PoseEstimate {
     pub num_inliers: usize,
     /// RMS stereo reprojection error of the inliers (px); NaN when not `Ok`.
     pub rms_error: f64,
-    /// Why the frame was not `Ok` (empty when it is).
+    /// Why the frame was not `Ok`, in words with the numbers (empty when it is).
     pub reason: String,
+    /// The kind of failure, with its counts (`None` when `Ok`). When the self-check rejected
+    /// the frame this is [`EstimationFailure::RejectedByCheck`], or the failure of the full
+    /// re-match.
+    pub failure: Option<EstimationFailure>,
     /// Mean image motion of the inliers between the reference and the current left image (px);
     /// NaN when not `Ok`. Drives the keyframe rule.
     pub mean_flow: f64,

@@ -130,6 +130,8 @@ def test_blank_frame_gives_status_not_garbage(yaw_case):
     black = np.zeros_like(seq.left[0])
     est = svo.estimate_pose(seq.left[0], seq.right[0], black, black, seq.rig, svo.Params())
     assert not est.ok and est.status == "lost"
+    # The typed failure beside the words: which frame, with its count.
+    assert est.failure == "few_features" and "stereo features in the current frame" in est.reason
     np.testing.assert_allclose(est.pose, np.eye(4))
     assert est.covariance is None
 

@@ -61,7 +61,7 @@ def test_textureless_or_noise_frames_report_lost_or_bounded(seq, name):
     est = estimate(seq, img, other)
     assert not est.ok, f"{name}: {est}"
     assert est.status in ("lost", "few_matches", "degenerate")
-    assert est.reason
+    assert est.reason and est.failure is not None
     np.testing.assert_allclose(est.pose, np.eye(4))
 
 

@@ -1,0 +1,110 @@
+//! numpy <-> Rust: images through rust-numpy's read-only views (2-D uint8, or HxWx3/4
+//! converted to grey), 3x3/4x4 matrices, vector sets and pose stacks, each error naming the
+//! argument and the shape it needs.
+
+use super::*;
+
+/// Reads a 2-D uint8 (or HxWx3/4 uint8, converted to grey) numpy array into an owned image.
+pub(super) fn image_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<GrayImage> {
+    let arr = obj.cast::<PyArrayDyn<u8>>().map_err(|_| {
+        let ty = obj
+            .getattr("dtype")
+            .map(|d| format!("a numpy array of dtype {d}"))
+            .unwrap_or_else(|_| {
+                obj.get_type()
+                    .name()
+                    .map(|n| n.to_string())
+                    .unwrap_or_default()
+            });
+        PyTypeError::new_err(format!("{name} must be a uint8 numpy array, got {ty}"))
+    })?;
+    let ro: PyReadonlyArrayDyn<u8> = arr.readonly();
+    let shape = ro.shape().to_vec();
+    let view = ro.as_array();
+    let data: Vec<u8> = match ro.as_slice() {
+        Ok(s) => s.to_vec(),
+        Err(_) => view.iter().copied().collect(), // non-contiguous: copy in logical order
+    };
+    match shape.as_slice() {
+        [h, w] if *h > 0 && *w > 0 => GrayImage::from_vec(data, *w, *h).py(),
+        [h, w, c] if *h > 0 && *w > 0 && (*c == 3 || *c == 4) => {
+            rgb_to_gray(&data, *w, *h, *c).py()
+        }
+        _ => Err(PyValueError::new_err(format!(
+            "{name} must be HxW or HxWx3 uint8, got shape {shape:?}"
+        ))),
+    }
+}
+
+pub(super) fn mat3_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Matrix3<f64>> {
+    let v: Vec<Vec<f64>> = obj
+        .extract()
+        .map_err(|_| PyTypeError::new_err(format!("{name} must be a 3x3 array of numbers")))?;
+    if v.len() != 3 || v.iter().any(|r| r.len() != 3) {
+        return Err(PyValueError::new_err(format!("{name} must be 3x3")));
+    }
+    Ok(Matrix3::from_fn(|i, j| v[i][j]))
+}
+
+pub(super) fn mat4_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Matrix4<f64>> {
+    let v: Vec<Vec<f64>> = obj
+        .extract()
+        .map_err(|_| PyTypeError::new_err(format!("{name} must be a 4x4 array of numbers")))?;
+    if v.len() != 4 || v.iter().any(|r| r.len() != 4) {
+        return Err(PyValueError::new_err(format!("{name} must be 4x4")));
+    }
+    Ok(Matrix4::from_fn(|i, j| v[i][j]))
+}
+
+pub(super) fn vectors_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Vector3<f64>>> {
+    let v: Vec<Vec<f64>> = obj
+        .extract()
+        .map_err(|_| PyTypeError::new_err(format!("{name} must be an (N, 3) array of numbers")))?;
+    v.iter()
+        .map(|r| {
+            if r.len() == 3 {
+                Ok(Vector3::new(r[0], r[1], r[2]))
+            } else {
+                Err(PyValueError::new_err(format!(
+                    "{name} must have shape (N, 3)"
+                )))
+            }
+        })
+        .collect()
+}
+
+pub(super) fn np_mat<'py>(py: Python<'py>, m: &Matrix4<f64>) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((4, 4), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
+pub(super) fn np_poses<'py>(py: Python<'py>, poses: &[Pose]) -> Bound<'py, PyArray3<f64>> {
+    Array3::from_shape_fn((poses.len(), 4, 4), |(k, i, j)| poses[k].matrix()[(i, j)])
+        .into_pyarray(py)
+}
+
+pub(super) fn poses_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Pose>> {
+    let v: Vec<Vec<Vec<f64>>> = obj
+        .extract()
+        .map_err(|_| PyTypeError::new_err(format!("{name} must be an (N, 4, 4) array")))?;
+    v.iter()
+        .enumerate()
+        .map(|(k, m)| {
+            if m.len() != 4 || m.iter().any(|r| r.len() != 4) {
+                return Err(PyValueError::new_err(format!("{name}[{k}] must be 4x4")));
+            }
+            let mm = Matrix4::from_fn(|i, j| m[i][j]);
+            crate::pose::iso_from_matrix4(&mm, &format!("{name}[{k}]"))
+                .map(Pose)
+                .py()
+        })
+        .collect()
+}
+
+pub(super) fn gray_to_np<'py>(
+    py: Python<'py>,
+    img: &GrayImage,
+) -> PyResult<Bound<'py, PyArray2<u8>>> {
+    let a = Array2::from_shape_vec((img.height(), img.width()), img.as_slice().to_vec())
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(a.into_pyarray(py))
+}

@@ -1,0 +1,92 @@
+//! Python bindings (feature `python`): thin wrappers that validate numpy input through
+//! rust-numpy's read-only views, release the GIL while Rust computes (`py.detach`), and map
+//! the crate's error enum onto real exception classes. Results are small frozen classes.
+//!
+//! One module per area: `errors`, `convert` (numpy), `rig`, `params`, `odometry`, `eval`,
+//! `synth` and the benchmark `stages`.
+
+use numpy::ndarray::{Array2, Array3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
+    PyUntypedArrayMethods,
+};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+
+use nalgebra::{Matrix3, Matrix4, Vector3};
+
+use crate::camera::{Camera, StereoRig};
+use crate::error::Error;
+use crate::image::{rgb_to_gray, GrayImage};
+use crate::pipeline::PoseEstimate;
+use crate::pose::{euler_xyz_deg, quaternion_wxyz, Pose};
+
+mod convert;
+mod errors;
+mod eval;
+mod odometry;
+mod params;
+mod rig;
+mod stages;
+mod synth;
+
+use convert::*;
+use errors::*;
+use eval::*;
+use odometry::*;
+use params::*;
+use rig::*;
+use synth::*;
+
+/// Runs the `stereovo` command line with argv (argv[0] is the program name); returns the exit code.
+#[pyfunction]
+fn _cli_main(py: Python<'_>, argv: Vec<String>) -> i32 {
+    py.detach(|| crate::cli::main_with_args(argv))
+}
+
+#[pymodule]
+fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("StereoVOError", py.get_type::<StereoVOError>())?;
+    m.add("EstimationError", py.get_type::<EstimationError>())?;
+    m.add("ParseError", py.get_type::<ParseError>())?;
+    m.add("ImageDecodeError", py.get_type::<ImageDecodeError>())?;
+    m.add_class::<PyCamera>()?;
+    m.add_class::<PyStereoRig>()?;
+    m.add_class::<PyParams>()?;
+    m.add_class::<PyPreprocessParams>()?;
+    m.add_class::<PyHarrisParams>()?;
+    m.add_class::<PyStereoParams>()?;
+    m.add_class::<PyLkParams>()?;
+    m.add_class::<PyTemporalParams>()?;
+    m.add_class::<PyMotionParams>()?;
+    m.add_class::<PyKeyframeParams>()?;
+    m.add_class::<PySceneParams>()?;
+    m.add_class::<PyCheckParams>()?;
+    m.add_class::<PySelfCheck>()?;
+    m.add_class::<PyCalibrationHealth>()?;
+    m.add_class::<PyPoseEstimate>()?;
+    m.add_class::<PyStereoOdometry>()?;
+    m.add_class::<PyEvaluation>()?;
+    m.add_function(wrap_pyfunction!(estimate_pose, m)?)?;
+    m.add_function(wrap_pyfunction!(quest, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(load_trajectory, m)?)?;
+    m.add_function(wrap_pyfunction!(load_image, m)?)?;
+    m.add_function(wrap_pyfunction!(_cli_main, m)?)?;
+    let synth = PyModule::new(py, "synth")?;
+    synth.add_class::<PySequence>()?;
+    synth.add_function(wrap_pyfunction!(paper_rig, &synth)?)?;
+    synth.add_function(wrap_pyfunction!(paper_cases, &synth)?)?;
+    synth.add_function(wrap_pyfunction!(render_paper_scene, &synth)?)?;
+    synth.add_function(wrap_pyfunction!(demo_sequence, &synth)?)?;
+    m.add_submodule(&synth)?;
+    let st = PyModule::new(py, "_stages")?;
+    st.add_function(wrap_pyfunction!(stages::harris, &st)?)?;
+    st.add_function(wrap_pyfunction!(stages::stereo_match, &st)?)?;
+    st.add_function(wrap_pyfunction!(stages::rectify_maps, &st)?)?;
+    st.add_function(wrap_pyfunction!(stages::rectify, &st)?)?;
+    m.add_submodule(&st)?;
+    Ok(())
+}

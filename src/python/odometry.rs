@@ -1,0 +1,385 @@
+//! `estimate_pose`, `StereoOdometry` and their results (`PoseEstimate`, `SelfCheck`,
+//! `CalibrationHealth`); `quest`. The work runs with the GIL released.
+
+use super::*;
+
+/// Motion of the left camera between two stereo frames: P_cur = R @ P_ref + t.
+#[pyclass(name = "PoseEstimate", module = "stereovo_rs", frozen)]
+pub(super) struct PyPoseEstimate {
+    pub(super) inner: PoseEstimate,
+}
+
+#[pymethods]
+impl PyPoseEstimate {
+    /// 3x3 R with P_cur = R @ P_ref + t (physical left camera axes).
+    #[getter]
+    fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let r = self.inner.motion.rotation();
+        Array2::from_shape_fn((3, 3), |(i, j)| r[(i, j)]).into_pyarray(py)
+    }
+    #[getter]
+    fn translation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner
+            .motion
+            .translation()
+            .iter()
+            .copied()
+            .collect::<Vec<_>>()
+            .into_pyarray(py)
+    }
+    /// 4x4 pose of the current left camera in the reference left camera (inverse of the motion).
+    #[getter]
+    fn pose<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        np_mat(py, &self.inner.pose().matrix())
+    }
+    /// 4x4 motion [R t; 0 1] (maps reference-camera points into the current camera).
+    #[getter]
+    fn motion<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        np_mat(py, &self.inner.motion.0.to_homogeneous())
+    }
+    /// (w, x, y, z) of `rotation`.
+    #[getter]
+    fn quaternion(&self) -> (f64, f64, f64, f64) {
+        let q = quaternion_wxyz(&self.inner.motion.rotation());
+        (q[0], q[1], q[2], q[3])
+    }
+    /// (Θ, φ, ψ) in degrees about X, Y, Z with R = Rz(ψ) Ry(φ) Rx(Θ).
+    #[getter]
+    fn euler_deg(&self) -> (f64, f64, f64) {
+        let e = euler_xyz_deg(&self.inner.motion.rotation());
+        (e[0], e[1], e[2])
+    }
+    #[getter]
+    fn ok(&self) -> bool {
+        self.inner.ok()
+    }
+    /// "ok", "few_matches", "degenerate" or "lost".
+    #[getter]
+    fn status(&self) -> &'static str {
+        self.inner.status.as_str()
+    }
+    #[getter]
+    fn reason(&self) -> String {
+        self.inner.reason.clone()
+    }
+    /// The kind of failure (`few_features`, `few_matches`, `few_inliers`, `no_hypothesis`,
+    /// `rejected_by_check`, ...), `None` when `ok`.
+    #[getter]
+    fn failure(&self) -> Option<&'static str> {
+        self.inner.failure.as_ref().map(|f| f.kind())
+    }
+    #[getter]
+    fn num_features(&self) -> usize {
+        self.inner.num_features
+    }
+    #[getter]
+    fn num_matches(&self) -> usize {
+        self.inner.num_matches
+    }
+    #[getter]
+    fn num_inliers(&self) -> usize {
+        self.inner.num_inliers
+    }
+    #[getter]
+    fn rms_error(&self) -> f64 {
+        self.inner.rms_error
+    }
+    /// (N, 3) inlier 3-D points in the current left camera frame.
+    #[getter]
+    fn points<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let p = &self.inner.points;
+        Array2::from_shape_fn((p.len(), 3), |(i, j)| p[i][j]).into_pyarray(py)
+    }
+    /// Disparity offset (px) estimated with `motion.estimate_disparity_offset`, else 0.
+    #[getter]
+    fn disparity_offset(&self) -> f64 {
+        self.inner.disparity_offset
+    }
+    /// (6, 6) covariance of ξ = (tx, ty, tz, rx, ry, rz), T_true = pose · exp(ξ), of the
+    /// measurement against `reference_frame`; None when not ok or without the bundle adjustment.
+    #[getter]
+    fn covariance<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
+        self.inner
+            .covariance
+            .map(|c| Array2::from_shape_fn((6, 6), |(i, j)| c[(i, j)]).into_pyarray(py))
+    }
+    /// Mean inlier image motion from the reference frame (px).
+    #[getter]
+    fn mean_flow(&self) -> f64 {
+        self.inner.mean_flow
+    }
+    /// Index of the (key) frame the motion was measured against.
+    #[getter]
+    fn reference_frame(&self) -> usize {
+        self.inner.reference_frame
+    }
+    /// What the per-frame self-check of StereoOdometry found.
+    #[getter]
+    fn check(&self) -> PySelfCheck {
+        PySelfCheck {
+            inner: self.inner.check,
+        }
+    }
+    fn __repr__(&self) -> String {
+        let t = self.inner.motion.translation();
+        let e = euler_xyz_deg(&self.inner.motion.rotation());
+        format!(
+            "PoseEstimate(status={:?}, translation=[{:.6}, {:.6}, {:.6}], euler_deg=[{:.5}, {:.5}, {:.5}], matches={}, inliers={}, rms_error={:.3})",
+            self.inner.status.as_str(), t.x, t.y, t.z, e[0], e[1], e[2], self.inner.num_matches, self.inner.num_inliers, self.inner.rms_error
+        )
+    }
+}
+
+/// The self-check's findings for one frame.
+#[pyclass(name = "SelfCheck", module = "stereovo_rs", frozen)]
+pub(super) struct PySelfCheck {
+    pub(super) inner: crate::pipeline::SelfCheck,
+}
+
+#[pymethods]
+impl PySelfCheck {
+    /// Fewer inliers than check.min_inlier_fraction of the recent median.
+    #[getter]
+    fn weak_inliers(&self) -> bool {
+        self.inner.weak_inliers
+    }
+    /// Inlier ratio below check.min_ratio_fraction of the recent median.
+    #[getter]
+    fn weak_ratio(&self) -> bool {
+        self.inner.weak_ratio
+    }
+    /// The motion's change from the constant-velocity prediction exceeded the gate.
+    #[getter]
+    fn prediction(&self) -> bool {
+        self.inner.prediction
+    }
+    /// The first measurement failed outright.
+    #[getter]
+    fn first_failed(&self) -> bool {
+        self.inner.first_failed
+    }
+    /// The frame was measured again with the full search.
+    #[getter]
+    fn retried(&self) -> bool {
+        self.inner.retried
+    }
+    /// The check rejected the frame.
+    #[getter]
+    fn rejected(&self) -> bool {
+        self.inner.rejected
+    }
+    /// Whether any check fired on the first measurement.
+    #[getter]
+    fn fired(&self) -> bool {
+        self.inner.fired()
+    }
+    fn __repr__(&self) -> String {
+        let c = &self.inner;
+        format!(
+            "SelfCheck(weak_inliers={}, weak_ratio={}, prediction={}, first_failed={}, retried={}, rejected={})",
+            c.weak_inliers.py_repr(), c.weak_ratio.py_repr(), c.prediction.py_repr(),
+            c.first_failed.py_repr(), c.retried.py_repr(), c.rejected.py_repr()
+        )
+    }
+}
+
+/// How well the calibration fits the images, measured on the first stereo pair.
+#[pyclass(name = "CalibrationHealth", module = "stereovo_rs", frozen)]
+pub(super) struct PyCalibrationHealth {
+    pub(super) inner: crate::pipeline::CalibrationHealth,
+}
+
+#[pymethods]
+impl PyCalibrationHealth {
+    /// Median vertical offset of the stereo matches after rectification (px).
+    #[getter]
+    fn row_offset_px(&self) -> f64 {
+        self.inner.row_offset_px
+    }
+    /// Largest difference of that median between image halves (px).
+    #[getter]
+    fn row_spread_px(&self) -> f64 {
+        self.inner.row_spread_px
+    }
+    /// Fraction of the matches with negative disparity.
+    #[getter]
+    fn negative_fraction(&self) -> f64 {
+        self.inner.negative_fraction
+    }
+    /// Matches the row offset was measured on.
+    #[getter]
+    fn matches(&self) -> usize {
+        self.inner.matches
+    }
+    /// Corners sampled.
+    #[getter]
+    fn sampled(&self) -> usize {
+        self.inner.sampled
+    }
+    /// Why the calibration looks wrong for these images; None when it fits.
+    #[getter]
+    fn warning(&self) -> Option<String> {
+        self.inner.warning.clone()
+    }
+    fn __repr__(&self) -> String {
+        let h = &self.inner;
+        format!(
+            "CalibrationHealth(row_offset_px={:.3}, row_spread_px={:.3}, negative_fraction={:.3}, matches={}, sampled={}, warning={})",
+            h.row_offset_px, h.row_spread_px, h.negative_fraction, h.matches, h.sampled,
+            h.warning.as_ref().map_or("None".to_string(), |w| format!("{w:?}"))
+        )
+    }
+}
+
+/// Motion of the left camera from a reference stereo pair to a current one.
+#[pyfunction]
+#[pyo3(signature = (ref_left, ref_right, cur_left, cur_right, rig, params=None))]
+pub(super) fn estimate_pose(
+    py: Python<'_>,
+    ref_left: &Bound<'_, PyAny>,
+    ref_right: &Bound<'_, PyAny>,
+    cur_left: &Bound<'_, PyAny>,
+    cur_right: &Bound<'_, PyAny>,
+    rig: PyRef<'_, PyStereoRig>,
+    params: Option<PyRef<'_, PyParams>>,
+) -> PyResult<PyPoseEstimate> {
+    let imgs = [
+        image_arg(ref_left, "ref_left")?,
+        image_arg(ref_right, "ref_right")?,
+        image_arg(cur_left, "cur_left")?,
+        image_arg(cur_right, "cur_right")?,
+    ];
+    let p = params_arg(py, params)?;
+    let rig = rig.inner;
+    let est = py.detach(|| -> crate::Result<PoseEstimate> {
+        crate::pipeline::estimate_pose(
+            &imgs[0].view()?,
+            &imgs[1].view()?,
+            &imgs[2].view()?,
+            &imgs[3].view()?,
+            &rig,
+            &p,
+        )
+    });
+    Ok(PyPoseEstimate { inner: est.py()? })
+}
+
+/// QUEST: the quaternion (w, x, y, z) of R minimising Σ w_i |v_cur_i - R v_ref_i|².
+#[pyfunction]
+#[pyo3(signature = (v_cur, v_ref, weights=None))]
+pub(super) fn quest(
+    v_cur: &Bound<'_, PyAny>,
+    v_ref: &Bound<'_, PyAny>,
+    weights: Option<Vec<f64>>,
+) -> PyResult<(f64, f64, f64, f64)> {
+    let a = vectors_arg(v_cur, "v_cur")?;
+    let b = vectors_arg(v_ref, "v_ref")?;
+    let q = crate::quest::quest(&a, &b, weights.as_deref()).py()?;
+    Ok((q[0], q[1], q[2], q[3]))
+}
+
+/// Visual odometry over a sequence of stereo pairs.
+#[pyclass(name = "StereoOdometry", module = "stereovo_rs")]
+pub(super) struct PyStereoOdometry {
+    pub(super) inner: crate::pipeline::StereoOdometry,
+}
+
+#[pymethods]
+impl PyStereoOdometry {
+    #[new]
+    #[pyo3(signature = (rig, params=None))]
+    fn new(
+        py: Python<'_>,
+        rig: PyRef<'_, PyStereoRig>,
+        params: Option<PyRef<'_, PyParams>>,
+    ) -> PyResult<Self> {
+        let p = params_arg(py, params)?;
+        Ok(Self {
+            inner: crate::pipeline::StereoOdometry::new(&rig.inner, &p).py()?,
+        })
+    }
+
+    /// Processes the next pair; None for the first frame, else the motion from the previous one.
+    fn process(
+        &mut self,
+        py: Python<'_>,
+        left: &Bound<'_, PyAny>,
+        right: &Bound<'_, PyAny>,
+    ) -> PyResult<Option<PyPoseEstimate>> {
+        let l = image_arg(left, "left")?;
+        let r = image_arg(right, "right")?;
+        let inner = &mut self.inner;
+        let res = py.detach(|| -> crate::Result<Option<PoseEstimate>> {
+            inner.process(&l.view()?, &r.view()?)
+        });
+        Ok(res.py()?.map(|inner| PyPoseEstimate { inner }))
+    }
+
+    /// (N, 4, 4) poses of left camera i in left camera 0.
+    #[getter]
+    fn trajectory<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f64>> {
+        np_poses(py, self.inner.trajectory())
+    }
+
+    /// Status of each processed frame.
+    #[getter]
+    fn statuses(&self) -> Vec<&'static str> {
+        self.inner.statuses().iter().map(|s| s.as_str()).collect()
+    }
+
+    /// The parameters in use: the given ones with every pixel range derived from the rig.
+    #[getter]
+    fn params(&self, py: Python<'_>) -> PyResult<PyParams> {
+        PyParams::from_rust(py, self.inner.params())
+    }
+
+    /// How well the calibration fits the images (measured on the first pair; None before).
+    #[getter]
+    fn calibration_health(&self) -> Option<PyCalibrationHealth> {
+        self.inner
+            .calibration_health()
+            .map(|h| PyCalibrationHealth { inner: h.clone() })
+    }
+
+    /// Warnings about the input so far (calibration that does not fit the images).
+    #[getter]
+    fn warnings(&self) -> Vec<String> {
+        self.inner
+            .calibration_health()
+            .and_then(|h| h.warning.clone())
+            .into_iter()
+            .collect()
+    }
+
+    /// Records an input frame that could not be read: its pose is extrapolated at constant
+    /// velocity and its status is "lost", so the trajectory keeps one pose per input frame.
+    fn skip_frame(&mut self) {
+        self.inner.skip_frame();
+    }
+
+    /// Writes the trajectory as KITTI (12 numbers a line) or TUM (t tx ty tz qx qy qz qw).
+    #[pyo3(signature = (path, format="kitti", timestamps=None))]
+    fn save_trajectory(
+        &self,
+        path: std::path::PathBuf,
+        format: &str,
+        timestamps: Option<Vec<f64>>,
+    ) -> PyResult<()> {
+        let f = format.parse().py()?;
+        crate::trajectory::save_trajectory(&path, self.inner.trajectory(), f, timestamps.as_deref())
+            .py()
+    }
+
+    /// Forgets the reference frame; the next frame re-initialises tracking.
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    fn __len__(&self) -> usize {
+        self.inner.trajectory().len()
+    }
+
+    fn __repr__(&self) -> String {
+        format!("StereoOdometry(frames={})", self.inner.trajectory().len())
+    }
+}
