@@ -7,6 +7,10 @@ cd "$(dirname "$0")/.."
 
 cargo test --release --all-targets 2>&1
 echo "note: an 'error: unrecognized subcommand' line above is expected (tests/cli.rs feeds the CLI bad arguments)"
+# The examples in the API docs (--all-targets leaves doctests out), and the docs themselves:
+# every public item documented, warnings as errors.
+cargo test --release --doc 2>&1
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --quiet 2>&1
 # Lints, warnings as errors (the Python bindings included), where clippy is installed.
 if cargo clippy --version >/dev/null 2>&1; then
   cargo clippy --release --all-targets --features python --quiet -- -D warnings 2>&1

@@ -1,7 +1,7 @@
 //! Calibration files → `StereoRig`.
 //!
 //! Formats: KITTI `calib.txt` (`P0:`/`P1:` labelled lines, or the two unlabelled 3x4 lines of the
-//! odometry subsets: rectified projection matrices P = K [I | t], baseline = -P1[0,3] / fx),
+//! odometry subsets: rectified projection matrices P = K [I | t], baseline = -P1\[0,3\] / fx),
 //! OpenCV FileStorage stereo YAML (`K1 D1 K2 D2 R T`), Kalibr camchains (`T_cn_cnm1`), pairs of
 //! ROS camera_info files ([`load_ros_pair`]), and the project's own rig file in TOML or YAML:
 //!
@@ -33,8 +33,11 @@ use crate::error::{Error, Result};
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum CalibFormat {
+    /// KITTI `calib.txt`: P0/P1 (labelled, or the two unlabelled lines).
     Kitti,
+    /// A stereovo rig file in TOML (`rig_to_toml`).
     RigToml,
+    /// A stereovo rig file in YAML.
     RigYaml,
     /// OpenCV FileStorage stereo YAML (`K1 D1 K2 D2 R T`, or `M1`/`M2`).
     OpenCv,
@@ -351,7 +354,7 @@ pub fn parse_kalibr(text: &str, name: &str) -> Result<StereoRig> {
 
 /// A stereo rig from the two ROS camera_info YAML files of a calibrated pair
 /// (`camera_calibration` output): K, D, the rectification rotations R and the right projection
-/// matrix, whose P[0,3] = -f' B gives the baseline.
+/// matrix, whose P\[0,3\] = -f' B gives the baseline.
 pub fn load_ros_pair(left: &Path, right: &Path) -> Result<StereoRig> {
     let lt = std::fs::read_to_string(left).map_err(|e| Error::io(left, e))?;
     let rt = std::fs::read_to_string(right).map_err(|e| Error::io(right, e))?;
@@ -438,6 +441,8 @@ pub fn principal_point_check(rig: &StereoRig) -> Result<Option<String>> {
     Ok(warning)
 }
 
+/// Reads a rig from a calibration file; `format` `None` detects it from the name and
+/// contents. KITTI's `calib.txt` records no size: pass `image_size` (e.g. the first image's).
 pub fn load_rig(
     path: &Path,
     format: Option<CalibFormat>,

@@ -16,21 +16,37 @@ use crate::pose::{check_rotation, iso_from_matrix4, iso_from_rt};
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[non_exhaustive]
 pub enum Distortion {
+    /// No distortion (an ideal pinhole, or already undistorted images).
     #[default]
     None,
     /// OpenCV's plumb-bob model: k1, k2, p1, p2, k3.
     RadTan {
+        /// Radial, r².
         k1: f64,
+        /// Radial, r⁴.
         k2: f64,
+        /// Tangential.
         p1: f64,
+        /// Tangential.
         p2: f64,
+        /// Radial, r⁶.
         k3: f64,
     },
     /// OpenCV fisheye / Kalibr equidistant: k1..k4.
-    Equidistant { k1: f64, k2: f64, k3: f64, k4: f64 },
+    Equidistant {
+        /// θ³ coefficient.
+        k1: f64,
+        /// θ⁵ coefficient.
+        k2: f64,
+        /// θ⁷ coefficient.
+        k3: f64,
+        /// θ⁹ coefficient.
+        k4: f64,
+    },
 }
 
 impl Distortion {
+    /// Whether this is [`Distortion::None`].
     pub fn is_none(&self) -> bool {
         match *self {
             Distortion::None => true,
@@ -106,17 +122,24 @@ impl Distortion {
 /// A pinhole camera: intrinsics, image size and optional distortion.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
+    /// Focal length along x (px).
     pub fx: f64,
+    /// Focal length along y (px).
     pub fy: f64,
+    /// Principal point x (px; pixel (0, 0) is the centre of the top-left pixel).
     pub cx: f64,
+    /// Principal point y (px).
     pub cy: f64,
+    /// Image width (px).
     pub width: usize,
+    /// Image height (px).
     pub height: usize,
+    /// Lens distortion of the raw images.
     pub distortion: Distortion,
 }
 
 impl Camera {
-    /// From a 3x3 intrinsic matrix (skew must be zero, K[2] = [0 0 1]).
+    /// From a 3x3 intrinsic matrix (skew must be zero, K\[2\] = \[0 0 1\]).
     pub fn from_k(k: &Matrix3<f64>, width: usize, height: usize) -> Result<Self> {
         if k.iter().any(|v| !v.is_finite()) {
             return Err(Error::InvalidCalibration(
@@ -192,6 +215,7 @@ impl Camera {
         )
     }
 
+    /// This camera with lens distortion `d` (validated).
     pub fn with_distortion(mut self, d: Distortion) -> Result<Self> {
         if d.coefficients().iter().any(|v| !v.is_finite()) {
             return Err(Error::InvalidCalibration(
@@ -228,6 +252,7 @@ impl Camera {
         Ok(())
     }
 
+    /// The 3x3 intrinsic matrix K.
     pub fn k(&self) -> Matrix3<f64> {
         Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
     }
@@ -256,11 +281,14 @@ impl Camera {
 /// T is the camera centre in world coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Extrinsics {
+    /// Rotation.
     pub r: Matrix3<f64>,
+    /// Translation.
     pub t: Vector3<f64>,
 }
 
 impl Extrinsics {
+    /// A rigid transform; `r` must be a rotation (orthonormal, det +1).
     pub fn new(r: Matrix3<f64>, t: Vector3<f64>) -> Result<Self> {
         check_rotation(&r, "extrinsic R")?;
         if t.iter().any(|v| !v.is_finite()) {
@@ -280,8 +308,11 @@ impl Extrinsics {
 /// the left camera frame into the right camera frame).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StereoRig {
+    /// The left camera (the one whose motion is reported).
     pub left: Camera,
+    /// The right camera.
     pub right: Camera,
+    /// `T_right_left`: maps left-camera points into the right camera.
     pub t_right_left: Isometry3<f64>,
 }
 
@@ -292,6 +323,7 @@ impl StereoRig {
         Self::from_isometry(left, right, iso)
     }
 
+    /// A rig from its cameras and `T_right_left` as an isometry (validated).
     pub fn from_isometry(
         left: Camera,
         right: Camera,
@@ -341,6 +373,7 @@ impl StereoRig {
         Self::from_isometry(cam, cam, t)
     }
 
+    /// Distance between the two optical centres (calibration units).
     pub fn baseline(&self) -> f64 {
         self.t_right_left.translation.vector.norm()
     }

@@ -16,28 +16,44 @@ pub enum Error {
     InvalidCalibration(String),
     /// A parameter is outside its meaningful range.
     #[error("invalid parameter `{name}`: {reason}")]
-    InvalidParameter { name: &'static str, reason: String },
+    InvalidParameter {
+        /// The dotted field (`stereo.max_disparity`) or argument.
+        name: &'static str,
+        /// What is wrong with its value.
+        reason: String,
+    },
     /// An input array/vector set has the wrong shape or contains non-finite values.
     #[error("invalid input: {0}")]
     InvalidInput(String),
     /// A calibration or trajectory file could not be parsed.
     #[error("{path}:{line}: cannot parse `{field}`: {reason}")]
     Parse {
+        /// The file (or a label such as `<params>`).
         path: String,
+        /// 1-based line of the problem.
         line: usize,
+        /// The field or value that could not be read.
         field: String,
+        /// What is wrong with it.
         reason: String,
     },
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
     /// An image file could not be decoded.
     #[error("{path}: cannot decode image: {reason}")]
-    ImageDecode { path: PathBuf, reason: String },
+    ImageDecode {
+        /// The file.
+        path: PathBuf,
+        /// The decoder's message.
+        reason: String,
+    },
     /// The motion estimate could not be computed (too few correspondences, degenerate
     /// geometry); the failure says which, with its counts.
     #[error("estimation failed: {0}")]

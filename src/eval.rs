@@ -10,7 +10,9 @@ use crate::pose::{rotation_angle_deg, Pose};
 /// Evaluation summary.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Evaluation {
+    /// Frames compared.
     pub frames: usize,
+    /// Length of the ground-truth path (trajectory units).
     pub path_length: f64,
     /// |t_est(N) - t_gt(N)| / path length · 100.
     pub final_drift_percent: f64,
@@ -18,11 +20,16 @@ pub struct Evaluation {
     pub final_rotation_error_deg: f64,
     /// Mean per-frame relative rotation / translation error.
     pub mean_rpe_rotation_deg: f64,
+    /// Mean per-frame relative translation error (trajectory units).
     pub mean_rpe_translation: f64,
+    /// Largest per-frame relative rotation error (deg).
     pub max_rpe_rotation_deg: f64,
+    /// Absolute trajectory error: RMS of the position errors (trajectory units), without
+    /// alignment (both start at the same pose).
     pub ate_rmse: f64,
     /// KITTI devkit averages, when the path is at least 100 units long.
     pub kitti_translation_percent: Option<f64>,
+    /// KITTI devkit rotation error (deg/m), when the path is long enough.
     pub kitti_rotation_deg_per_m: Option<f64>,
     /// Per-frame (i-1 → i) relative errors: (translation, rotation deg); entry 0 is for frame 1.
     pub rpe: Vec<(f64, f64)>,

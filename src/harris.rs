@@ -122,10 +122,15 @@ impl HarrisParams {
 /// position.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Corner {
+    /// Whole-pixel column of the response maximum.
     pub ix: u32,
+    /// Whole-pixel row of the response maximum.
     pub iy: u32,
+    /// Column, sub-pixel when `subpixel` is on.
     pub x: f32,
+    /// Row, sub-pixel when `subpixel` is on.
     pub y: f32,
+    /// Harris response det - k trace².
     pub response: f32,
 }
 
@@ -150,6 +155,7 @@ pub struct HarrisDetector {
 }
 
 impl HarrisDetector {
+    /// A detector with validated `params` (buffers grow on first use).
     pub fn new(params: HarrisParams) -> Result<Self> {
         params.validate()?;
         Ok(Self {
@@ -160,6 +166,7 @@ impl HarrisDetector {
         })
     }
 
+    /// The detector's parameters.
     pub fn params(&self) -> &HarrisParams {
         &self.params
     }

@@ -49,12 +49,15 @@ impl<'a> ImageView<'a> {
         })
     }
 
+    /// Width (px).
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Height (px).
     pub fn height(&self) -> usize {
         self.height
     }
+    /// Bytes from one row to the next.
     pub fn stride(&self) -> usize {
         self.stride
     }
@@ -67,6 +70,7 @@ impl<'a> ImageView<'a> {
     pub fn row(&self, y: usize) -> &'a [u8] {
         &self.data[y * self.stride..y * self.stride + self.width]
     }
+    /// The pixel at column `x`, row `y` (panics outside the image).
     #[inline]
     pub fn get(&self, x: usize, y: usize) -> u8 {
         self.data[y * self.stride + x]
@@ -111,18 +115,23 @@ impl GrayImage {
             height,
         })
     }
+    /// Width (px).
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Height (px).
     pub fn height(&self) -> usize {
         self.height
     }
+    /// The pixels, row-major, packed.
     pub fn as_slice(&self) -> &[u8] {
         &self.data
     }
+    /// The pixels, row-major, packed, mutable.
     pub fn as_mut_slice(&mut self) -> &mut [u8] {
         &mut self.data
     }
+    /// The pixel buffer.
     pub fn into_vec(self) -> Vec<u8> {
         self.data
     }
@@ -136,10 +145,12 @@ impl GrayImage {
         self.height = height;
         self.data.resize(width * height, 0);
     }
+    /// The pixel at column `x`, row `y` (panics outside the image).
     #[inline]
     pub fn get(&self, x: usize, y: usize) -> u8 {
         self.data[y * self.width + x]
     }
+    /// Sets the pixel at column `x`, row `y` (panics outside the image).
     #[inline]
     pub fn set(&mut self, x: usize, y: usize, v: u8) {
         self.data[y * self.width + x] = v;
@@ -155,6 +166,7 @@ pub struct ImageF32 {
 }
 
 impl ImageF32 {
+    /// A zeroed `width` x `height` image.
     pub fn new(width: usize, height: usize) -> Self {
         Self {
             data: vec![0.0; width * height],
@@ -162,12 +174,15 @@ impl ImageF32 {
             height,
         }
     }
+    /// Width (px).
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Height (px).
     pub fn height(&self) -> usize {
         self.height
     }
+    /// The values, row-major, packed.
     pub fn as_slice(&self) -> &[f32] {
         &self.data
     }
@@ -177,6 +192,7 @@ impl ImageF32 {
         self.height = height;
         self.data.resize(width * height, 0.0);
     }
+    /// The value at column `x`, row `y` (panics outside the image).
     #[inline]
     pub fn get(&self, x: usize, y: usize) -> f32 {
         self.data[y * self.width + x]

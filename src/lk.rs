@@ -150,12 +150,16 @@ fn dot8(a: &[f32], b: Option<&[f32]>) -> f32 {
 /// Result of a refinement: the position in B and the final normalised residual correlation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LkResult {
+    /// Refined column in the target image.
     pub x: f32,
+    /// Refined row in the target image.
     pub y: f32,
+    /// ZNCC between the template and the target patch at the solution.
     pub zncc: f32,
 }
 
 impl LkRefiner {
+    /// A refiner with its reusable buffers.
     pub fn new(params: LkParams) -> Self {
         Self {
             params,

@@ -47,6 +47,7 @@ pub struct IntegralImage {
 }
 
 impl IntegralImage {
+    /// Computes the integral images of `img` into the reused buffers.
     pub fn compute_into(&mut self, img: &ImageView<'_>) {
         let (w, h) = (img.width(), img.height());
         self.width = w;
@@ -164,6 +165,7 @@ impl Default for StereoParams {
 }
 
 impl StereoParams {
+    /// Checks the values; the error names the offending field.
     pub fn validate(&self) -> Result<()> {
         if self.radius == 0 || self.radius > 20 {
             return Err(Error::param(
@@ -194,6 +196,7 @@ impl StereoParams {
 pub struct RowMatch {
     /// Sub-pixel disparity (left x - right x).
     pub disparity: f32,
+    /// ZNCC of the best match.
     pub score: f32,
 }
 
@@ -217,6 +220,7 @@ pub struct MatchScratch {
 }
 
 impl StereoMatcher {
+    /// A matcher with validated `params`.
     pub fn new(params: StereoParams) -> Result<Self> {
         params.validate()?;
         Ok(Self {
@@ -225,6 +229,7 @@ impl StereoMatcher {
         })
     }
 
+    /// The matcher's parameters.
     pub fn params(&self) -> &StereoParams {
         &self.params
     }

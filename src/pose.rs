@@ -18,15 +18,19 @@ pub struct Motion(pub Isometry3<f64>);
 pub struct Pose(pub Isometry3<f64>);
 
 impl Motion {
+    /// No motion.
     pub fn identity() -> Self {
         Motion(Isometry3::identity())
     }
+    /// `P_cur = R P_ref + t`.
     pub fn from_rt(r: &Matrix3<f64>, t: &Vector3<f64>) -> Self {
         Motion(iso_from_rt(r, t))
     }
+    /// R.
     pub fn rotation(&self) -> Matrix3<f64> {
         self.0.rotation.to_rotation_matrix().into_inner()
     }
+    /// t.
     pub fn translation(&self) -> Vector3<f64> {
         self.0.translation.vector
     }
@@ -37,6 +41,7 @@ impl Motion {
 }
 
 impl Pose {
+    /// The reference pose itself.
     pub fn identity() -> Self {
         Pose(Isometry3::identity())
     }
@@ -48,11 +53,13 @@ impl Pose {
     pub fn then(&self, rel: &Pose) -> Pose {
         Pose(self.0 * rel.0)
     }
+    /// The 4x4 matrix [R t; 0 1].
     pub fn matrix(&self) -> Matrix4<f64> {
         self.0.to_homogeneous()
     }
 }
 
+/// The isometry [R t].
 pub fn iso_from_rt(r: &Matrix3<f64>, t: &Vector3<f64>) -> Isometry3<f64> {
     let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
     Isometry3::from_parts(Translation3::from(*t), rot)
@@ -103,10 +110,12 @@ pub fn rot_x(a: f64) -> Matrix3<f64> {
     let (s, c) = a.sin_cos();
     Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 }
+/// Rotation by `a` rad about y.
 pub fn rot_y(a: f64) -> Matrix3<f64> {
     let (s, c) = a.sin_cos();
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }
+/// Rotation by `a` rad about z.
 pub fn rot_z(a: f64) -> Matrix3<f64> {
     let (s, c) = a.sin_cos();
     Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)

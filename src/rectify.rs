@@ -19,12 +19,19 @@ use crate::pose::iso_from_rt;
 /// baseline (right camera at +baseline along x).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RectifiedStereo {
+    /// Focal length along x (px).
     pub fx: f64,
+    /// Focal length along y (px).
     pub fy: f64,
+    /// Principal point x (px).
     pub cx: f64,
+    /// Principal point y (px).
     pub cy: f64,
+    /// Baseline (calibration units).
     pub baseline: f64,
+    /// Image width (px).
     pub width: usize,
+    /// Image height (px).
     pub height: usize,
 }
 
@@ -96,9 +103,11 @@ impl WarpMap {
         }
     }
 
+    /// Output width (px).
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Output height (px).
     pub fn height(&self) -> usize {
         self.height
     }
@@ -176,6 +185,7 @@ impl<'a> ImageView<'a> {
 /// camera into its rectified frame, and the warp maps (absent when the rig is already rectified).
 #[derive(Debug, Clone)]
 pub struct Rectifier {
+    /// The rectified pair the pipeline works in.
     pub geometry: RectifiedStereo,
     /// Rotates left-camera coordinates into the rectified left frame (same centre).
     pub r_rect_left: Matrix3<f64>,
@@ -271,6 +281,7 @@ impl Rectifier {
         self.maps.is_none()
     }
 
+    /// The left and right warps (`None` for an already rectified rig).
     pub fn maps(&self) -> Option<(&WarpMap, &WarpMap)> {
         self.maps.as_ref().map(|(l, r)| (l, r))
     }

@@ -286,6 +286,7 @@ pub fn wide_baseline(frames: usize) -> SyntheticSequence {
 #[derive(Debug, Clone)]
 #[non_exhaustive]
 pub struct Score {
+    /// Drift, RPE and ATE against the ground truth.
     pub evaluation: Evaluation,
     /// The worst step reported `ok`: (translation error / true step length, rotation error
     /// in degrees).
@@ -294,6 +295,7 @@ pub struct Score {
     pub wrong_ok_steps: usize,
     /// Frames not `ok`.
     pub not_ok: usize,
+    /// How often each self-check fired.
     pub checks: CheckCounts,
     /// Median time of `StereoOdometry::process` (ms).
     pub median_ms: f64,

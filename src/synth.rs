@@ -17,14 +17,20 @@ use crate::pose::{iso_from_rt, rot_x, rot_y, Pose};
 pub enum Shape {
     /// Infinite plane through `origin` spanned by the orthogonal unit axes `u`, `v`.
     Plane {
+        /// A point of the surface (the quad's corner).
         origin: Vector3<f64>,
+        /// First axis (unit for a plane, the edge for a quad).
         u: Vector3<f64>,
+        /// Second axis, orthogonal to `u`.
         v: Vector3<f64>,
     },
     /// Rectangle with corner `origin` and orthogonal edge vectors `u`, `v`.
     Quad {
+        /// A point of the surface (the quad's corner).
         origin: Vector3<f64>,
+        /// First axis (unit for a plane, the edge for a quad).
         u: Vector3<f64>,
+        /// Second axis, orthogonal to `u`.
         v: Vector3<f64>,
     },
 }
@@ -47,17 +53,22 @@ pub enum Pattern {
 /// A textured surface: shape, texture seed and texture scale (world units per coarse block).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Surface {
+    /// Where the surface is.
     pub shape: Shape,
+    /// Seed of its texture.
     pub seed: u64,
+    /// Texture scale (world units per coarse block).
     pub scale: f64,
     /// Brightness gain (1 = neutral), so faces of a box differ like lit faces do.
     pub gain: f64,
+    /// What the texture looks like.
     pub pattern: Pattern,
 }
 
 /// A scene of textured surfaces.
 #[derive(Debug, Clone, Default)]
 pub struct Scene {
+    /// The surfaces; the nearest hit along a ray is seen.
     pub surfaces: Vec<Surface>,
     /// Grey level of rays that hit nothing.
     pub background: u8,
@@ -70,6 +81,7 @@ pub struct RenderParams {
     pub supersample: usize,
     /// Standard deviation of the pixel noise in grey levels (0 = none).
     pub noise_sigma: f64,
+    /// Seed of the pixel noise.
     pub noise_seed: u64,
 }
 
@@ -439,8 +451,11 @@ pub fn paper_scene() -> Scene {
 /// A rendered sequence with ground truth.
 #[derive(Debug, Clone)]
 pub struct SyntheticSequence {
+    /// The rig the images were rendered through.
     pub rig: StereoRig,
+    /// Left images, one per pose.
     pub left: Vec<GrayImage>,
+    /// Right images, one per pose.
     pub right: Vec<GrayImage>,
     /// Pose of left camera i in left camera 0 (`T_0_i`), physical axes.
     pub poses: Vec<Pose>,

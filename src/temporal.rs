@@ -81,6 +81,7 @@ impl Default for TemporalParams {
 }
 
 impl TemporalParams {
+    /// Checks the values; the error names the offending field.
     pub fn validate(&self) -> Result<()> {
         if self.radius == 0 || self.radius > 20 {
             return Err(Error::param(
@@ -185,6 +186,7 @@ pub struct GridIndex {
 }
 
 impl GridIndex {
+    /// Rebuilds the grid over the points `pts` (cells of `cell` px) in a `width` x `height` image.
     pub fn build(
         &mut self,
         pts: impl Iterator<Item = (f32, f32)> + Clone,

@@ -13,7 +13,9 @@ use crate::pose::{iso_from_rt, quaternion_wxyz, Pose};
 /// Trajectory file formats.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TrajectoryFormat {
+    /// 12 numbers a line: the row-major 3x4 pose of camera i in camera 0.
     Kitti,
+    /// `t tx ty tz qx qy qz qw`.
     Tum,
 }
 
@@ -178,6 +180,7 @@ pub struct TrajectoryWriter {
 }
 
 impl TrajectoryWriter {
+    /// Opens `path` for writing (appending to it with `append`).
     pub fn create(path: &Path, format: TrajectoryFormat, append: bool) -> Result<Self> {
         Ok(Self {
             file: open_line_file(path, append)?,
@@ -185,6 +188,7 @@ impl TrajectoryWriter {
             format,
         })
     }
+    /// Writes one pose (the timestamp is used by TUM only) and flushes.
     pub fn write(&mut self, pose: &Pose, timestamp: f64) -> Result<()> {
         writeln!(self.file, "{}", format_pose(pose, self.format, timestamp))
             .map_err(|e| Error::io(&self.path, e))?;

@@ -242,7 +242,7 @@ macro_rules! say {
 mod log;
 mod run;
 
-/// Runs the CLI with `args` (args[0] is the program name); returns the process exit code.
+/// Runs the CLI with `args` (`args[0]` is the program name); returns the process exit code.
 pub fn main_with_args(args: Vec<String>) -> i32 {
     let cli = match Cli::try_parse_from(args) {
         Ok(c) => c,

@@ -20,17 +20,24 @@ use refine::{adaptive_threshold, refine_motion};
 /// A stereo observation in a rectified pair: left pixel (u, v) and right column ur.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StereoObs {
+    /// Left image column (px).
     pub u: f64,
+    /// Left image row (px).
     pub v: f64,
+    /// Right image column (px); the disparity is `u - ur`.
     pub ur: f64,
 }
 
 /// One point seen in both the reference and the current stereo pair.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Correspondence {
+    /// The observation in the reference pair.
     pub ref_obs: StereoObs,
+    /// The observation in the current pair.
     pub cur_obs: StereoObs,
+    /// The point triangulated in the reference pair (rectified left frame).
     pub p_ref: Vector3<f64>,
+    /// The point triangulated in the current pair (rectified left frame).
     pub p_cur: Vector3<f64>,
 }
 
@@ -100,6 +107,7 @@ impl Default for MotionParams {
 }
 
 impl MotionParams {
+    /// Checks the values; the error names the offending field.
     pub fn validate(&self) -> Result<()> {
         if self.ransac_iterations == 0 {
             return Err(Error::param("motion.ransac_iterations", "must be > 0"));
@@ -132,8 +140,11 @@ impl MotionParams {
 /// Result of motion estimation in the rectified left frame (`T_cur_ref`).
 #[derive(Debug, Clone)]
 pub struct MotionEstimate {
+    /// `T_cur_ref`: maps reference-frame points into the current frame.
     pub motion: Isometry3<f64>,
+    /// Which correspondences are inliers.
     pub inliers: Vec<bool>,
+    /// How many are.
     pub num_inliers: usize,
     /// RMS stereo reprojection error of the inliers (px).
     pub rms_error: f64,

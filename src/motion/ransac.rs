@@ -32,6 +32,8 @@ impl SplitMix64 {
 
 /// A minimal estimator: a motion from a subset of correspondences.
 pub trait MotionSolver {
+    /// A motion from the correspondences `idx` of `corrs`, weighted by `weights[i]` when
+    /// given.
     fn solve(
         &self,
         corrs: &[Correspondence],
@@ -73,7 +75,7 @@ impl MotionSolver for QuestSolver {
 }
 
 /// Seeded RANSAC over minimal samples of three correspondences, each solved by `solver` and
-/// scored by [`classify`](super::classify) at `params.inlier_threshold`: the hypothesis with
+/// scored by its reprojection error against `params.inlier_threshold`: the hypothesis with
 /// the most inliers (then the smallest squared error), `prior` scored first as one more
 /// hypothesis. The sample count adapts to the inlier ratio for `params.ransac_confidence`
 /// (at least 20, at most `params.ransac_iterations`). `None` when no sample gave a motion.

@@ -141,6 +141,7 @@ pub struct CalibrationHealth {
     pub negative_fraction: f64,
     /// Matches the row offset was measured on, of `sampled` corners.
     pub matches: usize,
+    /// Corners sampled.
     pub sampled: usize,
     /// Why the calibration looks wrong for these images; `None` when it fits.
     pub warning: Option<String>,

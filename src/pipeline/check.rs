@@ -45,11 +45,17 @@ impl SelfCheck {
 pub struct CheckCounts {
     /// Frames on which any check fired.
     pub fired: usize,
+    /// Frames with too few inliers.
     pub weak_inliers: usize,
+    /// Frames with a weak inlier ratio.
     pub weak_ratio: usize,
+    /// Frames far from the prediction.
     pub prediction: usize,
+    /// Frames whose first measurement failed.
     pub first_failed: usize,
+    /// Frames measured again with the full search.
     pub retried: usize,
+    /// Frames the check rejected.
     pub rejected: usize,
 }
 

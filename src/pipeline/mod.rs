@@ -43,6 +43,7 @@ pub enum TrackingStatus {
 }
 
 impl TrackingStatus {
+    /// The status as written in logs and Python (`ok`, `few_matches`, ...).
     pub fn as_str(&self) -> &'static str {
         match self {
             TrackingStatus::Ok => "ok",
@@ -64,11 +65,13 @@ impl std::fmt::Display for TrackingStatus {
 pub struct PoseEstimate {
     /// `P_cur = R P_ref + t` for the physical left camera. Identity when `status` is not `Ok`.
     pub motion: Motion,
+    /// How the frame was tracked.
     pub status: TrackingStatus,
     /// Stereo features in the current frame.
     pub num_features: usize,
     /// Temporal correspondences passed to the estimator.
     pub num_matches: usize,
+    /// Correspondences consistent with the motion.
     pub num_inliers: usize,
     /// RMS stereo reprojection error of the inliers (px); NaN when not `Ok`.
     pub rms_error: f64,
@@ -103,6 +106,7 @@ pub struct PoseEstimate {
 }
 
 impl PoseEstimate {
+    /// Whether the motion was estimated (`status` is `Ok`).
     pub fn ok(&self) -> bool {
         self.status == TrackingStatus::Ok
     }
@@ -119,6 +123,26 @@ impl PoseEstimate {
 }
 
 /// Motion of the left camera between a reference and a current stereo pair.
+///
+/// The result is `ok` only with enough consistent correspondences; otherwise its `status`,
+/// `failure` and `reason` say why, and the motion is the identity. Images of the wrong size,
+/// or left and right swapped, are errors.
+///
+/// ```
+/// use stereovo::{estimate_pose, scenarios, Params};
+///
+/// // A rendered KITTI-like car rig (0.54 m baseline), driving forward.
+/// let seq = scenarios::car(2);
+/// let (l0, r0) = (seq.left[0].view()?, seq.right[0].view()?);
+/// let (l1, r1) = (seq.left[1].view()?, seq.right[1].view()?);
+/// let est = estimate_pose(&l0, &r0, &l1, &r1, &seq.rig, &Params::default())?;
+/// assert!(est.ok(), "{}", est.reason);
+/// // P_cur = R P_ref + t; the pose of the current camera is its inverse.
+/// let truth = seq.poses[1].0.translation.vector;
+/// let got = est.pose().0.translation.vector;
+/// assert!((got - truth).norm() < 0.01 * truth.norm());
+/// # Ok::<(), stereovo::Error>(())
+/// ```
 pub fn estimate_pose(
     ref_left: &ImageView<'_>,
     ref_right: &ImageView<'_>,
@@ -139,6 +163,27 @@ pub fn estimate_pose(
 
 /// Visual odometry over a sequence: keeps the previous frame's features and 3-D points and
 /// chains each frame's motion into the trajectory of the left camera (`T_0_i`).
+///
+/// Every frame gets a pose: a frame that cannot be measured is extrapolated at constant
+/// velocity with a status that says so, and the run goes on.
+///
+/// ```
+/// use stereovo::{eval::evaluate, scenarios, Params, StereoOdometry};
+///
+/// let seq = scenarios::car(4);
+/// let mut vo = StereoOdometry::new(&seq.rig, &Params::default())?;
+/// for (left, right) in seq.left.iter().zip(&seq.right) {
+///     if let Some(est) = vo.process(&left.view()?, &right.view()?)? {
+///         assert!(est.ok(), "{}", est.reason);
+///     }
+/// }
+/// assert_eq!(vo.trajectory().len(), 4);
+/// // The pixel ranges the defaults derived for this rig.
+/// assert!(vo.params().stereo.max_disparity.is_some());
+/// let ev = evaluate(&seq.poses, vo.trajectory())?;
+/// assert!(ev.final_drift_percent < 1.0, "{ev}");
+/// # Ok::<(), stereovo::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct StereoOdometry {
     frontend: Frontend,
@@ -162,6 +207,7 @@ pub struct StereoOdometry {
 }
 
 impl StereoOdometry {
+    /// Odometry for `rig` with `params`; the pixel ranges left unset are derived from the rig.
     pub fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
         Ok(Self {
             frontend: Frontend::new(rig, params)?,
