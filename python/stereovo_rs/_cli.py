@@ -18,10 +18,12 @@ def _plot_main(argv: List[str]) -> int:
     ap.add_argument("--gt", help="ground-truth trajectory")
     ap.add_argument("--log", help="per-frame CSV from `stereovo run --log`")
     ap.add_argument("--out", default="trajectory.png", help="image to write (PNG, SVG or PDF; default trajectory.png)")
+    ap.add_argument("--units", default="trajectory units", help="axis unit label: the calibration's (m for KITTI, cm for the paper's rig)")
+    ap.add_argument("--title", help="figure title")
     a = ap.parse_args(argv)
     from .plot import plot_run
 
-    print(f"wrote {plot_run(a.est, a.out, gt=a.gt, log=a.log)}")
+    print(f"wrote {plot_run(a.est, a.out, gt=a.gt, log=a.log, title=a.title, units=a.units)}")
     return 0
 
 

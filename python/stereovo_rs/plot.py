@@ -1,11 +1,14 @@
-"""Pictures of a run: the estimated (and ground-truth) path from above, per-frame error and
-inlier count. Needs matplotlib (``pip install stereovo-rs[plot]``)."""
+"""Pictures of a run: the path from above, the position error against the distance
+travelled (and split into lateral, vertical and along-track parts, where the drift of a
+straight drive shows), the per-frame rotation error and the inlier count. Needs matplotlib
+(``pip install stereovo-rs[plot]``); :func:`trajectory_errors` computes the curves without it.
+"""
 
 from __future__ import annotations
 
 import csv
 from pathlib import Path
-from typing import Optional, Union
+from typing import Dict, Optional, Union
 
 import numpy as np
 
@@ -14,15 +17,51 @@ from ._stereovo_rs import evaluate, load_trajectory
 _PathLike = Union[str, Path]
 
 
+def trajectory_errors(gt: np.ndarray, est: np.ndarray) -> Dict[str, np.ndarray]:
+    """Errors of (N, 4, 4) estimated poses against (N, 4, 4) ground truth, both T_0_i.
+
+    Returns ``distance`` (ground-truth path length up to each frame), ``position`` (|t_est -
+    t_gt|), ``lateral``, ``vertical`` and ``along`` (that error in the ground-truth camera's
+    own axes at each frame: x right, y down, z forward, so a straight drive's sideways drift is
+    ``lateral``), and ``rotation_deg`` (per-frame relative rotation error, entry 0 for frame 1).
+    """
+    n = min(len(gt), len(est))
+    g, e = np.asarray(gt[:n], float), np.asarray(est[:n], float)
+    steps = np.linalg.norm(np.diff(g[:, :3, 3], axis=0), axis=1)
+    distance = np.concatenate([[0.0], np.cumsum(steps)])
+    diff = e[:, :3, 3] - g[:, :3, 3]
+    # In the ground-truth camera's axes: R_gt^T (t_est - t_gt).
+    local = np.einsum("nji,nj->ni", g[:, :3, :3], diff)
+    rot = []
+    for i in range(1, n):
+        d = np.linalg.inv(np.linalg.inv(g[i - 1]) @ g[i]) @ (np.linalg.inv(e[i - 1]) @ e[i])
+        r = d[:3, :3]
+        # atan2 of sine and cosine: acos((tr - 1) / 2) loses half the digits near 0.
+        sin = 0.5 * np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+        rot.append(np.degrees(np.arctan2(sin, (np.trace(r) - 1) / 2)))
+    return {
+        "distance": distance,
+        "position": np.linalg.norm(diff, axis=1),
+        "lateral": local[:, 0],
+        "vertical": local[:, 1],
+        "along": local[:, 2],
+        "rotation_deg": np.array(rot),
+    }
+
+
 def plot_run(
     est: _PathLike,
     out: _PathLike,
     gt: Optional[_PathLike] = None,
     log: Optional[_PathLike] = None,
     title: Optional[str] = None,
+    units: str = "trajectory units",
 ) -> Path:
-    """Draws the path from above (x right, z forward), the per-frame relative errors against
-    `gt` and the inlier count from a `stereovo run --log` CSV; writes `out` (PNG, SVG, PDF)."""
+    """Draws the path from above (x right, z forward); with `gt`, the position error against
+    the distance travelled, its lateral / vertical / along-track parts and the per-frame
+    rotation error; with a `stereovo run --log` CSV, the inliers per frame. `units` labels the
+    axes (the calibration's: "m" for KITTI, "cm" for the paper's rig). Writes `out` (PNG, SVG,
+    PDF)."""
     try:
         import matplotlib
 
@@ -36,42 +75,63 @@ def plot_run(
     if log is not None:
         with open(log, newline="") as f:
             rows = [r for r in csv.DictReader(f) if r.get("inliers")]
-    panels = 1 + (g is not None) + bool(rows)
-    fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, 5), squeeze=False)
-    ax = axes[0][0]
+    panels = 1 + (3 if g is not None else 0) + bool(rows)
+    cols = min(panels, 2 if panels > 2 else panels)
+    nrows = (panels + cols - 1) // cols
+    fig, axes = plt.subplots(nrows, cols, figsize=(6 * cols, 4.6 * nrows), squeeze=False)
+    flat = list(axes.ravel())
+    for ax in flat[panels:]:
+        ax.set_visible(False)
+    ax = flat.pop(0)
     ax.plot(e[:, 0, 3], e[:, 2, 3], "-", color="tab:blue", label="stereovo")
     if g is not None:
         ax.plot(g[:, 0, 3], g[:, 2, 3], "--", color="k", label="ground truth")
-    ax.set_xlabel("x (right)")
-    ax.set_ylabel("z (forward)")
+    ax.set_xlabel(f"x, right ({units})")
+    ax.set_ylabel(f"z, forward ({units})")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("path seen from above")
-    ax.legend()
-    k = 1
+    ax.legend(loc="upper left")
+    # A nearly straight path hides its drift at equal scale: add the same view with x stretched.
+    xs = np.concatenate([e[:, 0, 3]] + ([g[:, 0, 3]] if g is not None else []))
+    zs = np.concatenate([e[:, 2, 3]] + ([g[:, 2, 3]] if g is not None else []))
+    if np.ptp(zs) > 0 and np.ptp(xs) < 0.1 * np.ptp(zs):
+        inset = ax.inset_axes((0.62, 0.08, 0.34, 0.55))
+        inset.plot(e[:, 0, 3], e[:, 2, 3], "-", color="tab:blue")
+        if g is not None:
+            inset.plot(g[:, 0, 3], g[:, 2, 3], "--", color="k")
+        inset.set_title("x stretched", fontsize=8)
+        inset.tick_params(labelsize=7)
     if g is not None:
         n = min(len(g), len(e))
         ev = evaluate(g[:n], e[:n])
-        ax = axes[0][k]
-        k += 1
-        rot, trans = [], []
-        for i in range(1, n):
-            dg = np.linalg.inv(g[i - 1]) @ g[i]
-            de = np.linalg.inv(e[i - 1]) @ e[i]
-            d = np.linalg.inv(dg) @ de
-            # atan2 of sine and cosine: acos((tr - 1) / 2) loses half the digits near 0.
-            r = d[:3, :3]
-            sin = 0.5 * np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-            rot.append(np.degrees(np.arctan2(sin, (np.trace(r) - 1) / 2)))
-            trans.append(np.linalg.norm(d[:3, 3]))
-        ax.plot(range(1, n), rot, color="tab:red", label="rotation (deg)")
-        ax2 = ax.twinx()
-        ax2.plot(range(1, n), trans, color="tab:green", label="translation")
+        err = trajectory_errors(g[:n], e[:n])
+        dist = err["distance"]
+        ax = flat.pop(0)
+        ax.plot(dist, err["position"], color="tab:blue")
+        ax.set_xlabel(f"distance travelled ({units})")
+        ax.set_ylabel(f"position error ({units})")
+        ax.set_title(f"position error; final drift {ev.final_drift_percent:.2f} % of the distance")
+        ax.grid(alpha=0.3)
+        # The drift of a straight drive is a few per mille of the path: too small to see in the
+        # top view, clear in the error's parts in the camera's own axes.
+        ax = flat.pop(0)
+        ax.plot(dist, err["lateral"], color="tab:orange", label="lateral (x, right)")
+        ax.plot(dist, err["vertical"], color="tab:green", label="vertical (y, down)")
+        ax.plot(dist, err["along"], color="tab:purple", label="along track (z, forward)")
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_xlabel(f"distance travelled ({units})")
+        ax.set_ylabel(f"error ({units})")
+        ax.set_title("position error in the true camera's axes")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        ax = flat.pop(0)
+        ax.plot(range(1, n), err["rotation_deg"], color="tab:red")
         ax.set_xlabel("frame")
-        ax.set_ylabel("rotation error (deg)", color="tab:red")
-        ax2.set_ylabel("translation error", color="tab:green")
-        ax.set_title(f"per-frame error; drift {ev.final_drift_percent:.2f} %")
+        ax.set_ylabel("rotation error per frame (deg)")
+        ax.set_title(f"per-frame rotation error; mean {ev.mean_rpe_rotation_deg:.3f}°")
+        ax.grid(alpha=0.3)
     if rows:
-        ax = axes[0][k]
+        ax = flat.pop(0)
         ax.bar([int(r["frame"]) for r in rows], [int(r["inliers"]) for r in rows], color="tab:purple")
         ax.set_xlabel("frame")
         ax.set_ylabel("inliers")
