@@ -6,17 +6,11 @@
 use crate::error::{Error, Result};
 use crate::image::{ImageF32, ImageView};
 use crate::preprocess::gaussian_kernel;
+use documented::DocumentedFields;
+use serde::{Deserialize, Serialize};
 
 /// Harris detector parameters.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct HarrisParams {

@@ -5,17 +5,11 @@
 //! what makes the depth, and so the motion, accurate.
 
 use crate::image::{sample_patch, sample_scaled_patch, ImageView};
+use documented::DocumentedFields;
+use serde::{Deserialize, Serialize};
 
 /// Refinement settings.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct LkParams {

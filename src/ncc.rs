@@ -12,6 +12,8 @@
 use crate::error::{Error, Result};
 use crate::image::ImageView;
 use crate::simd::max_or;
+use documented::DocumentedFields;
+use serde::{Deserialize, Serialize};
 
 /// Zero-mean normalised cross-correlation of two equally long sample vectors; 0 if either is flat.
 pub fn zncc(a: &[f32], b: &[f32]) -> f32 {
@@ -115,15 +117,7 @@ fn integral_row_impl(row: &[u8], prev: &[u32], cur: &mut [u32], qprev: &[u32], q
 }
 
 /// Parameters of the left-right row search.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct StereoParams {

@@ -3,6 +3,8 @@
 
 use crate::error::{Error, Result};
 use crate::image::{GrayImage, ImageF32, ImageView};
+use documented::DocumentedFields;
+use serde::{Deserialize, Serialize};
 
 /// Normalised 1-D Gaussian kernel with radius ceil(3 sigma) (at least 1).
 pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
@@ -175,16 +177,7 @@ pub fn equalize_histogram(src: &ImageView<'_>) -> GrayImage {
 }
 
 /// Which pre-processing to apply before detection (off by default, as in the paper's option).
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Default,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct PreprocessParams {

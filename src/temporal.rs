@@ -11,17 +11,11 @@
 
 use crate::error::{Error, Result};
 use crate::image::ImageView;
+use documented::DocumentedFields;
+use serde::{Deserialize, Serialize};
 
 /// Temporal matching parameters.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct TemporalParams {

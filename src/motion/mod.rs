@@ -8,7 +8,9 @@ mod ba;
 mod ransac;
 mod refine;
 
+use documented::DocumentedFields;
 use nalgebra::{Isometry3, Matrix6, Vector3};
+use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, EstimationFailure, Result};
 use crate::rectify::RectifiedStereo;
@@ -42,15 +44,7 @@ pub struct Correspondence {
 }
 
 /// Motion-estimation parameters.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct MotionParams {

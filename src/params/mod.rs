@@ -14,20 +14,14 @@ use crate::ncc::StereoParams;
 use crate::preprocess::PreprocessParams;
 use crate::rectify::RectifiedStereo;
 use crate::temporal::TemporalParams;
+use documented::DocumentedFields;
+use serde::{Deserialize, Serialize};
 
 mod file;
 
 /// Physical, unit-free limits of the scene and the motion, from which the pixel search ranges
 /// follow for any rig (see [`Params::resolve`]).
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct SceneParams {
@@ -57,15 +51,7 @@ impl Default for SceneParams {
 /// a frame that fails is measured again with the full search (every corner re-detected,
 /// the whole disparity range, descriptor matching without the prior) before it is declared
 /// `degenerate`.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct CheckParams {
@@ -104,15 +90,7 @@ impl Default for CheckParams {
 }
 
 /// When a new frame replaces the reference (key) frame.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct KeyframeParams {
@@ -129,16 +107,7 @@ impl Default for KeyframeParams {
 }
 
 /// Parameters of the whole pipeline.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Default,
-    serde::Serialize,
-    serde::Deserialize,
-    documented::DocumentedFields,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct Params {
