@@ -6,8 +6,9 @@ shared and noisy: read the ratios, not the milliseconds.
     python benches/compare_opencv.py [--threads-opencv 1] [--repeats 15]
 
 Needs numpy, opencv-python(-headless) and the stereovo_rs package. Images: the KITTI subset
-($STEREOVO_KITTI_DIR or ../shared/data/...) when present, plus a synthetic 1392x1040 pair from
-the paper's toed-in rig for the rectification warp.
+($STEREOVO_KITTI_DIR or ../shared/data/...) when present, and a rendered 1392x1040 pair from the
+paper's toed-in rig: the rectification warp, then Harris and NCC (the paper rig's derived
+914 px disparity range) on the rectified pair.
 """
 
 import argparse
@@ -55,6 +56,19 @@ def opencv_ncc(left, right, pts, dmax, r):
     return np.array(out)
 
 
+def ncc_rows(rows, left, right, corners, dmax, repeats):
+    """NCC stereo rows for 100, 300 and all corners over a `dmax` px range, 11x11 patches."""
+    pts = [(int(x), int(y)) for x, y, _ in corners]
+    for n in sorted({min(100, len(pts)), min(300, len(pts)), len(pts)}):
+        p = pts[:n]
+        t_s = timeit(lambda: stages.stereo_match(left, right, p, dmax, 5, False, INNER), repeats, INNER)
+        t_l = timeit(lambda: stages.stereo_match(left, right, p, dmax, 5, True, INNER), repeats, INNER)
+        t_c = timeit(lambda: opencv_ncc(left, right, p, dmax, 5), repeats)
+        size = f"{left.shape[1]}x{left.shape[0]}"
+        rows.append((f"NCC stereo {size}, {len(p)} features, {dmax} px, 11x11", t_s, "cv2.matchTemplate per feature", t_c))
+        rows.append(("  same + left-right check (2 searches)", t_l, "(OpenCV: forward only)", t_c))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads-opencv", type=int, default=1, help="cv2.setNumThreads (1 = same single core as stereovo's kernels)")
@@ -76,14 +90,7 @@ def main():
     t_s = timeit(lambda: stages.harris(left, repeats=INNER), a.repeats, INNER)
     t_c = timeit(lambda: [cv2.cornerHarris(left, 7, 3, 0.04) for _ in range(INNER)], a.repeats, INNER)
     rows.append((f"Harris response + NMS ({src})", t_s, "cv2.cornerHarris alone", t_c))
-    pts = [(int(x), int(y)) for x, y, _ in stages.harris(left)]
-    for n in (100, 300, len(pts)):
-        p = pts[:n]
-        t_s = timeit(lambda: stages.stereo_match(left, right, p, 256, 5, False, INNER), a.repeats, INNER)
-        t_l = timeit(lambda: stages.stereo_match(left, right, p, 256, 5, True, INNER), a.repeats, INNER)
-        t_c = timeit(lambda: opencv_ncc(left, right, p, 256, 5), a.repeats)
-        rows.append((f"NCC stereo, {len(p)} features, 256 px range, 11x11", t_s, "cv2.matchTemplate per feature", t_c))
-        rows.append((f"  same + left-right check (2 searches)", t_l, "(OpenCV: forward only)", t_c))
+    ncc_rows(rows, left, right, stages.harris(left), 256, a.repeats)
     # Rectification warp of a raw toed-in 1392x1040 pair.
     rig = svo.synth.paper_rig()
     raw = svo.synth.render_paper_scene(np.eye(4)[None], supersample=1)
@@ -95,10 +102,17 @@ def main():
     t_s = (t_many - t_build) / INNER
     t_c = timeit(lambda: [(cv2.remap(rl, mxl, myl, cv2.INTER_LINEAR), cv2.remap(rr, mxr, myr, cv2.INTER_LINEAR)) for _ in range(INNER)], a.repeats, INNER)
     rows.append(("rectification warp, 1392x1040 pair", t_s, "cv2.remap x2 (float maps)", t_c))
+    # The paper's rig after rectification: Harris (its derived 90 px buckets) and NCC over
+    # its derived 914 px disparity range.
+    pl, pr = stages.rectify(rig, rl, rr, 1)
+    t_s = timeit(lambda: stages.harris(pl, bucket_size=90, repeats=INNER), a.repeats, INNER)
+    t_c = timeit(lambda: [cv2.cornerHarris(pl, 7, 3, 0.04) for _ in range(INNER)], a.repeats, INNER)
+    rows.append(("Harris response + NMS (paper rig 1392x1040)", t_s, "cv2.cornerHarris alone", t_c))
+    ncc_rows(rows, pl, pr, stages.harris(pl, bucket_size=90), 914, a.repeats)
     print(f"OpenCV {cv2.__version__}, cv2 threads {cv2.getNumThreads()}, median of {a.repeats}")
-    print(f"{'stage':52s} {'stereovo ms':>12s} {'OpenCV equivalent':>30s} {'OpenCV ms':>10s} {'ratio':>7s}")
+    print(f"{'stage':58s} {'stereovo ms':>12s} {'OpenCV equivalent':>30s} {'OpenCV ms':>10s} {'ratio':>7s}")
     for name, ts, cname, tc in rows:
-        print(f"{name:52s} {ts:12.3f} {cname:>30s} {tc:10.3f} {tc / ts:7.2f}")
+        print(f"{name:58s} {ts:12.3f} {cname:>30s} {tc:10.3f} {tc / ts:7.2f}")
 
 
 if __name__ == "__main__":

@@ -69,19 +69,37 @@ fn bench_harris(c: &mut Criterion) {
     g.finish();
 }
 
+/// NCC along the rows for N corners: KITTI with its derived range (354 px), and the paper's
+/// rectified 1392x1040 pair with its 914 px.
 fn bench_stereo(c: &mut Criterion) {
-    let Some((l, r)) = kitti_pair(0) else { return };
+    let (pl, pr) = paper_pair();
+    let rect = Rectifier::new(&paper_rig()).unwrap();
+    let (mut ol, mut or) = (GrayImage::default(), GrayImage::default());
+    rect.rectify_into(&pl.view().unwrap(), &pr.view().unwrap(), &mut ol, &mut or)
+        .unwrap();
+    let mut pairs = vec![("ncc_stereo_paper_914px", ol, or, 914)];
+    if let Some((l, r)) = kitti_pair(0) {
+        pairs.push(("ncc_stereo_kitti_354px", l, r, 354));
+    }
+    for (name, l, r, dmax) in &pairs {
+        bench_stereo_pair(c, name, l, r, *dmax);
+    }
+}
+
+fn bench_stereo_pair(c: &mut Criterion, name: &str, l: &GrayImage, r: &GrayImage, dmax: usize) {
     let (lv, rv) = (l.view().unwrap(), r.view().unwrap());
     let mut det = HarrisDetector::new(HarrisParams::default()).unwrap();
     let corners = det.detect(&lv);
-    let mut g = c.benchmark_group("ncc_stereo_kitti");
+    let mut g = c.benchmark_group(name);
     for n in [100usize, 300, 1000] {
         let pts: Vec<_> = corners
             .iter()
             .take(n)
             .map(|c| (c.ix as usize, c.iy as usize))
             .collect();
-        let mut m = StereoMatcher::new(StereoParams::default()).unwrap();
+        let mut sp = StereoParams::default();
+        sp.max_disparity = Some(dmax);
+        let mut m = StereoMatcher::new(sp).unwrap();
         m.set_images(&lv, &rv);
         g.bench_with_input(BenchmarkId::from_parameter(pts.len()), &pts, |b, pts| {
             b.iter(|| {
@@ -165,22 +183,19 @@ fn bench_rectify(c: &mut Criterion) {
     });
 }
 
-fn bench_full_frame(c: &mut Criterion) {
-    let Some(d) = kitti_dir() else { return };
-    let first = load_gray(&d.join("image_l/000000.png")).unwrap();
-    let rig = load_rig(
-        &d.join("calib.txt"),
-        None,
-        Some((first.width(), first.height())),
-    )
-    .unwrap();
-    let frames: Vec<_> = (0..51).filter_map(kitti_pair).collect();
-    // The target is single-threaded; `threads_all` uses every core (the default).
-    let mut g = c.benchmark_group("stereo_odometry_process_kitti_frame");
+/// `StereoOdometry::process` per frame over a sequence, one thread and all: the sequence is
+/// replayed, the odometry reset at each start.
+fn bench_sequence(
+    c: &mut Criterion,
+    group: &str,
+    rig: &stereovo::StereoRig,
+    frames: &[(GrayImage, GrayImage)],
+) {
+    let mut g = c.benchmark_group(group);
     for (name, threads) in [("threads_1", 1), ("threads_all", 0)] {
         let mut params = Params::default();
         params.threads = threads;
-        let mut vo = StereoOdometry::new(&rig, &params).unwrap();
+        let mut vo = StereoOdometry::new(rig, &params).unwrap();
         let mut i = 0;
         g.bench_function(name, |b| {
             b.iter(|| {
@@ -196,9 +211,30 @@ fn bench_full_frame(c: &mut Criterion) {
     g.finish();
 }
 
+/// The paper's rig: a rendered 1392x1040 toed-in sequence (the rover over gravel towards brick
+/// boxes, `scenarios::paper_rover`), rectification warp included, the defaults' derived ranges.
+fn bench_paper_frame(c: &mut Criterion) {
+    let seq = stereovo::scenarios::paper_rover(12);
+    let frames: Vec<_> = seq.left.into_iter().zip(seq.right).collect();
+    bench_sequence(c, "stereo_odometry_process_paper_frame", &seq.rig, &frames);
+}
+
+fn bench_full_frame(c: &mut Criterion) {
+    let Some(d) = kitti_dir() else { return };
+    let first = load_gray(&d.join("image_l/000000.png")).unwrap();
+    let rig = load_rig(
+        &d.join("calib.txt"),
+        None,
+        Some((first.width(), first.height())),
+    )
+    .unwrap();
+    let frames: Vec<_> = (0..51).filter_map(kitti_pair).collect();
+    bench_sequence(c, "stereo_odometry_process_kitti_frame", &rig, &frames);
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(20).measurement_time(std::time::Duration::from_secs(3));
-    targets = bench_harris, bench_stereo, bench_motion, bench_rectify, bench_full_frame
+    targets = bench_harris, bench_stereo, bench_motion, bench_rectify, bench_paper_frame, bench_full_frame
 }
 criterion_main!(benches);

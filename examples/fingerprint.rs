@@ -6,7 +6,8 @@
 //! sequence, the four rendered rigs of `stereovo::scenarios` with the defaults, and the
 //! KITTI subset when it is present (`$STEREOVO_KITTI_DIR` or ../shared/data/...).
 //!
-//! `cargo run --release --example fingerprint > before.txt`
+//! `cargo run --release --example fingerprint [-- --threads N] > before.txt` (the default uses
+//! every core; the output must not depend on N either).
 
 use nalgebra::Isometry3;
 use stereovo::image::load_gray;
@@ -33,7 +34,9 @@ fn run(
     rig: &StereoRig,
     frames: impl Iterator<Item = (stereovo::GrayImage, stereovo::GrayImage)>,
 ) -> stereovo::Result<()> {
-    let mut vo = StereoOdometry::new(rig, &Params::default())?;
+    let mut params = Params::default();
+    params.threads = threads();
+    let mut vo = StereoOdometry::new(rig, &params)?;
     for (l, r) in frames {
         vo.process(&l.view()?, &r.view()?)?;
     }
@@ -44,9 +47,20 @@ fn run(
     Ok(())
 }
 
+fn threads() -> usize {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == "--threads")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
 fn main() -> stereovo::Result<()> {
     let rig = paper_rig();
     let (t_rover_left, _) = paper_mounts();
+    let mut paper_params = Params::paper_rig();
+    paper_params.threads = threads();
     for (name, m) in paper_cases() {
         let seq = render_sequence(
             &paper_scene(),
@@ -61,7 +75,7 @@ fn main() -> stereovo::Result<()> {
             &seq.left[1].view()?,
             &seq.right[1].view()?,
             &rig,
-            &Params::paper_rig(),
+            &paper_params,
         )?;
         print_pose(
             &format!("paper case {name}: {}", est.status),

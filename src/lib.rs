@@ -20,6 +20,7 @@ pub mod image;
 pub mod lk;
 pub mod motion;
 pub mod ncc;
+mod par;
 pub mod params;
 pub mod pipeline;
 pub mod pose;

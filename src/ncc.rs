@@ -230,10 +230,29 @@ impl StereoMatcher {
 
     /// Prepares the integral images for a new rectified pair.
     pub fn set_images(&mut self, left: &ImageView<'_>, right: &ImageView<'_>) {
-        self.int_left.compute_into(left);
-        self.int_right.compute_into(right);
-        to_f32_into(left, &mut self.left_f);
-        to_f32_into(right, &mut self.right_f);
+        self.set_images_in(None, left, right);
+    }
+
+    /// As [`StereoMatcher::set_images`], the two images side by side on `pool` when given.
+    pub(crate) fn set_images_in(
+        &mut self,
+        pool: Option<&rayon::ThreadPool>,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+    ) {
+        let (il, ir) = (&mut self.int_left, &mut self.int_right);
+        let (fl, fr) = (&mut self.left_f, &mut self.right_f);
+        crate::par::join_in(
+            pool,
+            || {
+                il.compute_into(left);
+                to_f32_into(left, fl);
+            },
+            || {
+                ir.compute_into(right);
+                to_f32_into(right, fr);
+            },
+        );
     }
 
     /// Matches the left pixel (x, y) along row y of the right image of the pair last given to

@@ -132,18 +132,17 @@ impl WarpMap {
             owned = src.to_owned();
             owned.as_slice()
         };
-        let w = self.src_width;
-        for ((d, &o), &[fx, fy]) in dst.data.iter_mut().zip(&self.offset).zip(&self.frac) {
-            if o == INVALID {
-                *d = 0;
-                continue;
+        #[cfg(target_arch = "x86_64")]
+        {
+            // The gathers read 4 bytes at o and o + w: offsets must fit an i32.
+            if std::arch::is_x86_feature_detected!("avx2") && s.len() < i32::MAX as usize {
+                // SAFETY: AVX2 is present (checked just above); `warp_avx2` bounds-checks
+                // every offset it gathers from against `s.len()`.
+                unsafe { warp_avx2(s, self.src_width, &self.offset, &self.frac, &mut dst.data) };
+                return Ok(());
             }
-            let o = o as usize;
-            let (fx, fy) = (fx as u32, fy as u32);
-            let top = s[o] as u32 * (256 - fx) + s[o + 1] as u32 * fx;
-            let bot = s[o + w] as u32 * (256 - fx) + s[o + w + 1] as u32 * fx;
-            *d = ((top * (256 - fy) + bot * fy + 32768) >> 16) as u8;
         }
+        warp_scalar(s, self.src_width, &self.offset, &self.frac, &mut dst.data);
         Ok(())
     }
 
@@ -294,10 +293,26 @@ impl Rectifier {
         out_left: &mut GrayImage,
         out_right: &mut GrayImage,
     ) -> Result<()> {
+        self.rectify_into_in(None, left, right, out_left, out_right)
+    }
+
+    /// As [`Rectifier::rectify_into`], the two images side by side on `pool` when given.
+    pub(crate) fn rectify_into_in(
+        &self,
+        pool: Option<&rayon::ThreadPool>,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        out_left: &mut GrayImage,
+        out_right: &mut GrayImage,
+    ) -> Result<()> {
         match &self.maps {
             Some((ml, mr)) => {
-                ml.apply_into(left, out_left)?;
-                mr.apply_into(right, out_right)
+                let (a, b) = crate::par::join_in(
+                    pool,
+                    || ml.apply_into(left, out_left),
+                    || mr.apply_into(right, out_right),
+                );
+                a.and(b)
             }
             None => {
                 copy_into(left, out_left);
@@ -348,6 +363,92 @@ impl Rectifier {
         a.fixed_view_mut::<3, 3>(3, 3).copy_from(&qt);
         a * c * a.transpose()
     }
+}
+
+/// The bilinear warp, one pixel at a time: integer weights in 1/256 (the map's), rounded once.
+fn warp_scalar(s: &[u8], w: usize, offset: &[u32], frac: &[[u8; 2]], dst: &mut [u8]) {
+    for ((d, &o), &[fx, fy]) in dst.iter_mut().zip(offset).zip(frac) {
+        *d = warp_pixel(s, w, o, fx, fy);
+    }
+}
+
+#[inline(always)]
+fn warp_pixel(s: &[u8], w: usize, o: u32, fx: u8, fy: u8) -> u8 {
+    if o == INVALID {
+        return 0;
+    }
+    let o = o as usize;
+    let (fx, fy) = (fx as u32, fy as u32);
+    let top = s[o] as u32 * (256 - fx) + s[o + 1] as u32 * fx;
+    let bot = s[o + w] as u32 * (256 - fx) + s[o + w + 1] as u32 * fx;
+    ((top * (256 - fy) + bot * fy + 32768) >> 16) as u8
+}
+
+/// [`warp_scalar`] eight pixels at a time with AVX2 gathers, bit-identical to it (the same
+/// integer arithmetic in 32-bit lanes). A block with an invalid pixel, or one whose 4-byte
+/// reads at `o` and `o + w` would pass the end of `s`, goes through the scalar pixel.
+///
+/// # Safety
+/// The CPU must support AVX2, and `s.len()` must be below `i32::MAX`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn warp_avx2(s: &[u8], w: usize, offset: &[u32], frac: &[[u8; 2]], dst: &mut [u8]) {
+    use std::arch::x86_64::*;
+    let n = dst.len().min(offset.len()).min(frac.len());
+    // Lanes with 0 <= o <= limit read s[o..o + 4] and s[o + w..o + w + 4], inside `s`.
+    let Some(limit) = s.len().checked_sub(w + 4) else {
+        return warp_scalar(s, w, offset, frac, dst);
+    };
+    let lim = _mm256_set1_epi32(limit as i32);
+    let zero = _mm256_setzero_si256();
+    let ff = _mm256_set1_epi32(0xff);
+    let k256 = _mm256_set1_epi32(256);
+    let half = _mm256_set1_epi32(32768);
+    let mut i = 0;
+    while i + 8 <= n {
+        // SAFETY: i + 8 <= n <= offset.len(), frac.len() (16 bytes), dst.len() (8 bytes).
+        let o = unsafe { _mm256_loadu_si256(offset.as_ptr().add(i).cast()) };
+        // INVALID (u32::MAX) is negative as an i32.
+        let bad = _mm256_or_si256(_mm256_cmpgt_epi32(o, lim), _mm256_cmpgt_epi32(zero, o));
+        if _mm256_movemask_epi8(bad) != 0 {
+            for k in i..i + 8 {
+                let [fx, fy] = frac[k];
+                dst[k] = warp_pixel(s, w, offset[k], fx, fy);
+            }
+            i += 8;
+            continue;
+        }
+        // SAFETY: every lane's offset is in 0..=limit (checked above), so both 4-byte reads
+        // stay inside `s`.
+        let (top, bot) = unsafe {
+            (
+                _mm256_i32gather_epi32::<1>(s.as_ptr().cast(), o),
+                _mm256_i32gather_epi32::<1>(s.as_ptr().add(w).cast(), o),
+            )
+        };
+        let p00 = _mm256_and_si256(top, ff);
+        let p01 = _mm256_and_si256(_mm256_srli_epi32::<8>(top), ff);
+        let p10 = _mm256_and_si256(bot, ff);
+        let p11 = _mm256_and_si256(_mm256_srli_epi32::<8>(bot), ff);
+        // SAFETY: frac[i..i + 8] is 16 bytes ([fx, fy] pairs, read as little-endian u16).
+        let f = _mm256_cvtepu16_epi32(unsafe { _mm_loadu_si128(frac.as_ptr().add(i).cast()) });
+        let fx = _mm256_and_si256(f, ff);
+        let fy = _mm256_srli_epi32::<8>(f);
+        let (gx, gy) = (_mm256_sub_epi32(k256, fx), _mm256_sub_epi32(k256, fy));
+        let t = _mm256_add_epi32(_mm256_mullo_epi32(p00, gx), _mm256_mullo_epi32(p01, fx));
+        let b = _mm256_add_epi32(_mm256_mullo_epi32(p10, gx), _mm256_mullo_epi32(p11, fx));
+        let v = _mm256_add_epi32(_mm256_mullo_epi32(t, gy), _mm256_mullo_epi32(b, fy));
+        let r = _mm256_srli_epi32::<16>(_mm256_add_epi32(v, half));
+        // Eight 32-bit results (each <= 255) to eight bytes: per 128-bit half, the first four
+        // bytes after two packs.
+        let r8 = _mm256_packus_epi16(_mm256_packus_epi32(r, r), zero);
+        let lo = _mm_cvtsi128_si32(_mm256_castsi256_si128(r8)) as u32;
+        let hi = _mm_cvtsi128_si32(_mm256_extracti128_si256::<1>(r8)) as u32;
+        dst[i..i + 4].copy_from_slice(&lo.to_le_bytes());
+        dst[i + 4..i + 8].copy_from_slice(&hi.to_le_bytes());
+        i += 8;
+    }
+    warp_scalar(s, w, &offset[i..n], &frac[i..n], &mut dst[i..n]);
 }
 
 /// Copies a view into a reusable packed buffer (no allocation once the buffer has the size).
@@ -460,5 +561,33 @@ mod tests {
 
     fn rotation_angle(r: &Matrix3<f64>) -> f64 {
         ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
+    }
+
+    #[test]
+    fn simd_warp_equals_the_scalar_warp() {
+        // Random source, a map with pixels outside the source, on its last row and column,
+        // and an odd number of pixels (a tail).
+        let (sw, sh) = (97usize, 61usize);
+        let mut seed = 7u64;
+        let mut rnd = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) as u32
+        };
+        let mut src = GrayImage::new(sw, sh);
+        for v in src.data.iter_mut() {
+            *v = (rnd() & 0xff) as u8;
+        }
+        let map = WarpMap::from_fn(91, 67, sw, sh, |x, y| {
+            let sx = (x as f64 * 1.07 - 2.0) + (rnd() % 100) as f64 / 100.0;
+            let sy = (y as f64 * 0.93 - 1.5) + (rnd() % 100) as f64 / 100.0;
+            Some((sx, sy))
+        });
+        let fast = map.apply(&src.view().unwrap()).unwrap();
+        let mut slow = vec![0u8; map.offset.len()];
+        warp_scalar(&src.data, sw, &map.offset, &map.frac, &mut slow);
+        assert!(map.offset.contains(&INVALID));
+        assert_eq!(fast.data, slow);
     }
 }

@@ -155,8 +155,14 @@ impl Frontend {
     ) -> Result<()> {
         self.check_size(left, "left")?;
         self.check_size(right, "right")?;
-        self.rect
-            .rectify_into(left, right, &mut out.left, &mut out.right)?;
+        // The two warps are independent: side by side with more than one thread.
+        self.rect.rectify_into_in(
+            self.pool.as_deref(),
+            left,
+            right,
+            &mut out.left,
+            &mut out.right,
+        )?;
         self.preprocess(&mut out.left)?;
         self.preprocess(&mut out.right)
     }

@@ -150,7 +150,7 @@ impl Frontend {
             Some(pool) => pool.install(|| {
                 rayon::join(
                     || harris.detect_into(&lv, corners),
-                    || stereo.set_images(&lv, &rv),
+                    || stereo.set_images_in(Some(pool), &lv, &rv),
                 );
             }),
             None => {

@@ -1,0 +1,99 @@
+//! Runs `StereoOdometry::process` over a sequence and prints the median time per frame: the
+//! target to run under a profiler (`valgrind --tool=callgrind`, these VMs have no hardware
+//! counters) or to compare thread counts.
+//!
+//! `cargo run --release --example profile_frames -- [paper|car|handheld|wide|demo|kitti|DIR]
+//! [--frames N] [--threads N] [--save DIR]`. The rendered rigs are those of
+//! `stereovo::scenarios`; `kitti` reads the subset from `$STEREOVO_KITTI_DIR` or
+//! ../shared/data/...; `--save DIR` writes the pairs and `rig.toml` to DIR, which can then be
+//! given instead of a name (so that a profiler does not also time the renderer).
+
+use std::time::Instant;
+
+use stereovo::image::load_gray;
+use stereovo::{calib::load_rig, GrayImage, Params, StereoOdometry, StereoRig};
+
+fn frames(name: &str, n: usize) -> stereovo::Result<(StereoRig, Vec<(GrayImage, GrayImage)>)> {
+    let dir = std::path::Path::new(name);
+    if name == "kitti" || dir.join("rig.toml").exists() {
+        let d = if name == "kitti" {
+            std::env::var("STEREOVO_KITTI_DIR")
+                .unwrap_or_else(|_| "../shared/data/kitti_odometry/KITTI_sequence_1".into())
+        } else {
+            name.to_string()
+        };
+        let d = std::path::Path::new(&d);
+        let first = load_gray(&d.join("image_l/000000.png"))?;
+        let calib = if name == "kitti" {
+            "calib.txt"
+        } else {
+            "rig.toml"
+        };
+        let rig = load_rig(&d.join(calib), None, Some((first.width(), first.height())))?;
+        let mut v = Vec::new();
+        for i in 0..n {
+            let l = d.join(format!("image_l/{i:06}.png"));
+            if !l.exists() {
+                break;
+            }
+            v.push((
+                load_gray(&l)?,
+                load_gray(&d.join(format!("image_r/{i:06}.png")))?,
+            ));
+        }
+        return Ok((rig, v));
+    }
+    let seq = match name {
+        "car" => stereovo::scenarios::car(n),
+        "handheld" => stereovo::scenarios::handheld(n),
+        "wide" => stereovo::scenarios::wide_baseline(n),
+        "demo" => stereovo::synth::demo_sequence(n),
+        _ => stereovo::scenarios::paper_rover(n),
+    };
+    Ok((seq.rig, seq.left.into_iter().zip(seq.right).collect()))
+}
+
+fn main() -> stereovo::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let value = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .and_then(|v| v.parse::<usize>().ok())
+    };
+    let name = args.first().map_or("paper", String::as_str);
+    let (rig, pairs) = frames(name, value("--frames").unwrap_or(12))?;
+    if let Some(i) = args.iter().position(|a| a == "--save") {
+        let d = std::path::PathBuf::from(args.get(i + 1).map_or("frames", String::as_str));
+        for side in ["image_l", "image_r"] {
+            std::fs::create_dir_all(d.join(side))
+                .map_err(|e| stereovo::Error::InvalidInput(e.to_string()))?;
+        }
+        for (k, (l, r)) in pairs.iter().enumerate() {
+            stereovo::image::save_gray(l, &d.join(format!("image_l/{k:06}.png")))?;
+            stereovo::image::save_gray(r, &d.join(format!("image_r/{k:06}.png")))?;
+        }
+        std::fs::write(d.join("rig.toml"), stereovo::calib::rig_to_toml(&rig))
+            .map_err(|e| stereovo::Error::InvalidInput(e.to_string()))?;
+    }
+    let mut params = Params::default();
+    params.threads = value("--threads").unwrap_or(1);
+    let mut vo = StereoOdometry::new(&rig, &params)?;
+    let mut ms = Vec::new();
+    for (l, r) in &pairs {
+        let t = Instant::now();
+        vo.process(&l.view()?, &r.view()?)?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let first = ms.first().copied().unwrap_or(f64::NAN);
+    let mut rest = ms[1.min(ms.len())..].to_vec();
+    rest.sort_by(f64::total_cmp);
+    let median = rest.get(rest.len() / 2).copied().unwrap_or(f64::NAN);
+    let ok = vo.statuses().iter().filter(|s| s.as_str() == "ok").count();
+    println!(
+        "{name}: {} frames, {ok} ok, first {first:.1} ms, median of the rest {median:.2} ms/frame, threads {}",
+        pairs.len(),
+        params.threads
+    );
+    Ok(())
+}
