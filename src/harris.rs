@@ -135,9 +135,9 @@ pub struct HarrisDetector {
     kernel: Vec<f32>,
     gx: ImageF32,
     gy: ImageF32,
-    /// Gradient products of the last 2r+1 rows (ring), and one vertically filtered row.
-    ring: Vec<f32>,
-    vrow: Vec<f32>,
+    /// Per band of rows: the gradient products of its last 2r+1 rows (ring), and one
+    /// vertically filtered row.
+    bands: Vec<(Vec<f32>, Vec<f32>)>,
     response: ImageF32,
     candidates: Vec<Corner>,
     /// Per-row flags of the 3x3 pre-filter of the non-maximum suppression.
@@ -172,25 +172,79 @@ impl HarrisDetector {
 
     /// Computes the Harris response of `img` into the detector's response buffer.
     pub fn compute_response(&mut self, img: &ImageView<'_>) {
+        self.compute_response_in(None, img);
+    }
+
+    /// As [`HarrisDetector::compute_response`], in bands of rows side by side on `pool` when
+    /// given (each row's arithmetic is the same, so the response is too).
+    fn compute_response_in(&mut self, pool: Option<&rayon::ThreadPool>, img: &ImageView<'_>) {
+        use rayon::prelude::*;
         let (w, h) = (img.width(), img.height());
-        sobel_into(img, &mut self.gx, &mut self.gy);
+        let bands = pool
+            .map_or(1, |p| p.current_num_threads())
+            .clamp(1, h.max(1));
+        let rows = h.div_ceil(bands).max(1);
+        match pool {
+            Some(p) => {
+                self.gx.resize(w, h);
+                self.gy.resize(w, h);
+                let (gx, gy) = (&mut self.gx.data, &mut self.gy.data);
+                p.install(|| {
+                    gx.par_chunks_mut(rows * w.max(1))
+                        .zip(gy.par_chunks_mut(rows * w.max(1)))
+                        .enumerate()
+                        .for_each(|(b, (ox, oy))| sobel_rows(img, b * rows, ox, oy));
+                });
+            }
+            None => sobel_into(img, &mut self.gx, &mut self.gy),
+        }
         self.response.resize(w, h);
+        self.bands.resize_with(bands, Default::default);
         // Row-pipelined structure tensor: each gradient row's products go once into a ring of
         // 2r+1 rows, the vertical Gaussian makes one row from the ring, the horizontal pass
         // turns it into a response row. Nothing image-sized besides gradients and response.
-        tensor_response(
-            &self.gx,
-            &self.gy,
-            &self.kernel,
-            self.params.k,
-            &mut self.ring,
-            &mut self.vrow,
-            &mut self.response,
-        );
+        let (gx, gy, kernel, k) = (&self.gx, &self.gy, &self.kernel[..], self.params.k);
+        let band = |b: usize, out: &mut [f32], (ring, vrow): &mut (Vec<f32>, Vec<f32>)| {
+            let y0 = b * rows;
+            tensor_response(gx, gy, kernel, k, y0, ring, vrow, out);
+        };
+        let chunk = rows * w.max(1);
+        match pool {
+            Some(p) => p.install(|| {
+                self.response
+                    .data
+                    .par_chunks_mut(chunk)
+                    .zip(self.bands.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(b, (out, s))| band(b, out, s));
+            }),
+            None => {
+                for (b, (out, s)) in self
+                    .response
+                    .data
+                    .chunks_mut(chunk)
+                    .zip(self.bands.iter_mut())
+                    .enumerate()
+                {
+                    band(b, out, s);
+                }
+            }
+        }
     }
 
     /// Detects corners in `img` into `out` (cleared first), strongest first.
     pub fn detect_into(&mut self, img: &ImageView<'_>, out: &mut Vec<Corner>) {
+        self.detect_into_in(None, img, out);
+    }
+
+    /// As [`HarrisDetector::detect_into`], the response computed in bands on `pool` when
+    /// given; the corners are the same.
+    pub(crate) fn detect_into_in(
+        &mut self,
+        pool: Option<&rayon::ThreadPool>,
+        img: &ImageView<'_>,
+        out: &mut Vec<Corner>,
+    ) {
         if self.params.half_resolution && img.width() >= 32 && img.height() >= 32 {
             let mut half = std::mem::take(&mut self.half);
             downsample2_into(img, &mut half);
@@ -205,7 +259,7 @@ impl HarrisDetector {
                 ..full
             };
             if let Ok(v) = half.view() {
-                self.detect_into(&v, out);
+                self.detect_into_in(pool, &v, out);
             }
             self.params = full;
             self.half = half;
@@ -219,7 +273,7 @@ impl HarrisDetector {
             return;
         }
         out.clear();
-        self.compute_response(img);
+        self.compute_response_in(pool, img);
         let (w, h) = (img.width(), img.height());
         let p = self.params;
         let border = p.border.max(p.nms_radius).max(2);
@@ -419,27 +473,31 @@ const MAX_TAPS: usize = 64;
 
 crate::simd::avx2_dispatch! {
     /// Gaussian-weighted structure tensor and Harris response from the gradients into `out`
-    /// (det - k trace²), borders replicated. `ring` and `vrow` are scratch space.
+    /// (det - k trace²), borders replicated: `out` holds whole rows from row `y0` on.
+    /// `ring` and `vrow` are scratch space.
     fn tensor_response(
         gx: &ImageF32,
         gy: &ImageF32,
         kernel: &[f32],
         k: f32,
+        y0: usize,
         ring: &mut Vec<f32>,
         vrow: &mut Vec<f32>,
-        out: &mut ImageF32,
+        out: &mut [f32],
     ) -> () => tensor_response_impl
 }
 
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn tensor_response_impl(
     gx: &ImageF32,
     gy: &ImageF32,
     kernel: &[f32],
     k: f32,
+    y0: usize,
     ring: &mut Vec<f32>,
     vrow: &mut Vec<f32>,
-    out: &mut ImageF32,
+    out: &mut [f32],
 ) {
     const BLK: usize = 16;
     let (w, h) = (gx.width, gx.height);
@@ -459,8 +517,10 @@ fn tensor_response_impl(
     let src = |y: usize, j: usize| {
         (y as isize + j as isize - r as isize).clamp(0, h as isize - 1) as usize
     };
-    let mut next = 0; // first gradient row whose products are not in the ring yet
-    for y in 0..h {
+    // First gradient row whose products are not in the ring yet.
+    let mut next = y0.saturating_sub(r);
+    let y1 = (y0 + out.len() / w).min(h);
+    for y in y0..y1 {
         while next <= (y + r).min(h - 1) {
             let (o, slot) = (next * w, (next % taps) * w);
             let (a, b) = (&gx.data[o..o + w], &gy.data[o..o + w]);
@@ -511,7 +571,8 @@ fn tensor_response_impl(
             ryy[x] = ayy;
             rxy[x] = axy;
         }
-        horizontal_response(rxx, ryy, rxy, kernel, k, &mut out.data[y * w..(y + 1) * w]);
+        let o = (y - y0) * w;
+        horizontal_response(rxx, ryy, rxy, kernel, k, &mut out[o..o + w]);
     }
 }
 
@@ -574,6 +635,30 @@ fn horizontal_response(
             axy += kv * rxy[sx];
         }
         dst[x] = resp(axx, ayy, axy);
+    }
+}
+
+/// Rows `y0..` of [`sobel_into`] (as many as `ox` holds), written into `ox` and `oy`.
+fn sobel_rows(img: &ImageView<'_>, y0: usize, ox: &mut [f32], oy: &mut [f32]) {
+    let (w, h) = (img.width(), img.height());
+    for (k, (rx, ry)) in ox.chunks_mut(w).zip(oy.chunks_mut(w)).enumerate() {
+        let y = y0 + k;
+        if w < 3 || h < 3 || y == 0 || y + 1 >= h {
+            rx.fill(0.0);
+            ry.fill(0.0);
+            continue;
+        }
+        rx[0] = 0.0;
+        ry[0] = 0.0;
+        rx[w - 1] = 0.0;
+        ry[w - 1] = 0.0;
+        sobel_row(
+            img.row(y - 1),
+            img.row(y),
+            img.row(y + 1),
+            &mut rx[1..w - 1],
+            &mut ry[1..w - 1],
+        );
     }
 }
 
@@ -807,5 +892,36 @@ mod tests {
             ..Default::default()
         })
         .is_err());
+    }
+
+    #[test]
+    fn banded_response_on_a_pool_equals_the_single_thread_one() {
+        let (w, h) = (173usize, 97usize);
+        let mut img = crate::image::GrayImage::new(w, h);
+        let mut seed = 3u64;
+        for v in img.data.iter_mut() {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            *v = (seed >> 56) as u8;
+        }
+        let v = img.view().unwrap();
+        let mut one = HarrisDetector::new(HarrisParams::default()).unwrap();
+        let c1 = one.detect(&v);
+        for threads in [2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mut many = HarrisDetector::new(HarrisParams::default()).unwrap();
+            let mut c2 = Vec::new();
+            many.detect_into_in(Some(&pool), &v, &mut c2);
+            assert_eq!(
+                one.response().data,
+                many.response().data,
+                "{threads} threads"
+            );
+            assert_eq!(c1, c2);
+        }
     }
 }

@@ -149,7 +149,7 @@ impl Frontend {
             // Detection and the matcher's integral images are independent: overlap them.
             Some(pool) => pool.install(|| {
                 rayon::join(
-                    || harris.detect_into(&lv, corners),
+                    || harris.detect_into_in(Some(pool), &lv, corners),
                     || stereo.set_images_in(Some(pool), &lv, &rv),
                 );
             }),
