@@ -366,7 +366,8 @@ pub fn rgb_to_gray(data: &[u8], width: usize, height: usize, channels: usize) ->
     GrayImage::from_vec(out, width, height)
 }
 
-/// Reads a PNG or PGM file as an 8-bit grey image (colour is converted to grey).
+/// Reads a PNG, PGM, JPEG or TIFF file as an 8-bit grey image (colour is converted to grey,
+/// 16-bit images are scaled to 8 bits).
 pub fn load_gray(path: &std::path::Path) -> Result<GrayImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let img = image::load_from_memory(&bytes).map_err(|e| Error::ImageDecode {
@@ -391,6 +392,36 @@ pub fn save_gray(img: &GrayImage, path: &std::path::Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sixteen_bit_png_and_jpeg_read_as_8_bit() {
+        let dir = std::env::temp_dir().join(format!("stereovo-img-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // 16-bit: 257 v (the full range) reads back as v.
+        let wide: Vec<u16> = (0..64u16).map(|v| v * 4 * 257).collect();
+        let p16 = dir.join("g16.png");
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(8, 8, wide)
+            .unwrap()
+            .save(&p16)
+            .unwrap();
+        let g = load_gray(&p16).unwrap();
+        assert_eq!(g.data, (0..64u8).map(|v| v * 4).collect::<Vec<_>>());
+        // JPEG is lossy: a smooth gradient comes back within a few grey levels.
+        let grad = GrayImage::from_vec((0..64 * 64).map(|i| (i % 64 * 4) as u8).collect(), 64, 64)
+            .unwrap();
+        let pj = dir.join("g.jpg");
+        save_gray(&grad, &pj).unwrap();
+        let back = load_gray(&pj).unwrap();
+        let worst = grad
+            .data
+            .iter()
+            .zip(&back.data)
+            .map(|(a, b)| a.abs_diff(*b))
+            .max()
+            .unwrap();
+        assert!(worst <= 8, "{worst}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn view_rejects_bad_shapes() {

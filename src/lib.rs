@@ -28,6 +28,7 @@ pub mod preprocess;
 #[cfg(feature = "python")]
 mod python;
 pub mod quest;
+pub mod recording;
 pub mod rectify;
 pub mod scenarios;
 pub mod synth;

@@ -20,6 +20,7 @@ from ._stereovo_rs import (
     ParseError,
     PoseEstimate,
     PreprocessParams,
+    Recording,
     SceneParams,
     SelfCheck,
     StereoOdometry,
@@ -31,6 +32,7 @@ from ._stereovo_rs import (
     evaluate,
     load_image,
     load_trajectory,
+    open_recording,
     quest,
 )
 from . import synth
@@ -50,6 +52,7 @@ __all__ = [
     "ParseError",
     "PoseEstimate",
     "PreprocessParams",
+    "Recording",
     "SceneParams",
     "SelfCheck",
     "StereoOdometry",
@@ -61,6 +64,7 @@ __all__ = [
     "evaluate",
     "load_image",
     "load_trajectory",
+    "open_recording",
     "quest",
     "synth",
 ]

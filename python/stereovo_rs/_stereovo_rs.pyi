@@ -419,7 +419,31 @@ def evaluate(
     only frames start..=end, both trajectories re-based on frame `start`."""
 
 def load_image(path: _Path) -> _Image:
-    """Reads a PNG/PGM image file as a 2-D uint8 array (colour converted to grey)."""
+    """Reads a PNG, PGM, JPEG or TIFF image file as a 2-D uint8 array (colour converted to grey,
+    16 bits scaled to 8)."""
+
+@final
+class Recording:
+    """A recording opened from one path: `rig`, `times` (s), and its stereo pairs by index
+    (`rec[i]` is `(left, right, time)`, the images as 2-D uint8 arrays; iterate with `for`)."""
+
+    @property
+    def kind(self) -> str:
+        """What the source was recognised as ("asl")."""
+    @property
+    def rig(self) -> StereoRig:
+        """The calibration that came with the recording."""
+    @property
+    def times(self) -> npt.NDArray[np.float64]:
+        """Time of each pair's left image (s)."""
+    @property
+    def unpaired(self) -> List[str]:
+        """Frames without a partner in the other camera (left out), as "camN: stamp_ns"."""
+    def __len__(self) -> int: ...
+    def __getitem__(self, key: int, /) -> Tuple[_Image, _Image, float]: ...
+
+def open_recording(path: _Path) -> Recording:
+    """Opens the recording at `path` (an EuRoC/TUM-VI ASL folder: `mav0/` or its parent)."""
 
 def load_trajectory(path: _Path) -> npt.NDArray[np.float64]:
     """Reads a KITTI or TUM trajectory file as (N, 4, 4) poses."""

@@ -124,11 +124,14 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 pub(crate) struct RunArgs {
+    /// A recording with its own images, times and calibration: an EuRoC/TUM-VI ASL folder
+    /// (`mav0/` or its parent). Without it, give --calib, --left and --right.
+    source: Option<PathBuf>,
     /// Calibration: KITTI calib.txt (P0/P1, labelled or the two unlabelled lines), OpenCV
     /// stereo YAML (cv::stereoCalibrate), Kalibr camchain, a ROS camera_info (with
     /// --calib-right), or a stereovo rig file (.toml/.yaml).
     #[arg(long)]
-    calib: PathBuf,
+    calib: Option<PathBuf>,
     /// Calibration format: kitti, toml, yaml, opencv, kalibr (default: detected).
     #[arg(long)]
     calib_format: Option<String>,
@@ -144,12 +147,12 @@ pub(crate) struct RunArgs {
     /// TUM timestamps from the left images' modification times.
     #[arg(long)]
     mtime: bool,
-    /// Folder of left images (PNG/PGM, sorted by name).
+    /// Folder of left images (PNG, PGM, JPEG or TIFF, 8 or 16 bit; sorted by name).
     #[arg(long)]
-    left: PathBuf,
+    left: Option<PathBuf>,
     /// Folder of right images.
     #[arg(long)]
-    right: PathBuf,
+    right: Option<PathBuf>,
     /// Output trajectory (one line per input frame).
     #[arg(long)]
     out: PathBuf,

@@ -1,5 +1,5 @@
-//! `stereovo run`: visual odometry over two folders of stereo images, one trajectory line
-//! per input frame, written as it goes (`OUT.partial`, renamed at the end) so that an
+//! `stereovo run`: visual odometry over a recording (`stereovo run SOURCE`, see
+//! `crate::recording`) or two folders of stereo images, one trajectory line per input frame, written as it goes (`OUT.partial`, renamed at the end) so that an
 //! interrupted run keeps its poses and `--resume` continues it.
 
 use std::path::{Path, PathBuf};
@@ -16,6 +16,7 @@ use crate::trajectory::{load_trajectory, TrajectoryFormat, TrajectoryWriter};
 
 pub(super) fn run(a: RunArgs) -> Result<()> {
     let RunArgs {
+        source,
         calib,
         calib_format,
         calib_right,
@@ -33,8 +34,44 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
         quiet,
         tuning,
     } = a;
-    let lefts = list_images(&left)?;
-    let rights = list_images(&right)?;
+    let mut warnings: Vec<String> = Vec::new();
+    // A recording brings its images, times and calibration (--calib overrides the latter).
+    let recording = source
+        .as_deref()
+        .map(crate::recording::open_recording)
+        .transpose()?;
+    let (lefts, rights, recorded_times) = match &recording {
+        Some(r) => {
+            if !r.unpaired.is_empty() {
+                let w = format!(
+                    "{} frames without a partner in the other camera were left out (first: {})",
+                    r.unpaired.len(),
+                    r.unpaired[0]
+                );
+                eprintln!("warning: {w}");
+                warnings.push(w);
+            }
+            let l: Vec<PathBuf> = r.pairs.iter().map(|p| p.left.clone()).collect();
+            let rr: Vec<PathBuf> = r.pairs.iter().map(|p| p.right.clone()).collect();
+            let t: Vec<f64> = r.pairs.iter().map(|p| p.time).collect();
+            (l, rr, Some(t))
+        }
+        None => {
+            let need = |v: &Option<PathBuf>, flag: &str| {
+                v.clone().ok_or_else(|| {
+                    Error::InvalidInput(format!(
+                        "give a recording (stereovo run SOURCE) or --calib, --left and --right                          ({flag} is missing)"
+                    ))
+                })
+            };
+            need(&calib, "--calib")?;
+            (
+                list_images(&need(&left, "--left")?)?,
+                list_images(&need(&right, "--right")?)?,
+                None,
+            )
+        }
+    };
     if lefts.len() != rights.len() {
         return Err(Error::InvalidInput(format!(
             "{} left images but {} right images",
@@ -43,21 +80,27 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
         )));
     }
     let n = max_frames.map_or(lefts.len(), |m| m.min(lefts.len()));
-    let first = load_gray(&lefts[0])?;
     let fmt = calib_format
         .as_deref()
         .map(str::parse::<CalibFormat>)
         .transpose()?;
-    let rig = match calib_right {
-        Some(r) => crate::calib::load_ros_pair(&calib, &r)?,
-        None => load_rig(&calib, fmt, Some((first.width(), first.height())))?,
+    let rig = match (&calib, calib_right, &recording) {
+        (Some(c), Some(r), _) => crate::calib::load_ros_pair(c, &r)?,
+        (Some(c), None, _) => {
+            let first = load_gray(&lefts[0])?;
+            load_rig(c, fmt, Some((first.width(), first.height())))?
+        }
+        (None, _, Some(r)) => r.rig,
+        (None, _, None) => missing_calib()?,
     };
-    let mut warnings: Vec<String> = Vec::new();
     if let Some(w) = crate::calib::principal_point_check(&rig)? {
         eprintln!("warning: {w}");
         warnings.push(w);
     }
-    let stamps = frame_times(&lefts, times.as_deref(), rate, mtime)?;
+    let stamps = match recorded_times {
+        Some(t) if times.is_none() && rate.is_none() && !mtime => t,
+        _ => frame_times(&lefts, times.as_deref(), rate, mtime)?,
+    };
     let params = tuning.params()?;
     let mut vo = StereoOdometry::new(&rig, &params)?;
     let partial = partial_path(&out);
@@ -171,6 +214,11 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
+/// No recording and no --calib (checked earlier; kept as an error, not a panic).
+fn missing_calib() -> Result<crate::camera::StereoRig> {
+    Err(Error::InvalidInput("no calibration: give --calib".into()))
+}
+
 fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
     let mut v: Vec<PathBuf> = rd
@@ -181,13 +229,16 @@ fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
                 .and_then(|e| e.to_str())
                 .unwrap_or("")
                 .to_ascii_lowercase();
-            matches!(ext.as_str(), "png" | "pgm" | "ppm" | "pnm")
+            matches!(
+                ext.as_str(),
+                "png" | "pgm" | "ppm" | "pnm" | "jpg" | "jpeg" | "tif" | "tiff"
+            )
         })
         .collect();
     v.sort();
     if v.is_empty() {
         return Err(Error::InvalidInput(format!(
-            "{}: no PNG/PGM images",
+            "{}: no PNG/PGM/JPEG/TIFF images",
             dir.display()
         )));
     }

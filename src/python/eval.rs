@@ -95,7 +95,8 @@ pub(super) fn evaluate(
     Ok(PyEvaluation { inner: inner.py()? })
 }
 
-/// Reads a PNG/PGM image file as a 2-D uint8 array (colour converted to grey).
+/// Reads a PNG, PGM, JPEG or TIFF image file as a 2-D uint8 array (colour converted to grey,
+/// 16 bits scaled to 8).
 #[pyfunction]
 pub(super) fn load_image<'py>(
     py: Python<'py>,

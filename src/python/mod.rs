@@ -3,7 +3,7 @@
 //! the crate's error enum onto real exception classes. Results are small frozen classes.
 //!
 //! One module per area: `errors`, `convert` (numpy), `rig`, `params`, `odometry`, `eval`,
-//! `synth` and the benchmark `stages`.
+//! `recording`, `synth` and the benchmark `stages`.
 
 use numpy::ndarray::{Array2, Array3};
 use numpy::{
@@ -27,6 +27,7 @@ mod errors;
 mod eval;
 mod odometry;
 mod params;
+mod recording;
 mod rig;
 mod stages;
 mod synth;
@@ -36,6 +37,7 @@ use errors::*;
 use eval::*;
 use odometry::*;
 use params::*;
+use recording::*;
 use rig::*;
 use synth::*;
 
@@ -69,11 +71,13 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPoseEstimate>()?;
     m.add_class::<PyStereoOdometry>()?;
     m.add_class::<PyEvaluation>()?;
+    m.add_class::<PyRecording>()?;
     m.add_function(wrap_pyfunction!(estimate_pose, m)?)?;
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(load_trajectory, m)?)?;
     m.add_function(wrap_pyfunction!(load_image, m)?)?;
+    m.add_function(wrap_pyfunction!(open_recording, m)?)?;
     m.add_function(wrap_pyfunction!(_cli_main, m)?)?;
     let synth = PyModule::new(py, "synth")?;
     synth.add_class::<PySequence>()?;

@@ -29,6 +29,9 @@ use serde::Deserialize;
 use crate::camera::{Camera, Distortion, StereoRig};
 use crate::error::{Error, Result};
 
+mod asl;
+pub use asl::{load_asl_rig, parse_asl_camera, AslCamera};
+
 /// Calibration file formats.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
@@ -200,7 +203,7 @@ fn distortion_from(y: &Yaml<'_>, path: &str, model: &str) -> Result<Distortion> 
     let c = y.numbers(path)?;
     let get = |i: usize| c.get(i).copied().unwrap_or(0.0);
     match model.to_ascii_lowercase().as_str() {
-        "radtan" | "plumb_bob" | "rational_polynomial" if c.len() >= 4 => {
+        "radtan" | "radial-tangential" | "plumb_bob" | "rational_polynomial" if c.len() >= 4 => {
             if c.len() > 5 && c[5..].iter().any(|v| *v != 0.0) {
                 return Err(y.err(
                     path,

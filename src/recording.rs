@@ -1,0 +1,186 @@
+//! Recordings as users keep them, opened from one path: today an EuRoC / TUM-VI folder in ASL
+//! layout (`mav0/` or its parent: `cam0/` and `cam1/`, each with `data.csv` of
+//! `timestamp [ns], filename`, the images under `data/`, and a `sensor.yaml`). The two cameras
+//! are paired by timestamp (exactly, or within half the median frame period); frames without
+//! a partner are left out and counted.
+
+use std::path::{Path, PathBuf};
+
+use crate::calib::load_asl_rig;
+use crate::camera::StereoRig;
+use crate::error::{Error, Result};
+
+/// One stereo pair of a recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedPair {
+    /// The left image file.
+    pub left: PathBuf,
+    /// The right image file.
+    pub right: PathBuf,
+    /// Time of the left image (s).
+    pub time: f64,
+}
+
+/// A recording: its rig, and its stereo pairs in time order.
+#[derive(Debug, Clone)]
+#[non_exhaustive]
+pub struct Recording {
+    /// What the source was recognised as (`"asl"`).
+    pub kind: &'static str,
+    /// The calibration that came with it.
+    pub rig: StereoRig,
+    /// The stereo pairs, in time order.
+    pub pairs: Vec<RecordedPair>,
+    /// Frames of either camera left without a partner, as `camN: timestamp (ns)`.
+    pub unpaired: Vec<String>,
+}
+
+/// Opens the recording at `path`, recognised from its layout.
+pub fn open_recording(path: &Path) -> Result<Recording> {
+    for root in [path.join("mav0"), path.to_path_buf()] {
+        if root.join("cam0/data.csv").is_file() {
+            return open_asl(&root);
+        }
+    }
+    Err(Error::InvalidInput(format!(
+        "{}: not a recording this version reads (an EuRoC/TUM-VI ASL folder: mav0/cam0/data.csv \
+         and mav0/cam1/data.csv); for two folders of images use --calib, --left and --right",
+        path.display()
+    )))
+}
+
+/// `(timestamp ns, image path)` of one ASL camera, sorted by time.
+fn read_csv(dir: &Path) -> Result<Vec<(i64, PathBuf)>> {
+    let csv = dir.join("data.csv");
+    let text = std::fs::read_to_string(&csv).map_err(|e| Error::io(&csv, e))?;
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut parts = line.split(',').map(str::trim);
+        let (Some(t), Some(file)) = (parts.next(), parts.next()) else {
+            return Err(parse_err(&csv, i + 1, "expected `timestamp, filename`"));
+        };
+        let t: i64 = t
+            .parse()
+            .map_err(|_| parse_err(&csv, i + 1, &format!("`{t}` is not a timestamp in ns")))?;
+        rows.push((t, dir.join("data").join(file)));
+    }
+    if rows.is_empty() {
+        return Err(Error::InvalidInput(format!("{}: no frames", csv.display())));
+    }
+    rows.sort_by_key(|r| r.0);
+    Ok(rows)
+}
+
+fn parse_err(path: &Path, line: usize, reason: &str) -> Error {
+    Error::Parse {
+        path: path.display().to_string(),
+        line,
+        field: "data.csv".into(),
+        reason: reason.into(),
+    }
+}
+
+fn open_asl(root: &Path) -> Result<Recording> {
+    let (c0, c1) = (root.join("cam0"), root.join("cam1"));
+    if !c1.join("data.csv").is_file() {
+        return Err(Error::InvalidInput(format!(
+            "{}: an ASL folder needs cam1/data.csv beside cam0 for stereo",
+            root.display()
+        )));
+    }
+    let rig = load_asl_rig(&c0.join("sensor.yaml"), &c1.join("sensor.yaml"))?;
+    let (left, right) = (read_csv(&c0)?, read_csv(&c1)?);
+    let (pairs, unpaired) = pair_by_time(&left, &right);
+    if pairs.is_empty() {
+        return Err(Error::InvalidInput(format!(
+            "{}: no cam0 frame has a cam1 frame at the same time",
+            root.display()
+        )));
+    }
+    Ok(Recording {
+        kind: "asl",
+        rig,
+        pairs,
+        unpaired,
+    })
+}
+
+/// Pairs each left frame with the nearest right frame within half the median left frame
+/// period (exact stamps always pair); each right frame pairs at most once.
+fn pair_by_time(
+    left: &[(i64, PathBuf)],
+    right: &[(i64, PathBuf)],
+) -> (Vec<RecordedPair>, Vec<String>) {
+    let mut gaps: Vec<i64> = left.windows(2).map(|w| w[1].0 - w[0].0).collect();
+    gaps.sort_unstable();
+    let tol = gaps.get(gaps.len() / 2).map_or(0, |g| g / 2);
+    let mut used = vec![false; right.len()];
+    let (mut pairs, mut unpaired) = (Vec::new(), Vec::new());
+    let mut j = 0;
+    for (t, lp) in left {
+        while j + 1 < right.len() && right[j + 1].0 <= *t {
+            j += 1;
+        }
+        // The nearest of right[j] (at or before t) and right[j + 1] (after t).
+        let best = [j, j + 1]
+            .into_iter()
+            .filter(|&k| k < right.len() && !used[k])
+            .min_by_key(|&k| (right[k].0 - t).abs());
+        match best {
+            Some(k) if (right[k].0 - t).abs() <= tol => {
+                used[k] = true;
+                pairs.push(RecordedPair {
+                    left: lp.clone(),
+                    right: right[k].1.clone(),
+                    time: *t as f64 * 1e-9,
+                });
+            }
+            _ => unpaired.push(format!("cam0: {t}")),
+        }
+    }
+    for (k, (t, _)) in right.iter().enumerate() {
+        if !used[k] {
+            unpaired.push(format!("cam1: {t}"));
+        }
+    }
+    (pairs, unpaired)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cam(ts: &[i64]) -> Vec<(i64, PathBuf)> {
+        ts.iter()
+            .map(|&t| (t, PathBuf::from(format!("{t}.png"))))
+            .collect()
+    }
+
+    #[test]
+    fn pairs_by_nearest_stamp_within_half_a_period() {
+        // 20 Hz: 50 ms apart; cam1 lags by 1 ms, misses one frame and has one extra.
+        let ms = 1_000_000;
+        let left = cam(&[0, 50 * ms, 100 * ms, 150 * ms]);
+        let right = cam(&[ms, 51 * ms, 151 * ms, 180 * ms]);
+        let (pairs, unpaired) = pair_by_time(&left, &right);
+        let got: Vec<(String, String)> = pairs
+            .iter()
+            .map(|p| (p.left.display().to_string(), p.right.display().to_string()))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("0.png", "1000000.png"),
+                ("50000000.png", "51000000.png"),
+                ("150000000.png", "151000000.png")
+            ]
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+        );
+        assert_eq!(unpaired, ["cam0: 100000000", "cam1: 180000000"]);
+        assert!((pairs[1].time - 0.05).abs() < 1e-12);
+    }
+}

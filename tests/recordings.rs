@@ -1,0 +1,246 @@
+//! Recordings opened from one path (`stereovo run SOURCE`): an EuRoC/TUM-VI ASL folder written
+//! here from the renderer, through radial-tangential lenses and a toed-in right camera, must
+//! give the same trajectory as the equivalent image-folder run; EuRoC's own sensor.yaml files
+//! (../shared/data/euroc_calib) parse to their documented values.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Matrix3, Vector3};
+use stereovo::calib::{load_asl_rig, parse_asl_camera, rig_to_toml};
+use stereovo::camera::{Camera, Distortion};
+use stereovo::cli::main_with_args;
+use stereovo::image::save_gray;
+use stereovo::pose::{iso_from_rt, rot_x, rot_y};
+use stereovo::synth::{paper_scene, render_sequence, RenderParams};
+use stereovo::trajectory::load_trajectory;
+use stereovo::StereoRig;
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("stereovo-rec-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A sensor.yaml as EuRoC writes it (`%YAML:1.0`, T_BS under `data:`, row-major).
+fn sensor_yaml(cam: &Camera, t_bs: &Isometry3<f64>) -> String {
+    let m = t_bs.to_homogeneous();
+    let data: Vec<String> = (0..4)
+        .flat_map(|r| (0..4).map(move |c| (r, c)))
+        .map(|(r, c)| format!("{:?}", m[(r, c)]))
+        .collect();
+    let Distortion::RadTan { k1, k2, p1, p2, .. } = cam.distortion else {
+        panic!("radtan expected")
+    };
+    format!(
+        "%YAML:1.0\n# General sensor definitions.\nsensor_type: camera\ncomment: test\n\n\
+         T_BS:\n  cols: 4\n  rows: 4\n  data: [{}]\n\nrate_hz: 20\nresolution: [{}, {}]\n\
+         camera_model: pinhole\nintrinsics: [{:?}, {:?}, {:?}, {:?}] #fu, fv, cu, cv\n\
+         distortion_model: radial-tangential\ndistortion_coefficients: [{k1:?}, {k2:?}, {p1:?}, {p2:?}]\n",
+        data.join(", "),
+        cam.width,
+        cam.height,
+        cam.fx,
+        cam.fy,
+        cam.cx,
+        cam.cy
+    )
+}
+
+fn args(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
+#[test]
+fn an_asl_folder_runs_like_the_image_folders() {
+    let k = |f: f64| Camera::new(f, f, 319.5 + 2.0, 239.5 - 1.5, 640, 480).unwrap();
+    let left = k(600.0)
+        .with_distortion(Distortion::RadTan {
+            k1: -0.12,
+            k2: 0.03,
+            p1: 4e-4,
+            p2: -3e-4,
+            k3: 0.0,
+        })
+        .unwrap();
+    let right = k(604.0)
+        .with_distortion(Distortion::RadTan {
+            k1: -0.1,
+            k2: 0.02,
+            p1: -2e-4,
+            p2: 5e-4,
+            k3: 0.0,
+        })
+        .unwrap();
+    // Right camera 11 cm to the right, toed in by 1°, as X_right = T X_left.
+    let t_right_left = iso_from_rt(&rot_y(-1f64.to_radians()), &Vector3::new(-11.0, 0.0, 0.0));
+    let rig = StereoRig::from_isometry(left, right, t_right_left).unwrap();
+    // The body (IMU) frame is rotated against the cameras, as on the EuRoC MAV.
+    let t_bs0 = iso_from_rt(
+        &Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        &Vector3::new(-2.0, -6.0, 1.0),
+    );
+    let t_bs1 = t_bs0 * t_right_left.inverse();
+    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
+    let n = 6;
+    let poses: Vec<Isometry3<f64>> = (0..n)
+        .map(|i| {
+            iso_from_rt(
+                &rot_y((0.3 * i as f64).to_radians()),
+                &Vector3::new(0.2 * i as f64, 0.0, -20.0 + 2.0 * i as f64),
+            )
+        })
+        .collect();
+    let seq = render_sequence(
+        &paper_scene(),
+        &rig,
+        &mount,
+        &poses,
+        &RenderParams {
+            supersample: 2,
+            noise_sigma: 0.5,
+            noise_seed: 5,
+        },
+    );
+    let dir = tmpdir("asl");
+    let mav = dir.join("mav0");
+    for (c, cam, t_bs, imgs) in [
+        ("cam0", &rig.left, &t_bs0, &seq.left),
+        ("cam1", &rig.right, &t_bs1, &seq.right),
+    ] {
+        let d = mav.join(c);
+        std::fs::create_dir_all(d.join("data")).unwrap();
+        std::fs::write(d.join("sensor.yaml"), sensor_yaml(cam, t_bs)).unwrap();
+        let mut csv = String::from("#timestamp [ns],filename\n");
+        for (i, img) in imgs.iter().enumerate() {
+            // 20 Hz; cam1 stamped 1 ms later, as unsynchronised cameras are.
+            let t = 1_403_715_273_262_142_976i64
+                + 50_000_000 * i as i64
+                + (c == "cam1") as i64 * 1_000_000;
+            save_gray(img, &d.join(format!("data/{t}.png"))).unwrap();
+            csv.push_str(&format!("{t},{t}.png\n"));
+        }
+        std::fs::write(d.join("data.csv"), csv).unwrap();
+    }
+    let asl_out = dir.join("asl.txt");
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        "-q",
+        dir.to_str().unwrap(),
+        "--out",
+        asl_out.to_str().unwrap(),
+        "--format",
+        "tum",
+    ]));
+    assert_eq!(code, 0);
+    // The same images as two folders, with the calibration the ASL files give.
+    let parsed =
+        load_asl_rig(&mav.join("cam0/sensor.yaml"), &mav.join("cam1/sensor.yaml")).unwrap();
+    let d = (parsed.t_right_left.translation.vector - t_right_left.translation.vector).norm();
+    assert!(d < 1e-12, "T_right_left from the two T_BS: off by {d}");
+    std::fs::write(dir.join("rig.toml"), rig_to_toml(&parsed)).unwrap();
+    let folder_out = dir.join("folder.txt");
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        "-q",
+        "--calib",
+        dir.join("rig.toml").to_str().unwrap(),
+        "--left",
+        mav.join("cam0/data").to_str().unwrap(),
+        "--right",
+        mav.join("cam1/data").to_str().unwrap(),
+        "--out",
+        folder_out.to_str().unwrap(),
+    ]));
+    assert_eq!(code, 0);
+    let (a, stamps) = load_trajectory(&asl_out).unwrap();
+    let (b, _) = load_trajectory(&folder_out).unwrap();
+    assert_eq!(a.len(), n);
+    for (pa, pb) in a.iter().zip(&b) {
+        // TUM keeps 9 decimals: the same poses to that.
+        assert!((pa.0.translation.vector - pb.0.translation.vector).norm() < 1e-8);
+        assert!(pa.0.rotation.angle_to(&pb.0.rotation) < 1e-8);
+    }
+    // The TUM times are the cam0 stamps, in seconds.
+    let stamps = stamps.unwrap();
+    assert!((stamps[1] - stamps[0] - 0.05).abs() < 1e-6 && stamps[0] > 1.4e9);
+    // And the calibration is right: the path follows the ground truth (units cm).
+    let ev = stereovo::eval::evaluate(&seq.poses, &a).unwrap();
+    assert!(ev.final_drift_percent < 1.0, "{ev}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_folder_that_is_not_a_recording_names_what_it_expects() {
+    let dir = tmpdir("none");
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        dir.to_str().unwrap(),
+        "--out",
+        "/tmp/x.txt",
+    ]));
+    assert_eq!(code, 1);
+    let e = stereovo::recording::open_recording(&dir)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("mav0/cam0/data.csv") && e.contains("--calib"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn euroc_dir() -> Option<PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/euroc_calib");
+    if d.join("cam0_sensor.yaml").exists() {
+        return Some(d);
+    }
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "EuRoC calibration missing at {} (required under CI=true)",
+        d.display()
+    );
+    eprintln!("skipping: no EuRoC calibration at {}", d.display());
+    None
+}
+
+#[test]
+fn euroc_sensor_yaml_parses_to_its_documented_values() {
+    let Some(d) = euroc_dir() else { return };
+    let text = std::fs::read_to_string(d.join("cam0_sensor.yaml")).unwrap();
+    let c0 = parse_asl_camera(&text, "cam0_sensor.yaml").unwrap();
+    assert_eq!((c0.camera.width, c0.camera.height), (752, 480));
+    assert_eq!(
+        (c0.camera.fx, c0.camera.fy, c0.camera.cx, c0.camera.cy),
+        (458.654, 457.296, 367.215, 248.375)
+    );
+    assert_eq!(
+        c0.camera.distortion,
+        Distortion::RadTan {
+            k1: -0.28340811,
+            k2: 0.07395907,
+            p1: 0.00019359,
+            p2: 1.76187114e-05,
+            k3: 0.0
+        }
+    );
+    assert_eq!(c0.rate_hz, Some(20.0));
+    assert!(
+        (c0.t_body_cam.translation.vector
+            - Vector3::new(-0.0216401454975, -0.064676986768, 0.00981073058949))
+        .norm()
+            < 1e-12
+    );
+    let rig = load_asl_rig(&d.join("cam0_sensor.yaml"), &d.join("cam1_sensor.yaml")).unwrap();
+    // Documented: baseline about 0.110 m, cam1 to the right of cam0 (x_right = x_left - b).
+    let t = rig.t_right_left.translation.vector;
+    assert!((rig.baseline() - 0.110).abs() < 0.001, "{}", rig.baseline());
+    assert!(
+        t.x < -0.109 && t.y.abs() < 0.001 && t.z.abs() < 0.001,
+        "{t}"
+    );
+    assert!(rig.t_right_left.rotation.angle().to_degrees() < 0.5);
+}
