@@ -48,5 +48,12 @@ KITTI="${STEREOVO_KITTI_DIR:-../shared/data/kitti_odometry/KITTI_sequence_1}"
 if [ -f "$KITTI/calib.txt" ]; then
   echo "KITTI data found at $KITTI: its tests ran"
 else
-  echo "skipped: the KITTI tests (tests/kitti.rs, tests/python/test_kitti.py, test_evo.py): no data at $KITTI; set STEREOVO_KITTI_DIR"
+  echo "skipped: the KITTI tests (tests/kitti.rs, tests/python/test_kitti.py, test_evo.py, test_readme.py): no data at $KITTI; set STEREOVO_KITTI_DIR"
+fi
+EUROC="${STEREOVO_EUROC_CALIB_DIR:-$KITTI/../../euroc_calib}"
+[ -f "$EUROC/cam0_sensor.yaml" ] || EUROC=../shared/data/euroc_calib
+if [ -f "$EUROC/cam0_sensor.yaml" ]; then
+  echo "EuRoC calibration found at $EUROC: tests/recordings.rs parsed it"
+else
+  echo "skipped: tests/recordings.rs euroc_sensor_yaml_parses_to_its_documented_values: no EuRoC calibration; set STEREOVO_EUROC_CALIB_DIR"
 fi

@@ -193,18 +193,27 @@ fn a_folder_that_is_not_a_recording_names_what_it_expects() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `$STEREOVO_EUROC_CALIB_DIR`, else beside the KITTI data (`$STEREOVO_KITTI_DIR/../..`), else
+/// ../shared/data/euroc_calib. Skipped when absent (only the KITTI data is required under CI).
 fn euroc_dir() -> Option<PathBuf> {
-    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/euroc_calib");
-    if d.join("cam0_sensor.yaml").exists() {
-        return Some(d);
+    let candidates = [
+        std::env::var("STEREOVO_EUROC_CALIB_DIR")
+            .ok()
+            .map(PathBuf::from),
+        std::env::var("STEREOVO_KITTI_DIR")
+            .ok()
+            .map(|k| Path::new(&k).join("../../euroc_calib")),
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/euroc_calib")),
+    ];
+    let found = candidates
+        .iter()
+        .flatten()
+        .find(|d| d.join("cam0_sensor.yaml").exists())
+        .cloned();
+    if found.is_none() {
+        eprintln!("skipping: no EuRoC calibration (set STEREOVO_EUROC_CALIB_DIR)");
     }
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "EuRoC calibration missing at {} (required under CI=true)",
-        d.display()
-    );
-    eprintln!("skipping: no EuRoC calibration at {}", d.display());
-    None
+    found
 }
 
 #[test]
