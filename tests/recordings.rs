@@ -245,11 +245,18 @@ fn euroc_sensor_yaml_parses_to_its_documented_values() {
     );
     let rig = load_asl_rig(&d.join("cam0_sensor.yaml"), &d.join("cam1_sensor.yaml")).unwrap();
     // Documented: baseline about 0.110 m, cam1 to the right of cam0 (x_right = x_left - b).
+    // The expected values are inv(T_BS1) T_BS0 computed with numpy from the two files:
+    // t = (-0.110074, 0.000399, -0.000854), a 0.818° rotation, mostly about x.
     let t = rig.t_right_left.translation.vector;
-    assert!((rig.baseline() - 0.110).abs() < 0.001, "{}", rig.baseline());
     assert!(
-        t.x < -0.109 && t.y.abs() < 0.001 && t.z.abs() < 0.001,
+        (rig.baseline() - 0.110078).abs() < 1e-6,
+        "{}",
+        rig.baseline()
+    );
+    assert!(
+        (t - Vector3::new(-0.110074, 0.000399, -0.000854)).norm() < 2e-6,
         "{t}"
     );
-    assert!(rig.t_right_left.rotation.angle().to_degrees() < 0.5);
+    let angle = rig.t_right_left.rotation.angle().to_degrees();
+    assert!((angle - 0.8184).abs() < 1e-3, "{angle}");
 }
