@@ -1,8 +1,11 @@
-//! Recordings as users keep them, opened from one path: today an EuRoC / TUM-VI folder in ASL
-//! layout (`mav0/` or its parent: `cam0/` and `cam1/`, each with `data.csv` of
-//! `timestamp [ns], filename`, the images under `data/`, and a `sensor.yaml`). The two cameras
-//! are paired by timestamp (exactly, or within half the median frame period); frames without
-//! a partner are left out and counted.
+//! Recordings as users keep them, opened from one path:
+//! - an EuRoC / TUM-VI folder in ASL layout (`mav0/` or its parent: `cam0/` and `cam1/`, each
+//!   with `data.csv` of `timestamp [ns], filename`, the images under `data/`, and a
+//!   `sensor.yaml`). The two cameras are paired by timestamp (exactly, or within half the
+//!   median frame period); frames without a partner are left out and counted;
+//! - a KITTI odometry sequence folder: `image_0/` + `image_1/` (or `image_l/` + `image_r/`),
+//!   `calib.txt` (labelled P0..P3 or the two unlabelled lines) and an optional `times.txt`
+//!   (one time in s per frame; else the frame index).
 
 use std::path::{Path, PathBuf};
 
@@ -25,7 +28,7 @@ pub struct RecordedPair {
 #[derive(Debug, Clone)]
 #[non_exhaustive]
 pub struct Recording {
-    /// What the source was recognised as (`"asl"`).
+    /// What the source was recognised as (`"asl"` or `"kitti"`).
     pub kind: &'static str,
     /// The calibration that came with it.
     pub rig: StereoRig,
@@ -42,11 +45,104 @@ pub fn open_recording(path: &Path) -> Result<Recording> {
             return open_asl(&root);
         }
     }
+    if path.join("calib.txt").is_file() {
+        for (l, r) in [("image_0", "image_1"), ("image_l", "image_r")] {
+            if path.join(l).is_dir() && path.join(r).is_dir() {
+                return open_kitti(path, l, r);
+            }
+        }
+    }
     Err(Error::InvalidInput(format!(
         "{}: not a recording this version reads (an EuRoC/TUM-VI ASL folder: mav0/cam0/data.csv \
-         and mav0/cam1/data.csv); for two folders of images use --calib, --left and --right",
+         and mav0/cam1/data.csv; or a KITTI odometry sequence: calib.txt with image_0/ and \
+         image_1/); for two folders of images use --calib, --left and --right",
         path.display()
     )))
+}
+
+fn open_kitti(root: &Path, l: &str, r: &str) -> Result<Recording> {
+    let (lefts, rights) = (list_images(&root.join(l))?, list_images(&root.join(r))?);
+    if lefts.len() != rights.len() {
+        return Err(Error::InvalidInput(format!(
+            "{}: {} images in {l}/ but {} in {r}/",
+            root.display(),
+            lefts.len(),
+            rights.len()
+        )));
+    }
+    let first = crate::image::load_gray(&lefts[0])?;
+    let rig = crate::calib::load_rig(
+        &root.join("calib.txt"),
+        Some(crate::calib::CalibFormat::Kitti),
+        Some((first.width(), first.height())),
+    )?;
+    let times_path = root.join("times.txt");
+    let times: Vec<f64> = if times_path.is_file() {
+        let text = std::fs::read_to_string(&times_path).map_err(|e| Error::io(&times_path, e))?;
+        let t = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+            .map(|(i, l)| {
+                l.trim().parse::<f64>().map_err(|_| Error::Parse {
+                    path: times_path.display().to_string(),
+                    line: i + 1,
+                    field: "time".into(),
+                    reason: format!("`{}` is not a number", l.trim()),
+                })
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        if t.len() < lefts.len() {
+            return Err(Error::InvalidInput(format!(
+                "{}: {} times for {} frames",
+                times_path.display(),
+                t.len(),
+                lefts.len()
+            )));
+        }
+        t
+    } else {
+        (0..lefts.len()).map(|i| i as f64).collect()
+    };
+    let pairs = lefts
+        .into_iter()
+        .zip(rights)
+        .zip(times)
+        .map(|((left, right), time)| RecordedPair { left, right, time })
+        .collect();
+    Ok(Recording {
+        kind: "kitti",
+        rig,
+        pairs,
+        unpaired: Vec::new(),
+    })
+}
+
+/// The images of a folder (PNG, PGM, JPEG, TIFF), sorted by name.
+pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let ext = p
+                .extension()
+                .and_then(|e| e.to_str())
+                .unwrap_or("")
+                .to_ascii_lowercase();
+            matches!(
+                ext.as_str(),
+                "png" | "pgm" | "ppm" | "pnm" | "jpg" | "jpeg" | "tif" | "tiff"
+            )
+        })
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        return Err(Error::InvalidInput(format!(
+            "{}: no PNG/PGM/JPEG/TIFF images",
+            dir.display()
+        )));
+    }
+    Ok(v)
 }
 
 /// `(timestamp ns, image path)` of one ASL camera, sorted by time.

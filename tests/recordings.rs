@@ -260,3 +260,150 @@ fn euroc_sensor_yaml_parses_to_its_documented_values() {
     let angle = rig.t_right_left.rotation.angle().to_degrees();
     assert!((angle - 0.8184).abs() < 1e-3, "{angle}");
 }
+
+/// A KITTI odometry sequence folder (labelled P0..P3 and Tr lines, image_0/image_1, times.txt)
+/// written from the renderer runs like its image folders, with the times.txt stamps.
+#[test]
+fn a_kitti_odometry_folder_runs_like_the_image_folders() {
+    let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
+    let rig = StereoRig::rectified(&k, 0.54, 640, 480).unwrap();
+    let mount = iso_from_rt(&rot_x(-5f64.to_radians()), &Vector3::zeros());
+    // A KITTI-like rig with a 0.54-unit baseline in the paper scene (units cm): ~16 px of
+    // disparity at 20 units.
+    let poses: Vec<Isometry3<f64>> = (0..5)
+        .map(|i| {
+            iso_from_rt(
+                &rot_y((0.2 * i as f64).to_radians()),
+                &Vector3::new(0.0, 0.0, -20.0 + 1.5 * i as f64),
+            )
+        })
+        .collect();
+    let seq = render_sequence(
+        &paper_scene(),
+        &rig,
+        &mount,
+        &poses,
+        &RenderParams {
+            supersample: 2,
+            noise_sigma: 0.5,
+            noise_seed: 9,
+        },
+    );
+    let dir = tmpdir("kitti");
+    let fx = |p: f64| format!("{p:.12e}");
+    let p = |tx: f64| format!("{} 0 319.5 {} 0 600 239.5 0 0 0 1 0", fx(600.0), fx(tx));
+    std::fs::write(
+        dir.join("calib.txt"),
+        format!(
+            "P0: {}\nP1: {}\nP2: {}\nP3: {}\nTr: 1 0 0 0 0 1 0 0 0 0 1 0\n",
+            p(0.0),
+            p(-600.0 * 0.54),
+            p(0.0),
+            p(-600.0 * 0.54)
+        ),
+    )
+    .unwrap();
+    let mut times = String::new();
+    for (side, imgs) in [("image_0", &seq.left), ("image_1", &seq.right)] {
+        std::fs::create_dir_all(dir.join(side)).unwrap();
+        for (i, img) in imgs.iter().enumerate() {
+            save_gray(img, &dir.join(format!("{side}/{i:06}.png"))).unwrap();
+        }
+    }
+    for i in 0..seq.left.len() {
+        times.push_str(&format!("{:.6e}\n", 0.1036 * i as f64));
+    }
+    std::fs::write(dir.join("times.txt"), times).unwrap();
+    let (a, b) = (dir.join("a.txt"), dir.join("b.txt"));
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        "-q",
+        dir.to_str().unwrap(),
+        "--out",
+        a.to_str().unwrap(),
+        "--format",
+        "tum",
+    ]));
+    assert_eq!(code, 0);
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        "-q",
+        "--calib",
+        dir.join("calib.txt").to_str().unwrap(),
+        "--left",
+        dir.join("image_0").to_str().unwrap(),
+        "--right",
+        dir.join("image_1").to_str().unwrap(),
+        "--out",
+        b.to_str().unwrap(),
+        "--format",
+        "tum",
+        "--times",
+        dir.join("times.txt").to_str().unwrap(),
+    ]));
+    assert_eq!(code, 0);
+    assert_eq!(
+        std::fs::read_to_string(&a).unwrap(),
+        std::fs::read_to_string(&b).unwrap()
+    );
+    let (est, stamps) = load_trajectory(&a).unwrap();
+    assert!((stamps.unwrap()[2] - 0.2072).abs() < 1e-9);
+    let ev = stereovo::eval::evaluate(&seq.poses, &est).unwrap();
+    assert!(ev.final_drift_percent < 1.0, "{ev}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The shared KITTI folder as a recording gives the --calib/--left/--right run's trajectory.
+#[test]
+fn the_kitti_subset_as_a_recording() {
+    let d = std::env::var("STEREOVO_KITTI_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| {
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../shared/data/kitti_odometry/KITTI_sequence_1")
+        });
+    if !d.join("calib.txt").exists() {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "KITTI data missing at {} (required under CI=true)",
+            d.display()
+        );
+        eprintln!("skipping: KITTI data not found at {}", d.display());
+        return;
+    }
+    let dir = tmpdir("kitti-subset");
+    let (a, b) = (dir.join("a.txt"), dir.join("b.txt"));
+    assert_eq!(
+        main_with_args(args(&[
+            "stereovo",
+            "run",
+            "-q",
+            d.to_str().unwrap(),
+            "--out",
+            a.to_str().unwrap()
+        ])),
+        0
+    );
+    assert_eq!(
+        main_with_args(args(&[
+            "stereovo",
+            "run",
+            "-q",
+            "--calib",
+            d.join("calib.txt").to_str().unwrap(),
+            "--left",
+            d.join("image_l").to_str().unwrap(),
+            "--right",
+            d.join("image_r").to_str().unwrap(),
+            "--out",
+            b.to_str().unwrap(),
+        ])),
+        0
+    );
+    let text = std::fs::read_to_string(&a).unwrap();
+    assert_eq!(text.lines().count(), 51);
+    assert_eq!(text, std::fs::read_to_string(&b).unwrap());
+    let _ = std::fs::remove_dir_all(&dir);
+}

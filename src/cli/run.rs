@@ -66,8 +66,8 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
             };
             need(&calib, "--calib")?;
             (
-                list_images(&need(&left, "--left")?)?,
-                list_images(&need(&right, "--right")?)?,
+                crate::recording::list_images(&need(&left, "--left")?)?,
+                crate::recording::list_images(&need(&right, "--right")?)?,
                 None,
             )
         }
@@ -217,32 +217,6 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
 /// No recording and no --calib (checked earlier; kept as an error, not a panic).
 fn missing_calib() -> Result<crate::camera::StereoRig> {
     Err(Error::InvalidInput("no calibration: give --calib".into()))
-}
-
-fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
-    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    let mut v: Vec<PathBuf> = rd
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            let ext = p
-                .extension()
-                .and_then(|e| e.to_str())
-                .unwrap_or("")
-                .to_ascii_lowercase();
-            matches!(
-                ext.as_str(),
-                "png" | "pgm" | "ppm" | "pnm" | "jpg" | "jpeg" | "tif" | "tiff"
-            )
-        })
-        .collect();
-    v.sort();
-    if v.is_empty() {
-        return Err(Error::InvalidInput(format!(
-            "{}: no PNG/PGM/JPEG/TIFF images",
-            dir.display()
-        )));
-    }
-    Ok(v)
 }
 
 /// One timestamp per frame: from times.txt, a rate, file modification times, or the index.
