@@ -189,6 +189,41 @@ impl std::fmt::Display for Evaluation {
     }
 }
 
+/// Pairs two timestamped trajectories as TUM's `associate.py` and evo do: each estimate with
+/// the nearest ground-truth stamp within `max_diff` (s), one to one, the closest pairs first.
+/// Returns `(gt index, est index)` in estimate order.
+pub fn associate(gt_times: &[f64], est_times: &[f64], max_diff: f64) -> Vec<(usize, usize)> {
+    let mut order: Vec<usize> = (0..gt_times.len()).collect();
+    order.sort_by(|&a, &b| gt_times[a].total_cmp(&gt_times[b]));
+    let sorted: Vec<f64> = order.iter().map(|&k| gt_times[k]).collect();
+    let mut cand: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, &t) in est_times.iter().enumerate() {
+        let k = sorted.partition_point(|&g| g < t);
+        let best = [k.wrapping_sub(1), k]
+            .into_iter()
+            .filter(|&k| k < sorted.len())
+            .min_by(|&a, &b| (sorted[a] - t).abs().total_cmp(&(sorted[b] - t).abs()));
+        if let Some(k) = best {
+            let d = (sorted[k] - t).abs();
+            if d <= max_diff {
+                cand.push((d, order[k], i));
+            }
+        }
+    }
+    cand.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (mut used_g, mut used_e) = (vec![false; gt_times.len()], vec![false; est_times.len()]);
+    let mut out = Vec::new();
+    for (_, g, e) in cand {
+        if !used_g[g] && !used_e[e] {
+            used_g[g] = true;
+            used_e[e] = true;
+            out.push((g, e));
+        }
+    }
+    out.sort_by_key(|p| p.1);
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -266,5 +301,14 @@ mod tests {
         }
         assert!(evaluate_range(&gt, &est, 5, 5).is_err());
         assert!(evaluate_range(&gt, &est, 0, 20).is_err());
+    }
+
+    #[test]
+    fn association_takes_the_nearest_stamp_once() {
+        let gt = [0.0, 0.1, 0.2, 0.3, 0.4];
+        // 3 ms late, one frame missing, one stamp far from any ground truth, one duplicate.
+        let est = [0.003, 0.203, 0.204, 0.303, 0.9];
+        assert_eq!(associate(&gt, &est, 0.01), vec![(0, 0), (2, 1), (3, 3)]);
+        assert!(associate(&gt, &est, 0.001).is_empty());
     }
 }

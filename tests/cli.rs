@@ -324,3 +324,50 @@ fn params_file_and_flags_over_it() {
     assert!(!dir.join("e.txt").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn eval_associates_tum_files_by_timestamp() {
+    // A ground truth at 10 Hz in a world frame (starting 5 m along x), an estimate in camera
+    // 0's frame stamped 3 ms late that misses two frames: associated by time and re-based on
+    // the first match, the estimate is exact.
+    let dir = tmpdir("assoc");
+    let at = |x0: f64, i: usize| {
+        stereovo::Pose(iso_from_rt(
+            &Matrix3::identity(),
+            &Vector3::new(x0, 0.0, i as f64),
+        ))
+    };
+    let gt: Vec<_> = (0..10).map(|i| at(5.0, i)).collect();
+    let keep: Vec<usize> = (0..10).filter(|i| *i != 3 && *i != 7).collect();
+    let est: Vec<_> = keep.iter().map(|&i| at(0.0, i)).collect();
+    let gt_t: Vec<f64> = (0..10).map(|i| 100.0 + 0.1 * i as f64).collect();
+    let est_t: Vec<f64> = keep.iter().map(|&i| 100.003 + 0.1 * i as f64).collect();
+    let (g, e) = (dir.join("gt.tum"), dir.join("est.tum"));
+    save_trajectory(&g, &gt, TrajectoryFormat::Tum, Some(&gt_t)).unwrap();
+    save_trajectory(&e, &est, TrajectoryFormat::Tum, Some(&est_t)).unwrap();
+    let eval = |extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_stereovo"))
+            .args(["eval", "--gt"])
+            .arg(&g)
+            .arg("--est")
+            .arg(&e)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = eval(&[]);
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert_eq!(out.status.code(), Some(0), "{text}");
+    assert!(text.contains("associated 8 poses by timestamp"), "{text}");
+    let drift: f64 = text
+        .lines()
+        .find(|l| l.contains("final drift"))
+        .and_then(|l| l.split_whitespace().find_map(|w| w.parse().ok()))
+        .unwrap();
+    assert!(drift < 1e-6, "{text}");
+    // Stricter than the 3 ms offset: nothing associates, an error that says why.
+    let out = eval(&["--max-diff", "0.001"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("same clock"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

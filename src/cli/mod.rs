@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use crate::error::{Error, Result};
 use crate::eval::{evaluate, evaluate_range};
 use crate::pipeline::{StereoOdometry, TrackingStatus};
+use crate::pose::Pose;
 use crate::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat};
 use crate::Params;
 
@@ -213,6 +214,10 @@ pub(crate) struct EvalArgs {
     /// Last frame evaluated (default: the last one both files have).
     #[arg(long)]
     to: Option<usize>,
+    /// When both files are TUM (timestamped): the largest difference (s) at which an estimate
+    /// and a ground-truth pose are associated, as evo's `associate`.
+    #[arg(long, default_value_t = 0.01)]
+    max_diff: f64,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
@@ -337,9 +342,37 @@ fn demo(a: DemoArgs) -> Result<()> {
 }
 
 fn eval(a: EvalArgs) -> Result<()> {
-    let EvalArgs { gt, est, from, to } = a;
-    let (g, _) = load_trajectory(&gt)?;
-    let (e, _) = load_trajectory(&est)?;
+    let EvalArgs {
+        gt,
+        est,
+        from,
+        to,
+        max_diff,
+    } = a;
+    let (g, gt_times) = load_trajectory(&gt)?;
+    let (e, est_times) = load_trajectory(&est)?;
+    if let (Some(gt_t), Some(est_t)) = (gt_times, est_times) {
+        // Both timestamped: associate by time, then re-base both on the first matched pose
+        // (a TUM ground truth is usually in a world frame, the estimate in camera 0's).
+        let pairs = crate::eval::associate(&gt_t, &est_t, max_diff);
+        say!(
+            "associated {} poses by timestamp within {max_diff} s ({} in ground truth, {} estimated)",
+            pairs.len(),
+            g.len(),
+            e.len()
+        );
+        let gs: Vec<Pose> = pairs.iter().map(|p| g[p.0]).collect();
+        let es: Vec<Pose> = pairs.iter().map(|p| e[p.1]).collect();
+        let n = gs.len();
+        if n < 2 {
+            return Err(Error::InvalidInput(format!(
+                "only {n} poses associate within {max_diff} s: are both files on the same clock? (--max-diff)"
+            )));
+        }
+        let last = to.unwrap_or(n - 1).min(n - 1);
+        say!("{}", evaluate_range(&gs, &es, from, last)?);
+        return Ok(());
+    }
     let n = g.len().min(e.len());
     if g.len() != e.len() {
         eprintln!(
