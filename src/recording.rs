@@ -118,6 +118,62 @@ fn open_kitti(root: &Path, l: &str, r: &str) -> Result<Recording> {
     })
 }
 
+/// EuRoC's ground truth, `mav0/state_groundtruth_estimate0/data.csv` (`timestamp [ns],
+/// p_RS_R x y z [m], q_RS w x y z, ...`: the body in the world), as poses of cam0 in the world
+/// through its `T_BS` (`mav0/cam0/sensor.yaml` beside it): T_W_cam0 = T_W_B · T_BS. Returns
+/// the poses and their times (s), for association by timestamp.
+pub fn load_euroc_groundtruth(csv: &Path) -> Result<(Vec<crate::pose::Pose>, Vec<f64>)> {
+    let sensor = csv
+        .parent()
+        .and_then(Path::parent)
+        .map(|m| m.join("cam0/sensor.yaml"))
+        .filter(|p| p.is_file())
+        .ok_or_else(|| {
+            Error::InvalidInput(format!(
+                "{}: EuRoC ground truth needs mav0/cam0/sensor.yaml beside it (its T_BS turns body \
+                 poses into cam0's)",
+                csv.display()
+            ))
+        })?;
+    let text = std::fs::read_to_string(&sensor).map_err(|e| Error::io(&sensor, e))?;
+    let t_bs = crate::calib::parse_asl_camera(&text, &sensor.display().to_string())?.t_body_cam;
+    let text = std::fs::read_to_string(csv).map_err(|e| Error::io(csv, e))?;
+    let (mut poses, mut times) = (Vec::new(), Vec::new());
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let v: Vec<f64> = line
+            .split(',')
+            .take(8)
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| parse_err(csv, i + 1, "expected numbers"))?;
+        if v.len() < 8 {
+            return Err(parse_err(
+                csv,
+                i + 1,
+                "expected timestamp, p x y z, q w x y z",
+            ));
+        }
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            v[4], v[5], v[6], v[7],
+        ));
+        let t_wb =
+            nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(v[1], v[2], v[3]), q);
+        poses.push(crate::pose::Pose(t_wb * t_bs));
+        // Parsed as an integer: an f64 of 1.4e18 ns would lose the microseconds.
+        let ns: i64 = line
+            .split(',')
+            .next()
+            .and_then(|s| s.trim().parse().ok())
+            .ok_or_else(|| parse_err(csv, i + 1, "timestamp must be an integer (ns)"))?;
+        times.push(ns as f64 * 1e-9);
+    }
+    Ok((poses, times))
+}
+
 /// The images of a folder (PNG, PGM, JPEG, TIFF), sorted by name.
 pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;

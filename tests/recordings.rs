@@ -169,6 +169,42 @@ fn an_asl_folder_runs_like_the_image_folders() {
     // And the calibration is right: the path follows the ground truth (units cm).
     let ev = stereovo::eval::evaluate(&seq.poses, &a).unwrap();
     assert!(ev.final_drift_percent < 1.0, "{ev}");
+    // EuRoC's ground truth is the body in a world frame: T_W_B = T_W_cam0 T_BS0⁻¹, here with
+    // the world 1 m off and turned, stamped as cam0. `stereovo eval` turns it back into cam0
+    // poses through T_BS, associates by time and re-bases on the first match.
+    let world = iso_from_rt(&rot_y(0.7), &Vector3::new(100.0, -3.0, 7.0));
+    let gt_dir = mav.join("state_groundtruth_estimate0");
+    std::fs::create_dir_all(&gt_dir).unwrap();
+    let mut csv = String::from("#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []\n");
+    for (i, p) in seq.poses.iter().enumerate() {
+        let t_wb = world * p.0 * t_bs0.inverse();
+        let (t, q) = (t_wb.translation.vector, t_wb.rotation);
+        let ns = 1_403_715_273_262_142_976i64 + 50_000_000 * i as i64;
+        csv.push_str(&format!(
+            "{ns},{:?},{:?},{:?},{:?},{:?},{:?},{:?},0,0,0\n",
+            t.x, t.y, t.z, q.w, q.i, q.j, q.k
+        ));
+    }
+    std::fs::write(gt_dir.join("data.csv"), csv).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_stereovo"))
+        .args(["eval", "--gt"])
+        .arg(gt_dir.join("data.csv"))
+        .arg("--est")
+        .arg(&asl_out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert_eq!(out.status.code(), Some(0), "{text}");
+    assert!(text.contains(&format!("associated {n} poses")), "{text}");
+    let drift: f64 = text
+        .lines()
+        .find(|l| l.contains("final drift"))
+        .and_then(|l| l.split_whitespace().find_map(|w| w.parse().ok()))
+        .unwrap();
+    assert!(
+        (drift - ev.final_drift_percent).abs() < 1e-3,
+        "{text} vs {ev}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -202,7 +202,8 @@ pub(crate) struct DemoArgs {
 
 #[derive(clap::Args, Debug)]
 pub(crate) struct EvalArgs {
-    /// Ground-truth trajectory (KITTI or TUM file).
+    /// Ground-truth trajectory: a KITTI or TUM file, or EuRoC's
+    /// mav0/state_groundtruth_estimate0/data.csv (converted to cam0 through its T_BS).
     #[arg(long)]
     gt: PathBuf,
     /// Estimated trajectory (KITTI or TUM file), one pose per ground-truth frame.
@@ -349,7 +350,18 @@ fn eval(a: EvalArgs) -> Result<()> {
         to,
         max_diff,
     } = a;
-    let (g, gt_times) = load_trajectory(&gt)?;
+    // EuRoC's ground truth is a CSV of body poses; everything else is a KITTI or TUM file.
+    let is_euroc = gt.file_name().is_some_and(|f| f == "data.csv")
+        && gt
+            .parent()
+            .and_then(|p| p.file_name())
+            .is_some_and(|f| f == "state_groundtruth_estimate0");
+    let (g, gt_times) = if is_euroc {
+        let (p, t) = crate::recording::load_euroc_groundtruth(&gt)?;
+        (p, Some(t))
+    } else {
+        load_trajectory(&gt)?
+    };
     let (e, est_times) = load_trajectory(&est)?;
     if let (Some(gt_t), Some(est_t)) = (gt_times, est_times) {
         // Both timestamped: associate by time, then re-base both on the first matched pose
