@@ -78,29 +78,7 @@ fn open_kitti(root: &Path, l: &str, r: &str) -> Result<Recording> {
     )?;
     let times_path = root.join("times.txt");
     let times: Vec<f64> = if times_path.is_file() {
-        let text = std::fs::read_to_string(&times_path).map_err(|e| Error::io(&times_path, e))?;
-        let t = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty())
-            .map(|(i, l)| {
-                l.trim().parse::<f64>().map_err(|_| Error::Parse {
-                    path: times_path.display().to_string(),
-                    line: i + 1,
-                    field: "time".into(),
-                    reason: format!("`{}` is not a number", l.trim()),
-                })
-            })
-            .collect::<Result<Vec<f64>>>()?;
-        if t.len() < lefts.len() {
-            return Err(Error::InvalidInput(format!(
-                "{}: {} times for {} frames",
-                times_path.display(),
-                t.len(),
-                lefts.len()
-            )));
-        }
-        t
+        read_times(&times_path, lefts.len())?
     } else {
         (0..lefts.len()).map(|i| i as f64).collect()
     };
@@ -172,6 +150,36 @@ pub fn load_euroc_groundtruth(csv: &Path) -> Result<(Vec<crate::pose::Pose>, Vec
         times.push(ns as f64 * 1e-9);
     }
     Ok((poses, times))
+}
+
+/// A times.txt: the first number of each non-empty line (s), at least `frames` of them.
+pub fn read_times(p: &Path, frames: usize) -> Result<Vec<f64>> {
+    let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
+    let v: Vec<f64> = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            l.split_whitespace()
+                .next()
+                .unwrap_or("")
+                .parse::<f64>()
+                .map_err(|_| Error::Parse {
+                    path: p.display().to_string(),
+                    line: i + 1,
+                    field: "time".into(),
+                    reason: format!("`{}` is not a number", l.trim()),
+                })
+        })
+        .collect::<Result<_>>()?;
+    if v.len() < frames {
+        return Err(Error::InvalidInput(format!(
+            "{}: {} times for {frames} frames",
+            p.display(),
+            v.len()
+        )));
+    }
+    Ok(v)
 }
 
 /// The images of a folder (PNG, PGM, JPEG, TIFF), sorted by name.

@@ -10,7 +10,7 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Matrix4};
 
-use super::{distortion_from, Yaml};
+use super::{distortion_from, without_directives, Yaml};
 use crate::camera::{Camera, StereoRig};
 use crate::error::{Error, Result};
 use crate::pose::iso_from_rt;
@@ -29,17 +29,7 @@ pub struct AslCamera {
 
 /// Parses one ASL `sensor.yaml` (`name` labels the errors).
 pub fn parse_asl_camera(text: &str, name: &str) -> Result<AslCamera> {
-    let cleaned: String = text
-        .lines()
-        .map(|l| {
-            if l.trim_start().starts_with('%') {
-                ""
-            } else {
-                l
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
+    let cleaned = without_directives(text);
     let y = Yaml::parse(&cleaned, name)?;
     let model = y
         .get("camera_model")

@@ -117,6 +117,21 @@ fn yaml_flavour(text: &str) -> CalibFormat {
     }
 }
 
+/// `text` with its `%` directive lines (OpenCV's `%YAML:1.0`, which YAML 1.2 parsers reject)
+/// blanked: the lines are kept, so error line numbers still match the file.
+fn without_directives(text: &str) -> String {
+    text.lines()
+        .map(|l| {
+            if l.trim_start().starts_with('%') {
+                ""
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
 /// A YAML document with the text kept for error line numbers.
 struct Yaml<'a> {
     name: &'a str,
@@ -243,19 +258,8 @@ pub fn parse_opencv(
     name: &str,
     image_size: Option<(usize, usize)>,
 ) -> Result<StereoRig> {
-    // FileStorage's `%YAML:1.0` directive and `!!opencv-matrix` tags are not YAML 1.2. Lines are
-    // kept (blanked) so that error line numbers still match the file.
-    let cleaned: String = text
-        .lines()
-        .map(|l| {
-            if l.trim_start().starts_with("%YAML") {
-                ""
-            } else {
-                l
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n")
+    // FileStorage's `!!opencv-matrix` tags are not YAML 1.2 either.
+    let cleaned: String = without_directives(text)
         .replace("!!opencv-matrix", "")
         .replace("!!opencv-nd-matrix", "");
     let y = Yaml::parse(&cleaned, name)?;

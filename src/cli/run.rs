@@ -227,33 +227,7 @@ fn frame_times(
     mtime: bool,
 ) -> Result<Vec<f64>> {
     if let Some(p) = times {
-        let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
-        let v: Vec<f64> = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty())
-            .map(|(i, l)| {
-                l.split_whitespace()
-                    .next()
-                    .unwrap_or("")
-                    .parse::<f64>()
-                    .map_err(|_| Error::Parse {
-                        path: p.display().to_string(),
-                        line: i + 1,
-                        field: "time".into(),
-                        reason: format!("`{}` is not a number", l.trim()),
-                    })
-            })
-            .collect::<Result<_>>()?;
-        if v.len() < images.len() {
-            return Err(Error::InvalidInput(format!(
-                "{}: {} times for {} frames",
-                p.display(),
-                v.len(),
-                images.len()
-            )));
-        }
-        return Ok(v);
+        return crate::recording::read_times(p, images.len());
     }
     if let Some(r) = rate {
         if !(r > 0.0 && r.is_finite()) {
