@@ -5,7 +5,10 @@
 //!   median frame period); frames without a partner are left out and counted;
 //! - a KITTI odometry sequence folder: `image_0/` + `image_1/` (or `image_l/` + `image_r/`),
 //!   `calib.txt` (labelled P0..P3 or the two unlabelled lines) and an optional `times.txt`
-//!   (one time in s per frame; else the frame index).
+//!   (one time in s per frame; else the frame index);
+//! - a KITTI raw `…_drive_NNNN_sync` folder: `image_00/data` + `image_01/data` (rectified grey
+//!   cameras) with their `timestamps.txt`, calibrated by `../calib_cam_to_cam.txt`
+//!   (`P_rect_00`, `P_rect_01`, `S_rect_00`).
 
 use std::path::{Path, PathBuf};
 
@@ -28,7 +31,7 @@ pub struct RecordedPair {
 #[derive(Debug, Clone)]
 #[non_exhaustive]
 pub struct Recording {
-    /// What the source was recognised as (`"asl"` or `"kitti"`).
+    /// What the source was recognised as (`"asl"`, `"kitti"` or `"kitti_raw"`).
     pub kind: &'static str,
     /// The calibration that came with it.
     pub rig: StereoRig,
@@ -44,6 +47,9 @@ pub fn open_recording(path: &Path) -> Result<Recording> {
         if root.join("cam0/data.csv").is_file() {
             return open_asl(&root);
         }
+    }
+    if path.join("image_00/data").is_dir() && path.join("image_01/data").is_dir() {
+        return open_kitti_raw(path);
     }
     if path.join("calib.txt").is_file() {
         for (l, r) in [("image_0", "image_1"), ("image_l", "image_r")] {
@@ -150,6 +156,159 @@ pub fn load_euroc_groundtruth(csv: &Path) -> Result<(Vec<crate::pose::Pose>, Vec
         times.push(ns as f64 * 1e-9);
     }
     Ok((poses, times))
+}
+
+fn open_kitti_raw(drive: &Path) -> Result<Recording> {
+    let name = drive
+        .canonicalize()
+        .ok()
+        .and_then(|p| p.file_name().map(|f| f.to_string_lossy().into_owned()))
+        .unwrap_or_default();
+    if name.ends_with("_extract") {
+        return Err(Error::InvalidInput(format!(
+            "{}: an `_extract` drive holds the raw, distorted images, which this version does not \
+             read; use the `_sync` drive (rectified)",
+            drive.display()
+        )));
+    }
+    let calib = drive.join("../calib_cam_to_cam.txt");
+    if !calib.is_file() {
+        return Err(Error::InvalidInput(format!(
+            "{}: a KITTI raw drive is calibrated by calib_cam_to_cam.txt in the folder above it \
+             (the date folder), not found at {}",
+            drive.display(),
+            calib.display()
+        )));
+    }
+    let rig = parse_cam_to_cam(&calib)?;
+    let (l, r) = (drive.join("image_00"), drive.join("image_01"));
+    let (lefts, rights) = (list_images(&l.join("data"))?, list_images(&r.join("data"))?);
+    if lefts.len() != rights.len() {
+        return Err(Error::InvalidInput(format!(
+            "{}: {} images in image_00/data but {} in image_01/data",
+            drive.display(),
+            lefts.len(),
+            rights.len()
+        )));
+    }
+    let stamps = l.join("timestamps.txt");
+    let times = if stamps.is_file() {
+        read_datetimes(&stamps, lefts.len())?
+    } else {
+        (0..lefts.len()).map(|i| i as f64).collect()
+    };
+    let pairs = lefts
+        .into_iter()
+        .zip(rights)
+        .zip(times)
+        .map(|((left, right), time)| RecordedPair { left, right, time })
+        .collect();
+    Ok(Recording {
+        kind: "kitti_raw",
+        rig,
+        pairs,
+        unpaired: Vec::new(),
+    })
+}
+
+/// The rectified grey pair of a KITTI raw `calib_cam_to_cam.txt`: `P_rect_00`, `P_rect_01`
+/// (read as KITTI's P0 / P1, lines kept so errors name the file's line) and `S_rect_00`.
+fn parse_cam_to_cam(path: &Path) -> Result<StereoRig> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let name = path.display().to_string();
+    let mut size = None;
+    let mut kept = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let t = line.trim();
+        if let Some(rest) = t.strip_prefix("S_rect_00:") {
+            let v: Vec<f64> = rest
+                .split_whitespace()
+                .filter_map(|s| s.parse().ok())
+                .collect();
+            match v[..] {
+                [w, h] if w >= 1.0 && h >= 1.0 => size = Some((w as usize, h as usize)),
+                _ => {
+                    return Err(Error::Parse {
+                        path: name,
+                        line: i + 1,
+                        field: "S_rect_00".into(),
+                        reason: "expected the width and height".into(),
+                    })
+                }
+            }
+        }
+        kept.push(if let Some(r) = t.strip_prefix("P_rect_00:") {
+            format!("P0:{r}")
+        } else if let Some(r) = t.strip_prefix("P_rect_01:") {
+            format!("P1:{r}")
+        } else {
+            String::new()
+        });
+    }
+    let (w, h) = size.ok_or_else(|| Error::Parse {
+        path: name.clone(),
+        line: 0,
+        field: "S_rect_00".into(),
+        reason: "missing: the rectified image size".into(),
+    })?;
+    crate::calib::parse_kitti(&kept.join("\n"), &name, w, h)
+}
+
+/// KITTI raw `timestamps.txt`: one `YYYY-MM-DD hh:mm:ss.fffffffff` (UTC) a line, as seconds
+/// since 1970.
+fn read_datetimes(p: &Path, frames: usize) -> Result<Vec<f64>> {
+    let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
+    let mut v = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        v.push(datetime_seconds(line).ok_or_else(|| Error::Parse {
+            path: p.display().to_string(),
+            line: i + 1,
+            field: "timestamp".into(),
+            reason: format!("`{line}` is not `YYYY-MM-DD hh:mm:ss.fff`"),
+        })?);
+    }
+    if v.len() < frames {
+        return Err(Error::InvalidInput(format!(
+            "{}: {} timestamps for {frames} frames",
+            p.display(),
+            v.len()
+        )));
+    }
+    Ok(v)
+}
+
+/// Seconds since 1970-01-01 of `YYYY-MM-DD hh:mm:ss[.fff]` (UTC).
+fn datetime_seconds(s: &str) -> Option<f64> {
+    let (date, time) = s.split_once(' ')?;
+    let d: Vec<i64> = date
+        .split('-')
+        .map(|x| x.parse().ok())
+        .collect::<Option<_>>()?;
+    let (hms, frac) = time.split_once('.').unwrap_or((time, "0"));
+    let t: Vec<i64> = hms
+        .split(':')
+        .map(|x| x.parse().ok())
+        .collect::<Option<_>>()?;
+    let (&[y, m, day], &[hh, mm, ss]) = (&d[..], &t[..]) else {
+        return None;
+    };
+    if !(1..=12).contains(&m) || !(1..=31).contains(&day) || hh > 23 || mm > 59 || ss > 60 {
+        return None;
+    }
+    let frac: f64 = format!("0.{frac}").parse().ok()?;
+    // Days from the civil date (H. Hinnant's algorithm), proleptic Gregorian.
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let mp = (m + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + day - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    Some((days * 86_400 + hh * 3600 + mm * 60 + ss) as f64 + frac)
 }
 
 /// A times.txt: the first number of each non-empty line (s), at least `frames` of them.
@@ -318,6 +477,16 @@ mod tests {
         ts.iter()
             .map(|&t| (t, PathBuf::from(format!("{t}.png"))))
             .collect()
+    }
+
+    #[test]
+    fn kitti_raw_timestamps_are_seconds_since_1970() {
+        // 2011-09-26 00:00 UTC is 1316995200 s (`date -u -d 2011-09-26 +%s`), day 15243.
+        let t = datetime_seconds("2011-09-26 13:02:25.964389445").unwrap();
+        assert!((t - (1_316_995_200.0 + 13.0 * 3600.0 + 2.0 * 60.0 + 25.964389445)).abs() < 1e-6);
+        assert_eq!(datetime_seconds("1970-01-01 00:00:00"), Some(0.0));
+        assert!(datetime_seconds("2011-13-26 13:02:25").is_none());
+        assert!(datetime_seconds("yesterday").is_none());
     }
 
     #[test]

@@ -443,3 +443,124 @@ fn the_kitti_subset_as_a_recording() {
     assert_eq!(text, std::fs::read_to_string(&b).unwrap());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A KITTI raw `_sync` drive (image_00/data, image_01/data, timestamps.txt) under a date folder
+/// with calib_cam_to_cam.txt runs like its image folders; without the calibration beside it,
+/// and for an `_extract` drive, the error names what is missing.
+#[test]
+fn a_kitti_raw_drive_runs_like_the_image_folders() {
+    let (rig, seq) = {
+        let k = Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0);
+        let rig = StereoRig::rectified(&k, 20.0, 640, 480).unwrap();
+        let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
+        let poses: Vec<Isometry3<f64>> = (0..4)
+            .map(|i| {
+                iso_from_rt(
+                    &rot_y((0.3 * i as f64).to_radians()),
+                    &Vector3::new(0.0, 0.0, -20.0 + 2.0 * i as f64),
+                )
+            })
+            .collect();
+        let seq = render_sequence(
+            &paper_scene(),
+            &rig,
+            &mount,
+            &poses,
+            &RenderParams {
+                supersample: 2,
+                noise_sigma: 0.5,
+                noise_seed: 4,
+            },
+        );
+        (rig, seq)
+    };
+    let root = tmpdir("raw");
+    let date = root.join("2011_09_26");
+    let drive = date.join("2011_09_26_drive_0001_sync");
+    let mut stamps = String::new();
+    for i in 0..seq.left.len() {
+        stamps.push_str(&format!(
+            "2011-09-26 13:02:{:012.9}\n",
+            25.0 + 0.1036 * i as f64
+        ));
+    }
+    for (cam, imgs) in [("image_00", &seq.left), ("image_01", &seq.right)] {
+        std::fs::create_dir_all(drive.join(cam).join("data")).unwrap();
+        for (i, img) in imgs.iter().enumerate() {
+            save_gray(img, &drive.join(format!("{cam}/data/{i:010}.png"))).unwrap();
+        }
+        std::fs::write(drive.join(cam).join("timestamps.txt"), &stamps).unwrap();
+    }
+    let out = drive.join("est.txt");
+    let run = |src: &Path| {
+        main_with_args(args(&[
+            "stereovo",
+            "run",
+            "-q",
+            src.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--format",
+            "tum",
+        ]))
+    };
+    // No calibration beside the drive yet.
+    let e = stereovo::recording::open_recording(&drive)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("calib_cam_to_cam.txt"), "{e}");
+    assert_eq!(run(&drive), 1);
+    let p = |tx: f64| {
+        format!("6.000000e+02 0.000000e+00 3.195000e+02 {tx:e} 0.000000e+00 6.000000e+02 2.395000e+02 0.000000e+00 0.000000e+00 0.000000e+00 1.000000e+00 0.000000e+00")
+    };
+    std::fs::write(
+        date.join("calib_cam_to_cam.txt"),
+        format!(
+            "calib_time: 09-Jan-2012 13:57:47\ncorner_dist: 9.950000e-02\nS_00: 1.392000e+03 5.120000e+02\n\
+             S_rect_00: 6.400000e+02 4.800000e+02\nR_rect_00: 1 0 0 0 1 0 0 0 1\nP_rect_00: {}\n\
+             S_rect_01: 6.400000e+02 4.800000e+02\nP_rect_01: {}\n",
+            p(0.0),
+            p(-600.0 * 20.0)
+        ),
+    )
+    .unwrap();
+    let rec = stereovo::recording::open_recording(&drive).unwrap();
+    assert_eq!((rec.kind, rec.pairs.len()), ("kitti_raw", 4));
+    assert!((rec.rig.baseline() - rig.baseline()).abs() < 1e-12);
+    assert!(
+        (rec.pairs[1].time - rec.pairs[0].time - 0.1036).abs() < 1e-6 && rec.pairs[0].time > 1.3e9
+    );
+    assert_eq!(run(&drive), 0);
+    let (est, _) = load_trajectory(&out).unwrap();
+    let ev = stereovo::eval::evaluate(&seq.poses, &est).unwrap();
+    assert!(ev.final_drift_percent < 1.0, "{ev}");
+    // The same images as two folders with the same calibration: the same trajectory.
+    std::fs::write(root.join("rig.toml"), rig_to_toml(&rec.rig)).unwrap();
+    let b = root.join("b.txt");
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        "-q",
+        "--calib",
+        root.join("rig.toml").to_str().unwrap(),
+        "--left",
+        drive.join("image_00/data").to_str().unwrap(),
+        "--right",
+        drive.join("image_01/data").to_str().unwrap(),
+        "--out",
+        b.to_str().unwrap(),
+    ]));
+    assert_eq!(code, 0);
+    let (folder, _) = load_trajectory(&b).unwrap();
+    for (pa, pb) in est.iter().zip(&folder) {
+        assert!((pa.0.translation.vector - pb.0.translation.vector).norm() < 1e-8);
+    }
+    // An _extract drive is refused by name.
+    let extract = date.join("2011_09_26_drive_0001_extract");
+    std::fs::rename(&drive, &extract).unwrap();
+    let e = stereovo::recording::open_recording(&extract)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("_extract") && e.contains("_sync"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}

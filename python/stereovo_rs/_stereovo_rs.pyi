@@ -429,7 +429,7 @@ class Recording:
 
     @property
     def kind(self) -> str:
-        """What the source was recognised as ("asl" or "kitti")."""
+        """What the source was recognised as ("asl", "kitti" or "kitti_raw")."""
     @property
     def rig(self) -> StereoRig:
         """The calibration that came with the recording."""
@@ -443,8 +443,9 @@ class Recording:
     def __getitem__(self, key: int, /) -> Tuple[_Image, _Image, float]: ...
 
 def open_recording(path: _Path) -> Recording:
-    """Opens the recording at `path`: an EuRoC/TUM-VI ASL folder (`mav0/` or its parent), or a
-    KITTI odometry sequence folder (`calib.txt`, `image_0/` + `image_1/`, optional `times.txt`)."""
+    """Opens the recording at `path`: an EuRoC/TUM-VI ASL folder (`mav0/` or its parent), a KITTI
+    odometry sequence folder (`calib.txt`, `image_0/` + `image_1/`, optional `times.txt`), or a
+    KITTI raw `_sync` drive (calibrated by `../calib_cam_to_cam.txt`)."""
 
 def load_trajectory(path: _Path) -> npt.NDArray[np.float64]:
     """Reads a KITTI or TUM trajectory file as (N, 4, 4) poses."""

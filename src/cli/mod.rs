@@ -126,9 +126,10 @@ enum Command {
 #[derive(clap::Args, Debug)]
 pub(crate) struct RunArgs {
     /// A recording with its own images, times and calibration: an EuRoC/TUM-VI ASL folder
-    /// (`mav0/` or its parent), or a KITTI odometry sequence folder (calib.txt, image_0/ and
-    /// image_1/ or image_l/ and image_r/, optional times.txt). Without it, give --calib, --left
-    /// and --right.
+    /// (`mav0/` or its parent), a KITTI odometry sequence folder (calib.txt, image_0/ and
+    /// image_1/ or image_l/ and image_r/, optional times.txt), or a KITTI raw `_sync` drive
+    /// (image_00/, image_01/, calibrated by ../calib_cam_to_cam.txt). Without it, give --calib,
+    /// --left and --right.
     source: Option<PathBuf>,
     /// Calibration: KITTI calib.txt (P0/P1, labelled or the two unlabelled lines), OpenCV
     /// stereo YAML (cv::stereoCalibrate), Kalibr camchain, a ROS camera_info (with

@@ -15,7 +15,7 @@ pub(super) struct PyRecording {
 
 #[pymethods]
 impl PyRecording {
-    /// What the source was recognised as ("asl" or "kitti").
+    /// What the source was recognised as ("asl", "kitti" or "kitti_raw").
     #[getter]
     fn kind(&self) -> &'static str {
         self.inner.kind
@@ -69,8 +69,9 @@ impl PyRecording {
     }
 }
 
-/// Opens the recording at `path`: an EuRoC/TUM-VI ASL folder (`mav0/` or its parent), or a
-/// KITTI odometry sequence folder (`calib.txt`, `image_0/` + `image_1/`, optional `times.txt`).
+/// Opens the recording at `path`: an EuRoC/TUM-VI ASL folder (`mav0/` or its parent), a KITTI
+/// odometry sequence folder (`calib.txt`, `image_0/` + `image_1/`, optional `times.txt`), or a
+/// KITTI raw `_sync` drive (calibrated by `../calib_cam_to_cam.txt`).
 #[pyfunction]
 pub(super) fn open_recording(py: Python<'_>, path: std::path::PathBuf) -> PyResult<PyRecording> {
     let inner = py.detach(|| crate::recording::open_recording(&path)).py()?;
