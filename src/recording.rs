@@ -67,6 +67,23 @@ pub fn open_recording(path: &Path) -> Result<Recording> {
 }
 
 fn open_kitti(root: &Path, l: &str, r: &str) -> Result<Recording> {
+    let (lefts, rights) = image_folders(root, l, r)?;
+    let first = crate::image::load_gray(&lefts[0])?;
+    let rig = crate::calib::load_rig(
+        &root.join("calib.txt"),
+        Some(crate::calib::CalibFormat::Kitti),
+        Some((first.width(), first.height())),
+    )?;
+    let times_path = root.join("times.txt");
+    let times = times_path
+        .is_file()
+        .then(|| read_times(&times_path, lefts.len()))
+        .transpose()?;
+    Ok(folder_recording("kitti", rig, lefts, rights, times))
+}
+
+/// The images of `root/l` and `root/r`, which must hold as many.
+fn image_folders(root: &Path, l: &str, r: &str) -> Result<(Vec<PathBuf>, Vec<PathBuf>)> {
     let (lefts, rights) = (list_images(&root.join(l))?, list_images(&root.join(r))?);
     if lefts.len() != rights.len() {
         return Err(Error::InvalidInput(format!(
@@ -76,30 +93,30 @@ fn open_kitti(root: &Path, l: &str, r: &str) -> Result<Recording> {
             rights.len()
         )));
     }
-    let first = crate::image::load_gray(&lefts[0])?;
-    let rig = crate::calib::load_rig(
-        &root.join("calib.txt"),
-        Some(crate::calib::CalibFormat::Kitti),
-        Some((first.width(), first.height())),
-    )?;
-    let times_path = root.join("times.txt");
-    let times: Vec<f64> = if times_path.is_file() {
-        read_times(&times_path, lefts.len())?
-    } else {
-        (0..lefts.len()).map(|i| i as f64).collect()
-    };
+    Ok((lefts, rights))
+}
+
+/// A recording of image folders paired by order, timed by `times` (the frame index without).
+fn folder_recording(
+    kind: &'static str,
+    rig: StereoRig,
+    lefts: Vec<PathBuf>,
+    rights: Vec<PathBuf>,
+    times: Option<Vec<f64>>,
+) -> Recording {
+    let times = times.unwrap_or_else(|| (0..lefts.len()).map(|i| i as f64).collect());
     let pairs = lefts
         .into_iter()
         .zip(rights)
         .zip(times)
         .map(|((left, right), time)| RecordedPair { left, right, time })
         .collect();
-    Ok(Recording {
-        kind: "kitti",
+    Recording {
+        kind,
         rig,
         pairs,
         unpaired: Vec::new(),
-    })
+    }
 }
 
 /// EuRoC's ground truth, `mav0/state_groundtruth_estimate0/data.csv` (`timestamp [ns],
@@ -181,34 +198,13 @@ fn open_kitti_raw(drive: &Path) -> Result<Recording> {
         )));
     }
     let rig = parse_cam_to_cam(&calib)?;
-    let (l, r) = (drive.join("image_00"), drive.join("image_01"));
-    let (lefts, rights) = (list_images(&l.join("data"))?, list_images(&r.join("data"))?);
-    if lefts.len() != rights.len() {
-        return Err(Error::InvalidInput(format!(
-            "{}: {} images in image_00/data but {} in image_01/data",
-            drive.display(),
-            lefts.len(),
-            rights.len()
-        )));
-    }
-    let stamps = l.join("timestamps.txt");
-    let times = if stamps.is_file() {
-        read_datetimes(&stamps, lefts.len())?
-    } else {
-        (0..lefts.len()).map(|i| i as f64).collect()
-    };
-    let pairs = lefts
-        .into_iter()
-        .zip(rights)
-        .zip(times)
-        .map(|((left, right), time)| RecordedPair { left, right, time })
-        .collect();
-    Ok(Recording {
-        kind: "kitti_raw",
-        rig,
-        pairs,
-        unpaired: Vec::new(),
-    })
+    let (lefts, rights) = image_folders(drive, "image_00/data", "image_01/data")?;
+    let stamps = drive.join("image_00/timestamps.txt");
+    let times = stamps
+        .is_file()
+        .then(|| read_datetimes(&stamps, lefts.len()))
+        .transpose()?;
+    Ok(folder_recording("kitti_raw", rig, lefts, rights, times))
 }
 
 /// The rectified grey pair of a KITTI raw `calib_cam_to_cam.txt`: `P_rect_00`, `P_rect_01`
