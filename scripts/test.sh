@@ -22,7 +22,7 @@ VENV="${STEREOVO_TEST_VENV:-target/test-venv}"
 python3 -m venv "$VENV"
 VENV="$(cd "$VENV" && pwd)"
 "$VENV/bin/pip" install --quiet --upgrade pip
-"$VENV/bin/pip" install --quiet "maturin>=1.7,<2" numpy pytest mypy evo
+"$VENV/bin/pip" install --quiet "maturin>=1.7,<2" numpy pytest mypy evo rosbags
 rm -rf target/wheels
 "$VENV/bin/maturin" build --release --quiet --out target/wheels 2>&1
 "$VENV/bin/pip" install --quiet --force-reinstall --no-deps target/wheels/*.whl

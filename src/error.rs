@@ -54,6 +54,15 @@ pub enum Error {
         /// The decoder's message.
         reason: String,
     },
+    /// A bag (ROS 1, ROS 2 or MCAP) that cannot be read as a stereo recording: truncated,
+    /// missing a topic, an unsupported encoding, no calibration.
+    #[error("{}: {reason}", path.display())]
+    Bag {
+        /// The bag file or folder.
+        path: std::path::PathBuf,
+        /// What is wrong, naming the topic or field.
+        reason: String,
+    },
     /// The motion estimate could not be computed (too few correspondences, degenerate
     /// geometry); the failure says which, with its counts.
     #[error("estimation failed: {0}")]

@@ -370,13 +370,19 @@ pub fn rgb_to_gray(data: &[u8], width: usize, height: usize, channels: usize) ->
 /// 16-bit images are scaled to 8 bits).
 pub fn load_gray(path: &std::path::Path) -> Result<GrayImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let img = image::load_from_memory(&bytes).map_err(|e| Error::ImageDecode {
+    decode_gray(&bytes).map_err(|reason| Error::ImageDecode {
         path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+        reason,
+    })
+}
+
+/// An encoded image (PNG, PNM, JPEG, TIFF; the format from its first bytes) as 8-bit grey,
+/// converted as [`load_gray`] does.
+pub fn decode_gray(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
+    let img = image::load_from_memory(bytes).map_err(|e| e.to_string())?;
     let g = img.into_luma8();
     let (w, h) = (g.width() as usize, g.height() as usize);
-    GrayImage::from_vec(g.into_raw(), w, h)
+    GrayImage::from_vec(g.into_raw(), w, h).map_err(|e| e.to_string())
 }
 
 /// Writes an 8-bit grey image as PNG (or PGM if the extension says so).

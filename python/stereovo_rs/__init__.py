@@ -6,6 +6,7 @@ frame a; motions are reported for the physical left camera in its own axes, as
 """
 
 from ._stereovo_rs import (
+    BagError,
     CalibrationHealth,
     Camera,
     CheckParams,
@@ -38,6 +39,7 @@ from ._stereovo_rs import (
 from . import synth
 
 __all__ = [
+    "BagError",
     "CalibrationHealth",
     "Camera",
     "CheckParams",

@@ -26,6 +26,9 @@ class ParseError(StereoVOError):
 class ImageDecodeError(StereoVOError):
     """An image file could not be decoded."""
 
+class BagError(StereoVOError):
+    """A ROS bag or MCAP file could not be read as a stereo recording."""
+
 @final
 class Camera:
     """A pinhole camera. Pixel (0, 0) is the centre of the top-left pixel."""
@@ -429,23 +432,43 @@ class Recording:
 
     @property
     def kind(self) -> str:
-        """What the source was recognised as ("asl", "kitti" or "kitti_raw")."""
+        """What the source was recognised as: "asl", "kitti", "kitti_raw", "rosbag1",
+        "rosbag2_sqlite3", "rosbag2_mcap" or "mcap"."""
     @property
     def rig(self) -> StereoRig:
-        """The calibration that came with the recording."""
+        """The calibration that came with the recording (or the one given as `calib`)."""
     @property
     def times(self) -> npt.NDArray[np.float64]:
         """Time of each pair's left image (s)."""
     @property
     def unpaired(self) -> List[str]:
-        """Frames without a partner in the other camera (left out), as "camN: stamp_ns"."""
+        """Frames without a partner in the other camera (left out), as "camera: stamp_ns"."""
     def __len__(self) -> int: ...
+    def __iter__(self) -> RecordingIterator: ...
     def __getitem__(self, key: int, /) -> Tuple[_Image, _Image, float]: ...
 
-def open_recording(path: _Path) -> Recording:
+@final
+class RecordingIterator:
+    """Iterates a recording's pairs in order (a bag is decoded on a second thread)."""
+
+    def __iter__(self) -> RecordingIterator: ...
+    def __next__(self) -> Tuple[_Image, _Image, float]: ...
+
+def open_recording(
+    path: _Path,
+    *,
+    left_topic: Optional[str] = None,
+    right_topic: Optional[str] = None,
+    max_stamp_diff: Optional[float] = None,
+    calib: Optional[_Path] = None,
+) -> Recording:
     """Opens the recording at `path`: an EuRoC/TUM-VI ASL folder (`mav0/` or its parent), a KITTI
-    odometry sequence folder (`calib.txt`, `image_0/` + `image_1/`, optional `times.txt`), or a
-    KITTI raw `_sync` drive (calibrated by `../calib_cam_to_cam.txt`)."""
+    odometry sequence folder (`calib.txt`, `image_0/` + `image_1/`, optional `times.txt`), a
+    KITTI raw `_sync` drive (calibrated by `../calib_cam_to_cam.txt`), a ROS 1 `.bag`, a ROS 2
+    bag folder (`metadata.yaml`, sqlite3 or MCAP) or a `.mcap` file. For bags: `left_topic` /
+    `right_topic` (default: the one pair of left/right image topics), `max_stamp_diff` (s,
+    default half the median frame period); `calib` replaces the recording's calibration (a bag's
+    `CameraInfo`)."""
 
 def load_trajectory(path: _Path) -> npt.NDArray[np.float64]:
     """Reads a KITTI or TUM trajectory file as (N, 4, 4) poses."""

@@ -215,15 +215,21 @@ fn flatten_numbers(
 }
 
 fn distortion_from(y: &Yaml<'_>, path: &str, model: &str) -> Result<Distortion> {
-    let c = y.numbers(path)?;
+    distortion_from_coeffs(&y.numbers(path)?, model).map_err(|e| y.err(path, e))
+}
+
+/// A distortion model from its name (OpenCV / ROS / Kalibr spellings) and coefficients.
+pub(crate) fn distortion_from_coeffs(
+    c: &[f64],
+    model: &str,
+) -> std::result::Result<Distortion, String> {
     let get = |i: usize| c.get(i).copied().unwrap_or(0.0);
     match model.to_ascii_lowercase().as_str() {
         "radtan" | "radial-tangential" | "plumb_bob" | "rational_polynomial" if c.len() >= 4 => {
             if c.len() > 5 && c[5..].iter().any(|v| *v != 0.0) {
-                return Err(y.err(
-                    path,
-                    "only k1 k2 p1 p2 k3 are supported (rational/thin-prism terms are not)",
-                ));
+                return Err(
+                    "only k1 k2 p1 p2 k3 are supported (rational/thin-prism terms are not)".into(),
+                );
             }
             Ok(Distortion::RadTan {
                 k1: get(0),
@@ -240,12 +246,9 @@ fn distortion_from(y: &Yaml<'_>, path: &str, model: &str) -> Result<Distortion> 
             k4: c[3],
         }),
         _ if c.iter().all(|v| *v == 0.0) => Ok(Distortion::None),
-        m => Err(y.err(
-            path,
-            format!(
-                "distortion model `{m}` with {} coefficients is not supported",
-                c.len()
-            ),
+        m => Err(format!(
+            "distortion model `{m}` with {} coefficients is not supported",
+            c.len()
         )),
     }
 }
@@ -396,18 +399,35 @@ pub fn load_ros_pair(left: &Path, right: &Path) -> Result<StereoRig> {
     };
     let (lc, rl, _) = cam(&ly)?;
     let (rc, rr, pr) = cam(&ry)?;
-    let baseline = -pr[(0, 3)] / pr[(0, 0)];
+    ros_stereo_rig(lc, &rl, rc, &rr, &pr).map_err(|e| ry.err("projection_matrix", e))
+}
+
+/// The rig of a ROS stereo calibration: the two raw cameras, their rectification rotations R
+/// (raw → rectified) and the right projection matrix P, whose P\[0,3\] = -f' B gives the
+/// baseline B along the rectified x axis.
+pub(crate) fn ros_stereo_rig(
+    left: Camera,
+    r_left: &Matrix3<f64>,
+    right: Camera,
+    r_right: &Matrix3<f64>,
+    p_right: &nalgebra::SMatrix<f64, 3, 4>,
+) -> std::result::Result<StereoRig, String> {
+    let baseline = -p_right[(0, 3)] / p_right[(0, 0)];
     if !(baseline.is_finite() && baseline > 0.0) {
-        return Err(ry.err(
-            "projection_matrix",
-            format!("P[0,3] must be -fx * baseline < 0 for the right camera (baseline {baseline})"),
+        return Err(format!(
+            "P[0,3] must be -fx * baseline < 0 for the right camera (baseline {baseline}); \
+             are the left and right cameras swapped?"
         ));
     }
+    for (which, r) in [("left", r_left), ("right", r_right)] {
+        crate::pose::check_rotation(r, "R")
+            .map_err(|e| format!("the {which} rectification rotation R: {e}"))?;
+    }
     // p_rect_r = p_rect_l - (B, 0, 0) and p_rect = R p_cam, so p_r = Rrᵀ (Rl p_l - (B, 0, 0)).
-    let rot = rr.transpose() * rl;
-    let t = rr.transpose() * nalgebra::Vector3::new(-baseline, 0.0, 0.0);
-    StereoRig::from_isometry(lc, rc, crate::pose::iso_from_rt(&rot, &t))
-        .map_err(|e| ry.err("projection_matrix", e.to_string()))
+    let rot = r_right.transpose() * r_left;
+    let t = r_right.transpose() * nalgebra::Vector3::new(-baseline, 0.0, 0.0);
+    StereoRig::from_isometry(left, right, crate::pose::iso_from_rt(&rot, &t))
+        .map_err(|e| e.to_string())
 }
 
 /// Reads a calibration file; `format` overrides detection. `width`/`height` are required for

@@ -109,7 +109,7 @@ enum Command {
     ///
     /// The Python package's `stereovo run` also takes --plot OUT.png (matplotlib, extra
     /// [plot]) and --rerun OUT.rrd (extra [rerun]).
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Render the embedded synthetic sequence (the paper's rig), run it, print the error.
     Demo(DemoArgs),
     /// Draw a trajectory: provided by the Python package (`pip install stereovo-rs[plot]`).
@@ -128,9 +128,21 @@ pub(crate) struct RunArgs {
     /// A recording with its own images, times and calibration: an EuRoC/TUM-VI ASL folder
     /// (`mav0/` or its parent), a KITTI odometry sequence folder (calib.txt, image_0/ and
     /// image_1/ or image_l/ and image_r/, optional times.txt), or a KITTI raw `_sync` drive
-    /// (image_00/, image_01/, calibrated by ../calib_cam_to_cam.txt). Without it, give --calib,
-    /// --left and --right.
+    /// (image_00/, image_01/, calibrated by ../calib_cam_to_cam.txt), a ROS 1 .bag, a ROS 2
+    /// bag folder (metadata.yaml; sqlite3 or MCAP) or a .mcap file (calibrated by the
+    /// CameraInfo beside the image topics, or --calib). Without it, give --calib, --left and
+    /// --right.
     source: Option<PathBuf>,
+    /// A bag's left image topic (default: the bag's one pair of left/right image topics).
+    #[arg(long, requires = "source")]
+    left_topic: Option<String>,
+    /// A bag's right image topic (default: the left topic with left→right, cam0→cam1, …).
+    #[arg(long, requires = "source")]
+    right_topic: Option<String>,
+    /// Largest left-right header stamp difference that pairs two messages (s; default: half
+    /// the median left frame period).
+    #[arg(long, requires = "source")]
+    max_stamp_diff: Option<f64>,
     /// Calibration: KITTI calib.txt (P0/P1, labelled or the two unlabelled lines), OpenCV
     /// stereo YAML (cv::stereoCalibrate), Kalibr camchain, a ROS camera_info (with
     /// --calib-right), or a stereovo rig file (.toml/.yaml).
@@ -289,7 +301,7 @@ fn status_summary(statuses: &[TrackingStatus], unreadable: usize) -> String {
 
 fn dispatch(cmd: Command) -> Result<()> {
     match cmd {
-        Command::Run(a) => run::run(a),
+        Command::Run(a) => run::run(*a),
         Command::Demo(a) => demo(a),
         Command::Eval(a) => eval(a),
         Command::Params(a) => params(a),

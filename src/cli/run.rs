@@ -12,11 +12,15 @@ use crate::error::{Error, Result};
 use crate::image::load_gray;
 use crate::pipeline::StereoOdometry;
 use crate::pose::Pose;
+use crate::recording::{open_recording_with, CalibOverride, ImageRef, Recording, RecordingOptions};
 use crate::trajectory::{load_trajectory, TrajectoryFormat, TrajectoryWriter};
 
 pub(super) fn run(a: RunArgs) -> Result<()> {
     let RunArgs {
         source,
+        left_topic,
+        right_topic,
+        max_stamp_diff,
         calib,
         calib_format,
         calib_right,
@@ -35,13 +39,25 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
         tuning,
     } = a;
     let mut warnings: Vec<String> = Vec::new();
-    // A recording brings its images, times and calibration (--calib overrides the latter).
-    let recording = source
+    let fmt = calib_format
         .as_deref()
-        .map(crate::recording::open_recording)
+        .map(str::parse::<CalibFormat>)
         .transpose()?;
-    let (lefts, rights, recorded_times) = match &recording {
-        Some(r) => {
+    // A recording brings its images, times and calibration (--calib overrides the latter);
+    // two folders of images are a recording of their own, timed by the frame index.
+    let recording = match &source {
+        Some(src) => {
+            let opts = RecordingOptions {
+                left_topic,
+                right_topic,
+                max_stamp_diff,
+                calib: calib.map(|path| CalibOverride {
+                    path,
+                    format: fmt,
+                    right: calib_right,
+                }),
+            };
+            let r = open_recording_with(src, &opts)?;
             if !r.unpaired.is_empty() {
                 let w = format!(
                     "{} frames without a partner in the other camera were left out (first: {})",
@@ -51,55 +67,47 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
                 eprintln!("warning: {w}");
                 warnings.push(w);
             }
-            let l: Vec<PathBuf> = r.pairs.iter().map(|p| p.left.clone()).collect();
-            let rr: Vec<PathBuf> = r.pairs.iter().map(|p| p.right.clone()).collect();
-            let t: Vec<f64> = r.pairs.iter().map(|p| p.time).collect();
-            (l, rr, Some(t))
+            r
         }
         None => {
             let need = |v: &Option<PathBuf>, flag: &str| {
                 v.clone().ok_or_else(|| {
                     Error::InvalidInput(format!(
-                        "give a recording (stereovo run SOURCE) or --calib, --left and --right                          ({flag} is missing)"
+                        "give a recording (stereovo run SOURCE) or --calib, --left and --right \
+                         ({flag} is missing)"
                     ))
                 })
             };
-            need(&calib, "--calib")?;
-            (
-                crate::recording::list_images(&need(&left, "--left")?)?,
-                crate::recording::list_images(&need(&right, "--right")?)?,
-                None,
-            )
+            let c = need(&calib, "--calib")?;
+            let lefts = crate::recording::list_images(&need(&left, "--left")?)?;
+            let rights = crate::recording::list_images(&need(&right, "--right")?)?;
+            if lefts.len() != rights.len() {
+                return Err(Error::InvalidInput(format!(
+                    "{} left images but {} right images",
+                    lefts.len(),
+                    rights.len()
+                )));
+            }
+            let rig = match calib_right {
+                Some(r) => crate::calib::load_ros_pair(&c, &r)?,
+                None => {
+                    let first = load_gray(&lefts[0])?;
+                    load_rig(&c, fmt, Some((first.width(), first.height())))?
+                }
+            };
+            Recording::from_image_lists(rig, lefts, rights)?
         }
     };
-    if lefts.len() != rights.len() {
-        return Err(Error::InvalidInput(format!(
-            "{} left images but {} right images",
-            lefts.len(),
-            rights.len()
-        )));
-    }
-    let n = max_frames.map_or(lefts.len(), |m| m.min(lefts.len()));
-    let fmt = calib_format
-        .as_deref()
-        .map(str::parse::<CalibFormat>)
-        .transpose()?;
-    let rig = match (&calib, calib_right, &recording) {
-        (Some(c), Some(r), _) => crate::calib::load_ros_pair(c, &r)?,
-        (Some(c), None, _) => {
-            let first = load_gray(&lefts[0])?;
-            load_rig(c, fmt, Some((first.width(), first.height())))?
-        }
-        (None, _, Some(r)) => r.rig,
-        (None, _, None) => missing_calib()?,
-    };
+    let rig = recording.rig;
+    let n = max_frames.map_or(recording.pairs.len(), |m| m.min(recording.pairs.len()));
     if let Some(w) = crate::calib::principal_point_check(&rig)? {
         eprintln!("warning: {w}");
         warnings.push(w);
     }
-    let stamps = match recorded_times {
-        Some(t) if times.is_none() && rate.is_none() && !mtime => t,
-        _ => frame_times(&lefts, times.as_deref(), rate, mtime)?,
+    let stamps = if times.is_none() && rate.is_none() && !mtime && source.is_some() {
+        recording.pairs.iter().map(|p| p.time).collect()
+    } else {
+        frame_times(&recording, times.as_deref(), rate, mtime)?
     };
     let params = tuning.params()?;
     let mut vo = StereoOdometry::new(&rig, &params)?;
@@ -141,8 +149,11 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
     let mut skipped = 0;
     let mut checks = crate::pipeline::CheckCounts::default();
     let t_all = Instant::now();
-    for i in start..n {
-        let pair = load_gray(&lefts[i]).and_then(|l| load_gray(&rights[i]).map(|r| (l, r)));
+    let mut reader = recording.read_pairs(start);
+    for (i, &stamp) in stamps.iter().enumerate().take(n).skip(start) {
+        let pair = reader
+            .next()
+            .unwrap_or_else(|| Err(Error::InvalidInput(format!("pair {i} could not be read"))));
         let (l, r) = match pair {
             Ok(p) => p,
             Err(e) => match on_bad_image {
@@ -153,7 +164,7 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
                     // Line i of the trajectory stays frame i: the extrapolated pose.
                     vo.skip_frame();
                     let pose = *vo.trajectory().last().unwrap_or(&Pose::identity());
-                    writer.write(&pose, stamps[i])?;
+                    writer.write(&pose, stamp)?;
                     if let Some(w) = log_w.as_mut() {
                         w.unreadable(i)?;
                     }
@@ -183,7 +194,7 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
         let pose = *vo.trajectory().last().unwrap_or(&Pose::identity());
         // On resume the restart frame's pose is already in the file.
         if !(i == start && start > 0) {
-            writer.write(&pose, stamps[i])?;
+            writer.write(&pose, stamp)?;
             if let Some(w) = log_w.as_mut() {
                 w.row(i, est.as_ref(), ms)?;
             }
@@ -214,26 +225,34 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
-/// No recording and no --calib (checked earlier; kept as an error, not a panic).
-fn missing_calib() -> Result<crate::camera::StereoRig> {
-    Err(Error::InvalidInput("no calibration: give --calib".into()))
-}
-
 /// One timestamp per frame: from times.txt, a rate, file modification times, or the index.
 fn frame_times(
-    images: &[PathBuf],
+    rec: &Recording,
     times: Option<&Path>,
     rate: Option<f64>,
     mtime: bool,
 ) -> Result<Vec<f64>> {
+    let images: Vec<&PathBuf> = rec
+        .pairs
+        .iter()
+        .filter_map(|p| match &p.left {
+            ImageRef::File(f) => Some(f),
+            _ => None,
+        })
+        .collect();
+    if mtime && images.len() != rec.pairs.len() {
+        return Err(Error::InvalidInput(
+            "--mtime needs image files; a bag's messages carry their own stamps".into(),
+        ));
+    }
     if let Some(p) = times {
-        return crate::recording::read_times(p, images.len());
+        return crate::recording::read_times(p, rec.pairs.len());
     }
     if let Some(r) = rate {
         if !(r > 0.0 && r.is_finite()) {
             return Err(Error::param("rate", format!("must be > 0, got {r}")));
         }
-        return Ok((0..images.len()).map(|i| i as f64 / r).collect());
+        return Ok((0..rec.pairs.len()).map(|i| i as f64 / r).collect());
     }
     if mtime {
         return images
@@ -247,7 +266,7 @@ fn frame_times(
             })
             .collect();
     }
-    Ok((0..images.len()).map(|i| i as f64).collect())
+    Ok((0..rec.pairs.len()).map(|i| i as f64).collect())
 }
 
 fn partial_path(out: &Path) -> PathBuf {

@@ -28,6 +28,13 @@ create_exception!(
     "An image file could not be decoded."
 );
 
+create_exception!(
+    stereovo_rs,
+    BagError,
+    StereoVOError,
+    "A ROS bag or MCAP file could not be read as a stereo recording."
+);
+
 pub(super) fn to_py(e: Error) -> PyErr {
     let msg = e.to_string();
     match e {
@@ -38,6 +45,7 @@ pub(super) fn to_py(e: Error) -> PyErr {
         Error::Parse { .. } => ParseError::new_err(msg),
         Error::Io { .. } => PyOSError::new_err(msg),
         Error::ImageDecode { .. } => ImageDecodeError::new_err(msg),
+        Error::Bag { .. } => BagError::new_err(msg),
         Error::Estimation(_) => EstimationError::new_err(msg),
     }
 }

@@ -54,6 +54,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("EstimationError", py.get_type::<EstimationError>())?;
     m.add("ParseError", py.get_type::<ParseError>())?;
     m.add("ImageDecodeError", py.get_type::<ImageDecodeError>())?;
+    m.add("BagError", py.get_type::<BagError>())?;
     m.add_class::<PyCamera>()?;
     m.add_class::<PyStereoRig>()?;
     m.add_class::<PyParams>()?;
@@ -72,6 +73,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyStereoOdometry>()?;
     m.add_class::<PyEvaluation>()?;
     m.add_class::<PyRecording>()?;
+    m.add_class::<PyRecordingIter>()?;
     m.add_function(wrap_pyfunction!(estimate_pose, m)?)?;
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;

@@ -8,21 +8,57 @@
 //!   (one time in s per frame; else the frame index);
 //! - a KITTI raw `…_drive_NNNN_sync` folder: `image_00/data` + `image_01/data` (rectified grey
 //!   cameras) with their `timestamps.txt`, calibrated by `../calib_cam_to_cam.txt`
-//!   (`P_rect_00`, `P_rect_01`, `S_rect_00`).
+//!   (`P_rect_00`, `P_rect_01`, `S_rect_00`);
+//! - a ROS 1 `.bag`, a ROS 2 bag folder (`metadata.yaml`; sqlite3 or MCAP storage) or a `.mcap`
+//!   file, with the left/right image topics found by name or given (see [`bag`]-module docs in
+//!   `recording/bag/mod.rs`), paired by header stamp and calibrated by their `CameraInfo`.
+//!
+//! A recording lists its pairs; [`Recording::read_pairs`] decodes them in order (a bag on a
+//! second thread, which walks it once).
+
+#[cfg(feature = "bags")]
+mod bag;
 
 use std::path::{Path, PathBuf};
+#[cfg(feature = "bags")]
+use std::sync::Arc;
 
 use crate::calib::load_asl_rig;
 use crate::camera::StereoRig;
 use crate::error::{Error, Result};
+use crate::image::{load_gray, GrayImage};
+
+/// Where one image of a recording is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ImageRef {
+    /// An image file.
+    File(PathBuf),
+    /// A message of a bag: its topic and its number in the bag's storage order.
+    Message {
+        /// The topic.
+        topic: String,
+        /// The message's number among all of the bag's messages, in storage order.
+        index: u64,
+    },
+}
+
+impl std::fmt::Display for ImageRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::File(p) => write!(f, "{}", p.display()),
+            Self::Message { topic, index } => write!(f, "{topic} (message {index})"),
+        }
+    }
+}
 
 /// One stereo pair of a recording.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedPair {
-    /// The left image file.
-    pub left: PathBuf,
-    /// The right image file.
-    pub right: PathBuf,
+    /// The left image.
+    pub left: ImageRef,
+    /// The right image.
+    pub right: ImageRef,
     /// Time of the left image (s).
     pub time: f64,
 }
@@ -31,25 +67,180 @@ pub struct RecordedPair {
 #[derive(Debug, Clone)]
 #[non_exhaustive]
 pub struct Recording {
-    /// What the source was recognised as (`"asl"`, `"kitti"` or `"kitti_raw"`).
+    /// What the source was recognised as: `"asl"`, `"kitti"`, `"kitti_raw"`, `"rosbag1"`,
+    /// `"rosbag2_sqlite3"`, `"rosbag2_mcap"` or `"mcap"`.
     pub kind: &'static str,
-    /// The calibration that came with it.
+    /// The calibration that came with it (or the one given in [`RecordingOptions::calib`]).
     pub rig: StereoRig,
     /// The stereo pairs, in time order.
     pub pairs: Vec<RecordedPair>,
-    /// Frames of either camera left without a partner, as `camN: timestamp (ns)`.
+    /// Frames of either camera left without a partner, as `camera: timestamp (ns)`.
     pub unpaired: Vec<String>,
+    #[cfg(feature = "bags")]
+    bag: Option<Arc<bag::Bag>>,
+}
+
+/// A calibration file that replaces the recording's own.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct CalibOverride {
+    /// The file (any format `stereovo run --calib` reads).
+    pub path: PathBuf,
+    /// Its format, when not detected.
+    pub format: Option<crate::calib::CalibFormat>,
+    /// The right camera's ROS camera_info file, when `path` is the left one's.
+    pub right: Option<PathBuf>,
+}
+
+impl CalibOverride {
+    /// A calibration file, format detected.
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        Self {
+            path: path.into(),
+            format: None,
+            right: None,
+        }
+    }
+}
+
+/// How to open a recording; the defaults detect everything.
+#[derive(Debug, Clone, Default, PartialEq)]
+#[non_exhaustive]
+pub struct RecordingOptions {
+    /// A bag's left image topic (found by name when not given).
+    pub left_topic: Option<String>,
+    /// A bag's right image topic (found by name, or from the left one, when not given).
+    pub right_topic: Option<String>,
+    /// Largest left-right stamp difference that pairs (s); half the median left frame period
+    /// when not given.
+    pub max_stamp_diff: Option<f64>,
+    /// A calibration that replaces the recording's (which then need not have one).
+    pub calib: Option<CalibOverride>,
+}
+
+/// What an opener found, before the calibration is settled.
+struct Opened {
+    kind: &'static str,
+    rig: Option<StereoRig>,
+    pairs: Vec<RecordedPair>,
+    unpaired: Vec<String>,
+    #[cfg(feature = "bags")]
+    bag: Option<Arc<bag::Bag>>,
+}
+
+impl Opened {
+    fn files(
+        kind: &'static str,
+        rig: Option<StereoRig>,
+        pairs: Vec<RecordedPair>,
+        unpaired: Vec<String>,
+    ) -> Self {
+        Self {
+            kind,
+            rig,
+            pairs,
+            unpaired,
+            #[cfg(feature = "bags")]
+            bag: None,
+        }
+    }
 }
 
 /// Opens the recording at `path`, recognised from its layout.
 pub fn open_recording(path: &Path) -> Result<Recording> {
+    open_recording_with(path, &RecordingOptions::default())
+}
+
+/// Opens the recording at `path` with topics, stamp tolerance or calibration given.
+pub fn open_recording_with(path: &Path, opts: &RecordingOptions) -> Result<Recording> {
+    if let Some(v) = opts.max_stamp_diff {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(Error::param(
+                "max_stamp_diff",
+                format!("must be > 0 s, got {v}"),
+            ));
+        }
+    }
+    let o = detect(path, opts)?;
+    let rig = match (&opts.calib, o.rig) {
+        (Some(c), _) => match &c.right {
+            Some(r) => crate::calib::load_ros_pair(&c.path, r)?,
+            None => {
+                let (w, h) = o.first_size()?;
+                crate::calib::load_rig(&c.path, c.format, Some((w, h)))?
+            }
+        },
+        (None, Some(rig)) => rig,
+        (None, None) => {
+            return Err(Error::InvalidInput(format!(
+                "{}: no calibration; give one (--calib FILE)",
+                path.display()
+            )))
+        }
+    };
+    Ok(Recording {
+        kind: o.kind,
+        rig,
+        pairs: o.pairs,
+        unpaired: o.unpaired,
+        #[cfg(feature = "bags")]
+        bag: o.bag,
+    })
+}
+
+impl Opened {
+    /// The size of the first left image, which calibrations without one need.
+    fn first_size(&self) -> Result<(usize, usize)> {
+        let first = self
+            .pairs
+            .first()
+            .ok_or_else(|| Error::InvalidInput("a recording without pairs".into()))?;
+        let img = match &first.left {
+            ImageRef::File(p) => load_gray(p)?,
+            #[cfg(feature = "bags")]
+            ImageRef::Message { .. } => match &self.bag {
+                Some(b) => {
+                    b.stream(&self.pairs[..1], 0)
+                        .recv()
+                        .map_err(|_| {
+                            Error::InvalidInput("the first pair could not be read".into())
+                        })??
+                        .0
+                }
+                None => return Err(Error::InvalidInput("a message without its bag".into())),
+            },
+            #[cfg(not(feature = "bags"))]
+            ImageRef::Message { .. } => {
+                return Err(Error::InvalidInput("a message without its bag".into()))
+            }
+        };
+        Ok((img.width(), img.height()))
+    }
+}
+
+fn detect(path: &Path, opts: &RecordingOptions) -> Result<Opened> {
+    #[cfg(feature = "bags")]
+    if let Some(o) = bag::open(path, opts)? {
+        return Ok(o);
+    }
+    #[cfg(not(feature = "bags"))]
+    if path.join("metadata.yaml").is_file()
+        || path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("bag") || e.eq_ignore_ascii_case("mcap"))
+    {
+        return Err(Error::InvalidInput(format!(
+            "{}: ROS bags and MCAP need stereovo built with the `bags` feature",
+            path.display()
+        )));
+    }
     for root in [path.join("mav0"), path.to_path_buf()] {
         if root.join("cam0/data.csv").is_file() {
             return open_asl(&root);
         }
     }
     if path.join("image_00/data").is_dir() && path.join("image_01/data").is_dir() {
-        return open_kitti_raw(path);
+        return open_kitti_raw(path, opts.calib.is_some());
     }
     if path.join("calib.txt").is_file() {
         for (l, r) in [("image_0", "image_1"), ("image_l", "image_r")] {
@@ -60,13 +251,104 @@ pub fn open_recording(path: &Path) -> Result<Recording> {
     }
     Err(Error::InvalidInput(format!(
         "{}: not a recording this version reads (an EuRoC/TUM-VI ASL folder: mav0/cam0/data.csv \
-         and mav0/cam1/data.csv; or a KITTI odometry sequence: calib.txt with image_0/ and \
-         image_1/); for two folders of images use --calib, --left and --right",
+         and mav0/cam1/data.csv; a KITTI odometry sequence: calib.txt with image_0/ and \
+         image_1/; a KITTI raw _sync drive; a ROS 1 .bag, a ROS 2 bag folder with \
+         metadata.yaml, or a .mcap file); for two folders of images use --calib, --left and \
+         --right",
         path.display()
     )))
 }
 
-fn open_kitti(root: &Path, l: &str, r: &str) -> Result<Recording> {
+/// A reader of a recording's pairs in order (see [`Recording::read_pairs`]).
+pub struct PairReader {
+    files: Vec<(PathBuf, PathBuf)>,
+    next: usize,
+    #[cfg(feature = "bags")]
+    rx: Option<std::sync::mpsc::Receiver<Result<(GrayImage, GrayImage)>>>,
+}
+
+impl Iterator for PairReader {
+    type Item = Result<(GrayImage, GrayImage)>;
+    fn next(&mut self) -> Option<Self::Item> {
+        #[cfg(feature = "bags")]
+        if let Some(rx) = &self.rx {
+            return rx.recv().ok();
+        }
+        let (l, r) = self.files.get(self.next)?;
+        self.next += 1;
+        Some(load_gray(l).and_then(|l| load_gray(r).map(|r| (l, r))))
+    }
+}
+
+impl Recording {
+    /// Two equally long lists of image files as a recording, timed by the frame index.
+    pub fn from_image_lists(
+        rig: StereoRig,
+        lefts: Vec<PathBuf>,
+        rights: Vec<PathBuf>,
+    ) -> Result<Self> {
+        if lefts.len() != rights.len() {
+            return Err(Error::InvalidInput(format!(
+                "{} left images but {} right images",
+                lefts.len(),
+                rights.len()
+            )));
+        }
+        let o = folder_recording("images", Some(rig), lefts, rights, None);
+        Ok(Self {
+            kind: o.kind,
+            rig,
+            pairs: o.pairs,
+            unpaired: o.unpaired,
+            #[cfg(feature = "bags")]
+            bag: None,
+        })
+    }
+
+    /// The pairs from `start` on, decoded in order: one result per pair (an unreadable image
+    /// is an `Err` for its pair, and the reading goes on).
+    pub fn read_pairs(&self, start: usize) -> PairReader {
+        #[cfg(feature = "bags")]
+        if let Some(b) = &self.bag {
+            return PairReader {
+                files: Vec::new(),
+                next: start,
+                rx: Some(b.stream(&self.pairs, start)),
+            };
+        }
+        let files = self
+            .pairs
+            .iter()
+            .skip(start)
+            .map(|p| match (&p.left, &p.right) {
+                (ImageRef::File(l), ImageRef::File(r)) => (l.clone(), r.clone()),
+                // Only bags hold messages, and they read above.
+                (l, r) => (PathBuf::from(l.to_string()), PathBuf::from(r.to_string())),
+            })
+            .collect();
+        PairReader {
+            files,
+            next: 0,
+            #[cfg(feature = "bags")]
+            rx: None,
+        }
+    }
+
+    /// Pair `i`, decoded (a bag is read up to it: iterate with [`Recording::read_pairs`]).
+    pub fn read_pair(&self, i: usize) -> Result<(GrayImage, GrayImage)> {
+        if i >= self.pairs.len() {
+            return Err(Error::InvalidInput(format!(
+                "pair {i} of a recording of {}",
+                self.pairs.len()
+            )));
+        }
+        self.read_pairs(i)
+            .next()
+            .unwrap_or_else(|| Err(Error::InvalidInput(format!("pair {i} could not be read"))))
+    }
+}
+
+fn open_kitti(root: &Path, l: &str, r: &str) -> Result<Opened> {
     let (lefts, rights) = image_folders(root, l, r)?;
     let first = crate::image::load_gray(&lefts[0])?;
     let rig = crate::calib::load_rig(
@@ -79,7 +361,7 @@ fn open_kitti(root: &Path, l: &str, r: &str) -> Result<Recording> {
         .is_file()
         .then(|| read_times(&times_path, lefts.len()))
         .transpose()?;
-    Ok(folder_recording("kitti", rig, lefts, rights, times))
+    Ok(folder_recording("kitti", Some(rig), lefts, rights, times))
 }
 
 /// The images of `root/l` and `root/r`, which must hold as many.
@@ -99,24 +381,23 @@ fn image_folders(root: &Path, l: &str, r: &str) -> Result<(Vec<PathBuf>, Vec<Pat
 /// A recording of image folders paired by order, timed by `times` (the frame index without).
 fn folder_recording(
     kind: &'static str,
-    rig: StereoRig,
+    rig: Option<StereoRig>,
     lefts: Vec<PathBuf>,
     rights: Vec<PathBuf>,
     times: Option<Vec<f64>>,
-) -> Recording {
+) -> Opened {
     let times = times.unwrap_or_else(|| (0..lefts.len()).map(|i| i as f64).collect());
     let pairs = lefts
         .into_iter()
         .zip(rights)
         .zip(times)
-        .map(|((left, right), time)| RecordedPair { left, right, time })
+        .map(|((left, right), time)| RecordedPair {
+            left: ImageRef::File(left),
+            right: ImageRef::File(right),
+            time,
+        })
         .collect();
-    Recording {
-        kind,
-        rig,
-        pairs,
-        unpaired: Vec::new(),
-    }
+    Opened::files(kind, rig, pairs, Vec::new())
 }
 
 /// EuRoC's ground truth, `mav0/state_groundtruth_estimate0/data.csv` (`timestamp [ns],
@@ -175,7 +456,7 @@ pub fn load_euroc_groundtruth(csv: &Path) -> Result<(Vec<crate::pose::Pose>, Vec
     Ok((poses, times))
 }
 
-fn open_kitti_raw(drive: &Path) -> Result<Recording> {
+fn open_kitti_raw(drive: &Path, calib_given: bool) -> Result<Opened> {
     let name = drive
         .canonicalize()
         .ok()
@@ -189,7 +470,7 @@ fn open_kitti_raw(drive: &Path) -> Result<Recording> {
         )));
     }
     let calib = drive.join("../calib_cam_to_cam.txt");
-    if !calib.is_file() {
+    if !calib.is_file() && !calib_given {
         return Err(Error::InvalidInput(format!(
             "{}: a KITTI raw drive is calibrated by calib_cam_to_cam.txt in the folder above it \
              (the date folder), not found at {}",
@@ -197,7 +478,9 @@ fn open_kitti_raw(drive: &Path) -> Result<Recording> {
             calib.display()
         )));
     }
-    let rig = parse_cam_to_cam(&calib)?;
+    let rig = (!calib_given)
+        .then(|| parse_cam_to_cam(&calib))
+        .transpose()?;
     let (lefts, rights) = image_folders(drive, "image_00/data", "image_01/data")?;
     let stamps = drive.join("image_00/timestamps.txt");
     let times = stamps
@@ -399,7 +682,7 @@ fn parse_err(path: &Path, line: usize, reason: &str) -> Error {
     }
 }
 
-fn open_asl(root: &Path) -> Result<Recording> {
+fn open_asl(root: &Path) -> Result<Opened> {
     let (c0, c1) = (root.join("cam0"), root.join("cam1"));
     if !c1.join("data.csv").is_file() {
         return Err(Error::InvalidInput(format!(
@@ -409,30 +692,39 @@ fn open_asl(root: &Path) -> Result<Recording> {
     }
     let rig = load_asl_rig(&c0.join("sensor.yaml"), &c1.join("sensor.yaml"))?;
     let (left, right) = (read_csv(&c0)?, read_csv(&c1)?);
-    let (pairs, unpaired) = pair_by_time(&left, &right);
+    let (pairs, unpaired) = pair_by_time(&left, &right, None, ("cam0", "cam1"));
     if pairs.is_empty() {
         return Err(Error::InvalidInput(format!(
             "{}: no cam0 frame has a cam1 frame at the same time",
             root.display()
         )));
     }
-    Ok(Recording {
-        kind: "asl",
-        rig,
-        pairs,
-        unpaired,
-    })
+    let pairs = pairs
+        .into_iter()
+        .map(|(t, l, r)| RecordedPair {
+            left: ImageRef::File(l),
+            right: ImageRef::File(r),
+            time: t as f64 * 1e-9,
+        })
+        .collect();
+    Ok(Opened::files("asl", Some(rig), pairs, unpaired))
 }
 
-/// Pairs each left frame with the nearest right frame within half the median left frame
-/// period (exact stamps always pair); each right frame pairs at most once.
-fn pair_by_time(
-    left: &[(i64, PathBuf)],
-    right: &[(i64, PathBuf)],
-) -> (Vec<RecordedPair>, Vec<String>) {
-    let mut gaps: Vec<i64> = left.windows(2).map(|w| w[1].0 - w[0].0).collect();
-    gaps.sort_unstable();
-    let tol = gaps.get(gaps.len() / 2).map_or(0, |g| g / 2);
+/// Pairs each left frame (`(stamp ns, item)`, sorted by stamp) with the nearest right frame
+/// within `tol` ns (default: half the median left frame period; exact stamps always pair);
+/// each right frame pairs at most once. Returns `(left stamp, left, right)` and the unpaired
+/// frames as `name: stamp`.
+fn pair_by_time<T: Clone>(
+    left: &[(i64, T)],
+    right: &[(i64, T)],
+    tol: Option<i64>,
+    names: (&str, &str),
+) -> (Vec<(i64, T, T)>, Vec<String>) {
+    let tol = tol.unwrap_or_else(|| {
+        let mut gaps: Vec<i64> = left.windows(2).map(|w| w[1].0 - w[0].0).collect();
+        gaps.sort_unstable();
+        gaps.get(gaps.len() / 2).map_or(0, |g| g / 2)
+    });
     let mut used = vec![false; right.len()];
     let (mut pairs, mut unpaired) = (Vec::new(), Vec::new());
     let mut j = 0;
@@ -448,18 +740,14 @@ fn pair_by_time(
         match best {
             Some(k) if (right[k].0 - t).abs() <= tol => {
                 used[k] = true;
-                pairs.push(RecordedPair {
-                    left: lp.clone(),
-                    right: right[k].1.clone(),
-                    time: *t as f64 * 1e-9,
-                });
+                pairs.push((*t, lp.clone(), right[k].1.clone()));
             }
-            _ => unpaired.push(format!("cam0: {t}")),
+            _ => unpaired.push(format!("{}: {t}", names.0)),
         }
     }
     for (k, (t, _)) in right.iter().enumerate() {
         if !used[k] {
-            unpaired.push(format!("cam1: {t}"));
+            unpaired.push(format!("{}: {t}", names.1));
         }
     }
     (pairs, unpaired)
@@ -491,10 +779,10 @@ mod tests {
         let ms = 1_000_000;
         let left = cam(&[0, 50 * ms, 100 * ms, 150 * ms]);
         let right = cam(&[ms, 51 * ms, 151 * ms, 180 * ms]);
-        let (pairs, unpaired) = pair_by_time(&left, &right);
+        let (pairs, unpaired) = pair_by_time(&left, &right, None, ("cam0", "cam1"));
         let got: Vec<(String, String)> = pairs
             .iter()
-            .map(|p| (p.left.display().to_string(), p.right.display().to_string()))
+            .map(|p| (p.1.display().to_string(), p.2.display().to_string()))
             .collect();
         assert_eq!(
             got,
@@ -506,6 +794,6 @@ mod tests {
             .map(|(a, b)| (a.to_string(), b.to_string()))
         );
         assert_eq!(unpaired, ["cam0: 100000000", "cam1: 180000000"]);
-        assert!((pairs[1].time - 0.05).abs() < 1e-12);
+        assert_eq!(pairs[1].0, 50 * ms);
     }
 }
