@@ -446,7 +446,7 @@ fn the_kitti_subset_as_a_recording() {
 
 /// A KITTI raw `_sync` drive (image_00/data, image_01/data, timestamps.txt) under a date folder
 /// with calib_cam_to_cam.txt runs like its image folders; without the calibration beside it,
-/// and for an `_extract` drive, the error names what is missing.
+/// the error names what is missing.
 #[test]
 fn a_kitti_raw_drive_runs_like_the_image_folders() {
     let (rig, seq) = {
@@ -555,12 +555,154 @@ fn a_kitti_raw_drive_runs_like_the_image_folders() {
     for (pa, pb) in est.iter().zip(&folder) {
         assert!((pa.0.translation.vector - pb.0.translation.vector).norm() < 1e-8);
     }
-    // An _extract drive is refused by name.
-    let extract = date.join("2011_09_26_drive_0001_extract");
-    std::fs::rename(&drive, &extract).unwrap();
-    let e = stereovo::recording::open_recording(&extract)
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("_extract") && e.contains("_sync"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// A KITTI raw `_extract` drive: raw images through radial-tangential lenses, a toed-in right
+/// camera 1 ms late and one right frame too many, calibrated by K_0x/D_0x/S_0x/R_0x/T_0x (with
+/// a camera 0 that is not the reference, T_00 ≠ I). It pairs by time, reports the extra frame,
+/// and runs like the same images as two folders with the same rig.
+#[test]
+fn a_kitti_raw_extract_drive_pairs_by_time_and_runs_like_the_image_folders() {
+    let k = |f: f64| Camera::new(f, f, 319.5 + 2.0, 239.5 - 1.5, 640, 480).unwrap();
+    let left = k(600.0)
+        .with_distortion(Distortion::RadTan {
+            k1: -0.12,
+            k2: 0.03,
+            p1: 4e-4,
+            p2: -3e-4,
+            k3: 0.001,
+        })
+        .unwrap();
+    let right = k(604.0)
+        .with_distortion(Distortion::RadTan {
+            k1: -0.1,
+            k2: 0.02,
+            p1: -2e-4,
+            p2: 5e-4,
+            k3: 0.0,
+        })
+        .unwrap();
+    let t_right_left = iso_from_rt(&rot_y(-1f64.to_radians()), &Vector3::new(-11.0, 0.0, 0.2));
+    let rig = StereoRig::from_isometry(left, right, t_right_left).unwrap();
+    // KITTI's reference is camera 0 of the rig of four; give camera 0 a pose of its own.
+    let t00 = iso_from_rt(&rot_x(0.2f64.to_radians()), &Vector3::new(1.0, -2.0, 3.0));
+    let t01 = t_right_left * t00;
+    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
+    let poses: Vec<Isometry3<f64>> = (0..5)
+        .map(|i| {
+            iso_from_rt(
+                &rot_y((0.3 * i as f64).to_radians()),
+                &Vector3::new(0.2 * i as f64, 0.0, -20.0 + 2.0 * i as f64),
+            )
+        })
+        .collect();
+    let seq = render_sequence(
+        &paper_scene(),
+        &rig,
+        &mount,
+        &poses,
+        &RenderParams {
+            supersample: 2,
+            noise_sigma: 0.5,
+            noise_seed: 6,
+        },
+    );
+    let root = tmpdir("extract");
+    let date = root.join("2011_09_26");
+    let drive = date.join("2011_09_26_drive_0002_extract");
+    let n = seq.left.len();
+    for (cam, imgs, lag_ms, extra) in [
+        ("image_00", &seq.left, 0.0, false),
+        ("image_01", &seq.right, 1.0, true),
+    ] {
+        std::fs::create_dir_all(drive.join(cam).join("data")).unwrap();
+        let mut stamps = String::new();
+        let frames = n + extra as usize;
+        for i in 0..frames {
+            let img = &imgs[i.min(n - 1)];
+            save_gray(img, &drive.join(format!("{cam}/data/{i:010}.png"))).unwrap();
+            stamps.push_str(&format!(
+                "2011-09-26 13:02:{:012.9}\n",
+                25.0 + 0.1036 * i as f64 + lag_ms * 1e-3
+            ));
+        }
+        std::fs::write(drive.join(cam).join("timestamps.txt"), &stamps).unwrap();
+    }
+    let nums = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.12e}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let cam_lines = |c: &str, cam: &Camera, t: &Isometry3<f64>| {
+        let Distortion::RadTan { k1, k2, p1, p2, k3 } = cam.distortion else {
+            panic!("radtan expected")
+        };
+        let r = t.rotation.to_rotation_matrix();
+        let r: Vec<f64> = (0..9).map(|i| r[(i / 3, i % 3)]).collect();
+        let kk = cam.k();
+        let kk: Vec<f64> = (0..9).map(|i| kk[(i / 3, i % 3)]).collect();
+        let tv = t.translation.vector;
+        format!(
+            "S_{c}: 6.400000e+02 4.800000e+02\nK_{c}: {}\nD_{c}: {}\nR_{c}: {}\nT_{c}: {}\n",
+            nums(&kk),
+            nums(&[k1, k2, p1, p2, k3]),
+            nums(&r),
+            nums(&[tv.x, tv.y, tv.z])
+        )
+    };
+    std::fs::write(
+        date.join("calib_cam_to_cam.txt"),
+        format!(
+            "calib_time: 09-Jan-2012 13:57:47\ncorner_dist: 9.950000e-02\n{}{}",
+            cam_lines("00", &rig.left, &t00),
+            cam_lines("01", &rig.right, &t01)
+        ),
+    )
+    .unwrap();
+    let rec = stereovo::recording::open_recording(&drive).unwrap();
+    assert_eq!((rec.kind, rec.pairs.len()), ("kitti_raw", n));
+    assert_eq!(rec.unpaired.len(), 1, "{:?}", rec.unpaired);
+    assert!(rec.unpaired[0].starts_with("image_01: "));
+    let d = rec.rig.t_right_left.inverse() * t_right_left;
+    assert!(d.translation.vector.norm() < 1e-9 && d.rotation.angle() < 1e-9);
+    assert_eq!(rec.rig.left.distortion, rig.left.distortion);
+    let out = root.join("est.txt");
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        "-q",
+        drive.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    assert_eq!(code, 0);
+    let (est, _) = load_trajectory(&out).unwrap();
+    let ev = stereovo::eval::evaluate(&seq.poses, &est).unwrap();
+    assert!(ev.final_drift_percent < 2.0, "{ev}");
+    // The same images as two folders (without the extra right frame), the same rig.
+    std::fs::remove_file(drive.join(format!("image_01/data/{n:010}.png"))).unwrap();
+    std::fs::write(root.join("rig.toml"), rig_to_toml(&rec.rig)).unwrap();
+    let b = root.join("b.txt");
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        "-q",
+        "--calib",
+        root.join("rig.toml").to_str().unwrap(),
+        "--left",
+        drive.join("image_00/data").to_str().unwrap(),
+        "--right",
+        drive.join("image_01/data").to_str().unwrap(),
+        "--out",
+        b.to_str().unwrap(),
+    ]));
+    assert_eq!(code, 0);
+    let (folder, _) = load_trajectory(&b).unwrap();
+    assert_eq!(folder.len(), est.len());
+    for (pa, pb) in est.iter().zip(&folder) {
+        assert!((pa.0.translation.vector - pb.0.translation.vector).norm() < 1e-8);
+    }
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -464,11 +464,11 @@ def open_recording(
 ) -> Recording:
     """Opens the recording at `path`: an EuRoC/TUM-VI ASL folder (`mav0/` or its parent), a KITTI
     odometry sequence folder (`calib.txt`, `image_0/` + `image_1/`, optional `times.txt`), a
-    KITTI raw `_sync` drive (calibrated by `../calib_cam_to_cam.txt`), a ROS 1 `.bag`, a ROS 2
-    bag folder (`metadata.yaml`, sqlite3 or MCAP) or a `.mcap` file. For bags: `left_topic` /
-    `right_topic` (default: the one pair of left/right image topics), `max_stamp_diff` (s,
-    default half the median frame period); `calib` replaces the recording's calibration (a bag's
-    `CameraInfo`)."""
+    KITTI raw `_sync` or `_extract` drive (calibrated by `../calib_cam_to_cam.txt`), a ROS 1
+    `.bag`, a ROS 2 bag folder (`metadata.yaml`, sqlite3 or MCAP) or a `.mcap` file. For bags:
+    `left_topic` / `right_topic` (default: the one pair of left/right image topics),
+    `max_stamp_diff` (s, default half the median frame period); `calib` replaces the
+    recording's calibration (a bag's `CameraInfo`)."""
 
 def load_trajectory(path: _Path) -> npt.NDArray[np.float64]:
     """Reads a KITTI or TUM trajectory file as (N, 4, 4) poses."""

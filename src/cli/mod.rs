@@ -127,8 +127,8 @@ enum Command {
 pub(crate) struct RunArgs {
     /// A recording with its own images, times and calibration: an EuRoC/TUM-VI ASL folder
     /// (`mav0/` or its parent), a KITTI odometry sequence folder (calib.txt, image_0/ and
-    /// image_1/ or image_l/ and image_r/, optional times.txt), or a KITTI raw `_sync` drive
-    /// (image_00/, image_01/, calibrated by ../calib_cam_to_cam.txt), a ROS 1 .bag, a ROS 2
+    /// image_1/ or image_l/ and image_r/, optional times.txt), a KITTI raw `_sync` or `_extract`
+    /// drive (image_00/, image_01/, calibrated by ../calib_cam_to_cam.txt), a ROS 1 .bag, a ROS 2
     /// bag folder (metadata.yaml; sqlite3 or MCAP) or a .mcap file (calibrated by the
     /// CameraInfo beside the image topics, or --calib). Without it, give --calib, --left and
     /// --right.

@@ -8,10 +8,11 @@
 //!   (one time in s per frame; else the frame index);
 //! - a KITTI raw `…_drive_NNNN_sync` folder: `image_00/data` + `image_01/data` (rectified grey
 //!   cameras) with their `timestamps.txt`, calibrated by `../calib_cam_to_cam.txt`
-//!   (`P_rect_00`, `P_rect_01`, `S_rect_00`);
+//!   (`P_rect_00`, `P_rect_01`, `S_rect_00`); or a `…_extract` folder (raw, distorted images,
+//!   paired by their own timestamps; `K_0x`, `D_0x`, `S_0x`, `R_0x`/`T_0x` of the same file);
 //! - a ROS 1 `.bag`, a ROS 2 bag folder (`metadata.yaml`; sqlite3 or MCAP storage) or a `.mcap`
-//!   file, with the left/right image topics found by name or given (see [`bag`]-module docs in
-//!   `recording/bag/mod.rs`), paired by header stamp and calibrated by their `CameraInfo`.
+//!   file, with the left/right image topics found by name or given (`recording/bag/mod.rs`
+//!   says how), paired by header stamp and calibrated by their `CameraInfo`.
 //!
 //! A recording lists its pairs; [`Recording::read_pairs`] decodes them in order (a bag on a
 //! second thread, which walks it once).
@@ -462,13 +463,6 @@ fn open_kitti_raw(drive: &Path, calib_given: bool) -> Result<Opened> {
         .ok()
         .and_then(|p| p.file_name().map(|f| f.to_string_lossy().into_owned()))
         .unwrap_or_default();
-    if name.ends_with("_extract") {
-        return Err(Error::InvalidInput(format!(
-            "{}: an `_extract` drive holds the raw, distorted images, which this version does not \
-             read; use the `_sync` drive (rectified)",
-            drive.display()
-        )));
-    }
     let calib = drive.join("../calib_cam_to_cam.txt");
     if !calib.is_file() && !calib_given {
         return Err(Error::InvalidInput(format!(
@@ -477,6 +471,9 @@ fn open_kitti_raw(drive: &Path, calib_given: bool) -> Result<Opened> {
             drive.display(),
             calib.display()
         )));
+    }
+    if name.ends_with("_extract") {
+        return open_kitti_extract(drive, (!calib_given).then_some(calib.as_path()));
     }
     let rig = (!calib_given)
         .then(|| parse_cam_to_cam(&calib))
@@ -488,6 +485,106 @@ fn open_kitti_raw(drive: &Path, calib_given: bool) -> Result<Opened> {
         .then(|| read_datetimes(&stamps, lefts.len()))
         .transpose()?;
     Ok(folder_recording("kitti_raw", rig, lefts, rights, times))
+}
+
+/// A KITTI raw `_extract` drive: the grey cameras' raw, distorted images, each with its own
+/// `timestamps.txt` (the cameras are not synchronised frame by frame: they pair by time), and
+/// the raw calibration of `calib_cam_to_cam.txt`.
+fn open_kitti_extract(drive: &Path, calib: Option<&Path>) -> Result<Opened> {
+    let rig = calib.map(parse_cam_to_cam_raw).transpose()?;
+    let cam = |c: &str| -> Result<Vec<(i64, PathBuf)>> {
+        let images = list_images(&drive.join(c).join("data"))?;
+        let stamps = read_datetimes(&drive.join(c).join("timestamps.txt"), images.len())?;
+        let mut v: Vec<(i64, PathBuf)> = stamps
+            .iter()
+            .map(|t| (t * 1e9).round() as i64)
+            .zip(images)
+            .collect();
+        v.sort_by_key(|r| r.0);
+        Ok(v)
+    };
+    let (left, right) = (cam("image_00")?, cam("image_01")?);
+    let (pairs, unpaired) = pair_by_time(&left, &right, None, ("image_00", "image_01"));
+    if pairs.is_empty() {
+        return Err(Error::InvalidInput(format!(
+            "{}: no image_00 frame has an image_01 frame at the same time",
+            drive.display()
+        )));
+    }
+    let pairs = pairs
+        .into_iter()
+        .map(|(t, l, r)| RecordedPair {
+            left: ImageRef::File(l),
+            right: ImageRef::File(r),
+            time: t as f64 * 1e-9,
+        })
+        .collect();
+    Ok(Opened::files("kitti_raw", rig, pairs, unpaired))
+}
+
+/// The raw grey pair of a KITTI raw `calib_cam_to_cam.txt`: `K_0x` (3x3), `D_0x` (k1 k2 p1 p2
+/// k3), `S_0x` (the raw image size) and `R_0x`/`T_0x`, which map camera-0 points into camera x
+/// (x_x = R_0x x_0 + T_0x), so T_right_left = T_01 · T_00⁻¹.
+fn parse_cam_to_cam_raw(path: &Path) -> Result<StereoRig> {
+    use nalgebra::{Matrix3, Vector3};
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let name = path.display().to_string();
+    let field = |key: &str, n: usize| -> Result<Vec<f64>> {
+        let prefix = format!("{key}:");
+        let (i, line) = text
+            .lines()
+            .enumerate()
+            .find(|(_, l)| l.trim_start().starts_with(&prefix))
+            .ok_or_else(|| Error::Parse {
+                path: name.clone(),
+                line: 0,
+                field: key.into(),
+                reason: "missing (an `_extract` drive needs the raw calibration)".into(),
+            })?;
+        let v: Vec<f64> = line.trim_start()[prefix.len()..]
+            .split_whitespace()
+            .filter_map(|s| s.parse().ok())
+            .collect();
+        if v.len() != n {
+            return Err(Error::Parse {
+                path: name.clone(),
+                line: i + 1,
+                field: key.into(),
+                reason: format!("expected {n} numbers, found {}", v.len()),
+            });
+        }
+        Ok(v)
+    };
+    let camera = |c: &str| -> Result<(crate::camera::Camera, crate::pose::Pose)> {
+        let k = Matrix3::from_row_slice(&field(&format!("K_{c}"), 9)?);
+        let d = field(&format!("D_{c}"), 5)?;
+        let s = field(&format!("S_{c}"), 2)?;
+        let bad = |f: &str, e: String| Error::Parse {
+            path: name.clone(),
+            line: 0,
+            field: format!("{f}_{c}"),
+            reason: e,
+        };
+        let cam = crate::camera::Camera::from_k(&k, s[0] as usize, s[1] as usize)
+            .map_err(|e| bad("K", e.to_string()))?
+            .with_distortion(
+                crate::calib::distortion_from_coeffs(&d, "plumb_bob").map_err(|e| bad("D", e))?,
+            )
+            .map_err(|e| bad("D", e.to_string()))?;
+        let r = Matrix3::from_row_slice(&field(&format!("R_{c}"), 9)?);
+        crate::pose::check_rotation(&r, "R").map_err(|e| bad("R", e.to_string()))?;
+        let t = field(&format!("T_{c}"), 3)?;
+        let iso = crate::pose::iso_from_rt(&r, &Vector3::new(t[0], t[1], t[2]));
+        Ok((cam, crate::pose::Pose(iso)))
+    };
+    let (left, t00) = camera("00")?;
+    let (right, t01) = camera("01")?;
+    StereoRig::from_isometry(left, right, t01.0 * t00.0.inverse()).map_err(|e| Error::Parse {
+        path: name.clone(),
+        line: 0,
+        field: "T_01".into(),
+        reason: e.to_string(),
+    })
 }
 
 /// The rectified grey pair of a KITTI raw `calib_cam_to_cam.txt`: `P_rect_00`, `P_rect_01`
