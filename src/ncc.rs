@@ -88,10 +88,91 @@ impl IntegralImage {
     }
 }
 
-crate::simd::avx2_dispatch! {
-    /// One integral-image row: running sums of `row` (serial), then the previous row added
-    /// (a separate, vectorised pass). Wrapping arithmetic, see [`IntegralImage`].
-    fn integral_row(row: &[u8], prev: &[u32], cur: &mut [u32], qprev: &[u32], qcur: &mut [u32]) -> () => integral_row_impl
+/// One integral-image row: running sums of `row` plus the previous row, for the values and
+/// their squares. Wrapping arithmetic, see [`IntegralImage`]; integer sums, so the AVX2 path
+/// (eight pixels at a time) gives the same tables as the scalar one.
+fn integral_row(row: &[u8], prev: &[u32], cur: &mut [u32], qprev: &[u32], qcur: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let n = row.len();
+        if std::arch::is_x86_feature_detected!("avx2")
+            && prev.len() > n
+            && cur.len() > n
+            && qprev.len() > n
+            && qcur.len() > n
+        {
+            // SAFETY: AVX2 is present and every slice holds at least n + 1 entries.
+            unsafe { integral_row_avx2(row, prev, cur, qprev, qcur) };
+            return;
+        }
+    }
+    integral_row_impl(row, prev, cur, qprev, qcur)
+}
+
+/// [`integral_row_impl`] eight pixels at a time: an in-register prefix sum (two shifts within
+/// each 128-bit half, then the lower half's total added to the upper), the running total
+/// broadcast from the last lane, and the previous row added, all in wrapping 32-bit lanes.
+///
+/// # Safety
+/// The CPU must support AVX2, and `prev`, `cur`, `qprev`, `qcur` must hold `row.len() + 1`
+/// entries or more.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn integral_row_avx2(
+    row: &[u8],
+    prev: &[u32],
+    cur: &mut [u32],
+    qprev: &[u32],
+    qcur: &mut [u32],
+) {
+    use std::arch::x86_64::*;
+    let n = row.len();
+    cur[0] = 0;
+    qcur[0] = 0;
+    let zero = _mm256_setzero_si256();
+    let last = _mm256_set1_epi32(7);
+    let low_total = _mm256_setr_epi32(0, 0, 0, 0, 3, 3, 3, 3);
+    let prefix = |x: __m256i| {
+        let x = _mm256_add_epi32(x, _mm256_slli_si256::<4>(x));
+        let x = _mm256_add_epi32(x, _mm256_slli_si256::<8>(x));
+        let t = _mm256_blend_epi32::<0b1111_0000>(zero, _mm256_permutevar8x32_epi32(x, low_total));
+        _mm256_add_epi32(x, t)
+    };
+    let (mut cs, mut cq) = (zero, zero);
+    let mut i = 0;
+    while i + 8 <= n {
+        // SAFETY: i + 8 <= n bytes of `row`; entries i + 1 ..= i + 8 <= n of the tables.
+        unsafe {
+            let v = _mm256_cvtepu8_epi32(_mm_loadl_epi64(row.as_ptr().add(i) as *const __m128i));
+            let q = _mm256_mullo_epi32(v, v);
+            let s = _mm256_add_epi32(prefix(v), cs);
+            let sq = _mm256_add_epi32(prefix(q), cq);
+            cs = _mm256_permutevar8x32_epi32(s, last);
+            cq = _mm256_permutevar8x32_epi32(sq, last);
+            let p = _mm256_loadu_si256(prev.as_ptr().add(i + 1) as *const __m256i);
+            let pq = _mm256_loadu_si256(qprev.as_ptr().add(i + 1) as *const __m256i);
+            _mm256_storeu_si256(
+                cur.as_mut_ptr().add(i + 1) as *mut __m256i,
+                _mm256_add_epi32(s, p),
+            );
+            _mm256_storeu_si256(
+                qcur.as_mut_ptr().add(i + 1) as *mut __m256i,
+                _mm256_add_epi32(sq, pq),
+            );
+        }
+        i += 8;
+    }
+    let (mut rs, mut rq) = (
+        _mm256_cvtsi256_si32(cs) as u32,
+        _mm256_cvtsi256_si32(cq) as u32,
+    );
+    for k in i..n {
+        let v = row[k] as u32;
+        rs = rs.wrapping_add(v);
+        rq = rq.wrapping_add(v * v);
+        cur[k + 1] = rs.wrapping_add(prev[k + 1]);
+        qcur[k + 1] = rq.wrapping_add(qprev[k + 1]);
+    }
 }
 
 #[inline(always)]
@@ -618,6 +699,27 @@ mod tests {
             })
             .collect();
         GrayImage::from_vec(data, w, h).unwrap()
+    }
+
+    #[test]
+    fn integral_rows_are_the_same_on_every_path() {
+        // Odd widths exercise the scalar tail; bright rows wrap the square sums.
+        for w in [1usize, 7, 8, 9, 31, 1392] {
+            let img = noise_image(w, 3, w as u64);
+            let row = img.view().unwrap();
+            let (mut prev, mut qprev) = (vec![0u32; w + 1], vec![0u32; w + 1]);
+            for (k, (p, q)) in prev.iter_mut().zip(qprev.iter_mut()).enumerate() {
+                *p = (k as u32).wrapping_mul(2_654_435_761);
+                *q = (k as u32)
+                    .wrapping_mul(40_503)
+                    .wrapping_add(u32::MAX - 1000);
+            }
+            let (mut a, mut qa) = (vec![0u32; w + 1], vec![0u32; w + 1]);
+            let (mut b, mut qb) = (vec![0u32; w + 1], vec![0u32; w + 1]);
+            integral_row(row.row(1), &prev, &mut a, &qprev, &mut qa);
+            integral_row_impl(row.row(1), &prev, &mut b, &qprev, &mut qb);
+            assert_eq!((a, qa), (b, qb), "width {w}");
+        }
     }
 
     #[test]
