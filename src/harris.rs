@@ -180,8 +180,10 @@ impl HarrisDetector {
     fn compute_response_in(&mut self, pool: Option<&rayon::ThreadPool>, img: &ImageView<'_>) {
         use rayon::prelude::*;
         let (w, h) = (img.width(), img.height());
+        // Several bands a thread, so that a thread busy elsewhere (tracking and the matcher's
+        // set-up run beside detection) does not leave half the image waiting for it.
         let bands = pool
-            .map_or(1, |p| p.current_num_threads())
+            .map_or(1, |p| 4 * p.current_num_threads())
             .clamp(1, h.max(1));
         let rows = h.div_ceil(bands).max(1);
         match pool {

@@ -13,6 +13,8 @@ mod frontend;
 mod stereo;
 mod track;
 
+use std::mem::take;
+
 use nalgebra::{Isometry3, Matrix6};
 
 use crate::camera::StereoRig;
@@ -351,7 +353,35 @@ impl StereoOdometry {
             fe.detect_and_match(cur, range)?;
             return Ok((None, range.is_some()));
         };
-        let corrs = fe.track(reference, cur, prior)?;
+        // Tracking and detection (with the matcher's set-up) read the same new pair and nothing
+        // of each other: side by side on the pool; only matching the new corners needs both.
+        let FrameData {
+            left,
+            right,
+            feats,
+            desc,
+        } = cur;
+        let (mut harris, mut stereo) = (take(&mut fe.harris), take(&mut fe.stereo));
+        let mut corners = take(&mut fe.corners);
+        let pool = fe.pool.clone();
+        let detect = |harris: &mut _, stereo: &mut _, corners: &mut _| {
+            stereo::detect_prepared(harris, stereo, corners, pool.as_deref(), [left, right])
+        };
+        let (corrs, detected) = match pool.as_deref() {
+            Some(p) => p.install(|| {
+                rayon::join(
+                    || fe.track(reference, [left, right], feats, desc, prior),
+                    || detect(&mut harris, &mut stereo, &mut corners),
+                )
+            }),
+            None => (
+                fe.track(reference, [left, right], feats, desc, prior),
+                detect(&mut harris, &mut stereo, &mut corners),
+            ),
+        };
+        (fe.harris, fe.stereo, fe.corners) = (harris, stereo, corners);
+        let corrs = corrs?;
+        detected?;
         let tracked = corrs.len() >= 3 * fe.params.motion.min_inliers;
         if !tracked {
             cur.feats.clear();
@@ -362,7 +392,7 @@ impl StereoOdometry {
         } else {
             fe.disparity_range(&reference.feats)
         };
-        fe.detect_and_match(cur, range)?;
+        fe.match_detected(cur, range)?;
         Ok((tracked.then_some(corrs), true))
     }
 

@@ -8,8 +8,8 @@ use rayon::prelude::*;
 
 use super::frontend::{par_chunk_len, FrameData, Frontend, StereoFeature, StereoScratch};
 use crate::error::Result;
-use crate::harris::{Buckets, Corner};
-use crate::image::ImageView;
+use crate::harris::{Buckets, Corner, HarrisDetector};
+use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::StereoObs;
 use crate::ncc::StereoMatcher;
@@ -69,6 +69,32 @@ impl StereoCtx<'_> {
             desc.extend_from_slice(&s.desc);
         }
     }
+}
+
+/// Harris corners of the rectified left image into `corners` and the matcher's set-up of the
+/// pair: both independent of the tracks, so that they can run beside tracking.
+pub(super) fn detect_prepared(
+    harris: &mut HarrisDetector,
+    stereo: &mut StereoMatcher,
+    corners: &mut Vec<Corner>,
+    pool: Option<&rayon::ThreadPool>,
+    [left, right]: [&GrayImage; 2],
+) -> Result<()> {
+    let (lv, rv) = (left.view()?, right.view()?);
+    match pool {
+        // Detection and the matcher's integral images are independent: overlap them.
+        Some(pool) => pool.install(|| {
+            rayon::join(
+                || harris.detect_into_in(Some(pool), &lv, corners),
+                || stereo.set_images_in(Some(pool), &lv, &rv),
+            );
+        }),
+        None => {
+            harris.detect_into(&lv, corners);
+            stereo.set_images(&lv, &rv);
+        }
+    }
+    Ok(())
 }
 
 /// A stereo feature anchored at the whole pixel `(x, y)` of the left image: Lucas-Kanade along
@@ -143,21 +169,24 @@ impl Frontend {
         out: &mut FrameData,
         range: Option<(usize, usize)>,
     ) -> Result<()> {
+        detect_prepared(
+            &mut self.harris,
+            &mut self.stereo,
+            &mut self.corners,
+            self.pool.as_deref(),
+            [&out.left, &out.right],
+        )?;
+        self.match_detected(out, range)
+    }
+
+    /// Stereo-matches the corners [`detect_prepared`] found in `out`'s pair, as
+    /// [`Frontend::detect_and_match`] does.
+    pub(super) fn match_detected(
+        &mut self,
+        out: &mut FrameData,
+        range: Option<(usize, usize)>,
+    ) -> Result<()> {
         let (lv, rv) = (out.left.view()?, out.right.view()?);
-        let (harris, corners, stereo) = (&mut self.harris, &mut self.corners, &mut self.stereo);
-        match &self.pool {
-            // Detection and the matcher's integral images are independent: overlap them.
-            Some(pool) => pool.install(|| {
-                rayon::join(
-                    || harris.detect_into_in(Some(pool), &lv, corners),
-                    || stereo.set_images_in(Some(pool), &lv, &rv),
-                );
-            }),
-            None => {
-                harris.detect_into(&lv, corners);
-                stereo.set_images(&lv, &rv);
-            }
-        }
         if !out.feats.is_empty() {
             self.drop_occupied(&out.feats);
         }

@@ -11,7 +11,7 @@ use super::frontend::{par_chunk_len, FrameData, Frontend, StereoFeature, StereoS
 use super::stereo::anchored_feature;
 use crate::error::Result;
 use crate::harris::Buckets;
-use crate::image::ImageView;
+use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::{Correspondence, StereoObs};
 use crate::rectify::RectifiedStereo;
@@ -146,17 +146,13 @@ impl Frontend {
     pub(super) fn track(
         &mut self,
         reference: &FrameData,
-        current: &mut FrameData,
+        [left, right]: [&GrayImage; 2],
+        feats: &mut Vec<StereoFeature>,
+        desc: &mut Vec<f32>,
         prior: &Isometry3<f64>,
     ) -> Result<Vec<Correspondence>> {
         let tp = self.params.temporal;
         let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
-        let FrameData {
-            left,
-            right,
-            feats,
-            desc,
-        } = current;
         let ctx = TrackCtx {
             g: self.rect.geometry,
             tp,
