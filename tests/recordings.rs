@@ -47,12 +47,9 @@ fn sensor_yaml(cam: &Camera, t_bs: &Isometry3<f64>) -> String {
     )
 }
 
-fn args(v: &[&str]) -> Vec<String> {
-    v.iter().map(|s| s.to_string()).collect()
-}
-
-#[test]
-fn an_asl_folder_runs_like_the_image_folders() {
+/// Two 640x480 cameras through radial-tangential lenses (the left one with `k3`), their
+/// principal points off centre and focal lengths 0.7 % apart, as real pairs are.
+fn radtan_cameras(k3: f64) -> (Camera, Camera) {
     let k = |f: f64| Camera::new(f, f, 319.5 + 2.0, 239.5 - 1.5, 640, 480).unwrap();
     let left = k(600.0)
         .with_distortion(Distortion::RadTan {
@@ -60,7 +57,7 @@ fn an_asl_folder_runs_like_the_image_folders() {
             k2: 0.03,
             p1: 4e-4,
             p2: -3e-4,
-            k3: 0.0,
+            k3,
         })
         .unwrap();
     let right = k(604.0)
@@ -72,6 +69,63 @@ fn an_asl_folder_runs_like_the_image_folders() {
             k3: 0.0,
         })
         .unwrap();
+    (left, right)
+}
+
+/// `n` frames of the paper's scene seen by `rig` pitched 10° down, walking forward 2 units and
+/// sideways 0.2 a frame while turning 0.3°.
+fn render_walk(rig: &StereoRig, n: usize, seed: u64) -> stereovo::synth::SyntheticSequence {
+    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
+    let poses: Vec<Isometry3<f64>> = (0..n)
+        .map(|i| {
+            iso_from_rt(
+                &rot_y((0.3 * i as f64).to_radians()),
+                &Vector3::new(0.2 * i as f64, 0.0, -20.0 + 2.0 * i as f64),
+            )
+        })
+        .collect();
+    render_sequence(
+        &paper_scene(),
+        rig,
+        &mount,
+        &poses,
+        &RenderParams {
+            supersample: 2,
+            noise_sigma: 0.5,
+            noise_seed: seed,
+        },
+    )
+}
+
+/// `stereovo run --calib rig.toml --left drive/image_00/data --right drive/image_01/data`
+/// with `rig` written to `root/rig.toml`; its trajectory.
+fn run_folders(root: &Path, rig: &StereoRig, drive: &Path) -> Vec<stereovo::pose::Pose> {
+    std::fs::write(root.join("rig.toml"), rig_to_toml(rig)).unwrap();
+    let b = root.join("b.txt");
+    let code = main_with_args(args(&[
+        "stereovo",
+        "run",
+        "-q",
+        "--calib",
+        root.join("rig.toml").to_str().unwrap(),
+        "--left",
+        drive.join("image_00/data").to_str().unwrap(),
+        "--right",
+        drive.join("image_01/data").to_str().unwrap(),
+        "--out",
+        b.to_str().unwrap(),
+    ]));
+    assert_eq!(code, 0);
+    load_trajectory(&b).unwrap().0
+}
+
+fn args(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
+#[test]
+fn an_asl_folder_runs_like_the_image_folders() {
+    let (left, right) = radtan_cameras(0.0);
     // Right camera 11 cm to the right, toed in by 1°, as X_right = T X_left.
     let t_right_left = iso_from_rt(&rot_y(-1f64.to_radians()), &Vector3::new(-11.0, 0.0, 0.0));
     let rig = StereoRig::from_isometry(left, right, t_right_left).unwrap();
@@ -81,27 +135,8 @@ fn an_asl_folder_runs_like_the_image_folders() {
         &Vector3::new(-2.0, -6.0, 1.0),
     );
     let t_bs1 = t_bs0 * t_right_left.inverse();
-    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
     let n = 6;
-    let poses: Vec<Isometry3<f64>> = (0..n)
-        .map(|i| {
-            iso_from_rt(
-                &rot_y((0.3 * i as f64).to_radians()),
-                &Vector3::new(0.2 * i as f64, 0.0, -20.0 + 2.0 * i as f64),
-            )
-        })
-        .collect();
-    let seq = render_sequence(
-        &paper_scene(),
-        &rig,
-        &mount,
-        &poses,
-        &RenderParams {
-            supersample: 2,
-            noise_sigma: 0.5,
-            noise_seed: 5,
-        },
-    );
+    let seq = render_walk(&rig, n, 5);
     let dir = tmpdir("asl");
     let mav = dir.join("mav0");
     for (c, cam, t_bs, imgs) in [
@@ -535,23 +570,7 @@ fn a_kitti_raw_drive_runs_like_the_image_folders() {
     let ev = stereovo::eval::evaluate(&seq.poses, &est).unwrap();
     assert!(ev.final_drift_percent < 1.0, "{ev}");
     // The same images as two folders with the same calibration: the same trajectory.
-    std::fs::write(root.join("rig.toml"), rig_to_toml(&rec.rig)).unwrap();
-    let b = root.join("b.txt");
-    let code = main_with_args(args(&[
-        "stereovo",
-        "run",
-        "-q",
-        "--calib",
-        root.join("rig.toml").to_str().unwrap(),
-        "--left",
-        drive.join("image_00/data").to_str().unwrap(),
-        "--right",
-        drive.join("image_01/data").to_str().unwrap(),
-        "--out",
-        b.to_str().unwrap(),
-    ]));
-    assert_eq!(code, 0);
-    let (folder, _) = load_trajectory(&b).unwrap();
+    let folder = run_folders(&root, &rec.rig, &drive);
     for (pa, pb) in est.iter().zip(&folder) {
         assert!((pa.0.translation.vector - pb.0.translation.vector).norm() < 1e-8);
     }
@@ -564,50 +583,13 @@ fn a_kitti_raw_drive_runs_like_the_image_folders() {
 /// and runs like the same images as two folders with the same rig.
 #[test]
 fn a_kitti_raw_extract_drive_pairs_by_time_and_runs_like_the_image_folders() {
-    let k = |f: f64| Camera::new(f, f, 319.5 + 2.0, 239.5 - 1.5, 640, 480).unwrap();
-    let left = k(600.0)
-        .with_distortion(Distortion::RadTan {
-            k1: -0.12,
-            k2: 0.03,
-            p1: 4e-4,
-            p2: -3e-4,
-            k3: 0.001,
-        })
-        .unwrap();
-    let right = k(604.0)
-        .with_distortion(Distortion::RadTan {
-            k1: -0.1,
-            k2: 0.02,
-            p1: -2e-4,
-            p2: 5e-4,
-            k3: 0.0,
-        })
-        .unwrap();
+    let (left, right) = radtan_cameras(0.001);
     let t_right_left = iso_from_rt(&rot_y(-1f64.to_radians()), &Vector3::new(-11.0, 0.0, 0.2));
     let rig = StereoRig::from_isometry(left, right, t_right_left).unwrap();
     // KITTI's reference is camera 0 of the rig of four; give camera 0 a pose of its own.
     let t00 = iso_from_rt(&rot_x(0.2f64.to_radians()), &Vector3::new(1.0, -2.0, 3.0));
     let t01 = t_right_left * t00;
-    let mount = iso_from_rt(&rot_x(-10f64.to_radians()), &Vector3::zeros());
-    let poses: Vec<Isometry3<f64>> = (0..5)
-        .map(|i| {
-            iso_from_rt(
-                &rot_y((0.3 * i as f64).to_radians()),
-                &Vector3::new(0.2 * i as f64, 0.0, -20.0 + 2.0 * i as f64),
-            )
-        })
-        .collect();
-    let seq = render_sequence(
-        &paper_scene(),
-        &rig,
-        &mount,
-        &poses,
-        &RenderParams {
-            supersample: 2,
-            noise_sigma: 0.5,
-            noise_seed: 6,
-        },
-    );
+    let seq = render_walk(&rig, 5, 6);
     let root = tmpdir("extract");
     let date = root.join("2011_09_26");
     let drive = date.join("2011_09_26_drive_0002_extract");
@@ -683,23 +665,7 @@ fn a_kitti_raw_extract_drive_pairs_by_time_and_runs_like_the_image_folders() {
     assert!(ev.final_drift_percent < 2.0, "{ev}");
     // The same images as two folders (without the extra right frame), the same rig.
     std::fs::remove_file(drive.join(format!("image_01/data/{n:010}.png"))).unwrap();
-    std::fs::write(root.join("rig.toml"), rig_to_toml(&rec.rig)).unwrap();
-    let b = root.join("b.txt");
-    let code = main_with_args(args(&[
-        "stereovo",
-        "run",
-        "-q",
-        "--calib",
-        root.join("rig.toml").to_str().unwrap(),
-        "--left",
-        drive.join("image_00/data").to_str().unwrap(),
-        "--right",
-        drive.join("image_01/data").to_str().unwrap(),
-        "--out",
-        b.to_str().unwrap(),
-    ]));
-    assert_eq!(code, 0);
-    let (folder, _) = load_trajectory(&b).unwrap();
+    let folder = run_folders(&root, &rec.rig, &drive);
     assert_eq!(folder.len(), est.len());
     for (pa, pb) in est.iter().zip(&folder) {
         assert!((pa.0.translation.vector - pb.0.translation.vector).norm() < 1e-8);

@@ -504,11 +504,33 @@ fn open_kitti_extract(drive: &Path, calib: Option<&Path>) -> Result<Opened> {
         Ok(v)
     };
     let (left, right) = (cam("image_00")?, cam("image_01")?);
-    let (pairs, unpaired) = pair_by_time(&left, &right, None, ("image_00", "image_01"));
+    timed_files(
+        "kitti_raw",
+        rig,
+        drive,
+        &left,
+        &right,
+        ("image_00", "image_01"),
+    )
+}
+
+/// Two cameras' `(stamp ns, image file)` lists paired by time (see [`pair_by_time`]) as a
+/// recording; none paired is an error naming the folder and the cameras.
+fn timed_files(
+    kind: &'static str,
+    rig: Option<StereoRig>,
+    root: &Path,
+    left: &[(i64, PathBuf)],
+    right: &[(i64, PathBuf)],
+    names: (&str, &str),
+) -> Result<Opened> {
+    let (pairs, unpaired) = pair_by_time(left, right, None, names);
     if pairs.is_empty() {
         return Err(Error::InvalidInput(format!(
-            "{}: no image_00 frame has an image_01 frame at the same time",
-            drive.display()
+            "{}: no {} frame has a {} frame at the same time",
+            root.display(),
+            names.0,
+            names.1
         )));
     }
     let pairs = pairs
@@ -519,7 +541,7 @@ fn open_kitti_extract(drive: &Path, calib: Option<&Path>) -> Result<Opened> {
             time: t as f64 * 1e-9,
         })
         .collect();
-    Ok(Opened::files("kitti_raw", rig, pairs, unpaired))
+    Ok(Opened::files(kind, rig, pairs, unpaired))
 }
 
 /// The raw grey pair of a KITTI raw `calib_cam_to_cam.txt`: `K_0x` (3x3), `D_0x` (k1 k2 p1 p2
@@ -789,22 +811,7 @@ fn open_asl(root: &Path) -> Result<Opened> {
     }
     let rig = load_asl_rig(&c0.join("sensor.yaml"), &c1.join("sensor.yaml"))?;
     let (left, right) = (read_csv(&c0)?, read_csv(&c1)?);
-    let (pairs, unpaired) = pair_by_time(&left, &right, None, ("cam0", "cam1"));
-    if pairs.is_empty() {
-        return Err(Error::InvalidInput(format!(
-            "{}: no cam0 frame has a cam1 frame at the same time",
-            root.display()
-        )));
-    }
-    let pairs = pairs
-        .into_iter()
-        .map(|(t, l, r)| RecordedPair {
-            left: ImageRef::File(l),
-            right: ImageRef::File(r),
-            time: t as f64 * 1e-9,
-        })
-        .collect();
-    Ok(Opened::files("asl", Some(rig), pairs, unpaired))
+    timed_files("asl", Some(rig), root, &left, &right, ("cam0", "cam1"))
 }
 
 /// Pairs each left frame (`(stamp ns, item)`, sorted by stamp) with the nearest right frame

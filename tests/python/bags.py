@@ -143,30 +143,17 @@ def write_bag(
                     roi = ts["sensor_msgs/msg/RegionOfInterest"](
                         x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
                     )
+                    # ROS 1 spells the matrices D K R P, ROS 2 d k r p.
+                    mats = dict(zip("DKRP" if ros1 else "dkrp", (np.zeros(5), K.ravel(), R.ravel(), P.ravel())))
                     info = ts[info_type](
                         header=header,
                         height=height,
                         width=width,
                         distortion_model="plumb_bob",
-                        D=np.zeros(5),
-                        K=K.ravel(),
-                        R=R.ravel(),
-                        P=P.ravel(),
                         binning_x=0,
                         binning_y=0,
                         roi=roi,
-                    ) if ros1 else ts[info_type](
-                        header=header,
-                        height=height,
-                        width=width,
-                        distortion_model="plumb_bob",
-                        d=np.zeros(5),
-                        k=K.ravel(),
-                        r=R.ravel(),
-                        p=P.ravel(),
-                        binning_x=0,
-                        binning_y=0,
-                        roi=roi,
+                        **mats,
                     )
                     w.write(info_conns[cam], t, serialize(info, info_type))
     if kind == "mcap_file":
