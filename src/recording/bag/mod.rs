@@ -514,3 +514,139 @@ mod tests {
         assert_eq!(info_topic("image"), "camera_info");
     }
 }
+
+#[cfg(test)]
+mod camera_info_tests {
+    use super::*;
+
+    /// A ROS 1 `CameraInfo`: header, height, width, distortion_model, D, K, R, P, binning, roi.
+    fn ros1_info(w: u32, h: u32, d: &[f64], k: &[f64; 9], r: &[f64; 9], p: &[f64; 12]) -> Vec<u8> {
+        let mut b = Vec::new();
+        for v in [1u32, 2, 3, 0] {
+            b.extend(v.to_le_bytes()); // seq, secs, nsecs, empty frame_id
+        }
+        b.extend(h.to_le_bytes());
+        b.extend(w.to_le_bytes());
+        b.extend(9u32.to_le_bytes());
+        b.extend(b"plumb_bob");
+        b.extend((d.len() as u32).to_le_bytes());
+        for v in d.iter().chain(k).chain(r).chain(p) {
+            b.extend(v.to_le_bytes());
+        }
+        for _ in 0..6 {
+            b.extend(0u32.to_le_bytes()); // binning x/y, roi x, y, h, w
+        }
+        b.push(0); // roi.do_rectify
+        b
+    }
+
+    fn seen_with(infos: &[(&str, Vec<u8>)]) -> BTreeMap<String, Seen> {
+        infos
+            .iter()
+            .map(|(t, data)| {
+                let s = Seen {
+                    msgtype: CAMERA_INFO.into(),
+                    encoding: Some(Encoding::Ros1),
+                    count: 1,
+                    first: Some(data.clone()),
+                    ..Default::default()
+                };
+                (t.to_string(), s)
+            })
+            .collect()
+    }
+
+    const K: [f64; 9] = [500.0, 0.0, 319.5, 0.0, 500.0, 239.5, 0.0, 0.0, 1.0];
+    const I: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+
+    fn p(tx: f64) -> [f64; 12] {
+        [
+            500.0, 0.0, 320.0, tx, 0.0, 500.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ]
+    }
+
+    #[test]
+    fn raw_topics_take_k_d_r_and_the_baseline_from_p() {
+        let d = [-0.1, 0.01, 0.0, 0.0, 0.0];
+        let seen = seen_with(&[
+            (
+                "/s/left/camera_info",
+                ros1_info(640, 480, &d, &K, &I, &p(0.0)),
+            ),
+            (
+                "/s/right/camera_info",
+                ros1_info(640, 480, &d, &K, &I, &p(-500.0 * 0.12)),
+            ),
+        ]);
+        let rig = rig_from_camera_info(
+            Path::new("x.bag"),
+            &seen,
+            "/s/left/image_raw",
+            "/s/right/image_raw",
+        )
+        .unwrap();
+        assert!((rig.baseline() - 0.12).abs() < 1e-12);
+        assert!((rig.t_right_left.translation.vector.x + 0.12).abs() < 1e-12);
+        assert!(!rig.left.distortion.is_none() && rig.left.cx == 319.5);
+    }
+
+    #[test]
+    fn rectified_topics_take_the_p_matrices_alone() {
+        let d = [-0.3, 0.1, 0.0, 0.0, 0.0];
+        let seen = seen_with(&[
+            (
+                "/s/left/camera_info",
+                ros1_info(640, 480, &d, &K, &I, &p(0.0)),
+            ),
+            (
+                "/s/right/camera_info",
+                ros1_info(640, 480, &d, &K, &I, &p(-500.0 * 0.12)),
+            ),
+        ]);
+        let rig = rig_from_camera_info(
+            Path::new("x.bag"),
+            &seen,
+            "/s/left/image_rect",
+            "/s/right/image_rect",
+        )
+        .unwrap();
+        assert!(rig.is_rectified() && rig.left.distortion.is_none());
+        assert_eq!((rig.left.cx, rig.left.cy), (320.0, 240.0));
+        assert!((rig.baseline() - 0.12).abs() < 1e-12);
+    }
+
+    #[test]
+    fn swapped_or_missing_camera_info_is_an_error_that_says_so() {
+        let seen = seen_with(&[
+            (
+                "/s/left/camera_info",
+                ros1_info(640, 480, &[0.0; 5], &K, &I, &p(-60.0)),
+            ),
+            (
+                "/s/right/camera_info",
+                ros1_info(640, 480, &[0.0; 5], &K, &I, &p(0.0)),
+            ),
+        ]);
+        let e = rig_from_camera_info(
+            Path::new("x.bag"),
+            &seen,
+            "/s/left/image_raw",
+            "/s/right/image_raw",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("/s/right/camera_info") && e.contains("swapped"),
+            "{e}"
+        );
+        let e = rig_from_camera_info(Path::new("x.bag"), &seen, "/a/image", "/b/image")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("looked for `/a/camera_info`")
+                && e.contains("/s/left/camera_info")
+                && e.contains("--calib"),
+            "{e}"
+        );
+    }
+}
