@@ -8,7 +8,7 @@ use nalgebra::Isometry3;
 use super::frontend::{FrameData, Frontend};
 use super::{PoseEstimate, SelfCheck, TrackingStatus};
 use crate::error::{Error, EstimationFailure, Result};
-use crate::motion::{estimate_motion, Correspondence};
+use crate::motion::{estimate_motion, Correspondence, MotionEstimate};
 use crate::pose::Motion;
 
 impl PoseEstimate {
@@ -55,6 +55,19 @@ impl Frontend {
         prior: Option<&Isometry3<f64>>,
         tracked: Option<Vec<Correspondence>>,
     ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
+        self.estimate_from(reference, current, prior, tracked, None)
+    }
+
+    /// As [`Frontend::estimate`], with the tracks' `estimate_motion` already computed (on
+    /// the same correspondences, parameters and prior: the same result) when given.
+    pub(super) fn estimate_from(
+        &mut self,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+        tracked: Option<Vec<Correspondence>>,
+        computed: Option<Result<MotionEstimate>>,
+    ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
         let mp = self.params.motion;
         let nf = current.feats.len();
         if nf < mp.min_inliers || reference.feats.len() < mp.min_inliers {
@@ -88,7 +101,10 @@ impl Frontend {
             };
             return Ok((None, PoseEstimate::failed(failure, nf, corrs.len())));
         }
-        let mut result = estimate_motion(&self.rect.geometry, &corrs, &mp, prior);
+        let mut result = match computed.filter(|_| was_tracked) {
+            Some(r) => r,
+            None => estimate_motion(&self.rect.geometry, &corrs, &mp, prior),
+        };
         if scale_aware && !was_tracked {
             // Second pass: refine every match again with the scale change the first estimate
             // predicts, then re-estimate from there.

@@ -260,7 +260,32 @@ impl StereoOdometry {
             Some(v) if span > 1 => Some(power(&v, span as f64)),
             v => v,
         };
-        let (tracked, narrowed) = self.track_or_detect(left, right, &mut cur, prior.as_ref())?;
+        let FrontResult {
+            tracked,
+            narrowed,
+            pending,
+        } = self.track_or_detect(left, right, &mut cur, prior.as_ref())?;
+        // The tracks' motion needs nothing of the new corners: with a pool it is estimated
+        // while they are matched (the same computation as in `estimate`, so the same result).
+        let computed = match (pending, &tracked, self.frontend.pool.clone()) {
+            (None, _, _) => None,
+            (Some(range), Some(corrs), Some(pool)) => {
+                let fe = &mut self.frontend;
+                let (g, mp) = (fe.rect.geometry, fe.params.motion);
+                let (matched, motion) = pool.install(|| {
+                    rayon::join(
+                        || fe.match_detected(&mut cur, range),
+                        || crate::motion::estimate_motion(&g, corrs, &mp, prior.as_ref()),
+                    )
+                });
+                matched?;
+                Some(motion)
+            }
+            (Some(range), _, _) => {
+                self.frontend.match_detected(&mut cur, range)?;
+                None
+            }
+        };
         let Some(reference) = self.reference.take() else {
             if self.health.is_none() {
                 self.health = Some(self.frontend.first_pair_check(left, right, &cur)?);
@@ -279,7 +304,7 @@ impl StereoOdometry {
         };
         let (mut rect_motion, mut est) =
             self.frontend
-                .estimate(&reference, &cur, prior.as_ref(), tracked)?;
+                .estimate_from(&reference, &cur, prior.as_ref(), tracked, computed)?;
         if self.frontend.params.check.enabled {
             (rect_motion, est) =
                 self.self_check(&reference, &mut cur, prior, rect_motion, est, narrowed)?;
@@ -332,18 +357,23 @@ impl StereoOdometry {
     /// `motion.min_inliers` tracks survive) every corner is detected and stereo-matched anew.
     /// New corners are searched first at the disparities the tracks (or, without tracking,
     /// the reference frame) show. The flag says whether anything was narrowed that way, so
-    /// that a full search could find more.
+    /// that a full search could find more. After tracking, the detected corners are left to
+    /// match: the range to match them at is returned, for [`Frontend::match_detected`].
     fn track_or_detect(
         &mut self,
         left: &ImageView<'_>,
         right: &ImageView<'_>,
         cur: &mut FrameData,
         prior: Option<&Isometry3<f64>>,
-    ) -> Result<(Option<Vec<Correspondence>>, bool)> {
+    ) -> Result<FrontResult> {
         let fe = &mut self.frontend;
         let Some(reference) = &self.reference else {
             fe.process(left, right, cur)?;
-            return Ok((None, false));
+            return Ok(FrontResult {
+                tracked: None,
+                narrowed: false,
+                pending: None,
+            });
         };
         fe.prepare(left, right, cur)?;
         cur.feats.clear();
@@ -351,7 +381,11 @@ impl StereoOdometry {
         let (Some(prior), true) = (prior, fe.params.temporal.track) else {
             let range = fe.disparity_range(&reference.feats);
             fe.detect_and_match(cur, range)?;
-            return Ok((None, range.is_some()));
+            return Ok(FrontResult {
+                tracked: None,
+                narrowed: range.is_some(),
+                pending: None,
+            });
         };
         // Tracking and detection (with the matcher's set-up) read the same new pair and nothing
         // of each other: side by side on the pool; only matching the new corners needs both.
@@ -392,8 +426,12 @@ impl StereoOdometry {
         } else {
             fe.disparity_range(&reference.feats)
         };
-        fe.match_detected(cur, range)?;
-        Ok((tracked.then_some(corrs), true))
+        // The new corners are matched by the caller (beside the motion, with a pool).
+        Ok(FrontResult {
+            tracked: tracked.then_some(corrs),
+            narrowed: true,
+            pending: Some(range),
+        })
     }
 
     /// Poses `T_0_i` of the left camera, one per processed frame.
@@ -438,6 +476,16 @@ impl StereoOdometry {
         self.reference = None;
         self.velocity = None;
     }
+}
+
+/// What [`StereoOdometry::track_or_detect`] leaves for the motion estimate.
+struct FrontResult {
+    /// The tracks' correspondences, when tracking held.
+    tracked: Option<Vec<Correspondence>>,
+    /// Whether new corners were searched at narrowed disparities first.
+    narrowed: bool,
+    /// Detected corners still to match, and the disparities to search first (`None`: all).
+    pending: Option<Option<(usize, usize)>>,
 }
 
 /// `m` raised to the power `k` along its screw (rotation angle and translation scaled by `k`;
