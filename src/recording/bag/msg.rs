@@ -387,6 +387,18 @@ mod tests {
             .collect();
         let g = image(&ros1_image(6, 4, "bayer_rggb8", 6, &m), Encoding::Ros1).unwrap();
         assert!(g.as_slice().iter().all(|&v| v == 110), "{:?}", g.as_slice());
+        // The same field in 16 bits, big-endian as some drivers send (256 v: a byte order read
+        // wrongly gives v/256): R 200 becomes 199, the grey stays (199 + 200 + 40)/4 -> 110.
+        let m16: Vec<u8> = m
+            .iter()
+            .flat_map(|&v| ((v as u16) << 8).to_be_bytes())
+            .collect();
+        let mut msg = ros1_image(6, 4, "bayer_gbrg16", 12, &m16);
+        // is_bigendian sits just before step (4 bytes) and the data (4 + 48 bytes).
+        let at = msg.len() - 48 - 4 - 4 - 1;
+        msg[at] = 1;
+        let g = image(&msg, Encoding::Ros1).unwrap();
+        assert!(g.as_slice().iter().all(|&v| v == 110), "{:?}", g.as_slice());
     }
 
     #[test]
