@@ -45,6 +45,8 @@ struct Seen {
     count: usize,
     /// (header stamp ns, message number in the walk) of image messages.
     stamps: Vec<(i64, u64)>,
+    /// Why the first image message without a readable header could not be read.
+    bad_header: Option<String>,
     first: Option<Vec<u8>>,
 }
 
@@ -55,7 +57,6 @@ pub(super) fn open(path: &Path, opts: &RecordingOptions) -> Result<Option<Opened
     };
     let mut seen: BTreeMap<String, Seen> = BTreeMap::new();
     let mut n: u64 = 0;
-    let mut bad_stamp: Option<String> = None;
     container.walk(&mut |t: &Topic, data: &[u8]| {
         let s = seen.entry(t.name.clone()).or_default();
         s.msgtype.clone_from(&t.msgtype);
@@ -65,7 +66,7 @@ pub(super) fn open(path: &Path, opts: &RecordingOptions) -> Result<Option<Opened
             match msg::header_stamp(data, t.encoding) {
                 Ok(st) => s.stamps.push((st, n)),
                 Err(e) => {
-                    bad_stamp.get_or_insert_with(|| format!("{}: {e}", t.name));
+                    s.bad_header.get_or_insert(e);
                 }
             }
         } else if t.msgtype == CAMERA_INFO && s.first.is_none() {
@@ -76,13 +77,13 @@ pub(super) fn open(path: &Path, opts: &RecordingOptions) -> Result<Option<Opened
     })?;
     let [left, right] = choose_topics(path, &seen, opts)?;
     let (l, r) = (&seen[&left], &seen[&right]);
-    if let Some(e) = bad_stamp
-        .filter(|e| e.starts_with(&format!("{left}:")) || e.starts_with(&format!("{right}:")))
-    {
-        return Err(bag_err(
-            path,
-            format!("an image message has no readable header: {e}"),
-        ));
+    for (topic, s) in [(&left, l), (&right, r)] {
+        if let Some(e) = &s.bad_header {
+            return Err(bag_err(
+                path,
+                format!("an image message has no readable header: {topic}: {e}"),
+            ));
+        }
     }
     let tol = opts.max_stamp_diff.map(|s| (s * 1e9).round() as i64);
     let sorted = |v: &[(i64, u64)]| {
@@ -565,19 +566,25 @@ mod camera_info_tests {
         ]
     }
 
-    #[test]
-    fn raw_topics_take_k_d_r_and_the_baseline_from_p() {
-        let d = [-0.1, 0.01, 0.0, 0.0, 0.0];
-        let seen = seen_with(&[
+    /// CameraInfo of `/s/left` and `/s/right`: K, distortion `d`, R = I, the right camera
+    /// `baseline` to the right.
+    fn pair_with_baseline(d: &[f64], baseline: f64) -> BTreeMap<String, Seen> {
+        seen_with(&[
             (
                 "/s/left/camera_info",
-                ros1_info(640, 480, &d, &K, &I, &p(0.0)),
+                ros1_info(640, 480, d, &K, &I, &p(0.0)),
             ),
             (
                 "/s/right/camera_info",
-                ros1_info(640, 480, &d, &K, &I, &p(-500.0 * 0.12)),
+                ros1_info(640, 480, d, &K, &I, &p(-500.0 * baseline)),
             ),
-        ]);
+        ])
+    }
+
+    #[test]
+    fn raw_topics_take_k_d_r_and_the_baseline_from_p() {
+        let d = [-0.1, 0.01, 0.0, 0.0, 0.0];
+        let seen = pair_with_baseline(&d, 0.12);
         let rig = rig_from_camera_info(
             Path::new("x.bag"),
             &seen,
@@ -593,16 +600,7 @@ mod camera_info_tests {
     #[test]
     fn rectified_topics_take_the_p_matrices_alone() {
         let d = [-0.3, 0.1, 0.0, 0.0, 0.0];
-        let seen = seen_with(&[
-            (
-                "/s/left/camera_info",
-                ros1_info(640, 480, &d, &K, &I, &p(0.0)),
-            ),
-            (
-                "/s/right/camera_info",
-                ros1_info(640, 480, &d, &K, &I, &p(-500.0 * 0.12)),
-            ),
-        ]);
+        let seen = pair_with_baseline(&d, 0.12);
         let rig = rig_from_camera_info(
             Path::new("x.bag"),
             &seen,
