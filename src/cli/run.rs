@@ -81,13 +81,6 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
             let c = need(&calib, "--calib")?;
             let lefts = crate::recording::list_images(&need(&left, "--left")?)?;
             let rights = crate::recording::list_images(&need(&right, "--right")?)?;
-            if lefts.len() != rights.len() {
-                return Err(Error::InvalidInput(format!(
-                    "{} left images but {} right images",
-                    lefts.len(),
-                    rights.len()
-                )));
-            }
             let rig = match calib_right {
                 Some(r) => crate::calib::load_ros_pair(&c, &r)?,
                 None => {

@@ -253,7 +253,7 @@ fn detect(path: &Path, opts: &RecordingOptions) -> Result<Opened> {
     Err(Error::InvalidInput(format!(
         "{}: not a recording this version reads (an EuRoC/TUM-VI ASL folder: mav0/cam0/data.csv \
          and mav0/cam1/data.csv; a KITTI odometry sequence: calib.txt with image_0/ and \
-         image_1/; a KITTI raw _sync drive; a ROS 1 .bag, a ROS 2 bag folder with \
+         image_1/; a KITTI raw _sync or _extract drive; a ROS 1 .bag, a ROS 2 bag folder with \
          metadata.yaml, or a .mcap file); for two folders of images use --calib, --left and \
          --right",
         path.display()
