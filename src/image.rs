@@ -75,6 +75,14 @@ impl<'a> ImageView<'a> {
     pub fn get(&self, x: usize, y: usize) -> u8 {
         self.data[y * self.stride + x]
     }
+    /// Copies into a reusable packed image (no allocation once `dst` has the size).
+    pub fn copy_into(&self, dst: &mut GrayImage) {
+        let w = self.width;
+        dst.resize(w, self.height);
+        for (y, d) in dst.data.chunks_exact_mut(w.max(1)).enumerate() {
+            d.copy_from_slice(self.row(y));
+        }
+    }
     /// Copies into an owned, tightly packed image.
     pub fn to_owned(&self) -> GrayImage {
         let mut data = Vec::with_capacity(self.width * self.height);

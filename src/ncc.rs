@@ -1,16 +1,17 @@
 //! Zero-mean normalised cross-correlation (ZNCC) and stereo matching along rectified rows.
 //!
 //! ZNCC(a, b) = Σ (a-ā)(b-b̄) / sqrt(Σ (a-ā)² Σ (b-b̄)²) is 1 for b = αa + β with α > 0. The row
-//! search slides a left patch over the right row for every disparity in range: window means and
-//! norms come from integral images (four look-ups each), the cross term is accumulated one patch
-//! column at a time as a contiguous multiply-add over all candidate positions, which the compiler
-//! vectorises. The best disparity must beat a score threshold and the runner-up (outside ±1 px)
+//! search slides a left patch over the right row for every disparity in range. It reads only the
+//! band of 2r+1 rows the candidates cover, converted to f32 once: window means and norms come
+//! from the band's column sums (exact integers, so no image-sized summed-area table is built per
+//! pair), the cross term is accumulated one patch column at a time as a contiguous multiply-add
+//! over all candidate positions, which the compiler vectorises. The best disparity must beat a score threshold and the runner-up (outside ±1 px)
 //! by a margin, survive a right-to-left consistency check, and is refined to sub-pixel by a
 //! parabola through the three scores around the peak, then optionally by Lucas-Kanade (see
 //! [`crate::lk`]).
 
 use crate::error::{Error, Result};
-use crate::image::ImageView;
+use crate::image::{GrayImage, ImageView};
 use crate::simd::max_or;
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
@@ -35,166 +36,6 @@ pub fn zncc(a: &[f32], b: &[f32]) -> f32 {
         return 0.0;
     }
     (ab / (aa * bb).sqrt()) as f32
-}
-
-/// Summed-area tables of an image and of its squares (one extra leading row and column of 0).
-#[derive(Debug, Clone, Default)]
-pub struct IntegralImage {
-    pub(crate) width: usize,
-    pub(crate) height: usize,
-    sum: Vec<u32>,
-    /// Wrapping sums of squares: a window's value is exact from wrapping differences as long as
-    /// it stays below 2³² (41 x 41 windows of 255² = 1.1e8), and u32 keeps the row loads narrow.
-    sq: Vec<u32>,
-}
-
-impl IntegralImage {
-    /// Computes the integral images of `img` into the reused buffers.
-    pub fn compute_into(&mut self, img: &ImageView<'_>) {
-        let (w, h) = (img.width(), img.height());
-        self.width = w;
-        self.height = h;
-        let s = w + 1;
-        // Every entry is written below except row 0 and column 0, which are zeroed explicitly:
-        // no full memset per frame.
-        self.sum.resize(s * (h + 1), 0);
-        self.sq.resize(s * (h + 1), 0);
-        self.sum[..s].fill(0);
-        self.sq[..s].fill(0);
-        for y in 0..h {
-            let (done, rest) = self.sum.split_at_mut((y + 1) * s);
-            let (qdone, qrest) = self.sq.split_at_mut((y + 1) * s);
-            integral_row(
-                img.row(y),
-                &done[y * s..],
-                &mut rest[..s],
-                &qdone[y * s..],
-                &mut qrest[..s],
-            );
-        }
-    }
-
-    /// Sum and sum of squares over the window [x0, x1) x [y0, y1) (windows up to 41 x 41).
-    #[inline]
-    pub fn window(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> (f64, f64) {
-        let s = self.width + 1;
-        let box_sum = |t: &[u32]| {
-            t[y1 * s + x1]
-                .wrapping_sub(t[y0 * s + x1])
-                .wrapping_sub(t[y1 * s + x0])
-                .wrapping_add(t[y0 * s + x0])
-        };
-        (box_sum(&self.sum) as f64, box_sum(&self.sq) as f64)
-    }
-}
-
-/// One integral-image row: running sums of `row` plus the previous row, for the values and
-/// their squares. Wrapping arithmetic, see [`IntegralImage`]; integer sums, so the AVX2 path
-/// (eight pixels at a time) gives the same tables as the scalar one.
-fn integral_row(row: &[u8], prev: &[u32], cur: &mut [u32], qprev: &[u32], qcur: &mut [u32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        let n = row.len();
-        if std::arch::is_x86_feature_detected!("avx2")
-            && prev.len() > n
-            && cur.len() > n
-            && qprev.len() > n
-            && qcur.len() > n
-        {
-            // SAFETY: AVX2 is present and every slice holds at least n + 1 entries.
-            unsafe { integral_row_avx2(row, prev, cur, qprev, qcur) };
-            return;
-        }
-    }
-    integral_row_impl(row, prev, cur, qprev, qcur)
-}
-
-/// [`integral_row_impl`] eight pixels at a time: an in-register prefix sum (two shifts within
-/// each 128-bit half, then the lower half's total added to the upper), the running total
-/// broadcast from the last lane, and the previous row added, all in wrapping 32-bit lanes.
-///
-/// # Safety
-/// The CPU must support AVX2, and `prev`, `cur`, `qprev`, `qcur` must hold `row.len() + 1`
-/// entries or more.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn integral_row_avx2(
-    row: &[u8],
-    prev: &[u32],
-    cur: &mut [u32],
-    qprev: &[u32],
-    qcur: &mut [u32],
-) {
-    use std::arch::x86_64::*;
-    let n = row.len();
-    cur[0] = 0;
-    qcur[0] = 0;
-    let zero = _mm256_setzero_si256();
-    let last = _mm256_set1_epi32(7);
-    let low_total = _mm256_setr_epi32(0, 0, 0, 0, 3, 3, 3, 3);
-    let prefix = |x: __m256i| {
-        let x = _mm256_add_epi32(x, _mm256_slli_si256::<4>(x));
-        let x = _mm256_add_epi32(x, _mm256_slli_si256::<8>(x));
-        let t = _mm256_blend_epi32::<0b1111_0000>(zero, _mm256_permutevar8x32_epi32(x, low_total));
-        _mm256_add_epi32(x, t)
-    };
-    let (mut cs, mut cq) = (zero, zero);
-    let mut i = 0;
-    while i + 8 <= n {
-        // SAFETY: i + 8 <= n bytes of `row`; entries i + 1 ..= i + 8 <= n of the tables.
-        unsafe {
-            let v = _mm256_cvtepu8_epi32(_mm_loadl_epi64(row.as_ptr().add(i) as *const __m128i));
-            let q = _mm256_mullo_epi32(v, v);
-            let s = _mm256_add_epi32(prefix(v), cs);
-            let sq = _mm256_add_epi32(prefix(q), cq);
-            cs = _mm256_permutevar8x32_epi32(s, last);
-            cq = _mm256_permutevar8x32_epi32(sq, last);
-            let p = _mm256_loadu_si256(prev.as_ptr().add(i + 1) as *const __m256i);
-            let pq = _mm256_loadu_si256(qprev.as_ptr().add(i + 1) as *const __m256i);
-            _mm256_storeu_si256(
-                cur.as_mut_ptr().add(i + 1) as *mut __m256i,
-                _mm256_add_epi32(s, p),
-            );
-            _mm256_storeu_si256(
-                qcur.as_mut_ptr().add(i + 1) as *mut __m256i,
-                _mm256_add_epi32(sq, pq),
-            );
-        }
-        i += 8;
-    }
-    let (mut rs, mut rq) = (
-        _mm256_cvtsi256_si32(cs) as u32,
-        _mm256_cvtsi256_si32(cq) as u32,
-    );
-    for k in i..n {
-        let v = row[k] as u32;
-        rs = rs.wrapping_add(v);
-        rq = rq.wrapping_add(v * v);
-        cur[k + 1] = rs.wrapping_add(prev[k + 1]);
-        qcur[k + 1] = rq.wrapping_add(qprev[k + 1]);
-    }
-}
-
-#[inline(always)]
-fn integral_row_impl(row: &[u8], prev: &[u32], cur: &mut [u32], qprev: &[u32], qcur: &mut [u32]) {
-    let n = row.len();
-    let (cur, qcur) = (&mut cur[..n + 1], &mut qcur[..n + 1]);
-    cur[0] = 0;
-    qcur[0] = 0;
-    let (mut rs, mut rq) = (0u32, 0u32);
-    for ((c, q), &v) in cur[1..].iter_mut().zip(qcur[1..].iter_mut()).zip(row) {
-        let v = v as u32;
-        rs = rs.wrapping_add(v);
-        rq = rq.wrapping_add(v * v);
-        *c = rs;
-        *q = rq;
-    }
-    for (c, &p) in cur[1..].iter_mut().zip(&prev[1..n + 1]) {
-        *c = c.wrapping_add(p);
-    }
-    for (q, &p) in qcur[1..].iter_mut().zip(&qprev[1..n + 1]) {
-        *q = q.wrapping_add(p);
-    }
 }
 
 /// Parameters of the left-right row search.
@@ -275,15 +116,13 @@ pub struct RowMatch {
     pub score: f32,
 }
 
-/// Reusable left-right matcher: integral images of both images and scratch buffers.
+/// Reusable left-right matcher: the pair and scratch buffers.
 #[derive(Debug, Clone, Default)]
 pub struct StereoMatcher {
     params: StereoParams,
-    int_left: IntegralImage,
-    int_right: IntegralImage,
-    /// f32 copies of the pair, so the inner loops do no conversions.
-    left_f: Vec<f32>,
-    right_f: Vec<f32>,
+    /// Packed copies of the pair (a search reads only the band of rows around its point).
+    left: GrayImage,
+    right: GrayImage,
     scratch: MatchScratch,
 }
 
@@ -292,6 +131,14 @@ pub struct StereoMatcher {
 pub struct MatchScratch {
     patch: Vec<f32>,
     scores: Vec<f32>,
+    /// The searched band of the other image as f32, (2r+1) rows of the candidates' columns.
+    band: Vec<f32>,
+    /// Per band column: the sum of its 2r+1 values and of their squares.
+    col_sum: Vec<u32>,
+    col_sq: Vec<u32>,
+    /// Per candidate: its window's sum and sum of squares.
+    win_sum: Vec<u32>,
+    win_sq: Vec<u32>,
 }
 
 impl StereoMatcher {
@@ -309,31 +156,10 @@ impl StereoMatcher {
         &self.params
     }
 
-    /// Prepares the integral images for a new rectified pair.
+    /// Takes a new rectified pair (copied into reused buffers).
     pub fn set_images(&mut self, left: &ImageView<'_>, right: &ImageView<'_>) {
-        self.set_images_in(None, left, right);
-    }
-
-    /// As [`StereoMatcher::set_images`], the two images side by side on `pool` when given.
-    pub(crate) fn set_images_in(
-        &mut self,
-        pool: Option<&rayon::ThreadPool>,
-        left: &ImageView<'_>,
-        right: &ImageView<'_>,
-    ) {
-        let (il, ir) = (&mut self.int_left, &mut self.int_right);
-        let (fl, fr) = (&mut self.left_f, &mut self.right_f);
-        crate::par::join_in(
-            pool,
-            || {
-                il.compute_into(left);
-                to_f32_into(left, fl);
-            },
-            || {
-                ir.compute_into(right);
-                to_f32_into(right, fr);
-            },
-        );
+        left.copy_into(&mut self.left);
+        right.copy_into(&mut self.right);
     }
 
     /// Matches the left pixel (x, y) along row y of the right image of the pair last given to
@@ -369,7 +195,7 @@ impl StereoMatcher {
     ) -> Option<RowMatch> {
         let p = self.params;
         let r = p.radius;
-        let (w, h) = (self.int_left.width, self.int_left.height);
+        let (w, h) = (self.left.width(), self.left.height());
         if w == 0 || x < r || y < r || x + r >= w || y + r >= h || x < r + p.min_disparity {
             return None;
         }
@@ -401,14 +227,11 @@ impl StereoMatcher {
         (d_lo, d_hi): (usize, usize),
     ) -> std::result::Result<RowMatch, Miss> {
         let p = self.params;
-        let (r, w) = (p.radius, self.int_left.width);
+        let (r, w) = (p.radius, self.left.width());
         // Forward: left patch against right positions xr = x - d for d in [d_lo, d_hi].
         let (best_xr, score, sub) = search_row(
-            &mut scratch.patch,
-            &mut scratch.scores,
-            &self.int_left,
-            &self.int_right,
-            (&self.left_f, &self.right_f, w),
+            scratch,
+            (self.left.as_slice(), self.right.as_slice(), w),
             x,
             y,
             x - d_hi,
@@ -427,11 +250,8 @@ impl StereoMatcher {
                 return Err(Miss::Weak);
             }
             let (bx, _, bsub) = search_row(
-                &mut scratch.patch,
-                &mut scratch.scores,
-                &self.int_right,
-                &self.int_left,
-                (&self.right_f, &self.left_f, w),
+                scratch,
+                (self.right.as_slice(), self.left.as_slice(), w),
                 best_xr,
                 y,
                 lo,
@@ -458,7 +278,7 @@ impl StereoMatcher {
         max_shift: usize,
     ) -> Option<f32> {
         let r = self.params.radius;
-        let (w, h) = (self.int_left.width, self.int_left.height);
+        let (w, h) = (self.left.width(), self.left.height());
         if w == 0 || x < r || y < r || x + r >= w || y + r >= h {
             return None;
         }
@@ -468,11 +288,8 @@ impl StereoMatcher {
             return None;
         }
         let (xr, _, sub) = search_row(
-            &mut scratch.patch,
-            &mut scratch.scores,
-            &self.int_left,
-            &self.int_right,
-            (&self.left_f, &self.right_f, w),
+            scratch,
+            (self.left.as_slice(), self.right.as_slice(), w),
             x,
             y,
             lo,
@@ -494,34 +311,13 @@ enum Miss {
     Border,
 }
 
-fn to_f32_into(img: &ImageView<'_>, out: &mut Vec<f32>) {
-    let w = img.width();
-    out.resize(w * img.height(), 0.0);
-    for (y, o) in out.chunks_exact_mut(w.max(1)).enumerate() {
-        u8_to_f32(img.row(y), o);
-    }
-}
-
 crate::simd::avx2_dispatch! {
-    fn u8_to_f32(src: &[u8], dst: &mut [f32]) -> () => u8_to_f32_impl
-}
-
-#[inline(always)]
-fn u8_to_f32_impl(src: &[u8], dst: &mut [f32]) {
-    for (d, &s) in dst.iter_mut().zip(src) {
-        *d = s as f32;
-    }
-}
-
-crate::simd::avx2_dispatch! {
-    /// ZNCC of the patch of `a` at (x, y) against row y of `b` at positions [lo, hi]. Returns
-    /// the best position, its score and the parabola sub-pixel offset.
+    /// ZNCC of the patch of `a` at (x, y) against row y of `b` at positions [lo, hi] (both
+    /// images packed, `w` wide). Returns the best position, its score and the parabola
+    /// sub-pixel offset.
     fn search_row(
-        patch: &mut Vec<f32>,
-        scores: &mut Vec<f32>,
-        int_a: &IntegralImage,
-        int_b: &IntegralImage,
-        imgs: (&[f32], &[f32], usize),
+        scratch: &mut MatchScratch,
+        imgs: (&[u8], &[u8], usize),
         x: usize,
         y: usize,
         lo: usize,
@@ -531,13 +327,9 @@ crate::simd::avx2_dispatch! {
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn search_row_impl(
-    patch: &mut Vec<f32>,
-    scores: &mut Vec<f32>,
-    int_a: &IntegralImage,
-    int_b: &IntegralImage,
-    (a, b, w): (&[f32], &[f32], usize),
+    scratch: &mut MatchScratch,
+    (a, b, w): (&[u8], &[u8], usize),
     x: usize,
     y: usize,
     lo: usize,
@@ -547,71 +339,100 @@ fn search_row_impl(
     let r = p.radius;
     let side = 2 * r + 1;
     let n = (side * side) as f64;
-    let (sa, qa) = int_a.window(x - r, y - r, x + r + 1, y + r + 1);
+    // Window sums as exact integers (41 x 41 windows of 255² stay below 2³¹).
+    let (mut sa, mut qa) = (0u32, 0u32);
+    for yy in y - r..=y + r {
+        for &v in &a[yy * w + x - r..=yy * w + x + r] {
+            sa += v as u32;
+            qa += v as u32 * v as u32;
+        }
+    }
+    let (sa, qa) = (sa as f64, qa as f64);
     let var_a = qa - sa * sa / n;
     if var_a <= (p.min_patch_std as f64).powi(2) * n {
         return Err(Miss::Weak);
     }
     let mean_a = (sa / n) as f32;
+    let MatchScratch {
+        patch,
+        scores,
+        band,
+        col_sum,
+        col_sq,
+        win_sum,
+        win_sq,
+    } = scratch;
     patch.clear();
     for yy in y - r..=y + r {
         patch.extend(
             a[yy * w + x - r..=yy * w + x + r]
                 .iter()
-                .map(|&v| v - mean_a),
+                .map(|&v| v as f32 - mean_a),
         );
     }
     let m = hi - lo + 1;
+    // The band of `b` the candidates' windows cover, as f32, and its column sums: one pass
+    // over the (2r+1) rows, so that no image-sized table is needed.
+    let bw = m + side - 1;
+    band.resize(side * bw, 0.0);
+    col_sum.clear();
+    col_sum.resize(bw, 0);
+    col_sq.clear();
+    col_sq.resize(bw, 0);
+    for dy in 0..side {
+        let start = (y - r + dy) * w + lo - r;
+        let src = &b[start..start + bw];
+        let dst = &mut band[dy * bw..(dy + 1) * bw];
+        let (cs, cq) = (&mut col_sum[..bw], &mut col_sq[..bw]);
+        for c in 0..bw {
+            let v = src[c];
+            dst[c] = v as f32;
+            cs[c] += v as u32;
+            cq[c] += v as u32 * v as u32;
+        }
+    }
+    win_sum.clear();
+    win_sum.resize(m, 0);
+    win_sq.clear();
+    win_sq.resize(m, 0);
+    for k in 0..side {
+        let (cs, cq) = (&col_sum[k..k + m], &col_sq[k..k + m]);
+        let (ws, wq) = (&mut win_sum[..m], &mut win_sq[..m]);
+        for i in 0..m {
+            ws[i] += cs[i];
+            wq[i] += cq[i];
+        }
+    }
     // Every entry is overwritten below: cross terms, BLK candidates at a time.
     scores.resize(m, 0.0);
-    let row0 = (y - r) * w + lo - r;
     let mut i0 = 0;
     while i0 + BLK <= m {
-        cross_block(patch, b, w, side, row0 + i0, &mut scores[i0..i0 + BLK]);
+        cross_block(patch, band, bw, side, i0, &mut scores[i0..i0 + BLK]);
         i0 += BLK;
     }
     if i0 < m && m >= BLK {
         // The tail as one block overlapping the previous: each candidate's sum is computed in
         // the same order, so the overlap rewrites identical values.
-        cross_block(patch, b, w, side, row0 + m - BLK, &mut scores[m - BLK..]);
+        cross_block(patch, band, bw, side, m - BLK, &mut scores[m - BLK..]);
         i0 = m;
     }
     for (i, sc) in scores.iter_mut().enumerate().skip(i0) {
         let mut acc = 0.0f32;
         for dy in 0..side {
-            let base = (y - r + dy) * w + lo - r + i;
+            let base = dy * bw + i;
             for (dx, &pv) in patch[dy * side..(dy + 1) * side].iter().enumerate() {
-                acc += pv * b[base + dx];
+                acc += pv * band[base + dx];
             }
         }
         *sc = acc;
     }
     let inv_na = 1.0 / var_a.sqrt();
     let min_var_b = (p.min_patch_std as f64).powi(2) * n;
-    // Window sums of every candidate from four integral-image rows, as equal-length slices so
-    // that the loop vectorises (same arithmetic as `IntegralImage::window`, bit-identical).
-    let s = int_b.width + 1;
-    let (top, bot, c0) = ((y - r) * s, (y + r + 1) * s, lo - r);
-    fn rows(t: &[u32], top: usize, bot: usize, c: usize, side: usize, m: usize) -> [&[u32]; 4] {
-        [
-            &t[top + c..top + c + m],
-            &t[top + c + side..top + c + side + m],
-            &t[bot + c..bot + c + m],
-            &t[bot + c + side..bot + c + side + m],
-        ]
-    }
-    let [s_tl, s_tr, s_bl, s_br] = rows(&int_b.sum, top, bot, c0, side, m);
-    let [q_tl, q_tr, q_bl, q_br] = rows(&int_b.sq, top, bot, c0, side, m);
     let scores = &mut scores[..m];
+    let (ws, wq) = (&win_sum[..m], &win_sq[..m]);
     for i in 0..m {
-        let sb = s_br[i]
-            .wrapping_sub(s_tr[i])
-            .wrapping_sub(s_bl[i])
-            .wrapping_add(s_tl[i]) as i32 as f64; // < 2³¹: signed converts vectorise
-        let qb = q_br[i]
-            .wrapping_sub(q_tr[i])
-            .wrapping_sub(q_bl[i])
-            .wrapping_add(q_tl[i]) as i32 as f64;
+        let sb = ws[i] as i32 as f64; // < 2³¹: signed converts vectorise
+        let qb = wq[i] as i32 as f64;
         let var_b = qb - sb * sb / n;
         let v = (scores[i] as f64 * inv_na / var_b.sqrt()) as f32;
         scores[i] = if var_b <= min_var_b { -1.0 } else { v };
@@ -702,49 +523,42 @@ mod tests {
     }
 
     #[test]
-    fn integral_rows_are_the_same_on_every_path() {
-        // Odd widths exercise the scalar tail; bright rows wrap the square sums.
-        for w in [1usize, 7, 8, 9, 31, 1392] {
-            let img = noise_image(w, 3, w as u64);
-            let row = img.view().unwrap();
-            let (mut prev, mut qprev) = (vec![0u32; w + 1], vec![0u32; w + 1]);
-            for (k, (p, q)) in prev.iter_mut().zip(qprev.iter_mut()).enumerate() {
-                *p = (k as u32).wrapping_mul(2_654_435_761);
-                *q = (k as u32)
-                    .wrapping_mul(40_503)
-                    .wrapping_add(u32::MAX - 1000);
+    fn row_scores_equal_the_direct_zncc() {
+        // The band's window sums and cross terms against `zncc` on the patches themselves,
+        // with the largest radius (41 x 41 windows of bright noise: the square sums are
+        // largest) and a small one; every candidate of the range is checked.
+        for (r, seed) in [(20usize, 5u64), (2, 9)] {
+            let (w, h) = (160, 2 * r + 7);
+            let mut left = noise_image(w, h, seed);
+            for v in left.as_mut_slice() {
+                *v = v.saturating_add(100);
             }
-            let (mut a, mut qa) = (vec![0u32; w + 1], vec![0u32; w + 1]);
-            let (mut b, mut qb) = (vec![0u32; w + 1], vec![0u32; w + 1]);
-            integral_row(row.row(1), &prev, &mut a, &qprev, &mut qa);
-            integral_row_impl(row.row(1), &prev, &mut b, &qprev, &mut qb);
-            assert_eq!((a, qa), (b, qb), "width {w}");
-        }
-    }
-
-    #[test]
-    fn integral_windows_exact_past_u32_totals() {
-        // 400 x 400 bright noise: the image's sum of squares (~1e10) wraps u32 several times,
-        // window values must still be exact.
-        let mut img = noise_image(400, 400, 3);
-        for v in img.as_mut_slice() {
-            *v = v.saturating_add(128);
-        }
-        let mut ii = IntegralImage::default();
-        ii.compute_into(&img.view().unwrap());
-        let total: u64 = img.as_slice().iter().map(|&v| (v as u64).pow(2)).sum();
-        assert!(total > u32::MAX as u64);
-        let v = img.view().unwrap();
-        for &(x0, y0) in &[(0, 0), (359, 359), (200, 17), (388, 390)] {
-            let (x1, y1) = (x0 + 41.min(400 - x0), y0 + 41.min(400 - y0));
-            let (mut s, mut q) = (0f64, 0f64);
-            for y in y0..y1 {
-                for &p in &v.row(y)[x0..x1] {
-                    s += p as f64;
-                    q += (p as f64).powi(2);
-                }
+            let right = noise_image(w, h, seed + 1);
+            let p = StereoParams {
+                radius: r,
+                min_score: -1.0,
+                uniqueness_margin: -2.0,
+                ..Default::default()
+            };
+            let mut s = MatchScratch::default();
+            let (x, y, lo, hi) = (w - r - 3, h / 2, r + 1, w - r - 40);
+            let res = search_row(&mut s, (left.as_slice(), right.as_slice(), w), x, y, lo, hi, &p);
+            assert!(res.is_ok() || res == Err(Miss::Border));
+            let side = 2 * r + 1;
+            let patch = |img: &GrayImage, cx: usize| -> Vec<f32> {
+                (y - r..=y + r)
+                    .flat_map(|yy| (cx - r..=cx + r).map(move |xx| (xx, yy)))
+                    .map(|(xx, yy)| img.get(xx, yy) as f32)
+                    .collect()
+            };
+            let a = patch(&left, x);
+            assert_eq!(s.scores.len(), hi - lo + 1);
+            for (i, &sc) in s.scores.iter().enumerate() {
+                let direct = zncc(&a, &patch(&right, lo + i));
+                // f32 cross terms against f64: measured within 3e-7 (r = 20 and 2).
+                assert!((sc - direct).abs() < 1e-5, "r {r} candidate {i}: {sc} vs {direct}");
             }
-            assert_eq!(ii.window(x0, y0, x1, y1), (s, q));
+            assert_eq!(a.len(), side * side);
         }
     }
 

@@ -315,8 +315,8 @@ impl Rectifier {
                 a.and(b)
             }
             None => {
-                copy_into(left, out_left);
-                copy_into(right, out_right);
+                left.copy_into(out_left);
+                right.copy_into(out_right);
                 Ok(())
             }
         }
@@ -449,15 +449,6 @@ unsafe fn warp_avx2(s: &[u8], w: usize, offset: &[u32], frac: &[[u8; 2]], dst: &
         i += 8;
     }
     warp_scalar(s, w, &offset[i..n], &frac[i..n], &mut dst[i..n]);
-}
-
-/// Copies a view into a reusable packed buffer (no allocation once the buffer has the size).
-fn copy_into(src: &ImageView<'_>, dst: &mut GrayImage) {
-    let w = src.width();
-    dst.resize(w, src.height());
-    for (y, d) in dst.data.chunks_exact_mut(w).enumerate() {
-        d.copy_from_slice(src.row(y));
-    }
 }
 
 #[cfg(test)]

@@ -82,11 +82,11 @@ pub(super) fn detect_prepared(
 ) -> Result<()> {
     let (lv, rv) = (left.view()?, right.view()?);
     match pool {
-        // Detection and the matcher's integral images are independent: overlap them.
+        // Detection and the matcher's copy of the pair are independent: overlap them.
         Some(pool) => pool.install(|| {
             rayon::join(
                 || harris.detect_into_in(Some(pool), &lv, corners),
-                || stereo.set_images_in(Some(pool), &lv, &rv),
+                || stereo.set_images(&lv, &rv),
             );
         }),
         None => {

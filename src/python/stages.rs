@@ -44,7 +44,7 @@ pub fn harris<'py>(
 }
 
 /// Row-search NCC stereo matching of integer points (N, 2): disparities (NaN = no match).
-/// The matcher's set-up (integral images of the pair) is part of every repetition.
+/// The matcher's set-up (its copy of the pair) is part of every repetition.
 #[pyfunction]
 #[pyo3(signature = (left, right, points, max_disparity=256, radius=5, lr_check=true, repeats=1))]
 #[allow(clippy::too_many_arguments)]
