@@ -133,11 +133,10 @@ pub struct Corner {
 pub struct HarrisDetector {
     params: HarrisParams,
     kernel: Vec<f32>,
-    gx: ImageF32,
-    gy: ImageF32,
-    /// Per band of rows: the gradient products of its last 2r+1 rows (ring), and one
-    /// vertically filtered row.
-    bands: Vec<(Vec<f32>, Vec<f32>)>,
+    /// Per band of rows: the gradient products of its last 2r+1 rows (ring), one vertically
+    /// filtered row, and one gradient row. No image-sized gradient buffers: the sub-pixel
+    /// step recomputes the few gradients it needs.
+    bands: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)>,
     response: ImageF32,
     candidates: Vec<Corner>,
     /// Per-row flags of the 3x3 pre-filter of the non-maximum suppression.
@@ -186,29 +185,15 @@ impl HarrisDetector {
             .map_or(1, |p| 4 * p.current_num_threads())
             .clamp(1, h.max(1));
         let rows = h.div_ceil(bands).max(1);
-        match pool {
-            Some(p) => {
-                self.gx.resize(w, h);
-                self.gy.resize(w, h);
-                let (gx, gy) = (&mut self.gx.data, &mut self.gy.data);
-                p.install(|| {
-                    gx.par_chunks_mut(rows * w.max(1))
-                        .zip(gy.par_chunks_mut(rows * w.max(1)))
-                        .enumerate()
-                        .for_each(|(b, (ox, oy))| sobel_rows(img, b * rows, ox, oy));
-                });
-            }
-            None => sobel_into(img, &mut self.gx, &mut self.gy),
-        }
         self.response.resize(w, h);
         self.bands.resize_with(bands, Default::default);
-        // Row-pipelined structure tensor: each gradient row's products go once into a ring of
+        // Row-pipelined Sobel and structure tensor: each gradient row is computed once (a
+        // band also computes the r rows above and below it), its products go into a ring of
         // 2r+1 rows, the vertical Gaussian makes one row from the ring, the horizontal pass
-        // turns it into a response row. Nothing image-sized besides gradients and response.
-        let (gx, gy, kernel, k) = (&self.gx, &self.gy, &self.kernel[..], self.params.k);
-        let band = |b: usize, out: &mut [f32], (ring, vrow): &mut (Vec<f32>, Vec<f32>)| {
-            let y0 = b * rows;
-            tensor_response(gx, gy, kernel, k, y0, ring, vrow, out);
+        // turns it into a response row. Nothing image-sized besides the response.
+        let (kernel, k) = (&self.kernel[..], self.params.k);
+        let band = |b: usize, out: &mut [f32], (ring, vrow, grad): &mut (Vec<f32>, Vec<f32>, Vec<f32>)| {
+            tensor_response(img, kernel, k, b * rows, (ring, vrow, grad), out);
         };
         let chunk = rows * w.max(1);
         match pool {
@@ -371,8 +356,7 @@ impl HarrisDetector {
         if p.subpixel {
             for c in out.iter_mut() {
                 if let Some((x, y)) = forstner_refine(
-                    &self.gx,
-                    &self.gy,
+                    img,
                     c.ix as usize,
                     c.iy as usize,
                     &self.forstner_w,
@@ -473,18 +457,17 @@ fn nms_prefilter_impl(mid: &[f32], up: &[f32], down: &[f32], thresh: f32, pass: 
 /// Longest Gaussian kernel: sigma <= 10 gives 2·30 + 1 taps.
 const MAX_TAPS: usize = 64;
 
-crate::simd::avx2_dispatch! {
+crate::simd::fma_dispatch! {
     /// Gaussian-weighted structure tensor and Harris response from the gradients into `out`
     /// (det - k trace²), borders replicated: `out` holds whole rows from row `y0` on.
-    /// `ring` and `vrow` are scratch space.
+    /// `ring` and `vrow` are scratch space. The Gaussian taps are fused multiply-adds (see
+    /// [`crate::simd::fma_dispatch`]).
     fn tensor_response(
-        gx: &ImageF32,
-        gy: &ImageF32,
+        img: &ImageView<'_>,
         kernel: &[f32],
         k: f32,
         y0: usize,
-        ring: &mut Vec<f32>,
-        vrow: &mut Vec<f32>,
+        scratch: (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
         out: &mut [f32],
     ) -> () => tensor_response_impl
 }
@@ -492,17 +475,15 @@ crate::simd::avx2_dispatch! {
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn tensor_response_impl(
-    gx: &ImageF32,
-    gy: &ImageF32,
+    img: &ImageView<'_>,
     kernel: &[f32],
     k: f32,
     y0: usize,
-    ring: &mut Vec<f32>,
-    vrow: &mut Vec<f32>,
+    (ring, vrow, grad): (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
     out: &mut [f32],
 ) {
     const BLK: usize = 16;
-    let (w, h) = (gx.width, gx.height);
+    let (w, h) = (img.width(), img.height());
     let taps = kernel.len();
     let r = taps / 2;
     if w == 0 || h == 0 || taps == 0 || taps > MAX_TAPS {
@@ -510,6 +491,8 @@ fn tensor_response_impl(
     }
     ring.resize(3 * taps * w, 0.0);
     vrow.resize(3 * w, 0.0);
+    grad.resize(2 * w, 0.0);
+    let (gxr, gyr) = grad.split_at_mut(w);
     let (pxx, rest) = ring.split_at_mut(taps * w);
     let (pyy, pxy) = rest.split_at_mut(taps * w);
     let (rxx, rest) = vrow.split_at_mut(w);
@@ -524,8 +507,9 @@ fn tensor_response_impl(
     let y1 = (y0 + out.len() / w).min(h);
     for y in y0..y1 {
         while next <= (y + r).min(h - 1) {
-            let (o, slot) = (next * w, (next % taps) * w);
-            let (a, b) = (&gx.data[o..o + w], &gy.data[o..o + w]);
+            let slot = (next % taps) * w;
+            sobel_row_full(img, next, gxr, gyr);
+            let (a, b) = (&gxr[..w], &gyr[..w]);
             let (xx, yy, xy) = (
                 &mut pxx[slot..slot + w],
                 &mut pyy[slot..slot + w],
@@ -551,9 +535,9 @@ fn tensor_response_impl(
                 let so = so + x0;
                 let (a, b, c) = (&pxx[so..so + BLK], &pyy[so..so + BLK], &pxy[so..so + BLK]);
                 for l in 0..BLK {
-                    axx[l] += kv * a[l];
-                    ayy[l] += kv * b[l];
-                    axy[l] += kv * c[l];
+                    axx[l] = kv.mul_add(a[l], axx[l]);
+                    ayy[l] = kv.mul_add(b[l], ayy[l]);
+                    axy[l] = kv.mul_add(c[l], axy[l]);
                 }
             }
             rxx[x0..x0 + BLK].copy_from_slice(&axx);
@@ -565,9 +549,9 @@ fn tensor_response_impl(
             let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
             for (&kv, &so) in kernel.iter().zip(slots) {
                 let so = so + x;
-                axx += kv * pxx[so];
-                ayy += kv * pyy[so];
-                axy += kv * pxy[so];
+                axx = kv.mul_add(pxx[so], axx);
+                ayy = kv.mul_add(pyy[so], ayy);
+                axy = kv.mul_add(pxy[so], axy);
             }
             rxx[x] = axx;
             ryy[x] = ayy;
@@ -607,9 +591,9 @@ fn horizontal_response(
                     &rxy[x0 + j..x0 + j + BLK],
                 );
                 for l in 0..BLK {
-                    axx[l] += kv * a[l];
-                    ayy[l] += kv * b[l];
-                    axy[l] += kv * c[l];
+                    axx[l] = kv.mul_add(a[l], axx[l]);
+                    ayy[l] = kv.mul_add(b[l], ayy[l]);
+                    axy[l] = kv.mul_add(c[l], axy[l]);
                 }
             }
             let d = &mut dst[r + x0..r + x0 + BLK];
@@ -621,9 +605,9 @@ fn horizontal_response(
         for x in x0..n {
             let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
             for (j, &kv) in kernel.iter().enumerate() {
-                axx += kv * rxx[x + j];
-                ayy += kv * ryy[x + j];
-                axy += kv * rxy[x + j];
+                axx = kv.mul_add(rxx[x + j], axx);
+                ayy = kv.mul_add(ryy[x + j], ayy);
+                axy = kv.mul_add(rxy[x + j], axy);
             }
             dst[r + x] = resp(axx, ayy, axy);
         }
@@ -632,36 +616,43 @@ fn horizontal_response(
         let (mut axx, mut ayy, mut axy) = (0.0f32, 0.0f32, 0.0f32);
         for (j, &kv) in kernel.iter().enumerate() {
             let sx = (x as isize + j as isize - r as isize).clamp(0, w as isize - 1) as usize;
-            axx += kv * rxx[sx];
-            ayy += kv * ryy[sx];
-            axy += kv * rxy[sx];
+            axx = kv.mul_add(rxx[sx], axx);
+            ayy = kv.mul_add(ryy[sx], ayy);
+            axy = kv.mul_add(rxy[sx], axy);
         }
         dst[x] = resp(axx, ayy, axy);
     }
 }
 
-/// Rows `y0..` of [`sobel_into`] (as many as `ox` holds), written into `ox` and `oy`.
-fn sobel_rows(img: &ImageView<'_>, y0: usize, ox: &mut [f32], oy: &mut [f32]) {
+/// Row `y` of [`sobel_into`] into `ox` and `oy` (`width` long).
+#[inline(always)]
+fn sobel_row_full(img: &ImageView<'_>, y: usize, ox: &mut [f32], oy: &mut [f32]) {
     let (w, h) = (img.width(), img.height());
-    for (k, (rx, ry)) in ox.chunks_mut(w).zip(oy.chunks_mut(w)).enumerate() {
-        let y = y0 + k;
-        if w < 3 || h < 3 || y == 0 || y + 1 >= h {
-            rx.fill(0.0);
-            ry.fill(0.0);
-            continue;
-        }
-        rx[0] = 0.0;
-        ry[0] = 0.0;
-        rx[w - 1] = 0.0;
-        ry[w - 1] = 0.0;
-        sobel_row(
-            img.row(y - 1),
-            img.row(y),
-            img.row(y + 1),
-            &mut rx[1..w - 1],
-            &mut ry[1..w - 1],
-        );
+    if w < 3 || h < 3 || y == 0 || y + 1 >= h {
+        ox.fill(0.0);
+        oy.fill(0.0);
+        return;
     }
+    ox[0] = 0.0;
+    oy[0] = 0.0;
+    ox[w - 1] = 0.0;
+    oy[w - 1] = 0.0;
+    sobel_row_impl(
+        img.row(y - 1),
+        img.row(y),
+        img.row(y + 1),
+        &mut ox[1..w - 1],
+        &mut oy[1..w - 1],
+    );
+}
+
+/// The Sobel gradients of [`sobel_into`] at one interior pixel.
+#[inline]
+fn sobel_at(img: &ImageView<'_>, x: usize, y: usize) -> (f32, f32) {
+    let (r0, r1, r2) = (img.row(y - 1), img.row(y), img.row(y + 1));
+    let (mut ox, mut oy) = ([0.0f32], [0.0f32]);
+    sobel_row_impl(&r0[x - 1..x + 2], &r1[x - 1..x + 2], &r2[x - 1..x + 2], &mut ox, &mut oy);
+    (ox[0], oy[0])
 }
 
 /// 3x3 Sobel gradients (scaled by 1/8 so they are in grey levels per pixel); borders are 0.
@@ -734,15 +725,14 @@ fn forstner_weights(r: usize) -> Vec<f64> {
 /// iterated on the window centre. Returns `None` when the tensor is singular or the point moves
 /// more than one pixel (not a corner).
 fn forstner_refine(
-    gx: &ImageF32,
-    gy: &ImageF32,
+    img: &ImageView<'_>,
     ix: usize,
     iy: usize,
     weights: &[f64],
 ) -> Option<(f32, f32)> {
     let side = (weights.len() as f64).sqrt() as usize;
     let r = side / 2;
-    let (w, h) = (gx.width, gx.height);
+    let (w, h) = (img.width(), img.height());
     if ix < r + 1 || iy < r + 1 || ix + r + 1 >= w || iy + r + 1 >= h {
         return None;
     }
@@ -751,7 +741,9 @@ fn forstner_refine(
         for x in ix - r..=ix + r {
             let (dx, dy) = (x as f64 - ix as f64, y as f64 - iy as f64);
             let wgt = weights[(y + r - iy) * side + (x + r - ix)];
-            let (u, v) = (gx.get(x, y) as f64, gy.get(x, y) as f64);
+            // Interior pixels (checked above), so the gradients are those of `sobel_into`.
+            let (gu, gv) = sobel_at(img, x, y);
+            let (u, v) = (gu as f64, gv as f64);
             let (uu, vv, uv) = (wgt * u * u, wgt * v * v, wgt * u * v);
             a += uu;
             b += uv;
