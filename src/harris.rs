@@ -889,6 +889,27 @@ mod tests {
     }
 
     #[test]
+    fn fused_and_baseline_tensor_builds_agree() {
+        // The dispatched kernel (AVX2 + FMA on this machine) against the baseline build of the
+        // same code (software fmaf there): mul_add is correctly rounded on both, so the
+        // responses are equal bit for bit.
+        let (w, h) = (131usize, 41usize);
+        let mut img = crate::image::GrayImage::new(w, h);
+        for (i, v) in img.data.iter_mut().enumerate() {
+            *v = ((i * 2654435761) >> 9) as u8;
+        }
+        let v = img.view().unwrap();
+        let kernel = gaussian_kernel(1.3);
+        let (mut a, mut b) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
+        let mut s1 = (Vec::new(), Vec::new(), Vec::new());
+        let mut s2 = (Vec::new(), Vec::new(), Vec::new());
+        tensor_response(&v, &kernel, 0.04, 0, (&mut s1.0, &mut s1.1, &mut s1.2), &mut a);
+        tensor_response_impl(&v, &kernel, 0.04, 0, (&mut s2.0, &mut s2.1, &mut s2.2), &mut b);
+        assert!(a.iter().any(|&r| r != 0.0));
+        assert_eq!(a, b);
+    }
+
+    #[test]
     fn banded_response_on_a_pool_equals_the_single_thread_one() {
         let (w, h) = (173usize, 97usize);
         let mut img = crate::image::GrayImage::new(w, h);
