@@ -273,61 +273,37 @@ impl HarrisDetector {
         }
         let thresh = (p.quality * max_r).max(f32::MIN_POSITIVE);
         self.candidates.clear();
-        let r = p.nms_radius as isize;
-        let resp = &self.response.data;
-        let mut pass = std::mem::take(&mut self.nms_pass);
-        for y in border..h - border {
-            let row = &resp[y * w..(y + 1) * w];
-            // Cheap 3x3 rejection before the full window (most pixels fail here), as a
-            // vectorised mask over the row.
-            let (x0, x1) = (border, w - border);
-            nms_prefilter(
-                &row[x0 - 1..x1 + 1],
-                &resp[(y - 1) * w + x0..(y - 1) * w + x1],
-                &resp[(y + 1) * w + x0..(y + 1) * w + x1],
-                thresh,
-                &mut pass,
-            );
-            // Skip eight rejected pixels at a time.
-            let (chunks, _) = pass.as_chunks::<8>();
-            let survivors = chunks
-                .iter()
-                .enumerate()
-                .filter(|(_, c)| u64::from_ne_bytes(**c) != 0)
-                .flat_map(|(k, _)| 8 * k..8 * k + 8)
-                .chain(8 * chunks.len()..pass.len())
-                .filter(|&i| pass[i] != 0);
-            for i in survivors {
-                let x = x0 + i;
-                let v = row[x];
-                // Full NMS window; ties are broken towards the first pixel in raster order.
-                let mut is_max = true;
-                'win: for dy in -r..=r {
-                    let yy = (y as isize + dy) as usize;
-                    let rr = &resp[yy * w..(yy + 1) * w];
-                    for dx in -r..=r {
-                        if dx == 0 && dy == 0 {
-                            continue;
-                        }
-                        let o = rr[(x as isize + dx) as usize];
-                        if o > v || (o == v && (dy < 0 || (dy == 0 && dx < 0))) {
-                            is_max = false;
-                            break 'win;
-                        }
-                    }
-                }
-                if is_max {
-                    self.candidates.push(Corner {
-                        ix: x as u32,
-                        iy: y as u32,
-                        x: x as f32,
-                        y: y as f32,
-                        response: v,
-                    });
+        let (resp, r) = (&self.response.data[..], p.nms_radius);
+        let rows = border..h - border;
+        match pool {
+            // Row bands side by side, concatenated in order: the same candidates in the same
+            // (raster) order as one pass.
+            Some(pool) => {
+                use rayon::prelude::*;
+                let n = rows.len();
+                let band = n.div_ceil(4 * pool.current_num_threads()).max(1);
+                let parts: Vec<Vec<Corner>> = pool.install(|| {
+                    (0..n.div_ceil(band))
+                        .into_par_iter()
+                        .map_init(Vec::new, |pass, b| {
+                            let mut v = Vec::new();
+                            let y0 = rows.start + b * band;
+                            let band_rows = y0..(y0 + band).min(rows.end);
+                            nms_rows(resp, w, band_rows, border, thresh, r, pass, &mut v);
+                            v
+                        })
+                        .collect()
+                });
+                for v in parts {
+                    self.candidates.extend(v);
                 }
             }
+            None => {
+                let mut pass = std::mem::take(&mut self.nms_pass);
+                nms_rows(resp, w, rows, border, thresh, r, &mut pass, &mut self.candidates);
+                self.nms_pass = pass;
+            }
         }
-        self.nms_pass = pass;
         // Strongest first; deterministic tie-break on position.
         self.candidates.sort_unstable_by(|a, b| {
             b.response
@@ -427,6 +403,73 @@ impl Buckets {
             (y.max(0.0) as usize) / self.size,
         );
         by.min(self.rows - 1) * self.cols + bx.min(self.cols - 1)
+    }
+}
+
+/// Local maxima of `resp` (`w` wide) above `thresh` over the rows `rows`, in raster order,
+/// appended to `out`: strict within the (2r+1)² window, ties broken towards the first pixel in
+/// raster order. Columns within `border` of the sides are skipped; `pass` is scratch.
+#[allow(clippy::too_many_arguments)]
+fn nms_rows(
+    resp: &[f32],
+    w: usize,
+    rows: std::ops::Range<usize>,
+    border: usize,
+    thresh: f32,
+    r: usize,
+    pass: &mut Vec<u8>,
+    out: &mut Vec<Corner>,
+) {
+    let r = r as isize;
+    for y in rows {
+        let row = &resp[y * w..(y + 1) * w];
+        // Cheap 3x3 rejection before the full window (most pixels fail here), as a
+        // vectorised mask over the row.
+        let (x0, x1) = (border, w - border);
+        nms_prefilter(
+            &row[x0 - 1..x1 + 1],
+            &resp[(y - 1) * w + x0..(y - 1) * w + x1],
+            &resp[(y + 1) * w + x0..(y + 1) * w + x1],
+            thresh,
+            pass,
+        );
+        // Skip eight rejected pixels at a time.
+        let (chunks, _) = pass.as_chunks::<8>();
+        let survivors = chunks
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| u64::from_ne_bytes(**c) != 0)
+            .flat_map(|(k, _)| 8 * k..8 * k + 8)
+            .chain(8 * chunks.len()..pass.len())
+            .filter(|&i| pass[i] != 0);
+        for i in survivors {
+            let x = x0 + i;
+            let v = row[x];
+            let mut is_max = true;
+            'win: for dy in -r..=r {
+                let yy = (y as isize + dy) as usize;
+                let rr = &resp[yy * w..(yy + 1) * w];
+                for dx in -r..=r {
+                    if dx == 0 && dy == 0 {
+                        continue;
+                    }
+                    let o = rr[(x as isize + dx) as usize];
+                    if o > v || (o == v && (dy < 0 || (dy == 0 && dx < 0))) {
+                        is_max = false;
+                        break 'win;
+                    }
+                }
+            }
+            if is_max {
+                out.push(Corner {
+                    ix: x as u32,
+                    iy: y as u32,
+                    x: x as f32,
+                    y: y as f32,
+                    response: v,
+                });
+            }
+        }
     }
 }
 
