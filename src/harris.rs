@@ -500,11 +500,11 @@ fn nms_prefilter_impl(mid: &[f32], up: &[f32], down: &[f32], thresh: f32, pass: 
 /// Longest Gaussian kernel: sigma <= 10 gives 2·30 + 1 taps.
 const MAX_TAPS: usize = 64;
 
-crate::simd::fma_dispatch! {
+crate::simd::avx2_dispatch! {
     /// Gaussian-weighted structure tensor and Harris response from the gradients into `out`
     /// (det - k trace²), borders replicated: `out` holds whole rows from row `y0` on.
     /// `ring` and `vrow` are scratch space. The Gaussian taps are fused multiply-adds (see
-    /// [`crate::simd::fma_dispatch`]).
+    /// [`crate::simd`]).
     fn tensor_response(
         img: &ImageView<'_>,
         kernel: &[f32],
