@@ -339,6 +339,24 @@ fn sample_rows_impl(
     fy: f32,
     out: &mut [f32],
 ) {
+    if side < NARROW {
+        sample_rows_narrow(img, x0, y0, side, fx, fy, out);
+    } else {
+        sample_rows_wide(img, x0, y0, side, fx, fy, out);
+    }
+}
+
+/// [`sample_rows_impl`] for any side up to `PATCH_CAP`.
+#[inline(always)]
+fn sample_rows_wide(
+    img: &ImageView<'_>,
+    x0: usize,
+    y0: usize,
+    side: usize,
+    fx: f32,
+    fy: f32,
+    out: &mut [f32],
+) {
     let (mut prev, mut next) = ([0.0f32; PATCH_CAP], [0.0f32; PATCH_CAP]);
     along_row(&img.row(y0)[x0..x0 + side + 1], fx, &mut prev[..side]);
     for (dy, o) in out.chunks_exact_mut(side).enumerate() {
@@ -351,6 +369,65 @@ fn sample_rows_impl(
             *o = p + fy * (q - p);
         }
         std::mem::swap(&mut prev, &mut next);
+    }
+}
+
+/// Lanes of [`sample_rows_narrow`]: patches narrower than this (LK's 11 and 13 px) are
+/// interpolated as whole fixed-size rows, with no loop tails.
+const NARROW: usize = 16;
+
+/// [`sample_rows_impl`] for `side < NARROW`: every row is NARROW lanes of the same arithmetic
+/// (the lanes past `side` are computed and dropped), which the compiler turns into a few whole
+/// vector operations.
+#[inline(always)]
+fn sample_rows_narrow(
+    img: &ImageView<'_>,
+    x0: usize,
+    y0: usize,
+    side: usize,
+    fx: f32,
+    fy: f32,
+    out: &mut [f32],
+) {
+    let (mut prev, mut next) = ([0.0f32; NARROW], [0.0f32; NARROW]);
+    along_narrow(&img.row(y0)[x0..], side, fx, &mut prev);
+    for dy in 0..side.min(out.len() / side.max(1)) {
+        along_narrow(&img.row(y0 + dy + 1)[x0..], side, fx, &mut next);
+        // Whole rows where they fit: the lanes past `side` land on the next output row, which
+        // is written after it. The last rows take `side` lanes.
+        let o = dy * side;
+        match out.get_mut(o..o + NARROW) {
+            Some(dst) => {
+                for i in 0..NARROW {
+                    dst[i] = prev[i] + fy * (next[i] - prev[i]);
+                }
+            }
+            None => {
+                for (i, d) in out[o..o + side].iter_mut().enumerate() {
+                    *d = prev[i] + fy * (next[i] - prev[i]);
+                }
+            }
+        }
+        std::mem::swap(&mut prev, &mut next);
+    }
+}
+
+/// [`along_row`] over NARROW lanes of `src` (which holds at least side + 1 pixels): read in
+/// place when the row has NARROW + 1 pixels left, else from a zero-padded copy.
+#[inline(always)]
+fn along_narrow(src: &[u8], side: usize, fx: f32, h: &mut [f32; NARROW]) {
+    let mut buf = [0u8; NARROW + 1];
+    let a = match src.first_chunk::<{ NARROW + 1 }>() {
+        Some(a) => a,
+        None => {
+            let n = (side + 1).min(src.len());
+            buf[..n].copy_from_slice(&src[..n]);
+            &buf
+        }
+    };
+    for i in 0..NARROW {
+        let p = a[i] as f32;
+        h[i] = p + fx * (a[i + 1] as f32 - p);
     }
 }
 
@@ -443,6 +520,25 @@ mod tests {
         assert!(ImageView::new(&[0; 5], 2, 3).is_err());
         assert!(ImageView::with_stride(&[0; 12], 4, 3, 3).is_err());
         assert!(ImageView::new(&[0; 6], 2, 3).is_ok());
+    }
+
+    #[test]
+    fn narrow_rows_equal_the_wide_rows() {
+        // LK's patches (side < 16) take the fixed-width path: the same arithmetic as the
+        // general one, so equal bits; near the right border it reads a padded copy.
+        let (w, h) = (40usize, 30usize);
+        let data: Vec<u8> = (0..w * h).map(|i| ((i * 2654435761) >> 11) as u8).collect();
+        let img = GrayImage::from_vec(data, w, h).unwrap();
+        let v = img.view().unwrap();
+        for side in [1usize, 3, 11, 13, 15] {
+            for (x0, y0) in [(0, 0), (5, 7), (w - side - 1, h - side - 1)] {
+                let (fx, fy) = (0.3125f32, 0.7);
+                let (mut a, mut b) = (vec![0.0; side * side], vec![0.0; side * side]);
+                sample_rows_narrow(&v, x0, y0, side, fx, fy, &mut a);
+                sample_rows_wide(&v, x0, y0, side, fx, fy, &mut b);
+                assert_eq!(a, b, "side {side} at ({x0}, {y0})");
+            }
+        }
     }
 
     #[test]
