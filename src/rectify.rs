@@ -404,13 +404,22 @@ unsafe fn warp_avx2(s: &[u8], w: usize, offset: &[u32], frac: &[[u8; 2]], dst: &
     let ff = _mm256_set1_epi32(0xff);
     let k256 = _mm256_set1_epi32(256);
     let half = _mm256_set1_epi32(32768);
+    let all = _mm256_set1_epi32(INVALID as i32);
     let mut i = 0;
     while i + 8 <= n {
         // SAFETY: i + 8 <= n <= offset.len(), frac.len() (16 bytes), dst.len() (8 bytes).
         let o = unsafe { _mm256_loadu_si256(offset.as_ptr().add(i).cast()) };
         // INVALID (u32::MAX) is negative as an i32.
         let bad = _mm256_or_si256(_mm256_cmpgt_epi32(o, lim), _mm256_cmpgt_epi32(zero, o));
-        if _mm256_movemask_epi8(bad) != 0 {
+        let bad_mask = _mm256_movemask_epi8(bad);
+        // Outside the source (the rectified image's empty corners): eight zeros, as the
+        // scalar pixel gives.
+        if bad_mask == -1 && _mm256_movemask_epi8(_mm256_cmpeq_epi32(o, all)) == -1 {
+            dst[i..i + 8].fill(0);
+            i += 8;
+            continue;
+        }
+        if bad_mask != 0 {
             for k in i..i + 8 {
                 let [fx, fy] = frac[k];
                 dst[k] = warp_pixel(s, w, offset[k], fx, fy);
@@ -571,6 +580,9 @@ mod tests {
             *v = (rnd() & 0xff) as u8;
         }
         let map = WarpMap::from_fn(91, 67, sw, sh, |x, y| {
+            if y >= 60 {
+                return None; // whole blocks outside the source
+            }
             let sx = (x as f64 * 1.07 - 2.0) + (rnd() % 100) as f64 / 100.0;
             let sy = (y as f64 * 0.93 - 1.5) + (rnd() % 100) as f64 / 100.0;
             Some((sx, sy))
@@ -579,6 +591,9 @@ mod tests {
         let mut slow = vec![0u8; map.offset.len()];
         warp_scalar(&src.data, sw, &map.offset, &map.frac, &mut slow);
         assert!(map.offset.contains(&INVALID));
+        assert!(map.offset[..map.offset.len() / 8 * 8]
+            .chunks(8)
+            .any(|c| c.iter().all(|&o| o == INVALID)));
         assert_eq!(fast.data, slow);
     }
 }
