@@ -192,9 +192,10 @@ impl HarrisDetector {
         // 2r+1 rows, the vertical Gaussian makes one row from the ring, the horizontal pass
         // turns it into a response row. Nothing image-sized besides the response.
         let (kernel, k) = (&self.kernel[..], self.params.k);
-        let band = |b: usize, out: &mut [f32], (ring, vrow, grad): &mut (Vec<f32>, Vec<f32>, Vec<f32>)| {
-            tensor_response(img, kernel, k, b * rows, (ring, vrow, grad), out);
-        };
+        let band =
+            |b: usize, out: &mut [f32], (ring, vrow, grad): &mut (Vec<f32>, Vec<f32>, Vec<f32>)| {
+                tensor_response(img, kernel, k, b * rows, (ring, vrow, grad), out);
+            };
         let chunk = rows * w.max(1);
         match pool {
             Some(p) => p.install(|| {
@@ -300,7 +301,16 @@ impl HarrisDetector {
             }
             None => {
                 let mut pass = std::mem::take(&mut self.nms_pass);
-                nms_rows(resp, w, rows, border, thresh, r, &mut pass, &mut self.candidates);
+                nms_rows(
+                    resp,
+                    w,
+                    rows,
+                    border,
+                    thresh,
+                    r,
+                    &mut pass,
+                    &mut self.candidates,
+                );
                 self.nms_pass = pass;
             }
         }
@@ -331,12 +341,9 @@ impl HarrisDetector {
         }
         if p.subpixel {
             for c in out.iter_mut() {
-                if let Some((x, y)) = forstner_refine(
-                    img,
-                    c.ix as usize,
-                    c.iy as usize,
-                    &self.forstner_w,
-                ) {
+                if let Some((x, y)) =
+                    forstner_refine(img, c.ix as usize, c.iy as usize, &self.forstner_w)
+                {
                     c.x = x;
                     c.y = y;
                 }
@@ -694,7 +701,13 @@ fn sobel_row_full(img: &ImageView<'_>, y: usize, ox: &mut [f32], oy: &mut [f32])
 fn sobel_at(img: &ImageView<'_>, x: usize, y: usize) -> (f32, f32) {
     let (r0, r1, r2) = (img.row(y - 1), img.row(y), img.row(y + 1));
     let (mut ox, mut oy) = ([0.0f32], [0.0f32]);
-    sobel_row_impl(&r0[x - 1..x + 2], &r1[x - 1..x + 2], &r2[x - 1..x + 2], &mut ox, &mut oy);
+    sobel_row_impl(
+        &r0[x - 1..x + 2],
+        &r1[x - 1..x + 2],
+        &r2[x - 1..x + 2],
+        &mut ox,
+        &mut oy,
+    );
     (ox[0], oy[0])
 }
 
@@ -946,8 +959,22 @@ mod tests {
         let (mut a, mut b) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
         let mut s1 = (Vec::new(), Vec::new(), Vec::new());
         let mut s2 = (Vec::new(), Vec::new(), Vec::new());
-        tensor_response(&v, &kernel, 0.04, 0, (&mut s1.0, &mut s1.1, &mut s1.2), &mut a);
-        tensor_response_impl(&v, &kernel, 0.04, 0, (&mut s2.0, &mut s2.1, &mut s2.2), &mut b);
+        tensor_response(
+            &v,
+            &kernel,
+            0.04,
+            0,
+            (&mut s1.0, &mut s1.1, &mut s1.2),
+            &mut a,
+        );
+        tensor_response_impl(
+            &v,
+            &kernel,
+            0.04,
+            0,
+            (&mut s2.0, &mut s2.1, &mut s2.2),
+            &mut b,
+        );
         assert!(a.iter().any(|&r| r != 0.0));
         assert_eq!(a, b);
     }

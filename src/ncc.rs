@@ -542,7 +542,15 @@ mod tests {
             };
             let mut s = MatchScratch::default();
             let (x, y, lo, hi) = (w - r - 3, h / 2, r + 1, w - r - 40);
-            let res = search_row(&mut s, (left.as_slice(), right.as_slice(), w), x, y, lo, hi, &p);
+            let res = search_row(
+                &mut s,
+                (left.as_slice(), right.as_slice(), w),
+                x,
+                y,
+                lo,
+                hi,
+                &p,
+            );
             assert!(res.is_ok() || res == Err(Miss::Border));
             let side = 2 * r + 1;
             let patch = |img: &GrayImage, cx: usize| -> Vec<f32> {
@@ -556,7 +564,10 @@ mod tests {
             for (i, &sc) in s.scores.iter().enumerate() {
                 let direct = zncc(&a, &patch(&right, lo + i));
                 // f32 cross terms against f64: measured within 3e-7 (r = 20 and 2).
-                assert!((sc - direct).abs() < 1e-5, "r {r} candidate {i}: {sc} vs {direct}");
+                assert!(
+                    (sc - direct).abs() < 1e-5,
+                    "r {r} candidate {i}: {sc} vs {direct}"
+                );
             }
             assert_eq!(a.len(), side * side);
         }
