@@ -716,36 +716,21 @@ pub fn sobel_into(img: &ImageView<'_>, gx: &mut ImageF32, gy: &mut ImageF32) {
     let (w, h) = (img.width(), img.height());
     gx.resize(w, h);
     gy.resize(w, h);
-    if w < 3 || h < 3 {
-        gx.data.fill(0.0);
-        gy.data.fill(0.0);
-        return;
-    }
-    // Only the one-pixel border is not written below.
-    for g in [&mut *gx, &mut *gy] {
-        g.data[..w].fill(0.0);
-        g.data[(h - 1) * w..].fill(0.0);
-        for y in 1..h - 1 {
-            g.data[y * w] = 0.0;
-            g.data[y * w + w - 1] = 0.0;
-        }
-    }
-    for y in 1..h - 1 {
-        sobel_row(
-            img.row(y - 1),
-            img.row(y),
-            img.row(y + 1),
-            &mut gx.data[y * w + 1..(y + 1) * w - 1],
-            &mut gy.data[y * w + 1..(y + 1) * w - 1],
-        );
+    let rows = gx
+        .data
+        .chunks_exact_mut(w.max(1))
+        .zip(gy.data.chunks_exact_mut(w.max(1)));
+    for (y, (ox, oy)) in rows.enumerate() {
+        sobel_row(img, y, ox, oy);
     }
 }
 
 crate::simd::avx2_dispatch! {
-    /// Interior of one Sobel row: `ox[i]`, `oy[i]` are the gradients at column i + 1.
-    fn sobel_row(r0: &[u8], r1: &[u8], r2: &[u8], ox: &mut [f32], oy: &mut [f32]) -> () => sobel_row_impl
+    /// [`sobel_row_full`], dispatched.
+    fn sobel_row(img: &ImageView<'_>, y: usize, ox: &mut [f32], oy: &mut [f32]) -> () => sobel_row_full
 }
 
+/// Interior of one Sobel row: `ox[i]`, `oy[i]` are the gradients at column i + 1.
 #[inline(always)]
 fn sobel_row_impl(r0: &[u8], r1: &[u8], r2: &[u8], ox: &mut [f32], oy: &mut [f32]) {
     let n = ox.len().min(oy.len());
@@ -942,6 +927,40 @@ mod tests {
             ..Default::default()
         })
         .is_err());
+    }
+
+    #[test]
+    fn sobel_into_is_the_3x3_sobel_with_a_zero_border() {
+        let (w, h) = (23usize, 9usize);
+        let mut img = crate::image::GrayImage::new(w, h);
+        for (i, v) in img.data.iter_mut().enumerate() {
+            *v = ((i * 2654435761) >> 13) as u8;
+        }
+        let v = img.view().unwrap();
+        let (mut gx, mut gy) = (ImageF32::default(), ImageF32::default());
+        sobel_into(&v, &mut gx, &mut gy);
+        let p = |x: usize, y: usize| v.get(x, y) as f32;
+        for y in 0..h {
+            for x in 0..w {
+                let (ex, ey) = if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
+                    (0.0, 0.0)
+                } else {
+                    (
+                        (p(x + 1, y - 1) - p(x - 1, y - 1)
+                            + 2.0 * (p(x + 1, y) - p(x - 1, y))
+                            + p(x + 1, y + 1)
+                            - p(x - 1, y + 1))
+                            / 8.0,
+                        (p(x - 1, y + 1) - p(x - 1, y - 1)
+                            + 2.0 * (p(x, y + 1) - p(x, y - 1))
+                            + p(x + 1, y + 1)
+                            - p(x + 1, y - 1))
+                            / 8.0,
+                    )
+                };
+                assert_eq!((gx.get(x, y), gy.get(x, y)), (ex, ey), "({x}, {y})");
+            }
+        }
     }
 
     #[test]
