@@ -268,7 +268,22 @@ impl HarrisDetector {
         if w <= 2 * border || h <= 2 * border {
             return;
         }
-        let max_r = crate::simd::max_or(&self.response.data, 0.0); // 0 for all-negative
+        // 0 for all-negative. With a pool in row chunks side by side (a serial pass over the
+        // response left the other thread idle for 0.4 ms of a paper frame); the maximum is
+        // exact, so the value is the same.
+        let resp = &self.response.data[..];
+        let max_r = match pool {
+            Some(pool) => {
+                use rayon::prelude::*;
+                let chunk = resp.len().div_ceil(4 * pool.current_num_threads()).max(1);
+                pool.install(|| {
+                    resp.par_chunks(chunk)
+                        .map(|c| crate::simd::max_or(c, 0.0))
+                        .reduce(|| 0.0, |a, b| if b > a { b } else { a })
+                })
+            }
+            None => crate::simd::max_or(resp, 0.0),
+        };
         if max_r <= 0.0 {
             return; // a flat image has no corners
         }

@@ -114,6 +114,19 @@ impl WarpMap {
 
     /// Warps `src` into `dst` (resized to the map's size). Pixels mapping outside the source are 0.
     pub fn apply_into(&self, src: &ImageView<'_>, dst: &mut GrayImage) -> Result<()> {
+        self.apply_into_in(None, src, dst)
+    }
+
+    /// As [`WarpMap::apply_into`], the top and bottom halves side by side on `pool` when given
+    /// (every pixel is computed on its own, so the result is the same). A pair's two warps
+    /// differ in cost (0.6 ms apart on the paper rig), so halves let the thread done first
+    /// take part of the other.
+    pub(crate) fn apply_into_in(
+        &self,
+        pool: Option<&rayon::ThreadPool>,
+        src: &ImageView<'_>,
+        dst: &mut GrayImage,
+    ) -> Result<()> {
         if src.width() != self.src_width || src.height() != self.src_height {
             return Err(Error::InvalidImage(format!(
                 "warp map expects {}x{} input, got {}x{}",
@@ -132,17 +145,22 @@ impl WarpMap {
             owned = src.to_owned();
             owned.as_slice()
         };
-        #[cfg(target_arch = "x86_64")]
-        {
-            // The gathers read 4 bytes at o and o + w: offsets must fit an i32.
-            if std::arch::is_x86_feature_detected!("avx2") && s.len() < i32::MAX as usize {
-                // SAFETY: AVX2 is present (checked just above); `warp_avx2` bounds-checks
-                // every offset it gathers from against `s.len()`.
-                unsafe { warp_avx2(s, self.src_width, &self.offset, &self.frac, &mut dst.data) };
-                return Ok(());
+        let (offset, frac, out) = (&self.offset[..], &self.frac[..], &mut dst.data[..]);
+        match pool {
+            Some(_) => {
+                let mid = (self.height / 2) * self.width;
+                let (o1, o2) = offset.split_at(mid.min(offset.len()));
+                let (f1, f2) = frac.split_at(mid.min(frac.len()));
+                let (d1, d2) = out.split_at_mut(mid.min(out.len()));
+                let w = self.src_width;
+                crate::par::join_in(
+                    pool,
+                    || warp_range(s, w, o1, f1, d1),
+                    || warp_range(s, w, o2, f2, d2),
+                );
             }
+            None => warp_range(s, self.src_width, offset, frac, out),
         }
-        warp_scalar(s, self.src_width, &self.offset, &self.frac, &mut dst.data);
         Ok(())
     }
 
@@ -309,8 +327,8 @@ impl Rectifier {
             Some((ml, mr)) => {
                 let (a, b) = crate::par::join_in(
                     pool,
-                    || ml.apply_into(left, out_left),
-                    || mr.apply_into(right, out_right),
+                    || ml.apply_into_in(pool, left, out_left),
+                    || mr.apply_into_in(pool, right, out_right),
                 );
                 a.and(b)
             }
@@ -363,6 +381,22 @@ impl Rectifier {
         a.fixed_view_mut::<3, 3>(3, 3).copy_from(&qt);
         a * c * a.transpose()
     }
+}
+
+/// The warp of the pixels `offset`, `frac` describe into `dst`: eight at a time with AVX2
+/// when the CPU has it, else one at a time.
+fn warp_range(s: &[u8], w: usize, offset: &[u32], frac: &[[u8; 2]], dst: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // The gathers read 4 bytes at o and o + w: offsets must fit an i32.
+        if std::arch::is_x86_feature_detected!("avx2") && s.len() < i32::MAX as usize {
+            // SAFETY: AVX2 is present (checked just above); `warp_avx2` bounds-checks
+            // every offset it gathers from against `s.len()`.
+            unsafe { warp_avx2(s, w, offset, frac, dst) };
+            return;
+        }
+    }
+    warp_scalar(s, w, offset, frac, dst);
 }
 
 /// The bilinear warp, one pixel at a time: integer weights in 1/256 (the map's), rounded once.
@@ -595,5 +629,14 @@ mod tests {
             .chunks(8)
             .any(|c| c.iter().all(|&o| o == INVALID)));
         assert_eq!(fast.data, slow);
+        // In halves on a pool: the same bytes (67 rows: the halves meet inside a block of 8).
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let mut halves = GrayImage::default();
+        map.apply_into_in(Some(&pool), &src.view().unwrap(), &mut halves)
+            .unwrap();
+        assert_eq!(halves.data, slow);
     }
 }
