@@ -846,6 +846,16 @@ mod tests {
         img
     }
 
+    /// A `w` x `h` image of hashed pixel indices (Knuth's multiplier, shifted right by `shift`):
+    /// texture with no structure.
+    fn hashed(w: usize, h: usize, shift: u32) -> GrayImage {
+        let mut img = GrayImage::new(w, h);
+        for (i, v) in img.data.iter_mut().enumerate() {
+            *v = ((i * 2654435761) >> shift) as u8;
+        }
+        img
+    }
+
     #[test]
     fn finds_checkerboard_corners_subpixel() {
         let (s, ox, oy) = (16.0, 4.3, 7.7);
@@ -947,10 +957,7 @@ mod tests {
     #[test]
     fn sobel_into_is_the_3x3_sobel_with_a_zero_border() {
         let (w, h) = (23usize, 9usize);
-        let mut img = crate::image::GrayImage::new(w, h);
-        for (i, v) in img.data.iter_mut().enumerate() {
-            *v = ((i * 2654435761) >> 13) as u8;
-        }
+        let img = hashed(w, h, 13);
         let v = img.view().unwrap();
         let (mut gx, mut gy) = (ImageF32::default(), ImageF32::default());
         sobel_into(&v, &mut gx, &mut gy);
@@ -984,10 +991,7 @@ mod tests {
         // same code (software fmaf there): mul_add is correctly rounded on both, so the
         // responses are equal bit for bit.
         let (w, h) = (131usize, 41usize);
-        let mut img = crate::image::GrayImage::new(w, h);
-        for (i, v) in img.data.iter_mut().enumerate() {
-            *v = ((i * 2654435761) >> 9) as u8;
-        }
+        let img = hashed(w, h, 9);
         let v = img.view().unwrap();
         let kernel = gaussian_kernel(1.3);
         let (mut a, mut b) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
