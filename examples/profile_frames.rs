@@ -3,7 +3,7 @@
 //! counters) or to compare thread counts.
 //!
 //! `cargo run --release --example profile_frames -- [paper|car|handheld|wide|demo|kitti|DIR]
-//! [--frames N] [--threads N] [--save DIR]`. The rendered rigs are those of
+//! [--frames N] [--replays N] [--threads N] [--save DIR]`. The rendered rigs are those of
 //! `stereovo::scenarios`; `kitti` reads the subset from `$STEREOVO_KITTI_DIR` or
 //! ../shared/data/...; `--save DIR` writes the pairs and `rig.toml` to DIR, which can then be
 //! given instead of a name (so that a profiler does not also time the renderer).
@@ -80,10 +80,17 @@ fn main() -> stereovo::Result<()> {
     params.threads = value("--threads").unwrap_or(1);
     let mut vo = StereoOdometry::new(&rig, &params)?;
     let mut ms = Vec::new();
-    for (l, r) in &pairs {
-        let t = Instant::now();
-        vo.process(&l.view()?, &r.view()?)?;
-        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    // `--replays N` runs the sequence N times with a reset between, as the criterion bench
+    // does: the run's one-time checks of its first pair fall in the first replay only.
+    for k in 0..value("--replays").unwrap_or(1).max(1) {
+        if k > 0 {
+            vo.reset();
+        }
+        for (l, r) in &pairs {
+            let t = Instant::now();
+            vo.process(&l.view()?, &r.view()?)?;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
     }
     let first = ms.first().copied().unwrap_or(f64::NAN);
     let mut rest = ms[1.min(ms.len())..].to_vec();
@@ -92,7 +99,7 @@ fn main() -> stereovo::Result<()> {
     let ok = vo.statuses().iter().filter(|s| s.as_str() == "ok").count();
     println!(
         "{name}: {} frames, {ok} ok, first {first:.1} ms, median of the rest {median:.2} ms/frame, threads {}",
-        pairs.len(),
+        ms.len(),
         params.threads
     );
     Ok(())
