@@ -57,11 +57,45 @@ fn render(
     )
 }
 
+/// A rendered scenario before rendering: the scene (in the rover's frame), the rig, the left
+/// camera's mount on the rover and the rover's poses.
+struct Setup {
+    scene: Scene,
+    rig: StereoRig,
+    mount: Isometry3<f64>,
+    poses: Vec<Isometry3<f64>>,
+}
+
+impl Setup {
+    fn render(&self) -> SyntheticSequence {
+        render(&self.scene, &self.rig, &self.mount, &self.poses, 1.0)
+    }
+}
+
+/// The scene of the rendered scenario `name` (`paper`, `car`, `handheld`, `wide`) and the pose
+/// of the left camera in it at the first frame (`T_scene_left`): what a test needs to trace
+/// the true depth behind a pixel (see [`Scene::distance`]). `None` for another name.
+pub fn first_frame_truth(name: &str) -> Option<(Scene, Isometry3<f64>)> {
+    let s = match name {
+        "paper" => paper_rover_setup(1),
+        "car" => car_setup(1),
+        "handheld" => handheld_setup(1),
+        "wide" => wide_baseline_setup(1),
+        _ => return None,
+    };
+    let t = s.poses[0] * s.mount;
+    Some((s.scene, t))
+}
+
 /// The paper's toed-in rig (1392x1040, f = 1828 px, 20 cm baseline, 24.7 cm above the ground;
 /// cm) driving 3 cm per frame over gravel towards brick-textured boxes, with a slight
 /// curve and bob: the front box starts 160 cm ahead and ends at 160 - 3 (frames - 1) cm
 /// (37 frames: 52 cm, within 2.6 baselines).
 pub fn paper_rover(frames: usize) -> SyntheticSequence {
+    paper_rover_setup(frames).render()
+}
+
+fn paper_rover_setup(frames: usize) -> Setup {
     let mut s = Scene {
         background: 20,
         ..Default::default()
@@ -112,13 +146,22 @@ pub fn paper_rover(frames: usize) -> SyntheticSequence {
             )
         })
         .collect();
-    render(&s, &paper_rig(), &paper_mounts().0, &poses, 1.0)
+    Setup {
+        scene: s,
+        rig: paper_rig(),
+        mount: paper_mounts().0,
+        poses,
+    }
 }
 
 /// A KITTI-like car rig (1241x376, f = 718.9 px, 0.54 m baseline, 1.65 m above the road; m)
 /// driving 1 m per frame through a street with brick walls 7 m to either side and parked
 /// cars, turning 0.5° per frame.
 pub fn car(frames: usize) -> SyntheticSequence {
+    car_setup(frames).render()
+}
+
+fn car_setup(frames: usize) -> Setup {
     let rig = rectified(718.856, 0.537, 1241, 376);
     let mut s = Scene {
         background: 40,
@@ -160,13 +203,22 @@ pub fn car(frames: usize) -> SyntheticSequence {
             )
         })
         .collect();
-    render(&s, &rig, &Isometry3::identity(), &poses, 1.0)
+    Setup {
+        scene: s,
+        rig,
+        mount: Isometry3::identity(),
+        poses,
+    }
 }
 
 /// A handheld 5 cm-baseline depth camera (848x480, f = 425 px; m) in a room: a carpet 1.3 m
 /// below, brick walls, a textured box whose front is 0.4 m away at the start; the hand moves
 /// 1 cm per frame sideways and forward and shakes by about half a degree.
 pub fn handheld(frames: usize) -> SyntheticSequence {
+    handheld_setup(frames).render()
+}
+
+fn handheld_setup(frames: usize) -> Setup {
     let rig = rectified(425.0, 0.05, 848, 480);
     let mut s = Scene {
         background: 30,
@@ -220,12 +272,21 @@ pub fn handheld(frames: usize) -> SyntheticSequence {
             )
         })
         .collect();
-    render(&s, &rig, &Isometry3::identity(), &poses, 1.0)
+    Setup {
+        scene: s,
+        rig,
+        mount: Isometry3::identity(),
+        poses,
+    }
 }
 
 /// A 1 m-baseline rig (1920x1080, f = 1400 px; m) 2.5 m above the ground, driving 1.5 m per
 /// frame with buildings 30-80 m ahead and boxes from 4 m (350 px of disparity) to 15 m.
 pub fn wide_baseline(frames: usize) -> SyntheticSequence {
+    wide_baseline_setup(frames).render()
+}
+
+fn wide_baseline_setup(frames: usize) -> Setup {
     let rig = rectified(1400.0, 1.0, 1920, 1080);
     let mut s = Scene {
         background: 60,
@@ -279,7 +340,12 @@ pub fn wide_baseline(frames: usize) -> SyntheticSequence {
             )
         })
         .collect();
-    render(&s, &rig, &Isometry3::identity(), &poses, 1.0)
+    Setup {
+        scene: s,
+        rig,
+        mount: Isometry3::identity(),
+        poses,
+    }
 }
 
 /// What a run of [`StereoOdometry`] over a rendered sequence gives.

@@ -272,6 +272,17 @@ impl Scene {
 
     /// Grey value (0..255, unquantised) seen along a ray, or the background.
     pub fn trace(&self, origin: &Vector3<f64>, dir: &Vector3<f64>) -> f64 {
+        self.hit(origin, dir).1
+    }
+
+    /// Ray parameter t of the nearest surface along `origin + t dir` (infinite when the ray
+    /// meets none): the ground truth of a depth.
+    pub fn distance(&self, origin: &Vector3<f64>, dir: &Vector3<f64>) -> f64 {
+        self.hit(origin, dir).0
+    }
+
+    /// (t, grey value) of the nearest surface along the ray; (infinity, background) if none.
+    fn hit(&self, origin: &Vector3<f64>, dir: &Vector3<f64>) -> (f64, f64) {
         let mut best_t = f64::INFINITY;
         let mut val = self.background as f64;
         for s in &self.surfaces {
@@ -306,7 +317,7 @@ impl Scene {
             };
             val = (25.0 + 210.0 * tex * s.gain).clamp(0.0, 255.0);
         }
-        val
+        (best_t, val)
     }
 
     /// Renders what `cam`, posed at `t_world_cam`, sees into `out`.
