@@ -3,7 +3,7 @@
 //! counters) or to compare thread counts.
 //!
 //! `cargo run --release --example profile_frames -- [paper|car|handheld|wide|demo|kitti|DIR]
-//! [--frames N] [--replays N] [--threads N] [--save DIR]`. The rendered rigs are those of
+//! [--frames N] [--replays N] [--per-frame] [--threads N] [--save DIR]`. The rendered rigs are those of
 //! `stereovo::scenarios`; `kitti` reads the subset from `$STEREOVO_KITTI_DIR` or
 //! ../shared/data/...; `--save DIR` writes the pairs and `rig.toml` to DIR, which can then be
 //! given instead of a name (so that a profiler does not also time the renderer).
@@ -82,6 +82,8 @@ fn main() -> stereovo::Result<()> {
     let mut ms = Vec::new();
     // `--replays N` runs the sequence N times with a reset between, as the criterion bench
     // does: the run's one-time checks of its first pair fall in the first replay only.
+    // `--per-frame` prints each frame's median over the replays after the first (frame 0 is
+    // the re-initialisation, frame 1 has no velocity prior).
     for k in 0..value("--replays").unwrap_or(1).max(1) {
         if k > 0 {
             vo.reset();
@@ -91,6 +93,23 @@ fn main() -> stereovo::Result<()> {
             vo.process(&l.view()?, &r.view()?)?;
             ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
+    }
+    if args.iter().any(|a| a == "--per-frame") {
+        let n = pairs.len();
+        let reps = ms.len() / n;
+        let per: Vec<String> = (0..n)
+            .map(|i| {
+                let mut v: Vec<f64> = (reps.min(2) - 1..reps).map(|k| ms[k * n + i]).collect();
+                v.sort_by(f64::total_cmp);
+                format!("{:.2}", v.get(v.len() / 2).copied().unwrap_or(f64::NAN))
+            })
+            .collect();
+        let over = if reps > 1 {
+            "replays 2.."
+        } else {
+            "the one replay"
+        };
+        println!("frame medians over {over}: {}", per.join(" "));
     }
     let first = ms.first().copied().unwrap_or(f64::NAN);
     let mut rest = ms[1.min(ms.len())..].to_vec();
