@@ -417,14 +417,27 @@ impl Buckets {
     }
 
     pub(crate) fn of(&self, x: f32, y: f32) -> usize {
+        let (bx, by) = self.cell_of(x, y);
+        by * self.cols + bx
+    }
+
+    /// Column and row of the bucket of (x, y), clamped to the grid.
+    pub(crate) fn cell_of(&self, x: f32, y: f32) -> (usize, usize) {
         if self.size == 0 {
-            return 0;
+            return (0, 0);
         }
-        let (bx, by) = (
-            (x.max(0.0) as usize) / self.size,
-            (y.max(0.0) as usize) / self.size,
-        );
-        by.min(self.rows - 1) * self.cols + bx.min(self.cols - 1)
+        (
+            ((x.max(0.0) as usize) / self.size).min(self.cols - 1),
+            ((y.max(0.0) as usize) / self.size).min(self.rows - 1),
+        )
+    }
+
+    pub(crate) fn cols(&self) -> usize {
+        self.cols
+    }
+
+    pub(crate) fn rows(&self) -> usize {
+        self.rows
     }
 }
 

@@ -134,7 +134,7 @@ impl StereoOdometry {
             }
         }
         check.retried = true;
-        self.frontend.redetect(cur)?;
+        self.frontend.redetect(cur, true)?;
         let (second_motion, second) = self.frontend.estimate(reference, cur, None, None)?;
         let Some(m2) = second_motion else {
             let reason = match first_motion {

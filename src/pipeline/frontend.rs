@@ -63,6 +63,10 @@ pub(super) struct Frontend {
     /// Tracked features per detection bucket, and corners added to it (scratch).
     pub(super) bucket_count: Vec<usize>,
     pub(super) bucket_new: Vec<usize>,
+    /// The tracks' disparities per detection bucket (scratch of [`super::stereo::LocalDisparities`]).
+    pub(super) disp_cells: Vec<(f32, f32, u32)>,
+    /// Corners that are not seeds (scratch of `seeds_first`).
+    pub(super) corners_rest: Vec<Corner>,
     pub(super) scratch_img: GrayImage,
     pub(super) scratch: StereoScratch,
     /// Worker pool when `params.threads != 1`.
@@ -90,6 +94,8 @@ impl Frontend {
             grid: GridIndex::default(),
             bucket_count: Vec::new(),
             bucket_new: Vec::new(),
+            disp_cells: Vec::new(),
+            corners_rest: Vec::new(),
             scratch_img: GrayImage::default(),
             scratch: StereoScratch::default(),
             pool: match params.threads {
@@ -143,7 +149,7 @@ impl Frontend {
         out: &mut FrameData,
     ) -> Result<()> {
         self.prepare(left, right, out)?;
-        self.redetect(out)
+        self.redetect(out, false)
     }
 
     /// Checks, rectifies and pre-processes one pair into `out.left` / `out.right`.

@@ -274,7 +274,7 @@ impl StereoOdometry {
                 let (g, mp) = (fe.rect.geometry, fe.params.motion);
                 let (matched, motion) = pool.install(|| {
                     rayon::join(
-                        || fe.match_detected(&mut cur, range),
+                        || fe.match_detected(&mut cur, range, false),
                         || crate::motion::estimate_motion(&g, corrs, &mp, prior.as_ref()),
                     )
                 });
@@ -282,7 +282,7 @@ impl StereoOdometry {
                 Some(motion)
             }
             (Some(range), _, _) => {
-                self.frontend.match_detected(&mut cur, range)?;
+                self.frontend.match_detected(&mut cur, range, false)?;
                 None
             }
         };
@@ -380,7 +380,7 @@ impl StereoOdometry {
         cur.desc.clear();
         let (Some(prior), true) = (prior, fe.params.temporal.track) else {
             let range = fe.disparity_range(&reference.feats);
-            fe.detect_and_match(cur, range)?;
+            fe.detect_and_match(cur, range, false)?;
             return Ok(FrontResult {
                 tracked: None,
                 narrowed: range.is_some(),
