@@ -193,9 +193,25 @@ impl StereoMatcher {
         y: usize,
         range: Option<(usize, usize)>,
     ) -> Option<RowMatch> {
+        self.match_point_on([&self.left, &self.right], scratch, x, y, range)
+    }
+
+    /// As [`StereoMatcher::match_point_in`] on the rectified pair `pair` (left, right; equally
+    /// sized) instead of the one given to `set_images`: no copy of the images is made.
+    pub fn match_point_on(
+        &self,
+        pair: [&GrayImage; 2],
+        scratch: &mut MatchScratch,
+        x: usize,
+        y: usize,
+        range: Option<(usize, usize)>,
+    ) -> Option<RowMatch> {
         let p = self.params;
         let r = p.radius;
-        let (w, h) = (self.left.width(), self.left.height());
+        let (w, h) = (pair[0].width(), pair[0].height());
+        if pair[1].width() != w || pair[1].height() != h {
+            return None;
+        }
         if w == 0 || x < r || y < r || x + r >= w || y + r >= h || x < r + p.min_disparity {
             return None;
         }
@@ -209,29 +225,30 @@ impl StereoMatcher {
         if let Some((lo, hi)) = range {
             let b = (lo.max(full.0), hi.min(full.1));
             if b != full && b.1 >= b.0 + 2 {
-                match self.search_pair(scratch, x, y, b) {
+                match self.search_pair(pair, scratch, x, y, b) {
                     Err(Miss::Border) => {}
                     res => return res.ok(),
                 }
             }
         }
-        self.search_pair(scratch, x, y, full).ok()
+        self.search_pair(pair, scratch, x, y, full).ok()
     }
 
     /// Forward search over disparities `(d_lo, d_hi)` and the left-right check.
     fn search_pair(
         &self,
+        [left, right]: [&GrayImage; 2],
         scratch: &mut MatchScratch,
         x: usize,
         y: usize,
         (d_lo, d_hi): (usize, usize),
     ) -> std::result::Result<RowMatch, Miss> {
         let p = self.params;
-        let (r, w) = (p.radius, self.left.width());
+        let (r, w) = (p.radius, left.width());
         // Forward: left patch against right positions xr = x - d for d in [d_lo, d_hi].
         let (best_xr, score, sub) = search_row(
             scratch,
-            (self.left.as_slice(), self.right.as_slice(), w),
+            (left.as_slice(), right.as_slice(), w),
             x,
             y,
             x - d_hi,
@@ -251,7 +268,7 @@ impl StereoMatcher {
             }
             let (bx, _, bsub) = search_row(
                 scratch,
-                (self.right.as_slice(), self.left.as_slice(), w),
+                (right.as_slice(), left.as_slice(), w),
                 best_xr,
                 y,
                 lo,
@@ -277,8 +294,24 @@ impl StereoMatcher {
         y: usize,
         max_shift: usize,
     ) -> Option<f32> {
+        self.signed_disparity_on([&self.left, &self.right], scratch, x, y, max_shift)
+    }
+
+    /// As [`StereoMatcher::signed_disparity_with`] on the pair `pair` (left, right; equally
+    /// sized) instead of the one given to `set_images`.
+    pub fn signed_disparity_on(
+        &self,
+        [left, right]: [&GrayImage; 2],
+        scratch: &mut MatchScratch,
+        x: usize,
+        y: usize,
+        max_shift: usize,
+    ) -> Option<f32> {
         let r = self.params.radius;
-        let (w, h) = (self.left.width(), self.left.height());
+        let (w, h) = (left.width(), left.height());
+        if right.width() != w || right.height() != h {
+            return None;
+        }
         if w == 0 || x < r || y < r || x + r >= w || y + r >= h {
             return None;
         }
@@ -289,7 +322,7 @@ impl StereoMatcher {
         }
         let (xr, _, sub) = search_row(
             scratch,
-            (self.left.as_slice(), self.right.as_slice(), w),
+            (left.as_slice(), right.as_slice(), w),
             x,
             y,
             lo,

@@ -42,7 +42,7 @@ impl Frontend {
     }
 
     /// Measures how well the calibration fits the pair last detected (`frame`, with
-    /// `self.corners` and the matcher's images from it): up to 300 corners are matched over
+    /// `self.corners` from it): up to 300 corners are matched over
     /// disparities of either sign, then refined in 2-D by Lucas-Kanade, which gives how far
     /// their rows disagree after rectification. Most disparities negative: the images are
     /// swapped, an error that says so.
@@ -62,10 +62,13 @@ impl Frontend {
         let sampled = self.corners.len().div_ceil(step);
         for c in self.corners.iter().step_by(step) {
             let (x, y) = (c.ix as usize, c.iy as usize);
-            let Some(d) = self
-                .stereo
-                .signed_disparity_with(&mut scratch, x, y, max_shift)
-            else {
+            let Some(d) = self.stereo.signed_disparity_on(
+                [&frame.left, &frame.right],
+                &mut scratch,
+                x,
+                y,
+                max_shift,
+            ) else {
                 continue;
             };
             if d <= -0.5 {

@@ -387,7 +387,7 @@ impl StereoOdometry {
                 pending: None,
             });
         };
-        // Tracking and detection (with the matcher's set-up) read the same new pair and nothing
+        // Tracking and detection read the same new pair and nothing
         // of each other: side by side on the pool; only matching the new corners needs both.
         let FrameData {
             left,
@@ -395,25 +395,25 @@ impl StereoOdometry {
             feats,
             desc,
         } = cur;
-        let (mut harris, mut stereo) = (take(&mut fe.harris), take(&mut fe.stereo));
+        let mut harris = take(&mut fe.harris);
         let mut corners = take(&mut fe.corners);
         let pool = fe.pool.clone();
-        let detect = |harris: &mut _, stereo: &mut _, corners: &mut _| {
-            stereo::detect_prepared(harris, stereo, corners, pool.as_deref(), [left, right])
+        let detect = |harris: &mut _, corners: &mut _| {
+            stereo::detect_prepared(harris, corners, pool.as_deref(), left)
         };
         let (corrs, detected) = match pool.as_deref() {
             Some(p) => p.install(|| {
                 rayon::join(
                     || fe.track(reference, [left, right], feats, desc, prior),
-                    || detect(&mut harris, &mut stereo, &mut corners),
+                    || detect(&mut harris, &mut corners),
                 )
             }),
             None => (
                 fe.track(reference, [left, right], feats, desc, prior),
-                detect(&mut harris, &mut stereo, &mut corners),
+                detect(&mut harris, &mut corners),
             ),
         };
-        (fe.harris, fe.stereo, fe.corners) = (harris, stereo, corners);
+        (fe.harris, fe.corners) = (harris, corners);
         let corrs = corrs?;
         detected?;
         let tracked = corrs.len() >= 3 * fe.params.motion.min_inliers;

@@ -18,10 +18,11 @@ use crate::rectify::RectifiedStereo;
 use crate::temporal::patch_descriptor;
 use crate::triangulate::triangulate;
 
-/// What the per-feature stereo step reads: the prepared matcher and the rectified pair.
+/// What the per-feature stereo step reads: the matcher and the rectified pair.
 struct StereoCtx<'a> {
     g: RectifiedStereo,
     matcher: &'a StereoMatcher,
+    pair: [&'a GrayImage; 2],
     left: ImageView<'a>,
     right: ImageView<'a>,
     radius: usize,
@@ -145,7 +146,10 @@ impl StereoCtx<'_> {
                 Some(l) => Some(l.range_at(c.x, c.y, self.range.unwrap_or((0, usize::MAX)))),
                 None => self.range,
             };
-            let Some(m) = self.matcher.match_point_in(&mut s.matcher, x, y, range) else {
+            let Some(m) = self
+                .matcher
+                .match_point_on(self.pair, &mut s.matcher, x, y, range)
+            else {
                 continue;
             };
             let xr0 = x as f32 - m.disparity;
@@ -167,28 +171,18 @@ impl StereoCtx<'_> {
     }
 }
 
-/// Harris corners of the rectified left image into `corners` and the matcher's set-up of the
-/// pair: both independent of the tracks, so that they can run beside tracking.
+/// Harris corners of the rectified left image of the pair into `corners`: independent of the
+/// tracks, so that it can run beside tracking.
 pub(super) fn detect_prepared(
     harris: &mut HarrisDetector,
-    stereo: &mut StereoMatcher,
     corners: &mut Vec<Corner>,
     pool: Option<&rayon::ThreadPool>,
-    [left, right]: [&GrayImage; 2],
+    left: &GrayImage,
 ) -> Result<()> {
-    let (lv, rv) = (left.view()?, right.view()?);
+    let lv = left.view()?;
     match pool {
-        // Detection and the matcher's copy of the pair are independent: overlap them.
-        Some(pool) => pool.install(|| {
-            rayon::join(
-                || harris.detect_into_in(Some(pool), &lv, corners),
-                || stereo.set_images(&lv, &rv),
-            );
-        }),
-        None => {
-            harris.detect_into(&lv, corners);
-            stereo.set_images(&lv, &rv);
-        }
+        Some(pool) => pool.install(|| harris.detect_into_in(Some(pool), &lv, corners)),
+        None => harris.detect_into(&lv, corners),
     }
     Ok(())
 }
@@ -269,10 +263,9 @@ impl Frontend {
     ) -> Result<()> {
         detect_prepared(
             &mut self.harris,
-            &mut self.stereo,
             &mut self.corners,
             self.pool.as_deref(),
-            [&out.left, &out.right],
+            &out.left,
         )?;
         self.match_detected(out, range, exhaustive)
     }
@@ -304,11 +297,18 @@ impl Frontend {
         } else if narrow && !exhaustive {
             seeds = self.seeds_first(&buckets);
         }
-        let (lv, rv) = (out.left.view()?, out.right.view()?);
-        let FrameData { feats, desc, .. } = out;
+        let FrameData {
+            feats,
+            desc,
+            left,
+            right,
+        } = out;
+        let (left, right) = (&*left, &*right);
+        let (lv, rv) = (left.view()?, right.view()?);
         let mut ctx = StereoCtx {
             g,
             matcher: &self.stereo,
+            pair: [left, right],
             left: lv,
             right: rv,
             radius: self.params.temporal.radius,
