@@ -5,7 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::image::{ImageF32, ImageView};
-use crate::preprocess::gaussian_kernel;
+use crate::preprocess::gaussian_kernel_truncated;
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
 
@@ -18,6 +18,11 @@ pub struct HarrisParams {
     pub k: f32,
     /// Sigma of the Gaussian window of the structure tensor, in pixels.
     pub sigma: f32,
+    /// The window is cut at this many sigmas (radius ceil(truncate x sigma)): 2 keeps 91 % of
+    /// the 2-D Gaussian's weight with 5 taps for sigma = 1 instead of 7 at 3 (the tensor is a
+    /// quarter of a frame's time; on KITTI the drift moved 0.780 -> 0.787 %, on the rendered
+    /// rigs by as much either way). At most 3.
+    pub truncate: f32,
     /// Non-maximum-suppression radius in pixels.
     pub nms_radius: usize,
     /// Keep responses above this fraction of the image's strongest response.
@@ -47,6 +52,7 @@ impl Default for HarrisParams {
         Self {
             k: 0.04,
             sigma: 1.0,
+            truncate: 2.0,
             nms_radius: 3,
             quality: 1e-4,
             bucket_size: None,
@@ -85,6 +91,12 @@ impl HarrisParams {
             return Err(Error::param(
                 "harris.sigma",
                 format!("must be in (0, 10], got {}", self.sigma),
+            ));
+        }
+        if !(self.truncate > 0.0 && self.truncate <= 3.0) {
+            return Err(Error::param(
+                "harris.truncate",
+                format!("must be in (0, 3], got {}", self.truncate),
             ));
         }
         if !(self.quality >= 0.0 && self.quality < 1.0) {
@@ -153,7 +165,7 @@ impl HarrisDetector {
         params.validate()?;
         Ok(Self {
             params,
-            kernel: gaussian_kernel(params.sigma),
+            kernel: gaussian_kernel_truncated(params.sigma, params.truncate),
             forstner_w: forstner_weights(FORSTNER_RADIUS),
             ..Default::default()
         })
@@ -1006,7 +1018,7 @@ mod tests {
         let (w, h) = (131usize, 41usize);
         let img = hashed(w, h, 9);
         let v = img.view().unwrap();
-        let kernel = gaussian_kernel(1.3);
+        let kernel = crate::preprocess::gaussian_kernel(1.3);
         let (mut a, mut b) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
         let mut s1 = (Vec::new(), Vec::new(), Vec::new());
         let mut s2 = (Vec::new(), Vec::new(), Vec::new());

@@ -63,6 +63,11 @@ pub struct StereoParams {
     /// whole disparity range (the strict check). The forward search's uniqueness margin already
     /// covers the whole range, so a bounded back-search mainly saves time.
     pub lr_search_radius: usize,
+    /// In the pipeline, search each new corner first at the disparities of the features
+    /// around it (the tracks, or one seed corner per bucket matched first), widened by a
+    /// quarter and half a patch; a best score on that span's border searches the whole range.
+    /// Off: every corner at the frame-wide span only (the paper's pure method).
+    pub local_ranges: bool,
 }
 
 impl Default for StereoParams {
@@ -76,6 +81,7 @@ impl Default for StereoParams {
             lr_tolerance: 1.0,
             min_patch_std: 2.0,
             lr_search_radius: 0,
+            local_ranges: true,
         }
     }
 }

@@ -8,7 +8,13 @@ use serde::{Deserialize, Serialize};
 
 /// Normalised 1-D Gaussian kernel with radius ceil(3 sigma) (at least 1).
 pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
-    let r = ((3.0 * sigma).ceil() as usize).max(1);
+    gaussian_kernel_truncated(sigma, 3.0)
+}
+
+/// Normalised 1-D Gaussian kernel cut at `truncate` sigmas: radius ceil(truncate sigma), at
+/// least 1.
+pub fn gaussian_kernel_truncated(sigma: f32, truncate: f32) -> Vec<f32> {
+    let r = ((truncate * sigma).ceil() as usize).max(1);
     let mut k: Vec<f32> = (0..=2 * r)
         .map(|i| {
             let d = i as f32 - r as f32;

@@ -104,6 +104,7 @@ class PreprocessParams:
 class HarrisParams:
     k: float
     sigma: float
+    truncate: float
     nms_radius: int
     quality: float
     bucket_size: Optional[int]
@@ -128,6 +129,7 @@ class StereoParams:
     lr_tolerance: float
     min_patch_std: float
     lr_search_radius: int
+    local_ranges: bool
     def __new__(cls) -> "StereoParams": ...
     def to_dict(self) -> dict[str, object]: ...
 

@@ -249,6 +249,12 @@ impl Params {
         self.motion.refine = false;
         self.temporal.track = false;
         self.temporal.scale_aware = false;
+        // Every corner searched without its neighbours' disparities, and the full 3-sigma
+        // Harris window, as the paper: re-detecting every frame without refinement, the method
+        // leans on each frame's corners and their disparities (KITTI: 0.087 -> 0.102 deg/frame
+        // with the default local ranges).
+        self.stereo.local_ranges = false;
+        self.harris.truncate = 3.0;
         self
     }
 

@@ -287,7 +287,7 @@ impl Frontend {
             g.width,
             g.height,
         );
-        let narrow = buckets.len() > 1;
+        let narrow = buckets.len() > 1 && self.params.stereo.local_ranges;
         let mut seeds = 0;
         if !out.feats.is_empty() {
             self.drop_occupied(&out.feats);
