@@ -444,6 +444,11 @@ impl Buckets {
         )
     }
 
+    /// Whether the image is bucketed at all (a bucket size of 0 turns it off).
+    pub(crate) fn enabled(&self) -> bool {
+        self.size > 0
+    }
+
     pub(crate) fn cols(&self) -> usize {
         self.cols
     }

@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 
 use crate::camera::StereoRig;
 use crate::error::{Error, Result};
-use crate::harris::{Corner, HarrisDetector, HarrisParams};
+use crate::harris::{Buckets, Corner, HarrisDetector, HarrisParams};
 use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::StereoObs;
@@ -63,7 +63,8 @@ pub(super) struct Frontend {
     /// Tracked features per detection bucket, and corners added to it (scratch).
     pub(super) bucket_count: Vec<usize>,
     pub(super) bucket_new: Vec<usize>,
-    /// The tracks' disparities per detection bucket (scratch of [`super::stereo::LocalDisparities`]).
+    /// The disparities of a pair's features per detection bucket (scratch of
+    /// [`super::stereo::LocalDisparities`]).
     pub(super) disp_cells: Vec<(f32, f32, u32)>,
     /// Corners that are not seeds (scratch of `seeds_first`).
     pub(super) corners_rest: Vec<Corner>,
@@ -108,6 +109,13 @@ impl Frontend {
                 )),
             },
         })
+    }
+
+    /// The detection buckets of the rectified images.
+    pub(super) fn buckets(&self) -> Buckets {
+        let g = self.rect.geometry;
+        let size = self.params.harris.bucket_size_for(g.width, g.height);
+        Buckets::new(size, g.width, g.height)
     }
 
     pub(super) fn geometry(&self) -> RectifiedStereo {

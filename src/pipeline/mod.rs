@@ -387,8 +387,8 @@ impl StereoOdometry {
                 pending: None,
             });
         };
-        // Tracking and detection read the same new pair and nothing
-        // of each other: side by side on the pool; only matching the new corners needs both.
+        // Tracking and detection read the same new pair and nothing of each other: side by
+        // side on the pool; only matching the new corners needs both.
         let FrameData {
             left,
             right,

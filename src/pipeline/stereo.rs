@@ -81,7 +81,7 @@ pub(super) struct LocalDisparities<'a> {
 
 impl LocalDisparities<'_> {
     /// Fewest features around a corner for their span to be trusted.
-    const MIN_TRACKS: u32 = 3;
+    const MIN_FEATURES: u32 = 3;
     /// The span is widened by this factor on either side (and by `pad`): the neighbours'
     /// disparities are measured in this very pair, so only the scene's depth steps between
     /// them are unknown, not the motion (the frame-wide span of [`Frontend::disparity_range`],
@@ -102,7 +102,7 @@ impl LocalDisparities<'_> {
 
     /// The disparities to search first at (x, y): the span of the features in its bucket and
     /// the eight around it, widened by [`Self::WIDEN`] and `pad`, within `global`; `global`
-    /// with fewer than [`Self::MIN_TRACKS`] features there.
+    /// with fewer than [`Self::MIN_FEATURES`] features there.
     fn range_at(&self, x: f32, y: f32, global: (usize, usize)) -> (usize, usize) {
         let (bx, by) = self.buckets.cell_of(x, y);
         let (mut lo, mut hi, mut n) = (f32::INFINITY, 0.0f32, 0u32);
@@ -112,7 +112,7 @@ impl LocalDisparities<'_> {
                 (lo, hi, n) = (lo.min(c.0), hi.max(c.1), n + c.2);
             }
         }
-        if n < Self::MIN_TRACKS {
+        if n < Self::MIN_FEATURES {
             return global;
         }
         let l = ((lo / Self::WIDEN - self.pad).max(0.0).floor() as usize).max(global.0);
@@ -282,17 +282,16 @@ impl Frontend {
         exhaustive: bool,
     ) -> Result<()> {
         let g = self.rect.geometry;
-        let buckets = Buckets::new(
-            self.params.harris.bucket_size_for(g.width, g.height),
-            g.width,
-            g.height,
-        );
+        let buckets = self.buckets();
         let narrow = buckets.len() > 1 && self.params.stereo.local_ranges;
+        // Whether `disp_cells` holds this pair's features (the tracks now, or the seeds below).
+        let mut cells_filled = false;
         let mut seeds = 0;
         if !out.feats.is_empty() {
             self.drop_occupied(&out.feats);
             if narrow && range.is_some() {
                 LocalDisparities::fill(&buckets, &out.feats, &mut self.disp_cells);
+                cells_filled = true;
             }
         } else if narrow && !exhaustive {
             seeds = self.seeds_first(&buckets);
@@ -323,8 +322,9 @@ impl Frontend {
             let first = feats.len();
             ctx.match_all(&self.corners[..seeds], &mut self.scratch, pool, feats, desc);
             LocalDisparities::fill(&buckets, &feats[first..], &mut self.disp_cells);
+            cells_filled = true;
         }
-        if narrow && (seeds > 0 || (range.is_some() && !feats.is_empty())) {
+        if cells_filled {
             ctx.local = Some(LocalDisparities {
                 buckets,
                 cells: &self.disp_cells,
@@ -338,6 +338,7 @@ impl Frontend {
     /// Moves the first corner of every bucket to the front of `self.corners` (the rest keep
     /// their order) and returns how many there are.
     fn seeds_first(&mut self, buckets: &Buckets) -> usize {
+        // `bucket_new` as scratch: 1 for the buckets that have their seed.
         let seen = &mut self.bucket_new;
         seen.clear();
         seen.resize(buckets.len(), 0);
@@ -366,8 +367,7 @@ impl Frontend {
         let hp = self.params.harris;
         let g = self.rect.geometry;
         let near = hp.nms_radius.max(1) as f32;
-        let bs = hp.bucket_size_for(g.width, g.height);
-        let bucket = Buckets::new(bs, g.width, g.height);
+        let bucket = self.buckets();
         self.bucket_count.clear();
         self.bucket_count.resize(bucket.len(), 0);
         for f in tracks {
@@ -386,7 +386,7 @@ impl Frontend {
         let (grid, counts, added) = (&self.grid, &mut self.bucket_count, &mut self.bucket_new);
         self.corners.retain(|c| {
             let b = bucket.of(c.x, c.y);
-            if bs > 0 && (counts[b] >= hp.max_per_bucket || added[b] >= new_cap) {
+            if bucket.enabled() && (counts[b] >= hp.max_per_bucket || added[b] >= new_cap) {
                 return false;
             }
             let mut close = false;

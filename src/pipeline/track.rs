@@ -10,7 +10,6 @@ use rayon::prelude::*;
 use super::frontend::{par_chunk_len, FrameData, Frontend, StereoFeature, StereoScratch};
 use super::stereo::anchored_feature;
 use crate::error::Result;
-use crate::harris::Buckets;
 use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::{Correspondence, StereoObs};
@@ -189,8 +188,7 @@ impl Frontend {
             }
         };
         let hp = self.params.harris;
-        let bs = hp.bucket_size_for(ctx.g.width, ctx.g.height);
-        let bucket = Buckets::new(bs, ctx.g.width, ctx.g.height);
+        let bucket = self.buckets();
         self.bucket_count.clear();
         self.bucket_count.resize(bucket.len(), 0);
         let mut corrs = Vec::with_capacity(reference.feats.len());
@@ -202,7 +200,7 @@ impl Frontend {
                 // per bucket (the oldest first), as detection would.
                 let b = bucket.of(c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
                 corrs.push(c);
-                if bs > 0 && self.bucket_count[b] >= hp.max_per_bucket {
+                if bucket.enabled() && self.bucket_count[b] >= hp.max_per_bucket {
                     continue;
                 }
                 self.bucket_count[b] += 1;
