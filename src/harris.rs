@@ -5,6 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::image::{ImageF32, ImageView};
+use crate::par::Workers;
 use crate::preprocess::gaussian_kernel_truncated;
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
@@ -188,14 +189,11 @@ impl HarrisDetector {
 
     /// As [`HarrisDetector::compute_response`], in bands of rows side by side on `pool` when
     /// given (each row's arithmetic is the same, so the response is too).
-    fn compute_response_in(&mut self, pool: Option<&rayon::ThreadPool>, img: &ImageView<'_>) {
-        use rayon::prelude::*;
+    fn compute_response_in(&mut self, pool: Option<&Workers>, img: &ImageView<'_>) {
         let (w, h) = (img.width(), img.height());
         // Several bands a thread, so that a thread busy elsewhere (tracking and the matcher's
         // set-up run beside detection) does not leave half the image waiting for it.
-        let bands = pool
-            .map_or(1, |p| 4 * p.current_num_threads())
-            .clamp(1, h.max(1));
+        let bands = pool.map_or(1, |p| 4 * p.threads()).clamp(1, h.max(1));
         let rows = h.div_ceil(bands).max(1);
         self.response.resize(w, h);
         self.bands.resize_with(bands, Default::default);
@@ -210,14 +208,16 @@ impl HarrisDetector {
             };
         let chunk = rows * w.max(1);
         match pool {
-            Some(p) => p.install(|| {
-                self.response
+            Some(p) => {
+                let mut jobs: Vec<_> = self
+                    .response
                     .data
-                    .par_chunks_mut(chunk)
-                    .zip(self.bands.par_iter_mut())
+                    .chunks_mut(chunk)
+                    .zip(self.bands.iter_mut())
                     .enumerate()
-                    .for_each(|(b, (out, s))| band(b, out, s));
-            }),
+                    .collect();
+                p.for_each_mut(&mut jobs, &|(b, (out, s))| band(*b, out, s));
+            }
             None => {
                 for (b, (out, s)) in self
                     .response
@@ -241,7 +241,7 @@ impl HarrisDetector {
     /// given; the corners are the same.
     pub(crate) fn detect_into_in(
         &mut self,
-        pool: Option<&rayon::ThreadPool>,
+        pool: Option<&Workers>,
         img: &ImageView<'_>,
         out: &mut Vec<Corner>,
     ) {
@@ -286,13 +286,10 @@ impl HarrisDetector {
         let resp = &self.response.data[..];
         let max_r = match pool {
             Some(pool) => {
-                use rayon::prelude::*;
-                let chunk = resp.len().div_ceil(4 * pool.current_num_threads()).max(1);
-                pool.install(|| {
-                    resp.par_chunks(chunk)
-                        .map(|c| crate::simd::max_or(c, 0.0))
-                        .reduce(|| 0.0, |a, b| if b > a { b } else { a })
-                })
+                let chunk = resp.len().div_ceil(4 * pool.threads()).max(1);
+                pool.map_chunks(resp, chunk, |c| crate::simd::max_or(c, 0.0))
+                    .into_iter()
+                    .fold(0.0, |a, b| if b > a { b } else { a })
             }
             None => crate::simd::max_or(resp, 0.0),
         };
@@ -307,20 +304,14 @@ impl HarrisDetector {
             // Row bands side by side, concatenated in order: the same candidates in the same
             // (raster) order as one pass.
             Some(pool) => {
-                use rayon::prelude::*;
                 let n = rows.len();
-                let band = n.div_ceil(4 * pool.current_num_threads()).max(1);
-                let parts: Vec<Vec<Corner>> = pool.install(|| {
-                    (0..n.div_ceil(band))
-                        .into_par_iter()
-                        .map_init(Vec::new, |pass, b| {
-                            let mut v = Vec::new();
-                            let y0 = rows.start + b * band;
-                            let band_rows = y0..(y0 + band).min(rows.end);
-                            nms_rows(resp, w, band_rows, border, thresh, r, pass, &mut v);
-                            v
-                        })
-                        .collect()
+                let band = n.div_ceil(4 * pool.threads()).max(1);
+                let parts: Vec<Vec<Corner>> = pool.map(n.div_ceil(band), |b| {
+                    let (mut pass, mut v) = (Vec::new(), Vec::new());
+                    let y0 = rows.start + b * band;
+                    let band_rows = y0..(y0 + band).min(rows.end);
+                    nms_rows(resp, w, band_rows, border, thresh, r, &mut pass, &mut v);
+                    v
                 });
                 for v in parts {
                     self.candidates.extend(v);
@@ -1062,10 +1053,7 @@ mod tests {
         let mut one = HarrisDetector::new(HarrisParams::default()).unwrap();
         let c1 = one.detect(&v);
         for threads in [2, 3] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
+            let pool = crate::par::Workers::new(threads).unwrap();
             let mut many = HarrisDetector::new(HarrisParams::default()).unwrap();
             let mut c2 = Vec::new();
             many.detect_into_in(Some(&pool), &v, &mut c2);

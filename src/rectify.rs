@@ -123,7 +123,7 @@ impl WarpMap {
     /// take part of the other.
     pub(crate) fn apply_into_in(
         &self,
-        pool: Option<&rayon::ThreadPool>,
+        pool: Option<&crate::par::Workers>,
         src: &ImageView<'_>,
         dst: &mut GrayImage,
     ) -> Result<()> {
@@ -317,7 +317,7 @@ impl Rectifier {
     /// As [`Rectifier::rectify_into`], the two images side by side on `pool` when given.
     pub(crate) fn rectify_into_in(
         &self,
-        pool: Option<&rayon::ThreadPool>,
+        pool: Option<&crate::par::Workers>,
         left: &ImageView<'_>,
         right: &ImageView<'_>,
         out_left: &mut GrayImage,
@@ -333,8 +333,11 @@ impl Rectifier {
                 a.and(b)
             }
             None => {
-                left.copy_into(out_left);
-                right.copy_into(out_right);
+                crate::par::join_in(
+                    pool,
+                    || left.copy_into(out_left),
+                    || right.copy_into(out_right),
+                );
                 Ok(())
             }
         }
@@ -630,10 +633,7 @@ mod tests {
             .any(|c| c.iter().all(|&o| o == INVALID)));
         assert_eq!(fast.data, slow);
         // In halves on a pool: the same bytes (67 rows: the halves meet inside a block of 8).
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(2)
-            .build()
-            .unwrap();
+        let pool = crate::par::Workers::new(2).unwrap();
         let mut halves = GrayImage::default();
         map.apply_into_in(Some(&pool), &src.view().unwrap(), &mut halves)
             .unwrap();

@@ -12,6 +12,7 @@ use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::StereoObs;
 use crate::ncc::{MatchScratch, StereoMatcher};
+use crate::par::Workers;
 use crate::params::Params;
 use crate::preprocess::{equalize_histogram_into, gaussian_blur_into};
 use crate::rectify::{RectifiedStereo, Rectifier};
@@ -46,8 +47,8 @@ pub(super) struct StereoScratch {
 
 /// Chunk length for splitting `n` features over `pool`: about four chunks per thread (load
 /// balance), at least 16 features each (scheduling overhead).
-pub(super) fn par_chunk_len(n: usize, pool: &rayon::ThreadPool) -> usize {
-    n.div_ceil(4 * pool.current_num_threads()).max(16)
+pub(super) fn par_chunk_len(n: usize, pool: &Workers) -> usize {
+    n.div_ceil(4 * pool.threads()).max(16)
 }
 
 /// Per-frame processing with reusable stage buffers.
@@ -71,7 +72,7 @@ pub(super) struct Frontend {
     pub(super) scratch_img: GrayImage,
     pub(super) scratch: StereoScratch,
     /// Worker pool when `params.threads != 1`.
-    pub(super) pool: Option<std::sync::Arc<rayon::ThreadPool>>,
+    pub(super) pool: Option<std::sync::Arc<Workers>>,
 }
 
 impl Frontend {
@@ -101,11 +102,9 @@ impl Frontend {
             scratch: StereoScratch::default(),
             pool: match params.threads {
                 1 => None,
+                // 0: one thread per available core.
                 n => Some(std::sync::Arc::new(
-                    rayon::ThreadPoolBuilder::new()
-                        .num_threads(n) // 0 = rayon's default: all available cores
-                        .build()
-                        .map_err(|e| Error::param("threads", e.to_string()))?,
+                    Workers::new(n).map_err(|e| Error::param("threads", e.to_string()))?,
                 )),
             },
         })

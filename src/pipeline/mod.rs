@@ -253,6 +253,10 @@ impl StereoOdometry {
         left: &ImageView<'_>,
         right: &ImageView<'_>,
     ) -> Result<Option<PoseEstimate>> {
+        if let Some(pool) = &self.frontend.pool {
+            // Helpers parked since the last frame get up during the size checks and copies.
+            pool.wake();
+        }
         let mut cur = std::mem::take(&mut self.spare);
         let span = std::mem::take(&mut self.skipped) + 1;
         // Over skipped frames the constant-velocity prior spans several intervals.
@@ -272,12 +276,10 @@ impl StereoOdometry {
             (Some(range), Some(corrs), Some(pool)) => {
                 let fe = &mut self.frontend;
                 let (g, mp) = (fe.rect.geometry, fe.params.motion);
-                let (matched, motion) = pool.install(|| {
-                    rayon::join(
-                        || fe.match_detected(&mut cur, range, false),
-                        || crate::motion::estimate_motion(&g, corrs, &mp, prior.as_ref()),
-                    )
-                });
+                let (matched, motion) = pool.join(
+                    || fe.match_detected(&mut cur, range, false),
+                    || crate::motion::estimate_motion(&g, corrs, &mp, prior.as_ref()),
+                );
                 matched?;
                 Some(motion)
             }
@@ -402,12 +404,10 @@ impl StereoOdometry {
             stereo::detect_prepared(harris, corners, pool.as_deref(), left)
         };
         let (corrs, detected) = match pool.as_deref() {
-            Some(p) => p.install(|| {
-                rayon::join(
-                    || fe.track(reference, [left, right], feats, desc, prior),
-                    || detect(&mut harris, &mut corners),
-                )
-            }),
+            Some(p) => p.join(
+                || fe.track(reference, [left, right], feats, desc, prior),
+                || detect(&mut harris, &mut corners),
+            ),
             None => (
                 fe.track(reference, [left, right], feats, desc, prior),
                 detect(&mut harris, &mut corners),

@@ -5,8 +5,6 @@
 //! Lucas-Kanade along the row for the sub-pixel disparity, triangulation (Z = f·b/d) and the
 //! feature's descriptor.
 
-use rayon::prelude::*;
-
 use super::frontend::{par_chunk_len, FrameData, Frontend, StereoFeature, StereoScratch};
 use crate::error::Result;
 use crate::harris::{Buckets, Corner, HarrisDetector};
@@ -14,6 +12,7 @@ use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::StereoObs;
 use crate::ncc::StereoMatcher;
+use crate::par::Workers;
 use crate::rectify::RectifiedStereo;
 use crate::temporal::patch_descriptor;
 use crate::triangulate::triangulate;
@@ -41,7 +40,7 @@ impl StereoCtx<'_> {
         &self,
         corners: &[Corner],
         scratch: &mut StereoScratch,
-        pool: Option<&rayon::ThreadPool>,
+        pool: Option<&Workers>,
         feats: &mut Vec<StereoFeature>,
         desc: &mut Vec<f32>,
     ) {
@@ -50,15 +49,10 @@ impl StereoCtx<'_> {
             return;
         };
         let chunk = par_chunk_len(corners.len(), pool);
-        let parts: Vec<(Vec<StereoFeature>, Vec<f32>)> = pool.install(|| {
-            corners
-                .par_chunks(chunk)
-                .map_init(StereoScratch::default, |scratch, cs| {
-                    let (mut f, mut d) = (Vec::new(), Vec::new());
-                    self.match_chunk(cs, scratch, &mut f, &mut d);
-                    (f, d)
-                })
-                .collect()
+        let parts = pool.map_chunks(corners, chunk, |cs| {
+            let (mut f, mut d) = (Vec::new(), Vec::new());
+            self.match_chunk(cs, &mut StereoScratch::default(), &mut f, &mut d);
+            (f, d)
         });
         for (f, d) in parts {
             feats.extend(f);
@@ -176,14 +170,10 @@ impl StereoCtx<'_> {
 pub(super) fn detect_prepared(
     harris: &mut HarrisDetector,
     corners: &mut Vec<Corner>,
-    pool: Option<&rayon::ThreadPool>,
+    pool: Option<&Workers>,
     left: &GrayImage,
 ) -> Result<()> {
-    let lv = left.view()?;
-    match pool {
-        Some(pool) => pool.install(|| harris.detect_into_in(Some(pool), &lv, corners)),
-        None => harris.detect_into(&lv, corners),
-    }
+    harris.detect_into_in(pool, &left.view()?, corners);
     Ok(())
 }
 

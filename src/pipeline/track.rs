@@ -5,7 +5,6 @@
 //! check (reference right -> current right).
 
 use nalgebra::Isometry3;
-use rayon::prelude::*;
 
 use super::frontend::{par_chunk_len, FrameData, Frontend, StereoFeature, StereoScratch};
 use super::stereo::anchored_feature;
@@ -174,16 +173,10 @@ impl Frontend {
             // Chunks in parallel, merged in order below: identical to the sequential result.
             Some(pool) => {
                 let chunk = par_chunk_len(reference.feats.len(), pool);
-                pool.install(|| {
-                    reference
-                        .feats
-                        .par_chunks(chunk)
-                        .map_init(StereoScratch::default, |scratch, fs| {
-                            let mut out = TrackChunk::default();
-                            ctx.track_chunk(fs, scratch, &mut out);
-                            out
-                        })
-                        .collect()
+                pool.map_chunks(&reference.feats, chunk, |fs| {
+                    let mut out = TrackChunk::default();
+                    ctx.track_chunk(fs, &mut StereoScratch::default(), &mut out);
+                    out
                 })
             }
         };
