@@ -8,7 +8,8 @@ shared and noisy: read the ratios, not the milliseconds.
 Needs numpy, opencv-python(-headless) and the stereovo_rs package. Images: the KITTI subset
 ($STEREOVO_KITTI_DIR or ../shared/data/...) when present, and a rendered 1392x1040 pair from the
 paper's toed-in rig: the rectification warp, then Harris and NCC (the paper rig's derived
-914 px disparity range) on the rectified pair.
+914 px disparity range) on the rectified pair. Last, whole frames of both rigs on one thread
+and on two (the issue's 2-thread target is a ratio of these).
 """
 
 import argparse
@@ -69,6 +70,45 @@ def ncc_rows(rows, left, right, corners, dmax, repeats):
         rows.append(("  same + left-right check (2 searches)", t_l, "(OpenCV: forward only)", t_c))
 
 
+def frame_ms(rig, lefts, rights, threads, repeats):
+    """Median ms of StereoOdometry.process per frame over the sequence (the first, which
+    detects from scratch, left out), with `threads` worker threads (the result is the same)."""
+    p = svo.Params()
+    p.threads = threads
+    ts = []
+    for _ in range(repeats):
+        vo = svo.StereoOdometry(rig, p)
+        vo.process(lefts[0], rights[0])
+        for left, right in zip(lefts[1:], rights[1:]):
+            t = time.perf_counter()
+            vo.process(left, right)
+            ts.append(time.perf_counter() - t)
+    return statistics.median(ts) * 1e3
+
+
+def frame_rows(kdir, repeats):
+    """Whole frames, one thread against two: (name, 1-thread ms, 2-thread ms)."""
+    out = []
+    seq = svo.synth.paper_rover(12)
+    out.append(("paper rig 1392x1040 (rendered, 12 frames)", seq.rig, seq.left, seq.right))
+    if (kdir / "image_l/000000.png").exists():
+        names = sorted((kdir / "image_l").glob("*.png"))[:12]
+        lefts = [cv2.imread(str(n), cv2.IMREAD_GRAYSCALE) for n in names]
+        rights = [cv2.imread(str(kdir / "image_r" / n.name), cv2.IMREAD_GRAYSCALE) for n in names]
+        h, w = lefts[0].shape
+        rig = svo.StereoRig.from_file(kdir / "calib.txt", image_size=(w, h))
+        out.append(("KITTI 1226x370 (first 12 frames)", rig, lefts, rights))
+    rows = []
+    for name, rig, lefts, rights in out:
+        # Alternately, so that the machine's drift hits both.
+        one, two = [], []
+        for _ in range(3):
+            one.append(frame_ms(rig, lefts, rights, 1, max(1, repeats // 5)))
+            two.append(frame_ms(rig, lefts, rights, 2, max(1, repeats // 5)))
+        rows.append((name, statistics.median(one), statistics.median(two)))
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads-opencv", type=int, default=1, help="cv2.setNumThreads (1 = same single core as stereovo's kernels)")
@@ -113,6 +153,11 @@ def main():
     print(f"{'stage':58s} {'stereovo ms':>12s} {'OpenCV equivalent':>30s} {'OpenCV ms':>10s} {'ratio':>7s}")
     for name, ts, cname, tc in rows:
         print(f"{name:58s} {ts:12.3f} {cname:>30s} {tc:10.3f} {tc / ts:7.2f}")
+    print()
+    print("Whole frames (StereoOdometry.process, default Params): two threads against one")
+    print(f"{'sequence':58s} {'1 thread ms':>12s} {'2 threads ms':>13s} {'2 / 1':>7s}")
+    for name, t1, t2 in frame_rows(kdir, a.repeats):
+        print(f"{name:58s} {t1:12.3f} {t2:13.3f} {t2 / t1:7.2f}")
 
 
 if __name__ == "__main__":

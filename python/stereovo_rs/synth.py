@@ -35,6 +35,12 @@ def render_paper_scene(
     return _s.render_paper_scene(np.asarray(rover_poses, dtype=np.float64), supersample, noise_sigma, seed)
 
 
+def paper_rover(frames: int = 12) -> Any:
+    """The paper's toed-in rig driving 3 cm a frame over gravel towards boxes (the criterion
+    bench's paper-rig sequence), as a SyntheticSequence."""
+    return _s.paper_rover(frames)
+
+
 def demo_sequence(frames: int = 16) -> Any:
     """The embedded demo sequence that ``stereovo demo`` runs."""
     return _s.demo_sequence(frames)

@@ -91,6 +91,19 @@ pub(super) fn render_paper_scene(
     Ok(PySequence { inner: seq })
 }
 
+/// The paper's toed-in rig driving over gravel towards boxes (the criterion bench's paper-rig
+/// sequence, `scenarios::paper_rover`).
+#[pyfunction]
+#[pyo3(signature = (frames=12))]
+pub(super) fn paper_rover(py: Python<'_>, frames: usize) -> PyResult<PySequence> {
+    if frames < 2 {
+        return Err(PyValueError::new_err("frames must be >= 2"));
+    }
+    Ok(PySequence {
+        inner: py.detach(|| crate::scenarios::paper_rover(frames)),
+    })
+}
+
 /// The embedded demo sequence (`stereovo demo`).
 #[pyfunction]
 #[pyo3(signature = (frames=16))]
