@@ -91,27 +91,31 @@ pub(super) fn render_paper_scene(
     Ok(PySequence { inner: seq })
 }
 
+/// A rendered sequence of `frames` (at least 2) pairs from `render`, off the GIL.
+fn rendered(
+    py: Python<'_>,
+    frames: usize,
+    render: fn(usize) -> crate::synth::SyntheticSequence,
+) -> PyResult<PySequence> {
+    if frames < 2 {
+        return Err(PyValueError::new_err("frames must be >= 2"));
+    }
+    Ok(PySequence {
+        inner: py.detach(|| render(frames)),
+    })
+}
+
 /// The paper's toed-in rig driving over gravel towards boxes (the criterion bench's paper-rig
 /// sequence, `scenarios::paper_rover`).
 #[pyfunction]
 #[pyo3(signature = (frames=12))]
 pub(super) fn paper_rover(py: Python<'_>, frames: usize) -> PyResult<PySequence> {
-    if frames < 2 {
-        return Err(PyValueError::new_err("frames must be >= 2"));
-    }
-    Ok(PySequence {
-        inner: py.detach(|| crate::scenarios::paper_rover(frames)),
-    })
+    rendered(py, frames, crate::scenarios::paper_rover)
 }
 
 /// The embedded demo sequence (`stereovo demo`).
 #[pyfunction]
 #[pyo3(signature = (frames=16))]
 pub(super) fn demo_sequence(py: Python<'_>, frames: usize) -> PyResult<PySequence> {
-    if frames < 2 {
-        return Err(PyValueError::new_err("frames must be >= 2"));
-    }
-    Ok(PySequence {
-        inner: py.detach(|| crate::synth::demo_sequence(frames)),
-    })
+    rendered(py, frames, crate::synth::demo_sequence)
 }
