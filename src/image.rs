@@ -297,18 +297,107 @@ pub fn sample_scaled_patch(
         fx[i] = x - xf;
     }
     out.resize(side * side, 0.0);
-    for (j, o) in out.chunks_exact_mut(side).enumerate() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // The gathers read 4 bytes from each sampled column: they must stay inside the row.
+        if xi[side - 1] + 3 < img.width() && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is present (checked just above), and every column the gathers
+            // read (xi[i]..xi[i] + 4) is inside a row of the image (the condition above).
+            unsafe { scaled_rows_avx2(img, &xi[..side], &fx[..side], y_min, step, out) };
+            return true;
+        }
+    }
+    scaled_rows(img, &xi[..side], &fx[..side], y_min, step, out);
+    true
+}
+
+/// The rows of [`sample_scaled_patch`], one sample at a time: column i at `xi[i] + fx[i]`, row j
+/// at `y_min + j·step`.
+fn scaled_rows(
+    img: &ImageView<'_>,
+    xi: &[usize],
+    fx: &[f32],
+    y_min: f32,
+    step: f32,
+    out: &mut [f32],
+) {
+    for (j, o) in out.chunks_exact_mut(xi.len()).enumerate() {
         let y = y_min + j as f32 * step;
         let yf = y.floor();
         let fy = y - yf;
         let (a, b) = (img.row(yf as usize), img.row(yf as usize + 1));
-        for ((o, &x), &f) in o.iter_mut().zip(&xi[..side]).zip(&fx[..side]) {
+        for ((o, &x), &f) in o.iter_mut().zip(xi).zip(fx) {
             let top = a[x] as f32 + f * (a[x + 1] as f32 - a[x] as f32);
             let bot = b[x] as f32 + f * (b[x + 1] as f32 - b[x] as f32);
             *o = top + fy * (bot - top);
         }
     }
-    true
+}
+
+/// The rows of [`sample_scaled_patch`] eight columns at a time: one 4-byte gather per source
+/// row gives each column's pixel and its right neighbour. The same f32 operations in the same
+/// order as the scalar loop (no fused multiply-add), so the same values.
+///
+/// # Safety
+/// The CPU must support AVX2, `xi` and `fx` must have the same length `side` (at most
+/// `PATCH_CAP`), `xi[i] + 3 < img.width()` for every column, and every row the grid reaches
+/// (and the one below it) must be inside the image, as `sample_scaled_patch` checks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn scaled_rows_avx2(
+    img: &ImageView<'_>,
+    xi: &[usize],
+    fx: &[f32],
+    y_min: f32,
+    step: f32,
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let side = xi.len();
+    let groups = side.div_ceil(8);
+    // Columns past the patch repeat its first column (read, never stored).
+    let (mut idx, mut frac) = (
+        [[xi[0] as i32; 8]; PATCH_CAP.div_ceil(8)],
+        [[0.0f32; 8]; PATCH_CAP.div_ceil(8)],
+    );
+    for i in 0..side {
+        idx[i / 8][i % 8] = xi[i] as i32;
+        frac[i / 8][i % 8] = fx[i];
+    }
+    let ff = _mm256_set1_epi32(0xff);
+    for (j, o) in out.chunks_exact_mut(side).enumerate() {
+        let y = y_min + j as f32 * step;
+        let yf = y.floor();
+        let fy = _mm256_set1_ps(y - yf);
+        let (a, b) = (img.row(yf as usize), img.row(yf as usize + 1));
+        for g in 0..groups {
+            // SAFETY: idx[g], frac[g] are 8 lanes each.
+            let (vi, f) = unsafe {
+                (
+                    _mm256_loadu_si256(idx[g].as_ptr().cast()),
+                    _mm256_loadu_ps(frac[g].as_ptr()),
+                )
+            };
+            // SAFETY: every lane's column c has c + 3 < width = a.len() = b.len().
+            let (ga, gb) = unsafe {
+                (
+                    _mm256_i32gather_epi32::<1>(a.as_ptr().cast(), vi),
+                    _mm256_i32gather_epi32::<1>(b.as_ptr().cast(), vi),
+                )
+            };
+            let px = |v: __m256i| _mm256_cvtepi32_ps(_mm256_and_si256(v, ff));
+            let (a0, a1) = (px(ga), px(_mm256_srli_epi32::<8>(ga)));
+            let (b0, b1) = (px(gb), px(_mm256_srli_epi32::<8>(gb)));
+            let top = _mm256_add_ps(a0, _mm256_mul_ps(f, _mm256_sub_ps(a1, a0)));
+            let bot = _mm256_add_ps(b0, _mm256_mul_ps(f, _mm256_sub_ps(b1, b0)));
+            let v = _mm256_add_ps(top, _mm256_mul_ps(fy, _mm256_sub_ps(bot, top)));
+            let mut lanes = [0.0f32; 8];
+            // SAFETY: `lanes` is 8 f32.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
+            let n = (side - 8 * g).min(8);
+            o[8 * g..8 * g + n].copy_from_slice(&lanes[..n]);
+        }
+    }
 }
 
 /// Largest patch radius [`sample_patch`] serves (its row buffers live on the stack).
@@ -581,6 +670,39 @@ mod tests {
         assert!(!sample_scaled_patch(&v, 3.0, 10.0, 4, step, &mut out));
         assert!(!sample_scaled_patch(&v, 16.0, 10.0, 4, step, &mut out));
         assert!(!sample_scaled_patch(&v, 9.0, 9.0, 4, f32::NAN, &mut out));
+    }
+
+    #[test]
+    fn scaled_patch_gathers_equal_the_scalar_rows() {
+        // A padded view (stride > width), so that rows are found through the stride.
+        let (w, h, stride) = (40usize, 30usize, 47usize);
+        let data: Vec<u8> = (0..stride * h)
+            .map(|i| ((i * 73 + i / 7) % 253) as u8)
+            .collect();
+        let v = ImageView::with_stride(&data, w, h, stride).unwrap();
+        let (mut fast, mut slow) = (Vec::new(), Vec::new());
+        let mut compared = 0;
+        for r in 1..=8usize {
+            for step in [0.55f32, 0.8, 0.97, 1.0, 1.03, 1.3, 1.6] {
+                for (cx, cy) in [(19.3f32, 14.6f32), (20.0, 15.0), (w as f32 - 3.5, 14.2)] {
+                    if !sample_scaled_patch(&v, cx, cy, r, step, &mut fast) {
+                        continue;
+                    }
+                    let side = 2 * r + 1;
+                    let (x_min, y_min) = (cx - r as f32 * step, cy - r as f32 * step);
+                    let xs: Vec<f32> = (0..side).map(|i| x_min + i as f32 * step).collect();
+                    let xi: Vec<usize> = xs.iter().map(|x| x.floor() as usize).collect();
+                    let fx: Vec<f32> = xs.iter().map(|x| x - x.floor()).collect();
+                    slow.clear();
+                    slow.resize(side * side, 0.0);
+                    scaled_rows(&v, &xi, &fx, y_min, step, &mut slow);
+                    assert_eq!(fast, slow, "r {r}, step {step}, at ({cx}, {cy})");
+                    compared += 1;
+                }
+            }
+        }
+        // Most grids fit; the ones at the right edge take the scalar rows.
+        assert!(compared > 80, "{compared}");
     }
 
     #[test]
