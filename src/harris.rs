@@ -148,8 +148,9 @@ pub struct HarrisDetector {
     kernel: Vec<f32>,
     /// Per band of rows: the gradient products of its last 2r+1 rows (ring), one vertically
     /// filtered row, and one gradient row. No image-sized gradient buffers: the sub-pixel
-    /// step recomputes the few gradients it needs.
-    bands: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)>,
+    /// step recomputes the few gradients it needs. Last, the largest response of the band
+    /// (at least 0), taken while its rows are still in cache.
+    bands: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, f32)>,
     response: ImageF32,
     candidates: Vec<Corner>,
     /// Per-row flags of the 3x3 pre-filter of the non-maximum suppression.
@@ -203,9 +204,16 @@ impl HarrisDetector {
         // turns it into a response row. Nothing image-sized besides the response.
         let (kernel, k) = (&self.kernel[..], self.params.k);
         let band =
-            |b: usize, out: &mut [f32], (ring, vrow, grad): &mut (Vec<f32>, Vec<f32>, Vec<f32>)| {
+            |b: usize,
+             out: &mut [f32],
+             (ring, vrow, grad, max): &mut (Vec<f32>, Vec<f32>, Vec<f32>, f32)| {
                 tensor_response(img, kernel, k, b * rows, (ring, vrow, grad), out);
+                *max = crate::simd::max_or(out, 0.0);
             };
+        // Bands past the last chunk of rows (when `rows` rounds up) keep no stale maximum.
+        for s in &mut self.bands {
+            s.3 = 0.0;
+        }
         let chunk = rows * w.max(1);
         match pool {
             Some(p) => {
@@ -280,19 +288,12 @@ impl HarrisDetector {
         if w <= 2 * border || h <= 2 * border {
             return;
         }
-        // 0 for all-negative. With a pool in row chunks side by side (a serial pass over the
-        // response left the other thread idle for 0.4 ms of a paper frame); the maximum is
-        // exact, so the value is the same.
-        let resp = &self.response.data[..];
-        let max_r = match pool {
-            Some(pool) => {
-                let chunk = resp.len().div_ceil(4 * pool.threads()).max(1);
-                pool.map_chunks(resp, chunk, |c| crate::simd::max_or(c, 0.0))
-                    .into_iter()
-                    .fold(0.0, |a, b| if b > a { b } else { a })
-            }
-            None => crate::simd::max_or(resp, 0.0),
-        };
+        // 0 for all-negative: the largest of the bands' maxima (exact, so the same value as
+        // one pass over the response).
+        let max_r = self
+            .bands
+            .iter()
+            .fold(0.0, |a, s| if s.3 > a { s.3 } else { a });
         if max_r <= 0.0 {
             return; // a flat image has no corners
         }
