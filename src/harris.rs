@@ -146,11 +146,9 @@ pub struct Corner {
 pub struct HarrisDetector {
     params: HarrisParams,
     kernel: Vec<f32>,
-    /// Per band of rows: the gradient products of its last 2r+1 rows (ring), one vertically
-    /// filtered row, and one gradient row. No image-sized gradient buffers: the sub-pixel
-    /// step recomputes the few gradients it needs. Last, the largest response of the band
-    /// (at least 0), taken while its rows are still in cache.
-    bands: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, f32)>,
+    /// Per band of rows (see [`Band`]). No image-sized gradient buffers: the sub-pixel step
+    /// recomputes the few gradients it needs.
+    bands: Vec<Band>,
     response: ImageF32,
     candidates: Vec<Corner>,
     /// Per-row flags of the 3x3 pre-filter of the non-maximum suppression.
@@ -159,6 +157,19 @@ pub struct HarrisDetector {
     half: crate::image::GrayImage,
     /// Gaussian weights of the Förstner window (computed once).
     forstner_w: Vec<f64>,
+}
+
+/// The scratch of one band of rows of the response.
+#[derive(Debug, Clone, Default)]
+struct Band {
+    /// The gradient products of the band's last 2r+1 rows.
+    ring: Vec<f32>,
+    /// One vertically filtered row.
+    vrow: Vec<f32>,
+    /// One gradient row.
+    grad: Vec<f32>,
+    /// The band's largest response (at least 0), taken while its rows are still in cache.
+    max: f32,
 }
 
 impl HarrisDetector {
@@ -203,16 +214,19 @@ impl HarrisDetector {
         // 2r+1 rows, the vertical Gaussian makes one row from the ring, the horizontal pass
         // turns it into a response row. Nothing image-sized besides the response.
         let (kernel, k) = (&self.kernel[..], self.params.k);
-        let band =
-            |b: usize,
-             out: &mut [f32],
-             (ring, vrow, grad, max): &mut (Vec<f32>, Vec<f32>, Vec<f32>, f32)| {
-                tensor_response(img, kernel, k, b * rows, (ring, vrow, grad), out);
-                *max = crate::simd::max_or(out, 0.0);
-            };
+        let band = |b: usize, out: &mut [f32], s: &mut Band| {
+            let Band {
+                ring,
+                vrow,
+                grad,
+                max,
+            } = s;
+            tensor_response(img, kernel, k, b * rows, (ring, vrow, grad), out);
+            *max = crate::simd::max_or(out, 0.0);
+        };
         // Bands past the last chunk of rows (when `rows` rounds up) keep no stale maximum.
         for s in &mut self.bands {
-            s.3 = 0.0;
+            s.max = 0.0;
         }
         let chunk = rows * w.max(1);
         match pool {
@@ -293,7 +307,7 @@ impl HarrisDetector {
         let max_r = self
             .bands
             .iter()
-            .fold(0.0, |a, s| if s.3 > a { s.3 } else { a });
+            .fold(0.0, |a, s| if s.max > a { s.max } else { a });
         if max_r <= 0.0 {
             return; // a flat image has no corners
         }
