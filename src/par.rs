@@ -303,17 +303,29 @@ impl Workers {
     }
 
     /// `f` on each `chunk`-long piece of `items` (the last may be shorter), side by side, in
-    /// order.
-    pub(crate) fn map_chunks<T: Sync, R: Send>(
+    /// order, each piece with its own element of `scratch` (grown to the number of pieces and
+    /// kept, so that the buffers are reused from call to call).
+    pub(crate) fn map_chunks<T: Sync, S: Send + Default, R: Send>(
         &self,
         items: &[T],
         chunk: usize,
-        f: impl Fn(&[T]) -> R + Sync,
+        scratch: &mut Vec<S>,
+        f: impl Fn(&[T], &mut S) -> R + Sync,
     ) -> Vec<R> {
         let chunk = chunk.max(1);
-        self.map(items.len().div_ceil(chunk), |i| {
-            f(&items[i * chunk..((i + 1) * chunk).min(items.len())])
-        })
+        let n = items.len().div_ceil(chunk);
+        if scratch.len() < n {
+            scratch.resize_with(n, S::default);
+        }
+        let mut slots: Vec<(&[T], &mut S, Option<R>)> = items
+            .chunks(chunk)
+            .zip(scratch.iter_mut())
+            .map(|(c, s)| (c, s, None))
+            .collect();
+        self.for_each_mut(&mut slots, &|(c, s, r): &mut (&[T], &mut S, Option<R>)| {
+            *r = Some(f(c, s))
+        });
+        slots.into_iter().filter_map(|(_, _, r)| r).collect()
     }
 }
 
@@ -378,7 +390,13 @@ mod tests {
             (0..37).map(|i| i * 2).collect::<Vec<_>>()
         );
         let xs: Vec<u32> = (0..101).collect();
-        let sums = w.map_chunks(&xs, 10, |c| c.iter().sum::<u32>());
+        let mut scratch: Vec<u32> = Vec::new();
+        let sums = w.map_chunks(&xs, 10, &mut scratch, |c, s| {
+            *s += 1;
+            c.iter().sum::<u32>()
+        });
+        // One scratch element per piece, each used once.
+        assert_eq!(scratch, vec![1; 11]);
         let want: Vec<u32> = xs.chunks(10).map(|c| c.iter().sum()).collect();
         assert_eq!(sums, want);
         assert!(w.map(0, |i| i).is_empty());

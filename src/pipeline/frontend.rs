@@ -71,6 +71,8 @@ pub(super) struct Frontend {
     pub(super) corners_rest: Vec<Corner>,
     pub(super) scratch_img: GrayImage,
     pub(super) scratch: StereoScratch,
+    /// One per chunk of the parallel stereo and tracking steps (kept from frame to frame).
+    pub(super) chunk_scratch: Vec<StereoScratch>,
     /// Worker pool when `params.threads != 1`.
     pub(super) pool: Option<std::sync::Arc<Workers>>,
 }
@@ -100,6 +102,7 @@ impl Frontend {
             corners_rest: Vec::new(),
             scratch_img: GrayImage::default(),
             scratch: StereoScratch::default(),
+            chunk_scratch: Vec::new(),
             pool: match params.threads {
                 1 => None,
                 // 0: one thread per available core.

@@ -40,6 +40,7 @@ impl StereoCtx<'_> {
         &self,
         corners: &[Corner],
         scratch: &mut StereoScratch,
+        chunk_scratch: &mut Vec<StereoScratch>,
         pool: Option<&Workers>,
         feats: &mut Vec<StereoFeature>,
         desc: &mut Vec<f32>,
@@ -49,9 +50,9 @@ impl StereoCtx<'_> {
             return;
         };
         let chunk = par_chunk_len(corners.len(), pool);
-        let parts = pool.map_chunks(corners, chunk, |cs| {
+        let parts = pool.map_chunks(corners, chunk, chunk_scratch, |cs, scratch| {
             let (mut f, mut d) = (Vec::new(), Vec::new());
-            self.match_chunk(cs, &mut StereoScratch::default(), &mut f, &mut d);
+            self.match_chunk(cs, scratch, &mut f, &mut d);
             (f, d)
         });
         for (f, d) in parts {
@@ -310,7 +311,14 @@ impl Frontend {
         let pad = self.params.stereo.radius as f32;
         if seeds > 0 {
             let first = feats.len();
-            ctx.match_all(&self.corners[..seeds], &mut self.scratch, pool, feats, desc);
+            ctx.match_all(
+                &self.corners[..seeds],
+                &mut self.scratch,
+                &mut self.chunk_scratch,
+                pool,
+                feats,
+                desc,
+            );
             LocalDisparities::fill(&buckets, &feats[first..], &mut self.disp_cells);
             cells_filled = true;
         }
@@ -321,7 +329,14 @@ impl Frontend {
                 pad,
             });
         }
-        ctx.match_all(&self.corners[seeds..], &mut self.scratch, pool, feats, desc);
+        ctx.match_all(
+            &self.corners[seeds..],
+            &mut self.scratch,
+            &mut self.chunk_scratch,
+            pool,
+            feats,
+            desc,
+        );
         Ok(())
     }
 

@@ -173,11 +173,16 @@ impl Frontend {
             // Chunks in parallel, merged in order below: identical to the sequential result.
             Some(pool) => {
                 let chunk = par_chunk_len(reference.feats.len(), pool);
-                pool.map_chunks(&reference.feats, chunk, |fs| {
-                    let mut out = TrackChunk::default();
-                    ctx.track_chunk(fs, &mut StereoScratch::default(), &mut out);
-                    out
-                })
+                pool.map_chunks(
+                    &reference.feats,
+                    chunk,
+                    &mut self.chunk_scratch,
+                    |fs, scratch| {
+                        let mut out = TrackChunk::default();
+                        ctx.track_chunk(fs, scratch, &mut out);
+                        out
+                    },
+                )
             }
         };
         let hp = self.params.harris;
