@@ -7,9 +7,9 @@
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 
-use super::refine::{d_point_d_xi, huber_weights, residual, stereo_jacobian};
+use super::refine::{huber_diagonal, residual, stereo_jacobian};
 use super::Correspondence;
-use crate::pose::{iso_from_rt, so3_exp};
+use crate::pose::{iso_from_rt, skew, so3_exp};
 use crate::rectify::RectifiedStereo;
 
 /// What [`two_view_ba`] gives.
@@ -58,14 +58,14 @@ pub(super) fn two_view_ba(
             (c.p_ref * wa + back * wb) / (wa + wb)
         })
         .collect();
-    let jd = Vector3::new(0.0, 0.0, -1.0);
     // Per point: its motion-point coupling, inverse point block and point gradient, kept for
     // the back-substitution.
     type PointBlock = (M73, Matrix3<f64>, Vector3<f64>);
     let mut blocks: Vec<Option<PointBlock>> = Vec::with_capacity(idx.len());
     for _ in 0..iterations {
-        let mut h = M7::zeros();
-        let mut b = V7::zeros();
+        // Upper triangle of the reduced information, mirrored after the sum.
+        let mut h = [[0.0f64; 7]; 7];
+        let mut b = [0.0f64; 7];
         let (mut ssr, mut used) = (0.0, 0usize);
         blocks.clear();
         for (k, &i) in idx.iter().enumerate() {
@@ -81,31 +81,65 @@ pub(super) fn two_view_ba(
                 rr - Vector3::new(0.0, 0.0, delta),
                 rc - Vector3::new(0.0, 0.0, delta),
             );
-            let jr = stereo_jacobian(g, &x);
-            let jp = stereo_jacobian(g, &p);
-            let jcx = jp * r;
-            let mut jct = nalgebra::SMatrix::<f64, 3, 7>::zeros();
-            jct.fixed_view_mut::<3, 6>(0, 0)
-                .copy_from(&(jp * d_point_d_xi(&p)));
-            jct.set_column(6, &jd);
-            let mut jrt = nalgebra::SMatrix::<f64, 3, 7>::zeros();
-            jrt.set_column(6, &jd);
-            let (wr, wc) = (huber_weights(&rr, huber), huber_weights(&rc, huber));
             ssr += rr.norm_squared() + rc.norm_squared();
             used += 1;
-            let hxx = jr.transpose() * wr * jr + jcx.transpose() * wc * jcx;
-            let htx: M73 = jct.transpose() * wc * jcx + jrt.transpose() * wr * jr;
-            let bx = jr.transpose() * wr * rr + jcx.transpose() * wc * rc;
-            h += jct.transpose() * wc * jct + jrt.transpose() * wr * jrt;
-            b += jct.transpose() * wc * rc + jrt.transpose() * wr * rr;
+            let (wr, wc) = (huber_diagonal(&rr, huber), huber_diagonal(&rc, huber));
+            let jr = stereo_jacobian(g, &x);
+            let jp = stereo_jacobian(g, &p);
+            // Current residual by the point (jp R) and by the motion and δ: the rows of
+            // [jp, -jp [p]x, d] with d = ∂/∂δ = (0, 0, -1). The reference residual depends on
+            // the motion not at all and on δ through d only.
+            let jcx = jp * r;
+            let jrot = -(jp * skew(&p));
+            let mut a = [[0.0f64; 7]; 3];
+            for (row, ar) in a.iter_mut().enumerate() {
+                for col in 0..3 {
+                    ar[col] = jp[(row, col)];
+                    ar[3 + col] = jrot[(row, col)];
+                }
+            }
+            a[2][6] = -1.0;
+            for row in 0..7 {
+                for col in row..7 {
+                    h[row][col] += wc[0] * a[0][row] * a[0][col]
+                        + wc[1] * a[1][row] * a[1][col]
+                        + wc[2] * a[2][row] * a[2][col];
+                }
+                b[row] += a[0][row] * (wc[0] * rc[0])
+                    + a[1][row] * (wc[1] * rc[1])
+                    + a[2][row] * (wc[2] * rc[2]);
+            }
+            h[6][6] += wr[2];
+            b[6] -= wr[2] * rr[2];
+            // The weighted point Jacobians W J.
+            let wjr = Matrix3::from_fn(|row, col| wr[row] * jr[(row, col)]);
+            let wjc = Matrix3::from_fn(|row, col| wc[row] * jcx[(row, col)]);
+            let hxx = jr.transpose() * wjr + jcx.transpose() * wjc;
+            let bx = wjr.transpose() * rr + wjc.transpose() * rc;
+            let mut htx = M73::from_fn(|row, col| {
+                a[0][row] * wjc[(0, col)] + a[1][row] * wjc[(1, col)] + a[2][row] * wjc[(2, col)]
+            });
+            for col in 0..3 {
+                htx[(6, col)] -= wjr[(2, col)];
+            }
             let Some(hinv) = hxx.try_inverse() else {
                 blocks.push(None);
                 continue;
             };
-            h -= htx * hinv * htx.transpose();
-            b -= htx * hinv * bx;
+            // Schur complement: h -= htx hinv htxᵀ, b -= htx hinv bx.
+            let gk: M73 = htx * hinv;
+            for row in 0..7 {
+                for col in row..7 {
+                    h[row][col] -= gk[(row, 0)] * htx[(col, 0)]
+                        + gk[(row, 1)] * htx[(col, 1)]
+                        + gk[(row, 2)] * htx[(col, 2)];
+                }
+                b[row] -= gk[(row, 0)] * bx[0] + gk[(row, 1)] * bx[1] + gk[(row, 2)] * bx[2];
+            }
             blocks.push(Some((htx, hinv, bx)));
         }
+        let h = M7::from_fn(|row, col| h[row.min(col)][row.max(col)]);
+        let b = V7::from_fn(|row, _| b[row]);
         let unknowns = if delta0.is_some() { 7 } else { 6 };
         let dof = (3 * used).saturating_sub(unknowns);
         information = Some((h, ssr / dof.max(1) as f64));

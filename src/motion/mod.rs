@@ -9,7 +9,7 @@ mod ransac;
 mod refine;
 
 use documented::DocumentedFields;
-use nalgebra::{Isometry3, Matrix6, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, EstimationFailure, Result};
@@ -150,14 +150,27 @@ pub struct MotionEstimate {
     pub covariance: Option<Matrix6<f64>>,
 }
 
+/// A motion as its rotation matrix and translation: scoring many points against one motion
+/// rotates each by 9 products instead of the quaternion's some 30.
+pub(crate) struct RigidMatrix {
+    r: Matrix3<f64>,
+    t: Vector3<f64>,
+}
+
+impl RigidMatrix {
+    pub(crate) fn new(m: &Isometry3<f64>) -> Self {
+        Self {
+            r: m.rotation.to_rotation_matrix().into_inner(),
+            t: m.translation.vector,
+        }
+    }
+}
+
 /// Symmetric stereo reprojection error (max over both directions and both images), in px.
-pub(crate) fn reprojection_error(
-    g: &RectifiedStereo,
-    m: &Isometry3<f64>,
-    c: &Correspondence,
-) -> f64 {
-    let fwd = m.transform_point(&c.p_ref.into()).coords;
-    let bwd = m.inverse_transform_point(&c.p_cur.into()).coords;
+#[inline]
+pub(crate) fn reprojection_error(g: &RectifiedStereo, m: &RigidMatrix, c: &Correspondence) -> f64 {
+    let fwd = m.r * c.p_ref + m.t;
+    let bwd = m.r.tr_mul(&(c.p_cur - m.t));
     let (Some(a), Some(b)) = (project_stereo(g, &fwd), project_stereo(g, &bwd)) else {
         return f64::INFINITY;
     };
@@ -192,8 +205,9 @@ pub(crate) fn classify(
 ) -> (usize, f64) {
     let mut n = 0;
     let mut sum = 0.0;
+    let rm = RigidMatrix::new(m);
     for (c, f) in corrs.iter().zip(inl.iter_mut()) {
-        let e = reprojection_error(g, m, c);
+        let e = reprojection_error(g, &rm, c);
         *f = e < thr;
         if *f {
             n += 1;

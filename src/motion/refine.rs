@@ -4,7 +4,7 @@
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3, Vector6};
 
-use super::{reprojection_error, Correspondence, StereoObs};
+use super::{reprojection_error, Correspondence, RigidMatrix, StereoObs};
 use crate::pose::{iso_from_rt, skew, so3_exp};
 use crate::rectify::RectifiedStereo;
 use crate::triangulate::project_stereo;
@@ -19,11 +19,12 @@ pub(super) fn adaptive_threshold(
     cap: f64,
     min_inliers: usize,
 ) -> f64 {
+    let rm = RigidMatrix::new(m);
     let mut e: Vec<f64> = corrs
         .iter()
         .zip(inl)
         .filter(|(_, &f)| f)
-        .map(|(c, _)| reprojection_error(g, m, c))
+        .map(|(c, _)| reprojection_error(g, &rm, c))
         .collect();
     if e.len() < min_inliers.max(3) {
         return cap;
@@ -140,7 +141,13 @@ pub(super) fn residual(
     Some(Vector3::new(pr[0] - o.u, pr[1] - o.v, pr[2] - o.ur))
 }
 
+/// Huber weight of each residual component (the diagonal of [`huber_weights`]).
+#[inline]
+pub(super) fn huber_diagonal(r: &Vector3<f64>, k: f64) -> Vector3<f64> {
+    r.map(|e| if e.abs() <= k { 1.0 } else { k / e.abs() })
+}
+
 #[inline]
 pub(super) fn huber_weights(r: &Vector3<f64>, k: f64) -> Matrix3<f64> {
-    Matrix3::from_diagonal(&r.map(|e| if e.abs() <= k { 1.0 } else { k / e.abs() }))
+    Matrix3::from_diagonal(&huber_diagonal(r, k))
 }
