@@ -11,6 +11,7 @@
 
 use crate::error::{Error, Result};
 use crate::image::ImageView;
+use crate::par::Workers;
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
 
@@ -151,9 +152,10 @@ pub fn patch_descriptor(
     true
 }
 
-#[inline]
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
-    // Eight independent accumulators let the compiler vectorise the reduction.
+    // Eight independent accumulators let the compiler vectorise the reduction (one AVX2
+    // register, or two SSE2 ones: the same sums lane by lane, so the same bits).
     let mut acc = [0.0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -216,6 +218,7 @@ impl GridIndex {
     }
 
     /// Calls `f` for each item whose cell overlaps the square window around (x, y).
+    #[inline(always)]
     pub fn for_each_near(&self, x: f32, y: f32, r: f32, mut f: impl FnMut(usize)) {
         if self.cols == 0 {
             return;
@@ -251,12 +254,113 @@ pub fn match_descriptors(
     width: usize,
     height: usize,
 ) -> Vec<(usize, usize, f32)> {
-    let nc = cur_pos.len();
+    match_descriptors_in(
+        None, ref_desc, pred, cur_desc, cur_pos, dim, radius, params, grid, width, height,
+    )
+}
+
+/// [`match_descriptors`], the reference features scored in runs side by side on `workers`.
+/// Each run keeps its own best reference per current feature; merged in run order (a later
+/// run wins only with a strictly higher score, as a later reference does in one pass), so the
+/// result is the same as in one pass.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn match_descriptors_in(
+    workers: Option<&Workers>,
+    ref_desc: &[f32],
+    pred: &[(f32, f32)],
+    cur_desc: &[f32],
+    cur_pos: &[(f32, f32)],
+    dim: usize,
+    radius: f32,
+    params: &TemporalParams,
+    grid: &mut GridIndex,
+    width: usize,
+    height: usize,
+) -> Vec<(usize, usize, f32)> {
     grid.build(cur_pos.iter().copied(), width, height, radius.max(8.0));
-    // Best reference for each current feature: (score, ref index).
-    let mut cur_best = vec![(f32::MIN, usize::MAX); nc];
-    let mut ref_best = Vec::with_capacity(pred.len());
-    for (i, &(px, py)) in pred.iter().enumerate() {
+    let grid = &*grid;
+    let score = |first: usize, run: &[(f32, f32)]| {
+        let mut best = RunBest {
+            refs: Vec::with_capacity(run.len()),
+            cur: vec![(f32::MIN, usize::MAX); cur_pos.len()],
+        };
+        score_run(
+            ref_desc, first, run, cur_desc, cur_pos, dim, radius, grid, &mut best,
+        );
+        best
+    };
+    let runs: Vec<RunBest> = match workers {
+        Some(w) if pred.len() >= 64 => {
+            // A few runs per thread: each carries a best entry per current feature to merge.
+            let chunk = pred.len().div_ceil(2 * w.threads());
+            w.map(pred.len().div_ceil(chunk), |c| {
+                let i = c * chunk;
+                score(i, &pred[i..(i + chunk).min(pred.len())])
+            })
+        }
+        _ => vec![score(0, pred)],
+    };
+    let mut runs = runs.into_iter();
+    let Some(mut all) = runs.next() else {
+        return Vec::new();
+    };
+    for run in runs {
+        for (b, r) in all.cur.iter_mut().zip(&run.cur) {
+            if r.0 > b.0 {
+                *b = *r;
+            }
+        }
+        all.refs.extend(run.refs);
+    }
+    let mut out = Vec::new();
+    for (i, &(j, b1, b2)) in all.refs.iter().enumerate() {
+        if j == usize::MAX || b1 < params.min_score || b1 - b2 < params.uniqueness_margin {
+            continue;
+        }
+        if all.cur[j].1 == i {
+            out.push((i, j, b1));
+        }
+    }
+    out
+}
+
+/// What scoring a run of reference features gives: per reference (best current index, best
+/// score, runner-up score); per current feature (best score, its reference index).
+struct RunBest {
+    refs: Vec<(usize, f32, f32)>,
+    cur: Vec<(f32, usize)>,
+}
+
+crate::simd::avx2_dispatch! {
+    /// Scores the references `first..` at `run` against the current features near each.
+    fn score_run(
+        ref_desc: &[f32],
+        first: usize,
+        run: &[(f32, f32)],
+        cur_desc: &[f32],
+        cur_pos: &[(f32, f32)],
+        dim: usize,
+        radius: f32,
+        grid: &GridIndex,
+        best: &mut RunBest,
+    ) -> () => score_run_impl
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn score_run_impl(
+    ref_desc: &[f32],
+    first: usize,
+    run: &[(f32, f32)],
+    cur_desc: &[f32],
+    cur_pos: &[(f32, f32)],
+    dim: usize,
+    radius: f32,
+    grid: &GridIndex,
+    best: &mut RunBest,
+) {
+    for (k, &(px, py)) in run.iter().enumerate() {
+        let i = first + k;
         let di = &ref_desc[i * dim..(i + 1) * dim];
         let (mut b1, mut b2, mut bj) = (f32::MIN, f32::MIN, usize::MAX);
         grid.for_each_near(px, py, radius, |j| {
@@ -272,22 +376,12 @@ pub fn match_descriptors(
             } else if s > b2 {
                 b2 = s;
             }
-            if s > cur_best[j].0 {
-                cur_best[j] = (s, i);
+            if s > best.cur[j].0 {
+                best.cur[j] = (s, i);
             }
         });
-        ref_best.push((bj, b1, b2));
+        best.refs.push((bj, b1, b2));
     }
-    let mut out = Vec::new();
-    for (i, &(j, b1, b2)) in ref_best.iter().enumerate() {
-        if j == usize::MAX || b1 < params.min_score || b1 - b2 < params.uniqueness_margin {
-            continue;
-        }
-        if cur_best[j].1 == i {
-            out.push((i, j, b1));
-        }
-    }
-    out
 }
 
 #[cfg(test)]
@@ -300,6 +394,61 @@ mod tests {
         let b: Vec<f32> = (0..121).map(|i| (i as f32 * 0.11).cos()).collect();
         let naive: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
         assert!((dot(&a, &b) - naive).abs() < 1e-4);
+    }
+
+    #[test]
+    fn runs_side_by_side_give_the_one_pass_matches() {
+        // Random unit descriptors from few values, so that many are equal and scores tie
+        // (which the merge must settle as one pass does), and windows holding many candidates.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut below = move |n: u64| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state % n) as f32
+        };
+        let dim = 4;
+        let mut desc = |n: usize| -> Vec<f32> {
+            (0..n)
+                .flat_map(|_| {
+                    let v: Vec<f32> = (0..dim).map(|_| below(3) - 1.0).collect();
+                    let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-3);
+                    v.into_iter().map(move |x| x / norm)
+                })
+                .collect()
+        };
+        let (nr, nc) = (500, 450);
+        let (ref_desc, cur_desc) = (desc(nr), desc(nc));
+        let mut pos =
+            |n: usize| -> Vec<(f32, f32)> { (0..n).map(|_| (below(200), below(120))).collect() };
+        let (pred, cur_pos) = (pos(nr), pos(nc));
+        let p = TemporalParams {
+            min_score: 0.3,
+            uniqueness_margin: 0.0,
+            ..Default::default()
+        };
+        let mut g = GridIndex::default();
+        let one = match_descriptors(
+            &ref_desc, &pred, &cur_desc, &cur_pos, dim, 12.0, &p, &mut g, 200, 120,
+        );
+        assert!(one.len() > 50, "only {} matches", one.len());
+        for threads in [2, 3, 8] {
+            let w = Workers::new(threads).unwrap();
+            let runs = match_descriptors_in(
+                Some(&w),
+                &ref_desc,
+                &pred,
+                &cur_desc,
+                &cur_pos,
+                dim,
+                12.0,
+                &p,
+                &mut g,
+                200,
+                120,
+            );
+            assert_eq!(one, runs, "{threads} threads");
+        }
     }
 
     #[test]

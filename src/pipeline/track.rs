@@ -13,7 +13,7 @@ use crate::image::{GrayImage, ImageView};
 use crate::lk::LkRefiner;
 use crate::motion::{Correspondence, StereoObs};
 use crate::rectify::RectifiedStereo;
-use crate::temporal::match_descriptors;
+use crate::temporal::match_descriptors_in;
 use crate::triangulate::{project_stereo, triangulate};
 
 /// Sub-pixel correspondence of the reference feature `rf` in the current pair, `imgs` =
@@ -245,7 +245,9 @@ impl Frontend {
             tp.search_radius
         }
         .unwrap_or(g.width) as f32;
-        let matches = match_descriptors(
+        let pool = self.pool.clone();
+        let matches = match_descriptors_in(
+            pool.as_deref(),
             &reference.desc,
             &pred,
             &current.desc,
@@ -263,27 +265,42 @@ impl Frontend {
             current.left.view()?,
             current.right.view()?,
         ];
-        let mut corrs = Vec::with_capacity(matches.len());
-        for (i, j, _) in matches {
-            let (rf, cf) = (&reference.feats[i], &current.feats[j]);
-            // Predicted apparent growth of the patch: Z_ref / Z_cur.
-            let scale = scale_motion.map_or(1.0, |m| {
-                let z = m.transform_point(&rf.p.into()).z;
-                if z > 0.0 {
-                    (rf.p.z / z).clamp(0.5, 2.0) as f32
-                } else {
-                    1.0
+        let refine = |ms: &[(usize, usize, f32)], lk: &mut LkRefiner| -> Vec<Correspondence> {
+            let mut corrs = Vec::with_capacity(ms.len());
+            for &(i, j, _) in ms {
+                let (rf, cf) = (&reference.feats[i], &current.feats[j]);
+                // Predicted apparent growth of the patch: Z_ref / Z_cur.
+                let scale = scale_motion.map_or(1.0, |m| {
+                    let z = m.transform_point(&rf.p.into()).z;
+                    if z > 0.0 {
+                        (rf.p.z / z).clamp(0.5, 2.0) as f32
+                    } else {
+                        1.0
+                    }
+                });
+                let init = (
+                    cf.obs.u as f32,
+                    cf.obs.v as f32,
+                    (cf.obs.u - cf.obs.ur) as f32,
+                );
+                if let Some(c) = refine_correspondence(lk, &g, &tp, rf, init, scale, &imgs) {
+                    corrs.push(c);
                 }
-            });
-            let init = (
-                cf.obs.u as f32,
-                cf.obs.v as f32,
-                (cf.obs.u - cf.obs.ur) as f32,
-            );
-            if let Some(c) = refine_correspondence(&mut self.lk, &g, &tp, rf, init, scale, &imgs) {
-                corrs.push(c);
             }
-        }
+            corrs
+        };
+        let corrs = match pool.as_deref() {
+            None => refine(&matches, &mut self.lk),
+            // Runs side by side, concatenated in order: the same list as in one pass.
+            Some(p) => {
+                let lkp = self.params.lk;
+                let chunk = par_chunk_len(matches.len(), p);
+                p.map_chunks(&matches, chunk, &mut self.chunk_scratch, |ms, s| {
+                    refine(ms, s.lk.get_or_insert_with(|| LkRefiner::new(lkp)))
+                })
+                .concat()
+            }
+        };
         Ok(corrs)
     }
 }
