@@ -181,6 +181,18 @@ fn bench_rectify(c: &mut Criterion) {
     c.bench_function("rectify_warp_pair_1392x1040", |b| {
         b.iter(|| rect.rectify_into(&lv, &rv, &mut ol, &mut or).unwrap())
     });
+    // As in a run: each pair new, its pixels not in cache (12 rendered pairs, 35 MB, in turn).
+    let seq = stereovo::scenarios::paper_rover(12);
+    let rect = Rectifier::new(&seq.rig).unwrap();
+    let mut i = 0;
+    c.bench_function("rectify_warp_pair_1392x1040_new_frames", |b| {
+        b.iter(|| {
+            let k = i % seq.left.len();
+            i += 1;
+            let (l, r) = (seq.left[k].view().unwrap(), seq.right[k].view().unwrap());
+            rect.rectify_into(&l, &r, &mut ol, &mut or).unwrap()
+        })
+    });
 }
 
 /// `StereoOdometry::process` per frame over a sequence, one thread and all: the sequence is

@@ -421,6 +421,10 @@ fn warp_pixel(s: &[u8], w: usize, o: u32, fx: u8, fy: u8) -> u8 {
     ((top * (256 - fy) + bot * fy + 32768) >> 16) as u8
 }
 
+/// How far ahead (pixels) [`warp_avx2`] prefetches the source.
+#[cfg(target_arch = "x86_64")]
+const PREFETCH: usize = 2048;
+
 /// [`warp_scalar`] eight pixels at a time with AVX2 gathers, bit-identical to it (the same
 /// integer arithmetic in 32-bit lanes). A block with an invalid pixel, or one whose 4-byte
 /// reads at `o` and `o + w` would pass the end of `s`, goes through the scalar pixel.
@@ -444,6 +448,14 @@ unsafe fn warp_avx2(s: &[u8], w: usize, offset: &[u32], frac: &[[u8; 2]], dst: &
     let all = _mm256_set1_epi32(INVALID as i32);
     let mut i = 0;
     while i + 8 <= n {
+        // A new frame's source is not in cache, and a gather waits for its slowest lane:
+        // fetch the source rows PREFETCH pixels ahead (a prefetch never faults, and does not
+        // change what is read).
+        if let Some(&o) = offset.get(i + PREFETCH) {
+            let p = s.as_ptr().wrapping_add(o as usize);
+            _mm_prefetch::<_MM_HINT_T0>(p.cast());
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(w).cast());
+        }
         // SAFETY: i + 8 <= n <= offset.len(), frac.len() (16 bytes), dst.len() (8 bytes).
         let o = unsafe { _mm256_loadu_si256(offset.as_ptr().add(i).cast()) };
         // INVALID (u32::MAX) is negative as an i32.
