@@ -141,6 +141,50 @@ pub struct Corner {
     pub response: f32,
 }
 
+/// Sorts corners strongest first, ties by row then column. Candidates above the threshold
+/// are positive, and the bits of positive floats order as their values: so each sorts as one
+/// integer key (inverted response bits, raster index), which sorts several times faster than
+/// the comparison of three fields. The corner is rebuilt from its key (`x`, `y` are the whole
+/// pixel before refinement). Anything else (a response that is not positive and finite, an
+/// image too large for 32-bit raster indices) takes the comparison sort: the same order.
+fn sort_strongest_first(corners: &mut [Corner], keys: &mut Vec<u64>, width: usize) {
+    let raster = |c: &Corner| (c.iy as u64) * (width as u64) + c.ix as u64;
+    let keyed = corners.iter().all(|c| {
+        c.response > 0.0
+            && c.response.is_finite()
+            && raster(c) <= u32::MAX as u64
+            && c.x == c.ix as f32
+            && c.y == c.iy as f32
+    });
+    if !keyed || width == 0 {
+        corners.sort_unstable_by(|a, b| {
+            b.response
+                .total_cmp(&a.response)
+                .then(a.iy.cmp(&b.iy))
+                .then(a.ix.cmp(&b.ix))
+        });
+        return;
+    }
+    keys.clear();
+    keys.extend(
+        corners
+            .iter()
+            .map(|c| ((!c.response.to_bits() as u64) << 32) | raster(c)),
+    );
+    keys.sort_unstable();
+    for (c, &k) in corners.iter_mut().zip(keys.iter()) {
+        let i = (k & u32::MAX as u64) as usize;
+        let (ix, iy) = ((i % width) as u32, (i / width) as u32);
+        *c = Corner {
+            ix,
+            iy,
+            x: ix as f32,
+            y: iy as f32,
+            response: f32::from_bits(!((k >> 32) as u32)),
+        };
+    }
+}
+
 /// Reusable Harris detector: keeps its gradient, tensor and response buffers between frames.
 #[derive(Debug, Clone, Default)]
 pub struct HarrisDetector {
@@ -151,6 +195,8 @@ pub struct HarrisDetector {
     bands: Vec<Band>,
     response: ImageF32,
     candidates: Vec<Corner>,
+    /// The candidates' sort keys (see [`sort_strongest_first`]).
+    sort_keys: Vec<u64>,
     /// Per-row flags of the 3x3 pre-filter of the non-maximum suppression.
     nms_pass: Vec<u8>,
     bucket_count: Vec<u32>,
@@ -347,13 +393,7 @@ impl HarrisDetector {
                 self.nms_pass = pass;
             }
         }
-        // Strongest first; deterministic tie-break on position.
-        self.candidates.sort_unstable_by(|a, b| {
-            b.response
-                .total_cmp(&a.response)
-                .then(a.iy.cmp(&b.iy))
-                .then(a.ix.cmp(&b.ix))
-        });
+        sort_strongest_first(&mut self.candidates, &mut self.sort_keys, w);
         let bucket_size = p.bucket_size_for(w, h);
         if bucket_size > 0 {
             let buckets = Buckets::new(bucket_size, w, h);
@@ -859,6 +899,47 @@ fn forstner_refine(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn key_sort_gives_the_comparison_order() {
+        // Few distinct responses (many ties, settled by row then column), and one list with
+        // a non-positive response that must take the comparison sort.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move |n: u64| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state % n) as u32
+        };
+        let (w, h) = (640u32, 200u32);
+        for negative in [false, true] {
+            let mut corners: Vec<Corner> = (0..3000)
+                .map(|_| {
+                    let (ix, iy) = (next(w as u64), next(h as u64));
+                    Corner {
+                        ix,
+                        iy,
+                        x: ix as f32,
+                        y: iy as f32,
+                        response: 1.0 + next(40) as f32 * 0.25,
+                    }
+                })
+                .collect();
+            if negative {
+                corners[17].response = -3.0;
+            }
+            let mut want = corners.clone();
+            want.sort_unstable_by(|a, b| {
+                b.response
+                    .total_cmp(&a.response)
+                    .then(a.iy.cmp(&b.iy))
+                    .then(a.ix.cmp(&b.ix))
+            });
+            let mut keys = Vec::new();
+            sort_strongest_first(&mut corners, &mut keys, w as usize);
+            assert_eq!(corners, want, "negative: {negative}");
+        }
+    }
     use crate::image::GrayImage;
 
     /// Anti-aliased checkerboard with squares of `s` px and the grid origin at (ox, oy).
