@@ -413,13 +413,24 @@ impl HarrisDetector {
             out.extend(self.candidates.iter().take(p.max_corners));
         }
         if p.subpixel {
-            for c in out.iter_mut() {
-                if let Some((x, y)) =
-                    forstner_refine(img, c.ix as usize, c.iy as usize, &self.forstner_w)
-                {
-                    c.x = x;
-                    c.y = y;
+            let weights = &self.forstner_w;
+            let refine = |cs: &mut [Corner]| {
+                for c in cs {
+                    if let Some((x, y)) =
+                        forstner_refine(img, c.ix as usize, c.iy as usize, weights)
+                    {
+                        c.x = x;
+                        c.y = y;
+                    }
                 }
+            };
+            // Each corner on its own: side by side, the same result.
+            match pool {
+                Some(pool) => {
+                    let chunk = out.len().div_ceil(4 * pool.threads()).max(32);
+                    pool.for_each_chunk_mut(out, chunk, &refine);
+                }
+                None => refine(out),
             }
         }
     }

@@ -293,6 +293,28 @@ impl Workers {
         }
     }
 
+    /// Calls `f` on each `chunk`-long piece of `items` (the last may be shorter), the pieces
+    /// split in halves side by side.
+    pub(crate) fn for_each_chunk_mut<T: Send>(
+        &self,
+        items: &mut [T],
+        chunk: usize,
+        f: &(impl Fn(&mut [T]) + Sync),
+    ) {
+        let chunk = chunk.max(1);
+        if items.len() <= chunk {
+            if !items.is_empty() {
+                f(items);
+            }
+            return;
+        }
+        let (l, r) = items.split_at_mut(items.len().div_ceil(chunk) / 2 * chunk);
+        self.join(
+            || self.for_each_chunk_mut(l, chunk, f),
+            || self.for_each_chunk_mut(r, chunk, f),
+        );
+    }
+
     /// `f(0), ..., f(n - 1)`, side by side, in order.
     pub(crate) fn map<R: Send>(&self, n: usize, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
         let mut slots: Vec<(usize, Option<R>)> = (0..n).map(|i| (i, None)).collect();
@@ -403,6 +425,18 @@ mod tests {
         let mut v: Vec<u32> = (0..50).collect();
         w.for_each_mut(&mut v, &|x: &mut u32| *x *= 3);
         assert_eq!(v, (0..50).map(|i| i * 3).collect::<Vec<_>>());
+        // Every piece exactly once, none longer than the chunk, none but the last shorter.
+        for (n, chunk) in [(0, 4), (1, 4), (7, 7), (8, 7), (101, 10), (1000, 33)] {
+            let mut v: Vec<(u32, usize)> = (0..n).map(|i| (i, 0)).collect();
+            w.for_each_chunk_mut(&mut v, chunk, &|c: &mut [(u32, usize)]| {
+                let len = c.len();
+                c.iter_mut().for_each(|x| x.1 += len);
+            });
+            let want: Vec<(u32, usize)> = (0..n as usize)
+                .map(|i| (i as u32, chunk.min(n as usize - i / chunk * chunk)))
+                .collect();
+            assert_eq!(v, want, "{n} items, chunks of {chunk}");
+        }
     }
 
     #[test]
