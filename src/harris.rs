@@ -915,13 +915,8 @@ mod tests {
     fn key_sort_gives_the_comparison_order() {
         // Few distinct responses (many ties, settled by row then column), and one list with
         // a non-positive response that must take the comparison sort.
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move |n: u64| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state % n) as u32
-        };
+        let mut rng = crate::motion::SplitMix64::new(11);
+        let mut next = move |n: u64| rng.below(n as usize) as u32;
         let (w, h) = (640u32, 200u32);
         for negative in [false, true] {
             let mut corners: Vec<Corner> = (0..3000)

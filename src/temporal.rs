@@ -400,13 +400,8 @@ mod tests {
     fn runs_side_by_side_give_the_one_pass_matches() {
         // Random unit descriptors from few values, so that many are equal and scores tie
         // (which the merge must settle as one pass does), and windows holding many candidates.
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut below = move |n: u64| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state % n) as f32
-        };
+        let mut rng = crate::motion::SplitMix64::new(7);
+        let mut below = move |n: usize| rng.below(n) as f32;
         let dim = 4;
         let mut desc = |n: usize| -> Vec<f32> {
             (0..n)

@@ -16,6 +16,8 @@ use crate::error::{Error, EstimationFailure, Result};
 use crate::rectify::RectifiedStereo;
 use crate::triangulate::project_stereo;
 use ba::two_view_ba;
+#[cfg(test)]
+pub(crate) use ransac::SplitMix64;
 pub use ransac::{ransac, MotionSolver, QuestSolver};
 use refine::{adaptive_threshold, refine_motion};
 
