@@ -141,7 +141,15 @@ pub struct Corner {
     pub response: f32,
 }
 
-/// Sorts corners strongest first, ties by row then column. Candidates above the threshold
+/// The detector's corner order: strongest first, ties by row then column.
+fn strongest_first(a: &Corner, b: &Corner) -> std::cmp::Ordering {
+    b.response
+        .total_cmp(&a.response)
+        .then(a.iy.cmp(&b.iy))
+        .then(a.ix.cmp(&b.ix))
+}
+
+/// Sorts corners by [`strongest_first`]. Candidates above the threshold
 /// are positive, and the bits of positive floats order as their values: so each sorts as one
 /// integer key (inverted response bits, raster index), which sorts several times faster than
 /// the comparison of three fields. The corner is rebuilt from its key (`x`, `y` are the whole
@@ -157,12 +165,7 @@ fn sort_strongest_first(corners: &mut [Corner], keys: &mut Vec<u64>, width: usiz
             && c.y == c.iy as f32
     });
     if !keyed || width == 0 {
-        corners.sort_unstable_by(|a, b| {
-            b.response
-                .total_cmp(&a.response)
-                .then(a.iy.cmp(&b.iy))
-                .then(a.ix.cmp(&b.ix))
-        });
+        corners.sort_unstable_by(strongest_first);
         return;
     }
     keys.clear();
@@ -366,7 +369,7 @@ impl HarrisDetector {
             // (raster) order as one pass.
             Some(pool) => {
                 let n = rows.len();
-                let band = n.div_ceil(4 * pool.threads()).max(1);
+                let band = pool.chunk_len(n, 1);
                 let parts: Vec<Vec<Corner>> = pool.map(n.div_ceil(band), |b| {
                     let (mut pass, mut v) = (Vec::new(), Vec::new());
                     let y0 = rows.start + b * band;
@@ -427,7 +430,7 @@ impl HarrisDetector {
             // Each corner on its own: side by side, the same result.
             match pool {
                 Some(pool) => {
-                    let chunk = out.len().div_ceil(4 * pool.threads()).max(32);
+                    let chunk = pool.chunk_len(out.len(), 32);
                     pool.for_each_chunk_mut(out, chunk, &refine);
                 }
                 None => refine(out),
@@ -935,12 +938,7 @@ mod tests {
                 corners[17].response = -3.0;
             }
             let mut want = corners.clone();
-            want.sort_unstable_by(|a, b| {
-                b.response
-                    .total_cmp(&a.response)
-                    .then(a.iy.cmp(&b.iy))
-                    .then(a.ix.cmp(&b.ix))
-            });
+            want.sort_unstable_by(strongest_first);
             let mut keys = Vec::new();
             sort_strongest_first(&mut corners, &mut keys, w as usize);
             assert_eq!(corners, want, "negative: {negative}");

@@ -293,6 +293,12 @@ impl Workers {
         }
     }
 
+    /// Piece length for splitting `n` items over the pool: about four pieces per thread (load
+    /// balance), at least `min` items each (scheduling overhead).
+    pub(crate) fn chunk_len(&self, n: usize, min: usize) -> usize {
+        n.div_ceil(4 * self.threads()).max(min)
+    }
+
     /// Calls `f` on each `chunk`-long piece of `items` (the last may be shorter), the pieces
     /// split in halves side by side.
     pub(crate) fn for_each_chunk_mut<T: Send>(

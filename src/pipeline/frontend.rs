@@ -45,10 +45,10 @@ pub(super) struct StereoScratch {
     pub(super) desc: Vec<f32>,
 }
 
-/// Chunk length for splitting `n` features over `pool`: about four chunks per thread (load
-/// balance), at least 16 features each (scheduling overhead).
+/// Chunk length for splitting `n` features over `pool`: at least 16 features a chunk
+/// ([`Workers::chunk_len`]).
 pub(super) fn par_chunk_len(n: usize, pool: &Workers) -> usize {
-    n.div_ceil(4 * pool.threads()).max(16)
+    pool.chunk_len(n, 16)
 }
 
 /// Per-frame processing with reusable stage buffers.
