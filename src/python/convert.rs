@@ -4,8 +4,41 @@
 
 use super::*;
 
-/// Reads a 2-D uint8 (or HxWx3/4 uint8, converted to grey) numpy array into an owned image.
-pub(super) fn image_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<GrayImage> {
+/// An image argument: a C-contiguous 2-D uint8 array is read in place, through rust-numpy's
+/// read-only borrow (no Rust code can write to it while it is held); any other layout, or
+/// colour, is converted into an owned grey image first.
+pub(super) enum ImageArg<'py> {
+    Borrowed {
+        array: PyReadonlyArrayDyn<'py, u8>,
+        width: usize,
+        height: usize,
+    },
+    Owned(GrayImage),
+}
+
+impl ImageArg<'_> {
+    /// The image's pixels; the view is `Send`, so the work on it can run with the GIL released.
+    pub(super) fn view(&self) -> PyResult<ImageView<'_>> {
+        match self {
+            ImageArg::Borrowed {
+                array,
+                width,
+                height,
+            } => {
+                // Checked contiguous in `image_arg`; an error, not a panic, all the same.
+                let data = array
+                    .as_slice()
+                    .map_err(|e| PyValueError::new_err(e.to_string()))?;
+                ImageView::new(data, *width, *height).py()
+            }
+            ImageArg::Owned(img) => img.view().py(),
+        }
+    }
+}
+
+/// Reads a 2-D uint8 (or HxWx3/4 uint8, converted to grey) numpy array: in place when it is a
+/// C-contiguous 2-D array (the usual `cv2.imread` result), else into an owned image.
+pub(super) fn image_arg<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<ImageArg<'py>> {
     let arr = obj.cast::<PyArrayDyn<u8>>().map_err(|_| {
         let ty = obj
             .getattr("dtype")
@@ -18,21 +51,41 @@ pub(super) fn image_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<GrayImag
             });
         PyTypeError::new_err(format!("{name} must be a uint8 numpy array, got {ty}"))
     })?;
-    let ro: PyReadonlyArrayDyn<u8> = arr.readonly();
+    let ro: PyReadonlyArrayDyn<'py, u8> = arr.readonly();
     let shape = ro.shape().to_vec();
-    let view = ro.as_array();
-    let data: Vec<u8> = match ro.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => view.iter().copied().collect(), // non-contiguous: copy in logical order
+    let shape_err = || {
+        PyValueError::new_err(format!(
+            "{name} must be HxW or HxWx3 uint8, got shape {shape:?}"
+        ))
     };
     match shape.as_slice() {
-        [h, w] if *h > 0 && *w > 0 => GrayImage::from_vec(data, *w, *h).py(),
-        [h, w, c] if *h > 0 && *w > 0 && (*c == 3 || *c == 4) => {
-            rgb_to_gray(&data, *w, *h, *c).py()
+        [h, w] if *h > 0 && *w > 0 => {
+            let (width, height) = (*w, *h);
+            // `as_slice` also takes Fortran order, which would read the image transposed.
+            if ro.is_c_contiguous() {
+                return Ok(ImageArg::Borrowed {
+                    array: ro,
+                    width,
+                    height,
+                });
+            }
+            // Any other layout (a crop, a strided view, Fortran order): copied in logical order.
+            let data: Vec<u8> = ro.as_array().iter().copied().collect();
+            Ok(ImageArg::Owned(
+                GrayImage::from_vec(data, width, height).py()?,
+            ))
         }
-        _ => Err(PyValueError::new_err(format!(
-            "{name} must be HxW or HxWx3 uint8, got shape {shape:?}"
-        ))),
+        [h, w, c] if *h > 0 && *w > 0 && (*c == 3 || *c == 4) => {
+            let gray = match ro.as_slice() {
+                Ok(s) if ro.is_c_contiguous() => rgb_to_gray(s, *w, *h, *c),
+                _ => {
+                    let data: Vec<u8> = ro.as_array().iter().copied().collect();
+                    rgb_to_gray(&data, *w, *h, *c)
+                }
+            };
+            Ok(ImageArg::Owned(gray.py()?))
+        }
+        _ => Err(shape_err()),
     }
 }
 

@@ -18,7 +18,7 @@ use nalgebra::{Matrix3, Matrix4, Vector3};
 
 use crate::camera::{Camera, StereoRig};
 use crate::error::Error;
-use crate::image::{rgb_to_gray, GrayImage};
+use crate::image::{rgb_to_gray, GrayImage, ImageView};
 use crate::pipeline::PoseEstimate;
 use crate::pose::{euler_xyz_deg, quaternion_wxyz, Pose};
 

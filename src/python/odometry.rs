@@ -249,18 +249,15 @@ pub(super) fn estimate_pose(
         image_arg(cur_left, "cur_left")?,
         image_arg(cur_right, "cur_right")?,
     ];
+    let [a, b, c, d] = [
+        imgs[0].view()?,
+        imgs[1].view()?,
+        imgs[2].view()?,
+        imgs[3].view()?,
+    ];
     let p = params_arg(py, params)?;
     let rig = rig.inner;
-    let est = py.detach(|| -> crate::Result<PoseEstimate> {
-        crate::pipeline::estimate_pose(
-            &imgs[0].view()?,
-            &imgs[1].view()?,
-            &imgs[2].view()?,
-            &imgs[3].view()?,
-            &rig,
-            &p,
-        )
-    });
+    let est = py.detach(|| crate::pipeline::estimate_pose(&a, &b, &c, &d, &rig, &p));
     Ok(PyPoseEstimate { inner: est.py()? })
 }
 
@@ -306,12 +303,10 @@ impl PyStereoOdometry {
         left: &Bound<'_, PyAny>,
         right: &Bound<'_, PyAny>,
     ) -> PyResult<Option<PyPoseEstimate>> {
-        let l = image_arg(left, "left")?;
-        let r = image_arg(right, "right")?;
+        let (l, r) = (image_arg(left, "left")?, image_arg(right, "right")?);
+        let (lv, rv) = (l.view()?, r.view()?);
         let inner = &mut self.inner;
-        let res = py.detach(|| -> crate::Result<Option<PoseEstimate>> {
-            inner.process(&l.view()?, &r.view()?)
-        });
+        let res = py.detach(|| inner.process(&lv, &rv));
         Ok(res.py()?.map(|inner| PyPoseEstimate { inner }))
     }
 

@@ -18,6 +18,7 @@ pub fn harris<'py>(
     repeats: usize,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let im = image_arg(img, "img")?;
+    let v = im.view()?;
     let p = crate::harris::HarrisParams {
         max_corners,
         bucket_size: Some(bucket_size),
@@ -27,7 +28,6 @@ pub fn harris<'py>(
     let corners = py
         .detach(|| -> crate::Result<Vec<crate::harris::Corner>> {
             let mut det = crate::harris::HarrisDetector::new(p)?;
-            let v = im.view()?;
             let mut out = Vec::new();
             for _ in 0..repeats.max(1) {
                 det.detect_into(&v, &mut out);
@@ -67,10 +67,10 @@ pub fn stereo_match<'py>(
     if !lr_check {
         p.lr_tolerance = -1.0;
     }
+    let (lv, rv) = (l.view()?, r.view()?);
     let out = py
         .detach(|| -> crate::Result<Vec<f64>> {
             let mut m = crate::ncc::StereoMatcher::new(p)?;
-            let (lv, rv) = (l.view()?, r.view()?);
             let mut out = Vec::new();
             for _ in 0..repeats.max(1) {
                 m.set_images(&lv, &rv);
@@ -121,11 +121,12 @@ pub fn rectify<'py>(
 ) -> PyResult<ImagePair<'py>> {
     let (l, r) = (image_arg(left, "left")?, image_arg(right, "right")?);
     let rect = crate::rectify::Rectifier::new(&rig.inner).py()?;
+    let (lv, rv) = (l.view()?, r.view()?);
     let (a, b) = py
         .detach(|| -> crate::Result<(GrayImage, GrayImage)> {
             let (mut a, mut b) = (GrayImage::default(), GrayImage::default());
             for _ in 0..repeats.max(1) {
-                rect.rectify_into(&l.view()?, &r.view()?, &mut a, &mut b)?;
+                rect.rectify_into(&lv, &rv, &mut a, &mut b)?;
             }
             Ok((a, b))
         })

@@ -164,10 +164,35 @@ def test_bad_images_raise(seq, name, make, exc, msg, slot):
 
 
 def test_non_contiguous_input_is_accepted(seq):
+    # A strided view is copied, a C-contiguous array read in place: the same pixels, the
+    # same result to the last bit.
     big = np.zeros((seq.left[0].shape[0], seq.left[0].shape[1] * 2), np.uint8)
     big[:, ::2] = seq.left[1]
     est = svo.estimate_pose(seq.left[0], seq.right[0], big[:, ::2], seq.right[1], seq.rig, P)
     assert est.ok
+    ref = svo.estimate_pose(seq.left[0], seq.right[0], seq.left[1], seq.right[1], seq.rig, P)
+    assert np.array_equal(est.pose, ref.pose)
+    # Fortran order is contiguous too, column by column: read in logical order, not in place
+    # (read in place it was transposed, and the frame failed).
+    fortran = [np.asfortranarray(a) for a in (seq.left[0], seq.right[0], seq.left[1], seq.right[1])]
+    assert np.array_equal(svo.estimate_pose(*fortran, seq.rig, P).pose, ref.pose)
+    rgb = np.asfortranarray(np.repeat(seq.left[1][:, :, None], 3, axis=2))
+    est = svo.estimate_pose(seq.left[0], seq.right[0], rgb, seq.right[1], seq.rig, P)
+    assert np.array_equal(est.pose, ref.pose)
+
+
+def test_input_arrays_are_read_in_place_and_left_as_they_were(seq):
+    imgs = [np.ascontiguousarray(a) for a in (seq.left[0], seq.right[0], seq.left[1], seq.right[1])]
+    before = [a.copy() for a in imgs]
+    vo = svo.StereoOdometry(seq.rig, P)
+    vo.process(imgs[0], imgs[1])
+    assert vo.process(imgs[2], imgs[3]).ok
+    assert svo.estimate_pose(*imgs, seq.rig, P).ok
+    for a, b in zip(imgs, before):
+        assert np.array_equal(a, b)
+        # The read-only borrow ends with the call: the caller can reuse its buffers.
+        assert a.flags.writeable
+        a[0, 0] ^= 1
 
 
 K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
