@@ -268,26 +268,11 @@ impl StereoOdometry {
             tracked,
             narrowed,
             pending,
+            motion,
         } = self.track_or_detect(left, right, &mut cur, prior.as_ref())?;
-        // The tracks' motion needs nothing of the new corners: with a pool it is estimated
-        // while they are matched (the same computation as in `estimate`, so the same result).
-        let computed = match (pending, &tracked, self.frontend.pool.clone()) {
-            (None, _, _) => None,
-            (Some(range), Some(corrs), Some(pool)) => {
-                let fe = &mut self.frontend;
-                let (g, mp) = (fe.rect.geometry, fe.params.motion);
-                let (matched, motion) = pool.join(
-                    || fe.match_detected(&mut cur, range, false),
-                    || crate::motion::estimate_motion(&g, corrs, &mp, prior.as_ref()),
-                );
-                matched?;
-                Some(motion)
-            }
-            (Some(range), _, _) => {
-                self.frontend.match_detected(&mut cur, range, false)?;
-                None
-            }
-        };
+        if let Some(range) = pending {
+            self.frontend.match_detected(&mut cur, range, false)?;
+        }
         let Some(reference) = self.reference.take() else {
             if self.health.is_none() {
                 self.health = Some(self.frontend.first_pair_check(left, right, &cur)?);
@@ -306,7 +291,7 @@ impl StereoOdometry {
         };
         let (mut rect_motion, mut est) =
             self.frontend
-                .estimate_from(&reference, &cur, prior.as_ref(), tracked, computed)?;
+                .estimate_from(&reference, &cur, prior.as_ref(), tracked, motion)?;
         if self.frontend.params.check.enabled {
             (rect_motion, est) =
                 self.self_check(&reference, &mut cur, prior, rect_motion, est, narrowed)?;
@@ -360,7 +345,8 @@ impl StereoOdometry {
     /// New corners are searched first at the disparities the tracks (or, without tracking,
     /// the reference frame) show. The flag says whether anything was narrowed that way, so
     /// that a full search could find more. After tracking, the detected corners are left to
-    /// match: the range to match them at is returned, for [`Frontend::match_detected`].
+    /// match: the range to match them at is returned, for [`Frontend::match_detected`], with
+    /// the tracks' motion.
     fn track_or_detect(
         &mut self,
         left: &ImageView<'_>,
@@ -375,6 +361,7 @@ impl StereoOdometry {
                 tracked: None,
                 narrowed: false,
                 pending: None,
+                motion: None,
             });
         };
         fe.prepare(left, right, cur)?;
@@ -387,10 +374,15 @@ impl StereoOdometry {
                 tracked: None,
                 narrowed: range.is_some(),
                 pending: None,
+                motion: None,
             });
         };
         // Tracking and detection read the same new pair and nothing of each other: side by
-        // side on the pool; only matching the new corners needs both.
+        // side on the pool; only matching the new corners needs both. The tracks' motion
+        // needs nothing of the new corners: it is estimated as soon as they are tracked,
+        // while detection still runs (the same computation as in `estimate`, so the same
+        // result), which leaves the matching of the new corners alone in the next step,
+        // split evenly over the pool.
         let FrameData {
             left,
             right,
@@ -403,20 +395,21 @@ impl StereoOdometry {
         let detect = |harris: &mut _, corners: &mut _| {
             stereo::detect_prepared(harris, corners, pool.as_deref(), left)
         };
-        let (corrs, detected) = match pool.as_deref() {
-            Some(p) => p.join(
-                || fe.track(reference, [left, right], feats, desc, prior),
-                || detect(&mut harris, &mut corners),
-            ),
-            None => (
-                fe.track(reference, [left, right], feats, desc, prior),
-                detect(&mut harris, &mut corners),
-            ),
+        let (g, mp) = (fe.rect.geometry, fe.params.motion);
+        let mut track = |fe: &mut Frontend| {
+            let corrs = fe.track(reference, [left, right], feats, desc, prior)?;
+            let motion = (corrs.len() >= 3 * mp.min_inliers)
+                .then(|| crate::motion::estimate_motion(&g, &corrs, &mp, Some(prior)));
+            Ok::<_, crate::Error>((corrs, motion))
+        };
+        let (tracks, detected) = match pool.as_deref() {
+            Some(p) => p.join(|| track(fe), || detect(&mut harris, &mut corners)),
+            None => (track(fe), detect(&mut harris, &mut corners)),
         };
         (fe.harris, fe.corners) = (harris, corners);
-        let corrs = corrs?;
+        let (corrs, motion) = tracks?;
         detected?;
-        let tracked = corrs.len() >= 3 * fe.params.motion.min_inliers;
+        let tracked = motion.is_some();
         if !tracked {
             cur.feats.clear();
             cur.desc.clear();
@@ -431,6 +424,7 @@ impl StereoOdometry {
             tracked: tracked.then_some(corrs),
             narrowed: true,
             pending: Some(range),
+            motion,
         })
     }
 
@@ -486,6 +480,8 @@ struct FrontResult {
     narrowed: bool,
     /// Detected corners still to match, and the disparities to search first (`None`: all).
     pending: Option<Option<(usize, usize)>>,
+    /// The tracks' motion (`estimate_motion` on `tracked`), when tracking held.
+    motion: Option<Result<crate::motion::MotionEstimate>>,
 }
 
 /// `m` raised to the power `k` along its screw (rotation angle and translation scaled by `k`;
