@@ -86,8 +86,14 @@ def frame_ms(rig, lefts, rights, threads, repeats):
     return statistics.median(ts) * 1e3
 
 
+# One-thread and two-thread runs alternate this many times: the host's drift hits both, and
+# the spread of the alternations' ratios shows how much of it there was.
+ALTERNATIONS = 5
+
+
 def frame_rows(kdir, repeats):
-    """Whole frames, one thread against two: (name, 1-thread ms, 2-thread ms)."""
+    """Whole frames, one thread against two: (name, 1-thread ms, 2-thread ms, lowest and
+    highest ratio of one alternation)."""
     out = []
     seq = svo.synth.paper_rover(12)
     out.append(("paper rig 1392x1040 (rendered, 12 frames)", seq.rig, seq.left, seq.right))
@@ -100,12 +106,12 @@ def frame_rows(kdir, repeats):
         out.append(("KITTI 1226x370 (first 12 frames)", rig, lefts, rights))
     rows = []
     for name, rig, lefts, rights in out:
-        # Alternately, so that the machine's drift hits both.
         one, two = [], []
-        for _ in range(3):
+        for _ in range(ALTERNATIONS):
             one.append(frame_ms(rig, lefts, rights, 1, max(1, repeats // 5)))
             two.append(frame_ms(rig, lefts, rights, 2, max(1, repeats // 5)))
-        rows.append((name, statistics.median(one), statistics.median(two)))
+        ratios = [b / a for a, b in zip(one, two)]
+        rows.append((name, statistics.median(one), statistics.median(two), min(ratios), max(ratios)))
     return rows
 
 
@@ -155,9 +161,10 @@ def main():
         print(f"{name:58s} {ts:12.3f} {cname:>30s} {tc:10.3f} {tc / ts:7.2f}")
     print()
     print("Whole frames (StereoOdometry.process, default Params): two threads against one")
-    print(f"{'sequence':58s} {'1 thread ms':>12s} {'2 threads ms':>13s} {'2 / 1':>7s}")
-    for name, t1, t2 in frame_rows(kdir, a.repeats):
-        print(f"{name:58s} {t1:12.3f} {t2:13.3f} {t2 / t1:7.2f}")
+    print(f"(medians of {ALTERNATIONS} alternations; the range is that of the alternations' own ratios)")
+    print(f"{'sequence':58s} {'1 thread ms':>12s} {'2 threads ms':>13s} {'2 / 1':>7s} {'range':>11s}")
+    for name, t1, t2, lo, hi in frame_rows(kdir, a.repeats):
+        print(f"{name:58s} {t1:12.3f} {t2:13.3f} {t2 / t1:7.2f} {lo:5.2f}-{hi:4.2f}")
 
 
 if __name__ == "__main__":
