@@ -188,6 +188,9 @@ fn sort_strongest_first(corners: &mut [Corner], keys: &mut Vec<u64>, width: usiz
     }
 }
 
+/// Bands of rows per thread of the non-maximum suppression with a pool.
+const NMS_BANDS_PER_THREAD: usize = 8;
+
 /// Reusable Harris detector: keeps its gradient, tensor and response buffers between frames.
 #[derive(Debug, Clone, Default)]
 pub struct HarrisDetector {
@@ -202,6 +205,8 @@ pub struct HarrisDetector {
     sort_keys: Vec<u64>,
     /// Per-row flags of the 3x3 pre-filter of the non-maximum suppression.
     nms_pass: Vec<u8>,
+    /// With a pool: the flags and candidates of each band of rows of the suppression.
+    nms_bands: Vec<(Vec<u8>, Vec<Corner>)>,
     bucket_count: Vec<u32>,
     half: crate::image::GrayImage,
     /// Gaussian weights of the Förstner window (computed once).
@@ -367,18 +372,32 @@ impl HarrisDetector {
         match pool {
             // Row bands side by side, concatenated in order: the same candidates in the same
             // (raster) order as one pass.
+            // A band's cost follows its candidates, which bunch up (foliage, not sky): finer
+            // bands than the response's even out the threads.
             Some(pool) => {
                 let n = rows.len();
-                let band = pool.chunk_len(n, 1);
-                let parts: Vec<Vec<Corner>> = pool.map(n.div_ceil(band), |b| {
-                    let (mut pass, mut v) = (Vec::new(), Vec::new());
-                    let y0 = rows.start + b * band;
-                    let band_rows = y0..(y0 + band).min(rows.end);
-                    nms_rows(resp, w, band_rows, border, thresh, r, &mut pass, &mut v);
-                    v
+                let band = n.div_ceil(NMS_BANDS_PER_THREAD * pool.threads()).max(1);
+                let bands = n.div_ceil(band);
+                if self.nms_bands.len() < bands {
+                    self.nms_bands.resize_with(bands, Default::default);
+                }
+                let mut jobs: Vec<_> = self.nms_bands[..bands].iter_mut().enumerate().collect();
+                pool.for_each_mut(&mut jobs, &|(b, (pass, v))| {
+                    let y0 = rows.start + *b * band;
+                    v.clear();
+                    nms_rows(
+                        resp,
+                        w,
+                        y0..(y0 + band).min(rows.end),
+                        border,
+                        thresh,
+                        r,
+                        pass,
+                        v,
+                    );
                 });
-                for v in parts {
-                    self.candidates.extend(v);
+                for (_, v) in &self.nms_bands[..bands] {
+                    self.candidates.extend_from_slice(v);
                 }
             }
             None => {
