@@ -321,6 +321,38 @@ impl Workers {
         );
     }
 
+    /// `f(i, piece, state)` on each `block`-long piece of `items` (the last may be shorter),
+    /// the threads taking the next piece from a counter as they come free: pieces whose cost
+    /// varies are evened out to the last piece, which halves fixed in advance are not. Each
+    /// thread works with its own element of `states` (grown to one per thread and kept); a
+    /// thread's pieces come to it in increasing order of `i`, so `f` can record where each
+    /// piece's results went and the caller can put them back in order.
+    pub(crate) fn for_each_block<T: Sync, S: Send + Default>(
+        &self,
+        items: &[T],
+        block: usize,
+        states: &mut Vec<S>,
+        f: impl Fn(usize, &[T], &mut S) + Sync,
+    ) {
+        let block = block.max(1);
+        let pieces = items.len().div_ceil(block);
+        let threads = self.threads().min(pieces.max(1));
+        if states.len() < threads {
+            states.resize_with(threads, S::default);
+        }
+        let next = AtomicUsize::new(0);
+        // A thread still busy elsewhere when the others have taken every piece finds the
+        // counter past the end and returns at once.
+        self.for_each_mut(&mut states[..threads], &|s: &mut S| loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= pieces {
+                break;
+            }
+            let lo = i * block;
+            f(i, &items[lo..(lo + block).min(items.len())], s);
+        });
+    }
+
     /// `f(0), ..., f(n - 1)`, side by side, in order.
     pub(crate) fn map<R: Send>(&self, n: usize, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
         let mut slots: Vec<(usize, Option<R>)> = (0..n).map(|i| (i, None)).collect();
@@ -442,6 +474,33 @@ mod tests {
                 .map(|i| (i as u32, chunk.min(n as usize - i / chunk * chunk)))
                 .collect();
             assert_eq!(v, want, "{n} items, chunks of {chunk}");
+        }
+    }
+
+    #[test]
+    fn for_each_block_runs_every_piece_once_each_thread_in_order() {
+        for threads in [1, 2, 3] {
+            let w = Workers::new(threads).unwrap();
+            for (n, block) in [(0, 4), (1, 4), (7, 7), (100, 8), (1001, 16)] {
+                let xs: Vec<usize> = (0..n).collect();
+                // Each thread's state: the pieces it ran, (index, first item, length).
+                let mut states: Vec<Vec<(usize, usize, usize)>> = Vec::new();
+                w.for_each_block(&xs, block, &mut states, |i, piece, s| {
+                    s.push((i, piece.first().copied().unwrap_or(0), piece.len()))
+                });
+                assert!(states.len() <= threads);
+                for s in &states {
+                    assert!(s.windows(2).all(|p| p[0].0 < p[1].0), "{s:?}");
+                }
+                let mut all: Vec<_> = states.concat();
+                all.sort_unstable();
+                let want: Vec<_> = xs
+                    .chunks(block)
+                    .enumerate()
+                    .map(|(i, c)| (i, c[0], c.len()))
+                    .collect();
+                assert_eq!(all, want, "{threads} threads, {n} items, blocks of {block}");
+            }
         }
     }
 

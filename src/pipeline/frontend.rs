@@ -73,6 +73,8 @@ pub(super) struct Frontend {
     pub(super) scratch: StereoScratch,
     /// One per chunk of the parallel stereo and tracking steps (kept from frame to frame).
     pub(super) chunk_scratch: Vec<StereoScratch>,
+    /// One per thread of the parallel matching of new corners (kept from frame to frame).
+    pub(super) match_workers: Vec<super::stereo::MatchWorker>,
     /// Worker pool when `params.threads != 1`.
     pub(super) pool: Option<std::sync::Arc<Workers>>,
 }
@@ -103,6 +105,7 @@ impl Frontend {
             scratch_img: GrayImage::default(),
             scratch: StereoScratch::default(),
             chunk_scratch: Vec::new(),
+            match_workers: Vec::new(),
             pool: match params.threads {
                 1 => None,
                 // 0: one thread per available core.

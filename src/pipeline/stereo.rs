@@ -5,7 +5,7 @@
 //! Lucas-Kanade along the row for the sub-pixel disparity, triangulation (Z = f·b/d) and the
 //! feature's descriptor.
 
-use super::frontend::{par_chunk_len, FrameData, Frontend, StereoFeature, StereoScratch};
+use super::frontend::{FrameData, Frontend, StereoFeature, StereoScratch};
 use crate::error::Result;
 use crate::harris::{Buckets, Corner, HarrisDetector};
 use crate::image::{GrayImage, ImageView};
@@ -33,14 +33,32 @@ struct StereoCtx<'a> {
     local: Option<LocalDisparities<'a>>,
 }
 
+/// Corners a thread takes at a time when matching on the pool: a few tens of microseconds of
+/// work, fine enough to even out the threads (a corner's cost varies with its search span),
+/// coarse enough that taking a piece costs nothing.
+const MATCH_BLOCK: usize = 8;
+
+/// One thread's share of matching on the pool: its scratch, the features it matched, and the
+/// pieces they came from (piece index, features), in the order it took them.
+#[derive(Debug, Clone, Default)]
+pub(super) struct MatchWorker {
+    scratch: StereoScratch,
+    feats: Vec<StereoFeature>,
+    desc: Vec<f32>,
+    pieces: Vec<(usize, usize)>,
+    /// While merging: pieces and features already put back.
+    merged: (usize, usize),
+}
+
 impl StereoCtx<'_> {
-    /// [`StereoCtx::match_chunk`] over `corners`, on `pool` in chunks when given (concatenated
-    /// in order: identical to the sequential result).
+    /// [`StereoCtx::match_chunk`] over `corners`; on `pool` when given, the threads taking
+    /// pieces of [`MATCH_BLOCK`] corners as they come free, the pieces' features put back in
+    /// corner order (identical to the sequential result).
     fn match_all(
         &self,
         corners: &[Corner],
         scratch: &mut StereoScratch,
-        chunk_scratch: &mut Vec<StereoScratch>,
+        workers: &mut Vec<MatchWorker>,
         pool: Option<&Workers>,
         feats: &mut Vec<StereoFeature>,
         desc: &mut Vec<f32>,
@@ -49,15 +67,28 @@ impl StereoCtx<'_> {
             self.match_chunk(corners, scratch, feats, desc);
             return;
         };
-        let chunk = par_chunk_len(corners.len(), pool);
-        let parts = pool.map_chunks(corners, chunk, chunk_scratch, |cs, scratch| {
-            let (mut f, mut d) = (Vec::new(), Vec::new());
-            self.match_chunk(cs, scratch, &mut f, &mut d);
-            (f, d)
+        for w in workers.iter_mut() {
+            w.feats.clear();
+            w.desc.clear();
+            w.pieces.clear();
+            w.merged = (0, 0);
+        }
+        pool.for_each_block(corners, MATCH_BLOCK, workers, |i, cs, w| {
+            let before = w.feats.len();
+            self.match_chunk(cs, &mut w.scratch, &mut w.feats, &mut w.desc);
+            w.pieces.push((i, w.feats.len() - before));
         });
-        for (f, d) in parts {
-            feats.extend(f);
-            desc.extend(d);
+        // Each thread's pieces are in increasing order: take the lowest next piece of any.
+        let dim = (2 * self.radius + 1) * (2 * self.radius + 1);
+        while let Some(w) = workers
+            .iter_mut()
+            .filter(|w| w.merged.0 < w.pieces.len())
+            .min_by_key(|w| w.pieces[w.merged.0].0)
+        {
+            let ((next, first), n) = (w.merged, w.pieces[w.merged.0].1);
+            feats.extend_from_slice(&w.feats[first..first + n]);
+            desc.extend_from_slice(&w.desc[first * dim..(first + n) * dim]);
+            w.merged = (next + 1, first + n);
         }
     }
 }
@@ -314,7 +345,7 @@ impl Frontend {
             ctx.match_all(
                 &self.corners[..seeds],
                 &mut self.scratch,
-                &mut self.chunk_scratch,
+                &mut self.match_workers,
                 pool,
                 feats,
                 desc,
@@ -332,7 +363,7 @@ impl Frontend {
         ctx.match_all(
             &self.corners[seeds..],
             &mut self.scratch,
-            &mut self.chunk_scratch,
+            &mut self.match_workers,
             pool,
             feats,
             desc,
