@@ -208,6 +208,9 @@ pub struct HarrisDetector {
     /// With a pool: the flags and candidates of each band of rows of the suppression.
     nms_bands: Vec<(Vec<u8>, Vec<Corner>)>,
     bucket_count: Vec<u32>,
+    /// The bucket offset of each column and of each row (see [`Buckets::fill_axes`]).
+    bucket_cols: Vec<u32>,
+    bucket_rows: Vec<u32>,
     half: crate::image::GrayImage,
     /// Gaussian weights of the Förstner window (computed once).
     forstner_w: Vec<f64>,
@@ -421,8 +424,12 @@ impl HarrisDetector {
             let buckets = Buckets::new(bucket_size, w, h);
             self.bucket_count.clear();
             self.bucket_count.resize(buckets.len(), 0);
+            // The bucket of every column and row, as `Buckets::of` gives it: no division per
+            // candidate in this serial step.
+            let (cols, rows) = (&mut self.bucket_cols, &mut self.bucket_rows);
+            buckets.fill_axes(w, h, cols, rows);
             for c in &self.candidates {
-                let b = buckets.of(c.ix as f32, c.iy as f32);
+                let b = (rows[c.iy as usize] + cols[c.ix as usize]) as usize;
                 if (self.bucket_count[b] as usize) < p.max_per_bucket {
                     self.bucket_count[b] += 1;
                     out.push(*c);
@@ -521,6 +528,29 @@ impl Buckets {
             ((x.max(0.0) as usize) / self.size).min(self.cols - 1),
             ((y.max(0.0) as usize) / self.size).min(self.rows - 1),
         )
+    }
+
+    /// Into `cols` and `rows`, for a `width` x `height` image: `of(x, y) == rows[y] + cols[x]`
+    /// for whole pixels, counted up without a division.
+    pub(crate) fn fill_axes(
+        &self,
+        width: usize,
+        height: usize,
+        cols: &mut Vec<u32>,
+        rows: &mut Vec<u32>,
+    ) {
+        let axis = |n: usize, last: usize, scale: usize, out: &mut Vec<u32>| {
+            out.clear();
+            let (mut b, mut next) = (0, self.size);
+            for i in 0..n {
+                if self.size > 0 && i == next {
+                    (b, next) = ((b + 1).min(last), next + self.size);
+                }
+                out.push((b * scale) as u32);
+            }
+        };
+        axis(width, self.cols - 1, 1, cols);
+        axis(height, self.rows - 1, self.cols, rows);
     }
 
     /// Whether the image is bucketed at all (a bucket size of 0 turns it off).
@@ -932,6 +962,28 @@ fn forstner_refine(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bucket_axes_give_the_bucket_of_every_pixel() {
+        for (size, w, h) in [
+            (0, 9, 7),
+            (1, 5, 4),
+            (50, 1226, 370),
+            (90, 1392, 1040),
+            (64, 64, 65),
+        ] {
+            let b = Buckets::new(size, w, h);
+            let (mut cols, mut rows) = (Vec::new(), Vec::new());
+            b.fill_axes(w, h, &mut cols, &mut rows);
+            assert_eq!((cols.len(), rows.len()), (w, h));
+            for (y, row) in rows.iter().enumerate() {
+                for (x, col) in cols.iter().enumerate() {
+                    let got = (row + col) as usize;
+                    assert_eq!(got, b.of(x as f32, y as f32), "size {size}, ({x}, {y})");
+                }
+            }
+        }
+    }
 
     #[test]
     fn key_sort_gives_the_comparison_order() {
