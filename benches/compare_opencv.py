@@ -70,20 +70,21 @@ def ncc_rows(rows, left, right, corners, dmax, repeats):
         rows.append(("  same + left-right check (2 searches)", t_l, "(OpenCV: forward only)", t_c))
 
 
-def frame_ms(rig, lefts, rights, threads, repeats):
-    """Median ms of StereoOdometry.process per frame over the sequence (the first, which
-    detects from scratch, left out), with `threads` worker threads (the result is the same)."""
+def frame_times(rig, lefts, rights, threads, repeats):
+    """Seconds of StereoOdometry.process for each frame of the sequence but the first (which
+    detects from scratch), `repeats` times over, with `threads` worker threads (the result is
+    the same): one list per frame."""
     p = svo.Params()
     p.threads = threads
-    ts = []
+    ts = [[] for _ in lefts[1:]]
     for _ in range(repeats):
         vo = svo.StereoOdometry(rig, p)
         vo.process(lefts[0], rights[0])
-        for left, right in zip(lefts[1:], rights[1:]):
+        for k, (left, right) in enumerate(zip(lefts[1:], rights[1:])):
             t = time.perf_counter()
             vo.process(left, right)
-            ts.append(time.perf_counter() - t)
-    return statistics.median(ts) * 1e3
+            ts[k].append(time.perf_counter() - t)
+    return ts
 
 
 # One-thread and two-thread runs alternate this many times: the host's drift hits both, and
@@ -93,7 +94,10 @@ ALTERNATIONS = 5
 
 def frame_rows(kdir, repeats):
     """Whole frames, one thread against two: (name, 1-thread ms, 2-thread ms, lowest and
-    highest ratio of one alternation)."""
+    highest ratio of one alternation, 1-thread and 2-thread best ms). The times are medians
+    over every frame of every replay, what a run on this host sees; "best" takes each frame's
+    fastest replay first (the median of those), what the code costs when the host leaves it
+    alone: a shared host stalls a two-thread frame whenever either of its cores is taken."""
     out = []
     seq = svo.synth.paper_rover(12)
     out.append(("paper rig 1392x1040 (rendered, 12 frames)", seq.rig, seq.left, seq.right))
@@ -106,12 +110,18 @@ def frame_rows(kdir, repeats):
         out.append(("KITTI 1226x370 (first 12 frames)", rig, lefts, rights))
     rows = []
     for name, rig, lefts, rights in out:
-        one, two = [], []
+        one, two = [[] for _ in lefts[1:]], [[] for _ in lefts[1:]]
+        ratios = []
         for _ in range(ALTERNATIONS):
-            one.append(frame_ms(rig, lefts, rights, 1, max(1, repeats // 5)))
-            two.append(frame_ms(rig, lefts, rights, 2, max(1, repeats // 5)))
-        ratios = [b / a for a, b in zip(one, two)]
-        rows.append((name, statistics.median(one), statistics.median(two), min(ratios), max(ratios)))
+            a = frame_times(rig, lefts, rights, 1, max(1, repeats // 5))
+            b = frame_times(rig, lefts, rights, 2, max(1, repeats // 5))
+            ratios.append(statistics.median(sum(b, [])) / statistics.median(sum(a, [])))
+            for k in range(len(a)):
+                one[k] += a[k]
+                two[k] += b[k]
+        med = [statistics.median(sum(x, [])) * 1e3 for x in (one, two)]
+        best = [statistics.median(min(t) for t in x) * 1e3 for x in (one, two)]
+        rows.append((name, med[0], med[1], min(ratios), max(ratios), best[0], best[1]))
     return rows
 
 
@@ -161,10 +171,10 @@ def main():
         print(f"{name:58s} {ts:12.3f} {cname:>30s} {tc:10.3f} {tc / ts:7.2f}")
     print()
     print("Whole frames (StereoOdometry.process, default Params): two threads against one")
-    print(f"(medians of {ALTERNATIONS} alternations; the range is that of the alternations' own ratios)")
-    print(f"{'sequence':58s} {'1 thread ms':>12s} {'2 threads ms':>13s} {'2 / 1':>7s} {'range':>11s}")
-    for name, t1, t2, lo, hi in frame_rows(kdir, a.repeats):
-        print(f"{name:58s} {t1:12.3f} {t2:13.3f} {t2 / t1:7.2f} {lo:5.2f}-{hi:4.2f}")
+    print(f"(medians over {ALTERNATIONS} alternations; range: the alternations' own ratios; best: each frame's fastest replay)")
+    print(f"{'sequence':44s} {'1 thread ms':>12s} {'2 threads ms':>13s} {'2 / 1':>7s} {'range':>11s} {'best 1 / 2 ms':>14s} {'best 2 / 1':>11s}")
+    for name, t1, t2, lo, hi, b1, b2 in frame_rows(kdir, a.repeats):
+        print(f"{name:44s} {t1:12.3f} {t2:13.3f} {t2 / t1:7.2f} {lo:5.2f}-{hi:4.2f} {b1:6.2f} / {b2:5.2f} {b2 / b1:11.2f}")
 
 
 if __name__ == "__main__":
