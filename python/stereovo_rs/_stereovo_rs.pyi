@@ -348,7 +348,10 @@ class StereoOdometry:
 
     def __new__(cls, rig: StereoRig, params: Optional[Params] = None) -> "StereoOdometry": ...
     def process(self, left: _Image, right: _Image) -> Optional[PoseEstimate]:
-        """None for the first frame, else the motion from the previous frame."""
+        """None for the first frame, else the motion from the previous frame.
+
+        A C-contiguous 2-D uint8 array is read in place while the call runs, with the GIL
+        released: another thread must not write to it meanwhile. Other layouts are copied."""
     @property
     def trajectory(self) -> npt.NDArray[np.float64]:
         """(N, 4, 4) poses of left camera i in left camera 0."""
@@ -410,7 +413,9 @@ def estimate_pose(
     rig: StereoRig,
     params: Optional[Params] = None,
 ) -> PoseEstimate:
-    """Motion of the left camera from a reference stereo pair to a current one."""
+    """Motion of the left camera from a reference stereo pair to a current one.
+
+    C-contiguous 2-D uint8 arrays are read in place, as in `StereoOdometry.process`."""
 
 def quest(
     v_cur: _ArrayLike, v_ref: _ArrayLike, weights: Optional[Sequence[float]] = None

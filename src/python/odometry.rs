@@ -231,7 +231,8 @@ impl PyCalibrationHealth {
     }
 }
 
-/// Motion of the left camera from a reference stereo pair to a current one.
+/// Motion of the left camera from a reference stereo pair to a current one. C-contiguous 2-D
+/// uint8 arrays are read in place, as in `StereoOdometry.process`.
 #[pyfunction]
 #[pyo3(signature = (ref_left, ref_right, cur_left, cur_right, rig, params=None))]
 pub(super) fn estimate_pose(
@@ -297,6 +298,8 @@ impl PyStereoOdometry {
     }
 
     /// Processes the next pair; None for the first frame, else the motion from the previous one.
+    /// A C-contiguous 2-D uint8 array is read in place while the call runs, with the GIL
+    /// released: another thread must not write to it meanwhile. Other layouts are copied.
     fn process(
         &mut self,
         py: Python<'_>,
