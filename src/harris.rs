@@ -374,9 +374,8 @@ impl HarrisDetector {
         let rows = border..h - border;
         match pool {
             // Row bands side by side, concatenated in order: the same candidates in the same
-            // (raster) order as one pass.
-            // A band's cost follows its candidates, which bunch up (foliage, not sky): finer
-            // bands than the response's even out the threads.
+            // (raster) order as one pass. A band's cost follows its candidates, which bunch up
+            // (foliage, not sky): finer bands than the response's even out the threads.
             Some(pool) => {
                 let n = rows.len();
                 let band = n.div_ceil(NMS_BANDS_PER_THREAD * pool.threads()).max(1);

@@ -135,7 +135,7 @@ impl StereoOdometry {
         }
         check.retried = true;
         self.frontend.redetect(cur, true)?;
-        let (second_motion, second) = self.frontend.estimate(reference, cur, None, None)?;
+        let (second_motion, second) = self.frontend.estimate(reference, cur, None)?;
         let Some(m2) = second_motion else {
             let reason = match first_motion {
                 Some(_) => format!(

@@ -45,28 +45,26 @@ impl PoseEstimate {
 }
 
 impl Frontend {
-    /// Motion between two processed frames, in the rectified left frame, with diagnostics.
-    /// `tracked`: correspondences already found by [`Frontend::track`]; otherwise descriptors
-    /// are matched.
+    /// Motion between two processed frames, in the rectified left frame, with diagnostics,
+    /// from matching their descriptors.
     pub(super) fn estimate(
         &mut self,
         reference: &FrameData,
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
-        tracked: Option<Vec<Correspondence>>,
     ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
-        self.estimate_from(reference, current, prior, tracked, None)
+        self.estimate_from(reference, current, prior, None)
     }
 
-    /// As [`Frontend::estimate`], with the tracks' `estimate_motion` already computed (on
-    /// the same correspondences, parameters and prior: the same result) when given.
+    /// As [`Frontend::estimate`], or from `tracked` when given: the correspondences
+    /// [`Frontend::track`] found and their `estimate_motion` (on the same parameters and
+    /// prior, so the same result as here).
     pub(super) fn estimate_from(
         &mut self,
         reference: &FrameData,
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
-        tracked: Option<Vec<Correspondence>>,
-        computed: Option<Result<MotionEstimate>>,
+        tracked: Option<(Vec<Correspondence>, Result<MotionEstimate>)>,
     ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
         let mp = self.params.motion;
         let nf = current.feats.len();
@@ -85,14 +83,13 @@ impl Frontend {
         }
         let was_tracked = tracked.is_some();
         let scale_aware = self.params.temporal.scale_aware;
-        let mut corrs = match tracked {
-            Some(c) => c,
-            None => self.correspondences(
-                reference,
-                current,
-                prior,
-                if scale_aware { prior } else { None },
-            )?,
+        let (mut corrs, computed) = match tracked {
+            Some((c, m)) => (c, Some(m)),
+            None => {
+                let scale_motion = if scale_aware { prior } else { None };
+                let c = self.correspondences(reference, current, prior, scale_motion)?;
+                (c, None)
+            }
         };
         if corrs.len() < mp.min_inliers {
             let failure = EstimationFailure::FewMatches {
@@ -101,7 +98,7 @@ impl Frontend {
             };
             return Ok((None, PoseEstimate::failed(failure, nf, corrs.len())));
         }
-        let mut result = match computed.filter(|_| was_tracked) {
+        let mut result = match computed {
             Some(r) => r,
             None => estimate_motion(&self.rect.geometry, &corrs, &mp, prior),
         };

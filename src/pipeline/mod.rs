@@ -160,7 +160,7 @@ pub fn estimate_pose(
     // Swapped images are an error, not a failed estimate.
     fe.first_pair_check(ref_left, ref_right, &a)?;
     fe.process(cur_left, cur_right, &mut b)?;
-    Ok(fe.estimate(&a, &b, None, None)?.1)
+    Ok(fe.estimate(&a, &b, None)?.1)
 }
 
 /// Visual odometry over a sequence: keeps the previous frame's features and 3-D points and
@@ -268,7 +268,6 @@ impl StereoOdometry {
             tracked,
             narrowed,
             pending,
-            motion,
         } = self.track_or_detect(left, right, &mut cur, prior.as_ref())?;
         if let Some(range) = pending {
             self.frontend.match_detected(&mut cur, range, false)?;
@@ -291,7 +290,7 @@ impl StereoOdometry {
         };
         let (mut rect_motion, mut est) =
             self.frontend
-                .estimate_from(&reference, &cur, prior.as_ref(), tracked, motion)?;
+                .estimate_from(&reference, &cur, prior.as_ref(), tracked)?;
         if self.frontend.params.check.enabled {
             (rect_motion, est) =
                 self.self_check(&reference, &mut cur, prior, rect_motion, est, narrowed)?;
@@ -345,8 +344,7 @@ impl StereoOdometry {
     /// New corners are searched first at the disparities the tracks (or, without tracking,
     /// the reference frame) show. The flag says whether anything was narrowed that way, so
     /// that a full search could find more. After tracking, the detected corners are left to
-    /// match: the range to match them at is returned, for [`Frontend::match_detected`], with
-    /// the tracks' motion.
+    /// match: the range to match them at is returned, for [`Frontend::match_detected`].
     fn track_or_detect(
         &mut self,
         left: &ImageView<'_>,
@@ -361,7 +359,6 @@ impl StereoOdometry {
                 tracked: None,
                 narrowed: false,
                 pending: None,
-                motion: None,
             });
         };
         fe.prepare(left, right, cur)?;
@@ -374,7 +371,6 @@ impl StereoOdometry {
                 tracked: None,
                 narrowed: range.is_some(),
                 pending: None,
-                motion: None,
             });
         };
         // Tracking and detection read the same new pair and nothing of each other: side by
@@ -389,27 +385,23 @@ impl StereoOdometry {
             feats,
             desc,
         } = cur;
-        let mut harris = take(&mut fe.harris);
-        let mut corners = take(&mut fe.corners);
+        let (mut harris, mut corners) = (take(&mut fe.harris), take(&mut fe.corners));
         let pool = fe.pool.clone();
-        let detect = |harris: &mut _, corners: &mut _| {
-            stereo::detect_prepared(harris, corners, pool.as_deref(), left)
-        };
         let (g, mp) = (fe.rect.geometry, fe.params.motion);
-        let mut track = |fe: &mut Frontend| {
-            let corrs = fe.track(reference, [left, right], feats, desc, prior)?;
-            let motion = (corrs.len() >= 3 * mp.min_inliers)
-                .then(|| crate::motion::estimate_motion(&g, &corrs, &mp, Some(prior)));
-            Ok::<_, crate::Error>((corrs, motion))
-        };
-        let (tracks, detected) = match pool.as_deref() {
-            Some(p) => p.join(|| track(fe), || detect(&mut harris, &mut corners)),
-            None => (track(fe), detect(&mut harris, &mut corners)),
-        };
+        let (tracks, detected) = crate::par::join_in(
+            pool.as_deref(),
+            || {
+                let corrs = fe.track(reference, [left, right], feats, desc, prior)?;
+                let motion = (corrs.len() >= 3 * mp.min_inliers)
+                    .then(|| crate::motion::estimate_motion(&g, &corrs, &mp, Some(prior)));
+                Ok::<_, crate::Error>(motion.map(|m| (corrs, m)))
+            },
+            || stereo::detect_prepared(&mut harris, &mut corners, pool.as_deref(), left),
+        );
         (fe.harris, fe.corners) = (harris, corners);
-        let (corrs, motion) = tracks?;
+        let tracks = tracks?;
         detected?;
-        let tracked = motion.is_some();
+        let tracked = tracks.is_some();
         if !tracked {
             cur.feats.clear();
             cur.desc.clear();
@@ -421,10 +413,9 @@ impl StereoOdometry {
         };
         // The new corners are matched by the caller (beside the motion, with a pool).
         Ok(FrontResult {
-            tracked: tracked.then_some(corrs),
+            tracked: tracks,
             narrowed: true,
             pending: Some(range),
-            motion,
         })
     }
 
@@ -474,14 +465,12 @@ impl StereoOdometry {
 
 /// What [`StereoOdometry::track_or_detect`] leaves for the motion estimate.
 struct FrontResult {
-    /// The tracks' correspondences, when tracking held.
-    tracked: Option<Vec<Correspondence>>,
+    /// The tracks' correspondences and their motion, when tracking held.
+    tracked: Option<(Vec<Correspondence>, Result<crate::motion::MotionEstimate>)>,
     /// Whether new corners were searched at narrowed disparities first.
     narrowed: bool,
     /// Detected corners still to match, and the disparities to search first (`None`: all).
     pending: Option<Option<(usize, usize)>>,
-    /// The tracks' motion (`estimate_motion` on `tracked`), when tracking held.
-    motion: Option<Result<crate::motion::MotionEstimate>>,
 }
 
 /// `m` raised to the power `k` along its screw (rotation angle and translation scaled by `k`;
