@@ -7,15 +7,17 @@ use std::path::PathBuf;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::Isometry3;
-use stereovo::calib::load_rig;
-use stereovo::harris::{HarrisDetector, HarrisParams};
-use stereovo::image::{load_gray, GrayImage};
-use stereovo::motion::{estimate_motion, Correspondence, MotionParams, StereoObs};
-use stereovo::ncc::{StereoMatcher, StereoParams};
-use stereovo::pose::iso_from_rt;
-use stereovo::rectify::{RectifiedStereo, Rectifier};
+use stereovo::base::image::{load_gray, GrayImage};
+use stereovo::features::harris::{HarrisDetector, HarrisParams};
+use stereovo::features::ncc::{StereoMatcher, StereoParams};
+use stereovo::geometry::pose::iso_from_rt;
+use stereovo::geometry::triangulate::{project_stereo, triangulate};
+use stereovo::geometry::{Correspondence, StereoObs};
+use stereovo::io::calib::load_rig;
+use stereovo::motion::{estimate_motion, MotionParams};
+use stereovo::rectify::Rectifier;
 use stereovo::synth::{paper_mounts, paper_rig, paper_scene, render_sequence, RenderParams};
-use stereovo::triangulate::{project_stereo, triangulate};
+use stereovo::RectifiedStereo;
 use stereovo::{Params, StereoOdometry};
 
 fn kitti_dir() -> Option<PathBuf> {
@@ -123,7 +125,7 @@ fn bench_motion(c: &mut Criterion) {
         height: 370,
     };
     let truth = iso_from_rt(
-        &stereovo::pose::so3_exp(&nalgebra::Vector3::new(0.001, 0.01, 0.0)),
+        &stereovo::geometry::pose::so3_exp(&nalgebra::Vector3::new(0.001, 0.01, 0.0)),
         &nalgebra::Vector3::new(0.02, 0.0, -1.2),
     );
     let mut grp = c.benchmark_group("quest_ransac_refine");
@@ -182,7 +184,7 @@ fn bench_rectify(c: &mut Criterion) {
         b.iter(|| rect.rectify_into(&lv, &rv, &mut ol, &mut or).unwrap())
     });
     // As in a run: each pair new, its pixels not in cache (12 rendered pairs, 35 MB, in turn).
-    let seq = stereovo::scenarios::paper_rover(12);
+    let seq = stereovo::synth::scenarios::paper_rover(12);
     let rect = Rectifier::new(&seq.rig).unwrap();
     let mut i = 0;
     c.bench_function("rectify_warp_pair_1392x1040_new_frames", |b| {
@@ -226,7 +228,7 @@ fn bench_sequence(
 /// The paper's rig: a rendered 1392x1040 toed-in sequence (the rover over gravel towards brick
 /// boxes, `scenarios::paper_rover`), rectification warp included, the defaults' derived ranges.
 fn bench_paper_frame(c: &mut Criterion) {
-    let seq = stereovo::scenarios::paper_rover(12);
+    let seq = stereovo::synth::scenarios::paper_rover(12);
     let frames: Vec<_> = seq.left.into_iter().zip(seq.right).collect();
     bench_sequence(c, "stereo_odometry_process_paper_frame", &seq.rig, &frames);
 }

@@ -3,16 +3,16 @@
 //! no arithmetic: run it before and after and `diff` the two outputs.
 //!
 //! Inputs: the paper's four cases (`estimate_pose`, `Params::paper_rig()`), the demo
-//! sequence, the four rendered rigs of `stereovo::scenarios` with the defaults, and the
+//! sequence, the four rendered rigs of `stereovo::synth::scenarios` with the defaults, and the
 //! KITTI subset when it is present (`$STEREOVO_KITTI_DIR` or ../shared/data/...).
 //!
 //! `cargo run --release --example fingerprint [-- --threads N] > before.txt` (the default uses
 //! every core; the output must not depend on N either).
 
 use nalgebra::Isometry3;
-use stereovo::image::load_gray;
+use stereovo::base::image::load_gray;
 use stereovo::synth::{paper_cases, paper_mounts, paper_rig, paper_scene, render_sequence};
-use stereovo::{calib::load_rig, estimate_pose, Params, Pose, StereoOdometry, StereoRig};
+use stereovo::{estimate_pose, io::calib::load_rig, Params, Pose, StereoOdometry, StereoRig};
 
 fn print_pose(label: &str, m: &nalgebra::Matrix4<f64>) {
     // The 3x4 top rows, row-major.
@@ -84,10 +84,10 @@ fn main() -> stereovo::Result<()> {
     }
     let seqs = [
         ("demo", stereovo::synth::demo_sequence(16)),
-        ("paper", stereovo::scenarios::paper_rover(37)),
-        ("car", stereovo::scenarios::car(20)),
-        ("handheld", stereovo::scenarios::handheld(25)),
-        ("wide", stereovo::scenarios::wide_baseline(12)),
+        ("paper", stereovo::synth::scenarios::paper_rover(37)),
+        ("car", stereovo::synth::scenarios::car(20)),
+        ("handheld", stereovo::synth::scenarios::handheld(25)),
+        ("wide", stereovo::synth::scenarios::wide_baseline(12)),
     ];
     for (name, seq) in seqs {
         let frames = seq.left.iter().cloned().zip(seq.right.iter().cloned());

@@ -4,14 +4,14 @@
 //!
 //! `cargo run --release --example profile_frames -- [paper|car|handheld|wide|demo|kitti|DIR]
 //! [--frames N] [--replays N] [--per-frame] [--threads N] [--save DIR]`. The rendered rigs are those of
-//! `stereovo::scenarios`; `kitti` reads the subset from `$STEREOVO_KITTI_DIR` or
+//! `stereovo::synth::scenarios`; `kitti` reads the subset from `$STEREOVO_KITTI_DIR` or
 //! ../shared/data/...; `--save DIR` writes the pairs and `rig.toml` to DIR, which can then be
 //! given instead of a name (so that a profiler does not also time the renderer).
 
 use std::time::Instant;
 
-use stereovo::image::load_gray;
-use stereovo::{calib::load_rig, GrayImage, Params, StereoOdometry, StereoRig};
+use stereovo::base::image::load_gray;
+use stereovo::{io::calib::load_rig, GrayImage, Params, StereoOdometry, StereoRig};
 
 fn frames(name: &str, n: usize) -> stereovo::Result<(StereoRig, Vec<(GrayImage, GrayImage)>)> {
     let dir = std::path::Path::new(name);
@@ -44,11 +44,11 @@ fn frames(name: &str, n: usize) -> stereovo::Result<(StereoRig, Vec<(GrayImage, 
         return Ok((rig, v));
     }
     let seq = match name {
-        "car" => stereovo::scenarios::car(n),
-        "handheld" => stereovo::scenarios::handheld(n),
-        "wide" => stereovo::scenarios::wide_baseline(n),
+        "car" => stereovo::synth::scenarios::car(n),
+        "handheld" => stereovo::synth::scenarios::handheld(n),
+        "wide" => stereovo::synth::scenarios::wide_baseline(n),
         "demo" => stereovo::synth::demo_sequence(n),
-        _ => stereovo::scenarios::paper_rover(n),
+        _ => stereovo::synth::scenarios::paper_rover(n),
     };
     Ok((seq.rig, seq.left.into_iter().zip(seq.right).collect()))
 }
@@ -70,10 +70,10 @@ fn main() -> stereovo::Result<()> {
                 .map_err(|e| stereovo::Error::InvalidInput(e.to_string()))?;
         }
         for (k, (l, r)) in pairs.iter().enumerate() {
-            stereovo::image::save_gray(l, &d.join(format!("image_l/{k:06}.png")))?;
-            stereovo::image::save_gray(r, &d.join(format!("image_r/{k:06}.png")))?;
+            stereovo::base::image::save_gray(l, &d.join(format!("image_l/{k:06}.png")))?;
+            stereovo::base::image::save_gray(r, &d.join(format!("image_r/{k:06}.png")))?;
         }
-        std::fs::write(d.join("rig.toml"), stereovo::calib::rig_to_toml(&rig))
+        std::fs::write(d.join("rig.toml"), stereovo::io::calib::rig_to_toml(&rig))
             .map_err(|e| stereovo::Error::InvalidInput(e.to_string()))?;
     }
     let mut params = Params::default();

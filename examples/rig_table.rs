@@ -1,4 +1,4 @@
-//! Runs the rendered rigs of `stereovo::scenarios` with the defaults (ranges derived from the
+//! Runs the rendered rigs of `stereovo::synth::scenarios` with the defaults (ranges derived from the
 //! rig, self-check on), the defaults without the self-check, the old KITTI pixel defaults (256 px of disparity, 220 / 40 px
 //! temporal windows, 50 px buckets, no self-check) and with those plus the self-check, and
 //! prints one table row per run: drift, per-frame rotation error, the worst step of an `ok`
@@ -9,7 +9,7 @@
 //! values can be changed for experiments with `OLD_MAX_DISPARITY`, `OLD_SEARCH_RADIUS`,
 //! `OLD_SEARCH_RADIUS_PREDICTED` and `OLD_BUCKET`.
 
-use stereovo::scenarios::{self, score};
+use stereovo::synth::scenarios::{self, score};
 use stereovo::synth::SyntheticSequence;
 use stereovo::Params;
 
@@ -88,7 +88,7 @@ fn main() {
         if let Some(dir) = value("--save") {
             for (k, img) in [(0, &seq.left[0]), (1, &seq.left[seq.left.len() - 1])] {
                 let path = std::path::Path::new(dir).join(format!("{name}_{k}.png"));
-                if let Err(e) = stereovo::image::save_gray(img, &path) {
+                if let Err(e) = stereovo::base::image::save_gray(img, &path) {
                     eprintln!("{e}");
                 }
             }

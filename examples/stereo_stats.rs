@@ -1,10 +1,10 @@
 //! Diagnostic: statistics of the left-right stereo matches on one pair (vertical offset found
 //! by a 2-D refinement, disparity change between 1-D and 2-D refinement).
 //! Usage: cargo run --release --example stereo_stats -- LEFT.png RIGHT.png
-use stereovo::harris::{HarrisDetector, HarrisParams};
-use stereovo::image::load_gray;
-use stereovo::lk::{LkParams, LkRefiner};
-use stereovo::ncc::{StereoMatcher, StereoParams};
+use stereovo::base::image::load_gray;
+use stereovo::features::harris::{HarrisDetector, HarrisParams};
+use stereovo::features::lk::{LkParams, LkRefiner};
+use stereovo::features::ncc::{StereoMatcher, StereoParams};
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();

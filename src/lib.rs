@@ -2,43 +2,43 @@
 //! rectification (Fusiello et al. 2000), Harris corners, NCC matching, triangulation and QUEST
 //! (Shuster & Oh 1981), extended with sub-pixel Lucas-Kanade refinement, robust RANSAC and a
 //! reprojection-error refinement.
+//!
+//! The crate is built in floors, each importing only from those below it:
+//!
+//! | floor | folders |
+//! | --- | --- |
+//! | foundations | [`base`] (error, image, worker pool) and [`geometry`] (camera, pose, rectified stereo, triangulation, QUEST) |
+//! | kernels | [`features`] (pre-processing, Harris, NCC, Lucas-Kanade, descriptors) and [`rectify`] |
+//! | motion | [`motion`] (RANSAC, refinement, two-view bundle adjustment) |
+//! | pipeline | [`params`] and [`pipeline`] (the per-frame stages and the frame loop) |
+//! | beside the pipeline | [`io`] (calibration files, recordings, trajectories, evaluation), never imported by it |
+//! | faces | the CLI (`cli`), the Python module, and [`synth`] (the renderer behind `stereovo demo`) |
 
 // `!(x > 0.0)` is used on purpose: it is true for NaN, which must be rejected too.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 #![warn(missing_docs)]
 
 #[macro_use]
-mod simd;
-pub mod calib;
-pub mod camera;
-#[cfg(feature = "cli")]
-pub mod cli;
-pub mod error;
-pub mod eval;
-pub mod harris;
-pub mod image;
-pub mod lk;
+pub mod base;
+pub mod features;
+pub mod geometry;
+pub mod io;
 pub mod motion;
-pub mod ncc;
-mod par;
 pub mod params;
 pub mod pipeline;
-pub mod pose;
-pub mod preprocess;
+pub mod rectify;
+#[cfg(feature = "synth")]
+pub mod synth;
+
+#[cfg(feature = "cli")]
+pub mod cli;
 #[cfg(feature = "python")]
 mod python;
-pub mod quest;
-pub mod recording;
-pub mod rectify;
-pub mod scenarios;
-pub mod synth;
-pub mod temporal;
-pub mod trajectory;
-pub mod triangulate;
 
-pub use camera::{Camera, Distortion, StereoRig};
-pub use error::{Error, EstimationFailure, Result};
-pub use image::{GrayImage, ImageView};
+pub use base::error::{Error, EstimationFailure, Result};
+pub use base::image::{GrayImage, ImageView};
+pub use geometry::camera::{Camera, Distortion, StereoRig};
+pub use geometry::pose::{Motion, Pose};
+pub use geometry::RectifiedStereo;
 pub use params::Params;
 pub use pipeline::{estimate_pose, PoseEstimate, StereoOdometry, TrackingStatus};
-pub use pose::{Motion, Pose};

@@ -6,11 +6,11 @@ use std::path::{Path, PathBuf};
 mod common;
 
 use nalgebra::{Matrix3, Vector3};
-use stereovo::calib::rig_to_toml;
+use stereovo::base::image::save_gray;
 use stereovo::cli::main_with_args;
-use stereovo::image::save_gray;
-use stereovo::pose::iso_from_rt;
-use stereovo::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat};
+use stereovo::geometry::pose::iso_from_rt;
+use stereovo::io::calib::rig_to_toml;
+use stereovo::io::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat};
 
 /// The shared synthetic drive (8 frames forward while turning) written as a recording.
 fn recording(dir: &Path) -> Vec<stereovo::Pose> {
@@ -68,7 +68,7 @@ fn full_run_interrupted_run_and_corrupt_images() {
     );
     let (full, _) = load_trajectory(&out).unwrap();
     assert_eq!(full.len(), 8);
-    let ev = stereovo::eval::evaluate(&gt, &full).unwrap();
+    let ev = stereovo::io::eval::evaluate(&gt, &full).unwrap();
     // Measured: ~0.05 % drift on this 14 cm path; bound 10x.
     assert!(ev.final_drift_percent < 1.0, "{ev}");
     assert!(
@@ -89,7 +89,7 @@ fn full_run_interrupted_run_and_corrupt_images() {
             "kept poses are unchanged"
         );
     }
-    let ev = stereovo::eval::evaluate(&gt, &resumed).unwrap();
+    let ev = stereovo::io::eval::evaluate(&gt, &resumed).unwrap();
     assert!(ev.final_drift_percent < 1.0, "resumed run: {ev}");
 
     // A corrupt image: skipped (and logged) by default, or the run stops naming the file.
@@ -101,7 +101,7 @@ fn full_run_interrupted_run_and_corrupt_images() {
     // later line still belongs to its ground-truth frame.
     let (skipping, _) = load_trajectory(&out3).unwrap();
     assert_eq!(skipping.len(), 8);
-    let ev = stereovo::eval::evaluate(&gt, &skipping).unwrap();
+    let ev = stereovo::io::eval::evaluate(&gt, &skipping).unwrap();
     // Frame 6 is measured against frame 4, over two intervals; bound as for the full run.
     assert!(ev.final_drift_percent < 1.0, "with a skipped frame: {ev}");
     assert!(std::fs::read_to_string(&log3)
@@ -291,7 +291,7 @@ fn params_file_and_flags_over_it() {
 
     // A file that cripples the disparity search, then the flag that restores the value the
     // defaults derive for this rig: the flag wins, and the run is the default one again.
-    let rig = stereovo::calib::load_rig(&dir.join("rig.toml"), None, None).unwrap();
+    let rig = stereovo::io::calib::load_rig(&dir.join("rig.toml"), None, None).unwrap();
     let vo = stereovo::StereoOdometry::new(&rig, &stereovo::Params::default()).unwrap();
     let derived = vo.params().stereo.max_disparity.unwrap().to_string();
     let narrow = dir.join("narrow.toml");

@@ -6,8 +6,8 @@
 mod common;
 
 use nalgebra::{Matrix3, Vector3};
-use stereovo::calib::principal_point_check;
-use stereovo::pose::{iso_from_rt, rot_x};
+use stereovo::geometry::pose::{iso_from_rt, rot_x};
+use stereovo::io::calib::principal_point_check;
 use stereovo::{Error, Params, StereoOdometry, StereoRig};
 
 #[test]

@@ -2,7 +2,7 @@
 //! integrate per-frame noise into a drifting path.
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
-use stereovo::pose::{iso_from_rt, rot_x, rotation_angle_deg};
+use stereovo::geometry::pose::{iso_from_rt, rot_x, rotation_angle_deg};
 use stereovo::synth::{paper_scene, RenderParams};
 use stereovo::{Params, StereoOdometry, StereoRig};
 

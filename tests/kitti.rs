@@ -4,10 +4,10 @@
 
 use std::path::PathBuf;
 
-use stereovo::calib::load_rig;
-use stereovo::eval::{evaluate, evaluate_range, Evaluation};
-use stereovo::image::load_gray;
-use stereovo::trajectory::load_trajectory;
+use stereovo::base::image::load_gray;
+use stereovo::io::calib::load_rig;
+use stereovo::io::eval::{evaluate, evaluate_range, Evaluation};
+use stereovo::io::trajectory::load_trajectory;
 use stereovo::{Params, StereoOdometry, TrackingStatus};
 
 fn kitti_dir() -> Option<PathBuf> {

@@ -4,8 +4,8 @@
 //! that holds most of the matches is followed, and dropped once it leaves the view.
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
-use stereovo::eval::{evaluate, Evaluation};
-use stereovo::pose::{iso_from_rt, rot_x};
+use stereovo::geometry::pose::{iso_from_rt, rot_x};
+use stereovo::io::eval::{evaluate, Evaluation};
 use stereovo::synth::{paper_scene, RenderParams};
 use stereovo::{Params, Pose, PoseEstimate, StereoOdometry, StereoRig};
 

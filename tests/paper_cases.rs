@@ -4,7 +4,7 @@
 //! requirement here is <= 0.02 cm and <= 0.01°.
 
 use nalgebra::Isometry3;
-use stereovo::pose::rotation_angle_deg;
+use stereovo::geometry::pose::rotation_angle_deg;
 use stereovo::synth::{
     paper_cases, paper_mounts, paper_rig, paper_scene, render_sequence, RenderParams,
 };
@@ -53,7 +53,7 @@ fn paper_cases_meet_accuracy_targets() {
 /// targets as undistorted images.
 #[test]
 fn distorted_cameras_give_the_same_poses() {
-    use stereovo::camera::Distortion;
+    use stereovo::geometry::camera::Distortion;
     let mut rig = paper_rig();
     rig.left = rig
         .left

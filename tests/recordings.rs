@@ -6,13 +6,13 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
-use stereovo::calib::{load_asl_rig, parse_asl_camera, rig_to_toml};
-use stereovo::camera::{Camera, Distortion};
+use stereovo::base::image::save_gray;
 use stereovo::cli::main_with_args;
-use stereovo::image::save_gray;
-use stereovo::pose::{iso_from_rt, rot_x, rot_y};
+use stereovo::geometry::camera::{Camera, Distortion};
+use stereovo::geometry::pose::{iso_from_rt, rot_x, rot_y};
+use stereovo::io::calib::{load_asl_rig, parse_asl_camera, rig_to_toml};
+use stereovo::io::trajectory::load_trajectory;
 use stereovo::synth::{paper_scene, render_sequence, RenderParams};
-use stereovo::trajectory::load_trajectory;
 use stereovo::StereoRig;
 
 fn tmpdir(name: &str) -> PathBuf {
@@ -99,7 +99,7 @@ fn render_walk(rig: &StereoRig, n: usize, seed: u64) -> stereovo::synth::Synthet
 
 /// `stereovo run --calib rig.toml --left drive/image_00/data --right drive/image_01/data`
 /// with `rig` written to `root/rig.toml`; its trajectory.
-fn run_folders(root: &Path, rig: &StereoRig, drive: &Path) -> Vec<stereovo::pose::Pose> {
+fn run_folders(root: &Path, rig: &StereoRig, drive: &Path) -> Vec<stereovo::geometry::pose::Pose> {
     std::fs::write(root.join("rig.toml"), rig_to_toml(rig)).unwrap();
     let b = root.join("b.txt");
     let code = main_with_args(args(&[
@@ -202,7 +202,7 @@ fn an_asl_folder_runs_like_the_image_folders() {
     let stamps = stamps.unwrap();
     assert!((stamps[1] - stamps[0] - 0.05).abs() < 1e-6 && stamps[0] > 1.4e9);
     // And the calibration is right: the path follows the ground truth (units cm).
-    let ev = stereovo::eval::evaluate(&seq.poses, &a).unwrap();
+    let ev = stereovo::io::eval::evaluate(&seq.poses, &a).unwrap();
     assert!(ev.final_drift_percent < 1.0, "{ev}");
     // EuRoC's ground truth is the body in a world frame: T_W_B = T_W_cam0 T_BS0⁻¹, here with
     // the world 1 m off and turned, stamped as cam0. `stereovo eval` turns it back into cam0
@@ -254,7 +254,7 @@ fn a_folder_that_is_not_a_recording_names_what_it_expects() {
         "/tmp/x.txt",
     ]));
     assert_eq!(code, 1);
-    let e = stereovo::recording::open_recording(&dir)
+    let e = stereovo::io::recording::open_recording(&dir)
         .unwrap_err()
         .to_string();
     assert!(
@@ -421,7 +421,7 @@ fn a_kitti_odometry_folder_runs_like_the_image_folders() {
     );
     let (est, stamps) = load_trajectory(&a).unwrap();
     assert!((stamps.unwrap()[2] - 0.2072).abs() < 1e-9);
-    let ev = stereovo::eval::evaluate(&seq.poses, &est).unwrap();
+    let ev = stereovo::io::eval::evaluate(&seq.poses, &est).unwrap();
     assert!(ev.final_drift_percent < 1.0, "{ev}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -540,7 +540,7 @@ fn a_kitti_raw_drive_runs_like_the_image_folders() {
         ]))
     };
     // No calibration beside the drive yet.
-    let e = stereovo::recording::open_recording(&drive)
+    let e = stereovo::io::recording::open_recording(&drive)
         .unwrap_err()
         .to_string();
     assert!(e.contains("calib_cam_to_cam.txt"), "{e}");
@@ -559,7 +559,7 @@ fn a_kitti_raw_drive_runs_like_the_image_folders() {
         ),
     )
     .unwrap();
-    let rec = stereovo::recording::open_recording(&drive).unwrap();
+    let rec = stereovo::io::recording::open_recording(&drive).unwrap();
     assert_eq!((rec.kind, rec.pairs.len()), ("kitti_raw", 4));
     assert!((rec.rig.baseline() - rig.baseline()).abs() < 1e-12);
     assert!(
@@ -567,7 +567,7 @@ fn a_kitti_raw_drive_runs_like_the_image_folders() {
     );
     assert_eq!(run(&drive), 0);
     let (est, _) = load_trajectory(&out).unwrap();
-    let ev = stereovo::eval::evaluate(&seq.poses, &est).unwrap();
+    let ev = stereovo::io::eval::evaluate(&seq.poses, &est).unwrap();
     assert!(ev.final_drift_percent < 1.0, "{ev}");
     // The same images as two folders with the same calibration: the same trajectory.
     let folder = run_folders(&root, &rec.rig, &drive);
@@ -643,7 +643,7 @@ fn a_kitti_raw_extract_drive_pairs_by_time_and_runs_like_the_image_folders() {
         ),
     )
     .unwrap();
-    let rec = stereovo::recording::open_recording(&drive).unwrap();
+    let rec = stereovo::io::recording::open_recording(&drive).unwrap();
     assert_eq!((rec.kind, rec.pairs.len()), ("kitti_raw", n));
     assert_eq!(rec.unpaired.len(), 1, "{:?}", rec.unpaired);
     assert!(rec.unpaired[0].starts_with("image_01: "));
@@ -661,7 +661,7 @@ fn a_kitti_raw_extract_drive_pairs_by_time_and_runs_like_the_image_folders() {
     ]));
     assert_eq!(code, 0);
     let (est, _) = load_trajectory(&out).unwrap();
-    let ev = stereovo::eval::evaluate(&seq.poses, &est).unwrap();
+    let ev = stereovo::io::eval::evaluate(&seq.poses, &est).unwrap();
     assert!(ev.final_drift_percent < 2.0, "{ev}");
     // The same images as two folders (without the extra right frame), the same rig.
     std::fs::remove_file(drive.join(format!("image_01/data/{n:010}.png"))).unwrap();

@@ -10,7 +10,7 @@
 
 use std::sync::OnceLock;
 
-use stereovo::scenarios::{self, score, Score};
+use stereovo::synth::scenarios::{self, score, Score};
 use stereovo::synth::SyntheticSequence;
 use stereovo::{Params, StereoOdometry};
 

@@ -3,7 +3,7 @@
 //! on the bumpy demo drive the tracks survive the prediction errors.
 
 use nalgebra::Vector3;
-use stereovo::eval::evaluate;
+use stereovo::io::eval::evaluate;
 use stereovo::{Params, StereoOdometry};
 
 mod common;

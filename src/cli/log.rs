@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::{Error, Result};
+use crate::base::error::{Error, Result};
 
 /// Per-frame CSV log, flushed per line.
 pub(super) struct TrajectoryLog {
@@ -14,7 +14,7 @@ pub(super) struct TrajectoryLog {
 
 impl TrajectoryLog {
     pub(super) fn create(path: &Path, append: bool) -> Result<Self> {
-        let w = crate::trajectory::open_line_file(path, append)?;
+        let w = crate::io::trajectory::open_line_file(path, append)?;
         let ext = path
             .extension()
             .and_then(|e| e.to_str())

@@ -7,11 +7,11 @@ use std::time::Instant;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
-use crate::error::{Error, Result};
-use crate::eval::{evaluate, evaluate_range};
+use crate::base::error::{Error, Result};
+use crate::geometry::pose::Pose;
+use crate::io::eval::{evaluate, evaluate_range};
+use crate::io::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat};
 use crate::pipeline::{StereoOdometry, TrackingStatus};
-use crate::pose::Pose;
-use crate::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat};
 use crate::Params;
 
 #[derive(Parser, Debug)]
@@ -370,7 +370,7 @@ fn eval(a: EvalArgs) -> Result<()> {
             .and_then(|p| p.file_name())
             .is_some_and(|f| f == "state_groundtruth_estimate0");
     let (g, gt_times) = if is_euroc {
-        let (p, t) = crate::recording::load_euroc_groundtruth(&gt)?;
+        let (p, t) = crate::io::recording::load_euroc_groundtruth(&gt)?;
         (p, Some(t))
     } else {
         load_trajectory(&gt)?
@@ -379,7 +379,7 @@ fn eval(a: EvalArgs) -> Result<()> {
     if let (Some(gt_t), Some(est_t)) = (gt_times, est_times) {
         // Both timestamped: associate by time, then re-base both on the first matched pose
         // (a TUM ground truth is usually in a world frame, the estimate in camera 0's).
-        let pairs = crate::eval::associate(&gt_t, &est_t, max_diff);
+        let pairs = crate::io::eval::associate(&gt_t, &est_t, max_diff);
         say!(
             "associated {} poses by timestamp within {max_diff} s ({} in ground truth, {} estimated)",
             pairs.len(),

@@ -7,13 +7,15 @@ use std::time::Instant;
 
 use super::log::TrajectoryLog;
 use super::{status_summary, OnBadImage, RunArgs};
-use crate::calib::{load_rig, CalibFormat};
-use crate::error::{Error, Result};
-use crate::image::load_gray;
+use crate::base::error::{Error, Result};
+use crate::base::image::load_gray;
+use crate::geometry::pose::Pose;
+use crate::io::calib::{load_rig, CalibFormat};
+use crate::io::recording::{
+    open_recording_with, CalibOverride, ImageRef, Recording, RecordingOptions,
+};
+use crate::io::trajectory::{load_trajectory, TrajectoryFormat, TrajectoryWriter};
 use crate::pipeline::StereoOdometry;
-use crate::pose::Pose;
-use crate::recording::{open_recording_with, CalibOverride, ImageRef, Recording, RecordingOptions};
-use crate::trajectory::{load_trajectory, TrajectoryFormat, TrajectoryWriter};
 
 pub(super) fn run(a: RunArgs) -> Result<()> {
     let RunArgs {
@@ -79,10 +81,10 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
                 })
             };
             let c = need(&calib, "--calib")?;
-            let lefts = crate::recording::list_images(&need(&left, "--left")?)?;
-            let rights = crate::recording::list_images(&need(&right, "--right")?)?;
+            let lefts = crate::io::recording::list_images(&need(&left, "--left")?)?;
+            let rights = crate::io::recording::list_images(&need(&right, "--right")?)?;
             let rig = match calib_right {
-                Some(r) => crate::calib::load_ros_pair(&c, &r)?,
+                Some(r) => crate::io::calib::load_ros_pair(&c, &r)?,
                 None => {
                     let first = load_gray(&lefts[0])?;
                     load_rig(&c, fmt, Some((first.width(), first.height())))?
@@ -93,7 +95,7 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
     };
     let rig = recording.rig;
     let n = max_frames.map_or(recording.pairs.len(), |m| m.min(recording.pairs.len()));
-    if let Some(w) = crate::calib::principal_point_check(&rig)? {
+    if let Some(w) = crate::io::calib::principal_point_check(&rig)? {
         eprintln!("warning: {w}");
         warnings.push(w);
     }
@@ -239,7 +241,7 @@ fn frame_times(
         ));
     }
     if let Some(p) = times {
-        return crate::recording::read_times(p, rec.pairs.len());
+        return crate::io::recording::read_times(p, rec.pairs.len());
     }
     if let Some(r) = rate {
         if !(r > 0.0 && r.is_finite()) {

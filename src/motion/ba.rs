@@ -9,8 +9,8 @@ use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 
 use super::refine::{huber_diagonal, residual, stereo_jacobian};
 use super::Correspondence;
-use crate::pose::{iso_from_rt, skew, so3_exp};
-use crate::rectify::RectifiedStereo;
+use crate::geometry::pose::{iso_from_rt, skew, so3_exp};
+use crate::geometry::RectifiedStereo;
 
 /// What [`two_view_ba`] gives.
 pub(super) struct TwoViewBa {

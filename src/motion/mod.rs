@@ -12,38 +12,12 @@ use documented::DocumentedFields;
 use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, EstimationFailure, Result};
-use crate::rectify::RectifiedStereo;
-use crate::triangulate::project_stereo;
+use crate::base::error::{Error, EstimationFailure, Result};
+use crate::geometry::triangulate::project_stereo;
+use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 use ba::two_view_ba;
-#[cfg(test)]
-pub(crate) use ransac::SplitMix64;
 pub use ransac::{ransac, MotionSolver, QuestSolver};
 use refine::{adaptive_threshold, refine_motion};
-
-/// A stereo observation in a rectified pair: left pixel (u, v) and right column ur.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StereoObs {
-    /// Left image column (px).
-    pub u: f64,
-    /// Left image row (px).
-    pub v: f64,
-    /// Right image column (px); the disparity is `u - ur`.
-    pub ur: f64,
-}
-
-/// One point seen in both the reference and the current stereo pair.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Correspondence {
-    /// The observation in the reference pair.
-    pub ref_obs: StereoObs,
-    /// The observation in the current pair.
-    pub cur_obs: StereoObs,
-    /// The point triangulated in the reference pair (rectified left frame).
-    pub p_ref: Vector3<f64>,
-    /// The point triangulated in the current pair (rectified left frame).
-    pub p_cur: Vector3<f64>,
-}
 
 /// Motion-estimation parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
@@ -318,9 +292,9 @@ pub fn estimate_motion(
 
 #[cfg(test)]
 mod tests {
-    use super::ransac::SplitMix64;
     use super::*;
-    use crate::pose::{iso_from_rt, rotation_angle_deg, so3_exp};
+    use crate::base::rng::SplitMix64;
+    use crate::geometry::pose::{iso_from_rt, rotation_angle_deg, so3_exp};
     use nalgebra::{Matrix3, Vector6};
 
     fn geom() -> RectifiedStereo {
@@ -365,8 +339,9 @@ mod tests {
             };
             let ro = obs(a, 0.0);
             let co = obs(b, if i < outliers { 25.0 } else { 0.0 });
-            let tri =
-                |o: &StereoObs| crate::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap();
+            let tri = |o: &StereoObs| {
+                crate::geometry::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap()
+            };
             out.push(Correspondence {
                 ref_obs: ro,
                 cur_obs: co,
@@ -482,14 +457,14 @@ mod tests {
         for c in corrs.iter_mut() {
             c.ref_obs.ur -= 0.3;
             c.cur_obs.ur -= 0.3;
-            c.p_ref = crate::triangulate::triangulate(
+            c.p_ref = crate::geometry::triangulate::triangulate(
                 &g,
                 c.ref_obs.u,
                 c.ref_obs.v,
                 c.ref_obs.u - c.ref_obs.ur,
             )
             .unwrap();
-            c.p_cur = crate::triangulate::triangulate(
+            c.p_cur = crate::geometry::triangulate::triangulate(
                 &g,
                 c.cur_obs.u,
                 c.cur_obs.v,

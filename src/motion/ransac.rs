@@ -5,30 +5,11 @@
 use nalgebra::{Isometry3, Vector3};
 
 use super::{classify, Correspondence, MotionParams};
-use crate::error::{Error, EstimationFailure, Result};
-use crate::pose::iso_from_rt;
-use crate::quest::quest_matrix;
-use crate::rectify::RectifiedStereo;
-
-/// A small deterministic generator (SplitMix64) so RANSAC is reproducible from its seed.
-#[derive(Debug, Clone)]
-pub(crate) struct SplitMix64(u64);
-
-impl SplitMix64 {
-    pub(crate) fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-    pub(crate) fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        z ^ (z >> 31)
-    }
-    pub(crate) fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n as u64) as usize
-    }
-}
+use crate::base::error::{Error, EstimationFailure, Result};
+use crate::base::rng::SplitMix64;
+use crate::geometry::pose::iso_from_rt;
+use crate::geometry::quest::quest_matrix;
+use crate::geometry::RectifiedStereo;
 
 /// A minimal estimator: a motion from a subset of correspondences.
 pub trait MotionSolver {

@@ -5,9 +5,9 @@
 use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3, Vector6};
 
 use super::{reprojection_error, Correspondence, RigidMatrix, StereoObs};
-use crate::pose::{iso_from_rt, skew, so3_exp};
-use crate::rectify::RectifiedStereo;
-use crate::triangulate::project_stereo;
+use crate::geometry::pose::{iso_from_rt, skew, so3_exp};
+use crate::geometry::triangulate::project_stereo;
+use crate::geometry::RectifiedStereo;
 
 /// Three times the median reprojection error of the flagged correspondences under `m`, at most
 /// `cap`; `cap` when that would keep fewer than `min_inliers` or half of them.

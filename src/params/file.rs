@@ -15,7 +15,7 @@ use serde::de::{self, Deserializer, Visitor};
 use serde::{Deserialize, Serialize};
 
 use super::Params;
-use crate::error::{Error, Result};
+use crate::base::error::{Error, Result};
 
 impl Params {
     /// The parameters as TOML, every field preceded by its description. Pixel ranges that
@@ -60,11 +60,11 @@ impl Params {
         let mut v = Vec::new();
         for top in field_names::<Params>() {
             let sub = match *top {
-                "preprocess" => field_names::<crate::preprocess::PreprocessParams>(),
-                "harris" => field_names::<crate::harris::HarrisParams>(),
-                "stereo" => field_names::<crate::ncc::StereoParams>(),
-                "lk" => field_names::<crate::lk::LkParams>(),
-                "temporal" => field_names::<crate::temporal::TemporalParams>(),
+                "preprocess" => field_names::<crate::features::preprocess::PreprocessParams>(),
+                "harris" => field_names::<crate::features::harris::HarrisParams>(),
+                "stereo" => field_names::<crate::features::ncc::StereoParams>(),
+                "lk" => field_names::<crate::features::lk::LkParams>(),
+                "temporal" => field_names::<crate::features::temporal::TemporalParams>(),
                 "motion" => field_names::<crate::motion::MotionParams>(),
                 "keyframe" => field_names::<super::KeyframeParams>(),
                 "scene" => field_names::<super::SceneParams>(),
@@ -247,7 +247,7 @@ mod tests {
     #[test]
     fn every_field_is_written_with_a_description() {
         let text = Params::default().to_toml();
-        for f in field_names::<crate::harris::HarrisParams>() {
+        for f in field_names::<crate::features::harris::HarrisParams>() {
             assert!(text.contains(&format!("\n{f} = ")) || text.contains(&format!("# {f} = ")));
         }
         assert!(text.contains("# max_disparity = (unset: derived from the rig)"));
@@ -317,7 +317,7 @@ mod tests {
     #[test]
     fn strip_links_keeps_the_text() {
         assert_eq!(
-            strip_links("see [`HarrisParams::bucket_size_for`](crate::harris::X) here"),
+            strip_links("see [`HarrisParams::bucket_size_for`](crate::features::harris::X) here"),
             "see `HarrisParams::bucket_size_for` here"
         );
     }

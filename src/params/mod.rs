@@ -6,14 +6,14 @@
 //! image size) and the unit-free scene limits of [`SceneParams`]; a value set explicitly is
 //! kept as it is.
 
-use crate::error::{Error, Result};
-use crate::harris::HarrisParams;
-use crate::lk::LkParams;
+use crate::base::error::{Error, Result};
+use crate::features::harris::HarrisParams;
+use crate::features::lk::LkParams;
+use crate::features::ncc::StereoParams;
+use crate::features::preprocess::PreprocessParams;
+use crate::features::temporal::TemporalParams;
+use crate::geometry::RectifiedStereo;
 use crate::motion::MotionParams;
-use crate::ncc::StereoParams;
-use crate::preprocess::PreprocessParams;
-use crate::rectify::RectifiedStereo;
-use crate::temporal::TemporalParams;
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
 
@@ -210,7 +210,7 @@ impl Params {
     /// - `temporal.search_radius` = `scene.max_flow` x width, `search_radius_predicted` =
     ///   `scene.predicted_flow` x width;
     /// - `harris.bucket_size` from `harris.buckets` (see
-    ///   [`HarrisParams::bucket_size_for`](crate::harris::HarrisParams::bucket_size_for)).
+    ///   [`HarrisParams::bucket_size_for`](crate::features::harris::HarrisParams::bucket_size_for)).
     ///
     /// Values set explicitly are kept. `StereoOdometry::params` returns the resolved set.
     pub fn resolve(&self, g: &RectifiedStereo) -> Params {

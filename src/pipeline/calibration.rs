@@ -1,68 +1,63 @@
-//! Checks of a run's first pair against the calibration: rows must agree after
+//! The check of a run's first pair against the calibration: rows must agree after
 //! rectification and disparities must be positive. Swapped images are an error that names the
 //! fix; a calibration that does not fit is a warning with the numbers (`CalibrationHealth`).
 
-use super::check::median;
-use super::frontend::{FrameData, Frontend};
-use crate::error::{Error, Result};
-use crate::image::ImageView;
-use crate::ncc::MatchScratch;
+use super::frame::FrameData;
+use crate::base::error::{Error, Result};
+use crate::features::harris::Corner;
+use crate::features::lk::{LkParams, LkRefiner};
+use crate::features::ncc::{MatchScratch, StereoMatcher};
+use crate::geometry::RectifiedStereo;
 
-impl Frontend {
-    /// The checks of a run's first pair (`left`, `right` as given, `frame` prepared from
-    /// them): [`Frontend::calibration_check`], then the hypothesis that the images are
-    /// swapped. A toed-in rig warps each image by its own camera's rectification, so swapped
-    /// inputs are not simply negative disparities (measured on the demo's rig: 35 % negative,
-    /// rows within 0.3 px, but only 61 of 229 corners matched); they are recognised by
-    /// fitting much better once the two are exchanged. Costs one more pair, once per run.
-    pub(super) fn first_pair_check(
-        &mut self,
-        left: &ImageView<'_>,
-        right: &ImageView<'_>,
-        frame: &FrameData,
-    ) -> Result<CalibrationHealth> {
-        let given = self.calibration_check(frame)?;
-        let mut exchanged = FrameData::default();
-        self.process(right, left, &mut exchanged)?;
-        // An error here says the exchanged order looks swapped: the given one is right.
-        if let Ok(h) = self.calibration_check(&exchanged) {
-            // Matched fractions, as the two orders sample different corners. Correct input
-            // scores the other way round: as given 0.59, exchanged 0.27 on the demo's rig.
-            let frac = |c: &CalibrationHealth| c.matches as f64 / c.sampled.max(1) as f64;
-            if h.warning.is_none() && h.matches >= 20 && frac(&h) >= 1.5 * frac(&given) {
-                return Err(Error::InvalidInput(format!(
-                    "left and right look swapped: with the images exchanged {} of {} corners \
-                     match on their rows, as given only {} of {}; swap the left and right images \
-                     (--left and --right)",
-                    h.matches, h.sampled, given.matches, given.sampled
-                )));
-            }
+/// The calibration check of a run's first pair, with its refiner.
+#[derive(Debug, Clone)]
+pub(super) struct HealthCheck {
+    lk: LkRefiner,
+    g: RectifiedStereo,
+    /// Largest disparity searched, of either sign (px).
+    max_shift: usize,
+    /// `stereo.min_score`.
+    min_score: f32,
+}
+
+impl HealthCheck {
+    pub(super) fn new(
+        lk: LkParams,
+        g: RectifiedStereo,
+        max_disparity: Option<usize>,
+        min_score: f32,
+    ) -> Self {
+        Self {
+            lk: LkRefiner::new(lk),
+            g,
+            max_shift: max_disparity.unwrap_or(g.width),
+            min_score,
         }
-        Ok(given)
     }
 
     /// Measures how well the calibration fits the pair last detected (`frame`, with
-    /// `self.corners` from it): up to 300 corners are matched over
+    /// `corners` from it): up to 300 corners are matched over
     /// disparities of either sign, then refined in 2-D by Lucas-Kanade, which gives how far
     /// their rows disagree after rectification. Most disparities negative: the images are
     /// swapped, an error that says so.
-    pub(super) fn calibration_check(&mut self, frame: &FrameData) -> Result<CalibrationHealth> {
+    pub(super) fn measure(
+        &mut self,
+        matcher: &StereoMatcher,
+        corners: &[Corner],
+        frame: &FrameData,
+    ) -> Result<CalibrationHealth> {
         let (lv, rv) = (frame.left.view()?, frame.right.view()?);
-        let max_shift = self
-            .params
-            .stereo
-            .max_disparity
-            .unwrap_or(self.rect.geometry.width);
-        let step = self.corners.len().div_ceil(300).max(1);
+        let max_shift = self.max_shift;
+        let step = corners.len().div_ceil(300).max(1);
         let (mut pos, mut neg) = (0usize, 0usize);
         // (x, y, row offset) of each match refined in 2-D.
         let mut rows: Vec<(f32, f32, f64)> = Vec::new();
         let mut scratch = MatchScratch::default();
-        let min_score = self.params.stereo.min_score;
-        let sampled = self.corners.len().div_ceil(step);
-        for c in self.corners.iter().step_by(step) {
+        let min_score = self.min_score;
+        let sampled = corners.len().div_ceil(step);
+        for c in corners.iter().step_by(step) {
             let (x, y) = (c.ix as usize, c.iy as usize);
-            let Some(d) = self.stereo.signed_disparity_on(
+            let Some(d) = matcher.signed_disparity_on(
                 [&frame.left, &frame.right],
                 &mut scratch,
                 x,
@@ -94,7 +89,7 @@ impl Frontend {
                  and right images (--left and --right)"
             )));
         }
-        let g = self.rect.geometry;
+        let g = self.g;
         // Median offset of the matches in a part of the image (None with fewer than 5).
         let part = |keep: &dyn Fn(&(f32, f32, f64)) -> bool| {
             let v: Vec<f64> = rows.iter().filter(|r| keep(r)).map(|r| r.2).collect();
@@ -127,6 +122,12 @@ impl Frontend {
         h.warning = h.assess();
         Ok(h)
     }
+}
+
+/// The upper median of `v` (`None` when empty).
+pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
 }
 
 /// How well the calibration fits the images, measured on the first stereo pair of a run:

@@ -4,93 +4,20 @@
 //! adjustment's covariance with the spread of the recent changes); a frame that fails is
 //! measured again with the full search before it is declared `degenerate`.
 
+use std::collections::VecDeque;
+
 use nalgebra::{Isometry3, Matrix6};
 
-use super::frontend::FrameData;
-use super::{PoseEstimate, StereoOdometry};
-use crate::error::{EstimationFailure, Result};
-
-/// The self-check's findings for one frame (see `CheckParams`): which checks the first
-/// measurement failed, whether the frame was measured again with the full search, and
-/// whether the check rejected it in the end.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[non_exhaustive]
-pub struct SelfCheck {
-    /// Fewer inliers than `check.min_inlier_fraction` of the recent median.
-    pub weak_inliers: bool,
-    /// Inlier ratio below `check.min_ratio_fraction` of the recent median.
-    pub weak_ratio: bool,
-    /// The motion's change from the constant-velocity prediction exceeds the gate.
-    pub prediction: bool,
-    /// The first measurement failed outright (too few features, matches or inliers).
-    pub first_failed: bool,
-    /// The frame was measured again: corners re-detected, the whole disparity range,
-    /// descriptor matching without the prior.
-    pub retried: bool,
-    /// The check rejected the frame (status `degenerate` although a motion was found).
-    pub rejected: bool,
-}
-
-impl SelfCheck {
-    /// Whether any check fired on the first measurement.
-    pub fn fired(&self) -> bool {
-        self.weak_inliers || self.weak_ratio || self.prediction || self.first_failed
-    }
-}
-
-/// How often each self-check fired over a run: [`CheckCounts::add`] each frame's
-/// [`SelfCheck`]; `Display` gives the line `stereovo run` prints.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[non_exhaustive]
-pub struct CheckCounts {
-    /// Frames on which any check fired.
-    pub fired: usize,
-    /// Frames with too few inliers.
-    pub weak_inliers: usize,
-    /// Frames with a weak inlier ratio.
-    pub weak_ratio: usize,
-    /// Frames far from the prediction.
-    pub prediction: usize,
-    /// Frames whose first measurement failed.
-    pub first_failed: usize,
-    /// Frames measured again with the full search.
-    pub retried: usize,
-    /// Frames the check rejected.
-    pub rejected: usize,
-}
-
-impl CheckCounts {
-    /// Counts one frame's findings.
-    pub fn add(&mut self, c: &SelfCheck) {
-        self.fired += c.fired() as usize;
-        self.weak_inliers += c.weak_inliers as usize;
-        self.weak_ratio += c.weak_ratio as usize;
-        self.prediction += c.prediction as usize;
-        self.first_failed += c.first_failed as usize;
-        self.retried += c.retried as usize;
-        self.rejected += c.rejected as usize;
-    }
-}
-
-impl std::fmt::Display for CheckCounts {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
-             first measurement failed {}), rejected {}",
-            self.retried,
-            self.weak_inliers,
-            self.weak_ratio,
-            self.prediction,
-            self.first_failed,
-            self.rejected
-        )
-    }
-}
+use super::calibration::median;
+use super::frame::FrameData;
+use super::frontend::Frontend;
+use super::result::{PoseEstimate, SelfCheck};
+use crate::base::error::{EstimationFailure, Result};
+use crate::params::CheckParams;
 
 /// A recent `ok` frame, as the self-check remembers it.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct CheckSample {
+struct CheckSample {
     inliers: usize,
     ratio: f64,
     /// Change of the motion from the prediction: translation (calibration units), rotation
@@ -98,14 +25,39 @@ pub(super) struct CheckSample {
     change: Option<(f64, f64)>,
 }
 
-impl StereoOdometry {
+/// The self-check: its parameters and the recent `ok` frames.
+#[derive(Debug, Clone)]
+pub(super) struct SelfChecker {
+    params: CheckParams,
+    /// The rig's baseline (calibration units).
+    baseline: f64,
+    /// Recent `ok` frames, oldest first (at most `check.history`).
+    history: VecDeque<CheckSample>,
+}
+
+impl SelfChecker {
+    pub(super) fn new(params: CheckParams, baseline: f64) -> Self {
+        Self {
+            params,
+            baseline,
+            history: VecDeque::new(),
+        }
+    }
+
+    /// Whether the check runs (`check.enabled`).
+    pub(super) fn enabled(&self) -> bool {
+        self.params.enabled
+    }
+
     /// The self-check (see `CheckParams`): judges the first measurement against the recent
     /// frames and the prediction; when it fails (or the first measurement failed on features
     /// found with narrowed searches) the frame is measured again with the full search, and
     /// that measurement is accepted only with the usual support and either agreement with
     /// the prediction, agreement with the first measurement, or strong support of its own.
-    pub(super) fn self_check(
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn run(
         &mut self,
+        fe: &mut Frontend,
         reference: &FrameData,
         cur: &mut FrameData,
         prior: Option<Isometry3<f64>>,
@@ -134,8 +86,8 @@ impl StereoOdometry {
             }
         }
         check.retried = true;
-        self.frontend.redetect(cur, true)?;
-        let (second_motion, second) = self.frontend.estimate(reference, cur, None)?;
+        fe.redetect(cur, true)?;
+        let (second_motion, second) = fe.estimate(reference, cur, None)?;
         let Some(m2) = second_motion else {
             let reason = match first_motion {
                 Some(_) => format!(
@@ -231,7 +183,7 @@ impl StereoOdometry {
         m: &Isometry3<f64>,
         prior: Option<&Isometry3<f64>>,
     ) -> Judgement {
-        let c = self.frontend.params.check;
+        let c = self.params;
         let ratio = e.inlier_ratio();
         let mut j = Judgement::default();
         // Support needs a few frames to compare with.
@@ -255,7 +207,7 @@ impl StereoOdometry {
                 n += 1;
             }
             let rms = |s: f64| if n == 0 { 0.0 } else { (s / n as f64).sqrt() };
-            let b = self.frontend.rect.geometry.baseline;
+            let b = self.baseline;
             let step = p.translation.vector.norm();
             let proc_t = rms(sq.0)
                 .max(c.min_step_change * step)
@@ -277,12 +229,12 @@ impl StereoOdometry {
         m2: &Isometry3<f64>,
         e2: &PoseEstimate,
     ) -> bool {
-        let c = self.frontend.params.check;
+        let c = self.params;
         let (dt, dr) = motion_change(m1, m2);
         let (t1, r1) = covariance_traces(e1.covariance.as_ref());
         let (t2, r2) = covariance_traces(e2.covariance.as_ref());
         let step = m2.translation.vector.norm();
-        let b = self.frontend.rect.geometry.baseline;
+        let b = self.baseline;
         dt <= c.prediction_gate * (t1 + t2).sqrt()
             + c.min_step_change * step
             + MIN_CHANGE_BASELINES * b
@@ -290,7 +242,7 @@ impl StereoOdometry {
     }
 
     fn remember(&mut self, e: &PoseEstimate, change: Option<(f64, f64)>) {
-        let n = self.frontend.params.check.history;
+        let n = self.params.history;
         self.history.push_back(CheckSample {
             inliers: e.num_inliers,
             ratio: e.inlier_ratio(),
@@ -315,12 +267,6 @@ struct Judgement {
     /// Support well above the weak limits (or no history to compare with).
     strong: bool,
     change: Option<(f64, f64)>,
-}
-
-/// The upper median of `v` (`None` when empty).
-pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied()
 }
 
 /// Size of the difference of two motions: |translation| and rotation angle (rad) of

@@ -1,72 +1,68 @@
 //! The motion between two processed frames (robust QUEST, then the refinement and the
 //! two-view bundle adjustment, in `crate::motion`), and the one place where a
 //! `PoseEstimate` is built from it: converted to the physical left camera, with its
-//! diagnostics, or a failed estimate saying why.
+//! diagnostics, or a failed estimate saying why. When the frame's tracks gave no motion, the
+//! correspondences come from descriptor matching, refined a second time with the scale change
+//! the first estimate predicts (`temporal.scale_aware`).
 
 use nalgebra::Isometry3;
 
-use super::frontend::{FrameData, Frontend};
-use super::{PoseEstimate, SelfCheck, TrackingStatus};
-use crate::error::{Error, EstimationFailure, Result};
-use crate::motion::{estimate_motion, Correspondence, MotionEstimate};
-use crate::pose::Motion;
+use super::frame::FrameData;
+use super::prepare::Prepare;
+use super::result::{PoseEstimate, SelfCheck, TrackingStatus};
+use super::track::Track;
+use crate::base::error::{Error, EstimationFailure, Result};
+use crate::base::par::Workers;
+use crate::geometry::pose::Motion;
+use crate::geometry::{Correspondence, RectifiedStereo};
+use crate::motion::{estimate_motion, MotionEstimate, MotionParams};
 
-impl PoseEstimate {
-    /// A frame without a motion: its status follows from the failure (too few features:
-    /// `lost`, too few matches: `few_matches`, otherwise `degenerate`), and the reason is the
-    /// failure in words.
-    pub(super) fn failed(
-        failure: EstimationFailure,
-        num_features: usize,
-        num_matches: usize,
-    ) -> Self {
-        let status = match failure {
-            EstimationFailure::FewFeatures { .. } => TrackingStatus::Lost,
-            EstimationFailure::FewMatches { .. } => TrackingStatus::FewMatches,
-            _ => TrackingStatus::Degenerate,
-        };
-        Self {
-            motion: Motion::identity(),
-            status,
-            num_features,
-            num_matches,
-            num_inliers: 0,
-            rms_error: f64::NAN,
-            reason: failure.to_string(),
-            failure: Some(failure),
-            mean_flow: f64::NAN,
-            reference_frame: 0,
-            points: Vec::new(),
-            disparity_offset: 0.0,
-            covariance: None,
-            check: SelfCheck::default(),
-        }
-    }
+/// The motion stage: the estimator's parameters and the geometry it works in.
+#[derive(Debug, Clone)]
+pub(super) struct Estimate {
+    params: MotionParams,
+    /// `temporal.scale_aware`.
+    scale_aware: bool,
+    g: RectifiedStereo,
 }
 
-impl Frontend {
-    /// Motion between two processed frames, in the rectified left frame, with diagnostics,
-    /// from matching their descriptors.
-    pub(super) fn estimate(
-        &mut self,
-        reference: &FrameData,
-        current: &FrameData,
-        prior: Option<&Isometry3<f64>>,
-    ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
-        self.estimate_from(reference, current, prior, None)
+impl Estimate {
+    pub(super) fn new(params: MotionParams, scale_aware: bool, g: RectifiedStereo) -> Self {
+        Self {
+            params,
+            scale_aware,
+            g,
+        }
     }
 
-    /// As [`Frontend::estimate`], or from `tracked` when given: the correspondences
-    /// [`Frontend::track`] found and their `estimate_motion` (on the same parameters and
-    /// prior, so the same result as here).
-    pub(super) fn estimate_from(
-        &mut self,
+    /// The motion of the tracks alone (`None` with fewer than three times
+    /// `motion.min_inliers` of them), as [`Estimate::run`] computes it from them.
+    pub(super) fn from_tracks(
+        &self,
+        corrs: &[Correspondence],
+        prior: &Isometry3<f64>,
+    ) -> Option<Result<MotionEstimate>> {
+        (corrs.len() >= 3 * self.params.min_inliers)
+            .then(|| estimate_motion(&self.g, corrs, &self.params, Some(prior)))
+    }
+
+    /// Motion between two processed frames, in the rectified left frame, with diagnostics:
+    /// from `tracked` when given (the correspondences [`Track::track`] found and their
+    /// `estimate_motion`, on the same parameters and prior, so the same result as here), else
+    /// from matching the frames' descriptors with `track`. `prepare` converts the result to
+    /// the physical left camera.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn run(
+        &self,
+        prepare: &Prepare,
+        track: &mut Track,
+        pool: Option<&Workers>,
         reference: &FrameData,
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
         tracked: Option<(Vec<Correspondence>, Result<MotionEstimate>)>,
     ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
-        let mp = self.params.motion;
+        let mp = self.params;
         let nf = current.feats.len();
         if nf < mp.min_inliers || reference.feats.len() < mp.min_inliers {
             let which = if nf < mp.min_inliers {
@@ -82,12 +78,12 @@ impl Frontend {
             return Ok((None, PoseEstimate::failed(failure, nf, 0)));
         }
         let was_tracked = tracked.is_some();
-        let scale_aware = self.params.temporal.scale_aware;
+        let scale_aware = self.scale_aware;
         let (mut corrs, computed) = match tracked {
             Some((c, m)) => (c, Some(m)),
             None => {
                 let scale_motion = if scale_aware { prior } else { None };
-                let c = self.correspondences(reference, current, prior, scale_motion)?;
+                let c = track.correspondences(pool, reference, current, prior, scale_motion)?;
                 (c, None)
             }
         };
@@ -100,17 +96,16 @@ impl Frontend {
         }
         let mut result = match computed {
             Some(r) => r,
-            None => estimate_motion(&self.rect.geometry, &corrs, &mp, prior),
+            None => estimate_motion(&self.g, &corrs, &mp, prior),
         };
         if scale_aware && !was_tracked {
             // Second pass: refine every match again with the scale change the first estimate
             // predicts, then re-estimate from there.
             if let Ok(first) = &result {
                 let m = first.motion;
-                let again = self.correspondences(reference, current, Some(&m), Some(&m))?;
+                let again = track.correspondences(pool, reference, current, Some(&m), Some(&m))?;
                 if again.len() >= mp.min_inliers {
-                    if let Ok(second) = estimate_motion(&self.rect.geometry, &again, &mp, Some(&m))
-                    {
+                    if let Ok(second) = estimate_motion(&self.g, &again, &mp, Some(&m)) {
                         corrs = again;
                         result = Ok(second);
                     }
@@ -119,7 +114,7 @@ impl Frontend {
         }
         match result {
             Ok(est) => {
-                let motion = self.rect.motion_to_physical(&est.motion);
+                let motion = prepare.motion_to_physical(&est.motion);
                 let flows = corrs
                     .iter()
                     .zip(&est.inliers)
@@ -141,14 +136,14 @@ impl Frontend {
                     mean_flow,
                     reference_frame: 0,
                     disparity_offset: est.disparity_offset,
-                    covariance: est.covariance.map(|c| self.rect.covariance_to_physical(&c)),
+                    covariance: est.covariance.map(|c| prepare.covariance_to_physical(&c)),
                     check: SelfCheck::default(),
                     points: corrs
                         .iter()
                         .zip(&est.inliers)
                         .filter(|(_, &k)| k)
                         .map(|(c, _)| {
-                            let p = self.rect.point_to_physical(&c.p_cur);
+                            let p = prepare.point_to_physical(&c.p_cur);
                             [p.x, p.y, p.z]
                         })
                         .collect(),

@@ -1,157 +1,111 @@
-//! The per-pair stage's state: the rectifier, detector, matcher and refiner with their
-//! reusable buffers, and the frame (rectified pair, stereo features, descriptors) kept as the
-//! reference for the next one. Checks each pair's size, rectifies and pre-processes it; the
-//! stereo, tracking, motion and calibration steps are in the sibling modules.
+//! The per-pair front end: the stages a stereo pair goes through, each a small type that owns
+//! its state and scratch (`Prepare`: size check, rectification, pre-processing; `Detect`:
+//! Harris corners and their selection; `Stereo`: NCC row matching, Lucas-Kanade sub-pixel
+//! disparity, triangulation; `Track`: temporal correspondences; `Estimate`: the motion;
+//! `HealthCheck`: the calibration check of the first pair), called in the paper's order, with
+//! the worker pool they share.
 
-use nalgebra::Vector3;
+use std::sync::Arc;
 
-use crate::camera::StereoRig;
-use crate::error::{Error, Result};
-use crate::harris::{Buckets, Corner, HarrisDetector, HarrisParams};
-use crate::image::{GrayImage, ImageView};
-use crate::lk::LkRefiner;
-use crate::motion::StereoObs;
-use crate::ncc::{MatchScratch, StereoMatcher};
-use crate::par::Workers;
+use nalgebra::Isometry3;
+
+use super::calibration::{CalibrationHealth, HealthCheck};
+use super::detect::Detect;
+use super::estimate::Estimate;
+use super::frame::FrameData;
+use super::prepare::Prepare;
+use super::result::PoseEstimate;
+use super::stereo::Stereo;
+use super::track::Track;
+use crate::base::error::{Error, Result};
+use crate::base::image::ImageView;
+use crate::base::par::{join_in, Workers};
+use crate::geometry::camera::StereoRig;
+use crate::geometry::{Correspondence, RectifiedStereo};
+use crate::motion::MotionEstimate;
 use crate::params::Params;
-use crate::preprocess::{equalize_histogram_into, gaussian_blur_into};
-use crate::rectify::{RectifiedStereo, Rectifier};
-use crate::temporal::GridIndex;
 
-/// A feature with a stereo match: anchor pixel in the rectified left image, sub-pixel right
-/// column, 3-D point in the rectified left frame.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct StereoFeature {
-    pub(super) obs: StereoObs,
-    pub(super) p: Vector3<f64>,
-}
-
-/// One processed stereo frame, kept as the reference for the next.
-#[derive(Debug, Clone, Default)]
-pub(super) struct FrameData {
-    pub(super) left: GrayImage,
-    pub(super) right: GrayImage,
-    pub(super) feats: Vec<StereoFeature>,
-    pub(super) desc: Vec<f32>,
-}
-
-/// Scratch space of the per-feature stereo step (one per thread).
-#[derive(Debug, Clone, Default)]
-pub(super) struct StereoScratch {
-    pub(super) matcher: MatchScratch,
-    pub(super) lk: Option<LkRefiner>,
-    /// LK for tracks started from a predicted position (wider `max_shift`).
-    pub(super) lk_track: Option<LkRefiner>,
-    pub(super) desc: Vec<f32>,
-}
-
-/// Chunk length for splitting `n` features over `pool`: at least 16 features a chunk
-/// ([`Workers::chunk_len`]).
-pub(super) fn par_chunk_len(n: usize, pool: &Workers) -> usize {
-    pool.chunk_len(n, 16)
-}
-
-/// Per-frame processing with reusable stage buffers.
+/// The stages of one pair, with the parameters resolved for the rig.
 #[derive(Debug, Clone)]
 pub(super) struct Frontend {
-    pub(super) params: Params,
-    pub(super) rect: Rectifier,
-    pub(super) harris: HarrisDetector,
-    pub(super) stereo: StereoMatcher,
-    pub(super) lk: LkRefiner,
-    pub(super) corners: Vec<Corner>,
-    pub(super) grid: GridIndex,
-    /// Tracked features per detection bucket, and corners added to it (scratch).
-    pub(super) bucket_count: Vec<usize>,
-    pub(super) bucket_new: Vec<usize>,
-    /// The disparities of a pair's features per detection bucket (scratch of
-    /// [`super::stereo::LocalDisparities`]).
-    pub(super) disp_cells: Vec<(f32, f32, u32)>,
-    /// Corners that are not seeds (scratch of `seeds_first`).
-    pub(super) corners_rest: Vec<Corner>,
-    pub(super) scratch_img: GrayImage,
-    pub(super) scratch: StereoScratch,
-    /// One per chunk of the parallel stereo and tracking steps (kept from frame to frame).
-    pub(super) chunk_scratch: Vec<StereoScratch>,
-    /// One per thread of the parallel matching of new corners (kept from frame to frame).
-    pub(super) match_workers: Vec<super::stereo::MatchWorker>,
+    params: Params,
+    prepare: Prepare,
+    detect: Detect,
+    stereo: Stereo,
+    track: Track,
+    estimate: Estimate,
+    health: HealthCheck,
     /// Worker pool when `params.threads != 1`.
-    pub(super) pool: Option<std::sync::Arc<Workers>>,
+    pool: Option<Arc<Workers>>,
+}
+
+/// What the front end found in a pair that follows a reference.
+pub(super) struct FrontResult {
+    /// The tracks' correspondences and their motion, when tracking held.
+    pub(super) tracked: Option<(Vec<Correspondence>, Result<MotionEstimate>)>,
+    /// Whether new corners were searched at narrowed disparities first.
+    pub(super) narrowed: bool,
 }
 
 impl Frontend {
     pub(super) fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
         params.validate()?;
-        let rect = Rectifier::new(rig)?;
+        let prepare = Prepare::new(rig, params.preprocess)?;
+        let g = prepare.geometry();
         // Every pixel range the user left open follows from the rectified rig.
-        let params = &params.resolve(&rect.geometry);
+        let params = params.resolve(&g);
+        let detect = Detect::new(params.harris, params.temporal.new_per_bucket, &g)?;
+        let track = Track::new(
+            params.temporal,
+            params.lk,
+            params.stereo.min_score,
+            g,
+            detect.buckets(),
+            params.harris.max_per_bucket,
+        );
         Ok(Self {
-            params: *params,
-            rect,
-            // Patches are anchored at integer pixels and LK gives the sub-pixel correspondences,
-            // so the detector's own sub-pixel refinement would be unused work.
-            harris: HarrisDetector::new(HarrisParams {
-                subpixel: false,
-                ..params.harris
-            })?,
-            stereo: StereoMatcher::new(params.stereo)?,
-            lk: LkRefiner::new(params.lk),
-            corners: Vec::new(),
-            grid: GridIndex::default(),
-            bucket_count: Vec::new(),
-            bucket_new: Vec::new(),
-            disp_cells: Vec::new(),
-            corners_rest: Vec::new(),
-            scratch_img: GrayImage::default(),
-            scratch: StereoScratch::default(),
-            chunk_scratch: Vec::new(),
-            match_workers: Vec::new(),
+            prepare,
+            stereo: Stereo::new(params.stereo, params.lk, params.temporal.radius, g)?,
+            detect,
+            track,
+            estimate: Estimate::new(params.motion, params.temporal.scale_aware, g),
+            health: HealthCheck::new(
+                params.lk,
+                g,
+                params.stereo.max_disparity,
+                params.stereo.min_score,
+            ),
             pool: match params.threads {
                 1 => None,
                 // 0: one thread per available core.
-                n => Some(std::sync::Arc::new(
+                n => Some(Arc::new(
                     Workers::new(n).map_err(|e| Error::param("threads", e.to_string()))?,
                 )),
             },
+            params,
         })
     }
 
-    /// The detection buckets of the rectified images.
-    pub(super) fn buckets(&self) -> Buckets {
-        let g = self.rect.geometry;
-        let size = self.params.harris.bucket_size_for(g.width, g.height);
-        Buckets::new(size, g.width, g.height)
+    /// The parameters in use, every pixel range resolved for the rig.
+    pub(super) fn params(&self) -> &Params {
+        &self.params
     }
 
+    /// The rectified geometry the pipeline works in.
     pub(super) fn geometry(&self) -> RectifiedStereo {
-        self.rect.geometry
+        self.prepare.geometry()
     }
 
-    pub(super) fn check_size(&self, img: &ImageView<'_>, which: &str) -> Result<()> {
-        let g = &self.rect.geometry;
-        if img.width() != g.width || img.height() != g.height {
-            return Err(Error::InvalidImage(format!(
-                "{which} image is {}x{} but the calibration says {}x{}",
-                img.width(),
-                img.height(),
-                g.width,
-                g.height
-            )));
-        }
-        Ok(())
+    /// A motion of the rectified left camera, for the physical left camera.
+    pub(super) fn motion_to_physical(&self, m: &Isometry3<f64>) -> Isometry3<f64> {
+        self.prepare.motion_to_physical(m)
     }
 
-    pub(super) fn preprocess(&mut self, img: &mut GrayImage) -> Result<()> {
-        let pp = self.params.preprocess;
-        if pp.equalize_histogram {
-            equalize_histogram_into(&img.view()?, &mut self.scratch_img);
-            std::mem::swap(img, &mut self.scratch_img);
+    /// Gets the pool's helpers up (they park between frames).
+    pub(super) fn wake(&self) {
+        if let Some(pool) = &self.pool {
+            pool.wake();
         }
-        if pp.denoise_sigma > 0.0 {
-            gaussian_blur_into(&img.view()?, pp.denoise_sigma, &mut self.scratch_img)?;
-            std::mem::swap(img, &mut self.scratch_img);
-        }
-        Ok(())
     }
 
     /// Rectifies, detects and stereo-matches one pair into `out`.
@@ -172,17 +126,299 @@ impl Frontend {
         right: &ImageView<'_>,
         out: &mut FrameData,
     ) -> Result<()> {
-        self.check_size(left, "left")?;
-        self.check_size(right, "right")?;
-        // The two warps are independent: side by side with more than one thread.
-        self.rect.rectify_into_in(
+        self.prepare.run(self.pool.as_deref(), left, right, out)
+    }
+
+    /// Forgets the features of the prepared pair `out` and detects and stereo-matches every
+    /// corner over the whole disparity range: seeded (see [`Frontend::match_detected`]), or,
+    /// when `exhaustive`, each corner searched over all of it from the start.
+    pub(super) fn redetect(&mut self, out: &mut FrameData, exhaustive: bool) -> Result<()> {
+        out.clear_features();
+        self.detect_and_match(out, None, exhaustive)
+    }
+
+    /// Detects corners in the prepared pair of `out` and stereo-matches them, appending to
+    /// `out.feats` (see [`Frontend::match_detected`]).
+    fn detect_and_match(
+        &mut self,
+        out: &mut FrameData,
+        range: Option<(usize, usize)>,
+        exhaustive: bool,
+    ) -> Result<()> {
+        self.detect.detect(self.pool.as_deref(), &out.left)?;
+        self.match_detected(out, range, exhaustive)
+    }
+
+    /// Stereo-matches the corners last detected in `out`'s pair, appending to `out.feats`.
+    /// Features already there (tracks) keep their buckets: corners in full buckets or within
+    /// the NMS radius of a track are not matched. Each corner is searched first at the
+    /// disparities of the features around it: the tracks, or, without tracks and unless
+    /// `exhaustive`, seeds (the first corner of every bucket, matched first over `range`).
+    fn match_detected(
+        &mut self,
+        out: &mut FrameData,
+        range: Option<(usize, usize)>,
+        exhaustive: bool,
+    ) -> Result<()> {
+        let buckets = self.detect.buckets();
+        let narrow = self.stereo.local_ranges(&buckets);
+        let mut around_tracks = false;
+        let mut seeds = 0;
+        if !out.feats.is_empty() {
+            self.detect.drop_occupied(&out.feats);
+            around_tracks = narrow && range.is_some();
+        } else if narrow && !exhaustive {
+            seeds = self.detect.seeds_first();
+        }
+        self.stereo.match_corners(
             self.pool.as_deref(),
+            out,
+            self.detect.corners(),
+            seeds,
+            buckets,
+            range,
+            around_tracks,
+        )
+    }
+
+    /// Fills `cur` from a pair that follows `reference`. With a motion prior and
+    /// `temporal.track`, the reference features are tracked first (and their motion
+    /// estimated) beside the detection of new corners, which then fill the buckets the tracks
+    /// leave free; the tracks' correspondences and motion are returned. Otherwise (or when
+    /// fewer than three times `motion.min_inliers` tracks survive) every corner is matched
+    /// anew. New corners are searched first at the disparities the tracks (or, without
+    /// tracking, the reference frame) show; the result says whether anything was narrowed
+    /// that way, so that a full search could find more.
+    pub(super) fn follow(
+        &mut self,
+        reference: &FrameData,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        cur: &mut FrameData,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Result<FrontResult> {
+        self.prepare(left, right, cur)?;
+        cur.clear_features();
+        let (Some(prior), true) = (prior, self.params.temporal.track) else {
+            let range = self.stereo.disparity_range(&reference.feats);
+            self.detect_and_match(cur, range, false)?;
+            return Ok(FrontResult {
+                tracked: None,
+                narrowed: range.is_some(),
+            });
+        };
+        // Tracking and detection read the same new pair and nothing of each other: side by
+        // side on the pool; only matching the new corners needs both. The tracks' motion
+        // needs nothing of the new corners: it is estimated as soon as they are tracked,
+        // while detection still runs (the same computation as in `Estimate::run`, so the same
+        // result), which leaves the matching of the new corners alone in the next step,
+        // split evenly over the pool.
+        let FrameData {
             left,
             right,
-            &mut out.left,
-            &mut out.right,
-        )?;
-        self.preprocess(&mut out.left)?;
-        self.preprocess(&mut out.right)
+            feats,
+            desc,
+        } = cur;
+        let (left, right) = (&*left, &*right);
+        let pool = self.pool.as_deref();
+        let (track, detect, estimate) = (&mut self.track, &mut self.detect, &self.estimate);
+        let (tracks, detected) = join_in(
+            pool,
+            || {
+                let corrs = track.track(pool, reference, [left, right], feats, desc, prior)?;
+                let motion = estimate.from_tracks(&corrs, prior);
+                Ok::<_, Error>(motion.map(|m| (corrs, m)))
+            },
+            || detect.detect(pool, left),
+        );
+        let tracks = tracks?;
+        detected?;
+        let tracked = tracks.is_some();
+        if !tracked {
+            cur.clear_features();
+        }
+        let range = if tracked {
+            self.stereo.disparity_range(&cur.feats)
+        } else {
+            self.stereo.disparity_range(&reference.feats)
+        };
+        self.match_detected(cur, range, false)?;
+        Ok(FrontResult {
+            tracked: tracks,
+            narrowed: true,
+        })
+    }
+
+    /// Motion between two processed frames, in the rectified left frame, with diagnostics,
+    /// from matching their descriptors.
+    pub(super) fn estimate(
+        &mut self,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
+        self.estimate_from(reference, current, prior, None)
+    }
+
+    /// As [`Frontend::estimate`], or from `tracked` when given (see [`Estimate::run`]).
+    pub(super) fn estimate_from(
+        &mut self,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+        tracked: Option<(Vec<Correspondence>, Result<MotionEstimate>)>,
+    ) -> Result<(Option<Isometry3<f64>>, PoseEstimate)> {
+        self.estimate.run(
+            &self.prepare,
+            &mut self.track,
+            self.pool.as_deref(),
+            reference,
+            current,
+            prior,
+            tracked,
+        )
+    }
+
+    /// The checks of a run's first pair (`left`, `right` as given, `frame` processed from
+    /// them): how well the calibration fits ([`HealthCheck::measure`]), then the hypothesis
+    /// that the images are swapped. A toed-in rig warps each image by its own camera's
+    /// rectification, so swapped inputs are not simply negative disparities (measured on the
+    /// demo's rig: 35 % negative, rows within 0.3 px, but only 61 of 229 corners matched);
+    /// they are recognised by fitting much better once the two are exchanged. Costs one more
+    /// pair, once per run.
+    pub(super) fn first_pair_check(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        frame: &FrameData,
+    ) -> Result<CalibrationHealth> {
+        let given = self
+            .health
+            .measure(self.stereo.matcher(), self.detect.corners(), frame)?;
+        let mut exchanged = FrameData::default();
+        self.process(right, left, &mut exchanged)?;
+        // An error here says the exchanged order looks swapped: the given one is right.
+        let again = self
+            .health
+            .measure(self.stereo.matcher(), self.detect.corners(), &exchanged);
+        if let Ok(h) = again {
+            // Matched fractions, as the two orders sample different corners. Correct input
+            // scores the other way round: as given 0.59, exchanged 0.27 on the demo's rig.
+            let frac = |c: &CalibrationHealth| c.matches as f64 / c.sampled.max(1) as f64;
+            if h.warning.is_none() && h.matches >= 20 && frac(&h) >= 1.5 * frac(&given) {
+                return Err(Error::InvalidInput(format!(
+                    "left and right look swapped: with the images exchanged {} of {} corners \
+                     match on their rows, as given only {} of {}; swap the left and right images \
+                     (--left and --right)",
+                    h.matches, h.sampled, given.matches, given.sampled
+                )));
+            }
+        }
+        Ok(given)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::frame::StereoFeature;
+
+    /// Disparity errors (px) of `feats` against the rendered truth of scenario `name`'s first
+    /// pair: the distance of each feature's disparity from the span of true disparities across
+    /// its matching patch (rays through a 5x5 grid over it traced into the scene), so that a
+    /// corner on an occluding edge may take either side's depth.
+    fn disparity_errors(name: &str, fe: &Frontend, feats: &[StereoFeature]) -> Vec<f64> {
+        let (scene, t_s_l) = crate::synth::scenarios::first_frame_truth(name).unwrap();
+        let g = fe.geometry();
+        let r = fe.params().stereo.radius as f64;
+        let r_l_rect =
+            t_s_l.rotation.to_rotation_matrix().into_inner() * fe.prepare.r_rect_left().transpose();
+        feats
+            .iter()
+            .map(|f| {
+                let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+                for j in 0..25 {
+                    let (u, v) = (
+                        f.obs.u + r * ((j % 5) as f64 / 2.0 - 1.0),
+                        f.obs.v + r * ((j / 5) as f64 / 2.0 - 1.0),
+                    );
+                    let ray_rect =
+                        nalgebra::Vector3::new((u - g.cx) / g.fx, (v - g.cy) / g.fy, 1.0);
+                    let ray = r_l_rect * ray_rect;
+                    let t = scene.distance(&t_s_l.translation.vector, &ray);
+                    // t along a ray with unit rectified z: the rectified depth itself.
+                    let d = g.disparity_at(t);
+                    (lo, hi) = (lo.min(d), hi.max(d));
+                }
+                let d = f.obs.u - f.obs.ur;
+                (lo - d).max(d - hi).max(0.0)
+            })
+            .collect()
+    }
+
+    /// Seeded matching against every corner searched over the whole range, on the first
+    /// pair of each rendered rig, both against the rendered truth. Measured (features, of
+    /// them more than 3 px from the truth):
+    ///
+    /// | rig | exhaustive | seeded | same corner, other disparity |
+    /// | --- | --- | --- | --- |
+    /// | paper | 276, 43 | 303, 48 | 0 |
+    /// | car | 510, 2 | 512, 1 | 1: exhaustive 69 px off, seeded 0.5 |
+    /// | handheld | 528, 1 | 572, 0 | 1: exhaustive 68 px off, seeded 0.1 |
+    /// | wide | 309, 6 | 333, 7 | 0 |
+    ///
+    /// A narrower span lets the uniqueness test pass where a far repeat of the texture failed
+    /// it, hence the extra features; they are as often right as the rest. (The paper rig's
+    /// misses are near-field gravel: its disparity changes by about 1 px a row there, so a
+    /// square patch is sheared by some 10 px between the two images.)
+    #[test]
+    fn seeded_matching_agrees_with_the_exhaustive_search() {
+        for (name, seq) in [
+            ("paper", crate::synth::scenarios::paper_rover(1)),
+            ("car", crate::synth::scenarios::car(1)),
+            ("handheld", crate::synth::scenarios::handheld(1)),
+            ("wide", crate::synth::scenarios::wide_baseline(1)),
+        ] {
+            let mut fe = Frontend::new(&seq.rig, &Params::default()).unwrap();
+            let (l, r) = (seq.left[0].view().unwrap(), seq.right[0].view().unwrap());
+            let mut out = FrameData::default();
+            fe.prepare(&l, &r, &mut out).unwrap();
+            fe.redetect(&mut out, true).unwrap();
+            let all = out.feats.clone();
+            fe.redetect(&mut out, false).unwrap();
+            let seeded = out.feats.clone();
+            let key = |f: &StereoFeature| (f.obs.u as i64, f.obs.v as i64);
+            let mut both = 0;
+            for f in &seeded {
+                let Some(e) = all.iter().find(|e| key(e) == key(f)) else {
+                    continue;
+                };
+                both += 1;
+                if (e.obs.ur - f.obs.ur).abs() > 1e-3 {
+                    let err = disparity_errors(name, &fe, &[*e, *f]);
+                    assert!(err[1] <= err[0].min(3.0), "{name} at {:?}: {err:?}", key(f));
+                }
+            }
+            let gross = |v: &[StereoFeature]| {
+                let e = disparity_errors(name, &fe, v);
+                e.iter().filter(|&&e| e > 3.0).count() as f64 / e.len() as f64
+            };
+            let (g_all, g_seeded) = (gross(&all), gross(&seeded));
+            eprintln!(
+                "{name}: exhaustive {} ({:.1} % off), seeded {} ({:.1} % off), {both} in both",
+                all.len(),
+                100.0 * g_all,
+                seeded.len(),
+                100.0 * g_seeded
+            );
+            assert!(all.len() >= 250, "{name}: {}", all.len());
+            assert!(seeded.len() >= all.len(), "{name}: {}", seeded.len());
+            assert!(
+                both * 100 >= all.len() * 99,
+                "{name}: {both} of {}",
+                all.len()
+            );
+            assert!(g_seeded <= g_all + 0.01, "{name}: {g_seeded} vs {g_all}");
+        }
     }
 }

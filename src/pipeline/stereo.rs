@@ -1,21 +1,20 @@
-//! Detection and stereo matching of one rectified pair: Harris corners (only in the buckets
-//! the tracks leave free), NCC along the rows within the disparities the features around each
+//! Stereo matching of the detected corners of one rectified pair (the paper's left-right
+//! correlation along rows): NCC along the rows within the disparities the features around each
 //! corner show (the tracks, or without tracks one seed corner per bucket matched first; a best
 //! score on the border of that span is searched again over the whole range), then
 //! Lucas-Kanade along the row for the sub-pixel disparity, triangulation (Z = f·b/d) and the
 //! feature's descriptor.
 
-use super::frontend::{FrameData, Frontend, StereoFeature, StereoScratch};
-use crate::error::Result;
-use crate::harris::{Buckets, Corner, HarrisDetector};
-use crate::image::{GrayImage, ImageView};
-use crate::lk::LkRefiner;
-use crate::motion::StereoObs;
-use crate::ncc::StereoMatcher;
-use crate::par::Workers;
-use crate::rectify::RectifiedStereo;
-use crate::temporal::patch_descriptor;
-use crate::triangulate::triangulate;
+use super::frame::{FrameData, StereoFeature};
+use crate::base::error::Result;
+use crate::base::image::{GrayImage, ImageView};
+use crate::base::par::Workers;
+use crate::features::harris::{Buckets, Corner};
+use crate::features::lk::{LkParams, LkRefiner};
+use crate::features::ncc::{MatchScratch, StereoMatcher, StereoParams};
+use crate::features::temporal::patch_descriptor;
+use crate::geometry::triangulate::triangulate;
+use crate::geometry::{RectifiedStereo, StereoObs};
 
 /// What the per-feature stereo step reads: the matcher and the rectified pair.
 struct StereoCtx<'a> {
@@ -26,11 +25,21 @@ struct StereoCtx<'a> {
     right: ImageView<'a>,
     radius: usize,
     min_score: f32,
-    lk: crate::lk::LkParams,
+    lk: LkParams,
     /// Disparities searched first (see [`StereoMatcher::match_point_in`]); `None`: all.
     range: Option<(usize, usize)>,
     /// The disparities around each corner, narrowing `range` further where known.
     local: Option<LocalDisparities<'a>>,
+}
+
+/// Scratch space of the per-feature stereo and tracking steps (one per thread).
+#[derive(Debug, Clone, Default)]
+pub(super) struct StereoScratch {
+    pub(super) matcher: MatchScratch,
+    pub(super) lk: Option<LkRefiner>,
+    /// LK for tracks started from a predicted position (wider `max_shift`).
+    pub(super) lk_track: Option<LkRefiner>,
+    pub(super) desc: Vec<f32>,
 }
 
 /// Corners a thread takes at a time when matching on the pool: a few tens of microseconds of
@@ -41,7 +50,7 @@ const MATCH_BLOCK: usize = 8;
 /// One thread's share of matching on the pool: its scratch, the features it matched, and the
 /// pieces they came from (piece index, features), in the order it took them.
 #[derive(Debug, Clone, Default)]
-pub(super) struct MatchWorker {
+struct MatchWorker {
     scratch: StereoScratch,
     feats: Vec<StereoFeature>,
     desc: Vec<f32>,
@@ -97,7 +106,7 @@ impl StereoCtx<'_> {
 /// per detection bucket: a new corner is most likely at a depth its neighbours show (a road's
 /// disparity follows the row, a wall's is nearly constant), so it is searched first at the
 /// span of the features in its bucket and the eight around it.
-pub(super) struct LocalDisparities<'a> {
+struct LocalDisparities<'a> {
     buckets: Buckets,
     /// (smallest, largest disparity, features) per bucket.
     cells: &'a [(f32, f32, u32)],
@@ -110,7 +119,7 @@ impl LocalDisparities<'_> {
     const MIN_FEATURES: u32 = 3;
     /// The span is widened by this factor on either side (and by `pad`): the neighbours'
     /// disparities are measured in this very pair, so only the scene's depth steps between
-    /// them are unknown, not the motion (the frame-wide span of [`Frontend::disparity_range`],
+    /// them are unknown, not the motion (the frame-wide span of [`Stereo::disparity_range`],
     /// from the reference frame, is widened by half). A corner beyond it is still found: its
     /// best score lies on the border, and the whole range is searched then.
     const WIDEN: f32 = 1.25;
@@ -197,18 +206,6 @@ impl StereoCtx<'_> {
     }
 }
 
-/// Harris corners of the rectified left image of the pair into `corners`: independent of the
-/// tracks, so that it can run beside tracking.
-pub(super) fn detect_prepared(
-    harris: &mut HarrisDetector,
-    corners: &mut Vec<Corner>,
-    pool: Option<&Workers>,
-    left: &GrayImage,
-) -> Result<()> {
-    harris.detect_into_in(pool, &left.view()?, corners);
-    Ok(())
-}
-
 /// A stereo feature anchored at the whole pixel `(x, y)` of the left image: Lucas-Kanade along
 /// the row of the right image from `xr0`, ZNCC at least `min_score`, triangulated, and its
 /// (2r+1)² descriptor written to `desc`.
@@ -242,14 +239,45 @@ pub(super) fn anchored_feature(
     })
 }
 
-impl Frontend {
-    /// Forgets the features of the prepared pair `out` and detects and stereo-matches every
-    /// corner over the whole disparity range: seeded (see [`Frontend::match_detected`]), or,
-    /// when `exhaustive`, each corner searched over all of it from the start.
-    pub(super) fn redetect(&mut self, out: &mut FrameData, exhaustive: bool) -> Result<()> {
-        out.feats.clear();
-        out.desc.clear();
-        self.detect_and_match(out, None, exhaustive)
+/// Stereo matching of detected corners, with the matcher and its scratch, the per-thread
+/// workers and the per-bucket disparities.
+#[derive(Debug, Clone)]
+pub(super) struct Stereo {
+    matcher: StereoMatcher,
+    params: StereoParams,
+    lk: LkParams,
+    /// Descriptor radius (`temporal.radius`).
+    desc_radius: usize,
+    g: RectifiedStereo,
+    scratch: StereoScratch,
+    /// One per thread of the parallel matching (kept from frame to frame).
+    workers: Vec<MatchWorker>,
+    /// The disparities of a pair's features per detection bucket (of [`LocalDisparities`]).
+    disp_cells: Vec<(f32, f32, u32)>,
+}
+
+impl Stereo {
+    pub(super) fn new(
+        params: StereoParams,
+        lk: LkParams,
+        desc_radius: usize,
+        g: RectifiedStereo,
+    ) -> Result<Self> {
+        Ok(Self {
+            matcher: StereoMatcher::new(params)?,
+            params,
+            lk,
+            desc_radius,
+            g,
+            scratch: StereoScratch::default(),
+            workers: Vec::new(),
+            disp_cells: Vec::new(),
+        })
+    }
+
+    /// The row matcher (the calibration check searches with it too).
+    pub(super) fn matcher(&self) -> &StereoMatcher {
+        &self.matcher
     }
 
     /// The disparities new corners are searched at first, from `feats` (the frame's tracks,
@@ -267,56 +295,38 @@ impl Frontend {
             lo = lo.min(d);
             hi = hi.max(d);
         }
-        let pad = (2 * self.params.stereo.radius + 1) as f64;
+        let pad = (2 * self.params.radius + 1) as f64;
         Some((
             (lo / 1.5 - pad).max(0.0).floor() as usize,
             (hi * 1.5 + pad).ceil() as usize,
         ))
     }
 
-    /// Detects corners in the prepared pair of `out` and stereo-matches them, appending to
-    /// `out.feats`. Features already there (tracks) keep their buckets: corners in full buckets
-    /// or within the NMS radius of a track are not matched again.
-    pub(super) fn detect_and_match(
-        &mut self,
-        out: &mut FrameData,
-        range: Option<(usize, usize)>,
-        exhaustive: bool,
-    ) -> Result<()> {
-        detect_prepared(
-            &mut self.harris,
-            &mut self.corners,
-            self.pool.as_deref(),
-            &out.left,
-        )?;
-        self.match_detected(out, range, exhaustive)
+    /// Whether corners are searched first at the disparities of the features around them.
+    pub(super) fn local_ranges(&self, buckets: &Buckets) -> bool {
+        buckets.len() > 1 && self.params.local_ranges
     }
 
-    /// Stereo-matches the corners [`detect_prepared`] found in `out`'s pair, as
-    /// [`Frontend::detect_and_match`] does. Each corner is searched first at the disparities
-    /// of the features around it (see [`LocalDisparities`]): the tracks already in `out`, or,
-    /// without tracks and unless `exhaustive`, seeds: the first corner of every bucket,
-    /// matched first over `range`.
-    pub(super) fn match_detected(
+    /// Stereo-matches `corners` in `out`'s pair, appending to `out.feats`: the first `seeds`
+    /// over `range` first, then the rest, each searched first at the disparities of the
+    /// features around it (see [`LocalDisparities`]): the tracks already in `out` when
+    /// `around_tracks`, else the seeds once matched.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn match_corners(
         &mut self,
+        pool: Option<&Workers>,
         out: &mut FrameData,
+        corners: &[Corner],
+        seeds: usize,
+        buckets: Buckets,
         range: Option<(usize, usize)>,
-        exhaustive: bool,
+        around_tracks: bool,
     ) -> Result<()> {
-        let g = self.rect.geometry;
-        let buckets = self.buckets();
-        let narrow = buckets.len() > 1 && self.params.stereo.local_ranges;
         // Whether `disp_cells` holds this pair's features (the tracks now, or the seeds below).
         let mut cells_filled = false;
-        let mut seeds = 0;
-        if !out.feats.is_empty() {
-            self.drop_occupied(&out.feats);
-            if narrow && range.is_some() {
-                LocalDisparities::fill(&buckets, &out.feats, &mut self.disp_cells);
-                cells_filled = true;
-            }
-        } else if narrow && !exhaustive {
-            seeds = self.seeds_first(&buckets);
+        if around_tracks {
+            LocalDisparities::fill(&buckets, &out.feats, &mut self.disp_cells);
+            cells_filled = true;
         }
         let FrameData {
             feats,
@@ -327,25 +337,24 @@ impl Frontend {
         let (left, right) = (&*left, &*right);
         let (lv, rv) = (left.view()?, right.view()?);
         let mut ctx = StereoCtx {
-            g,
-            matcher: &self.stereo,
+            g: self.g,
+            matcher: &self.matcher,
             pair: [left, right],
             left: lv,
             right: rv,
-            radius: self.params.temporal.radius,
-            min_score: self.params.stereo.min_score,
-            lk: self.params.lk,
+            radius: self.desc_radius,
+            min_score: self.params.min_score,
+            lk: self.lk,
             range,
             local: None,
         };
-        let pool = self.pool.as_deref();
-        let pad = self.params.stereo.radius as f32;
+        let pad = self.params.radius as f32;
         if seeds > 0 {
             let first = feats.len();
             ctx.match_all(
-                &self.corners[..seeds],
+                &corners[..seeds],
                 &mut self.scratch,
-                &mut self.match_workers,
+                &mut self.workers,
                 pool,
                 feats,
                 desc,
@@ -361,89 +370,20 @@ impl Frontend {
             });
         }
         ctx.match_all(
-            &self.corners[seeds..],
+            &corners[seeds..],
             &mut self.scratch,
-            &mut self.match_workers,
+            &mut self.workers,
             pool,
             feats,
             desc,
         );
         Ok(())
     }
-
-    /// Moves the first corner of every bucket to the front of `self.corners` (the rest keep
-    /// their order) and returns how many there are.
-    fn seeds_first(&mut self, buckets: &Buckets) -> usize {
-        // `bucket_new` as scratch: 1 for the buckets that have their seed.
-        let seen = &mut self.bucket_new;
-        seen.clear();
-        seen.resize(buckets.len(), 0);
-        let rest = &mut self.corners_rest;
-        rest.clear();
-        let mut n = 0;
-        for i in 0..self.corners.len() {
-            let c = self.corners[i];
-            let b = buckets.of(c.x, c.y);
-            if seen[b] == 0 {
-                seen[b] = 1;
-                self.corners[n] = c;
-                n += 1;
-            } else {
-                rest.push(c);
-            }
-        }
-        self.corners.truncate(n);
-        self.corners.extend_from_slice(rest);
-        n
-    }
-
-    /// Removes from `self.corners` those whose bucket the tracks already fill, or that lie
-    /// within the NMS radius of a track (the same corner, already followed).
-    pub(super) fn drop_occupied(&mut self, tracks: &[StereoFeature]) {
-        let hp = self.params.harris;
-        let g = self.rect.geometry;
-        let near = hp.nms_radius.max(1) as f32;
-        let bucket = self.buckets();
-        self.bucket_count.clear();
-        self.bucket_count.resize(bucket.len(), 0);
-        for f in tracks {
-            self.bucket_count[bucket.of(f.obs.u as f32, f.obs.v as f32)] += 1;
-        }
-        let pos = |j: usize| (tracks[j].obs.u as f32, tracks[j].obs.v as f32);
-        self.grid.build(
-            (0..tracks.len()).map(pos),
-            g.width,
-            g.height,
-            (4.0 * near).max(8.0),
-        );
-        self.bucket_new.clear();
-        self.bucket_new.resize(bucket.len(), 0);
-        let new_cap = self.params.temporal.new_per_bucket;
-        let (grid, counts, added) = (&self.grid, &mut self.bucket_count, &mut self.bucket_new);
-        self.corners.retain(|c| {
-            let b = bucket.of(c.x, c.y);
-            if bucket.enabled() && (counts[b] >= hp.max_per_bucket || added[b] >= new_cap) {
-                return false;
-            }
-            let mut close = false;
-            grid.for_each_near(c.x, c.y, near, |j| {
-                let (x, y) = pos(j);
-                close |= (x - c.x).abs() <= near && (y - c.y).abs() <= near;
-            });
-            if close {
-                return false;
-            }
-            counts[b] += 1;
-            added[b] += 1;
-            true
-        });
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::params::Params;
 
     fn feature(u: f64, v: f64, d: f64) -> StereoFeature {
         StereoFeature {
@@ -476,126 +416,5 @@ mod tests {
         // Two buckets away from all three: too few neighbours, the frame-wide range.
         assert_eq!(local.range_at(260.0, 120.0, global), global);
         assert_eq!(local.range_at(430.0, 280.0, global), global);
-    }
-
-    #[test]
-    fn seeds_are_the_first_corner_of_each_bucket() {
-        let rig = crate::scenarios::car(1).rig;
-        let mut fe = Frontend::new(&rig, &Params::default()).unwrap();
-        let buckets = Buckets::new(10, 100, 100);
-        let corner = |x: f32, y: f32| Corner {
-            x,
-            y,
-            ix: x as u32,
-            iy: y as u32,
-            response: 1.0,
-        };
-        let xs = [(1.0, 1.0), (2.0, 2.0), (15.0, 1.0), (3.0, 3.0), (16.0, 2.0)];
-        fe.corners = xs.iter().map(|&(x, y)| corner(x, y)).collect();
-        assert_eq!(fe.seeds_first(&buckets), 2);
-        let order: Vec<_> = fe.corners.iter().map(|c| (c.x, c.y)).collect();
-        assert_eq!(
-            order,
-            [(1.0, 1.0), (15.0, 1.0), (2.0, 2.0), (3.0, 3.0), (16.0, 2.0)]
-        );
-    }
-
-    /// Disparity errors (px) of `feats` against the rendered truth of scenario `name`'s first
-    /// pair: the distance of each feature's disparity from the span of true disparities across
-    /// its matching patch (rays through a 5x5 grid over it traced into the scene), so that a
-    /// corner on an occluding edge may take either side's depth.
-    fn disparity_errors(name: &str, fe: &Frontend, feats: &[StereoFeature]) -> Vec<f64> {
-        let (scene, t_s_l) = crate::scenarios::first_frame_truth(name).unwrap();
-        let g = fe.rect.geometry;
-        let r = fe.params.stereo.radius as f64;
-        let r_l_rect =
-            t_s_l.rotation.to_rotation_matrix().into_inner() * fe.rect.r_rect_left.transpose();
-        feats
-            .iter()
-            .map(|f| {
-                let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-                for j in 0..25 {
-                    let (u, v) = (
-                        f.obs.u + r * ((j % 5) as f64 / 2.0 - 1.0),
-                        f.obs.v + r * ((j / 5) as f64 / 2.0 - 1.0),
-                    );
-                    let ray_rect =
-                        nalgebra::Vector3::new((u - g.cx) / g.fx, (v - g.cy) / g.fy, 1.0);
-                    let ray = r_l_rect * ray_rect;
-                    let t = scene.distance(&t_s_l.translation.vector, &ray);
-                    // t along a ray with unit rectified z: the rectified depth itself.
-                    let d = g.disparity_at(t);
-                    (lo, hi) = (lo.min(d), hi.max(d));
-                }
-                let d = f.obs.u - f.obs.ur;
-                (lo - d).max(d - hi).max(0.0)
-            })
-            .collect()
-    }
-
-    /// Seeded matching against every corner searched over the whole range, on the first
-    /// pair of each rendered rig, both against the rendered truth. Measured (features, of
-    /// them more than 3 px from the truth):
-    ///
-    /// | rig | exhaustive | seeded | same corner, other disparity |
-    /// | --- | --- | --- | --- |
-    /// | paper | 276, 43 | 303, 48 | 0 |
-    /// | car | 510, 2 | 512, 1 | 1: exhaustive 69 px off, seeded 0.5 |
-    /// | handheld | 528, 1 | 572, 0 | 1: exhaustive 68 px off, seeded 0.1 |
-    /// | wide | 309, 6 | 333, 7 | 0 |
-    ///
-    /// A narrower span lets the uniqueness test pass where a far repeat of the texture failed
-    /// it, hence the extra features; they are as often right as the rest. (The paper rig's
-    /// misses are near-field gravel: its disparity changes by about 1 px a row there, so a
-    /// square patch is sheared by some 10 px between the two images.)
-    #[test]
-    fn seeded_matching_agrees_with_the_exhaustive_search() {
-        for (name, seq) in [
-            ("paper", crate::scenarios::paper_rover(1)),
-            ("car", crate::scenarios::car(1)),
-            ("handheld", crate::scenarios::handheld(1)),
-            ("wide", crate::scenarios::wide_baseline(1)),
-        ] {
-            let mut fe = Frontend::new(&seq.rig, &Params::default()).unwrap();
-            let (l, r) = (seq.left[0].view().unwrap(), seq.right[0].view().unwrap());
-            let mut out = FrameData::default();
-            fe.prepare(&l, &r, &mut out).unwrap();
-            fe.redetect(&mut out, true).unwrap();
-            let all = out.feats.clone();
-            fe.redetect(&mut out, false).unwrap();
-            let seeded = out.feats.clone();
-            let key = |f: &StereoFeature| (f.obs.u as i64, f.obs.v as i64);
-            let mut both = 0;
-            for f in &seeded {
-                let Some(e) = all.iter().find(|e| key(e) == key(f)) else {
-                    continue;
-                };
-                both += 1;
-                if (e.obs.ur - f.obs.ur).abs() > 1e-3 {
-                    let err = disparity_errors(name, &fe, &[*e, *f]);
-                    assert!(err[1] <= err[0].min(3.0), "{name} at {:?}: {err:?}", key(f));
-                }
-            }
-            let gross = |v: &[StereoFeature]| {
-                let e = disparity_errors(name, &fe, v);
-                e.iter().filter(|&&e| e > 3.0).count() as f64 / e.len() as f64
-            };
-            let (g_all, g_seeded) = (gross(&all), gross(&seeded));
-            eprintln!(
-                "{name}: exhaustive {} ({:.1} % off), seeded {} ({:.1} % off), {both} in both",
-                all.len(),
-                100.0 * g_all,
-                seeded.len(),
-                100.0 * g_seeded
-            );
-            assert!(all.len() >= 250, "{name}: {}", all.len());
-            assert!(seeded.len() >= all.len(), "{name}: {}", seeded.len());
-            assert!(
-                both * 100 >= all.len() * 99,
-                "{name}: {both} of {}",
-                all.len()
-            );
-            assert!(g_seeded <= g_all + 0.01, "{name}: {g_seeded} vs {g_all}");
-        }
     }
 }

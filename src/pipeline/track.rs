@@ -6,15 +6,16 @@
 
 use nalgebra::Isometry3;
 
-use super::frontend::{par_chunk_len, FrameData, Frontend, StereoFeature, StereoScratch};
-use super::stereo::anchored_feature;
-use crate::error::Result;
-use crate::image::{GrayImage, ImageView};
-use crate::lk::LkRefiner;
-use crate::motion::{Correspondence, StereoObs};
-use crate::rectify::RectifiedStereo;
-use crate::temporal::match_descriptors_in;
-use crate::triangulate::{project_stereo, triangulate};
+use super::frame::{FrameData, StereoFeature};
+use super::stereo::{anchored_feature, StereoScratch};
+use crate::base::error::Result;
+use crate::base::image::{GrayImage, ImageView};
+use crate::base::par::Workers;
+use crate::features::harris::Buckets;
+use crate::features::lk::{LkParams, LkRefiner};
+use crate::features::temporal::{match_descriptors_in, GridIndex, TemporalParams};
+use crate::geometry::triangulate::{project_stereo, triangulate};
+use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 
 /// Sub-pixel correspondence of the reference feature `rf` in the current pair, `imgs` =
 /// [reference left, reference right, current left, current right]: Lucas-Kanade from `init`
@@ -24,7 +25,7 @@ use crate::triangulate::{project_stereo, triangulate};
 fn refine_correspondence(
     lk: &mut LkRefiner,
     g: &RectifiedStereo,
-    tp: &crate::temporal::TemporalParams,
+    tp: &TemporalParams,
     rf: &StereoFeature,
     (u0, v0, d0): (f32, f32, f32),
     scale: f32,
@@ -73,21 +74,21 @@ struct TrackChunk {
 /// What tracking reads: the geometry, the prior and the four images.
 struct TrackCtx<'a> {
     g: RectifiedStereo,
-    tp: crate::temporal::TemporalParams,
+    tp: TemporalParams,
     prior: &'a Isometry3<f64>,
     /// [reference left, reference right, current left, current right]
     imgs: [ImageView<'a>; 4],
     stereo_min_score: f32,
-    lk: crate::lk::LkParams,
+    lk: LkParams,
 }
 
 impl TrackCtx<'_> {
-    /// Follows each of `feats` from its predicted position (see [`Frontend::track`]).
+    /// Follows each of `feats` from its predicted position (see [`Track::track`]).
     fn track_chunk(&self, feats: &[StereoFeature], s: &mut StereoScratch, out: &mut TrackChunk) {
         let (g, tp, r) = (&self.g, &self.tp, self.tp.radius);
         s.desc.resize((2 * r + 1) * (2 * r + 1), 0.0);
         let lk_track = s.lk_track.get_or_insert_with(|| {
-            LkRefiner::new(crate::lk::LkParams {
+            LkRefiner::new(LkParams {
                 max_shift: tp.track_max_shift,
                 ..self.lk
             })
@@ -135,7 +136,57 @@ impl TrackCtx<'_> {
     }
 }
 
-impl Frontend {
+/// Chunk length for splitting `n` features over `pool`: at least 16 features a chunk
+/// ([`Workers::chunk_len`]).
+fn par_chunk_len(n: usize, pool: &Workers) -> usize {
+    pool.chunk_len(n, 16)
+}
+
+/// Temporal correspondences, with the refiners and scratch of each thread.
+#[derive(Debug, Clone)]
+pub(super) struct Track {
+    params: TemporalParams,
+    lk_params: LkParams,
+    /// `stereo.min_score`, for the stereo match of a track's new anchor.
+    stereo_min_score: f32,
+    g: RectifiedStereo,
+    buckets: Buckets,
+    /// `harris.max_per_bucket`: tracks continued per bucket.
+    max_per_bucket: usize,
+    lk: LkRefiner,
+    scratch: StereoScratch,
+    /// One per chunk of the parallel steps (kept from frame to frame).
+    chunk_scratch: Vec<StereoScratch>,
+    /// Tracks continued per bucket (scratch).
+    bucket_count: Vec<usize>,
+    /// The current features' positions (scratch of descriptor matching).
+    grid: GridIndex,
+}
+
+impl Track {
+    pub(super) fn new(
+        params: TemporalParams,
+        lk_params: LkParams,
+        stereo_min_score: f32,
+        g: RectifiedStereo,
+        buckets: Buckets,
+        max_per_bucket: usize,
+    ) -> Self {
+        Self {
+            params,
+            lk_params,
+            stereo_min_score,
+            g,
+            buckets,
+            max_per_bucket,
+            lk: LkRefiner::new(lk_params),
+            scratch: StereoScratch::default(),
+            chunk_scratch: Vec::new(),
+            bucket_count: Vec::new(),
+            grid: GridIndex::default(),
+        }
+    }
+
     /// Follows every reference feature into the prepared pair of `current`, starting from the
     /// position `prior` predicts: Lucas-Kanade in the left image, along the row in the right
     /// image from the predicted disparity, and the same circular check as matched features.
@@ -143,16 +194,17 @@ impl Frontend {
     /// returned.
     pub(super) fn track(
         &mut self,
+        pool: Option<&Workers>,
         reference: &FrameData,
         [left, right]: [&GrayImage; 2],
         feats: &mut Vec<StereoFeature>,
         desc: &mut Vec<f32>,
         prior: &Isometry3<f64>,
     ) -> Result<Vec<Correspondence>> {
-        let tp = self.params.temporal;
+        let tp = self.params;
         let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
         let ctx = TrackCtx {
-            g: self.rect.geometry,
+            g: self.g,
             tp,
             prior,
             imgs: [
@@ -161,10 +213,10 @@ impl Frontend {
                 left.view()?,
                 right.view()?,
             ],
-            stereo_min_score: self.params.stereo.min_score,
-            lk: self.params.lk,
+            stereo_min_score: self.stereo_min_score,
+            lk: self.lk_params,
         };
-        let chunks: Vec<TrackChunk> = match &self.pool {
+        let chunks: Vec<TrackChunk> = match pool {
             None => {
                 let mut out = TrackChunk::default();
                 ctx.track_chunk(&reference.feats, &mut self.scratch, &mut out);
@@ -185,8 +237,7 @@ impl Frontend {
                 )
             }
         };
-        let hp = self.params.harris;
-        let bucket = self.buckets();
+        let bucket = self.buckets;
         self.bucket_count.clear();
         self.bucket_count.resize(bucket.len(), 0);
         let mut corrs = Vec::with_capacity(reference.feats.len());
@@ -198,7 +249,7 @@ impl Frontend {
                 // per bucket (the oldest first), as detection would.
                 let b = bucket.of(c.cur_obs.u.round() as f32, c.cur_obs.v.round() as f32);
                 corrs.push(c);
-                if bucket.enabled() && self.bucket_count[b] >= hp.max_per_bucket {
+                if bucket.enabled() && self.bucket_count[b] >= self.max_per_bucket {
                     continue;
                 }
                 self.bucket_count[b] += 1;
@@ -214,13 +265,14 @@ impl Frontend {
     /// Temporal correspondences from `reference` into `current`.
     pub(super) fn correspondences(
         &mut self,
+        pool: Option<&Workers>,
         reference: &FrameData,
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
         scale_motion: Option<&Isometry3<f64>>,
     ) -> Result<Vec<Correspondence>> {
-        let g = self.rect.geometry;
-        let tp = self.params.temporal;
+        let g = self.g;
+        let tp = self.params;
         let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
         let pred: Vec<(f32, f32)> = reference
             .feats
@@ -238,16 +290,15 @@ impl Frontend {
             .iter()
             .map(|f| (f.obs.u as f32, f.obs.v as f32))
             .collect();
-        // Resolved in `Frontend::new`: always set here.
+        // Resolved from the geometry (`Params::resolve`): always set here.
         let radius = if prior.is_some() {
             tp.search_radius_predicted
         } else {
             tp.search_radius
         }
         .unwrap_or(g.width) as f32;
-        let pool = self.pool.clone();
         let matches = match_descriptors_in(
-            pool.as_deref(),
+            pool,
             &reference.desc,
             &pred,
             &current.desc,
@@ -289,11 +340,11 @@ impl Frontend {
             }
             corrs
         };
-        let corrs = match pool.as_deref() {
+        let corrs = match pool {
             None => refine(&matches, &mut self.lk),
             // Runs side by side, concatenated in order: the same list as in one pass.
             Some(p) => {
-                let lkp = self.params.lk;
+                let lkp = self.lk_params;
                 let chunk = par_chunk_len(matches.len(), p);
                 p.map_chunks(&matches, chunk, &mut self.chunk_scratch, |ms, s| {
                     refine(ms, s.lk.get_or_insert_with(|| LkRefiner::new(lkp)))

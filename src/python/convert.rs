@@ -146,7 +146,7 @@ pub(super) fn poses_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Pose
                 return Err(PyValueError::new_err(format!("{name}[{k}] must be 4x4")));
             }
             let mm = Matrix4::from_fn(|i, j| m[i][j]);
-            crate::pose::iso_from_matrix4(&mm, &format!("{name}[{k}]"))
+            crate::geometry::pose::iso_from_matrix4(&mm, &format!("{name}[{k}]"))
                 .map(Pose)
                 .py()
         })

@@ -5,7 +5,7 @@ use super::*;
 /// Trajectory metrics (KITTI devkit, drift, RPE, ATE).
 #[pyclass(name = "Evaluation", module = "stereovo_rs", frozen)]
 pub(super) struct PyEvaluation {
-    pub(super) inner: crate::eval::Evaluation,
+    pub(super) inner: crate::io::eval::Evaluation,
 }
 
 #[pymethods]
@@ -87,9 +87,9 @@ pub(super) fn evaluate(
     let g = poses_arg(gt, "gt")?;
     let e = poses_arg(est, "est")?;
     let inner = match (start, end) {
-        (0, None) => crate::eval::evaluate(&g, &e),
+        (0, None) => crate::io::eval::evaluate(&g, &e),
         (s, end) => {
-            crate::eval::evaluate_range(&g, &e, s, end.unwrap_or(g.len().saturating_sub(1)))
+            crate::io::eval::evaluate_range(&g, &e, s, end.unwrap_or(g.len().saturating_sub(1)))
         }
     };
     Ok(PyEvaluation { inner: inner.py()? })
@@ -102,7 +102,7 @@ pub(super) fn load_image<'py>(
     py: Python<'py>,
     path: std::path::PathBuf,
 ) -> PyResult<Bound<'py, PyArray2<u8>>> {
-    let img = py.detach(|| crate::image::load_gray(&path)).py()?;
+    let img = py.detach(|| crate::base::image::load_gray(&path)).py()?;
     gray_to_np(py, &img)
 }
 
@@ -112,6 +112,6 @@ pub(super) fn load_trajectory<'py>(
     py: Python<'py>,
     path: std::path::PathBuf,
 ) -> PyResult<Bound<'py, PyArray3<f64>>> {
-    let (p, _) = crate::trajectory::load_trajectory(&path).py()?;
+    let (p, _) = crate::io::trajectory::load_trajectory(&path).py()?;
     Ok(np_poses(py, &p))
 }

@@ -16,11 +16,11 @@ use pyo3::prelude::*;
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
-use crate::camera::{Camera, StereoRig};
-use crate::error::Error;
-use crate::image::{rgb_to_gray, GrayImage, ImageView};
+use crate::base::error::Error;
+use crate::base::image::{rgb_to_gray, GrayImage, ImageView};
+use crate::geometry::camera::{Camera, StereoRig};
+use crate::geometry::pose::{euler_xyz_deg, quaternion_wxyz, Pose};
 use crate::pipeline::PoseEstimate;
-use crate::pose::{euler_xyz_deg, quaternion_wxyz, Pose};
 
 mod convert;
 mod errors;

@@ -272,7 +272,7 @@ pub(super) fn quest(
 ) -> PyResult<(f64, f64, f64, f64)> {
     let a = vectors_arg(v_cur, "v_cur")?;
     let b = vectors_arg(v_ref, "v_ref")?;
-    let q = crate::quest::quest(&a, &b, weights.as_deref()).py()?;
+    let q = crate::geometry::quest::quest(&a, &b, weights.as_deref()).py()?;
     Ok((q[0], q[1], q[2], q[3]))
 }
 
@@ -364,8 +364,13 @@ impl PyStereoOdometry {
         timestamps: Option<Vec<f64>>,
     ) -> PyResult<()> {
         let f = format.parse().py()?;
-        crate::trajectory::save_trajectory(&path, self.inner.trajectory(), f, timestamps.as_deref())
-            .py()
+        crate::io::trajectory::save_trajectory(
+            &path,
+            self.inner.trajectory(),
+            f,
+            timestamps.as_deref(),
+        )
+        .py()
     }
 
     /// Forgets the reference frame; the next frame re-initialises tracking.

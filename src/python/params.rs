@@ -63,15 +63,15 @@ macro_rules! section {
     };
 }
 
-section!(PyPreprocessParams, crate::preprocess::PreprocessParams, "PreprocessParams", { equalize_histogram: bool, denoise_sigma: f32 });
-section!(PyHarrisParams, crate::harris::HarrisParams, "HarrisParams", {
+section!(PyPreprocessParams, crate::features::preprocess::PreprocessParams, "PreprocessParams", { equalize_histogram: bool, denoise_sigma: f32 });
+section!(PyHarrisParams, crate::features::harris::HarrisParams, "HarrisParams", {
     k: f32, sigma: f32, truncate: f32, nms_radius: usize, quality: f32, bucket_size: Option<usize>, buckets: usize, max_per_bucket: usize, max_corners: usize, border: usize, subpixel: bool, half_resolution: bool
 });
-section!(PyStereoParams, crate::ncc::StereoParams, "StereoParams", {
+section!(PyStereoParams, crate::features::ncc::StereoParams, "StereoParams", {
     radius: usize, min_disparity: usize, max_disparity: Option<usize>, min_score: f32, uniqueness_margin: f32, lr_tolerance: f32, min_patch_std: f32, lr_search_radius: usize, local_ranges: bool
 });
-section!(PyLkParams, crate::lk::LkParams, "LkParams", { radius: usize, max_iterations: usize, epsilon: f32, max_shift: f32 });
-section!(PyTemporalParams, crate::temporal::TemporalParams, "TemporalParams", {
+section!(PyLkParams, crate::features::lk::LkParams, "LkParams", { radius: usize, max_iterations: usize, epsilon: f32, max_shift: f32 });
+section!(PyTemporalParams, crate::features::temporal::TemporalParams, "TemporalParams", {
     radius: usize, search_radius: Option<usize>, search_radius_predicted: Option<usize>, min_score: f32, uniqueness_margin: f32, circular_tolerance: f32, scale_aware: bool, track: bool, track_max_shift: f32, new_per_bucket: usize
 });
 section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {

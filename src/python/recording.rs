@@ -12,13 +12,13 @@ type RecordedItem<'py> = (Bound<'py, PyArray2<u8>>, Bound<'py, PyArray2<u8>>, f6
 /// (`rec[i]` is `(left, right, time)`, the images as 2-D uint8 arrays; iterate with `for`).
 #[pyclass(name = "Recording", module = "stereovo_rs", frozen)]
 pub(super) struct PyRecording {
-    pub(super) inner: crate::recording::Recording,
+    pub(super) inner: crate::io::recording::Recording,
 }
 
 /// Iterates a recording's pairs in order (a bag is decoded on a second thread).
 #[pyclass(name = "RecordingIterator", module = "stereovo_rs", frozen)]
 pub(super) struct PyRecordingIter {
-    reader: Mutex<crate::recording::PairReader>,
+    reader: Mutex<crate::io::recording::PairReader>,
     times: Vec<f64>,
     next: Mutex<usize>,
 }
@@ -128,14 +128,14 @@ pub(super) fn open_recording(
     max_stamp_diff: Option<f64>,
     calib: Option<std::path::PathBuf>,
 ) -> PyResult<PyRecording> {
-    let opts = crate::recording::RecordingOptions {
+    let opts = crate::io::recording::RecordingOptions {
         left_topic,
         right_topic,
         max_stamp_diff,
-        calib: calib.map(crate::recording::CalibOverride::new),
+        calib: calib.map(crate::io::recording::CalibOverride::new),
     };
     let inner = py
-        .detach(|| crate::recording::open_recording_with(&path, &opts))
+        .detach(|| crate::io::recording::open_recording_with(&path, &opts))
         .py()?;
     Ok(PyRecording { inner })
 }

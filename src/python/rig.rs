@@ -136,9 +136,9 @@ impl PyStereoRig {
         image_size: Option<(usize, usize)>,
     ) -> PyResult<Self> {
         let fmt = format.map(str::parse).transpose().py()?;
-        let inner = crate::calib::load_rig(&path, fmt, image_size).py()?;
+        let inner = crate::io::calib::load_rig(&path, fmt, image_size).py()?;
         // A principal point far from the centre: images of another size than calibrated?
-        if let Some(w) = crate::calib::principal_point_check(&inner).py()? {
+        if let Some(w) = crate::io::calib::principal_point_check(&inner).py()? {
             let msg = std::ffi::CString::new(w).unwrap_or_default();
             let category = py.get_type::<pyo3::exceptions::PyUserWarning>();
             PyErr::warn(py, category.as_any(), &msg, 1)?;
@@ -150,7 +150,7 @@ impl PyStereoRig {
     #[staticmethod]
     fn from_ros(left: std::path::PathBuf, right: std::path::PathBuf) -> PyResult<Self> {
         Ok(Self {
-            inner: crate::calib::load_ros_pair(&left, &right).py()?,
+            inner: crate::io::calib::load_ros_pair(&left, &right).py()?,
         })
     }
 
@@ -180,7 +180,7 @@ impl PyStereoRig {
     }
     /// The rig in stereovo's TOML rig-file format.
     fn to_toml(&self) -> String {
-        crate::calib::rig_to_toml(&self.inner)
+        crate::io::calib::rig_to_toml(&self.inner)
     }
     fn __repr__(&self) -> String {
         format!(

@@ -19,15 +19,15 @@ pub fn harris<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let im = image_arg(img, "img")?;
     let v = im.view()?;
-    let p = crate::harris::HarrisParams {
+    let p = crate::features::harris::HarrisParams {
         max_corners,
         bucket_size: Some(bucket_size),
         subpixel: false,
         ..Default::default()
     };
     let corners = py
-        .detach(|| -> crate::Result<Vec<crate::harris::Corner>> {
-            let mut det = crate::harris::HarrisDetector::new(p)?;
+        .detach(|| -> crate::Result<Vec<crate::features::harris::Corner>> {
+            let mut det = crate::features::harris::HarrisDetector::new(p)?;
             let mut out = Vec::new();
             for _ in 0..repeats.max(1) {
                 det.detect_into(&v, &mut out);
@@ -59,7 +59,7 @@ pub fn stereo_match<'py>(
     repeats: usize,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let (l, r) = (image_arg(left, "left")?, image_arg(right, "right")?);
-    let mut p = crate::ncc::StereoParams {
+    let mut p = crate::features::ncc::StereoParams {
         max_disparity: Some(max_disparity),
         radius,
         ..Default::default()
@@ -70,7 +70,7 @@ pub fn stereo_match<'py>(
     let (lv, rv) = (l.view()?, r.view()?);
     let out = py
         .detach(|| -> crate::Result<Vec<f64>> {
-            let mut m = crate::ncc::StereoMatcher::new(p)?;
+            let mut m = crate::features::ncc::StereoMatcher::new(p)?;
             let mut out = Vec::new();
             for _ in 0..repeats.max(1) {
                 m.set_images(&lv, &rv);

@@ -110,7 +110,7 @@ fn rendered(
 #[pyfunction]
 #[pyo3(signature = (frames=12))]
 pub(super) fn paper_rover(py: Python<'_>, frames: usize) -> PyResult<PySequence> {
-    rendered(py, frames, crate::scenarios::paper_rover)
+    rendered(py, frames, crate::synth::scenarios::paper_rover)
 }
 
 /// The embedded demo sequence (`stereovo demo`).

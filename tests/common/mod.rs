@@ -1,7 +1,7 @@
 //! Shared test fixture: a synthetic drive through the paper's scene.
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
-use stereovo::pose::{iso_from_rt, rot_x, rot_y};
+use stereovo::geometry::pose::{iso_from_rt, rot_x, rot_y};
 use stereovo::synth::{paper_scene, render_sequence, RenderParams, SyntheticSequence};
 use stereovo::StereoRig;
 

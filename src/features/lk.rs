@@ -1,0 +1,387 @@
+//! Sub-pixel refinement of a correspondence by inverse-compositional Lucas-Kanade
+//! (Baker & Matthews 2004) with a translational warp and gain/bias normalisation: find p such
+//! that B(p + w) ≈ α T(w) + β over the window, starting from an integer-accurate guess. NCC's
+//! parabola fit is biased towards integer positions ("pixel locking"); this removes it, which is
+//! what makes the depth, and so the motion, accurate.
+
+use crate::base::image::{sample_patch, sample_scaled_patch, ImageView};
+use documented::DocumentedFields;
+use serde::{Deserialize, Serialize};
+
+/// Refinement settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
+#[serde(default, deny_unknown_fields)]
+#[non_exhaustive]
+pub struct LkParams {
+    /// Window half-size.
+    pub radius: usize,
+    /// Gauss-Newton iterations at most per refinement.
+    pub max_iterations: usize,
+    /// Stop when the update is smaller than this (px). 0.01 px is well below the matching
+    /// noise (~0.1 px); 0.001 gave the same KITTI trajectory (drift 0.892 % vs 0.894 %) for 6 %
+    /// more instructions per frame.
+    pub epsilon: f32,
+    /// Reject if the solution moved further than this from the start (px).
+    pub max_shift: f32,
+}
+
+impl Default for LkParams {
+    fn default() -> Self {
+        Self {
+            radius: 5,
+            max_iterations: 12,
+            epsilon: 0.01,
+            max_shift: 2.0,
+        }
+    }
+}
+
+/// Reusable template and warped-patch buffers.
+#[derive(Debug, Clone, Default)]
+pub struct LkRefiner {
+    params: LkParams,
+    tmpl: Vec<f32>,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    warped: Vec<f32>,
+    raw: Vec<f32>,
+    /// Constants of the template: raw mean, Σt², Σt (≈ 0), Σgx, Σgy, Σgx·t, Σgy·t.
+    t_mean: f32,
+    t_energy: f32,
+    t_sum: f32,
+    g_sum: (f32, f32),
+    gt_sum: (f32, f32),
+    /// Σgx², Σgx·gy, Σgy² (the inverse-compositional Hessian).
+    hessian: (f32, f32, f32),
+}
+
+/// The inner `inner`² template of a `side`² sample block (one-pixel margin) and its central
+/// differences, written row by row with slices so the loops vectorise.
+fn template_rows(
+    raw: &[f32],
+    side: usize,
+    inner: usize,
+    tmpl: &mut Vec<f32>,
+    gx: &mut Vec<f32>,
+    gy: &mut Vec<f32>,
+) {
+    let n = inner * inner;
+    for v in [&mut *tmpl, &mut *gx, &mut *gy] {
+        v.resize(n, 0.0);
+    }
+    for y in 0..inner {
+        let (up, mid, down) = (
+            &raw[y * side..(y + 1) * side],
+            &raw[(y + 1) * side..(y + 2) * side],
+            &raw[(y + 2) * side..(y + 3) * side],
+        );
+        let o = y * inner..(y + 1) * inner;
+        let (t, hx, hy) = (&mut tmpl[o.clone()], &mut gx[o.clone()], &mut gy[o]);
+        let (c, l, r, u, d) = (
+            &mid[1..=inner],
+            &mid[..inner],
+            &mid[2..inner + 2],
+            &up[1..=inner],
+            &down[1..=inner],
+        );
+        for x in 0..inner {
+            t[x] = c[x];
+            hx[x] = 0.5 * (r[x] - l[x]);
+            hy[x] = 0.5 * (d[x] - u[x]);
+        }
+    }
+}
+
+crate::base::simd::avx2_dispatch! {
+    /// Centres `w` on `c` in place and returns Σw, Σw², Σw·t, Σw·gx, Σw·gy.
+    fn patch_sums(w: &mut [f32], t: &[f32], gx: &[f32], gy: &[f32], c: f32) -> [f32; 5] => patch_sums_impl
+}
+
+#[inline(always)]
+fn patch_sums_impl(w: &mut [f32], t: &[f32], gx: &[f32], gy: &[f32], c: f32) -> [f32; 5] {
+    w.iter_mut().for_each(|v| *v -= c);
+    let w = &*w;
+    [
+        dot8(w, None),
+        dot8(w, Some(w)),
+        dot8(w, Some(t)),
+        dot8(w, Some(gx)),
+        dot8(w, Some(gy)),
+    ]
+}
+
+/// Σ a·b (Σ a without `b`) in eight independent lanes combined in a fixed order: one simple
+/// reduction per call vectorises cleanly, and every build (SSE2 or AVX2) adds in the same
+/// order, so results do not depend on the CPU.
+#[inline(always)]
+fn dot8(a: &[f32], b: Option<&[f32]>) -> f32 {
+    const L: usize = 8;
+    let mut acc = [0.0f32; L];
+    let (ac, a_tail) = a.as_chunks::<L>();
+    let mut total = 0.0;
+    match b {
+        Some(b) => {
+            let (bc, b_tail) = b.as_chunks::<L>();
+            for (x, y) in ac.iter().zip(bc) {
+                for l in 0..L {
+                    acc[l] += x[l] * y[l];
+                }
+            }
+            total += a_tail.iter().zip(b_tail).map(|(x, y)| x * y).sum::<f32>();
+        }
+        None => {
+            for x in ac {
+                for l in 0..L {
+                    acc[l] += x[l];
+                }
+            }
+            total += a_tail.iter().sum::<f32>();
+        }
+    }
+    acc.iter().sum::<f32>() + total
+}
+
+/// Result of a refinement: the position in B and the final normalised residual correlation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LkResult {
+    /// Refined column in the target image.
+    pub x: f32,
+    /// Refined row in the target image.
+    pub y: f32,
+    /// ZNCC between the template and the target patch at the solution.
+    pub zncc: f32,
+}
+
+impl LkRefiner {
+    /// A refiner with its reusable buffers.
+    pub fn new(params: LkParams) -> Self {
+        Self {
+            params,
+            ..Default::default()
+        }
+    }
+
+    /// Samples the template of A around (ax, ay) with a one-pixel margin, zero-mean, and its
+    /// central-difference gradients. Returns false if it does not fit or is flat.
+    fn load_template(&mut self, a: &ImageView<'_>, ax: f32, ay: f32, scale: f32) -> bool {
+        let r = self.params.radius as isize;
+        let side = (2 * r + 3) as usize;
+        // Template pixel w of B's frame shows A at ax + w / scale (B sees the patch `scale` times
+        // larger). A zoom that moves the outermost sample by under 0.001 px is no zoom.
+        let ok = if (scale - 1.0).abs() * (r + 1) as f32 <= 1e-3 {
+            sample_patch(a, ax, ay, (r + 1) as usize, &mut self.raw)
+        } else {
+            sample_scaled_patch(a, ax, ay, (r + 1) as usize, 1.0 / scale, &mut self.raw)
+        };
+        if !ok {
+            return false;
+        }
+        let inner = (2 * r + 1) as usize;
+        template_rows(
+            &self.raw,
+            side,
+            inner,
+            &mut self.tmpl,
+            &mut self.gx,
+            &mut self.gy,
+        );
+        let n = self.tmpl.len() as f32;
+        let mean = dot8(&self.tmpl, None) / n;
+        self.tmpl.iter_mut().for_each(|t| *t -= mean);
+        let (t, gx, gy) = (&self.tmpl, &self.gx, &self.gy);
+        let var = dot8(t, Some(t));
+        self.t_mean = mean;
+        self.t_energy = var;
+        self.t_sum = dot8(t, None);
+        self.g_sum = (dot8(gx, None), dot8(gy, None));
+        self.gt_sum = (dot8(gx, Some(t)), dot8(gy, Some(t)));
+        self.hessian = (dot8(gx, Some(gx)), dot8(gx, Some(gy)), dot8(gy, Some(gy)));
+        var / n > 1.0
+    }
+
+    /// Samples B around (bx, by) and compares it with the template, gain and offset removed
+    /// (the patch scaled to the template's energy, as ZNCC does). Returns the ZNCC and the
+    /// gradient-weighted residual (Σ gx·e, Σ gy·e) with e = s·(w - w̄) - t, from one pass of
+    /// sums over the raw samples (w centred on the template mean for precision).
+    fn compare(&mut self, b: &ImageView<'_>, bx: f32, by: f32) -> Option<(f32, f32, f32)> {
+        if !sample_patch(b, bx, by, self.params.radius, &mut self.warped) {
+            return None;
+        }
+        let n = self.warped.len() as f32;
+        let [s1, s2, swt, sgx, sgy] = patch_sums(
+            &mut self.warped,
+            &self.tmpl,
+            &self.gx,
+            &self.gy,
+            self.t_mean,
+        );
+        let mean = s1 / n;
+        let vb = s2 - s1 * mean;
+        if vb <= 1e-6 {
+            return None;
+        }
+        let vt = self.t_energy;
+        let s = (vt / vb).sqrt();
+        let cross = swt - mean * self.t_sum;
+        let ex = s * (sgx - mean * self.g_sum.0) - self.gt_sum.0;
+        let ey = s * (sgy - mean * self.g_sum.1) - self.gt_sum.1;
+        Some((cross / (vb * vt).sqrt(), ex, ey))
+    }
+
+    /// Refines the position in B of the point (ax, ay) of A, starting from (bx, by). With
+    /// `horizontal_only` the search is 1-D along the row (rectified stereo).
+    #[allow(clippy::too_many_arguments)]
+    pub fn refine(
+        &mut self,
+        a: &ImageView<'_>,
+        ax: f32,
+        ay: f32,
+        b: &ImageView<'_>,
+        bx: f32,
+        by: f32,
+        horizontal_only: bool,
+    ) -> Option<LkResult> {
+        self.refine_scaled(a, ax, ay, 1.0, b, bx, by, horizontal_only)
+    }
+
+    /// As [`LkRefiner::refine`] for a patch that appears `scale` times larger in B than in A
+    /// (forward motion: scale = Z_A / Z_B). Warping the template by the predicted scale removes
+    /// the bias a translation-only fit has on an expanding patch.
+    #[allow(clippy::too_many_arguments)]
+    pub fn refine_scaled(
+        &mut self,
+        a: &ImageView<'_>,
+        ax: f32,
+        ay: f32,
+        scale: f32,
+        b: &ImageView<'_>,
+        bx: f32,
+        by: f32,
+        horizontal_only: bool,
+    ) -> Option<LkResult> {
+        // The template is loaded only for a sane scale (the && short-circuits).
+        if !(scale.is_finite()
+            && scale > 0.25
+            && scale < 4.0
+            && self.load_template(a, ax, ay, scale))
+        {
+            return None;
+        }
+        // Hessian of the template (constant: inverse compositional).
+        let (hxx, hxy, hyy) = self.hessian;
+        let det = hxx * hyy - hxy * hxy;
+        if hxx <= 1e-6 || (!horizontal_only && det <= 1e-6 * (hxx + hyy).powi(2)) {
+            return None;
+        }
+        let (x0, y0) = (bx, by);
+        let (mut x, mut y) = (bx, by);
+        let mut score = 0.0;
+        for _ in 0..self.params.max_iterations {
+            let (zncc, ex, ey) = self.compare(b, x, y)?;
+            score = zncc;
+            let (dx, dy) = if horizontal_only {
+                (ex / hxx, 0.0)
+            } else {
+                ((hyy * ex - hxy * ey) / det, (hxx * ey - hxy * ex) / det)
+            };
+            x -= dx;
+            y -= dy;
+            if (x - x0).abs() > self.params.max_shift || (y - y0).abs() > self.params.max_shift {
+                return None;
+            }
+            // Converged: the score is the one just computed, less than epsilon away (a ZNCC
+            // that close differs in the fourth decimal). Sampling once more for it was one
+            // comparison in four (KITTI: 3.3 a refinement without it); the drift moved
+            // 0.7807 -> 0.7811 %.
+            if dx.abs() < self.params.epsilon && dy.abs() < self.params.epsilon {
+                break;
+            }
+        }
+        Some(LkResult { x, y, zncc: score })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::base::image::GrayImage;
+
+    /// A smooth texture sampled at a continuous offset, so shifts are exact.
+    fn smooth(w: usize, h: usize, ox: f32, oy: f32) -> GrayImage {
+        let mut img = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (x as f32 - ox, y as f32 - oy);
+                let val = 128.0
+                    + 50.0 * (u * 0.31).sin() * (v * 0.23).cos()
+                    + 40.0 * ((u + 2.0 * v) * 0.17).sin();
+                img.set(x, y, val.round() as u8);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn recovers_subpixel_shift() {
+        let a = smooth(80, 80, 0.0, 0.0);
+        let b = smooth(80, 80, 3.37, -1.62);
+        let (av, bv) = (a.view().unwrap(), b.view().unwrap());
+        let mut lk = LkRefiner::new(LkParams::default());
+        let res = lk.refine(&av, 40.0, 40.0, &bv, 43.0, 38.0, false).unwrap();
+        assert!(
+            (res.x - 43.37).abs() < 0.03 && (res.y - 38.38).abs() < 0.03,
+            "{res:?}"
+        );
+        assert!(res.zncc > 0.99);
+    }
+
+    /// A smooth texture zoomed by `s` about (cx, cy).
+    fn zoomed(w: usize, h: usize, s: f32, cx: f32, cy: f32) -> GrayImage {
+        let mut img = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (cx + (x as f32 - cx) / s, cy + (y as f32 - cy) / s);
+                let val = 128.0
+                    + 60.0 * (u * 0.35).sin() * (v * 0.21).cos()
+                    + 45.0 * ((u * 0.5 - v) * 0.19).sin();
+                img.set(x, y, val.round().clamp(0.0, 255.0) as u8);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn scaled_template_removes_zoom_bias() {
+        // B is A zoomed by 1.25 about (45, 38): the point (40, 40) of A moves to (38.75, 40.5).
+        let a = zoomed(90, 90, 1.0, 45.0, 38.0);
+        let b = zoomed(90, 90, 1.25, 45.0, 38.0);
+        let (av, bv) = (a.view().unwrap(), b.view().unwrap());
+        let (tx, ty): (f32, f32) = (45.0 + (40.0 - 45.0) * 1.25, 38.0 + (40.0 - 38.0) * 1.25);
+        let mut lk = LkRefiner::new(LkParams::default());
+        let scaled = lk
+            .refine_scaled(&av, 40.0, 40.0, 1.25, &bv, tx.round(), ty.round(), false)
+            .unwrap();
+        let err = |r: &LkResult| ((r.x - tx).powi(2) + (r.y - ty).powi(2)).sqrt();
+        assert!(err(&scaled) < 0.03, "scaled {scaled:?}");
+        // A translation-only fit of the unscaled template is off (or does not converge at all).
+        if let Some(plain) = lk.refine(&av, 40.0, 40.0, &bv, tx.round(), ty.round(), false) {
+            assert!(
+                err(&scaled) < err(&plain),
+                "plain {} scaled {}",
+                err(&plain),
+                err(&scaled)
+            );
+        }
+    }
+
+    #[test]
+    fn horizontal_only_keeps_row() {
+        let a = smooth(80, 80, 0.0, 0.0);
+        let b = smooth(80, 80, -5.6, 0.0);
+        let (av, bv) = (a.view().unwrap(), b.view().unwrap());
+        let mut lk = LkRefiner::new(LkParams::default());
+        let res = lk.refine(&av, 40.0, 30.0, &bv, 35.0, 30.0, true).unwrap();
+        assert_eq!(res.y, 30.0);
+        assert!((res.x - 34.4).abs() < 0.03, "{res:?}");
+    }
+}

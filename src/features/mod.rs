@@ -1,0 +1,9 @@
+//! The per-image and per-feature kernels: pre-processing (histogram equalisation, Gaussian
+//! denoising), Harris corners, NCC matching along rows, Lucas-Kanade sub-pixel refinement, and
+//! the temporal matching of patch descriptors.
+
+pub mod harris;
+pub mod lk;
+pub mod ncc;
+pub mod preprocess;
+pub mod temporal;

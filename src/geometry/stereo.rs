@@ -1,0 +1,55 @@
+//! The geometry every stage shares: the ideal rectified stereo pair the pipeline works in, a
+//! stereo observation in it, and a point seen in two stereo pairs.
+
+use nalgebra::Vector3;
+
+/// The ideal parallel stereo pair the pipeline works in: shared pinhole intrinsics and a pure x
+/// baseline (right camera at +baseline along x).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RectifiedStereo {
+    /// Focal length along x (px).
+    pub fx: f64,
+    /// Focal length along y (px).
+    pub fy: f64,
+    /// Principal point x (px).
+    pub cx: f64,
+    /// Principal point y (px).
+    pub cy: f64,
+    /// Baseline (calibration units).
+    pub baseline: f64,
+    /// Image width (px).
+    pub width: usize,
+    /// Image height (px).
+    pub height: usize,
+}
+
+impl RectifiedStereo {
+    /// Disparity (px) of a point at depth z.
+    pub fn disparity_at(&self, z: f64) -> f64 {
+        self.fx * self.baseline / z
+    }
+}
+
+/// A stereo observation in a rectified pair: left pixel (u, v) and right column ur.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StereoObs {
+    /// Left image column (px).
+    pub u: f64,
+    /// Left image row (px).
+    pub v: f64,
+    /// Right image column (px); the disparity is `u - ur`.
+    pub ur: f64,
+}
+
+/// One point seen in both the reference and the current stereo pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Correspondence {
+    /// The observation in the reference pair.
+    pub ref_obs: StereoObs,
+    /// The observation in the current pair.
+    pub cur_obs: StereoObs,
+    /// The point triangulated in the reference pair (rectified left frame).
+    pub p_ref: Vector3<f64>,
+    /// The point triangulated in the current pair (rectified left frame).
+    pub p_cur: Vector3<f64>,
+}

@@ -1,0 +1,66 @@
+//! Triangulation in the rectified frame: Z = f·b / d, X = (u - cx) Z / fx, Y = (v - cy) Z / fy
+//! (the paper's eq. 2 with its stereo geometry), plus the first-order depth uncertainty
+//! σ_Z = Z² σ_d / (f b) used to weight correspondences.
+
+use nalgebra::Vector3;
+
+use crate::geometry::RectifiedStereo;
+
+/// The 3-D point (rectified left frame) of left pixel (u, v) with disparity d; `None` if d <= 0.
+#[inline]
+pub fn triangulate(g: &RectifiedStereo, u: f64, v: f64, d: f64) -> Option<Vector3<f64>> {
+    if !(d > 0.0) {
+        return None;
+    }
+    let z = g.fx * g.baseline / d;
+    Some(Vector3::new(
+        (u - g.cx) * z / g.fx,
+        (v - g.cy) * z / g.fy,
+        z,
+    ))
+}
+
+/// Projects a rectified-left point into the left and right rectified images:
+/// (u_left, v, u_right). `None` behind the cameras.
+#[inline]
+pub fn project_stereo(g: &RectifiedStereo, p: &Vector3<f64>) -> Option<[f64; 3]> {
+    if p.z <= 1e-12 {
+        return None;
+    }
+    let iz = 1.0 / p.z;
+    Some([
+        g.fx * p.x * iz + g.cx,
+        g.fy * p.y * iz + g.cy,
+        g.fx * (p.x - g.baseline) * iz + g.cx,
+    ])
+}
+
+/// Standard deviation of depth for a disparity standard deviation `sigma_d` (px).
+#[inline]
+pub fn depth_sigma(g: &RectifiedStereo, z: f64, sigma_d: f64) -> f64 {
+    z * z * sigma_d / (g.fx * g.baseline)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn triangulate_inverts_projection() {
+        let g = RectifiedStereo {
+            fx: 707.0,
+            fy: 707.0,
+            cx: 601.0,
+            cy: 183.0,
+            baseline: 0.537,
+            width: 1226,
+            height: 370,
+        };
+        let p = Vector3::new(1.5, -0.4, 12.0);
+        let [u, v, ur] = project_stereo(&g, &p).unwrap();
+        let q = triangulate(&g, u, v, u - ur).unwrap();
+        assert!((p - q).norm() < 1e-9);
+        assert!(triangulate(&g, u, v, 0.0).is_none());
+        assert!((depth_sigma(&g, 12.0, 0.1) - 144.0 * 0.1 / (707.0 * 0.537)).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,257 @@
+//! Visual odometry over a sequence: the frame loop. Each pair goes through the front end
+//! (rectify, detect, stereo-match, track), the motion against the keyframe, and the
+//! self-check; the motion is chained into the trajectory of the physical left camera, and the
+//! keyframe moves on unless the image barely moved.
+
+use nalgebra::Isometry3;
+
+use super::calibration::CalibrationHealth;
+use super::check::SelfChecker;
+use super::frame::FrameData;
+use super::frontend::{FrontResult, Frontend};
+use super::result::{PoseEstimate, TrackingStatus};
+use crate::base::error::Result;
+use crate::base::image::ImageView;
+use crate::geometry::camera::StereoRig;
+use crate::geometry::pose::{Motion, Pose};
+use crate::geometry::RectifiedStereo;
+use crate::params::Params;
+
+/// Visual odometry over a sequence: keeps the previous frame's features and 3-D points and
+/// chains each frame's motion into the trajectory of the left camera (`T_0_i`).
+///
+/// Every frame gets a pose: a frame that cannot be measured is extrapolated at constant
+/// velocity with a status that says so, and the run goes on.
+///
+/// ```
+/// use stereovo::{io::eval::evaluate, synth::scenarios, Params, StereoOdometry};
+///
+/// let seq = scenarios::car(4);
+/// let mut vo = StereoOdometry::new(&seq.rig, &Params::default())?;
+/// for (left, right) in seq.left.iter().zip(&seq.right) {
+///     if let Some(est) = vo.process(&left.view()?, &right.view()?)? {
+///         assert!(est.ok(), "{}", est.reason);
+///     }
+/// }
+/// assert_eq!(vo.trajectory().len(), 4);
+/// // The pixel ranges the defaults derived for this rig.
+/// assert!(vo.params().stereo.max_disparity.is_some());
+/// let ev = evaluate(&seq.poses, vo.trajectory())?;
+/// assert!(ev.final_drift_percent < 1.0, "{ev}");
+/// # Ok::<(), stereovo::Error>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct StereoOdometry {
+    frontend: Frontend,
+    reference: Option<FrameData>,
+    spare: FrameData,
+    /// Last good motion in the rectified frame (constant-velocity prediction).
+    velocity: Option<Isometry3<f64>>,
+    trajectory: Vec<Pose>,
+    statuses: Vec<TrackingStatus>,
+    /// Pose given to the next first frame (set by `resume_from`).
+    origin: Option<Pose>,
+    /// Trajectory index of the reference (key) frame.
+    keyframe: usize,
+    /// The self-check and the recent frames it compares with.
+    check: SelfChecker,
+    /// Measured on the first pair.
+    health: Option<CalibrationHealth>,
+    /// Frames skipped since the reference (`skip_frame`): the next measurement spans
+    /// `skipped + 1` frame intervals.
+    skipped: usize,
+}
+
+impl StereoOdometry {
+    /// Odometry for `rig` with `params`; the pixel ranges left unset are derived from the rig.
+    pub fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
+        let frontend = Frontend::new(rig, params)?;
+        Ok(Self {
+            check: SelfChecker::new(frontend.params().check, frontend.geometry().baseline),
+            frontend,
+            reference: None,
+            spare: FrameData::default(),
+            velocity: None,
+            trajectory: Vec::new(),
+            statuses: Vec::new(),
+            origin: None,
+            keyframe: 0,
+            health: None,
+            skipped: 0,
+        })
+    }
+
+    /// The rectified geometry the pipeline works in.
+    pub fn geometry(&self) -> RectifiedStereo {
+        self.frontend.geometry()
+    }
+
+    /// The parameters in use: the given ones with every pixel range derived from the rig
+    /// (see [`Params::resolve`]).
+    pub fn params(&self) -> &Params {
+        self.frontend.params()
+    }
+
+    /// How well the calibration fits the images, measured on the first pair (`None` before
+    /// it).
+    pub fn calibration_health(&self) -> Option<&CalibrationHealth> {
+        self.health.as_ref()
+    }
+
+    /// Processes the next stereo pair. Returns `None` for the first frame, else the motion from
+    /// the previous frame. A frame that cannot be tracked yields an estimate with `ok() == false`;
+    /// its pose is extrapolated at constant velocity, the odometry re-initialises on it and the
+    /// run goes on. Errors are reserved for bad input (wrong image size, left and right
+    /// swapped, ...).
+    pub fn process(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+    ) -> Result<Option<PoseEstimate>> {
+        // Helpers parked since the last frame get up during the size checks and copies.
+        self.frontend.wake();
+        let mut cur = std::mem::take(&mut self.spare);
+        let span = std::mem::take(&mut self.skipped) + 1;
+        // Over skipped frames the constant-velocity prior spans several intervals.
+        let prior = match self.velocity {
+            Some(v) if span > 1 => Some(power(&v, span as f64)),
+            v => v,
+        };
+        // 1. The front end: the pair rectified, its corners matched in stereo, and the
+        //    reference's features followed into it.
+        let front = match &self.reference {
+            Some(reference) => {
+                self.frontend
+                    .follow(reference, left, right, &mut cur, prior.as_ref())?
+            }
+            None => {
+                self.frontend.process(left, right, &mut cur)?;
+                FrontResult {
+                    tracked: None,
+                    narrowed: false,
+                }
+            }
+        };
+        let Some(reference) = self.reference.take() else {
+            if self.health.is_none() {
+                self.health = Some(self.frontend.first_pair_check(left, right, &cur)?);
+            }
+            self.reference = Some(cur);
+            // After a reset the trajectory continues from its last pose.
+            let start = self
+                .origin
+                .take()
+                .or(self.trajectory.last().copied())
+                .unwrap_or_else(Pose::identity);
+            self.trajectory.push(start);
+            self.statuses.push(TrackingStatus::Ok);
+            self.keyframe = self.trajectory.len() - 1;
+            return Ok(None);
+        };
+        // 2. The motion against the keyframe.
+        let (mut rect_motion, mut est) =
+            self.frontend
+                .estimate_from(&reference, &cur, prior.as_ref(), front.tracked)?;
+        // 3. The self-check: a doubtful measurement is measured again with the full search.
+        if self.check.enabled() {
+            (rect_motion, est) = self.check.run(
+                &mut self.frontend,
+                &reference,
+                &mut cur,
+                prior,
+                rect_motion,
+                est,
+                front.narrowed,
+            )?;
+        }
+        // 4. The trajectory and the keyframe.
+        let last = *self.trajectory.last().unwrap_or(&Pose::identity());
+        let kf_pose = self.trajectory.get(self.keyframe).copied().unwrap_or(last);
+        est.reference_frame = self.keyframe;
+        let (pose, keep_keyframe) = match rect_motion {
+            Some(m) => {
+                self.velocity = Some(if span > 1 {
+                    power(&m, 1.0 / span as f64)
+                } else {
+                    m
+                });
+                // Measured against the keyframe; below the flow threshold the keyframe stays.
+                (
+                    kf_pose.then(&est.motion.to_pose()),
+                    est.mean_flow < self.frontend.params().keyframe.min_flow_px,
+                )
+            }
+            // Lost: carry on at constant velocity so the path does not jump back, and
+            // re-initialise on this frame.
+            None => {
+                let v = self.velocity.map_or(Isometry3::identity(), |v| {
+                    self.frontend.motion_to_physical(&v)
+                });
+                (last.then(&Motion(v).to_pose()), false)
+            }
+        };
+        if est.ok() {
+            // Report the step from the previous frame, whatever the keyframe.
+            est.motion = Pose(last.0.inverse() * pose.0).to_motion();
+        }
+        self.trajectory.push(pose);
+        self.statuses.push(est.status);
+        if keep_keyframe {
+            self.spare = cur;
+            self.reference = Some(reference);
+        } else {
+            self.spare = reference;
+            self.reference = Some(cur);
+            self.keyframe = self.trajectory.len() - 1;
+        }
+        Ok(Some(est))
+    }
+
+    /// Poses `T_0_i` of the left camera, one per processed frame.
+    pub fn trajectory(&self) -> &[Pose] {
+        &self.trajectory
+    }
+
+    /// Status of each processed frame (the first is `Ok`).
+    pub fn statuses(&self) -> &[TrackingStatus] {
+        &self.statuses
+    }
+
+    /// Records a frame that could not be read (or was dropped) so that the trajectory keeps
+    /// one pose per input frame: its pose is extrapolated at constant velocity, the frame is
+    /// `lost`, and tracking re-initialises on the next pair.
+    pub fn skip_frame(&mut self) {
+        let last = *self.trajectory.last().unwrap_or(&Pose::identity());
+        let pose = match (self.trajectory.is_empty(), self.velocity) {
+            (true, _) => self.origin.take().unwrap_or(last),
+            (false, Some(v)) => last.then(&Motion(self.frontend.motion_to_physical(&v)).to_pose()),
+            (false, None) => last,
+        };
+        self.trajectory.push(pose);
+        self.statuses.push(TrackingStatus::Lost);
+        // The next pair is measured against the same reference, over one more frame.
+        if self.reference.is_some() {
+            self.skipped += 1;
+        }
+    }
+
+    /// Restarts tracking with the next frame placed at `pose` (e.g. the last pose of an
+    /// interrupted run).
+    pub fn resume_from(&mut self, pose: Pose) {
+        self.reset();
+        self.origin = Some(pose);
+    }
+
+    /// Forgets the reference frame and velocity; the trajectory continues from its last pose.
+    pub fn reset(&mut self) {
+        self.reference = None;
+        self.velocity = None;
+    }
+}
+
+/// `m` raised to the power `k` along its screw (rotation angle and translation scaled by `k`;
+/// exact for the constant-velocity use here up to the screw's pitch).
+fn power(m: &Isometry3<f64>, k: f64) -> Isometry3<f64> {
+    let r = nalgebra::UnitQuaternion::from_scaled_axis(m.rotation.scaled_axis() * k);
+    Isometry3::from_parts((m.translation.vector * k).into(), r)
+}

@@ -1,0 +1,212 @@
+//! What the pipeline hands out for each frame: its tracking status, the pose estimate with its
+//! diagnostics and covariance, and the self-check's findings.
+
+use nalgebra::Matrix6;
+
+use crate::base::error::EstimationFailure;
+use crate::geometry::pose::{Motion, Pose};
+
+/// How a frame was tracked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum TrackingStatus {
+    /// Motion estimated from enough consistent correspondences.
+    Ok,
+    /// Too few temporal matches to estimate a motion.
+    FewMatches,
+    /// Matches exist but no motion explains enough of them (or the geometry is degenerate).
+    Degenerate,
+    /// The frame itself has too few stereo features (blank, saturated, covered lens...).
+    Lost,
+}
+
+impl TrackingStatus {
+    /// The status as written in logs and Python (`ok`, `few_matches`, ...).
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            TrackingStatus::Ok => "ok",
+            TrackingStatus::FewMatches => "few_matches",
+            TrackingStatus::Degenerate => "degenerate",
+            TrackingStatus::Lost => "lost",
+        }
+    }
+}
+
+impl std::fmt::Display for TrackingStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The estimated motion between two stereo frames, with its diagnostics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseEstimate {
+    /// `P_cur = R P_ref + t` for the physical left camera. Identity when `status` is not `Ok`.
+    pub motion: Motion,
+    /// How the frame was tracked.
+    pub status: TrackingStatus,
+    /// Stereo features in the current frame.
+    pub num_features: usize,
+    /// Temporal correspondences passed to the estimator.
+    pub num_matches: usize,
+    /// Correspondences consistent with the motion.
+    pub num_inliers: usize,
+    /// RMS stereo reprojection error of the inliers (px); NaN when not `Ok`.
+    pub rms_error: f64,
+    /// Why the frame was not `Ok`, in words with the numbers (empty when it is).
+    pub reason: String,
+    /// The kind of failure, with its counts (`None` when `Ok`). When the self-check rejected
+    /// the frame this is [`EstimationFailure::RejectedByCheck`], or the failure of the full
+    /// re-match.
+    pub failure: Option<EstimationFailure>,
+    /// Mean image motion of the inliers between the reference and the current left image (px);
+    /// NaN when not `Ok`. Drives the keyframe rule.
+    pub mean_flow: f64,
+    /// Index of the frame the motion was measured against (the current keyframe; in
+    /// `StereoOdometry` the reported `motion` is still the step from the previous frame).
+    pub reference_frame: usize,
+    /// The inliers' 3-D points in the current (physical) left camera frame.
+    pub points: Vec<[f64; 3]>,
+    /// Disparity offset (px) estimated with `motion.estimate_disparity_offset`, else 0.
+    pub disparity_offset: f64,
+    /// 6x6 covariance of the measurement against `reference_frame`, for fusion or a pose
+    /// graph: of ξ = (tx, ty, tz, rx, ry, rz) with T_true = T_est · exp(ξ) for the pose T_ref_cur
+    /// of the physical left camera (a twist in the current camera's axes; translation first,
+    /// as ROS orders it; calibration units and radians). From the bundle adjustment's
+    /// information with the points marginalised; `None` when not `Ok` or without
+    /// `motion.refine_structure`. It assumes independent pixel errors: consistent with the
+    /// actual errors to about 5 % in sigma when they are (synthetic correspondences), optimistic
+    /// where image errors correlate (real images: inflate it before fusing).
+    pub covariance: Option<Matrix6<f64>>,
+    /// What the per-frame self-check of `StereoOdometry` found (all false for
+    /// `estimate_pose`, which has no sequence to compare with).
+    pub check: SelfCheck,
+}
+
+impl PoseEstimate {
+    /// Whether the motion was estimated (`status` is `Ok`).
+    pub fn ok(&self) -> bool {
+        self.status == TrackingStatus::Ok
+    }
+
+    /// Inliers per temporal match (0 without matches).
+    pub fn inlier_ratio(&self) -> f64 {
+        self.num_inliers as f64 / self.num_matches.max(1) as f64
+    }
+
+    /// Pose of the current left camera in the reference left camera.
+    pub fn pose(&self) -> Pose {
+        self.motion.to_pose()
+    }
+}
+
+/// The self-check's findings for one frame (see `CheckParams`): which checks the first
+/// measurement failed, whether the frame was measured again with the full search, and
+/// whether the check rejected it in the end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub struct SelfCheck {
+    /// Fewer inliers than `check.min_inlier_fraction` of the recent median.
+    pub weak_inliers: bool,
+    /// Inlier ratio below `check.min_ratio_fraction` of the recent median.
+    pub weak_ratio: bool,
+    /// The motion's change from the constant-velocity prediction exceeds the gate.
+    pub prediction: bool,
+    /// The first measurement failed outright (too few features, matches or inliers).
+    pub first_failed: bool,
+    /// The frame was measured again: corners re-detected, the whole disparity range,
+    /// descriptor matching without the prior.
+    pub retried: bool,
+    /// The check rejected the frame (status `degenerate` although a motion was found).
+    pub rejected: bool,
+}
+
+impl SelfCheck {
+    /// Whether any check fired on the first measurement.
+    pub fn fired(&self) -> bool {
+        self.weak_inliers || self.weak_ratio || self.prediction || self.first_failed
+    }
+}
+
+/// How often each self-check fired over a run: [`CheckCounts::add`] each frame's
+/// [`SelfCheck`]; `Display` gives the line `stereovo run` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub struct CheckCounts {
+    /// Frames on which any check fired.
+    pub fired: usize,
+    /// Frames with too few inliers.
+    pub weak_inliers: usize,
+    /// Frames with a weak inlier ratio.
+    pub weak_ratio: usize,
+    /// Frames far from the prediction.
+    pub prediction: usize,
+    /// Frames whose first measurement failed.
+    pub first_failed: usize,
+    /// Frames measured again with the full search.
+    pub retried: usize,
+    /// Frames the check rejected.
+    pub rejected: usize,
+}
+
+impl CheckCounts {
+    /// Counts one frame's findings.
+    pub fn add(&mut self, c: &SelfCheck) {
+        self.fired += c.fired() as usize;
+        self.weak_inliers += c.weak_inliers as usize;
+        self.weak_ratio += c.weak_ratio as usize;
+        self.prediction += c.prediction as usize;
+        self.first_failed += c.first_failed as usize;
+        self.retried += c.retried as usize;
+        self.rejected += c.rejected as usize;
+    }
+}
+
+impl std::fmt::Display for CheckCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
+             first measurement failed {}), rejected {}",
+            self.retried,
+            self.weak_inliers,
+            self.weak_ratio,
+            self.prediction,
+            self.first_failed,
+            self.rejected
+        )
+    }
+}
+
+impl PoseEstimate {
+    /// A frame without a motion: its status follows from the failure (too few features:
+    /// `lost`, too few matches: `few_matches`, otherwise `degenerate`), and the reason is the
+    /// failure in words.
+    pub(super) fn failed(
+        failure: EstimationFailure,
+        num_features: usize,
+        num_matches: usize,
+    ) -> Self {
+        let status = match failure {
+            EstimationFailure::FewFeatures { .. } => TrackingStatus::Lost,
+            EstimationFailure::FewMatches { .. } => TrackingStatus::FewMatches,
+            _ => TrackingStatus::Degenerate,
+        };
+        Self {
+            motion: Motion::identity(),
+            status,
+            num_features,
+            num_matches,
+            num_inliers: 0,
+            rms_error: f64::NAN,
+            reason: failure.to_string(),
+            failure: Some(failure),
+            mean_flow: f64::NAN,
+            reference_frame: 0,
+            points: Vec::new(),
+            disparity_offset: 0.0,
+            covariance: None,
+            check: SelfCheck::default(),
+        }
+    }
+}
