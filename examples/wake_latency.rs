@@ -1,7 +1,7 @@
 //! What a hand-over between threads costs on this machine: rayon's `join` of two busy waits
 //! of known length, after the pool has been idle for 200 µs (its threads park after about 32
 //! idle rounds), minus the longer wait. On the 2-core virtual machines the project runs on this
-//! is about 90 µs a join: the reason the pipeline has its own spinning pool (`src/par.rs`).
+//! is about 90 µs a join: the reason the pipeline has its own spinning pool (`src/base/par.rs`).
 //!
 //! `cargo run --release --example wake_latency`
 

@@ -5,6 +5,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# The floors of the crate: no import up a floor, no circle (and the check's own self-test).
+python3 scripts/check_layers.py
+python3 scripts/check_layers.py --self-test >/dev/null
+# The core builds without the renderer, the CLI and the bag readers.
+cargo check --release --lib --no-default-features --quiet 2>&1
+
 cargo test --release --all-targets 2>&1
 echo "note: an 'error: unrecognized subcommand' line above is expected (tests/cli.rs feeds the CLI bad arguments)"
 # The examples in the API docs (--all-targets leaves doctests out), and the docs themselves:

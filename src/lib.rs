@@ -36,7 +36,7 @@ pub mod cli;
 mod python;
 
 pub use base::error::{Error, EstimationFailure, Result};
-pub use base::image::{GrayImage, ImageView};
+pub use base::image::{GrayImage, Image, ImageView};
 pub use geometry::camera::{Camera, Distortion, StereoRig};
 pub use geometry::pose::{Motion, Pose};
 pub use geometry::RectifiedStereo;

@@ -1,6 +1,6 @@
 """The project's deterministic synthetic stereo renderer (textured planes and boxes, known poses).
 
-Thin typed wrappers over the Rust renderer in ``src/synth.rs``.
+Thin typed wrappers over the Rust renderer in ``src/synth/``.
 """
 
 from typing import Any, List, Tuple

@@ -1,5 +1,6 @@
-//! Grey-level image containers: a borrowed view (`ImageView`) that kernels read, and owned
-//! `GrayImage` (u8) / `ImageF32` buffers that kernels write into and stages reuse.
+//! Image containers: a borrowed 8-bit view (`ImageView`) that kernels read, and one owned
+//! container generic over the pixel type (`Image<T>`, with `GrayImage = Image<u8>` and
+//! `ImageF32 = Image<f32>`) that kernels write into and stages reuse.
 //! Pixel (x, y) is the centre of the pixel in column x, row y; (0, 0) is the top-left pixel.
 
 use crate::base::error::{Error, Result};
@@ -97,31 +98,36 @@ impl<'a> ImageView<'a> {
     }
 }
 
-/// An owned, tightly packed 8-bit grey image.
+/// A pixel type an [`Image`] can hold: `u8` (grey levels) or `f32` (gradients, responses,
+/// filter outputs).
+pub trait Pixel: Copy + Default + PartialEq + Send + Sync + std::fmt::Debug + 'static {}
+
+impl Pixel for u8 {}
+impl Pixel for f32 {}
+
+/// An owned, tightly packed, row-major image of one channel. Kernels write into one and stages
+/// reuse it from frame to frame ([`Image::resize`] keeps the allocation).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct GrayImage {
-    pub(crate) data: Vec<u8>,
+pub struct Image<T> {
+    pub(crate) data: Vec<T>,
     pub(crate) width: usize,
     pub(crate) height: usize,
 }
 
-impl GrayImage {
-    /// A black image of the given size.
+/// An owned 8-bit grey image.
+pub type GrayImage = Image<u8>;
+
+/// An owned f32 image, for gradients, responses and intermediate filters.
+pub type ImageF32 = Image<f32>;
+
+impl<T: Pixel> Image<T> {
+    /// A zeroed (black) image of the given size.
     pub fn new(width: usize, height: usize) -> Self {
         Self {
-            data: vec![0; width * height],
+            data: vec![T::default(); width * height],
             width,
             height,
         }
-    }
-    /// Takes ownership of a packed buffer, checking its length.
-    pub fn from_vec(data: Vec<u8>, width: usize, height: usize) -> Result<Self> {
-        ImageView::new(&data, width, height)?;
-        Ok(Self {
-            data,
-            width,
-            height,
-        })
     }
     /// Width (px).
     pub fn width(&self) -> usize {
@@ -132,78 +138,48 @@ impl GrayImage {
         self.height
     }
     /// The pixels, row-major, packed.
-    pub fn as_slice(&self) -> &[u8] {
+    pub fn as_slice(&self) -> &[T] {
         &self.data
     }
     /// The pixels, row-major, packed, mutable.
-    pub fn as_mut_slice(&mut self) -> &mut [u8] {
+    pub fn as_mut_slice(&mut self) -> &mut [T] {
         &mut self.data
     }
     /// The pixel buffer.
-    pub fn into_vec(self) -> Vec<u8> {
+    pub fn into_vec(self) -> Vec<T> {
         self.data
-    }
-    /// Borrowed view. An empty (0x0) image cannot be viewed and yields an error.
-    pub fn view(&self) -> Result<ImageView<'_>> {
-        ImageView::new(&self.data, self.width, self.height)
     }
     /// Resizes the buffer in place (contents unspecified), reusing its allocation.
     pub fn resize(&mut self, width: usize, height: usize) {
         self.width = width;
         self.height = height;
-        self.data.resize(width * height, 0);
+        self.data.resize(width * height, T::default());
     }
     /// The pixel at column `x`, row `y` (panics outside the image).
     #[inline]
-    pub fn get(&self, x: usize, y: usize) -> u8 {
+    pub fn get(&self, x: usize, y: usize) -> T {
         self.data[y * self.width + x]
     }
     /// Sets the pixel at column `x`, row `y` (panics outside the image).
     #[inline]
-    pub fn set(&mut self, x: usize, y: usize, v: u8) {
+    pub fn set(&mut self, x: usize, y: usize, v: T) {
         self.data[y * self.width + x] = v;
     }
 }
 
-/// An owned f32 image used for gradients, responses and intermediate filters.
-#[derive(Debug, Clone, Default)]
-pub struct ImageF32 {
-    pub(crate) data: Vec<f32>,
-    pub(crate) width: usize,
-    pub(crate) height: usize,
-}
-
-impl ImageF32 {
-    /// A zeroed `width` x `height` image.
-    pub fn new(width: usize, height: usize) -> Self {
-        Self {
-            data: vec![0.0; width * height],
+impl Image<u8> {
+    /// Takes ownership of a packed buffer, checking its length.
+    pub fn from_vec(data: Vec<u8>, width: usize, height: usize) -> Result<Self> {
+        ImageView::new(&data, width, height)?;
+        Ok(Self {
+            data,
             width,
             height,
-        }
+        })
     }
-    /// Width (px).
-    pub fn width(&self) -> usize {
-        self.width
-    }
-    /// Height (px).
-    pub fn height(&self) -> usize {
-        self.height
-    }
-    /// The values, row-major, packed.
-    pub fn as_slice(&self) -> &[f32] {
-        &self.data
-    }
-    /// Resizes in place, reusing the allocation (contents unspecified).
-    pub fn resize(&mut self, width: usize, height: usize) {
-        self.width = width;
-        self.height = height;
-        self.data.resize(width * height, 0.0);
-    }
-    /// The value at column `x`, row `y` (panics outside the image).
-    #[inline]
-    pub fn get(&self, x: usize, y: usize) -> f32 {
-        self.data[y * self.width + x]
+    /// Borrowed view. An empty (0x0) image cannot be viewed and yields an error.
+    pub fn view(&self) -> Result<ImageView<'_>> {
+        ImageView::new(&self.data, self.width, self.height)
     }
 }
 

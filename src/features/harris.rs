@@ -233,12 +233,18 @@ impl HarrisDetector {
     /// A detector with validated `params` (buffers grow on first use).
     pub fn new(params: HarrisParams) -> Result<Self> {
         params.validate()?;
-        Ok(Self {
+        Ok(Self::with_valid(params))
+    }
+
+    /// A detector with `params` already validated (the pipeline validates its parameters
+    /// once, in `Params::validate`).
+    pub(crate) fn with_valid(params: HarrisParams) -> Self {
+        Self {
             params,
             kernel: gaussian_kernel_truncated(params.sigma, params.truncate),
             forstner_w: forstner_weights(FORSTNER_RADIUS),
             ..Default::default()
-        })
+        }
     }
 
     /// The detector's parameters.

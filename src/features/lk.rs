@@ -4,6 +4,7 @@
 //! parabola fit is biased towards integer positions ("pixel locking"); this removes it, which is
 //! what makes the depth, and so the motion, accurate.
 
+use crate::base::error::{Error, Result};
 use crate::base::image::{sample_patch, sample_scaled_patch, ImageView};
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
@@ -23,6 +24,16 @@ pub struct LkParams {
     pub epsilon: f32,
     /// Reject if the solution moved further than this from the start (px).
     pub max_shift: f32,
+}
+
+impl LkParams {
+    /// Checks the patch radius; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        if self.radius == 0 || self.radius > 20 {
+            return Err(Error::param("lk.radius", "must be in 1..=20"));
+        }
+        Ok(())
+    }
 }
 
 impl Default for LkParams {

@@ -151,10 +151,16 @@ impl StereoMatcher {
     /// A matcher with validated `params`.
     pub fn new(params: StereoParams) -> Result<Self> {
         params.validate()?;
-        Ok(Self {
+        Ok(Self::with_valid(params))
+    }
+
+    /// A matcher with `params` already validated (the pipeline validates its parameters once,
+    /// in `Params::validate`).
+    pub(crate) fn with_valid(params: StereoParams) -> Self {
+        Self {
             params,
             ..Default::default()
-        })
+        }
     }
 
     /// The matcher's parameters.

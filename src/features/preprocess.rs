@@ -193,6 +193,19 @@ pub struct PreprocessParams {
     pub denoise_sigma: f32,
 }
 
+impl PreprocessParams {
+    /// Checks the denoising sigma; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.denoise_sigma >= 0.0 && self.denoise_sigma <= 10.0) {
+            return Err(Error::param(
+                "preprocess.denoise_sigma",
+                "must be in [0, 10]",
+            ));
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -202,6 +202,17 @@ pub fn estimate_motion(
     prior: Option<&Isometry3<f64>>,
 ) -> Result<MotionEstimate> {
     params.validate()?;
+    estimate_motion_valid(g, corrs, params, prior)
+}
+
+/// [`estimate_motion`] with `params` already validated (the pipeline validates its
+/// parameters once, in `Params::validate`).
+pub(crate) fn estimate_motion_valid(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    params: &MotionParams,
+    prior: Option<&Isometry3<f64>>,
+) -> Result<MotionEstimate> {
     let n = corrs.len();
     if n < params.min_inliers.max(3) {
         return Err(Error::Estimation(EstimationFailure::FewCorrespondences {

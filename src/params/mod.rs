@@ -36,6 +36,31 @@ pub struct SceneParams {
     pub predicted_flow: f64,
 }
 
+impl SceneParams {
+    /// Checks the limits; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        let sc = self;
+        if !(sc.min_depth_baselines > 0.0 && sc.min_depth_baselines.is_finite()) {
+            return Err(Error::param(
+                "scene.min_depth_baselines",
+                format!("must be finite and > 0, got {}", sc.min_depth_baselines),
+            ));
+        }
+        for (name, v) in [
+            ("scene.max_flow", sc.max_flow),
+            ("scene.predicted_flow", sc.predicted_flow),
+        ] {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(Error::param(
+                    name,
+                    format!("must be in (0, 1] (a fraction of the image width), got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Default for SceneParams {
     fn default() -> Self {
         Self {
@@ -75,6 +100,40 @@ pub struct CheckParams {
     pub history: usize,
 }
 
+impl CheckParams {
+    /// Checks the fractions, gates and history; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        let c = self;
+        for (name, v) in [
+            ("check.min_inlier_fraction", c.min_inlier_fraction),
+            ("check.min_ratio_fraction", c.min_ratio_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(Error::param(name, format!("must be in [0, 1], got {v}")));
+            }
+        }
+        for (name, v) in [
+            ("check.prediction_gate", c.prediction_gate),
+            ("check.min_step_change", c.min_step_change),
+            ("check.min_rotation_change_deg", c.min_rotation_change_deg),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(Error::param(
+                    name,
+                    format!("must be finite and > 0, got {v}"),
+                ));
+            }
+        }
+        if c.history < 2 {
+            return Err(Error::param(
+                "check.history",
+                format!("must be >= 2, got {}", c.history),
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl Default for CheckParams {
     fn default() -> Self {
         Self {
@@ -98,6 +157,19 @@ pub struct KeyframeParams {
     /// against the keyframe but does not replace it, so a standing or creeping vehicle does not
     /// integrate per-frame noise. 0 makes every frame a keyframe.
     pub min_flow_px: f64,
+}
+
+impl KeyframeParams {
+    /// Checks the flow threshold; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.min_flow_px >= 0.0 && self.min_flow_px.is_finite()) {
+            return Err(Error::param(
+                "keyframe.min_flow_px",
+                "must be finite and >= 0",
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for KeyframeParams {
@@ -135,72 +207,18 @@ pub struct Params {
 }
 
 impl Params {
-    /// Checks every stage's parameters; the error names the offending field.
+    /// Checks every stage's parameters, each section by its own `validate`; the error names
+    /// the offending field. The pipeline calls this once, when it is built.
     pub fn validate(&self) -> Result<()> {
         self.harris.validate()?;
         self.stereo.validate()?;
         self.temporal.validate()?;
         self.motion.validate()?;
-        if !(self.preprocess.denoise_sigma >= 0.0 && self.preprocess.denoise_sigma <= 10.0) {
-            return Err(Error::param(
-                "preprocess.denoise_sigma",
-                "must be in [0, 10]",
-            ));
-        }
-        if !(self.keyframe.min_flow_px >= 0.0 && self.keyframe.min_flow_px.is_finite()) {
-            return Err(Error::param(
-                "keyframe.min_flow_px",
-                "must be finite and >= 0",
-            ));
-        }
-        if self.lk.radius == 0 || self.lk.radius > 20 {
-            return Err(Error::param("lk.radius", "must be in 1..=20"));
-        }
-        let sc = &self.scene;
-        if !(sc.min_depth_baselines > 0.0 && sc.min_depth_baselines.is_finite()) {
-            return Err(Error::param(
-                "scene.min_depth_baselines",
-                format!("must be finite and > 0, got {}", sc.min_depth_baselines),
-            ));
-        }
-        for (name, v) in [
-            ("scene.max_flow", sc.max_flow),
-            ("scene.predicted_flow", sc.predicted_flow),
-        ] {
-            if !(v > 0.0 && v <= 1.0) {
-                return Err(Error::param(
-                    name,
-                    format!("must be in (0, 1] (a fraction of the image width), got {v}"),
-                ));
-            }
-        }
-        let c = &self.check;
-        for (name, v) in [
-            ("check.min_inlier_fraction", c.min_inlier_fraction),
-            ("check.min_ratio_fraction", c.min_ratio_fraction),
-        ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(Error::param(name, format!("must be in [0, 1], got {v}")));
-            }
-        }
-        for (name, v) in [
-            ("check.prediction_gate", c.prediction_gate),
-            ("check.min_step_change", c.min_step_change),
-            ("check.min_rotation_change_deg", c.min_rotation_change_deg),
-        ] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(Error::param(
-                    name,
-                    format!("must be finite and > 0, got {v}"),
-                ));
-            }
-        }
-        if c.history < 2 {
-            return Err(Error::param(
-                "check.history",
-                format!("must be >= 2, got {}", c.history),
-            ));
-        }
+        self.preprocess.validate()?;
+        self.keyframe.validate()?;
+        self.lk.validate()?;
+        self.scene.validate()?;
+        self.check.validate()?;
         Ok(())
     }
 

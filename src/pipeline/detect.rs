@@ -34,18 +34,15 @@ pub(super) struct Detect {
 }
 
 impl Detect {
-    pub(super) fn new(
-        params: HarrisParams,
-        new_per_bucket: usize,
-        g: &RectifiedStereo,
-    ) -> Result<Self> {
-        Ok(Self {
+    /// The stage for `params`, already validated by `Params::validate` and resolved for `g`.
+    pub(super) fn new(params: HarrisParams, new_per_bucket: usize, g: &RectifiedStereo) -> Self {
+        Self {
             // Patches are anchored at integer pixels and LK gives the sub-pixel
             // correspondences, so the detector's own sub-pixel refinement would be unused work.
-            harris: HarrisDetector::new(HarrisParams {
+            harris: HarrisDetector::with_valid(HarrisParams {
                 subpixel: false,
                 ..params
-            })?,
+            }),
             corners: Vec::new(),
             corners_rest: Vec::new(),
             bucket_count: Vec::new(),
@@ -56,7 +53,7 @@ impl Detect {
             new_per_bucket,
             width: g.width,
             height: g.height,
-        })
+        }
     }
 
     /// The detection buckets of the rectified images.
@@ -170,7 +167,7 @@ mod tests {
             height: 100,
         };
         let p = Params::default();
-        let mut d = Detect::new(p.harris, p.temporal.new_per_bucket, &g).unwrap();
+        let mut d = Detect::new(p.resolve(&g).harris, p.temporal.new_per_bucket, &g);
         let corner = |x: f32, y: f32| Corner {
             x,
             y,

@@ -15,7 +15,7 @@ use crate::base::error::{Error, EstimationFailure, Result};
 use crate::base::par::Workers;
 use crate::geometry::pose::Motion;
 use crate::geometry::{Correspondence, RectifiedStereo};
-use crate::motion::{estimate_motion, MotionEstimate, MotionParams};
+use crate::motion::{estimate_motion_valid as estimate_motion, MotionEstimate, MotionParams};
 
 /// The motion stage: the estimator's parameters and the geometry it works in.
 #[derive(Debug, Clone)]

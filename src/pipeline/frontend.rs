@@ -49,12 +49,13 @@ pub(super) struct FrontResult {
 
 impl Frontend {
     pub(super) fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
+        // The one validation of the parameters: the stages take them as valid.
         params.validate()?;
         let prepare = Prepare::new(rig, params.preprocess)?;
         let g = prepare.geometry();
         // Every pixel range the user left open follows from the rectified rig.
         let params = params.resolve(&g);
-        let detect = Detect::new(params.harris, params.temporal.new_per_bucket, &g)?;
+        let detect = Detect::new(params.harris, params.temporal.new_per_bucket, &g);
         let track = Track::new(
             params.temporal,
             params.lk,
@@ -65,7 +66,7 @@ impl Frontend {
         );
         Ok(Self {
             prepare,
-            stereo: Stereo::new(params.stereo, params.lk, params.temporal.radius, g)?,
+            stereo: Stereo::new(params.stereo, params.lk, params.temporal.radius, g),
             detect,
             track,
             estimate: Estimate::new(params.motion, params.temporal.scale_aware, g),

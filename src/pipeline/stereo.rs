@@ -257,14 +257,15 @@ pub(super) struct Stereo {
 }
 
 impl Stereo {
+    /// The stage for `params`, already validated by `Params::validate` and resolved for `g`.
     pub(super) fn new(
         params: StereoParams,
         lk: LkParams,
         desc_radius: usize,
         g: RectifiedStereo,
-    ) -> Result<Self> {
-        Ok(Self {
-            matcher: StereoMatcher::new(params)?,
+    ) -> Self {
+        Self {
+            matcher: StereoMatcher::with_valid(params),
             params,
             lk,
             desc_radius,
@@ -272,7 +273,7 @@ impl Stereo {
             scratch: StereoScratch::default(),
             workers: Vec::new(),
             disp_cells: Vec::new(),
-        })
+        }
     }
 
     /// The row matcher (the calibration check searches with it too).

@@ -1,4 +1,5 @@
 use super::*;
+use crate::geometry::camera::Distortion;
 
 fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
     let p = dir.join(name);
