@@ -23,6 +23,7 @@ imports; a `mod.rs` naming its own children (declaring, re-exporting) is not an 
 
     python3 scripts/check_layers.py [SRC_DIR]     # default: src/ beside this script
     python3 scripts/check_layers.py --self-test   # shows that a wrong import fails
+    python3 scripts/check_layers.py --graph       # the imports between floors, counted
 """
 
 import re
@@ -94,7 +95,7 @@ def resolve(files: dict, path: list):
     return None
 
 
-def check(src: Path) -> list:
+def check(src: Path, floor_edges: dict = None) -> list:
     problems = []
     files = {}
     for f in sorted(src.rglob("*.rs")):
@@ -116,6 +117,9 @@ def check(src: Path) -> list:
                 if top in ("self", "super", "crate", "{") or not top:
                     continue
                 top = reexports.get(top, top)
+                if floor_edges is not None and top != floor and (top in ALLOWED or top in FACES):
+                    key = (floor, top, "test" if test else "code")
+                    floor_edges[key] = floor_edges.get(key, 0) + 1
                 allowed = ALLOWED.get(floor)
                 if allowed is not None and (top in ALLOWED or top in FACES):
                     if True:
@@ -225,6 +229,13 @@ def self_test() -> int:
 def main() -> int:
     if sys.argv[1:] == ["--self-test"]:
         return self_test()
+    if sys.argv[1:] == ["--graph"]:
+        edges = {}
+        check(Path(__file__).resolve().parent.parent / "src", edges)
+        order = list(ALLOWED) + sorted(FACES)
+        for (a, b, kind), n in sorted(edges.items(), key=lambda e: (order.index(e[0][0]), order.index(e[0][1]), e[0][2])):
+            print(f"{a:>9} -> {b:<9} {n:3d} {'(tests)' if kind == 'test' else ''}")
+        return 0
     src = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent.parent / "src"
     problems = check(src)
     for p in problems:
