@@ -47,6 +47,7 @@ pub use opencv::parse_opencv;
 pub use rig_file::rig_to_toml;
 use rig_file::RigFile;
 pub use ros::load_ros_pair;
+#[cfg(feature = "bags")]
 pub(crate) use ros::ros_stereo_rig;
 pub(crate) use yaml::distortion_from_coeffs;
 

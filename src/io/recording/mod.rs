@@ -28,7 +28,9 @@ use std::sync::Arc;
 use crate::base::error::{Error, Result};
 use crate::base::image::{load_gray, GrayImage};
 use crate::geometry::camera::StereoRig;
-use folders::{folder_recording, open_asl, open_kitti, open_kitti_raw, pair_by_time};
+#[cfg(feature = "bags")]
+use folders::pair_by_time;
+use folders::{folder_recording, open_asl, open_kitti, open_kitti_raw};
 pub use folders::{list_images, load_euroc_groundtruth, read_times};
 
 /// Where one image of a recording is.
