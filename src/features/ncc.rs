@@ -8,7 +8,7 @@
 //! over all candidate positions, which the compiler vectorises. The best disparity must beat a score threshold and the runner-up (outside ±1 px)
 //! by a margin, survive a right-to-left consistency check, and is refined to sub-pixel by a
 //! parabola through the three scores around the peak, then optionally by Lucas-Kanade (see
-//! [`crate::lk`]).
+//! [`crate::features::lk`]).
 
 use crate::base::error::{Error, Result};
 use crate::base::image::{GrayImage, ImageView};

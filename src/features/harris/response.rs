@@ -11,7 +11,7 @@ crate::base::simd::avx2_dispatch! {
     /// Gaussian-weighted structure tensor and Harris response from the gradients into `out`
     /// (det - k trace²), borders replicated: `out` holds whole rows from row `y0` on.
     /// `ring` and `vrow` are scratch space. The Gaussian taps are fused multiply-adds (see
-    /// [`crate::simd`]).
+    /// [`crate::base::simd`]).
     pub(super) fn tensor_response(
         img: &ImageView<'_>,
         kernel: &[f32],

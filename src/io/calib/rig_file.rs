@@ -105,7 +105,7 @@ impl RigFile {
     }
 }
 
-/// Writes a rig in the project's TOML rig format (readable by [`load_rig`]).
+/// Writes a rig in the project's TOML rig format (readable by [`load_rig`](super::load_rig)).
 pub fn rig_to_toml(rig: &StereoRig) -> String {
     let m = rig.t_right_left.to_homogeneous();
     let rows: Vec<String> = (0..4)
