@@ -37,7 +37,7 @@ impl Estimate {
 
     /// The motion of the tracks alone (`None` with fewer than three times
     /// `motion.min_inliers` of them), as [`Estimate::run`] computes it from them.
-    pub(super) fn from_tracks(
+    pub(super) fn tracks_motion(
         &self,
         corrs: &[Correspondence],
         prior: &Isometry3<f64>,

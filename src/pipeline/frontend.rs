@@ -227,7 +227,7 @@ impl Frontend {
             pool,
             || {
                 let corrs = track.track(pool, reference, [left, right], feats, desc, prior)?;
-                let motion = estimate.from_tracks(&corrs, prior);
+                let motion = estimate.tracks_motion(&corrs, prior);
                 Ok::<_, Error>(motion.map(|m| (corrs, m)))
             },
             || detect.detect(pool, left),
