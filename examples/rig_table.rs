@@ -1,11 +1,11 @@
 //! Runs the rendered rigs of `stereovo::synth::scenarios` with the defaults (ranges derived from the
-//! rig, self-check on), the defaults without the self-check, the old KITTI pixel defaults (256 px of disparity, 220 / 40 px
+//! rig, self-check on), the defaults without the self-check, fixed KITTI pixel ranges (256 px of disparity, 220 / 40 px
 //! temporal windows, 50 px buckets, no self-check) and with those plus the self-check, and
 //! prints one table row per run: drift, per-frame rotation error, the worst step of an `ok`
 //! frame, how often each check fired, and the median time per frame.
 //!
 //! `cargo run --release --example rig_table [-- paper car handheld wide demo] [--threads N]
-//! [--save DIR]` (`--save` writes each rig's first and last left image). The old defaults'
+//! [--save DIR]` (`--save` writes each rig's first and last left image). The KITTI ranges'
 //! values can be changed for experiments with `OLD_MAX_DISPARITY`, `OLD_SEARCH_RADIUS`,
 //! `OLD_SEARCH_RADIUS_PREDICTED` and `OLD_BUCKET`.
 
@@ -13,7 +13,7 @@ use stereovo::synth::scenarios::{self, score};
 use stereovo::synth::SyntheticSequence;
 use stereovo::Params;
 
-fn old_defaults() -> Params {
+fn kitti_ranges() -> Params {
     let env = |k: &str, d: usize| {
         std::env::var(k)
             .ok()
@@ -95,16 +95,16 @@ fn main() {
         }
         let mut new = Params::default();
         new.threads = threads;
-        let mut old = old_defaults();
-        old.threads = threads;
+        let mut kitti = kitti_ranges();
+        kitti.threads = threads;
         row(name, "defaults", &seq, &new);
         // What the self-check costs (and changes) on the same rig.
         let mut unchecked = new;
         unchecked.check.enabled = false;
         row(name, "defaults, no check", &seq, &unchecked);
-        row(name, "old defaults", &seq, &old);
-        // The self-check alone, on the old ranges that are too narrow for the near rigs.
-        old.check.enabled = true;
-        row(name, "old defaults + check", &seq, &old);
+        row(name, "KITTI ranges", &seq, &kitti);
+        // The self-check alone, on the KITTI ranges, too narrow for the near rigs.
+        kitti.check.enabled = true;
+        row(name, "KITTI ranges + check", &seq, &kitti);
     }
 }

@@ -122,14 +122,12 @@ def check(src: Path, floor_edges: dict = None) -> list:
                     floor_edges[key] = floor_edges.get(key, 0) + 1
                 allowed = ALLOWED.get(floor)
                 if allowed is not None and (top in ALLOWED or top in FACES):
-                    if True:
-                        ok = top in allowed or (test and top in TEST_EXTRA)
-                        if not ok:
-                            problems.append(
-                                f"src/{rel}:{n}: floor `{floor}` imports `{top}` "
-                                f"(`crate::{'::'.join(path)}`); {floor} may import only "
-                                f"{', '.join(sorted(allowed))}"
-                            )
+                    if not (top in allowed or (test and top in TEST_EXTRA)):
+                        problems.append(
+                            f"src/{rel}:{n}: floor `{floor}` imports `{top}` "
+                            f"(`crate::{'::'.join(path)}`); {floor} may import only "
+                            f"{', '.join(sorted(allowed))}"
+                        )
                 if not test:
                     tgt = resolve(files, path)
                     if tgt is not None and tgt != rel:

@@ -62,7 +62,7 @@ fn self_check_refuses_confident_wrong_motions() {
     // 203 cm: aliased matches on the bricks then give motions up to 6x the step. Without the
     // check 8 such frames were reported ok (measured: worst 588 % / 2.7°, drift 256 %); with
     // it none is, and the drift stays at 1.5 %.
-    // The other ranges as the old KITTI pixel defaults had them.
+    // The other ranges as fixed KITTI pixel ranges have them.
     let mut p = Params::default();
     p.stereo.max_disparity = Some(180);
     p.temporal.search_radius = Some(220);

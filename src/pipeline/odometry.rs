@@ -8,7 +8,7 @@ use nalgebra::Isometry3;
 use super::calibration::CalibrationHealth;
 use super::check::SelfChecker;
 use super::frame::FrameData;
-use super::frontend::{FrontResult, Frontend};
+use super::frontend::Frontend;
 use super::result::{PoseEstimate, TrackingStatus};
 use crate::base::error::Result;
 use crate::base::image::ImageView;
@@ -117,22 +117,9 @@ impl StereoOdometry {
             Some(v) if span > 1 => Some(power(&v, span as f64)),
             v => v,
         };
-        // 1. The front end: the pair rectified, its corners matched in stereo, and the
-        //    reference's features followed into it.
-        let front = match &self.reference {
-            Some(reference) => {
-                self.frontend
-                    .follow(reference, left, right, &mut cur, prior.as_ref())?
-            }
-            None => {
-                self.frontend.process(left, right, &mut cur)?;
-                FrontResult {
-                    tracked: None,
-                    narrowed: false,
-                }
-            }
-        };
         let Some(reference) = self.reference.take() else {
+            // The first frame, or the first after a reset: it becomes the reference.
+            self.frontend.process(left, right, &mut cur)?;
             if self.health.is_none() {
                 self.health = Some(self.frontend.first_pair_check(left, right, &cur)?);
             }
@@ -147,6 +134,18 @@ impl StereoOdometry {
             self.statuses.push(TrackingStatus::Ok);
             self.keyframe = self.trajectory.len() - 1;
             return Ok(None);
+        };
+        // 1. The front end: the pair rectified, its corners matched in stereo, and the
+        //    reference's features followed into it. Bad input keeps the reference.
+        let front = match self
+            .frontend
+            .follow(&reference, left, right, &mut cur, prior.as_ref())
+        {
+            Ok(front) => front,
+            Err(e) => {
+                self.reference = Some(reference);
+                return Err(e);
+            }
         };
         // 2. The motion against the keyframe.
         let (mut rect_motion, mut est) =

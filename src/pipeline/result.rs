@@ -98,6 +98,37 @@ impl PoseEstimate {
     pub fn pose(&self) -> Pose {
         self.motion.to_pose()
     }
+
+    /// A frame without a motion: its status follows from the failure (too few features:
+    /// `lost`, too few matches: `few_matches`, otherwise `degenerate`), and the reason is the
+    /// failure in words.
+    pub(super) fn failed(
+        failure: EstimationFailure,
+        num_features: usize,
+        num_matches: usize,
+    ) -> Self {
+        let status = match failure {
+            EstimationFailure::FewFeatures { .. } => TrackingStatus::Lost,
+            EstimationFailure::FewMatches { .. } => TrackingStatus::FewMatches,
+            _ => TrackingStatus::Degenerate,
+        };
+        Self {
+            motion: Motion::identity(),
+            status,
+            num_features,
+            num_matches,
+            num_inliers: 0,
+            rms_error: f64::NAN,
+            reason: failure.to_string(),
+            failure: Some(failure),
+            mean_flow: f64::NAN,
+            reference_frame: 0,
+            points: Vec::new(),
+            disparity_offset: 0.0,
+            covariance: None,
+            check: SelfCheck::default(),
+        }
+    }
 }
 
 /// The self-check's findings for one frame (see `CheckParams`): which checks the first
@@ -175,38 +206,5 @@ impl std::fmt::Display for CheckCounts {
             self.first_failed,
             self.rejected
         )
-    }
-}
-
-impl PoseEstimate {
-    /// A frame without a motion: its status follows from the failure (too few features:
-    /// `lost`, too few matches: `few_matches`, otherwise `degenerate`), and the reason is the
-    /// failure in words.
-    pub(super) fn failed(
-        failure: EstimationFailure,
-        num_features: usize,
-        num_matches: usize,
-    ) -> Self {
-        let status = match failure {
-            EstimationFailure::FewFeatures { .. } => TrackingStatus::Lost,
-            EstimationFailure::FewMatches { .. } => TrackingStatus::FewMatches,
-            _ => TrackingStatus::Degenerate,
-        };
-        Self {
-            motion: Motion::identity(),
-            status,
-            num_features,
-            num_matches,
-            num_inliers: 0,
-            rms_error: f64::NAN,
-            reason: failure.to_string(),
-            failure: Some(failure),
-            mean_flow: f64::NAN,
-            reference_frame: 0,
-            points: Vec::new(),
-            disparity_offset: 0.0,
-            covariance: None,
-            check: SelfCheck::default(),
-        }
     }
 }
