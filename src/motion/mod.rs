@@ -7,6 +7,7 @@
 mod ba;
 mod ransac;
 mod refine;
+pub mod window;
 
 use documented::DocumentedFields;
 use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
