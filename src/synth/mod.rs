@@ -3,6 +3,7 @@
 //! (`scenarios`). Behind the `synth` feature (on by default, and needed by the CLI and the
 //! Python module); nothing below the faces of the crate imports it.
 
+pub mod drives;
 pub mod render;
 pub mod scenarios;
 

@@ -161,8 +161,13 @@ pub fn car(frames: usize) -> SyntheticSequence {
     car_setup(frames).render()
 }
 
+/// The KITTI-like rectified rig of [`car`] and [`super::drives::car_drive`].
+pub(crate) fn kitti_like_rig() -> StereoRig {
+    rectified(718.856, 0.537, 1241, 376)
+}
+
 fn car_setup(frames: usize) -> Setup {
-    let rig = rectified(718.856, 0.537, 1241, 376);
+    let rig = kitti_like_rig();
     let mut s = Scene {
         background: 40,
         ..Default::default()
