@@ -36,6 +36,7 @@ fn run(
 ) -> stereovo::Result<()> {
     let mut params = Params::default();
     params.threads = threads();
+    params.window.size = arg("--window").unwrap_or(0);
     let mut vo = StereoOdometry::new(rig, &params)?;
     for (l, r) in frames {
         vo.process(&l.view()?, &r.view()?)?;
@@ -48,12 +49,16 @@ fn run(
 }
 
 fn threads() -> usize {
+    arg("--threads").unwrap_or(0)
+}
+
+/// The number after `flag` on the command line.
+fn arg(flag: &str) -> Option<usize> {
     let args: Vec<String> = std::env::args().collect();
     args.iter()
-        .position(|a| a == "--threads")
+        .position(|a| a == flag)
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
-        .unwrap_or(0)
 }
 
 fn main() -> stereovo::Result<()> {

@@ -183,6 +183,22 @@ class KeyframeParams:
     def to_dict(self) -> dict[str, object]: ...
 
 @final
+class WindowParams:
+    """The sliding-window bundle adjustment over keyframes (size 0: frame to frame)."""
+
+    size: int
+    parallax: float
+    min_tracked_fraction: float
+    max_frames: int
+    landmarks: int
+    iterations: int
+    huber: float
+    odometry_edges: bool
+    gate_px: float
+    def __new__(cls) -> "WindowParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
 class SceneParams:
     """Unit-free scene limits from which the pixel search ranges follow for any rig."""
 
@@ -253,6 +269,7 @@ class Params:
     temporal: TemporalParams
     motion: MotionParams
     keyframe: KeyframeParams
+    window: WindowParams
     scene: SceneParams
     check: CheckParams
     threads: int
@@ -354,7 +371,15 @@ class StereoOdometry:
         released: another thread must not write to it meanwhile. Other layouts are copied."""
     @property
     def trajectory(self) -> npt.NDArray[np.float64]:
-        """(N, 4, 4) poses of left camera i in left camera 0."""
+        """(N, 4, 4) poses of left camera i in left camera 0. With the sliding window
+        (`params.window.size > 0`) the poses of frames still in it are refined as later frames arrive: read
+        them again, or take only the first `final_frames`."""
+    @property
+    def final_frames(self) -> int:
+        """How many of the first frames are final: their poses in `trajectory` no longer
+        change. With the sliding window (`params.window.size > 0`) a frame's
+        pose is refined while its keyframe is in the window; with `size = 0` every frame is
+        final at once."""
     @property
     def statuses(self) -> list[str]: ...
     @property

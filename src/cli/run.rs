@@ -9,7 +9,6 @@ use super::log::TrajectoryLog;
 use super::{status_summary, OnBadImage, RunArgs};
 use crate::base::error::{Error, Result};
 use crate::base::image::load_gray;
-use crate::geometry::pose::Pose;
 use crate::io::calib::{load_rig, CalibFormat};
 use crate::io::recording::{
     open_recording_with, CalibOverride, ImageRef, Recording, RecordingOptions,
@@ -119,6 +118,12 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
         }
     }
     let mut writer = TrajectoryWriter::create(&partial, tfmt, start > 0)?;
+    // Poses of vo's trajectory written so far: a line is written once its frame is final (it
+    // has left the window), so that the partial file never holds a pose that will change
+    // and --resume restarts from a settled one. On resume the restart frame's line (index
+    // 0) is already in the file.
+    let mut written = usize::from(start > 0);
+    let own_stamps = stamps.get(start..).unwrap_or(&[]);
     let mut log_w = match &log {
         Some(p) => {
             let mut w = TrajectoryLog::create(p, start > 0)?;
@@ -145,7 +150,7 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
     let mut checks = crate::pipeline::CheckCounts::default();
     let t_all = Instant::now();
     let mut reader = recording.read_pairs(start);
-    for (i, &stamp) in stamps.iter().enumerate().take(n).skip(start) {
+    for (i, _) in stamps.iter().enumerate().take(n).skip(start) {
         let pair = reader
             .next()
             .unwrap_or_else(|| Err(Error::InvalidInput(format!("pair {i} could not be read"))));
@@ -158,8 +163,7 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
                     bar.suspend(|| eprintln!("frame {i}: unreadable, pose extrapolated: {e}"));
                     // Line i of the trajectory stays frame i: the extrapolated pose.
                     vo.skip_frame();
-                    let pose = *vo.trajectory().last().unwrap_or(&Pose::identity());
-                    writer.write(&pose, stamp)?;
+                    write_final(&mut writer, &vo, own_stamps, &mut written, false)?;
                     if let Some(w) = log_w.as_mut() {
                         w.unreadable(i)?;
                     }
@@ -169,6 +173,9 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
                 }
                 OnBadImage::Stop => {
                     bar.abandon();
+                    // The run ends here: the poses still in the window are as good as they
+                    // will get.
+                    write_final(&mut writer, &vo, own_stamps, &mut written, true)?;
                     return Err(Error::InvalidInput(format!(
                         "frame {i}: {e}; trajectory so far in {}",
                         partial.display()
@@ -186,10 +193,9 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
                 warnings.push(w);
             }
         }
-        let pose = *vo.trajectory().last().unwrap_or(&Pose::identity());
-        // On resume the restart frame's pose is already in the file.
+        write_final(&mut writer, &vo, own_stamps, &mut written, false)?;
+        // On resume the restart frame's row is already in the log.
         if !(i == start && start > 0) {
-            writer.write(&pose, stamp)?;
             if let Some(w) = log_w.as_mut() {
                 w.row(i, est.as_ref(), ms)?;
             }
@@ -204,6 +210,8 @@ pub(super) fn run(a: RunArgs) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
+    // The frames still in the window, as refined when the input ended.
+    write_final(&mut writer, &vo, own_stamps, &mut written, true)?;
     drop(writer);
     std::fs::rename(&partial, &out).map_err(|e| Error::io(&out, e))?;
     let secs = t_all.elapsed().as_secs_f64();
@@ -262,6 +270,29 @@ fn frame_times(
             .collect();
     }
     Ok((0..rec.pairs.len()).map(|i| i as f64).collect())
+}
+
+/// Writes the poses of `vo`'s trajectory from `*written` up to its final frames (all of them
+/// when `all`), `stamps[k]` being the stamp of trajectory index k.
+fn write_final(
+    writer: &mut TrajectoryWriter,
+    vo: &StereoOdometry,
+    stamps: &[f64],
+    written: &mut usize,
+    all: bool,
+) -> Result<()> {
+    let traj = vo.trajectory();
+    let upto = if all {
+        traj.len()
+    } else {
+        vo.final_frames().min(traj.len())
+    };
+    while *written < upto {
+        let k = *written;
+        writer.write(&traj[k], stamps.get(k).copied().unwrap_or(k as f64))?;
+        *written += 1;
+    }
+    Ok(())
 }
 
 fn partial_path(out: &Path) -> PathBuf {

@@ -35,6 +35,7 @@ impl Params {
             temporal,
             motion,
             keyframe,
+            window,
             scene,
             check,
             threads,
@@ -49,6 +50,7 @@ impl Params {
         section(&mut out, "temporal", temporal);
         section(&mut out, "motion", motion);
         section(&mut out, "keyframe", keyframe);
+        section(&mut out, "window", window);
         section(&mut out, "scene", scene);
         section(&mut out, "check", check);
         out
@@ -67,6 +69,7 @@ impl Params {
                 "temporal" => field_names::<crate::features::temporal::TemporalParams>(),
                 "motion" => field_names::<crate::motion::MotionParams>(),
                 "keyframe" => field_names::<super::KeyframeParams>(),
+                "window" => field_names::<super::WindowParams>(),
                 "scene" => field_names::<super::SceneParams>(),
                 "check" => field_names::<super::CheckParams>(),
                 _ => &[],

@@ -178,6 +178,92 @@ impl Default for KeyframeParams {
     }
 }
 
+/// The sliding window over keyframes (see `StereoOdometry`): persistent landmarks followed
+/// from the template of the keyframe that created them, and a bundle adjustment of the last
+/// `size` keyframes' poses and landmarks, the oldest held fixed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
+#[serde(default, deny_unknown_fields)]
+#[non_exhaustive]
+pub struct WindowParams {
+    /// Keyframes in the window; 0 (the default) switches it off: the frame-to-frame
+    /// estimator, bit for bit. 6 is the size measured in `docs/accuracy.md`.
+    pub size: usize,
+    /// A frame becomes a keyframe when the image has moved this much since the last one: the
+    /// summed mean flow of the frames' inliers, as a fraction of the focal length.
+    pub parallax: f64,
+    /// ... or when fewer than this fraction of the last keyframe's features are still tracked
+    /// (the product of the frames' tracked fractions since).
+    pub min_tracked_fraction: f64,
+    /// ... or after this many frames.
+    pub max_frames: usize,
+    /// Landmarks a keyframe makes of its features (spread over them).
+    pub landmarks: usize,
+    /// Levenberg-Marquardt iterations of the bundle adjustment per keyframe.
+    pub iterations: usize,
+    /// Huber threshold of the reprojection cost (px).
+    pub huber: f64,
+    /// The front end's motion between consecutive keyframes, weighted by its covariance,
+    /// joins the landmarks in the cost. Off by default: on the rendered long car drive it
+    /// pulls the window back to the frame-to-frame path (segment error 0.59 % without, 0.69 %
+    /// with, 0.70 % frame to frame), as that covariance assumes independent pixel errors and
+    /// the chain's errors are not (see `docs/accuracy.md`).
+    pub odometry_edges: bool,
+    /// A landmark seen again in a new keyframe is kept only within this reprojection error
+    /// of where the window predicts it (px).
+    pub gate_px: f64,
+}
+
+impl WindowParams {
+    /// Checks the thresholds; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        let positive = |v: f64, name: &'static str| {
+            if v > 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err(Error::param(name, "must be finite and > 0"))
+            }
+        };
+        if self.size == 1 {
+            return Err(Error::param(
+                "window.size",
+                "must be 0 (off) or at least 2 (the fixed keyframe and one to refine)",
+            ));
+        }
+        positive(self.parallax, "window.parallax")?;
+        positive(self.huber, "window.huber")?;
+        positive(self.gate_px, "window.gate_px")?;
+        if !(0.0..1.0).contains(&self.min_tracked_fraction) {
+            return Err(Error::param(
+                "window.min_tracked_fraction",
+                "must be in [0, 1)",
+            ));
+        }
+        if self.max_frames == 0 {
+            return Err(Error::param("window.max_frames", "must be at least 1"));
+        }
+        if self.landmarks == 0 {
+            return Err(Error::param("window.landmarks", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+impl Default for WindowParams {
+    fn default() -> Self {
+        Self {
+            size: 0,
+            parallax: 0.25,
+            min_tracked_fraction: 0.1,
+            max_frames: 12,
+            landmarks: 200,
+            iterations: 3,
+            huber: 1.0,
+            odometry_edges: false,
+            gate_px: 2.0,
+        }
+    }
+}
+
 /// Parameters of the whole pipeline.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
@@ -197,6 +283,8 @@ pub struct Params {
     pub motion: MotionParams,
     /// When a frame becomes the new reference.
     pub keyframe: KeyframeParams,
+    /// The sliding-window bundle adjustment over keyframes.
+    pub window: WindowParams,
     /// The scene limits from which the pixel ranges are derived.
     pub scene: SceneParams,
     /// The per-frame self-check of `StereoOdometry`.
@@ -216,6 +304,7 @@ impl Params {
         self.motion.validate()?;
         self.preprocess.validate()?;
         self.keyframe.validate()?;
+        self.window.validate()?;
         self.lk.validate()?;
         self.scene.validate()?;
         self.check.validate()?;

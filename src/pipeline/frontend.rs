@@ -250,6 +250,29 @@ impl Frontend {
         })
     }
 
+    /// The reference features `ids` followed into the prepared pair of `cur` from where
+    /// `prior` (`T_cur_ref`, rectified) puts them; see [`Track::observe`].
+    pub(super) fn observe(
+        &mut self,
+        reference: &FrameData,
+        ids: &[u32],
+        cur: &FrameData,
+        prior: &Isometry3<f64>,
+    ) -> Result<Vec<(u32, Correspondence)>> {
+        self.track.observe(
+            self.pool.as_deref(),
+            reference,
+            ids,
+            [&cur.left, &cur.right],
+            prior,
+        )
+    }
+
+    /// The rotation from the physical left camera into the rectified left frame.
+    pub(super) fn r_rect_left(&self) -> nalgebra::Matrix3<f64> {
+        self.prepare.r_rect_left()
+    }
+
     /// Motion between two processed frames, in the rectified left frame, with diagnostics,
     /// from matching their descriptors.
     pub(super) fn estimate(

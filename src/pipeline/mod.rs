@@ -22,6 +22,7 @@ mod prepare;
 mod result;
 mod stereo;
 mod track;
+mod window;
 
 use crate::base::error::Result;
 use crate::base::image::ImageView;

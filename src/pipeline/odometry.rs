@@ -1,7 +1,8 @@
 //! Visual odometry over a sequence: the frame loop. Each pair goes through the front end
-//! (rectify, detect, stereo-match, track), the motion against the keyframe, and the
-//! self-check; the motion is chained into the trajectory of the physical left camera, and the
-//! keyframe moves on unless the image barely moved.
+//! (rectify, detect, stereo-match, track), the motion against the reference frame, and the
+//! self-check; the motion is chained into the trajectory of the physical left camera, the
+//! reference moves on unless the image barely moved, and the back end (the sliding window
+//! over keyframes, `window`) refines the recent poses.
 
 use nalgebra::Isometry3;
 
@@ -10,6 +11,7 @@ use super::check::SelfChecker;
 use super::frame::FrameData;
 use super::frontend::Frontend;
 use super::result::{PoseEstimate, TrackingStatus};
+use super::window::{Window, WindowInput};
 use crate::base::error::Result;
 use crate::base::image::ImageView;
 use crate::geometry::camera::StereoRig;
@@ -22,6 +24,12 @@ use crate::params::Params;
 ///
 /// Every frame gets a pose: a frame that cannot be measured is extrapolated at constant
 /// velocity with a status that says so, and the run goes on.
+///
+/// With the sliding window (`window.size > 0`; off by default) the recent keyframes' poses and
+/// their landmarks are refined by a bundle adjustment at every new keyframe: the poses of the
+/// frames still in the window change as later frames arrive, and
+/// [`StereoOdometry::final_frames`] says how many have settled. `process` still returns at
+/// once the frame's step as the front end measured it.
 ///
 /// ```
 /// use stereovo::{io::eval::evaluate, synth::scenarios, Params, StereoOdometry};
@@ -60,13 +68,17 @@ pub struct StereoOdometry {
     /// Frames skipped since the reference (`skip_frame`): the next measurement spans
     /// `skipped + 1` frame intervals.
     skipped: usize,
+    /// The sliding window over keyframes (`window.size > 0`).
+    window: Option<Box<Window>>,
 }
 
 impl StereoOdometry {
     /// Odometry for `rig` with `params`; the pixel ranges left unset are derived from the rig.
     pub fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
         let frontend = Frontend::new(rig, params)?;
+        let wp = frontend.params().window;
         Ok(Self {
+            window: (wp.size > 0).then(|| Box::new(Window::new(wp, &frontend))),
             check: SelfChecker::new(frontend.params().check, frontend.geometry().baseline),
             frontend,
             reference: None,
@@ -133,6 +145,20 @@ impl StereoOdometry {
             self.trajectory.push(start);
             self.statuses.push(TrackingStatus::Ok);
             self.keyframe = self.trajectory.len() - 1;
+            if let Some(w) = &mut self.window {
+                w.push(
+                    &mut self.frontend,
+                    &mut self.trajectory,
+                    WindowInput {
+                        frame: self.keyframe,
+                        ok: true,
+                        mean_flow: 0.0,
+                        tracked_fraction: 1.0,
+                        covariance: None,
+                        data: self.reference.as_ref(),
+                    },
+                )?;
+            }
             return Ok(None);
         };
         // 1. The front end: the pair rectified, its corners matched in stereo, and the
@@ -195,6 +221,7 @@ impl StereoOdometry {
         }
         self.trajectory.push(pose);
         self.statuses.push(est.status);
+        let tracked_fraction = est.num_inliers as f64 / reference.feats.len().max(1) as f64;
         if keep_keyframe {
             self.spare = cur;
             self.reference = Some(reference);
@@ -203,12 +230,43 @@ impl StereoOdometry {
             self.reference = Some(cur);
             self.keyframe = self.trajectory.len() - 1;
         }
+        // 5. The window: at a keyframe, the bundle adjustment rewrites the window's poses.
+        if let Some(w) = &mut self.window {
+            let frame = self.trajectory.len() - 1;
+            w.push(
+                &mut self.frontend,
+                &mut self.trajectory,
+                WindowInput {
+                    frame,
+                    ok: est.ok(),
+                    mean_flow: est.mean_flow,
+                    tracked_fraction,
+                    covariance: est.covariance,
+                    data: if keep_keyframe {
+                        None
+                    } else {
+                        self.reference.as_ref()
+                    },
+                },
+            )?;
+        }
         Ok(Some(est))
     }
 
-    /// Poses `T_0_i` of the left camera, one per processed frame.
+    /// Poses `T_0_i` of the left camera, one per processed frame: the window's refined poses
+    /// where it has refined them (the first [`StereoOdometry::final_frames`] no longer
+    /// change).
     pub fn trajectory(&self) -> &[Pose] {
         &self.trajectory
+    }
+
+    /// How many of the first frames are final: their poses in [`StereoOdometry::trajectory`]
+    /// no longer change. Without the window (`window.size = 0`) every frame is final at
+    /// once; with it, a frame's pose is refined while its keyframe is in the window.
+    pub fn final_frames(&self) -> usize {
+        self.window
+            .as_ref()
+            .map_or(self.trajectory.len(), |w| w.final_frames())
     }
 
     /// Status of each processed frame (the first is `Ok`).
@@ -228,6 +286,9 @@ impl StereoOdometry {
         };
         self.trajectory.push(pose);
         self.statuses.push(TrackingStatus::Lost);
+        if let Some(w) = &mut self.window {
+            w.flush(self.trajectory.len());
+        }
         // The next pair is measured against the same reference, over one more frame.
         if self.reference.is_some() {
             self.skipped += 1;
@@ -245,6 +306,9 @@ impl StereoOdometry {
     pub fn reset(&mut self) {
         self.reference = None;
         self.velocity = None;
+        if let Some(w) = &mut self.window {
+            w.flush(self.trajectory.len());
+        }
     }
 }
 

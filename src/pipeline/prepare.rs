@@ -52,7 +52,6 @@ impl Prepare {
     }
 
     /// The rotation from the physical left camera into the rectified left frame.
-    #[cfg(test)]
     pub(super) fn r_rect_left(&self) -> nalgebra::Matrix3<f64> {
         self.rect.r_rect_left
     }

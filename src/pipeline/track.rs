@@ -136,6 +136,46 @@ impl TrackCtx<'_> {
     }
 }
 
+impl TrackCtx<'_> {
+    /// Follows the features `ids` of the reference from their predicted positions, as
+    /// [`TrackCtx::track_chunk`] does, without continuing them: the correspondences only,
+    /// each with the index of its reference feature.
+    fn observe_chunk(
+        &self,
+        feats: &[StereoFeature],
+        ids: &[u32],
+        s: &mut StereoScratch,
+    ) -> Vec<(u32, Correspondence)> {
+        let (g, tp) = (&self.g, &self.tp);
+        let lk_track = s.lk_track.get_or_insert_with(|| {
+            LkRefiner::new(LkParams {
+                max_shift: tp.track_max_shift,
+                ..self.lk
+            })
+        });
+        let mut out = Vec::with_capacity(ids.len());
+        for &id in ids {
+            let Some(rf) = feats.get(id as usize) else {
+                continue;
+            };
+            let q = self.prior.transform_point(&rf.p.into()).coords;
+            let Some(pr) = project_stereo(g, &q) else {
+                continue;
+            };
+            let scale = if tp.scale_aware && q.z > 0.0 {
+                (rf.p.z / q.z).clamp(0.5, 2.0) as f32
+            } else {
+                1.0
+            };
+            let init = (pr[0] as f32, pr[1] as f32, (pr[0] - pr[2]) as f32);
+            if let Some(c) = refine_correspondence(lk_track, g, tp, rf, init, scale, &self.imgs) {
+                out.push((id, c));
+            }
+        }
+        out
+    }
+}
+
 /// Chunk length for splitting `n` features over `pool`: at least 16 features a chunk
 /// ([`Workers::chunk_len`]).
 fn par_chunk_len(n: usize, pool: &Workers) -> usize {
@@ -260,6 +300,43 @@ impl Track {
             }
         }
         Ok(corrs)
+    }
+
+    /// Follows the reference features `ids` into the pair `[left, right]` from the positions
+    /// `prior` predicts (the tracking of [`Track::track`], the same checks), without making
+    /// them features of the pair: each correspondence with its reference feature's index, in
+    /// the order of `ids` whatever the pool.
+    pub(super) fn observe(
+        &mut self,
+        pool: Option<&Workers>,
+        reference: &FrameData,
+        ids: &[u32],
+        [left, right]: [&GrayImage; 2],
+        prior: &Isometry3<f64>,
+    ) -> Result<Vec<(u32, Correspondence)>> {
+        let ctx = TrackCtx {
+            g: self.g,
+            tp: self.params,
+            prior,
+            imgs: [
+                reference.left.view()?,
+                reference.right.view()?,
+                left.view()?,
+                right.view()?,
+            ],
+            stereo_min_score: self.stereo_min_score,
+            lk: self.lk_params,
+        };
+        Ok(match pool {
+            None => ctx.observe_chunk(&reference.feats, ids, &mut self.scratch),
+            Some(pool) => {
+                let chunk = par_chunk_len(ids.len(), pool);
+                pool.map_chunks(ids, chunk, &mut self.chunk_scratch, |ids, scratch| {
+                    ctx.observe_chunk(&reference.feats, ids, scratch)
+                })
+                .concat()
+            }
+        })
     }
 
     /// Temporal correspondences from `reference` into `current`.

@@ -65,6 +65,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTemporalParams>()?;
     m.add_class::<PyMotionParams>()?;
     m.add_class::<PyKeyframeParams>()?;
+    m.add_class::<PyWindowParams>()?;
     m.add_class::<PySceneParams>()?;
     m.add_class::<PyCheckParams>()?;
     m.add_class::<PySelfCheck>()?;

@@ -313,10 +313,21 @@ impl PyStereoOdometry {
         Ok(res.py()?.map(|inner| PyPoseEstimate { inner }))
     }
 
-    /// (N, 4, 4) poses of left camera i in left camera 0.
+    /// (N, 4, 4) poses of left camera i in left camera 0. With the sliding window
+    /// (`params.window.size > 0`) the poses of frames still in it are refined as later frames arrive: read
+    /// them again, or take only the first `final_frames`.
     #[getter]
     fn trajectory<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f64>> {
         np_poses(py, self.inner.trajectory())
+    }
+
+    /// How many of the first frames are final: their poses in `trajectory` no longer change.
+    /// With the sliding window (`params.window.size > 0`) a frame's pose is
+    /// refined while its keyframe is in the window; with `size = 0` every frame is final at
+    /// once.
+    #[getter]
+    fn final_frames(&self) -> usize {
+        self.inner.final_frames()
     }
 
     /// Status of each processed frame.

@@ -80,6 +80,9 @@ section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
 });
 
 section!(PyKeyframeParams, crate::params::KeyframeParams, "KeyframeParams", { min_flow_px: f64 });
+section!(PyWindowParams, crate::params::WindowParams, "WindowParams", {
+    size: usize, parallax: f64, min_tracked_fraction: f64, max_frames: usize, landmarks: usize, iterations: usize, huber: f64, odometry_edges: bool, gate_px: f64
+});
 section!(PySceneParams, crate::params::SceneParams, "SceneParams", { min_depth_baselines: f64, max_flow: f64, predicted_flow: f64 });
 section!(PyCheckParams, crate::params::CheckParams, "CheckParams", {
     enabled: bool, min_inlier_fraction: f64, min_ratio_fraction: f64, prediction_gate: f64, min_step_change: f64, min_rotation_change_deg: f64, history: usize
@@ -102,6 +105,8 @@ pub(super) struct PyParams {
     pub(super) motion: Py<PyMotionParams>,
     #[pyo3(get, set)]
     pub(super) keyframe: Py<PyKeyframeParams>,
+    #[pyo3(get, set)]
+    pub(super) window: Py<PyWindowParams>,
     #[pyo3(get, set)]
     pub(super) scene: Py<PySceneParams>,
     #[pyo3(get, set)]
@@ -126,6 +131,7 @@ impl PyParams {
             temporal: Py::new(py, PyTemporalParams { inner: p.temporal })?,
             motion: Py::new(py, PyMotionParams { inner: p.motion })?,
             keyframe: Py::new(py, PyKeyframeParams { inner: p.keyframe })?,
+            window: Py::new(py, PyWindowParams { inner: p.window })?,
             scene: Py::new(py, PySceneParams { inner: p.scene })?,
             check: Py::new(py, PyCheckParams { inner: p.check })?,
             threads: p.threads,
@@ -140,6 +146,7 @@ impl PyParams {
             temporal: self.temporal.borrow(py).inner,
             motion: self.motion.borrow(py).inner,
             keyframe: self.keyframe.borrow(py).inner,
+            window: self.window.borrow(py).inner,
             scene: self.scene.borrow(py).inner,
             check: self.check.borrow(py).inner,
             threads: self.threads,
@@ -195,7 +202,7 @@ impl PyParams {
     }
     fn __repr__(&self, py: Python<'_>) -> String {
         format!(
-            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  keyframe={},\n  scene={},\n  check={},\n  threads={})",
+            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  keyframe={},\n  window={},\n  scene={},\n  check={},\n  threads={})",
             self.preprocess.borrow(py).__repr__(),
             self.harris.borrow(py).__repr__(),
             self.stereo.borrow(py).__repr__(),
@@ -203,6 +210,7 @@ impl PyParams {
             self.temporal.borrow(py).__repr__(),
             self.motion.borrow(py).__repr__(),
             self.keyframe.borrow(py).__repr__(),
+            self.window.borrow(py).__repr__(),
             self.scene.borrow(py).__repr__(),
             self.check.borrow(py).__repr__(),
             self.threads

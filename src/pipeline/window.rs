@@ -1,0 +1,428 @@
+//! The back end: a sliding window over keyframes. A frame becomes a keyframe when the image
+//! has moved enough since the last one (parallax), too few of that keyframe's features are
+//! still tracked, or enough frames have passed. Each keyframe's stereo features are landmarks:
+//! an id (the keyframe and the feature), a 3-D point and their observations. At every new
+//! keyframe the landmarks of the older keyframes in the window that the last keyframe still
+//! saw are followed into it from their own keyframe's template (Lucas-Kanade from where the
+//! window predicts them, the front end's checks), so a landmark stays one physical point over
+//! its life; then a bundle adjustment ([`crate::motion::window::window_ba`]) refines the
+//! keyframes' poses and the landmarks, the oldest keyframe held fixed (a fixed-lag window:
+//! nothing is marginalised, so there is no prior to keep consistent). Frames between keyframes
+//! keep their measured pose relative to the keyframe before them, plus their share of the
+//! correction the window made to the keyframe after them. A frame is final once the keyframe
+//! after it is the fixed one or has left the window: its pose no longer changes.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3};
+
+use super::frame::FrameData;
+use super::frontend::Frontend;
+use crate::base::error::Result;
+use crate::geometry::pose::Pose;
+use crate::geometry::{RectifiedStereo, StereoObs};
+use crate::motion::window::{window_ba, PoseEdge, WindowBaStats, WindowObs, WindowProblem};
+use crate::params::WindowParams;
+
+/// A keyframe's feature as a landmark: its point in the world (the trajectory's frame) and
+/// where each keyframe saw it (its own first).
+#[derive(Debug, Clone)]
+struct Landmark {
+    /// Index of the feature in its keyframe.
+    feature: u32,
+    point: Vector3<f64>,
+    obs: Vec<(u64, StereoObs)>,
+    /// Serial of the last keyframe that saw it.
+    last_seen: u64,
+}
+
+#[derive(Debug, Clone)]
+struct Keyframe {
+    serial: u64,
+    /// Trajectory index.
+    frame: usize,
+    data: FrameData,
+    /// `T_k_w`: the world into the keyframe's rectified left frame.
+    pose: Isometry3<f64>,
+    /// Up to `window.landmarks` of the features of `data`, spread over them.
+    landmarks: Vec<Landmark>,
+    /// The front end's motion from the keyframe before (`T_k_prev`, rectified) with its
+    /// information, when every frame between had a covariance.
+    edge: Option<(Isometry3<f64>, Matrix6<f64>)>,
+    /// Its pose relative to the keyframe before as the front end chained it (`T_prev_k`,
+    /// physical): where the frames between are interpolated to.
+    rel_prev: Option<Isometry3<f64>>,
+}
+
+/// A frame between keyframes: its pose relative to the keyframe before it.
+#[derive(Debug, Clone, Copy)]
+struct Link {
+    frame: usize,
+    keyframe: u64,
+    /// `T_kf_i` of the physical left camera.
+    rel: Isometry3<f64>,
+}
+
+/// What a frame tells the window.
+pub(super) struct WindowInput<'a> {
+    /// Trajectory index of the frame.
+    pub(super) frame: usize,
+    /// Whether its motion was measured (`ok`).
+    pub(super) ok: bool,
+    /// Mean flow of its inliers against its reference (px).
+    pub(super) mean_flow: f64,
+    /// Inliers over the reference's features.
+    pub(super) tracked_fraction: f64,
+    /// Covariance of the frame's motion (physical left camera), when it has one.
+    pub(super) covariance: Option<Matrix6<f64>>,
+    /// The frame's processed pair when it became the front end's reference.
+    pub(super) data: Option<&'a FrameData>,
+}
+
+/// The sliding window (see the module).
+#[derive(Debug, Clone)]
+pub(super) struct Window {
+    params: WindowParams,
+    g: RectifiedStereo,
+    /// The physical left camera's axes into the rectified left frame's.
+    q: UnitQuaternion<f64>,
+    keyframes: VecDeque<Keyframe>,
+    links: VecDeque<Link>,
+    next_serial: u64,
+    /// Since the last keyframe: summed flow over the focal length, surviving fraction, frames.
+    parallax: f64,
+    surviving: f64,
+    frames: usize,
+    /// Summed covariance (rectified) of the frames' motions since the last keyframe.
+    chain_cov: Option<Matrix6<f64>>,
+    /// Frames below this index are final.
+    final_before: usize,
+    /// What the last bundle adjustment did.
+    last_stats: Option<WindowBaStats>,
+}
+
+impl Window {
+    pub(super) fn new(params: WindowParams, fe: &Frontend) -> Self {
+        let q = UnitQuaternion::from_matrix(&fe.r_rect_left());
+        Self {
+            params,
+            g: fe.geometry(),
+            q,
+            keyframes: VecDeque::new(),
+            links: VecDeque::new(),
+            next_serial: 0,
+            parallax: 0.0,
+            surviving: 1.0,
+            frames: 0,
+            chain_cov: Some(Matrix6::zeros()),
+            final_before: 0,
+            last_stats: None,
+        }
+    }
+
+    /// Frames before this index are final: their poses no longer change.
+    pub(super) fn final_frames(&self) -> usize {
+        self.final_before
+    }
+
+    /// Everything is final; the next keyframe starts a new window.
+    pub(super) fn flush(&mut self, frames: usize) {
+        self.keyframes.clear();
+        self.links.clear();
+        self.final_before = frames;
+        self.parallax = 0.0;
+        self.surviving = 1.0;
+        self.frames = 0;
+        self.chain_cov = Some(Matrix6::zeros());
+    }
+
+    /// `T_rect_w` of a physical pose `T_w_cam`.
+    fn rect_pose(&self, pose: &Pose) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::identity(), self.q) * pose.0.inverse()
+    }
+
+    /// The physical pose `T_w_cam` of a rectified `T_rect_w`.
+    fn physical_pose(&self, t: &Isometry3<f64>) -> Pose {
+        Pose((Isometry3::from_parts(Translation3::identity(), self.q.inverse()) * t).inverse())
+    }
+
+    /// Takes in frame `inp.frame`, whose pose `traj[inp.frame]` the frame loop has just
+    /// written; at a keyframe, refines the window and rewrites the poses of its frames.
+    pub(super) fn push(
+        &mut self,
+        fe: &mut Frontend,
+        traj: &mut [Pose],
+        inp: WindowInput<'_>,
+    ) -> Result<()> {
+        if !inp.ok {
+            self.flush(traj.len());
+            return Ok(());
+        }
+        let Some(pose) = traj.get(inp.frame).copied() else {
+            return Ok(());
+        };
+        if self.keyframes.is_empty() {
+            match inp.data {
+                Some(data) => self.add_keyframe(inp.frame, data.clone(), &pose),
+                None => self.final_before = traj.len(),
+            }
+            return Ok(());
+        }
+        self.parallax += inp.mean_flow / self.g.fx;
+        // The chain's covariance as the sum of the frames' (their small rotations between
+        // ignored), rotated into the rectified axes.
+        self.chain_cov = match (self.chain_cov, inp.covariance) {
+            (Some(acc), Some(c)) => {
+                let q = self.q.to_rotation_matrix().into_inner();
+                let mut a = Matrix6::zeros();
+                a.fixed_view_mut::<3, 3>(0, 0).copy_from(&q);
+                a.fixed_view_mut::<3, 3>(3, 3).copy_from(&q);
+                Some(acc + a * c * a.transpose())
+            }
+            _ => None,
+        };
+        self.surviving *= inp.tracked_fraction.clamp(0.0, 1.0);
+        self.frames += 1;
+        let p = self.params;
+        let due = self.parallax >= p.parallax
+            || self.surviving < p.min_tracked_fraction
+            || self.frames >= p.max_frames;
+        let (Some(data), true) = (inp.data, due) else {
+            if let Some(kf) = self.keyframes.back() {
+                let kf_pose = self.physical_pose(&kf.pose);
+                self.links.push_back(Link {
+                    frame: inp.frame,
+                    keyframe: kf.serial,
+                    rel: kf_pose.0.inverse() * pose.0,
+                });
+            }
+            return Ok(());
+        };
+        self.add_keyframe(inp.frame, data.clone(), &pose);
+        self.observe_older(fe)?;
+        while self.keyframes.len() > p.size {
+            self.keyframes.pop_front();
+        }
+        self.adjust();
+        self.rewrite(traj);
+        Ok(())
+    }
+
+    fn add_keyframe(&mut self, frame: usize, data: FrameData, pose: &Pose) {
+        let t = self.rect_pose(pose);
+        let rel_prev = self
+            .keyframes
+            .back()
+            .map(|prev| self.physical_pose(&prev.pose).0.inverse() * pose.0);
+        let edge = match (self.keyframes.back(), self.chain_cov) {
+            (Some(prev), Some(c)) => c
+                .try_inverse()
+                .filter(|i| i.iter().all(|v| v.is_finite()))
+                .map(|info| (t * prev.pose.inverse(), (info + info.transpose()) * 0.5)),
+            _ => None,
+        };
+        let inv = t.inverse();
+        let serial = self.next_serial;
+        self.next_serial += 1;
+        // Every k-th feature: the list runs over the image bucket by bucket (the tracks, then
+        // the new corners), so a stride keeps the landmarks spread.
+        let n = data.feats.len();
+        let stride = n.div_ceil(self.params.landmarks.max(1)).max(1);
+        let landmarks = data
+            .feats
+            .iter()
+            .enumerate()
+            .step_by(stride)
+            .map(|(i, f)| Landmark {
+                feature: i as u32,
+                point: inv.transform_point(&f.p.into()).coords,
+                obs: vec![(serial, f.obs)],
+                last_seen: serial,
+            })
+            .collect();
+        self.keyframes.push_back(Keyframe {
+            serial,
+            frame,
+            data,
+            pose: t,
+            landmarks,
+            edge,
+            rel_prev,
+        });
+        self.chain_cov = Some(Matrix6::zeros());
+        self.parallax = 0.0;
+        self.surviving = 1.0;
+        self.frames = 0;
+    }
+
+    /// Follows into the newest keyframe the landmarks of the older ones that the keyframe
+    /// before it still saw, from their own keyframe's images.
+    fn observe_older(&mut self, fe: &mut Frontend) -> Result<()> {
+        let n = self.keyframes.len();
+        if n < 2 {
+            return Ok(());
+        }
+        let (older, newest) = self.keyframes.make_contiguous().split_at_mut(n - 1);
+        let cur = &newest[0];
+        let prev_serial = older[n - 2].serial;
+        let gate = self.params.gate_px;
+        let g = self.g;
+        for kf in older.iter_mut() {
+            // Landmark indices, and their features' (what tracking follows).
+            let (slots, ids): (Vec<usize>, Vec<u32>) = kf
+                .landmarks
+                .iter()
+                .enumerate()
+                .filter(|(_, l)| l.last_seen == prev_serial)
+                .map(|(i, l)| (i, l.feature))
+                .unzip();
+            if ids.is_empty() {
+                continue;
+            }
+            // T_cur_kf in the rectified frames, from the window's poses.
+            let prior = cur.pose * kf.pose.inverse();
+            let found = fe.observe(&kf.data, &ids, &cur.data, &prior)?;
+            // `found` is in the order of `ids`: walk both.
+            let mut k = 0;
+            for (id, c) in found {
+                while k < ids.len() && ids[k] != id {
+                    k += 1;
+                }
+                let Some(l) = slots.get(k).and_then(|&s| kf.landmarks.get_mut(s)) else {
+                    continue;
+                };
+                let p = cur.pose.transform_point(&l.point.into()).coords;
+                let Some(pr) = crate::geometry::triangulate::project_stereo(&g, &p) else {
+                    continue;
+                };
+                let err = (pr[0] - c.cur_obs.u)
+                    .abs()
+                    .max((pr[1] - c.cur_obs.v).abs())
+                    .max((pr[2] - c.cur_obs.ur).abs());
+                if err <= gate {
+                    l.obs.push((cur.serial, c.cur_obs));
+                    l.last_seen = cur.serial;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The bundle adjustment of the window's keyframes and the landmarks two of them saw.
+    fn adjust(&mut self) {
+        let first = match self.keyframes.front() {
+            Some(k) => k.serial,
+            None => return,
+        };
+        let mut poses: Vec<Isometry3<f64>> = self.keyframes.iter().map(|k| k.pose).collect();
+        let mut points = Vec::new();
+        let mut owners = Vec::new();
+        let mut obs = Vec::new();
+        for (ki, kf) in self.keyframes.iter().enumerate() {
+            for (li, l) in kf.landmarks.iter().enumerate() {
+                let seen: Vec<&(u64, StereoObs)> =
+                    l.obs.iter().filter(|(s, _)| *s >= first).collect();
+                if seen.len() < 2 {
+                    continue;
+                }
+                let j = points.len();
+                points.push(l.point);
+                owners.push((ki, li));
+                for (s, o) in seen {
+                    obs.push(WindowObs {
+                        frame: (s - first) as usize,
+                        point: j,
+                        obs: *o,
+                    });
+                }
+            }
+        }
+        let edges: Vec<PoseEdge> = self
+            .keyframes
+            .iter()
+            .enumerate()
+            .skip(1)
+            .filter_map(|(b, k)| {
+                k.edge.map(|(z, information)| PoseEdge {
+                    a: b - 1,
+                    b,
+                    z,
+                    information,
+                })
+            })
+            .collect();
+        let p = self.params;
+        let pb = WindowProblem {
+            g: &self.g,
+            obs: &obs,
+            edges: if p.odometry_edges { &edges } else { &[] },
+            fixed: 1,
+            iterations: p.iterations,
+            huber: p.huber,
+        };
+        let stats = window_ba(&pb, &mut poses, &mut points);
+        for (kf, t) in self.keyframes.iter_mut().zip(&poses) {
+            kf.pose = *t;
+        }
+        for ((ki, li), x) in owners.into_iter().zip(points) {
+            if let Some(l) = self
+                .keyframes
+                .get_mut(ki)
+                .and_then(|k| k.landmarks.get_mut(li))
+            {
+                l.point = x;
+            }
+        }
+        self.last_stats = Some(stats);
+    }
+
+    /// Writes the keyframes' refined poses and their frames' into `traj`; drops the links of
+    /// keyframes that left; moves the final mark up to the fixed keyframe.
+    fn rewrite(&mut self, traj: &mut [Pose]) {
+        let first = self.keyframes.front().map_or(u64::MAX, |k| k.serial);
+        while self.links.front().is_some_and(|l| l.keyframe < first) {
+            self.links.pop_front();
+        }
+        for kf in &self.keyframes {
+            let p = self.physical_pose(&kf.pose);
+            if let Some(slot) = traj.get_mut(kf.frame) {
+                *slot = p;
+            }
+        }
+        for l in &self.links {
+            let Some(ai) = self.keyframes.iter().position(|k| k.serial == l.keyframe) else {
+                continue;
+            };
+            let a = &self.keyframes[ai];
+            let pa = self.physical_pose(&a.pose).0;
+            let mut p = pa * l.rel;
+            // Between two keyframes the frames take their share of the later one's correction
+            // (what the window moved it by, relative to the chain from the earlier one), in
+            // proportion to their place between them, so the path has no step at a keyframe.
+            if let Some((b, rel_b)) = self
+                .keyframes
+                .get(ai + 1)
+                .and_then(|b| b.rel_prev.map(|r| (b, r)))
+            {
+                let pb = self.physical_pose(&b.pose).0;
+                let c = (pa * rel_b).inverse() * pb;
+                let f = (l.frame - a.frame) as f64 / (b.frame - a.frame).max(1) as f64;
+                p *= fraction_of(&c, f);
+            }
+            if let Some(slot) = traj.get_mut(l.frame) {
+                *slot = Pose(p);
+            }
+        }
+        // The frames up to the fixed keyframe no longer change; those after it follow the
+        // keyframe after, which may.
+        if let Some(first) = self.keyframes.front() {
+            self.final_before = self.final_before.max(first.frame + 1);
+        }
+    }
+}
+
+/// `c` scaled along its screw by `f` in [0, 1] (rotation angle and translation times `f`).
+fn fraction_of(c: &Isometry3<f64>, f: f64) -> Isometry3<f64> {
+    let r = UnitQuaternion::from_scaled_axis(c.rotation.scaled_axis() * f);
+    Isometry3::from_parts((c.translation.vector * f).into(), r)
+}
