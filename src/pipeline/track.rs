@@ -83,6 +83,20 @@ struct TrackCtx<'a> {
 }
 
 impl TrackCtx<'_> {
+    /// Where the prior puts `rf` in the current pair, (u, v, disparity), and the predicted
+    /// growth of its patch, Z_ref / Z_cur (1 without `scale_aware`); `None` out of view.
+    #[inline]
+    fn predict(&self, rf: &StereoFeature) -> Option<((f32, f32, f32), f32)> {
+        let q = self.prior.transform_point(&rf.p.into()).coords;
+        let pr = project_stereo(&self.g, &q)?;
+        let scale = if self.tp.scale_aware && q.z > 0.0 {
+            (rf.p.z / q.z).clamp(0.5, 2.0) as f32
+        } else {
+            1.0
+        };
+        Some(((pr[0] as f32, pr[1] as f32, (pr[0] - pr[2]) as f32), scale))
+    }
+
     /// Follows each of `feats` from its predicted position (see [`Track::track`]).
     fn track_chunk(&self, feats: &[StereoFeature], s: &mut StereoScratch, out: &mut TrackChunk) {
         let (g, tp, r) = (&self.g, &self.tp, self.tp.radius);
@@ -95,16 +109,9 @@ impl TrackCtx<'_> {
         });
         let lk = s.lk.get_or_insert_with(|| LkRefiner::new(self.lk));
         for rf in feats {
-            let q = self.prior.transform_point(&rf.p.into()).coords;
-            let Some(pr) = project_stereo(g, &q) else {
+            let Some((init, scale)) = self.predict(rf) else {
                 continue;
             };
-            let scale = if tp.scale_aware && q.z > 0.0 {
-                (rf.p.z / q.z).clamp(0.5, 2.0) as f32
-            } else {
-                1.0
-            };
-            let init = (pr[0] as f32, pr[1] as f32, (pr[0] - pr[2]) as f32);
             let Some(c) = refine_correspondence(lk_track, g, tp, rf, init, scale, &self.imgs)
             else {
                 continue;
@@ -158,16 +165,9 @@ impl TrackCtx<'_> {
             let Some(rf) = feats.get(id as usize) else {
                 continue;
             };
-            let q = self.prior.transform_point(&rf.p.into()).coords;
-            let Some(pr) = project_stereo(g, &q) else {
+            let Some((init, scale)) = self.predict(rf) else {
                 continue;
             };
-            let scale = if tp.scale_aware && q.z > 0.0 {
-                (rf.p.z / q.z).clamp(0.5, 2.0) as f32
-            } else {
-                1.0
-            };
-            let init = (pr[0] as f32, pr[1] as f32, (pr[0] - pr[2]) as f32);
             if let Some(c) = refine_correspondence(lk_track, g, tp, rf, init, scale, &self.imgs) {
                 out.push((id, c));
             }
