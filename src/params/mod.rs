@@ -186,7 +186,8 @@ impl Default for KeyframeParams {
 #[non_exhaustive]
 pub struct WindowParams {
     /// Keyframes in the window; 0 (the default) switches it off: the frame-to-frame
-    /// estimator, bit for bit. 6 is the size measured in `docs/accuracy.md`.
+    /// estimator, bit for bit. 1 keeps the fixed keyframe alone (nothing to refine); 6 is the
+    /// size measured in `docs/accuracy.md`.
     pub size: usize,
     /// A frame becomes a keyframe when the image has moved this much since the last one: the
     /// summed mean flow of the frames' inliers, as a fraction of the focal length.
@@ -223,12 +224,6 @@ impl WindowParams {
                 Err(Error::param(name, "must be finite and > 0"))
             }
         };
-        if self.size == 1 {
-            return Err(Error::param(
-                "window.size",
-                "must be 0 (off) or at least 2 (the fixed keyframe and one to refine)",
-            ));
-        }
         positive(self.parallax, "window.parallax")?;
         positive(self.huber, "window.huber")?;
         positive(self.gate_px, "window.gate_px")?;

@@ -44,7 +44,7 @@ def small_rig():
 
 def test_every_field_is_reachable_reaches_rust_and_round_trips():
     names = svo.Params.field_names()
-    # The nine sections and threads; a Rust field missing in Python would fail get() here.
+    # The ten sections and threads; a Rust field missing in Python would fail get() here.
     assert len(names) > 50 and "threads" in names and "check.history" in names
     rig = small_rig()
     for name in names:
