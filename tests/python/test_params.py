@@ -34,7 +34,8 @@ def changed(v):
         return not v
     if isinstance(v, int):
         return v + 1
-    return v * 0.9 + 0.01 if v > 0 else 0.5
+    # (Its fixed point, 0.13, is no default.)
+    return v * 0.9 + 0.013 if v > 0 else 0.5
 
 
 def small_rig():
