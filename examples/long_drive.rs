@@ -10,7 +10,7 @@
 
 use std::time::Instant;
 
-use stereovo::io::eval::{evaluate, Evaluation};
+use stereovo::io::eval::{evaluate, segment_errors, Evaluation};
 use stereovo::synth::drives::{car_drive, rover_drive, Drive};
 use stereovo::{Params, Pose, StereoOdometry};
 
@@ -23,32 +23,6 @@ fn peak_rss_mb() -> f64 {
                 .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
         })
         .map_or(f64::NAN, |kb| kb / 1024.0)
-}
-
-/// Devkit-style segment errors over segments of `fractions` of the path (translation %,
-/// rotation deg per unit length).
-fn segments(gt: &[Pose], est: &[Pose], lengths: &[f64]) -> (f64, f64) {
-    let n = gt.len();
-    let mut dist = vec![0.0; n];
-    for i in 1..n {
-        dist[i] =
-            dist[i - 1] + (gt[i].0.translation.vector - gt[i - 1].0.translation.vector).norm();
-    }
-    let (mut ts, mut rs, mut cnt) = (0.0, 0.0, 0usize);
-    for &len in lengths {
-        for first in (0..n).step_by(10) {
-            let Some(last) = (first..n).find(|&j| dist[j] > dist[first] + len) else {
-                continue;
-            };
-            let g = gt[first].0.inverse() * gt[last].0;
-            let e = est[first].0.inverse() * est[last].0;
-            let d = g.inverse() * e;
-            ts += d.translation.vector.norm() / len;
-            rs += d.rotation.angle().to_degrees() / len;
-            cnt += 1;
-        }
-    }
-    (100.0 * ts / cnt.max(1) as f64, rs / cnt.max(1) as f64)
 }
 
 struct Run {
@@ -187,7 +161,7 @@ fn main() -> stereovo::Result<()> {
     for run in &mut runs {
         let traj = run.vo.trajectory().to_vec();
         let ev: Evaluation = evaluate(&gt, &traj)?;
-        let (t, r) = segments(&gt, &traj, &lengths);
+        let (t, r) = segment_errors(&gt, &traj, &lengths)?.unwrap_or((f64::NAN, f64::NAN));
         let len = |p: &[Pose]| -> f64 {
             p.windows(2)
                 .map(|w| (w[1].0.translation.vector - w[0].0.translation.vector).norm())

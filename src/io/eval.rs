@@ -65,6 +65,58 @@ pub fn evaluate_range(gt: &[Pose], est: &[Pose], first: usize, last: usize) -> R
     evaluate(&rebase(gt), &rebase(est))
 }
 
+/// The KITTI devkit's segment lengths (trajectory units).
+const DEVKIT_LENGTHS: [f64; 8] = [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0];
+
+/// The KITTI devkit's segment errors (evaluate_odometry.cpp) over segments of `lengths`
+/// starting every 10th frame, `dist` the ground truth's path length at each frame: mean
+/// translation error (% of the segment) and rotation error (deg per unit); `None` when the
+/// path is shorter than every length.
+fn segments(gt: &[Pose], est: &[Pose], dist: &[f64], lengths: &[f64]) -> Option<(f64, f64)> {
+    let n = gt.len().min(est.len()).min(dist.len());
+    let (mut ts, mut rs, mut cnt) = (0.0, 0.0, 0usize);
+    for &len in lengths {
+        for first in (0..n).step_by(10) {
+            let Some(last_i) = (first..n).find(|&j| dist[j] > dist[first] + len) else {
+                continue;
+            };
+            let e = relative(
+                &relative(&gt[first], &gt[last_i]),
+                &relative(&est[first], &est[last_i]),
+            );
+            ts += e.0.translation.vector.norm() / len;
+            rs += rotation_angle_deg(&e.0.rotation.to_rotation_matrix().into_inner()) / len;
+            cnt += 1;
+        }
+    }
+    (cnt > 0).then(|| (100.0 * ts / cnt as f64, rs / cnt as f64))
+}
+
+/// The KITTI devkit's segment errors of `est` against `gt` (same length) over segments of
+/// `lengths` instead of its 100..800: for a path of another scale (a rover's: fractions of its
+/// length). Mean translation error in % and rotation error in deg per unit; `None` when the
+/// path is shorter than every length.
+pub fn segment_errors(gt: &[Pose], est: &[Pose], lengths: &[f64]) -> Result<Option<(f64, f64)>> {
+    if gt.len() != est.len() {
+        return Err(Error::InvalidInput(format!(
+            "ground truth has {} poses, estimate {}",
+            gt.len(),
+            est.len()
+        )));
+    }
+    if lengths.iter().any(|l| !(*l > 0.0 && l.is_finite())) {
+        return Err(Error::InvalidInput(
+            "segment lengths must be finite and > 0".into(),
+        ));
+    }
+    let mut dist = vec![0.0; gt.len()];
+    for i in 1..gt.len() {
+        dist[i] =
+            dist[i - 1] + (gt[i].0.translation.vector - gt[i - 1].0.translation.vector).norm();
+    }
+    Ok(segments(gt, est, &dist, lengths))
+}
+
 /// Evaluates `est` against `gt` (same length, `T_0_i` poses).
 pub fn evaluate(gt: &[Pose], est: &[Pose]) -> Result<Evaluation> {
     if gt.len() != est.len() {
@@ -106,22 +158,7 @@ pub fn evaluate(gt: &[Pose], est: &[Pose]) -> Result<Evaluation> {
         .sqrt();
     let last = relative(&gt[n - 1], &est[n - 1]);
     let final_drift = (gt[n - 1].0.translation.vector - est[n - 1].0.translation.vector).norm();
-    // KITTI devkit (evaluate_odometry.cpp): segments from every 10th frame.
-    let (mut ts, mut rs, mut cnt) = (0.0, 0.0, 0usize);
-    for len in [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0] {
-        for first in (0..n).step_by(10) {
-            let Some(last_i) = (first..n).find(|&j| dist[j] > dist[first] + len) else {
-                continue;
-            };
-            let e = relative(
-                &relative(&gt[first], &gt[last_i]),
-                &relative(&est[first], &est[last_i]),
-            );
-            ts += e.0.translation.vector.norm() / len;
-            rs += rotation_angle_deg(&e.0.rotation.to_rotation_matrix().into_inner()) / len;
-            cnt += 1;
-        }
-    }
+    let kitti = segments(gt, est, &dist, &DEVKIT_LENGTHS);
     let m = (n - 1) as f64;
     Ok(Evaluation {
         frames: n,
@@ -138,8 +175,8 @@ pub fn evaluate(gt: &[Pose], est: &[Pose]) -> Result<Evaluation> {
         mean_rpe_translation: rpe.iter().map(|r| r.0).sum::<f64>() / m,
         max_rpe_rotation_deg: rpe.iter().map(|r| r.1).fold(0.0, f64::max),
         ate_rmse: ate,
-        kitti_translation_percent: (cnt > 0).then(|| 100.0 * ts / cnt as f64),
-        kitti_rotation_deg_per_m: (cnt > 0).then(|| rs / cnt as f64),
+        kitti_translation_percent: kitti.map(|k| k.0),
+        kitti_rotation_deg_per_m: kitti.map(|k| k.1),
         rpe,
     })
 }

@@ -227,6 +227,28 @@ impl Track {
         }
     }
 
+    /// What tracking `reference` into the pair `[left, right]` under `prior` reads.
+    fn ctx<'a>(
+        &self,
+        reference: &'a FrameData,
+        [left, right]: [&'a GrayImage; 2],
+        prior: &'a Isometry3<f64>,
+    ) -> Result<TrackCtx<'a>> {
+        Ok(TrackCtx {
+            g: self.g,
+            tp: self.params,
+            prior,
+            imgs: [
+                reference.left.view()?,
+                reference.right.view()?,
+                left.view()?,
+                right.view()?,
+            ],
+            stereo_min_score: self.stereo_min_score,
+            lk: self.lk_params,
+        })
+    }
+
     /// Follows every reference feature into the prepared pair of `current`, starting from the
     /// position `prior` predicts: Lucas-Kanade in the left image, along the row in the right
     /// image from the predicted disparity, and the same circular check as matched features.
@@ -243,19 +265,7 @@ impl Track {
     ) -> Result<Vec<Correspondence>> {
         let tp = self.params;
         let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
-        let ctx = TrackCtx {
-            g: self.g,
-            tp,
-            prior,
-            imgs: [
-                reference.left.view()?,
-                reference.right.view()?,
-                left.view()?,
-                right.view()?,
-            ],
-            stereo_min_score: self.stereo_min_score,
-            lk: self.lk_params,
-        };
+        let ctx = self.ctx(reference, [left, right], prior)?;
         let chunks: Vec<TrackChunk> = match pool {
             None => {
                 let mut out = TrackChunk::default();
@@ -314,19 +324,7 @@ impl Track {
         [left, right]: [&GrayImage; 2],
         prior: &Isometry3<f64>,
     ) -> Result<Vec<(u32, Correspondence)>> {
-        let ctx = TrackCtx {
-            g: self.g,
-            tp: self.params,
-            prior,
-            imgs: [
-                reference.left.view()?,
-                reference.right.view()?,
-                left.view()?,
-                right.view()?,
-            ],
-            stereo_min_score: self.stereo_min_score,
-            lk: self.lk_params,
-        };
+        let ctx = self.ctx(reference, [left, right], prior)?;
         Ok(match pool {
             None => ctx.observe_chunk(&reference.feats, ids, &mut self.scratch),
             Some(pool) => {

@@ -21,7 +21,7 @@ use super::frontend::Frontend;
 use crate::base::error::Result;
 use crate::geometry::pose::Pose;
 use crate::geometry::{RectifiedStereo, StereoObs};
-use crate::motion::window::{window_ba, PoseEdge, WindowBaStats, WindowObs, WindowProblem};
+use crate::motion::window::{window_ba, PoseEdge, WindowObs, WindowProblem};
 use crate::params::WindowParams;
 
 /// A keyframe's feature as a landmark: its point in the world (the trajectory's frame) and
@@ -97,8 +97,6 @@ pub(super) struct Window {
     chain_cov: Option<Matrix6<f64>>,
     /// Frames below this index are final.
     final_before: usize,
-    /// What the last bundle adjustment did.
-    last_stats: Option<WindowBaStats>,
 }
 
 impl Window {
@@ -116,7 +114,6 @@ impl Window {
             frames: 0,
             chain_cov: Some(Matrix6::zeros()),
             final_before: 0,
-            last_stats: None,
         }
     }
 
@@ -320,15 +317,14 @@ impl Window {
         let mut obs = Vec::new();
         for (ki, kf) in self.keyframes.iter().enumerate() {
             for (li, l) in kf.landmarks.iter().enumerate() {
-                let seen: Vec<&(u64, StereoObs)> =
-                    l.obs.iter().filter(|(s, _)| *s >= first).collect();
-                if seen.len() < 2 {
+                let in_window = || l.obs.iter().filter(|(s, _)| *s >= first);
+                if in_window().count() < 2 {
                     continue;
                 }
                 let j = points.len();
                 points.push(l.point);
                 owners.push((ki, li));
-                for (s, o) in seen {
+                for (s, o) in in_window() {
                     obs.push(WindowObs {
                         frame: (s - first) as usize,
                         point: j,
@@ -360,7 +356,7 @@ impl Window {
             iterations: p.iterations,
             huber: p.huber,
         };
-        let stats = window_ba(&pb, &mut poses, &mut points);
+        window_ba(&pb, &mut poses, &mut points);
         for (kf, t) in self.keyframes.iter_mut().zip(&poses) {
             kf.pose = *t;
         }
@@ -373,7 +369,6 @@ impl Window {
                 l.point = x;
             }
         }
-        self.last_stats = Some(stats);
     }
 
     /// Writes the keyframes' refined poses and their frames' into `traj`; drops the links of

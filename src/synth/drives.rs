@@ -104,10 +104,7 @@ impl Drive {
                     let corners = [origin, origin + u, origin + v, origin + u + v];
                     let c = inv.transform_point(&(origin + (u + v) * 0.5).into());
                     let reach = (u + v).norm() * 0.5;
-                    let q: Vec<Vector3<f64>> = corners
-                        .iter()
-                        .map(|p| inv.transform_point(&(*p).into()).coords)
-                        .collect();
+                    let q = corners.map(|p| inv.transform_point(&p.into()).coords);
                     let outside = |f: &dyn Fn(&Vector3<f64>) -> bool| q.iter().all(f);
                     c.coords.norm() - reach < self.range
                         && !outside(&|p| p.z <= 0.0)
