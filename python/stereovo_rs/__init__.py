@@ -34,6 +34,7 @@ from ._stereovo_rs import (
     evaluate,
     load_image,
     load_trajectory,
+    save_trajectory,
     open_recording,
     quest,
 )
@@ -68,6 +69,7 @@ __all__ = [
     "evaluate",
     "load_image",
     "load_trajectory",
+    "save_trajectory",
     "open_recording",
     "quest",
     "synth",

@@ -13,6 +13,7 @@ _Path = Union[str, "os.PathLike[str]"]
 
 synth: types.ModuleType
 _stages: types.ModuleType
+_ros: types.ModuleType
 
 class StereoVOError(RuntimeError):
     """Base class of stereovo's own errors."""
@@ -374,6 +375,9 @@ class StereoOdometry:
         """(N, 4, 4) poses of left camera i in left camera 0. With the sliding window
         (`params.window.size > 0`) the poses of frames still in it are refined as later frames arrive: read
         them again, or take only the first `final_frames`."""
+    def pose(self, index: int = -1) -> npt.NDArray[np.float64]:
+        """4x4 pose of left camera `index` (negative: from the end) in left camera 0, without
+        copying the whole trajectory; IndexError outside it."""
     @property
     def final_frames(self) -> int:
         """How many of the first frames are final: their poses in `trajectory` no longer
@@ -504,5 +508,14 @@ def open_recording(
 
 def load_trajectory(path: _Path) -> npt.NDArray[np.float64]:
     """Reads a KITTI or TUM trajectory file as (N, 4, 4) poses."""
+
+def save_trajectory(
+    path: _Path,
+    poses: _ArrayLike,
+    format: str = "kitti",
+    timestamps: Optional[Sequence[float]] = None,
+) -> None:
+    """Writes (N, 4, 4) poses as a KITTI (12 numbers a line) or TUM (t tx ty tz qx qy qz qw)
+    trajectory file; TUM timestamps (s) default to the frame index."""
 
 def _cli_main(argv: list[str]) -> int: ...

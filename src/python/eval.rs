@@ -115,3 +115,18 @@ pub(super) fn load_trajectory<'py>(
     let (p, _) = crate::io::trajectory::load_trajectory(&path).py()?;
     Ok(np_poses(py, &p))
 }
+
+/// Writes (N, 4, 4) poses as a KITTI (12 numbers a line) or TUM (`t tx ty tz qx qy qz qw`)
+/// trajectory file; TUM timestamps (s) default to the frame index.
+#[pyfunction]
+#[pyo3(signature = (path, poses, format = "kitti", timestamps = None))]
+pub(super) fn save_trajectory(
+    path: std::path::PathBuf,
+    poses: &Bound<'_, PyAny>,
+    format: &str,
+    timestamps: Option<Vec<f64>>,
+) -> PyResult<()> {
+    let poses = poses_arg(poses, "poses")?;
+    let f = format.parse().py()?;
+    crate::io::trajectory::save_trajectory(&path, &poses, f, timestamps.as_deref()).py()
+}

@@ -29,6 +29,7 @@ mod odometry;
 mod params;
 mod recording;
 mod rig;
+mod ros;
 mod stages;
 mod synth;
 
@@ -79,6 +80,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(load_trajectory, m)?)?;
+    m.add_function(wrap_pyfunction!(save_trajectory, m)?)?;
     m.add_function(wrap_pyfunction!(load_image, m)?)?;
     m.add_function(wrap_pyfunction!(open_recording, m)?)?;
     m.add_function(wrap_pyfunction!(_cli_main, m)?)?;
@@ -96,5 +98,12 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     st.add_function(wrap_pyfunction!(stages::rectify_maps, &st)?)?;
     st.add_function(wrap_pyfunction!(stages::rectify, &st)?)?;
     m.add_submodule(&st)?;
+    let ros = PyModule::new(py, "_ros")?;
+    ros.add_class::<ros::PyStampPairer>()?;
+    ros.add_function(wrap_pyfunction!(ros::decode_image, &ros)?)?;
+    ros.add_function(wrap_pyfunction!(ros::header_stamp, &ros)?)?;
+    ros.add_function(wrap_pyfunction!(ros::camera_info_size, &ros)?)?;
+    ros.add_function(wrap_pyfunction!(ros::rig_from_camera_info, &ros)?)?;
+    m.add_submodule(&ros)?;
     Ok(())
 }

@@ -321,6 +321,28 @@ impl PyStereoOdometry {
         np_poses(py, self.inner.trajectory())
     }
 
+    /// 4x4 pose of left camera `index` (negative: from the end) in left camera 0, without
+    /// copying the whole trajectory.
+    #[pyo3(signature = (index = -1), text_signature = "(self, index=-1)")]
+    fn pose<'py>(&self, py: Python<'py>, index: isize) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let t = self.inner.trajectory();
+        let i = if index < 0 {
+            t.len() as isize + index
+        } else {
+            index
+        };
+        let p = usize::try_from(i)
+            .ok()
+            .and_then(|i| t.get(i))
+            .ok_or_else(|| {
+                pyo3::exceptions::PyIndexError::new_err(format!(
+                    "frame {index} of a trajectory of {} frames",
+                    t.len()
+                ))
+            })?;
+        Ok(np_mat(py, &p.0.to_homogeneous()))
+    }
+
     /// How many of the first frames are final: their poses in `trajectory` no longer change.
     /// With the sliding window (`params.window.size > 0`) a frame's pose is
     /// refined while its keyframe is in the window; with `size = 0` every frame is final at

@@ -97,7 +97,17 @@ def test_odometry_on_demo_and_trajectory_files(tmp_path):
         p = tmp_path / f"traj.{fmt}"
         vo.save_trajectory(str(p), format=fmt)
         np.testing.assert_allclose(svo.load_trajectory(str(p)), traj, atol=1e-6)
+        # The module function writes the same file from the poses alone.
+        q = tmp_path / f"poses.{fmt}"
+        svo.save_trajectory(str(q), traj, format=fmt)
+        assert q.read_text() == p.read_text()
     assert vo.statuses == ["ok"] * 6
+    # One pose without copying the trajectory.
+    assert np.array_equal(vo.pose(), traj[-1]) and np.array_equal(vo.pose(2), traj[2])
+    with pytest.raises(IndexError, match="of a trajectory of 6 frames"):
+        vo.pose(6)
+    with pytest.raises(ValueError, match="format"):
+        svo.save_trajectory(str(tmp_path / "x"), traj, format="csv")
 
 
 def test_bad_inputs_raise_typed_errors(yaw_case):

@@ -368,6 +368,13 @@ pub(super) fn open_asl(root: &Path) -> Result<Opened> {
     timed_files("asl", Some(rig), root, &left, &right, ("cam0", "cam1"))
 }
 
+/// The default pairing tolerance: half the median of the left frame gaps (0 without gaps,
+/// so that only exact stamps pair).
+pub(super) fn half_median_gap(mut gaps: Vec<i64>) -> i64 {
+    gaps.sort_unstable();
+    gaps.get(gaps.len() / 2).map_or(0, |g| g / 2)
+}
+
 /// Pairs each left frame (`(stamp ns, item)`, sorted by stamp) with the nearest right frame
 /// within `tol` ns (default: half the median left frame period; exact stamps always pair);
 /// each right frame pairs at most once. Returns `(left stamp, left, right)` and the unpaired
@@ -378,11 +385,8 @@ pub(super) fn pair_by_time<T: Clone>(
     tol: Option<i64>,
     names: (&str, &str),
 ) -> (Vec<(i64, T, T)>, Vec<String>) {
-    let tol = tol.unwrap_or_else(|| {
-        let mut gaps: Vec<i64> = left.windows(2).map(|w| w[1].0 - w[0].0).collect();
-        gaps.sort_unstable();
-        gaps.get(gaps.len() / 2).map_or(0, |g| g / 2)
-    });
+    let tol =
+        tol.unwrap_or_else(|| half_median_gap(left.windows(2).map(|w| w[1].0 - w[0].0).collect()));
     let mut used = vec![false; right.len()];
     let (mut pairs, mut unpaired) = (Vec::new(), Vec::new());
     let mut j = 0;

@@ -14,12 +14,16 @@
 //!   file, with the left/right image topics found by name or given (`recording/bag/mod.rs`
 //!   says how), paired by header stamp and calibrated by their `CameraInfo`.
 //!
+//! Live ROS 2 topics are read message by message ([`live`]) with the bag reader's decoders.
+//!
 //! A recording lists its pairs; [`Recording::read_pairs`] decodes them in order (a bag on a
 //! second thread, which walks it once).
 
 #[cfg(feature = "bags")]
 mod bag;
 mod folders;
+#[cfg(feature = "bags")]
+pub mod live;
 
 use std::path::{Path, PathBuf};
 #[cfg(feature = "bags")]

@@ -319,17 +319,29 @@ fn rig_from_camera_info(
     let (lt, li) = get(left)?;
     let (rt, ri) = get(right)?;
     let rectified = left.contains("rect") && right.contains("rect");
-    let err = |t: &str, e: String| bag_err(path, format!("{t}: {e}"));
+    rig_from_infos((&lt, &li), (&rt, &ri), rectified).map_err(|e| bag_err(path, e))
+}
+
+/// The rig of a left and a right `CameraInfo` (each with the topic it came on, for errors):
+/// for rectified images the P matrices alone (K, D and R are the raw camera's), else K, D
+/// and R of the raw cameras with the baseline from the right P.
+pub(crate) fn rig_from_infos(
+    (lt, li): (&str, &msg::CameraInfo),
+    (rt, ri): (&str, &msg::CameraInfo),
+    rectified: bool,
+) -> std::result::Result<StereoRig, String> {
+    let err = |t: &str, e: String| format!("{t}: {e}");
     let p = |ci: &msg::CameraInfo| SMatrix::<f64, 3, 4>::from_row_slice(&ci.p);
     if rectified {
-        // Rectified images are described by P alone (K/D/R are the raw camera's).
-        let (pl, pr) = (p(&li), p(&ri));
+        let (pl, pr) = (p(li), p(ri));
         let b = -pr[(0, 3)] / pr[(0, 0)];
         let k = pl.fixed_view::<3, 3>(0, 0).into_owned();
         return StereoRig::rectified(&k, b, li.width, li.height)
-            .map_err(|e| err(&rt, format!("{e} (from P[0,3] = -fx * baseline)")));
+            .map_err(|e| err(rt, format!("{e} (from P[0,3] = -fx * baseline)")));
     }
-    let cam = |t: &str, ci: &msg::CameraInfo| -> Result<(Camera, Matrix3<f64>)> {
+    let cam = |t: &str,
+               ci: &msg::CameraInfo|
+     -> std::result::Result<(Camera, Matrix3<f64>), String> {
         let k = Matrix3::from_row_slice(&ci.k);
         let c = Camera::from_k(&k, ci.width, ci.height).map_err(|e| err(t, format!("K: {e}")))?;
         let model = if ci.distortion_model.is_empty() {
@@ -344,9 +356,9 @@ fn rig_from_camera_info(
             .map_err(|e| err(t, format!("D: {e}")))?;
         Ok((c, Matrix3::from_row_slice(&ci.r)))
     };
-    let (lc, lr) = cam(&lt, &li)?;
-    let (rc, rr) = cam(&rt, &ri)?;
-    crate::io::calib::ros_stereo_rig(lc, &lr, rc, &rr, &p(&ri)).map_err(|e| err(&rt, e))
+    let (lc, lr) = cam(lt, li)?;
+    let (rc, rr) = cam(rt, ri)?;
+    crate::io::calib::ros_stereo_rig(lc, &lr, rc, &rr, &p(ri)).map_err(|e| err(rt, e))
 }
 
 /// One decoded pair, or why it could not be read.
