@@ -94,6 +94,10 @@ def _main(argv: Optional[List[str]]) -> None:
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["plot"]:
         sys.exit(_plot_main(args[1:]))
+    if args[:1] == ["ros2"]:
+        from .ros2 import main as ros2_main
+
+        sys.exit(ros2_main(args[1:]))
     rrd = _take(args, "--rerun") if args[:1] in (["run"], ["demo"]) else None
     if rrd is not None:
         sys.exit(_rerun_main(args, rrd))

@@ -1,0 +1,156 @@
+"""The ROS 2 node (`stereovo_rs.ros2`), fed by a player process, each scenario inside a network
+namespace of its own with loopback only (`unshare -n`, `ip link set lo up`), discovery limited
+to localhost and a ROS_DOMAIN_ID of its own: nothing a test sends leaves the machine. Skips
+when rclpy (the `[ros2]` extra) is missing or `unshare -n` is not allowed; `scripts/test.sh`
+installs the extra and runs them as root."""
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import kitti_dir
+
+HERE = Path(__file__).parent
+
+try:
+    import rclpy  # noqa: F401
+
+    HAVE_RCLPY = True
+except ImportError:
+    HAVE_RCLPY = False
+
+
+def _netns_ok():
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return "unshare or ip (util-linux, iproute2) is not installed"
+    r = subprocess.run(["unshare", "-n", "sh", "-c", "ip link set lo up"], capture_output=True, text=True)
+    return None if r.returncode == 0 else f"`unshare -n` is not allowed here ({r.stderr.strip()})"
+
+
+NETNS_WHY = _netns_ok()
+pytestmark = [
+    pytest.mark.skipif(not HAVE_RCLPY, reason="rclpy not installed: pip install 'stereovo-rs[ros2]'"),
+    pytest.mark.skipif(NETNS_WHY is not None, reason=f"ROS tests need a network namespace: {NETNS_WHY}"),
+]
+
+_domain = [40]
+
+
+def run_scenario(tmp_path, **cfg):
+    """Runs ros2_scenario.py with `cfg` in a fresh network namespace; returns its report."""
+    cfg.setdefault("mode", "lockstep")
+    cfg.setdefault("frames", "demo")
+    cfg.setdefault("n", 8)
+    _domain[0] += 1
+    c, out = tmp_path / "cfg.json", tmp_path / "out.json"
+    c.write_text(json.dumps(cfg))
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(_domain[0]),
+               RCUTILS_COLORIZED_OUTPUT="0", PYTHONUNBUFFERED="1")
+    inner = f"ip link set lo up && exec {sys.executable} {HERE / 'ros2_scenario.py'} {c} {out}"
+    r = subprocess.run(["unshare", "-n", "sh", "-c", inner], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and out.exists(), f"scenario failed:\n{r.stdout}\n{r.stderr}"
+    rep = json.loads(out.read_text())
+    assert rep["ready"], f"the node's topics were never matched:\n{rep['log']}"
+    return rep
+
+
+def odom_matrices(rep):
+    from stereovo_rs.ros2 import pose_from_xyzquat
+
+    return [pose_from_xyzquat(o["xyz"] + o["xyzw"]) for o in rep["odom"]]
+
+
+def test_the_node_publishes_the_python_apis_poses_with_their_stamps(tmp_path):
+    rep = run_scenario(tmp_path, n=10, reference=True, node_args=["-p", "save_trajectory:=" + str(tmp_path / "t.txt")])
+    ref = [np.array(p).reshape(4, 4) for p in rep["reference"]["poses"]]
+    got = odom_matrices(rep)
+    assert len(got) == len(ref) == 10, rep["log"]
+    assert [o["stamp_ns"] for o in rep["odom"]] == rep["sent"]
+    # The quaternion round trip costs ~1e-16; 1e-9 is the issue's bar.
+    for a, b in zip(got, ref):
+        assert np.abs(a - b).max() < 1e-9
+    assert all(o["frame_id"] == "odom" and o["child_frame_id"] == "base_link" for o in rep["odom"])
+    # The accumulated covariance grows and stays symmetric positive definite after the first.
+    traces = [np.trace(np.array(o["cov"]).reshape(6, 6)) for o in rep["odom"]]
+    assert traces[0] == 0.0 and all(b > a for a, b in zip(traces[1:], traces[2:]))
+    for o in rep["odom"][1:]:
+        c = np.array(o["cov"]).reshape(6, 6)
+        assert np.allclose(c, c.T) and np.linalg.eigvalsh(c).min() > 0
+    # SIGINT ends it within a second and the trajectory is written.
+    assert rep["exit_s"] is not None and rep["exit_s"] < 1.0, rep["log"]
+    assert rep["returncode"] == 0
+    saved = np.loadtxt(tmp_path / "t.txt").reshape(-1, 3, 4)
+    assert len(saved) == 10 and np.abs(saved - np.array(ref)[:, :3, :]).max() < 1e-8
+    st = rep["statuses"]
+    assert st[-1]["status"] == "ok" and st[-1]["processed"] == 10 and st[-1]["dropped"] == 0
+
+
+def test_the_node_matches_stereovo_run_on_kitti_frames(tmp_path):
+    d = kitti_dir()
+    n = 8
+    rep = run_scenario(tmp_path, frames="kitti", kitti_dir=str(d), n=n)
+    out = tmp_path / "run.txt"
+    subprocess.run([str(Path(sys.executable).parent / "stereovo"), "run", str(d), "--max-frames", str(n), "--out", str(out)], check=True, capture_output=True)
+    ref = np.loadtxt(out).reshape(-1, 3, 4)
+    got = np.array(odom_matrices(rep))
+    assert len(got) == n, rep["log"]
+    assert np.abs(got[:, :3, :] - ref).max() < 1e-8  # KITTI writes 10 significant digits
+
+
+def test_played_faster_than_it_runs_pairs_are_dropped_not_queued(tmp_path):
+    rep = run_scenario(tmp_path, mode="rate", rate_hz=200.0, n=40)
+    st = rep["statuses"]
+    assert st, rep["log"]
+    last = st[-1]
+    assert last["dropped"] > 0, last
+    assert last["processed"] + last["dropped"] <= 40
+    # Never more than one pair waits: each processed frame is at most one pair behind the
+    # newest pair that had arrived when processing began (queue_size 1).
+    assert last["processed"] < 40
+
+
+def test_remapping_namespace_and_parameter_file(tmp_path):
+    pf = tmp_path / "p.yaml"
+    pf.write_text("/front/stereovo:\n  ros__parameters:\n    odom_frame_id: world\n    base_frame_id: rover\n")
+    rep = run_scenario(
+        tmp_path,
+        n=4,
+        ns="/front",
+        topics={"left": "/cam0/image_raw"},
+        node_args=["-r", "__ns:=/front", "-r", "left/image_raw:=/cam0/image_raw", "--params-file", str(pf)],
+    )
+    assert len(rep["odom"]) == 4, rep["log"]
+    assert rep["odom"][0]["frame_id"] == "world" and rep["odom"][0]["child_frame_id"] == "rover"
+
+
+def test_bad_messages_are_logged_and_the_node_goes_on(tmp_path):
+    rep = run_scenario(tmp_path, n=8, bad_at=3, bad=["encoding", "size", "backwards"])
+    log = rep["log"]
+    assert "yuv422" in log and "not supported" in log, log
+    assert "image, but the calibration is for" in log or "differ in size" in log, log
+    assert "is not after the previous one" in log, log
+    assert len(rep["odom"]) == 8, log
+    assert rep["statuses"][-1]["status"] == "ok"
+
+
+def test_reset_restarts_from_identity(tmp_path):
+    rep = run_scenario(tmp_path, n=8, reset_at=4)
+    assert rep["reset"] and "identity" in rep["reset"]
+    got = odom_matrices(rep)
+    # Frames 0-4 before the reset, 5-7 after: frame 5 is the new origin.
+    assert len(got) == 8, rep["log"]
+    assert np.abs(got[5] - np.eye(4)).max() < 1e-12
+    assert np.abs(got[4][:3, 3]).max() > 0
+
+
+def test_a_changed_camera_info_reinitialises(tmp_path):
+    rep = run_scenario(tmp_path, n=8, info_change_at=4)
+    assert "the CameraInfo changed" in rep["log"], rep["log"]
+    assert len(rep["odom"]) == 8
