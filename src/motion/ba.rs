@@ -18,6 +18,21 @@ pub(super) struct TwoViewBa {
     pub(super) delta: f64,
     /// Covariance of the motion's left perturbation (v, ω), δ and the points marginalised.
     pub(super) covariance: Option<Matrix6<f64>>,
+    /// What image errors common to the pair's points add to it ([`consider_covariance`]).
+    pub(super) consider: Option<Matrix6<f64>>,
+}
+
+/// How [`two_view_ba`] runs.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct BaSettings {
+    /// Gauss-Newton iterations at most.
+    pub(super) iterations: usize,
+    /// Huber threshold (px).
+    pub(super) huber: f64,
+    /// The disparity offset's start, when it is estimated.
+    pub(super) delta0: Option<f64>,
+    /// Whether to give the consider covariance (the pass whose covariance is kept).
+    pub(super) with_consider: bool,
 }
 
 /// The two-view bundle adjustment: `delta0 = None` keeps δ = 0 and solves only the
@@ -29,10 +44,14 @@ pub(super) fn two_view_ba(
     corrs: &[Correspondence],
     use_it: &[bool],
     init: &Isometry3<f64>,
-    iterations: usize,
-    huber: f64,
-    delta0: Option<f64>,
+    settings: BaSettings,
 ) -> TwoViewBa {
+    let BaSettings {
+        iterations,
+        huber,
+        delta0,
+        with_consider,
+    } = settings;
     type M7 = nalgebra::SMatrix<f64, 7, 7>;
     type V7 = nalgebra::SVector<f64, 7>;
     type M73 = nalgebra::SMatrix<f64, 7, 3>;
@@ -45,6 +64,7 @@ pub(super) fn two_view_ba(
             motion: *init,
             delta,
             covariance: None,
+            consider: None,
         };
     }
     // Reduced information and residual variance of the last linearisation.
@@ -192,9 +212,102 @@ pub(super) fn two_view_ba(
             }
         })
         .filter(|c| c.iter().all(|v| v.is_finite()));
+    let ctx = ConsiderCtx {
+        g,
+        corrs,
+        idx: &idx,
+        r: &r,
+        t: &t,
+        pts: &pts,
+        delta,
+        huber,
+    };
+    let consider = covariance
+        .filter(|_| with_consider)
+        .and_then(|_| consider_covariance(&ctx, delta0.is_some()))
+        .filter(|c| c.iter().all(|v| v.is_finite()));
     TwoViewBa {
         motion: iso_from_rt(&r, &t),
         delta,
         covariance,
+        consider,
     }
+}
+
+/// What [`consider_covariance`] linearises at: the final motion, points and δ.
+struct ConsiderCtx<'a> {
+    g: &'a RectifiedStereo,
+    corrs: &'a [Correspondence],
+    idx: &'a [usize],
+    r: &'a Matrix3<f64>,
+    t: &'a Vector3<f64>,
+    pts: &'a [Vector3<f64>],
+    delta: f64,
+    huber: f64,
+}
+
+/// Spread (px) of a disparity offset common to a frame pair's points (when δ is not
+/// estimated), and of a shift of the current image in u and in v common to its points.
+/// Measured on the renderer's rigs (examples/nees, docs/accuracy.md): with them the mean
+/// NEES of the paper rover, the car and the handheld rig comes to 5-7 (from 14-16).
+const CONSIDER_DISPARITY_PX: f64 = 0.05;
+const CONSIDER_SHIFT_PX: f64 = 0.05;
+
+/// Image errors common to every point of a frame pair do not average down with the number of
+/// points, so σ² H⁻¹ leaves them out: a disparity offset (when δ is not estimated) and a shift
+/// of the current image in u and in v. They are "consider" parameters of known spread
+/// (Schmidt): with the points eliminated, the motion moves by S b for biases b,
+/// S = -H_yy⁻¹ H_yb, so its covariance gains S Σ_b Sᵀ.
+fn consider_covariance(c: &ConsiderCtx<'_>, with_delta: bool) -> Option<Matrix6<f64>> {
+    use nalgebra::{DMatrix, DVector, SMatrix};
+    type M9 = SMatrix<f64, 9, 9>;
+    type A = SMatrix<f64, 3, 9>;
+    // z = (motion 6, δ, s_u, s_v); the points are eliminated from H_zz.
+    let mut hzz = M9::zeros();
+    for (k, &i) in c.idx.iter().enumerate() {
+        let corr = &c.corrs[i];
+        let x = c.pts[k];
+        let p = c.r * x + c.t;
+        let (Some(rr), Some(rc)) = (
+            residual(c.g, &x, &corr.ref_obs),
+            residual(c.g, &p, &corr.cur_obs),
+        ) else {
+            continue;
+        };
+        let d3 = Vector3::new(0.0, 0.0, c.delta);
+        let wr = Matrix3::from_diagonal(&huber_diagonal(&(rr - d3), c.huber));
+        let wc = Matrix3::from_diagonal(&huber_diagonal(&(rc - d3), c.huber));
+        let jr = stereo_jacobian(c.g, &x);
+        let jp = stereo_jacobian(c.g, &p);
+        let jcx = jp * c.r;
+        let jrot = -(jp * skew(&p));
+        let mut ac = A::zeros();
+        ac.fixed_view_mut::<3, 3>(0, 0).copy_from(&jp);
+        ac.fixed_view_mut::<3, 3>(0, 3).copy_from(&jrot);
+        ac[(2, 6)] = -1.0;
+        ac[(0, 7)] = 1.0;
+        ac[(2, 7)] = 1.0;
+        ac[(1, 8)] = 1.0;
+        let mut ar = A::zeros();
+        ar[(2, 6)] = -1.0;
+        let hxx = jr.transpose() * wr * jr + jcx.transpose() * wc * jcx;
+        let Some(hxi) = hxx.try_inverse() else {
+            continue;
+        };
+        let hzx = ac.transpose() * wc * jcx + ar.transpose() * wr * jr;
+        hzz += ac.transpose() * wc * ac + ar.transpose() * wr * ar - hzx * hxi * hzx.transpose();
+    }
+    // The state: the motion (and δ when estimated); the rest are biases.
+    let ny = if with_delta { 7 } else { 6 };
+    let sig = [CONSIDER_DISPARITY_PX, CONSIDER_SHIFT_PX, CONSIDER_SHIFT_PX];
+    let bias: Vec<usize> = (ny..9).collect();
+    let hyy = DMatrix::from_fn(ny, ny, |r, col| hzz[(r, col)]);
+    let hyb = DMatrix::from_fn(ny, bias.len(), |r, col| hzz[(r, bias[col])]);
+    let s = hyy.cholesky()?.solve(&hyb);
+    let sb = DMatrix::from_diagonal(&DVector::from_iterator(
+        bias.len(),
+        bias.iter().map(|&b| sig[b - 6] * sig[b - 6]),
+    ));
+    let cy = &s * sb * s.transpose();
+    Some(Matrix6::from_fn(|r, col| cy[(r, col)]))
 }

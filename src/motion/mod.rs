@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::base::error::{Error, EstimationFailure, Result};
 use crate::geometry::triangulate::project_stereo;
 use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
-use ba::two_view_ba;
+use ba::{two_view_ba, BaSettings};
 pub use ransac::{ransac, MotionSolver, QuestSolver};
 use refine::{adaptive_threshold, refine_motion};
 
@@ -125,6 +125,9 @@ pub struct MotionEstimate {
     /// bundle adjustment's Gauss-Newton information with the points marginalised and the
     /// residual variance estimated from the inliers; `None` without the structure refinement.
     pub covariance: Option<Matrix6<f64>>,
+    /// What image errors common to every point of the pair (a disparity offset, a shift of
+    /// the current image) add to `covariance`, which leaves them out (same perturbation).
+    pub consider_covariance: Option<Matrix6<f64>>,
 }
 
 /// A motion as its rotation matrix and translation: scoring many points against one motion
@@ -255,6 +258,7 @@ pub(crate) fn estimate_motion_valid(
     }
     let mut offset = 0.0;
     let mut covariance = None;
+    let mut consider_covariance = None;
     if params.refine {
         let mut thr = params.inlier_threshold * 2.0;
         for pass in 0..2 {
@@ -272,9 +276,18 @@ pub(crate) fn estimate_motion_valid(
             };
             m = if params.refine_structure {
                 let delta0 = params.estimate_disparity_offset.then_some(offset);
-                let ba = two_view_ba(g, corrs, &inl, &m, iterations, params.huber, delta0);
+                // The consider term only for the pass whose covariance is kept.
+                let last = pass == 1;
+                let settings = BaSettings {
+                    iterations,
+                    huber: params.huber,
+                    delta0,
+                    with_consider: last,
+                };
+                let ba = two_view_ba(g, corrs, &inl, &m, settings);
                 offset = ba.delta;
                 covariance = ba.covariance;
+                consider_covariance = ba.consider;
                 ba.motion
             } else {
                 refine_motion(g, corrs, &inl, &m, iterations, params.huber)
@@ -299,6 +312,7 @@ pub(crate) fn estimate_motion_valid(
         rms_error: (sum / k as f64).sqrt(),
         disparity_offset: offset,
         covariance,
+        consider_covariance,
     })
 }
 
@@ -433,8 +447,20 @@ mod tests {
         assert!((5.4..6.6).contains(&m), "fixed cut: mean NEES {m}");
         let m = mean_nees(&MotionParams::default(), 500);
         assert!((6.0..7.4).contains(&m), "adaptive cut: mean NEES {m}");
-        // No covariance without the bundle adjustment.
+        // The errors common to all points add a symmetric positive semi-definite term, which
+        // grows the forward translation's variance (a disparity offset scales the depths).
         let truth = iso_from_rt(&Matrix3::identity(), &Vector3::new(0.0, 0.0, -1.0));
+        let est = estimate_motion(
+            &geom(),
+            &synthetic(100, &truth, 0, 0.2),
+            &MotionParams::default(),
+            None,
+        )
+        .unwrap();
+        let c = est.consider_covariance.unwrap();
+        assert!((c - c.transpose()).abs().max() < 1e-15);
+        assert!(c.symmetric_eigenvalues().min() > -1e-15 && c[(2, 2)] > 0.0);
+        // No covariance without the bundle adjustment.
         let quest_only = MotionParams {
             refine: false,
             ..Default::default()

@@ -136,7 +136,12 @@ impl Estimate {
                     mean_flow,
                     reference_frame: 0,
                     disparity_offset: est.disparity_offset,
-                    covariance: est.covariance.map(|c| prepare.covariance_to_physical(&c)),
+                    // The pose's uncertainty: the points' noise and the errors common to them.
+                    covariance: est.covariance.map(|c| {
+                        prepare.covariance_to_physical(
+                            &(c + est.consider_covariance.unwrap_or_default()),
+                        )
+                    }),
                     check: SelfCheck::default(),
                     points: corrs
                         .iter()

@@ -73,10 +73,11 @@ pub struct PoseEstimate {
     /// graph: of ξ = (tx, ty, tz, rx, ry, rz) with T_true = T_est · exp(ξ) for the pose T_ref_cur
     /// of the physical left camera (a twist in the current camera's axes; translation first,
     /// as ROS orders it; calibration units and radians). From the bundle adjustment's
-    /// information with the points marginalised; `None` when not `Ok` or without
-    /// `motion.refine_structure`. It assumes independent pixel errors: consistent with the
-    /// actual errors to about 5 % in sigma when they are (synthetic correspondences), optimistic
-    /// where image errors correlate (real images: inflate it before fusing).
+    /// information with the points marginalised, plus what errors common to the pair's
+    /// points (a disparity offset, a shift of the current image) add; `None` when not `Ok`
+    /// or without `motion.refine_structure`. On rendered rigs its mean NEES is 6-7 (6 when
+    /// consistent), on a wide-baseline rig 14; chained over long spans it is optimistic
+    /// (docs/accuracy.md, "The covariance").
     pub covariance: Option<Matrix6<f64>>,
     /// What the per-frame self-check of `StereoOdometry` found (all false for
     /// `estimate_pose`, which has no sequence to compare with).

@@ -414,3 +414,27 @@ fn step_error(g: &Motion, e: &Motion) -> (f64, f64) {
     let dr = crate::geometry::pose::rotation_angle_deg(&(e.rotation() * g.rotation().transpose()));
     (dt, dr)
 }
+
+/// The normalised estimation error squared xiᵀ C⁻¹ xi of every `ok` frame's covariance C over
+/// `seq`, with xi = log(pose⁻¹ T_true) to first order (translation, rotation vector) against
+/// the frame's reference. A consistent covariance gives a mean of 6 (χ², 6 degrees of freedom).
+pub fn covariance_nees(seq: &SyntheticSequence, params: &Params) -> Result<Vec<f64>> {
+    let mut vo = StereoOdometry::new(&seq.rig, params)?;
+    let mut out = Vec::new();
+    for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
+        let Some(e) = vo.process(&l.view()?, &r.view()?)? else {
+            continue;
+        };
+        let (true, Some(c)) = (e.ok(), e.covariance) else {
+            continue;
+        };
+        let truth = seq.poses[e.reference_frame].0.inverse() * seq.poses[i].0;
+        let d = e.pose().0.inverse() * truth;
+        let (t, w) = (d.translation.vector, d.rotation.scaled_axis());
+        let xi = nalgebra::Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z);
+        if let Some(ci) = c.try_inverse() {
+            out.push((xi.transpose() * ci * xi)[0]);
+        }
+    }
+    Ok(out)
+}

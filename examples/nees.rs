@@ -1,0 +1,179 @@
+//! How honest the covariance is: the normalised estimation error squared (NEES) of every `ok`
+//! frame's `PoseEstimate::covariance` on rendered sequences with exact ground truth, and of
+//! the covariance chained along the trajectory (as the ROS node publishes it) over windows of
+//! 10, 50 and 200 frames. xi = log(pose⁻¹ T_true) (first order: translation, rotation vector),
+//! NEES = xiᵀ C⁻¹ xi; a consistent 6-dof covariance gives a mean of 6 and a 95th percentile
+//! of 12.6. Also the per-axis ratio mean(xi_k²) / mean(C_kk) (1 when consistent).
+//!
+//!     cargo run --release --example nees [-- --frames 60 --drive 200]
+
+use nalgebra::{Isometry3, Matrix6, Vector6};
+use stereovo::geometry::camera::StereoRig;
+use stereovo::synth::drives::car_drive;
+use stereovo::synth::scenarios;
+use stereovo::{Params, Pose, StereoOdometry};
+
+fn xi_of(e: &Isometry3<f64>) -> Vector6<f64> {
+    let t = e.translation.vector;
+    let w = e.rotation.scaled_axis();
+    Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z)
+}
+
+fn skew(v: &nalgebra::Vector3<f64>) -> nalgebra::Matrix3<f64> {
+    nalgebra::Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+fn adjoint(t: &Isometry3<f64>) -> Matrix6<f64> {
+    let r = t.rotation.to_rotation_matrix().into_inner();
+    let mut a = Matrix6::zeros();
+    a.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    a.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&(skew(&t.translation.vector) * r));
+    a.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+    a
+}
+
+#[derive(Default)]
+struct Stats {
+    nees: Vec<f64>,
+    sq: Vector6<f64>,
+    var: Vector6<f64>,
+}
+
+impl Stats {
+    fn add(&mut self, xi: &Vector6<f64>, c: &Matrix6<f64>) {
+        if let Some(ci) = c.try_inverse() {
+            self.nees.push((xi.transpose() * ci * xi)[0]);
+            for k in 0..6 {
+                self.sq[k] += xi[k] * xi[k];
+                self.var[k] += c[(k, k)];
+            }
+        }
+    }
+    fn line(&self) -> String {
+        let mut v = self.nees.clone();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n == 0 {
+            return "no frames".into();
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let p95 = v[((n as f64 * 0.95) as usize).min(n - 1)];
+        let axes: Vec<String> = (0..6)
+            .map(|k| format!("{:.2}", self.sq[k] / self.var[k]))
+            .collect();
+        format!(
+            "n {n:4}  mean {mean:6.2}  p95 {p95:6.2}  axes (tx ty tz rx ry rz) {}",
+            axes.join(" ")
+        )
+    }
+}
+
+/// Runs `frames` pairs (from `pair(i)`) and scores per-frame and chained covariances.
+fn run(
+    name: &str,
+    rig: &StereoRig,
+    truth: &[Pose],
+    params: &Params,
+    mut pair: impl FnMut(usize) -> Option<(stereovo::GrayImage, stereovo::GrayImage)>,
+) -> stereovo::Result<()> {
+    let verbose = std::env::var_os("NEES_VERBOSE").is_some();
+    let mut vo = StereoOdometry::new(rig, params)?;
+    let mut frame = Stats::default();
+    // Chained covariance per frame (None: unknown, after a frame that was not ok).
+    let mut chain: Vec<Option<Matrix6<f64>>> = Vec::new();
+    for i in 0..truth.len() {
+        let Some((l, r)) = pair(i) else { break };
+        let est = vo.process(&l.view()?, &r.view()?)?;
+        let Some(e) = est else {
+            chain.push(Some(Matrix6::zeros()));
+            continue;
+        };
+        let c = match (e.ok(), e.covariance) {
+            (true, Some(c)) => c,
+            _ => {
+                chain.push(None);
+                continue;
+            }
+        };
+        let rf = e.reference_frame;
+        let t_true = truth[rf].0.inverse() * truth[i].0;
+        let rel = e.pose().0;
+        let xi = xi_of(&(rel.inverse() * t_true));
+        frame.add(&xi, &c);
+        if let (Some(&nees), true) = (frame.nees.last(), verbose) {
+            if nees > 50.0 {
+                println!(
+                    "  frame {i} (ref {rf}): NEES {nees:.0}, error t {:.2e} r {:.2e} deg, sigma t {:.2e} r {:.2e} deg, step {:.3e}, inliers {}",
+                    xi.fixed_rows::<3>(0).norm(),
+                    xi.fixed_rows::<3>(3).norm().to_degrees(),
+                    (c[(0, 0)] + c[(1, 1)] + c[(2, 2)]).sqrt(),
+                    (c[(3, 3)] + c[(4, 4)] + c[(5, 5)]).sqrt().to_degrees(),
+                    rel.translation.vector.norm(),
+                    e.num_inliers
+                );
+            }
+        }
+        let a = adjoint(&rel.inverse());
+        chain.push(
+            chain
+                .get(rf)
+                .copied()
+                .flatten()
+                .map(|s| a * s * a.transpose() + c),
+        );
+    }
+    println!("{name:10} per frame   {}", frame.line());
+    let traj = vo.trajectory();
+    for w in [10usize, 50, 200] {
+        let mut s = Stats::default();
+        let mut k = 0;
+        // Non-overlapping windows [k, k + w]: the pose of frame k + w in frame k, with the
+        // covariance chained from k (the difference of the two chains, first order).
+        while k + w < chain.len() {
+            let (Some(a), Some(b)) = (chain[k], chain[k + w]) else {
+                k += w;
+                continue;
+            };
+            let rel = traj[k].0.inverse() * traj[k + w].0;
+            let t_true = truth[k].0.inverse() * truth[k + w].0;
+            let ad = adjoint(&rel.inverse());
+            let c = b - ad * a * ad.transpose();
+            s.add(&xi_of(&(rel.inverse() * t_true)), &c);
+            k += w;
+        }
+        if !s.nees.is_empty() {
+            println!("{name:10} chained {w:3} {}", s.line());
+        }
+    }
+    Ok(())
+}
+
+fn main() -> stereovo::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let value = |flag: &str, d: usize| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    let (n, drive_n) = (value("--frames", 60), value("--drive", 200));
+    let p = Params::default();
+    for (name, seq) in [
+        ("rover", scenarios::paper_rover(n)),
+        ("car", scenarios::car(n)),
+        ("handheld", scenarios::handheld(n)),
+        ("wide", scenarios::wide_baseline(n)),
+    ] {
+        let (l, r) = (&seq.left, &seq.right);
+        run(name, &seq.rig, &seq.poses, &p, |i| {
+            Some((l.get(i)?.clone(), r.get(i)?.clone()))
+        })?;
+    }
+    if drive_n > 0 {
+        let d = car_drive(drive_n);
+        run("car drive", &d.rig, &d.poses, &p, |i| d.frame(i))?;
+    }
+    Ok(())
+}
