@@ -98,7 +98,10 @@ fn run(
         };
         let rf = e.reference_frame;
         let t_true = truth[rf].0.inverse() * truth[i].0;
-        let rel = e.pose().0;
+        // Against the reference frame, as the covariance is (`pose` is the step from the
+        // previous frame, which differs while a keyframe is kept).
+        let traj = vo.trajectory();
+        let rel = traj[rf].0.inverse() * traj[i].0;
         let xi = xi_of(&(rel.inverse() * t_true));
         frame.add(&xi, &c);
         if let (Some(&nees), true) = (frame.nees.last(), verbose) {

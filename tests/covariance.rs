@@ -2,7 +2,7 @@
 //! normalised estimation error squared of the `ok` frames (6 for a consistent covariance).
 //! `cargo run --release --example nees` gives the full table (per axis, chained windows).
 
-use stereovo::synth::scenarios::{car, covariance_nees, paper_rover, wide_baseline};
+use stereovo::synth::scenarios::{car, covariance_nees, handheld, paper_rover, wide_baseline};
 use stereovo::Params;
 
 fn mean_p95(mut v: Vec<f64>) -> (f64, f64) {
@@ -16,10 +16,15 @@ fn mean_p95(mut v: Vec<f64>) -> (f64, f64) {
 }
 
 #[test]
-fn the_covariance_is_consistent_on_the_rover_and_the_car() {
-    // Measured, 40 frames: rover mean 7.0 (p95 16.5), car 6.2 (p95 27); without the
-    // consider term for errors common to a frame's points, 14 and 16.
-    for (name, seq) in [("rover", paper_rover(40)), ("car", car(40))] {
+fn the_covariance_is_consistent_on_the_rover_the_car_and_the_handheld_rig() {
+    // Measured, 40 frames: rover mean 7.0 (p95 16.5), car 6.2 (p95 27), handheld 4.9 (p95
+    // 15.5); without the consider term for errors common to a frame's points, the rover and
+    // the car gave 14 and 16.
+    for (name, seq) in [
+        ("rover", paper_rover(40)),
+        ("car", car(40)),
+        ("handheld", handheld(40)),
+    ] {
         let (mean, p95) = mean_p95(covariance_nees(&seq, &Params::default()).unwrap());
         eprintln!("{name}: mean NEES {mean:.2}, p95 {p95:.2}");
         assert!((4.0..9.0).contains(&mean), "{name}: mean NEES {mean}");

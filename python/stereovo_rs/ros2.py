@@ -450,7 +450,9 @@ class StereoNode(Node):  # type: ignore[misc]
             )
             ref = est.reference_frame
             s_ref = seg.cov.get(ref)
-            rel = est.pose
+            # The covariance is the measurement's against the reference frame; `est.pose` is
+            # the step from the previous frame, which differs while a keyframe is kept.
+            rel = _inv(seg.vo.pose(ref)) @ seg.vo.pose(i)
             if est.ok and est.covariance is not None and s_ref is not None:
                 a = adjoint(_inv(rel))
                 seg.cov[i] = a @ s_ref @ a.T + est.covariance

@@ -428,8 +428,13 @@ pub fn covariance_nees(seq: &SyntheticSequence, params: &Params) -> Result<Vec<f
         let (true, Some(c)) = (e.ok(), e.covariance) else {
             continue;
         };
-        let truth = seq.poses[e.reference_frame].0.inverse() * seq.poses[i].0;
-        let d = e.pose().0.inverse() * truth;
+        // The covariance is the measurement's against the reference frame (`pose` is the
+        // step from the previous frame, which differs while a keyframe is kept).
+        let rf = e.reference_frame;
+        let traj = vo.trajectory();
+        let est = traj[rf].0.inverse() * traj[i].0;
+        let truth = seq.poses[rf].0.inverse() * seq.poses[i].0;
+        let d = est.inverse() * truth;
         let (t, w) = (d.translation.vector, d.rotation.scaled_axis());
         let xi = nalgebra::Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z);
         if let Some(ci) = c.try_inverse() {
