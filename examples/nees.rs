@@ -162,7 +162,10 @@ fn main() -> stereovo::Result<()> {
             .unwrap_or(d)
     };
     let (n, drive_n) = (value("--frames", 60), value("--drive", 200));
-    let p = Params::default();
+    // The front end's covariance, so the window (which refines the reference frames' poses
+    // after their measurement) is off.
+    let mut p = Params::default();
+    p.window.size = 0;
     for (name, seq) in [
         ("rover", scenarios::paper_rover(n)),
         ("car", scenarios::car(n)),

@@ -125,6 +125,31 @@ fn cost(pb: &WindowProblem<'_>, poses: &[Isometry3<f64>], points: &[Vector3<f64>
     (c, n)
 }
 
+/// The variance of one reprojection residual component (px²) under `poses` and `points`, from
+/// the median of the squared components (÷ 0.455, the median of χ²₁), so that outliers do not
+/// inflate it. `None` without observations in front of their camera.
+pub fn residual_variance(
+    g: &RectifiedStereo,
+    obs: &[WindowObs],
+    poses: &[Isometry3<f64>],
+    points: &[Vector3<f64>],
+) -> Option<f64> {
+    let mut sq: Vec<f64> = obs
+        .iter()
+        .filter_map(|o| {
+            let p = poses.get(o.frame)?.transform_point(&points.get(o.point)?.clone().into());
+            residual(g, &p.coords, &o.obs)
+        })
+        .flat_map(|r| [r.x * r.x, r.y * r.y, r.z * r.z])
+        .collect();
+    if sq.is_empty() {
+        return None;
+    }
+    let mid = sq.len() / 2;
+    let (_, m, _) = sq.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*m / 0.455)
+}
+
 /// Refines `poses` (`T_k_w`, world into keyframe k's rectified left frame) and `points`
 /// (world) in place over `obs`, holding the first `fixed` poses (at least one). Stops after
 /// `iterations` or when the step is negligible. A point seen by fewer than two keyframes is

@@ -203,11 +203,12 @@ pub struct WindowParams {
     pub iterations: usize,
     /// Huber threshold of the reprojection cost (px).
     pub huber: f64,
-    /// The front end's motion between consecutive keyframes, weighted by its covariance,
-    /// joins the landmarks in the cost. Off by default: on the rendered long car drive it
-    /// pulls the window back to the frame-to-frame path (segment error 0.59 % without, 0.69 %
-    /// with, 0.70 % frame to frame), as that covariance assumes independent pixel errors and
-    /// the chain's errors are not (see `docs/accuracy.md`).
+    /// The front end's motion between consecutive keyframes, weighted by its covariance (in
+    /// the landmarks' residual units), joins the landmarks in the cost. Off by default: on
+    /// the rendered long car drive it pulls the window back towards the frame-to-frame path
+    /// (segment error 0.43 % without, 0.56 % with, 0.71 % frame to frame), as the chain's
+    /// errors are correlated from frame to frame and its covariance cannot say so (see
+    /// `docs/accuracy.md`).
     pub odometry_edges: bool,
     /// A landmark seen again in a new keyframe is kept only within this reprojection error
     /// of where the window predicts it (px).

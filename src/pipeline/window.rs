@@ -21,7 +21,7 @@ use super::frontend::Frontend;
 use crate::base::error::Result;
 use crate::geometry::pose::Pose;
 use crate::geometry::{RectifiedStereo, StereoObs};
-use crate::motion::window::{window_ba, PoseEdge, WindowObs, WindowProblem};
+use crate::motion::window::{residual_variance, window_ba, PoseEdge, WindowObs, WindowProblem};
 use crate::params::WindowParams;
 
 /// A keyframe's feature as a landmark: its point in the world (the trajectory's frame) and
@@ -333,7 +333,7 @@ impl Window {
                 }
             }
         }
-        let edges: Vec<PoseEdge> = self
+        let mut edges: Vec<PoseEdge> = self
             .keyframes
             .iter()
             .enumerate()
@@ -348,6 +348,17 @@ impl Window {
             })
             .collect();
         let p = self.params;
+        // The edges' information is the front end's (σ² H⁻¹)⁻¹, in units of its own residual
+        // variance; the landmarks' residuals carry unit weight. Scaling the edges by the
+        // landmarks' residual variance puts both in the same units.
+        if p.odometry_edges && !edges.is_empty() {
+            let s2 = residual_variance(&self.g, &obs, &poses, &points)
+                .filter(|v| *v > 0.0 && v.is_finite())
+                .unwrap_or(1.0);
+            for e in &mut edges {
+                e.information *= s2;
+            }
+        }
         let pb = WindowProblem {
             g: &self.g,
             obs: &obs,

@@ -418,8 +418,12 @@ fn step_error(g: &Motion, e: &Motion) -> (f64, f64) {
 /// The normalised estimation error squared xiᵀ C⁻¹ xi of every `ok` frame's covariance C over
 /// `seq`, with xi = log(pose⁻¹ T_true) to first order (translation, rotation vector) against
 /// the frame's reference. A consistent covariance gives a mean of 6 (χ², 6 degrees of freedom).
+/// The covariance is the front end's measurement's, so this runs with the sliding window off
+/// (`window.size = 0`): the window would refine the reference frame's pose after it.
 pub fn covariance_nees(seq: &SyntheticSequence, params: &Params) -> Result<Vec<f64>> {
-    let mut vo = StereoOdometry::new(&seq.rig, params)?;
+    let mut params = *params;
+    params.window.size = 0;
+    let mut vo = StereoOdometry::new(&seq.rig, &params)?;
     let mut out = Vec::new();
     for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
         let Some(e) = vo.process(&l.view()?, &r.view()?)? else {

@@ -179,9 +179,13 @@ def main():
     if cfg.get("reference"):
         rig = _ros.rig_from_camera_info(serialize_message(infos[0]), serialize_message(infos[1]), rectified)
         vo = sv.StereoOdometry(rig, sv.Params())
+        streamed = []
         for l, r in zip(lefts, rights):
             vo.process(l, r)
-        reference = {"poses": vo.trajectory.reshape(-1, 16).tolist(), "statuses": vo.statuses}
+            streamed.append(vo.pose(-1).reshape(16).tolist())
+        # `streamed`: each frame's pose as `process` returned it (what odom carries); `poses`:
+        # the trajectory at the end, refined by the window (what save_trajectory writes).
+        reference = {"poses": vo.trajectory.reshape(-1, 16).tolist(), "streamed": streamed, "statuses": vo.statuses}
     rels = []
     for _, m in odoms:
         p, q = m.pose.pose.position, m.pose.pose.orientation

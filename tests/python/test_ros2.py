@@ -70,11 +70,13 @@ def odom_matrices(rep):
 def test_the_node_publishes_the_python_apis_poses_with_their_stamps(tmp_path):
     rep = run_scenario(tmp_path, n=10, reference=True, node_args=["-p", "save_trajectory:=" + str(tmp_path / "t.txt")])
     ref = [np.array(p).reshape(4, 4) for p in rep["reference"]["poses"]]
+    streamed = [np.array(p).reshape(4, 4) for p in rep["reference"]["streamed"]]
     got = odom_matrices(rep)
-    assert len(got) == len(ref) == 10, rep["log"]
+    assert len(got) == len(ref) == len(streamed) == 10, rep["log"]
     assert [o["stamp_ns"] for o in rep["odom"]] == rep["sent"]
-    # The quaternion round trip costs ~1e-16; 1e-9 is the bar.
-    for a, b in zip(got, ref):
+    # odom carries each frame's pose as it was estimated; the quaternion round trip costs
+    # ~1e-16; 1e-9 is the bar.
+    for a, b in zip(got, streamed):
         assert np.abs(a - b).max() < 1e-9
     assert all(o["frame_id"] == "odom" and o["child_frame_id"] == "base_link" for o in rep["odom"])
     # The accumulated covariance grows and stays symmetric positive definite after the first.
@@ -86,6 +88,7 @@ def test_the_node_publishes_the_python_apis_poses_with_their_stamps(tmp_path):
     # SIGINT ends it within a second and the trajectory is written.
     assert rep["exit_s"] is not None and rep["exit_s"] < 1.0, rep["log"]
     assert rep["returncode"] == 0
+    # The saved trajectory is the refined one (the sliding window moves frames still in it).
     saved = np.loadtxt(tmp_path / "t.txt").reshape(-1, 3, 4)
     assert len(saved) == 10 and np.abs(saved - np.array(ref)[:, :3, :]).max() < 1e-8
     st = rep["statuses"]
@@ -95,13 +98,15 @@ def test_the_node_publishes_the_python_apis_poses_with_their_stamps(tmp_path):
 def test_the_node_matches_stereovo_run_on_kitti_frames(tmp_path):
     d = kitti_dir()
     n = 8
-    rep = run_scenario(tmp_path, frames="kitti", kitti_dir=str(d), n=n)
+    saved = tmp_path / "node.txt"
+    rep = run_scenario(tmp_path, frames="kitti", kitti_dir=str(d), n=n, node_args=["-p", "save_trajectory:=" + str(saved)])
     out = tmp_path / "run.txt"
     subprocess.run([str(Path(sys.executable).parent / "stereovo"), "run", str(d), "--max-frames", str(n), "--out", str(out)], check=True, capture_output=True)
     ref = np.loadtxt(out).reshape(-1, 3, 4)
-    got = np.array(odom_matrices(rep))
-    assert len(got) == n, rep["log"]
-    assert np.abs(got[:, :3, :] - ref).max() < 1e-8  # KITTI writes 10 significant digits
+    assert len(rep["odom"]) == n, rep["log"]
+    # Both files hold the refined trajectory; KITTI writes 10 significant digits.
+    got = np.loadtxt(saved).reshape(-1, 3, 4)
+    assert got.shape == ref.shape and np.abs(got - ref).max() < 1e-8
 
 
 def test_played_faster_than_it_runs_pairs_are_dropped_not_queued(tmp_path):
