@@ -13,6 +13,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 STUB = ROOT / "python" / "stereovo_rs" / "_stereovo_rs.pyi"
 SYNTH = ROOT / "python" / "stereovo_rs" / "synth.py"
+BATCH = ROOT / "python" / "stereovo_rs" / "batch.py"
 OUT = ROOT / "docs" / "API.md"
 
 
@@ -69,6 +70,7 @@ def main() -> int:
     lines = ["# stereovo_rs — Python API", "", "Generated from the type stubs by `scripts/gen_api_docs.py`; do not edit.", ""]
     lines += ["## `stereovo_rs`", ""] + render_module(STUB, "")
     lines += ["## `stereovo_rs.synth`", "", doc_of(ast.parse(SYNTH.read_text())), ""] + render_module(SYNTH, "synth.")
+    lines += ["## `stereovo_rs.batch`", "", doc_of(ast.parse(BATCH.read_text())), ""] + render_module(BATCH, "batch.")
     text = "\n".join(lines).rstrip() + "\n"
     if "--check" in sys.argv:
         if not OUT.exists() or OUT.read_text() != text:

@@ -1,5 +1,6 @@
 """`stereovo` console script: the Rust CLI run through the extension module, plus `plot`,
-`--plot FILE` (matplotlib) and `--rerun FILE.rrd` (rerun-sdk), optional extras handled here."""
+`--plot FILE` (matplotlib), `--rerun FILE.rrd` (rerun-sdk), `ros2` (rclpy), `batch` and
+`batch-compare` (processes or Ray), handled here."""
 
 from __future__ import annotations
 
@@ -94,6 +95,14 @@ def _main(argv: Optional[List[str]]) -> None:
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["plot"]:
         sys.exit(_plot_main(args[1:]))
+    if args[:1] == ["batch"]:
+        from .batch import main as batch_main
+
+        sys.exit(batch_main(args[1:]))
+    if args[:1] == ["batch-compare"]:
+        from .batch import compare_main
+
+        sys.exit(compare_main(args[1:]))
     if args[:1] == ["ros2"]:
         from .ros2 import main as ros2_main
 

@@ -117,6 +117,12 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
         args: Vec<String>,
     },
+    /// Many recordings into one folder with a summary, on a local pool or on Ray: provided by
+    /// the Python package (`stereovo batch`, `pip install stereovo-rs[ray]` for Ray).
+    Batch {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+        args: Vec<String>,
+    },
     /// Evaluate an estimated trajectory against ground truth (KITTI or TUM files).
     Eval(EvalArgs),
     /// Print parameters as commented TOML, for a --params file: the defaults, or a preset.
@@ -305,6 +311,9 @@ fn dispatch(cmd: Command) -> Result<()> {
         Command::Demo(a) => demo(a),
         Command::Eval(a) => eval(a),
         Command::Params(a) => params(a),
+        Command::Batch { .. } => Err(Error::InvalidInput(
+            "batches run through the Python package (processes, or Ray with the [ray] extra): pip install stereovo-rs and run its `stereovo batch`".into(),
+        )),
         Command::Plot { .. } => Err(Error::InvalidInput(
             "plotting uses matplotlib and lives in the Python package: pip install 'stereovo-rs[plot]' and run its `stereovo plot`".into(),
         )),

@@ -91,6 +91,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     synth.add_function(wrap_pyfunction!(render_paper_scene, &synth)?)?;
     synth.add_function(wrap_pyfunction!(demo_sequence, &synth)?)?;
     synth.add_function(wrap_pyfunction!(paper_rover, &synth)?)?;
+    synth.add_function(wrap_pyfunction!(car, &synth)?)?;
     m.add_submodule(&synth)?;
     let st = PyModule::new(py, "_stages")?;
     st.add_function(wrap_pyfunction!(stages::harris, &st)?)?;

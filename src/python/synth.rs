@@ -113,6 +113,15 @@ pub(super) fn paper_rover(py: Python<'_>, frames: usize) -> PyResult<PySequence>
     rendered(py, frames, crate::synth::scenarios::paper_rover)
 }
 
+/// A KITTI-like rectified rig (1241x376, f = 718.9 px, 0.54 m baseline; units m) driving 1 m
+/// a frame down a street between brick walls and parked cars, turning 0.5° a frame
+/// (`scenarios::car`).
+#[pyfunction]
+#[pyo3(signature = (frames=20))]
+pub(super) fn car(py: Python<'_>, frames: usize) -> PyResult<PySequence> {
+    rendered(py, frames, crate::synth::scenarios::car)
+}
+
 /// The embedded demo sequence (`stereovo demo`).
 #[pyfunction]
 #[pyo3(signature = (frames=16))]

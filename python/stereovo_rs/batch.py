@@ -1,0 +1,682 @@
+"""`stereovo batch`: many recordings, each run exactly as `stereovo run SOURCE` runs it, on a
+local pool of processes (the default) or as Ray tasks (`--ray`), into one output folder.
+
+For each recording, `OUT/<name>/` holds `trajectory.txt` (KITTI), `trajectory.tum`
+(TUM, the recording's own times), `frames.csv` (the per-frame log), `params.toml`,
+`metrics.json` when ground truth is found (a KITTI `poses.txt` beside the images, or the
+manifest's `gt`) and `run.json` (parameters, version, the source's content digest, the
+engine, the summary row). `OUT/summary.csv` has one row per recording and
+`OUT/report.html` a sortable table with a top view of each path (with `[plot]`).
+
+Each recording's `stereovo run` is a process of its own, so that one that crashes or is
+killed is a `failed` row and the batch goes on. Results go to a temporary folder renamed into
+place when complete, and a recording whose `run.json` matches the same inputs, parameters and
+version is `skipped` (its earlier row kept) unless `force`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import ctypes
+import glob
+import hashlib
+import html
+import io
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Union
+
+import numpy as np
+
+log = logging.getLogger("stereovo.batch")
+
+COLUMNS = [
+    "name",
+    "source",
+    "status",
+    "frames",
+    "ok_frames",
+    "path_length",
+    "final_drift_pct",
+    "rpe_r_deg",
+    "seg_t_pct",
+    "seg_r_deg_per_m",
+    "seconds",
+    "error",
+]
+
+_PathLike = Union[str, "os.PathLike[str]"]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One recording of a batch: where it is, what it is called, and how to run it."""
+
+    source: str
+    name: str
+    calib: Optional[str] = None
+    gt: Optional[str] = None
+    overrides: Dict[str, Any] = field(default_factory=dict)
+
+
+# --- sources and manifests -------------------------------------------------------------------
+
+
+def _expand(pattern: str, base: Path) -> List[str]:
+    """A path or glob (relative to `base`); a pattern that matches nothing is kept as given, so
+    that it becomes a failed row naming it rather than disappearing."""
+    p = pattern if os.path.isabs(pattern) else str(base / pattern)
+    if glob.has_magic(p):
+        hits = sorted(glob.glob(p))
+        return [h.rstrip("/") for h in hits] if hits else [pattern]
+    return [pattern if os.path.isabs(pattern) or base == Path(".") else p]
+
+
+def _overrides_from_flat(row: Mapping[str, str]) -> Dict[str, Any]:
+    """CSV columns named `section.field` as nested overrides, values parsed as TOML scalars."""
+    out: Dict[str, Any] = {}
+    for k, v in row.items():
+        if "." not in k or v is None or v.strip() == "":
+            continue
+        section, key = k.split(".", 1)
+        try:
+            value = tomllib.loads(f"v = {v}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = v
+        out.setdefault(section, {})[key] = value
+    return out
+
+
+def load_manifest(path: _PathLike) -> List[Job]:
+    """Reads a manifest: TOML (`[[run]]` tables with `source` and optional `name`,
+    `calib`, `gt` and a `[run.params]` table of overrides) or CSV (columns `source`,
+    optional `name`, `calib`, `gt`, and `section.field` columns as overrides). Relative
+    paths are relative to the manifest; sources may be globs."""
+    path = Path(path)
+    base = path.parent
+    entries: List[Dict[str, Any]] = []
+    if path.suffix.lower() == ".csv":
+        with path.open(newline="") as f:
+            for row in csv.DictReader(f):
+                entries.append(
+                    {
+                        "source": row.get("source", ""),
+                        "name": row.get("name") or None,
+                        "calib": row.get("calib") or None,
+                        "gt": row.get("gt") or None,
+                        "params": _overrides_from_flat(row),
+                    }
+                )
+    else:
+        doc = tomllib.loads(path.read_text())
+        runs = doc.get("run", [])
+        if not isinstance(runs, list):
+            raise ValueError(f"{path}: `run` must be an array of tables ([[run]])")
+        entries = runs
+    jobs: List[Job] = []
+    for i, e in enumerate(entries):
+        src = e.get("source")
+        if not src:
+            raise ValueError(f"{path}: entry {i + 1} has no `source`")
+        def rel(v: Optional[str]) -> Optional[str]:
+            return None if v is None else (v if os.path.isabs(v) else str(base / v))
+
+        hits = _expand(str(src), base)
+        for h in hits:
+            name = e.get("name") if len(hits) == 1 else None
+            jobs.append(Job(h, name or "", rel(e.get("calib")), rel(e.get("gt")), dict(e.get("params") or {})))
+    return jobs
+
+
+def _name_of(source: str) -> str:
+    p = Path(source.rstrip("/"))
+    stem = p.name if p.is_dir() or not p.suffix else p.stem
+    if stem in ("mav0", "") and p.parent.name:
+        stem = p.parent.name
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in stem) or "recording"
+
+
+def plan(sources: Sequence[_PathLike] = (), manifest: Optional[_PathLike] = None) -> List[Job]:
+    """The jobs of a batch: the sources (paths or globs) and the manifest's entries, named
+    after their folders or files (made unique with `-2`, `-3`, ...)."""
+    jobs = [Job(s, "") for src in sources for s in _expand(str(src), Path("."))]
+    if manifest is not None:
+        jobs += load_manifest(manifest)
+    seen: Dict[str, int] = {}
+    named = []
+    for j in jobs:
+        base = j.name or _name_of(j.source)
+        seen[base] = seen.get(base, 0) + 1
+        named.append(Job(j.source, base if seen[base] == 1 else f"{base}-{seen[base]}", j.calib, j.gt, j.overrides))
+    return named
+
+
+# --- parameters ------------------------------------------------------------------------------
+
+
+def _merge(a: Dict[str, Any], b: Mapping[str, Any]) -> Dict[str, Any]:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as a TOML value")
+
+
+def _to_toml(d: Mapping[str, Any]) -> str:
+    lines = [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, Mapping)]
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            lines.append(f"\n[{k}]")
+            lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+def resolved_params(params: Optional[_PathLike], overrides: Mapping[str, Any], threads: int) -> str:
+    """The parameter file one recording runs with: the defaults, then `params`, then the
+    recording's overrides and `threads`, validated by the core (the error names the field)."""
+    from . import Params
+
+    base = Params.from_file(str(params)) if params is not None else Params()
+    d = _merge(tomllib.loads(base.to_toml()), overrides)
+    d["threads"] = threads
+    text = _to_toml(d)
+    Params.from_toml(text)
+    return text
+
+
+# --- one recording ---------------------------------------------------------------------------
+
+
+def _digest(source: str) -> str:
+    """BLAKE2b of a source's content: a file's bytes, or a folder's files (relative path and
+    bytes, in sorted order)."""
+    h = hashlib.blake2b(digest_size=16)
+    p = Path(source)
+    files = [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else []
+    if not files:
+        raise FileNotFoundError(f"no such recording: {source}")
+    for q in files:
+        h.update(str(q.relative_to(p) if p.is_dir() else q.name).encode() + b"\0")
+        with q.open("rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("stereovo-rs")
+    except Exception:  # noqa: BLE001 - an uninstalled tree still runs
+        return "unknown"
+
+
+def _find_gt(job: Job) -> Optional[Path]:
+    if job.gt:
+        return Path(job.gt)
+    p = Path(job.source)
+    for cand in (p / "poses.txt", p.parent / "poses.txt" if p.is_file() else None):
+        if cand is not None and cand.is_file():
+            return cand
+    return None
+
+
+def _read_log(path: Path) -> List[str]:
+    with path.open(newline="") as f:
+        return [row["status"] for row in csv.DictReader(f)]
+
+
+def _metrics(gt_path: Path, est: np.ndarray, times: np.ndarray) -> Dict[str, Any]:
+    """Ground truth associated with the estimate as `stereovo eval` does: a KITTI file pose by
+    pose, a TUM file by nearest time (within 10 ms)."""
+    from . import evaluate, load_trajectory
+
+    gt = load_trajectory(str(gt_path))
+    first = gt_path.read_text().split("\n", 1)[0].split()
+    if len(first) == 8:  # TUM: associate by time
+        gt_t = np.array([float(line.split()[0]) for line in gt_path.read_text().splitlines() if line.strip() and not line.startswith("#")])
+        idx = np.clip(np.searchsorted(gt_t, times), 1, len(gt_t) - 1)
+        idx = np.where(np.abs(gt_t[idx - 1] - times) <= np.abs(gt_t[idx] - times), idx - 1, idx)
+        keep = np.abs(gt_t[idx] - times) <= 0.01
+        if keep.sum() < 2:
+            raise ValueError(f"{gt_path}: fewer than 2 ground-truth poses within 10 ms of the frames' times")
+        g, e = gt[idx[keep]], est[keep]
+        g = np.linalg.inv(g[0]) @ g
+        e = np.linalg.inv(e[0]) @ e
+    else:
+        n = min(len(gt), len(est))
+        g, e = gt[:n], est[:n]
+    ev = evaluate(g, e)
+    return {
+        "ground_truth": str(gt_path),
+        "frames": int(ev.frames),
+        "path_length": ev.path_length,
+        "final_drift_pct": ev.final_drift_percent,
+        "final_rotation_error_deg": ev.final_rotation_error_deg,
+        "rpe_r_deg": ev.mean_rpe_rotation_deg,
+        "rpe_t": ev.mean_rpe_translation,
+        "ate_rmse": ev.ate_rmse,
+        "seg_t_pct": ev.kitti_translation_percent,
+        "seg_r_deg_per_m": ev.kitti_rotation_deg_per_m,
+    }
+
+
+def _identity(job: Job, params_text: str, digest: str) -> Dict[str, Any]:
+    """What makes two runs of a recording the same run."""
+    return {
+        "source": job.source,
+        "calib": job.calib,
+        "gt": job.gt,
+        "params": params_text,
+        "version": _version(),
+        "digest": digest,
+    }
+
+
+def _load_prctl() -> Optional[Any]:
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+# Resolved once here: the child calls it between fork and exec, where loading a library could
+# wait on a lock another thread held at the fork.
+_PRCTL = _load_prctl()
+
+
+def _die_with_parent() -> None:
+    """In the child: SIGKILL when the process that started it (a Ray worker, or this batch)
+    dies, so that a killed worker leaves no recording running behind it (Linux)."""
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def run_job(job: Dict[str, Any]) -> Dict[str, Any]:
+    """Runs one recording (a dict of `Job` fields plus `out`, `params`, `threads`,
+    `force`, `engine`) and returns its summary row. Never raises for the recording's own
+    errors: they are the row's `error`."""
+    j = Job(job["source"], job["name"], job.get("calib"), job.get("gt"), job.get("overrides") or {})
+    out = Path(job["out"])
+    final = out / j.name
+    row: Dict[str, Any] = {c: "" for c in COLUMNS}
+    row.update(name=j.name, source=j.source, status="failed")
+    t0 = time.monotonic()
+    tmp = out / f".{j.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        params_text = resolved_params(job.get("params"), j.overrides, int(job.get("threads", 1)))
+        ident = _identity(j, params_text, _digest(j.source))
+        done = final / "run.json"
+        if not job.get("force") and done.is_file():
+            prev = json.loads(done.read_text())
+            if prev.get("identity") == ident and prev.get("row", {}).get("status") == "ok":
+                r = dict(prev["row"])
+                r["status"] = "skipped"
+                return r
+        tmp.mkdir(parents=True)
+        (tmp / "params.toml").write_text(params_text)
+        argv = [sys.executable, "-c", "import sys; from stereovo_rs._cli import main; main(sys.argv[1:])", "run", j.source, "--out", str(tmp / "trajectory.txt"),
+                "--log", str(tmp / "frames.csv"), "--params", str(tmp / "params.toml")]
+        if j.calib:
+            argv += ["--calib", j.calib]
+        p = subprocess.run(argv, capture_output=True, text=True, preexec_fn=_die_with_parent)
+        if p.returncode != 0:
+            why = f"killed by signal {-p.returncode}" if p.returncode < 0 else f"exit code {p.returncode}"
+            lines = [ln for ln in (p.stderr or "").splitlines() if ln.strip()]
+            raise RuntimeError(f"stereovo run failed ({why}): " + (lines[-1] if lines else "no message"))
+        _finish(j, tmp, row)
+        row.update(status="ok", seconds=round(time.monotonic() - t0, 3))
+        (tmp / "run.json").write_text(json.dumps({"identity": ident, "engine": job.get("engine", "local"),
+                                                  "host": os.uname().nodename, "row": row}, indent=1))
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except Exception as e:  # noqa: BLE001 - a recording's failure is its row, not the batch's
+        row.update(status="failed", error=str(e).replace("\n", " "), seconds=round(time.monotonic() - t0, 3))
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return row
+
+
+def _finish(j: Job, d: Path, row: Dict[str, Any]) -> None:
+    """The TUM trajectory (the recording's times), the row's counts and the metrics."""
+    from . import load_trajectory, open_recording, save_trajectory
+
+    est = load_trajectory(str(d / "trajectory.txt"))
+    rec = open_recording(j.source, calib=j.calib)
+    times = np.asarray(rec.times, dtype=np.float64)
+    if len(times) >= len(est):
+        times = times[: len(est)]
+    else:  # fewer times than frames cannot happen for a recording run whole; keep the index
+        times = np.arange(len(est), dtype=np.float64)
+    save_trajectory(str(d / "trajectory.tum"), est, "tum", times.tolist())
+    statuses = _read_log(d / "frames.csv")
+    steps = np.linalg.norm(np.diff(est[:, :3, 3], axis=0), axis=1)
+    row.update(frames=len(est), ok_frames=sum(s == "ok" for s in statuses), path_length=round(float(steps.sum()), 6))
+    gt = _find_gt(j)
+    if gt is not None:
+        m = _metrics(gt, est, times)
+        (d / "metrics.json").write_text(json.dumps(m, indent=1))
+        for k in ("final_drift_pct", "rpe_r_deg", "seg_t_pct", "seg_r_deg_per_m"):
+            v = m[k]
+            row[k] = "" if v is None or (isinstance(v, float) and math.isnan(v)) else round(float(v), 6)
+
+
+# --- engines ---------------------------------------------------------------------------------
+
+
+class _Progress:
+    """One line: recordings done and failed of the total, and the ETA."""
+
+    def __init__(self, total: int, stream: Any = None) -> None:
+        self.total, self.done, self.failed = total, 0, 0
+        self.t0 = time.monotonic()
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.lock = threading.Lock()
+
+    def update(self, row: Mapping[str, Any]) -> None:
+        with self.lock:
+            self.done += 1
+            self.failed += row["status"] == "failed"
+            el = time.monotonic() - self.t0
+            eta = el / self.done * (self.total - self.done)
+            width = 30
+            fill = int(width * self.done / max(self.total, 1))
+            line = (f"[{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} done, {self.failed} failed, "
+                    f"elapsed {el:.0f} s, ETA {eta:.0f} s")
+            if self.tty:
+                self.stream.write("\r" + line + ("\n" if self.done == self.total else ""))
+            else:
+                self.stream.write(line + "\n")
+            self.stream.flush()
+
+
+def _ray_engine(address: str, workers: Optional[int], threads: int, retries: int) -> Callable[[List[Dict[str, Any]], Callable[[Dict[str, Any]], None]], List[Dict[str, Any]]]:
+    try:
+        import ray
+    except ImportError as e:
+        raise ImportError("--ray needs Ray: pip install 'stereovo-rs[ray]'") from e
+
+    def engine(jobs: List[Dict[str, Any]], done: Callable[[Dict[str, Any]], None]) -> List[Dict[str, Any]]:
+        started = False
+        if not ray.is_initialized():
+            if address == "local":
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=address, log_to_driver=False)
+            started = True
+        try:
+            task = ray.remote(num_cpus=threads, max_retries=retries, retry_exceptions=False)(run_job)
+            pending = {task.remote(dict(j, engine=f"ray:{address}")): j for j in jobs}
+            rows = {}
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    j = pending.pop(ref)
+                    try:
+                        r = ray.get(ref)
+                    except Exception as e:  # noqa: BLE001 - retries exhausted: the row says why
+                        r = {c: "" for c in COLUMNS}
+                        r.update(name=j["name"], source=j["source"], status="failed", error=f"ray: {type(e).__name__}: {e}".replace("\n", " ")[:500])
+                    rows[j["name"]] = r
+                    done(r)
+            return [rows[j["name"]] for j in jobs]
+        finally:
+            if started:
+                ray.shutdown()
+
+    return engine
+
+
+def run(
+    sources: Sequence[_PathLike] = (),
+    out: _PathLike = "batch",
+    *,
+    manifest: Optional[_PathLike] = None,
+    params: Optional[_PathLike] = None,
+    workers: Optional[int] = None,
+    ray: Optional[str] = None,
+    threads_per_run: int = 1,
+    force: bool = False,
+    retries: int = 2,
+    progress: Any = None,
+) -> List[Dict[str, Any]]:
+    """Runs every recording of `sources` and `manifest` into `out` (see the module's text) and
+    returns the summary rows, in the order of the jobs. `workers` processes (default: the
+    cores divided by `threads_per_run`) on this machine, or Ray tasks of `threads_per_run`
+    CPUs each when `ray` is `"local"` (a Ray instance of `workers` CPUs started here) or a
+    cluster's address. A killed Ray worker's task is retried up to `retries` times."""
+    jobs = plan(sources, manifest)
+    if not jobs:
+        raise ValueError("no recordings: give sources or a manifest")
+    if threads_per_run < 1:
+        raise ValueError("threads_per_run must be at least 1")
+    outp = Path(out)
+    outp.mkdir(parents=True, exist_ok=True)
+    for stale in outp.glob(".*.tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    if workers is None:
+        workers = max(1, (os.cpu_count() or 1) // threads_per_run)
+    if workers < 1:
+        raise ValueError("workers must be at least 1")
+    # Check the parameter file once, before anything runs: an error here is the user's, not a
+    # recording's.
+    resolved_params(params, {}, threads_per_run)
+    payload = [
+        dict(asdict(j), out=str(outp.resolve()), params=None if params is None else str(Path(params).resolve()),
+             threads=threads_per_run, force=force, engine="local")
+        for j in jobs
+    ]
+    bar = _Progress(len(jobs), progress)
+
+    def done(r: Dict[str, Any]) -> None:
+        log.info("%s: %s%s", r["name"], r["status"], f" ({r['error']})" if r.get("error") else "")
+        bar.update(r)
+
+    t0 = time.monotonic()
+    if ray is None:
+        with ThreadPoolExecutor(max_workers=workers) as ex:
+            futs = [ex.submit(run_job, j) for j in payload]
+            for f in futs:
+                f.add_done_callback(lambda f: done(f.result()))
+            rows = [f.result() for f in futs]
+    else:
+        rows = _ray_engine(ray, workers, threads_per_run, retries)(payload, done)
+    for stale in outp.glob(".*.tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    write_summary(outp, rows)
+    write_report(outp, rows)
+    log.info("%d recordings in %.1f s: %d failed", len(rows), time.monotonic() - t0, sum(r["status"] == "failed" for r in rows))
+    return rows
+
+
+# --- outputs ---------------------------------------------------------------------------------
+
+
+def write_summary(out: Path, rows: Iterable[Mapping[str, Any]]) -> Path:
+    """`summary.csv`, one row per recording, written to a temporary name and renamed."""
+    tmp = out / ".summary.csv.tmp"
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+    os.replace(tmp, out / "summary.csv")
+    return out / "summary.csv"
+
+
+def read_summary(path: _PathLike) -> List[Dict[str, str]]:
+    """The rows of a `summary.csv` (or of the `summary.csv` in a batch folder)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "summary.csv"
+    with p.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _plot_png(d: Path) -> Optional[str]:
+    import base64
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import load_trajectory
+
+    est_p = d / "trajectory.txt"
+    if not est_p.is_file():
+        return None
+    est = load_trajectory(str(est_p))
+    fig, ax = plt.subplots(figsize=(3.2, 3.2), dpi=80)
+    m = d / "metrics.json"
+    if m.is_file():
+        gt_path = Path(json.loads(m.read_text())["ground_truth"])
+        try:
+            gt = load_trajectory(str(gt_path))
+            ax.plot(gt[:, 0, 3], gt[:, 2, 3], "-", color="0.6", label="ground truth")
+        except Exception:  # noqa: BLE001 - the plot is a convenience; the metrics are in the table
+            pass
+    ax.plot(est[:, 0, 3], est[:, 2, 3], "-", color="tab:blue", label="stereovo")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(d.name, fontsize=9)
+    ax.tick_params(labelsize=7)
+    ax.legend(fontsize=7, loc="best")
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def write_report(out: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
+    """`report.html`: the summary as a sortable table (click a heading) and a top view (x, z) of
+    each recording's path beside its ground truth, when matplotlib (`[plot]`) is installed."""
+    try:
+        import matplotlib  # noqa: F401
+
+        plots: Optional[Dict[str, Optional[str]]] = {str(r["name"]): _plot_png(out / str(r["name"])) for r in rows}
+    except ImportError:
+        plots = None
+    e = html.escape
+    head = "".join(f"<th onclick='s({i})'>{e(c)}</th>" for i, c in enumerate(COLUMNS))
+    body = "".join(
+        "<tr class='%s'>" % e(str(r["status"])) + "".join(f"<td>{e(str(r.get(c, '')))}</td>" for c in COLUMNS) + "</tr>"
+        for r in rows
+    )
+    if plots is None:
+        figs = "<p>The plots need matplotlib: <code>pip install 'stereovo-rs[plot]'</code>. This report was written without them.</p>"
+    else:
+        figs = "".join(
+            f"<figure><img alt='{e(n)}' src='data:image/png;base64,{p}'></figure>" for n, p in plots.items() if p
+        )
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>stereovo batch</title>
+<style>body{{font-family:sans-serif}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px;font-size:13px}}
+th{{cursor:pointer;background:#eee}}tr.failed{{background:#fdd}}figure{{display:inline-block;margin:4px}}</style>
+<script>function s(c){{const t=document.getElementById('t'),b=t.tBodies[0],r=[...b.rows];
+const d=t.dataset.c==c&&t.dataset.d!='1';t.dataset.c=c;t.dataset.d=d?'1':'0';
+r.sort((x,y)=>{{const a=x.cells[c].innerText,z=y.cells[c].innerText,na=parseFloat(a),nz=parseFloat(z);
+const v=(!isNaN(na)&&!isNaN(nz))?na-nz:a.localeCompare(z);return d?-v:v}});r.forEach(x=>b.appendChild(x))}}</script>
+</head><body><h1>stereovo batch</h1><p>{len(rows)} recordings, {sum(r['status'] == 'failed' for r in rows)} failed.</p>
+<table id="t"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{figs}</body></html>
+"""
+    tmp = out / ".report.html.tmp"
+    tmp.write_text(page)
+    os.replace(tmp, out / "report.html")
+    return out / "report.html"
+
+
+def compare(a: _PathLike, b: _PathLike) -> List[Dict[str, Any]]:
+    """Per recording (by name) in two batches: the final drift and segment error in each, and
+    the change from `a` to `b`."""
+    ra = {r["name"]: r for r in read_summary(a)}
+    rb = {r["name"]: r for r in read_summary(b)}
+    def f(v: Optional[str]) -> float:
+        return float(v) if v not in ("", None) else math.nan
+
+    out = []
+    for name in [n for n in ra if n in rb] + [n for n in rb if n not in ra]:
+        x, y = ra.get(name, {}), rb.get(name, {})
+        da, db = f(x.get("final_drift_pct")), f(y.get("final_drift_pct"))
+        sa, sb = f(x.get("seg_t_pct")), f(y.get("seg_t_pct"))
+        out.append({"name": name, "status_a": x.get("status", "-"), "status_b": y.get("status", "-"),
+                    "drift_a": da, "drift_b": db, "drift_change": db - da, "seg_t_a": sa, "seg_t_b": sb,
+                    "seg_t_change": sb - sa})
+    return out
+
+
+# --- command line ----------------------------------------------------------------------------
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """`stereovo batch SOURCE... --out DIR [...]`; exits 1 when any recording failed."""
+    ap = argparse.ArgumentParser(prog="stereovo batch", description="Run many recordings (anything `stereovo run SOURCE` reads) into one folder with a summary, on a local pool of processes or on Ray.")
+    ap.add_argument("sources", nargs="*", help="recordings: folders, bags or globs")
+    ap.add_argument("--out", required=True, help="output folder: DIR/<name>/ per recording, summary.csv, report.html")
+    ap.add_argument("--manifest", help="a TOML ([[run]] source, name, calib, gt, [run.params]) or CSV manifest")
+    ap.add_argument("--params", help="parameter file for every recording (`stereovo params` prints one)")
+    ap.add_argument("--workers", type=int, help="processes (local) or Ray CPUs (--ray local); default: cores / threads-per-run")
+    ap.add_argument("--ray", nargs="?", const="local", help="run on Ray: `local` (default) starts one here, an address (host:port) joins a cluster")
+    ap.add_argument("--threads-per-run", type=int, default=1, help="threads (and Ray CPUs) per recording [default: 1]")
+    ap.add_argument("--retries", type=int, default=2, help="Ray: retries of a task whose worker died [default: 2]")
+    ap.add_argument("--force", action="store_true", help="run recordings again even when their results match")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    try:
+        rows = run(a.sources, a.out, manifest=a.manifest, params=a.params, workers=a.workers, ray=a.ray,
+                   threads_per_run=a.threads_per_run, force=a.force, retries=a.retries)
+    except (ValueError, OSError) as e:
+        print(f"stereovo batch: {e}", file=sys.stderr)
+        return 2
+    failed = [r for r in rows if r["status"] == "failed"]
+    print(f"wrote {Path(a.out) / 'summary.csv'} and report.html: {len(rows)} recordings, {len(failed)} failed")
+    return 1 if failed else 0
+
+
+def compare_main(argv: Optional[List[str]] = None) -> int:
+    """`stereovo batch-compare A B`: per recording, final drift and segment error in A and B."""
+    ap = argparse.ArgumentParser(prog="stereovo batch-compare", description="Compare two batch folders (or summary.csv files) recording by recording.")
+    ap.add_argument("a")
+    ap.add_argument("b")
+    a = ap.parse_args(argv)
+    rows = compare(a.a, a.b)
+    print(f"{'name':24} {'drift A %':>10} {'drift B %':>10} {'change':>9} {'seg A %':>9} {'seg B %':>9} {'change':>9}")
+    for r in rows:
+        print(f"{r['name']:24} {r['drift_a']:10.4f} {r['drift_b']:10.4f} {r['drift_change']:+9.4f} "
+              f"{r['seg_t_a']:9.4f} {r['seg_t_b']:9.4f} {r['seg_t_change']:+9.4f}")
+    ch = [r["drift_change"] for r in rows if not math.isnan(r["drift_change"])]
+    if ch:
+        print(f"median drift change {float(np.median(ch)):+.4f} points over {len(ch)} recordings")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
