@@ -5,8 +5,10 @@
 //! process's peak resident memory.
 //!
 //! `cargo run --release --example long_drive -- [car|rover] [--frames N] [--threads N]
-//! [--only off|on] [--save-png DIR] [--every K]`. With `--only` one estimator runs, so that
-//! the peak memory is its own.
+//! [--only off|on] [--save-png DIR] [--every K] [--cache DIR]`, and the window's settings
+//! `--window N --parallax F --max-frames N --tracked F --landmarks N --gate PX --huber PX
+//! --no-edges --edge-weight W`, and `--lengths L1,L2,..` for the segment lengths. With
+//! `--only` one estimator runs, so that the peak memory is its own.
 
 use std::time::Instant;
 
@@ -94,8 +96,17 @@ fn main() -> stereovo::Result<()> {
         if let Some(v) = max_frames {
             p.window.max_frames = v;
         }
-        if args.iter().any(|a| a == "--edges") {
-            p.window.odometry_edges = true;
+        if args.iter().any(|a| a == "--no-edges") {
+            p.window.odometry_edges = false;
+        }
+        if let Some(v) = value("--edge-weight").and_then(|v| v.parse().ok()) {
+            p.window.edge_weight = v;
+        }
+        if let Some(v) = value("--gate").and_then(|v| v.parse().ok()) {
+            p.window.gate_px = v;
+        }
+        if let Some(v) = value("--huber").and_then(|v| v.parse().ok()) {
+            p.window.huber = v;
         }
         if let Some(v) = tracked {
             p.window.min_tracked_fraction = v;
@@ -149,7 +160,9 @@ fn main() -> stereovo::Result<()> {
         }
     }
     let path = drive.path_length();
-    let lengths: Vec<f64> = if which == "rover" {
+    let lengths: Vec<f64> = if let Some(l) = value("--lengths") {
+        l.split(',').filter_map(|x| x.parse().ok()).collect()
+    } else if which == "rover" {
         (1..=8).map(|k| path * k as f64 / 10.0).collect()
     } else {
         (1..=8).map(|k| 100.0 * k as f64).collect()

@@ -195,6 +195,7 @@ class WindowParams:
     iterations: int
     huber: float
     odometry_edges: bool
+    edge_weight: float
     gate_px: float
     def __new__(cls) -> "WindowParams": ...
     def to_dict(self) -> dict[str, object]: ...

@@ -137,7 +137,9 @@ pub fn residual_variance(
     let mut sq: Vec<f64> = obs
         .iter()
         .filter_map(|o| {
-            let p = poses.get(o.frame)?.transform_point(&points.get(o.point)?.clone().into());
+            let p = poses
+                .get(o.frame)?
+                .transform_point(&(*points.get(o.point)?).into());
             residual(g, &p.coords, &o.obs)
         })
         .flat_map(|r| [r.x * r.x, r.y * r.y, r.z * r.z])
@@ -371,6 +373,59 @@ mod tests {
             width: 1200,
             height: 370,
         }
+    }
+
+    /// The robust residual variance the odometry edges are scaled by: Gaussian pixel noise
+    /// of σ = 0.2 px (Box-Muller) on exact poses and points gives σ² within 10 % (measured
+    /// 0.0410 for 0.04), and an outlier tenth of the observations 20 px off moves it by less
+    /// than 25 % (measured +8 %).
+    #[test]
+    fn residual_variance_is_the_pixel_noise_and_ignores_outliers() {
+        let g = geometry();
+        let mut rng = SplitMix64::new(11);
+        let poses = [Isometry3::identity()];
+        let pts: Vec<Vector3<f64>> = (0..1500)
+            .map(|_| {
+                Vector3::new(
+                    -8.0 + 16.0 * rng.uniform(),
+                    -2.0 + 3.0 * rng.uniform(),
+                    6.0 + 30.0 * rng.uniform(),
+                )
+            })
+            .collect();
+        let gauss = |r: &mut SplitMix64| {
+            let (a, b) = (r.uniform().max(1e-12), r.uniform());
+            0.2 * (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        };
+        let mut obs: Vec<WindowObs> = pts
+            .iter()
+            .enumerate()
+            .filter_map(|(j, x)| {
+                let s = project_stereo(&g, x)?;
+                Some(WindowObs {
+                    frame: 0,
+                    point: j,
+                    obs: StereoObs {
+                        u: s[0],
+                        v: s[1],
+                        ur: s[2],
+                    },
+                })
+            })
+            .collect();
+        for o in obs.iter_mut() {
+            o.obs.u += gauss(&mut rng);
+            o.obs.v += gauss(&mut rng);
+            o.obs.ur += gauss(&mut rng);
+        }
+        let v = residual_variance(&g, &obs, &poses, &pts).unwrap();
+        assert!((v / 0.04 - 1.0).abs() < 0.1, "{v}");
+        for o in obs.iter_mut().step_by(10) {
+            o.obs.u += 20.0;
+        }
+        let w = residual_variance(&g, &obs, &poses, &pts).unwrap();
+        assert!((w / v - 1.0).abs() < 0.25, "{v} -> {w}");
+        assert!(residual_variance(&g, &[], &poses, &pts).is_none());
     }
 
     /// Five keyframes driving forward and turning, 300 points seen by several of them, the

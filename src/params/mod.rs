@@ -203,13 +203,16 @@ pub struct WindowParams {
     pub iterations: usize,
     /// Huber threshold of the reprojection cost (px).
     pub huber: f64,
-    /// The front end's motion between consecutive keyframes, weighted by its covariance (in
-    /// the landmarks' residual units), joins the landmarks in the cost. Off by default: on
-    /// the rendered long car drive it pulls the window back towards the frame-to-frame path
-    /// (segment error 0.43 % without, 0.56 % with, 0.71 % frame to frame), as the chain's
-    /// errors are correlated from frame to frame and its covariance cannot say so (see
+    /// The front end's motion between consecutive keyframes joins the landmarks in the
+    /// cost, weighted by its covariance (in the landmarks' residual units) times
+    /// `edge_weight`. Landmarks alone are weak over a few metres, where only tens of them
+    /// link two keyframes; the chain alone accumulates heading error (see
     /// `docs/accuracy.md`).
     pub odometry_edges: bool,
+    /// The odometry edges' weight: how much less the chain's covariance is trusted than it
+    /// says, its errors being correlated from frame to frame. 0.03 measured best on the
+    /// rendered car drive (segments 100-800 m 0.447 %, 20 m 0.188 %; at 1: 0.561 %, 0.146 %).
+    pub edge_weight: f64,
     /// A landmark seen again in a new keyframe is kept only within this reprojection error
     /// of where the window predicts it (px).
     pub gate_px: f64,
@@ -228,6 +231,7 @@ impl WindowParams {
         positive(self.parallax, "window.parallax")?;
         positive(self.huber, "window.huber")?;
         positive(self.gate_px, "window.gate_px")?;
+        positive(self.edge_weight, "window.edge_weight")?;
         if !(0.0..1.0).contains(&self.min_tracked_fraction) {
             return Err(Error::param(
                 "window.min_tracked_fraction",
@@ -254,7 +258,8 @@ impl Default for WindowParams {
             landmarks: 200,
             iterations: 3,
             huber: 1.0,
-            odometry_edges: false,
+            odometry_edges: true,
+            edge_weight: 0.03,
             gate_px: 2.0,
         }
     }

@@ -350,13 +350,14 @@ impl Window {
         let p = self.params;
         // The edges' information is the front end's (σ² H⁻¹)⁻¹, in units of its own residual
         // variance; the landmarks' residuals carry unit weight. Scaling the edges by the
-        // landmarks' residual variance puts both in the same units.
+        // landmarks' residual variance puts both in the same units; `edge_weight` then
+        // allows for the chain's errors being correlated from frame to frame.
         if p.odometry_edges && !edges.is_empty() {
             let s2 = residual_variance(&self.g, &obs, &poses, &points)
                 .filter(|v| *v > 0.0 && v.is_finite())
                 .unwrap_or(1.0);
             for e in &mut edges {
-                e.information *= s2;
+                e.information *= s2 * p.edge_weight;
             }
         }
         let pb = WindowProblem {
