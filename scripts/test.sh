@@ -28,9 +28,14 @@ VENV="${STEREOVO_TEST_VENV:-target/test-venv}"
 python3 -m venv "$VENV"
 VENV="$(cd "$VENV" && pwd)"
 "$VENV/bin/pip" install --quiet --upgrade pip
-"$VENV/bin/pip" install --quiet "maturin>=1.7,<2" numpy pytest mypy evo rosbags
+"$VENV/bin/pip" install --quiet "maturin>=1.7,<2" ziglang auditwheel numpy pytest mypy pyyaml evo rosbags
+# The wheel a release ships: linked against glibc 2.17 through zig (manylinux2014, so that pip
+# takes it on Ubuntu 20.04, Debian 11 and RHEL 8), symbols stripped; auditwheel confirms the tag.
 rm -rf target/wheels
-"$VENV/bin/maturin" build --release --quiet --out target/wheels 2>&1
+PATH="$VENV/bin:$PATH" "$VENV/bin/maturin" build --release --quiet --zig --compatibility manylinux2014 --out target/wheels 2>&1
+"$VENV/bin/auditwheel" show target/wheels/*.whl | tee target/auditwheel.txt
+grep -q 'manylinux_2_17_x86_64' target/auditwheel.txt || { echo "the wheel is not manylinux_2_17"; exit 1; }
+ls -l target/wheels/*.whl | awk '{printf "wheel: %s, %.1f MB\n", $NF, $5 / 1e6}'
 "$VENV/bin/pip" install --quiet --force-reinstall --no-deps target/wheels/*.whl
 # The [ros2] extra (rclpy and the ROS 2 messages, from PyPI) for tests/python/test_ros2.py and
 # the [ray] extra for tests/python/test_batch.py; both run their scenarios in a network
@@ -53,6 +58,33 @@ extra="$("$WVENV/bin/pip" list --format=freeze | grep -viE '^(numpy|stereovo-rs|
 if [ -n "$extra" ]; then echo "wheel pulled in unexpected packages: $extra"; exit 1; fi
 "$WVENV/bin/stereovo" demo --frames 3 | tail -3
 (cd /tmp && "$WVENV/bin/python" -c "import stereovo_rs as s; print('wheel-only import ok:', s.Params().stereo.max_disparity)")
+
+# The sdist: everything the build needs and none of the test data; pip builds it from source
+# in a fresh venv and the demo runs.
+rm -rf target/sdist
+"$VENV/bin/maturin" sdist --out target/sdist 2>&1 | tail -1
+SDIST="$(ls target/sdist/*.tar.gz)"
+tar tzf "$SDIST" > target/sdist/contents.txt
+for f in Cargo.toml Cargo.lock pyproject.toml README.md src/lib.rs src/python/mod.rs python/stereovo_rs/__init__.py python/stereovo_rs/_stereovo_rs.pyi; do
+  grep -q "/$f\$" target/sdist/contents.txt || { echo "sdist lacks $f"; exit 1; }
+done
+if grep -qE '/tests/|\.png$|/shared/' target/sdist/contents.txt; then echo "sdist carries test files or data"; exit 1; fi
+echo "sdist: $SDIST, $(wc -l < target/sdist/contents.txt) files, $(du -k "$SDIST" | cut -f1) kB"
+SVENV="$(dirname "$VENV")/sdist-venv"
+rm -rf "$SVENV"
+python3 -m venv "$SVENV"
+"$SVENV/bin/pip" install --quiet "$SDIST"
+"$SVENV/bin/stereovo" demo --frames 3 | tail -2
+
+# The crate as crates.io would get it: packaged (the file list checked by cargo), then built on
+# its own from the package, with its default features and without them.
+cargo package --no-verify --allow-dirty --quiet 2>&1
+PKG="target/package/stereovo-$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)"
+rm -rf "$PKG" && tar xzf "$PKG.crate" -C target/package
+echo "crate: $PKG.crate, $(tar tzf "$PKG.crate" | wc -l) files, $(du -k "$PKG.crate" | cut -f1) kB"
+CARGO_TARGET_DIR="$PWD/target" cargo build --release --quiet --manifest-path "$PKG/Cargo.toml" 2>&1
+CARGO_TARGET_DIR="$PWD/target" cargo build --release --quiet --lib --no-default-features --manifest-path "$PKG/Cargo.toml" 2>&1
+echo "the packaged crate builds (default features and none)"
 
 # What did not run, and why (pytest's own skips are listed above by -rs).
 KITTI="${STEREOVO_KITTI_DIR:-../shared/data/kitti_odometry/KITTI_sequence_1}"

@@ -37,10 +37,12 @@ from ._stereovo_rs import (
     save_trajectory,
     open_recording,
     quest,
+    __version__,
 )
 from . import synth
 
 __all__ = [
+    "__version__",
     "BagError",
     "CalibrationHealth",
     "Camera",

@@ -11,6 +11,7 @@ _Image = npt.NDArray[np.uint8]
 _ArrayLike = Union[npt.ArrayLike, Sequence[Sequence[float]]]
 _Path = Union[str, "os.PathLike[str]"]
 
+__version__: str
 synth: types.ModuleType
 _stages: types.ModuleType
 _ros: types.ModuleType

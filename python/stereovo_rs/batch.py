@@ -3,10 +3,11 @@ local pool of processes (the default) or as Ray tasks (`--ray`), into one output
 
 For each recording, `OUT/<name>/` holds `trajectory.txt` (KITTI), `trajectory.tum`
 (TUM, the recording's own times), `frames.csv` (the per-frame log), `params.toml`,
-`metrics.json` when ground truth is found (a KITTI `poses.txt` beside the images, or the
-manifest's `gt`) and `run.json` (parameters, version, the source's content digest, the
-engine, the summary row). `OUT/summary.csv` has one row per recording and
-`OUT/report.html` a sortable table with a top view of each path (with `[plot]`).
+`metrics.json` when ground truth is found (a KITTI `poses.txt` in the recording's folder,
+beside its image folders, or the manifest's `gt`) and `run.json` (parameters, version, the
+source's content digest, the engine, the summary row). `OUT/summary.csv` has one row per
+recording and `OUT/report.html` a sortable table with a top view of each path (with
+`[plot]`).
 
 Each recording's `stereovo run` is a process of its own, so that one that crashes or is
 killed is a `failed` row and the batch goes on. Results go to a temporary folder renamed into
@@ -229,22 +230,16 @@ def _digest(source: str) -> str:
 
 
 def _version() -> str:
-    try:
-        from importlib.metadata import version
+    from . import __version__
 
-        return version("stereovo-rs")
-    except Exception:  # noqa: BLE001 - an uninstalled tree still runs
-        return "unknown"
+    return __version__
 
 
 def _find_gt(job: Job) -> Optional[Path]:
     if job.gt:
         return Path(job.gt)
-    p = Path(job.source)
-    for cand in (p / "poses.txt", p.parent / "poses.txt" if p.is_file() else None):
-        if cand is not None and cand.is_file():
-            return cand
-    return None
+    cand = Path(job.source) / "poses.txt"
+    return cand if cand.is_file() else None
 
 
 def _read_log(path: Path) -> List[str]:
@@ -331,7 +326,8 @@ def run_job(job: Dict[str, Any]) -> Dict[str, Any]:
     tmp = out / f".{j.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         params_text = resolved_params(job.get("params"), j.overrides, int(job.get("threads", 1)))
-        ident = _identity(j, params_text, _digest(j.source))
+        # Results do not depend on the thread count: a run on other threads is the same run.
+        ident = _identity(j, resolved_params(job.get("params"), j.overrides, 1), _digest(j.source))
         done = final / "run.json"
         if not job.get("force") and done.is_file():
             prev = json.loads(done.read_text())

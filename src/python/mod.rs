@@ -76,6 +76,8 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEvaluation>()?;
     m.add_class::<PyRecording>()?;
     m.add_class::<PyRecordingIter>()?;
+    // The one version: Cargo.toml's (pyproject.toml takes it from there too).
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(estimate_pose, m)?)?;
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
