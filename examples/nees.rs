@@ -9,6 +9,7 @@
 
 use nalgebra::{Isometry3, Matrix6, Vector6};
 use stereovo::geometry::camera::StereoRig;
+use stereovo::geometry::pose::adjoint;
 use stereovo::synth::drives::car_drive;
 use stereovo::synth::scenarios;
 use stereovo::{Params, Pose, StereoOdometry};
@@ -17,20 +18,6 @@ fn xi_of(e: &Isometry3<f64>) -> Vector6<f64> {
     let t = e.translation.vector;
     let w = e.rotation.scaled_axis();
     Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z)
-}
-
-fn skew(v: &nalgebra::Vector3<f64>) -> nalgebra::Matrix3<f64> {
-    nalgebra::Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
-}
-
-fn adjoint(t: &Isometry3<f64>) -> Matrix6<f64> {
-    let r = t.rotation.to_rotation_matrix().into_inner();
-    let mut a = Matrix6::zeros();
-    a.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    a.fixed_view_mut::<3, 3>(0, 3)
-        .copy_from(&(skew(&t.translation.vector) * r));
-    a.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
-    a
 }
 
 #[derive(Default)]

@@ -253,9 +253,9 @@ def _metrics(gt_path: Path, est: np.ndarray, times: np.ndarray) -> Dict[str, Any
     from . import evaluate, load_trajectory
 
     gt = load_trajectory(str(gt_path))
-    first = gt_path.read_text().split("\n", 1)[0].split()
-    if len(first) == 8:  # TUM: associate by time
-        gt_t = np.array([float(line.split()[0]) for line in gt_path.read_text().splitlines() if line.strip() and not line.startswith("#")])
+    rows = [ln.split() for ln in gt_path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    if rows and len(rows[0]) == 8:  # TUM: associate by time
+        gt_t = np.array([float(r[0]) for r in rows])
         idx = np.clip(np.searchsorted(gt_t, times), 1, len(gt_t) - 1)
         idx = np.where(np.abs(gt_t[idx - 1] - times) <= np.abs(gt_t[idx] - times), idx - 1, idx)
         keep = np.abs(gt_t[idx] - times) <= 0.01

@@ -5,7 +5,9 @@
 //! the current camera in the reference camera is its inverse `T_ref_cur`. The two are distinct
 //! types so that one cannot be used for the other by mistake.
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 
 use crate::base::error::{Error, Result};
 
@@ -168,6 +170,18 @@ pub fn rotation_angle_deg(r: &Matrix3<f64>) -> f64 {
 /// Skew-symmetric cross-product matrix.
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// The adjoint of `t` acting on a left perturbation ξ = (v, ω), `[[R, [t]x R], [0, R]]`, so
+/// that `exp(ξ) t = t exp(Ad(t⁻¹) ξ)`; it moves a pose covariance from one frame into another.
+pub fn adjoint(t: &Isometry3<f64>) -> Matrix6<f64> {
+    let r = t.rotation.to_rotation_matrix().into_inner();
+    let mut a = Matrix6::zeros();
+    a.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    a.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&(skew(&t.translation.vector) * r));
+    a.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+    a
 }
 
 /// SO(3) exponential (Rodrigues).

@@ -9,7 +9,7 @@
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix3x6, Matrix6, Vector3};
 
 use super::refine::{d_point_d_xi, huber_diagonal, residual, stereo_jacobian};
-use crate::geometry::pose::{iso_from_rt, so3_exp};
+use crate::geometry::pose::{adjoint, iso_from_rt, so3_exp};
 use crate::geometry::{RectifiedStereo, StereoObs};
 
 /// One observation: keyframe `frame` saw landmark `point` at `obs` (rectified pixels).
@@ -62,17 +62,6 @@ fn edge_residual(e: &PoseEdge, poses: &[Isometry3<f64>]) -> nalgebra::Vector6<f6
     let w = d.rotation.scaled_axis();
     let t = d.translation.vector;
     nalgebra::Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z)
-}
-
-/// The adjoint of `t` acting on ξ = (v, ω): [[R, [t]x R], [0, R]].
-fn adjoint(t: &Isometry3<f64>) -> Matrix6<f64> {
-    let r = t.rotation.to_rotation_matrix().into_inner();
-    let tx = crate::geometry::pose::skew(&t.translation.vector) * r;
-    let mut a = Matrix6::zeros();
-    a.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    a.fixed_view_mut::<3, 3>(0, 3).copy_from(&tx);
-    a.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
-    a
 }
 
 /// What [`window_ba`] did.
