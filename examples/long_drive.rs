@@ -1,8 +1,8 @@
 //! The long rendered drives (`stereovo::synth::drives`) through the odometry, frame-to-frame
 //! and with the sliding window, fed in turn frame by frame so that both see the same host:
 //! KITTI devkit segment errors (the car: 100..800 m; the rover: the same eight fractions of
-//! its path, 1/10 to 8/10), final drift, ms/frame (median and 95th percentile) and the
-//! process's peak resident memory.
+//! its path, 1/10 to 8/10), final drift, the worst `ok` step (its translation error over the
+//! true step), ms/frame (median and 95th percentile) and the process's peak resident memory.
 //!
 //! `cargo run --release --example long_drive -- [car|rover] [--frames N] [--threads N]
 //! [--only off|on] [--save-png DIR] [--every K] [--cache DIR]`, and the window's settings
@@ -32,6 +32,8 @@ struct Run {
     vo: StereoOdometry,
     ms: Vec<f64>,
     not_ok: usize,
+    /// Largest translation error of an `ok` frame's step, as a fraction of the true step.
+    worst_step: f64,
 }
 
 fn main() -> stereovo::Result<()> {
@@ -119,6 +121,7 @@ fn main() -> stereovo::Result<()> {
             vo: StereoOdometry::new(&drive.rig, &p)?,
             ms: vec![],
             not_ok: 0,
+            worst_step: 0.0,
         });
     }
     let cache = value("--cache");
@@ -147,10 +150,21 @@ fn main() -> stereovo::Result<()> {
     for i in (0..drive.len()).step_by(every) {
         let Some((l, r)) = load(i)? else { break };
         gt.push(drive.poses[i]);
+        let truth = (gt.len() > 1).then(|| gt[gt.len() - 2].0.inverse() * gt[gt.len() - 1].0);
         for run in &mut runs {
             let t = Instant::now();
             let est = run.vo.process(&l.view()?, &r.view()?)?;
             run.ms.push(t.elapsed().as_secs_f64() * 1e3);
+            if let (Some(e), Some(t)) = (est.as_ref().filter(|e| e.ok()), truth) {
+                let err = (e.motion.to_pose().0.inverse() * t)
+                    .translation
+                    .vector
+                    .norm();
+                let len = t.translation.vector.norm();
+                if len > 0.0 {
+                    run.worst_step = run.worst_step.max(err / len);
+                }
+            }
             if let Some(e) = est.filter(|e| !e.ok()) {
                 run.not_ok += 1;
                 if std::env::var("LD_VERBOSE").is_ok() {
@@ -184,8 +198,8 @@ fn main() -> stereovo::Result<()> {
         run.ms.sort_by(f64::total_cmp);
         let q = |f: f64| run.ms[((run.ms.len() - 1) as f64 * f).round() as usize];
         println!(
-            "{:15} segments {t:.3} % {r:.5} deg/unit | length {:+.3} % | final drift {:.3} % rot {:.3} deg | not ok {} | ms/frame median {:.2} p95 {:.2}",
-            run.name, 100.0 * scale, ev.final_drift_percent, ev.final_rotation_error_deg, run.not_ok, q(0.5), q(0.95)
+            "{:15} segments {t:.3} % {r:.5} deg/unit | length {:+.3} % | final drift {:.3} % rot {:.3} deg | not ok {} | worst ok step {:.1} % | ms/frame median {:.2} p95 {:.2}",
+            run.name, 100.0 * scale, ev.final_drift_percent, ev.final_rotation_error_deg, run.not_ok, 100.0 * run.worst_step, q(0.5), q(0.95)
         );
     }
     println!("peak RSS {:.1} MB", peak_rss_mb());

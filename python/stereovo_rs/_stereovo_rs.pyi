@@ -240,6 +240,9 @@ class SelfCheck:
     @property
     def retried(self) -> bool: ...
     @property
+    def guided(self) -> bool:
+        """Tracking from the re-match's motion placed the frame (the prediction had missed)."""
+    @property
     def rejected(self) -> bool: ...
     @property
     def fired(self) -> bool: ...
@@ -358,6 +361,10 @@ class PoseEstimate:
     @property
     def reference_frame(self) -> int:
         """Index of the (key) frame the motion was measured against."""
+    @property
+    def repeated(self) -> bool:
+        """The pair repeated the previous frame's pixel for pixel: ok, zero motion, no
+        covariance, the tracking state untouched."""
     @property
     def check(self) -> SelfCheck:
         """What the per-frame self-check of StereoOdometry found."""

@@ -290,16 +290,23 @@ class StereoNode(Node):  # type: ignore[misc]
                     self.counts["dropped"] += 1
                 self.lock.notify()
         if out_of_order:
-            self.get_logger().error(
+            msg = (
                 f"{self.resolve_topic_name(self.topics[side])}: stamp {stamp * 1e-9:.6f} s is not "
                 "after the previous one (a bag played in a loop, or a clock reset?); the message "
                 "is not used; call ~/reset to start again"
             )
+            self.get_logger().error(msg)
+            with self.lock:
+                counts = dict(self.counts)
+            self.pub_status.publish(String(data=json.dumps({"status": "bad", "reason": msg, **counts})))
 
     def _bad(self, what: str, why: str) -> None:
         with self.lock:
             self.counts["bad"] += 1
-        self.get_logger().error(f"{what}: {why}; the message is not used")
+            counts = dict(self.counts)
+        msg = f"{what}: {why}; the message is not used"
+        self.get_logger().error(msg)
+        self.pub_status.publish(String(data=json.dumps({"status": "bad", "reason": msg, **counts})))
 
     def _on_reset(self, _req: Any, resp: Any) -> Any:
         with self.lock:
@@ -447,6 +454,7 @@ class StereoNode(Node):  # type: ignore[misc]
             status.update(
                 status=est.status, failure=est.failure, reason=est.reason,
                 matches=est.num_matches, inliers=est.num_inliers, reference_frame=est.reference_frame,
+                repeated=est.repeated,
             )
             ref = est.reference_frame
             s_ref = seg.cov.get(ref)

@@ -84,6 +84,18 @@ impl<'a> ImageView<'a> {
             d.copy_from_slice(self.row(y));
         }
     }
+    /// Whether `other` holds the same pixels (same size, every row equal; stops at the
+    /// first row that differs).
+    pub fn same_pixels(&self, other: &GrayImage) -> bool {
+        let w = self.width;
+        other.width == w
+            && other.height == self.height
+            && other
+                .data
+                .chunks_exact(w.max(1))
+                .enumerate()
+                .all(|(y, r)| r == self.row(y))
+    }
     /// Copies into an owned, tightly packed image.
     pub fn to_owned(&self) -> GrayImage {
         let mut data = Vec::with_capacity(self.width * self.height);

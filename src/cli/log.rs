@@ -59,6 +59,7 @@ impl TrajectoryLog {
             None => (String::new(), String::new()),
         };
         let line = match (e, self.json) {
+            (Some(e), false) if e.repeated => format!("{i},repeated,,,,,,,{ms:.2}"),
             (Some(e), false) => format!(
                 "{i},{},{},{},{},{:.4},{st},{sr},{ms:.2}",
                 e.status, e.num_features, e.num_matches, e.num_inliers, e.rms_error
@@ -75,8 +76,8 @@ impl TrajectoryLog {
                     .as_ref()
                     .map_or("null".to_string(), |f| format!("\"{}\"", f.kind()));
                 format!(
-                    "{{\"frame\": {i}, \"status\": \"{}\", \"features\": {}, \"matches\": {}, \"inliers\": {}, \"rms_px\": {rms}, \"sigma_t\": {st}, \"sigma_r_deg\": {sr}, \"ms\": {ms:.2}, \"reason\": {:?}, \"failure\": {failure}}}",
-                    e.status, e.num_features, e.num_matches, e.num_inliers, e.reason
+                    "{{\"frame\": {i}, \"status\": \"{}\", \"features\": {}, \"matches\": {}, \"inliers\": {}, \"rms_px\": {rms}, \"sigma_t\": {st}, \"sigma_r_deg\": {sr}, \"ms\": {ms:.2}, \"reason\": {:?}, \"failure\": {failure}, \"repeated\": {}}}",
+                    e.status, e.num_features, e.num_matches, e.num_inliers, e.reason, e.repeated
                 )
             }
             (None, true) => format!("{{\"frame\": {i}, \"status\": \"first\", \"ms\": {ms:.2}}}"),

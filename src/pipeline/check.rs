@@ -2,7 +2,8 @@
 //! judged against the recent `ok` frames (inlier count and ratio) and against the
 //! constant-velocity prediction (a gate of a few sigma, the sigma combining the bundle
 //! adjustment's covariance with the spread of the recent changes); a frame that fails is
-//! measured again with the full search before it is declared `degenerate`.
+//! measured again with the full search, and then tracked from that measurement's motion,
+//! before it is declared `degenerate`.
 
 use std::collections::VecDeque;
 
@@ -52,8 +53,11 @@ impl SelfChecker {
     /// The self-check (see `CheckParams`): judges the first measurement against the recent
     /// frames and the prediction; when it fails (or the first measurement failed on features
     /// found with narrowed searches) the frame is measured again with the full search, and
-    /// that measurement is accepted only with the usual support and either agreement with
-    /// the prediction, agreement with the first measurement, or strong support of its own.
+    /// that measurement is accepted with the usual support and either agreement with the
+    /// prediction, agreement with the first measurement, or strong support of its own; or
+    /// when it and the first measurement agree with ample inliers each. Failing that, the
+    /// reference is tracked again from the re-match's motion, and that measurement is
+    /// accepted with the usual support and agreement with the re-match (`SelfCheck::guided`).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn run(
         &mut self,
@@ -110,9 +114,31 @@ impl SelfChecker {
         let j = self.judge(&second, &m2, prior.as_ref());
         let agrees = first_motion.is_some_and(|m1| self.agree(&m1, &first, &m2, &second));
         let strong = first_motion.is_none() && j.strong;
-        if !(j.weak_inliers || j.weak_ratio) && (!j.prediction || agrees || strong) {
+        let supported = !(j.weak_inliers || j.weak_ratio);
+        // Two measurements that share nothing but the images (the first from the prior, the
+        // re-match from a full search without it) and agree, each with ample support.
+        let min = fe.params().motion.min_inliers * CORROBORATION_INLIERS;
+        let corroborated =
+            agrees && !j.weak_ratio && first.num_inliers >= min && second.num_inliers >= min;
+        if (supported && (!j.prediction || agrees || strong)) || corroborated {
             self.remember(&second, j.change);
             return Ok((second_motion, PoseEstimate { check, ..second }));
+        }
+        // The re-match as the prior of tracking: where it puts the reference's features,
+        // Lucas-Kanade finds most of them again when it is right (a turn the prediction
+        // missed), and few when it is wrong.
+        let guided = fe.follow_prepared(reference, cur, Some(&m2))?;
+        if guided.tracked.is_some() {
+            let (m3, third) = fe.estimate_from(reference, cur, Some(&m2), guided.tracked)?;
+            if let Some(m3) = m3 {
+                let j3 = self.judge(&third, &m3, prior.as_ref());
+                let agrees3 = self.agree(&m2, &second, &m3, &third);
+                if !(j3.weak_inliers || j3.weak_ratio) && agrees3 {
+                    check.guided = true;
+                    self.remember(&third, j3.change);
+                    return Ok((Some(m3), PoseEstimate { check, ..third }));
+                }
+            }
         }
         check.rejected = true;
         let reason = format!(
@@ -253,6 +279,10 @@ impl SelfChecker {
         }
     }
 }
+
+/// Inliers (in `motion.min_inliers`) each of two agreeing measurements needs for the
+/// agreement to stand in for support like the recent frames'.
+const CORROBORATION_INLIERS: usize = 4;
 
 /// A change of translation always allowed, in baselines (standing still, the step and its
 /// 5 % are zero; the estimate's own noise is about this size).

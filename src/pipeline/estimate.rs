@@ -3,7 +3,9 @@
 //! `PoseEstimate` is built from it: converted to the physical left camera, with its
 //! diagnostics, or a failed estimate saying why. When the frame's tracks gave no motion, the
 //! correspondences come from descriptor matching, refined a second time with the scale change
-//! the first estimate predicts (`temporal.scale_aware`).
+//! the first estimate predicts (`temporal.scale_aware`); without a motion prior, a match that
+//! gives no motion is tried again under a few steps along the view, with the reference's
+//! descriptors re-sampled at the patch growth each step predicts.
 
 use nalgebra::Isometry3;
 
@@ -33,6 +35,25 @@ impl Estimate {
             scale_aware,
             g,
         }
+    }
+
+    /// Motions along the view (rectified z, forward and back) by which the patch of a point at
+    /// the reference's median depth grows by 1.25x, 1.6x or shrinks by as much.
+    fn step_hypotheses(&self, reference: &FrameData) -> Vec<Isometry3<f64>> {
+        let mut z: Vec<f64> = reference.feats.iter().map(|f| f.p.z).collect();
+        if z.is_empty() {
+            return Vec::new();
+        }
+        let mid = z.len() / 2;
+        let z_med = *z.select_nth_unstable_by(mid, f64::total_cmp).1;
+        [1.25, 1.6, 0.8, 0.625]
+            .iter()
+            .map(|grow| {
+                // Forward by tz: Z_cur = Z_ref - tz = Z_ref / grow.
+                let tz = z_med * (1.0 - 1.0 / grow);
+                Isometry3::translation(0.0, 0.0, -tz)
+            })
+            .collect()
     }
 
     /// The motion of the tracks alone (`None` with fewer than three times
@@ -98,6 +119,31 @@ impl Estimate {
             Some(r) => r,
             None => estimate_motion(&self.g, &corrs, &mp, prior),
         };
+        if prior.is_none() && result.is_err() {
+            // Without a prior the descriptors compare patches at the reference's scale, which
+            // a large step along the view changes for near points: try steps forward and back
+            // that grow (or shrink) the patch at the median depth by 1.25x and 1.6x, and keep
+            // the hypothesis whose matches give the most inliers.
+            let mut best: Option<(Vec<Correspondence>, MotionEstimate)> = None;
+            for h in self.step_hypotheses(reference) {
+                let c = track.correspondences_under(pool, reference, current, &h)?;
+                if c.len() < mp.min_inliers {
+                    continue;
+                }
+                if let Ok(e) = estimate_motion(&self.g, &c, &mp, None) {
+                    if best
+                        .as_ref()
+                        .is_none_or(|b| e.num_inliers > b.1.num_inliers)
+                    {
+                        best = Some((c, e));
+                    }
+                }
+            }
+            if let Some((c, e)) = best {
+                corrs = c;
+                result = Ok(e);
+            }
+        }
         if scale_aware && !was_tracked {
             // Second pass: refine every match again with the scale change the first estimate
             // predicts, then re-estimate from there.
@@ -143,6 +189,7 @@ impl Estimate {
                         )
                     }),
                     check: SelfCheck::default(),
+                    repeated: false,
                     points: corrs
                         .iter()
                         .zip(&est.inliers)

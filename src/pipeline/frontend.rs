@@ -199,6 +199,16 @@ impl Frontend {
         prior: Option<&Isometry3<f64>>,
     ) -> Result<FrontResult> {
         self.prepare(left, right, cur)?;
+        self.follow_prepared(reference, cur, prior)
+    }
+
+    /// [`Frontend::follow`] on the pair already prepared in `cur`: its features are replaced.
+    pub(super) fn follow_prepared(
+        &mut self,
+        reference: &FrameData,
+        cur: &mut FrameData,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Result<FrontResult> {
         cur.clear_features();
         let (Some(prior), true) = (prior, self.params.temporal.track) else {
             let range = self.stereo.disparity_range(&reference.feats);

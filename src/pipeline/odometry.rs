@@ -13,7 +13,7 @@ use super::frontend::Frontend;
 use super::result::{PoseEstimate, TrackingStatus};
 use super::window::{Window, WindowInput};
 use crate::base::error::Result;
-use crate::base::image::ImageView;
+use crate::base::image::{GrayImage, ImageView};
 use crate::geometry::camera::StereoRig;
 use crate::geometry::pose::{Motion, Pose};
 use crate::geometry::RectifiedStereo;
@@ -70,6 +70,8 @@ pub struct StereoOdometry {
     skipped: usize,
     /// The sliding window over keyframes (`window.size > 0`).
     window: Option<Box<Window>>,
+    /// The last pair as given, to recognise a repeated one.
+    last_pair: (GrayImage, GrayImage),
 }
 
 impl StereoOdometry {
@@ -90,6 +92,7 @@ impl StereoOdometry {
             keyframe: 0,
             health: None,
             skipped: 0,
+            last_pair: Default::default(),
         })
     }
 
@@ -120,6 +123,17 @@ impl StereoOdometry {
         left: &ImageView<'_>,
         right: &ImageView<'_>,
     ) -> Result<Option<PoseEstimate>> {
+        // A pair repeated pixel for pixel says nothing new: zero motion, and the reference,
+        // the velocity and the self-check's history stay as they were, so that the next
+        // pair is predicted as if the repeat had not been there.
+        if self.reference.is_some()
+            && left.same_pixels(&self.last_pair.0)
+            && right.same_pixels(&self.last_pair.1)
+        {
+            return self.repeat().map(Some);
+        }
+        left.copy_into(&mut self.last_pair.0);
+        right.copy_into(&mut self.last_pair.1);
         // Helpers parked since the last frame get up during the size checks and copies.
         self.frontend.wake();
         let mut cur = std::mem::take(&mut self.spare);
@@ -251,6 +265,30 @@ impl StereoOdometry {
             )?;
         }
         Ok(Some(est))
+    }
+
+    /// A repeated pair: the previous pose again (see [`PoseEstimate::repeated`]).
+    fn repeat(&mut self) -> Result<PoseEstimate> {
+        let last = *self.trajectory.last().unwrap_or(&Pose::identity());
+        self.trajectory.push(last);
+        self.statuses.push(TrackingStatus::Ok);
+        let frame = self.trajectory.len() - 1;
+        if let Some(w) = &mut self.window {
+            w.push(
+                &mut self.frontend,
+                &mut self.trajectory,
+                WindowInput {
+                    frame,
+                    ok: true,
+                    mean_flow: 0.0,
+                    tracked_fraction: 1.0,
+                    // Exactly no motion: nothing added to the chain's covariance.
+                    covariance: Some(nalgebra::Matrix6::zeros()),
+                    data: None,
+                },
+            )?;
+        }
+        Ok(PoseEstimate::repeated(self.keyframe))
     }
 
     /// Poses `T_0_i` of the left camera, one per processed frame: the window's refined poses

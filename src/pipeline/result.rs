@@ -82,6 +82,10 @@ pub struct PoseEstimate {
     /// What the per-frame self-check of `StereoOdometry` found (all false for
     /// `estimate_pose`, which has no sequence to compare with).
     pub check: SelfCheck,
+    /// The pair is the previous frame's again, pixel for pixel (a driver or a recording
+    /// repeated it): `ok`, zero motion, no covariance, and nothing of the frame's state
+    /// (reference, velocity, self-check history) changed.
+    pub repeated: bool,
 }
 
 impl PoseEstimate {
@@ -128,6 +132,28 @@ impl PoseEstimate {
             disparity_offset: 0.0,
             covariance: None,
             check: SelfCheck::default(),
+            repeated: false,
+        }
+    }
+
+    /// The estimate of a repeated pair (see [`PoseEstimate::repeated`]).
+    pub(super) fn repeated(reference_frame: usize) -> Self {
+        Self {
+            motion: Motion::identity(),
+            status: TrackingStatus::Ok,
+            num_features: 0,
+            num_matches: 0,
+            num_inliers: 0,
+            rms_error: f64::NAN,
+            reason: String::new(),
+            failure: None,
+            mean_flow: 0.0,
+            reference_frame,
+            points: Vec::new(),
+            disparity_offset: 0.0,
+            covariance: None,
+            check: SelfCheck::default(),
+            repeated: true,
         }
     }
 }
@@ -149,6 +175,10 @@ pub struct SelfCheck {
     /// The frame was measured again: corners re-detected, the whole disparity range,
     /// descriptor matching without the prior.
     pub retried: bool,
+    /// The re-match's motion was the prior of a second tracking, which placed the frame:
+    /// the prediction had missed (a turn, a change of speed, a dropped frame) and the full
+    /// re-match alone had weak support.
+    pub guided: bool,
     /// The check rejected the frame (status `degenerate` although a motion was found).
     pub rejected: bool,
 }
@@ -177,6 +207,8 @@ pub struct CheckCounts {
     pub first_failed: usize,
     /// Frames measured again with the full search.
     pub retried: usize,
+    /// Frames placed by tracking from the re-match's motion.
+    pub guided: usize,
     /// Frames the check rejected.
     pub rejected: usize,
 }
@@ -190,6 +222,7 @@ impl CheckCounts {
         self.prediction += c.prediction as usize;
         self.first_failed += c.first_failed as usize;
         self.retried += c.retried as usize;
+        self.guided += c.guided as usize;
         self.rejected += c.rejected as usize;
     }
 }
@@ -199,12 +232,13 @@ impl std::fmt::Display for CheckCounts {
         write!(
             f,
             "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
-             first measurement failed {}), rejected {}",
+             first measurement failed {}), placed by tracking from the re-match {}, rejected {}",
             self.retried,
             self.weak_inliers,
             self.weak_ratio,
             self.prediction,
             self.first_failed,
+            self.guided,
             self.rejected
         )
     }

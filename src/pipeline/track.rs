@@ -9,7 +9,7 @@ use nalgebra::Isometry3;
 use super::frame::{FrameData, StereoFeature};
 use super::stereo::{anchored_feature, StereoScratch};
 use crate::base::error::Result;
-use crate::base::image::{GrayImage, ImageView};
+use crate::base::image::{sample_scaled_patch, GrayImage, ImageView};
 use crate::base::par::Workers;
 use crate::features::harris::Buckets;
 use crate::features::lk::{LkParams, LkRefiner};
@@ -176,6 +176,20 @@ impl TrackCtx<'_> {
     }
 }
 
+/// `patch` as a descriptor: zero mean, unit norm, into `out` (left as it is when the patch
+/// has no texture).
+fn normalise_patch(patch: &[f32], out: &mut [f32]) {
+    let mean = patch.iter().sum::<f32>() / patch.len().max(1) as f32;
+    let nn: f32 = patch.iter().map(|v| (v - mean) * (v - mean)).sum();
+    if nn <= 0.0 || patch.len() != out.len() {
+        return;
+    }
+    let inv = 1.0 / nn.sqrt();
+    for (o, v) in out.iter_mut().zip(patch) {
+        *o = (v - mean) * inv;
+    }
+}
+
 /// Chunk length for splitting `n` features over `pool`: at least 16 features a chunk
 /// ([`Workers::chunk_len`]).
 fn par_chunk_len(n: usize, pool: &Workers) -> usize {
@@ -337,7 +351,9 @@ impl Track {
         })
     }
 
-    /// Temporal correspondences from `reference` into `current`.
+    /// Temporal correspondences from `reference` into `current`: descriptor matching around
+    /// where `prior` puts the reference's features (the same pixel without one), refined
+    /// with the patch growth `scale_motion` predicts.
     pub(super) fn correspondences(
         &mut self,
         pool: Option<&Workers>,
@@ -345,6 +361,71 @@ impl Track {
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
         scale_motion: Option<&Isometry3<f64>>,
+    ) -> Result<Vec<Correspondence>> {
+        let radius = if prior.is_some() {
+            self.params.search_radius_predicted
+        } else {
+            self.params.search_radius
+        };
+        self.correspond(pool, reference, current, prior, scale_motion, radius, None)
+    }
+
+    /// Descriptor matching under a motion hypothesis `m` (no measured prior): each reference
+    /// descriptor is re-sampled at the growth Z_ref / Z_cur that `m` predicts for its point, so
+    /// that near points still match across a large step along the view, and searched in the
+    /// window of no prior around where `m` puts it.
+    pub(super) fn correspondences_under(
+        &mut self,
+        pool: Option<&Workers>,
+        reference: &FrameData,
+        current: &FrameData,
+        m: &Isometry3<f64>,
+    ) -> Result<Vec<Correspondence>> {
+        let r = self.params.radius;
+        let dim = (2 * r + 1) * (2 * r + 1);
+        let left = reference.left.view()?;
+        let mut desc = reference.desc.clone();
+        let mut patch = Vec::with_capacity(dim);
+        for (f, d) in reference.feats.iter().zip(desc.chunks_exact_mut(dim)) {
+            let z = m.transform_point(&f.p.into()).z;
+            if z <= 0.0 {
+                continue;
+            }
+            let grow = (f.p.z / z).clamp(0.5, 2.0) as f32;
+            // Offsets in the current image are `grow` times those in the reference.
+            if sample_scaled_patch(
+                &left,
+                f.obs.u as f32,
+                f.obs.v as f32,
+                r,
+                1.0 / grow,
+                &mut patch,
+            ) {
+                normalise_patch(&patch, d);
+            }
+        }
+        let radius = self.params.search_radius;
+        self.correspond(
+            pool,
+            reference,
+            current,
+            Some(m),
+            Some(m),
+            radius,
+            Some(&desc),
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn correspond(
+        &mut self,
+        pool: Option<&Workers>,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+        scale_motion: Option<&Isometry3<f64>>,
+        radius: Option<usize>,
+        ref_desc: Option<&[f32]>,
     ) -> Result<Vec<Correspondence>> {
         let g = self.g;
         let tp = self.params;
@@ -366,15 +447,10 @@ impl Track {
             .map(|f| (f.obs.u as f32, f.obs.v as f32))
             .collect();
         // Resolved from the geometry (`Params::resolve`): always set here.
-        let radius = if prior.is_some() {
-            tp.search_radius_predicted
-        } else {
-            tp.search_radius
-        }
-        .unwrap_or(g.width) as f32;
+        let radius = radius.unwrap_or(g.width) as f32;
         let matches = match_descriptors_in(
             pool,
-            &reference.desc,
+            ref_desc.unwrap_or(&reference.desc),
             &pred,
             &current.desc,
             &cur_pos,

@@ -113,6 +113,12 @@ impl PyPoseEstimate {
     fn reference_frame(&self) -> usize {
         self.inner.reference_frame
     }
+    /// The pair repeated the previous frame's pixel for pixel: ok, zero motion, no
+    /// covariance, the tracking state untouched.
+    #[getter]
+    fn repeated(&self) -> bool {
+        self.inner.repeated
+    }
     /// What the per-frame self-check of StereoOdometry found.
     #[getter]
     fn check(&self) -> PySelfCheck {
@@ -163,6 +169,11 @@ impl PySelfCheck {
     fn retried(&self) -> bool {
         self.inner.retried
     }
+    /// Tracking from the re-match's motion placed the frame.
+    #[getter]
+    fn guided(&self) -> bool {
+        self.inner.guided
+    }
     /// The check rejected the frame.
     #[getter]
     fn rejected(&self) -> bool {
@@ -176,9 +187,9 @@ impl PySelfCheck {
     fn __repr__(&self) -> String {
         let c = &self.inner;
         format!(
-            "SelfCheck(weak_inliers={}, weak_ratio={}, prediction={}, first_failed={}, retried={}, rejected={})",
+            "SelfCheck(weak_inliers={}, weak_ratio={}, prediction={}, first_failed={}, retried={}, guided={}, rejected={})",
             c.weak_inliers.py_repr(), c.weak_ratio.py_repr(), c.prediction.py_repr(),
-            c.first_failed.py_repr(), c.retried.py_repr(), c.rejected.py_repr()
+            c.first_failed.py_repr(), c.retried.py_repr(), c.guided.py_repr(), c.rejected.py_repr()
         )
     }
 }

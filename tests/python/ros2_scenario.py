@@ -152,7 +152,9 @@ def main():
                     pubs["ri"].publish(image_msg(r[:-8], bs, "cam_right_optical"))
                 elif kind == "backwards":
                     pubs["li"].publish(image_msg(l, stamp - 3 * period, info_frame))
-                spin(0.5)
+                # The node reports each bad message on `status`; wait for it (a slow host would
+                # otherwise let the next pair replace this one in the node's queue of one).
+                spin(10.0, lambda: sum(s.get("status") == "bad" for _, s in statuses) > k)
         if cfg.get("reset_at") == i:
             reset.wait_for_service(timeout_sec=5.0)
             fut = reset.call_async(Trigger.Request())

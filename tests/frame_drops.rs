@@ -1,0 +1,108 @@
+//! Recordings that repeat and drop frames, on the rendered car drive's first 90° turn
+//! (drive frames 180-330; `examples/frame_drops` runs the same cases over longer stretches).
+//! A repeated pair must cost no step and leave the rest of the run bit for bit as it was; with
+//! only every third frame (3-4 m steps through the turn, the prediction missing the turn's
+//! start), almost every frame must still be `ok`, and none wrong.
+
+use std::collections::HashMap;
+use std::sync::{Mutex, OnceLock};
+
+use stereovo::synth::drives::{car_drive, Drive};
+use stereovo::{GrayImage, Params, Pose, StereoOdometry};
+
+fn drive() -> &'static Drive {
+    static D: OnceLock<Drive> = OnceLock::new();
+    D.get_or_init(|| car_drive(330))
+}
+
+/// Drive frame `i`, rendered once for all the tests.
+fn frame(i: usize) -> (GrayImage, GrayImage) {
+    static C: OnceLock<Mutex<HashMap<usize, (GrayImage, GrayImage)>>> = OnceLock::new();
+    let cache = C.get_or_init(Default::default);
+    if let Some(f) = cache.lock().unwrap().get(&i) {
+        return f.clone();
+    }
+    let f = drive().frame(i).unwrap();
+    cache.lock().unwrap().insert(i, f.clone());
+    f
+}
+
+/// Runs the drive frames `idx` in order: the odometry and each frame's estimate.
+fn run(idx: &[usize]) -> (StereoOdometry, Vec<Option<stereovo::PoseEstimate>>) {
+    let mut vo = StereoOdometry::new(&drive().rig, &Params::default()).unwrap();
+    let est = idx
+        .iter()
+        .map(|&i| {
+            let (l, r) = frame(i);
+            vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap()
+        })
+        .collect();
+    (vo, est)
+}
+
+#[test]
+fn a_repeated_pair_costs_no_step() {
+    let plain: Vec<usize> = (180..240).collect();
+    // The 20th, 40th and 60th pairs twice.
+    let repeated: Vec<usize> = plain
+        .iter()
+        .flat_map(|&i| std::iter::repeat_n(i, if (i - 180) % 20 == 19 { 2 } else { 1 }))
+        .collect();
+    let (vo_a, _) = run(&plain);
+    let (vo_b, est) = run(&repeated);
+    let mut k = 0;
+    for (n, e) in est.iter().enumerate() {
+        let Some(e) = e else { continue };
+        assert!(e.ok(), "frame {n}: {e:?}");
+        let again = n > 0 && repeated[n] == repeated[n - 1];
+        assert_eq!(e.repeated, again, "frame {n}");
+        if again {
+            assert_eq!(e.motion.to_pose().0, Pose::identity().0, "frame {n}");
+        }
+    }
+    // The other frames' poses are those of the run without the repeats, bit for bit.
+    let b = vo_b.trajectory();
+    for (n, p) in b.iter().enumerate() {
+        if n > 0 && repeated[n] == repeated[n - 1] {
+            assert_eq!(p.0, b[n - 1].0);
+            continue;
+        }
+        assert_eq!(p.0, vo_a.trajectory()[k].0, "frame {n}");
+        k += 1;
+    }
+    assert_eq!(k, plain.len());
+}
+
+#[test]
+fn every_third_frame_through_a_turn() {
+    // Measured: 49 of 49 ok (2 placed by the guided tracking), no step more than 0.8 % off.
+    // Without the guided tracking and the agreeing re-match, 15 of 79 were ok over 240 drive
+    // frames; without the step hypotheses, the second pair (no velocity yet) failed.
+    let idx: Vec<usize> = (180..330).step_by(3).collect();
+    let (_, est) = run(&idx);
+    let (mut ok, mut guided) = (0, 0);
+    let poses = &drive().poses;
+    for (n, e) in est.iter().enumerate() {
+        let Some(e) = e.as_ref().filter(|e| e.ok()) else {
+            continue;
+        };
+        ok += 1;
+        guided += e.check.guided as usize;
+        let truth = poses[idx[n - 1]].0.inverse() * poses[idx[n]].0;
+        let err = (e.motion.to_pose().0.inverse() * truth)
+            .translation
+            .vector
+            .norm();
+        let len = truth.translation.vector.norm();
+        assert!(
+            err <= 0.1 * len,
+            "frame {n}: ok but {err:.3} m off a {len:.3} m step"
+        );
+    }
+    eprintln!(
+        "{ok} of {} ok, {guided} placed by guided tracking",
+        idx.len() - 1
+    );
+    assert!(ok >= 48, "{ok} of {} ok", idx.len() - 1);
+    assert!(guided >= 1, "the turn needs the guided tracking");
+}
