@@ -518,6 +518,13 @@ def open_recording(
 def load_trajectory(path: _Path) -> npt.NDArray[np.float64]:
     """Reads a KITTI or TUM trajectory file as (N, 4, 4) poses."""
 
+def load_ground_truth(
+    path: _Path,
+) -> Tuple[npt.NDArray[np.float64], Optional[npt.NDArray[np.float64]]]:
+    """Reads a ground-truth file as `stereovo eval` does: (N, 4, 4) poses and their times (s), or
+    None for a KITTI file. EuRoC's `state_groundtruth_estimate0/data.csv` gives cam0's poses
+    through `mav0/cam0/sensor.yaml`'s `T_BS`; a TUM file its own times."""
+
 def save_trajectory(
     path: _Path,
     poses: _ArrayLike,

@@ -3,8 +3,10 @@ local pool of processes (the default) or as Ray tasks (`--ray`), into one output
 
 For each recording, `OUT/<name>/` holds `trajectory.txt` (KITTI), `trajectory.tum`
 (TUM, the recording's own times), `frames.csv` (the per-frame log), `params.toml`,
-`metrics.json` when ground truth is found (a KITTI `poses.txt` in the recording's folder,
-beside its image folders, or the manifest's `gt`) and `run.json` (parameters, version, the
+`metrics.json` and `ground_truth.txt` (the ground truth associated with the frames, in camera
+0's frame) when ground truth is found (a KITTI `poses.txt` in the recording's folder, beside
+its image folders; an ASL folder's `mav0/state_groundtruth_estimate0/data.csv`, turned into
+cam0's poses through its `T_BS`; or the manifest's `gt`: KITTI, TUM or EuRoC) and `run.json` (parameters, version, the
 source's content digest, the engine, the summary row). `OUT/summary.csv` has one row per
 recording and `OUT/report.html` a sortable table with a top view of each path (with
 `[plot]`).
@@ -238,8 +240,15 @@ def _version() -> str:
 def _find_gt(job: Job) -> Optional[Path]:
     if job.gt:
         return Path(job.gt)
-    cand = Path(job.source) / "poses.txt"
-    return cand if cand.is_file() else None
+    src = Path(job.source)
+    for cand in (
+        src / "poses.txt",
+        src / "mav0" / "state_groundtruth_estimate0" / "data.csv",
+        src / "state_groundtruth_estimate0" / "data.csv",
+    ):
+        if cand.is_file():
+            return cand
+    return None
 
 
 def _read_log(path: Path) -> List[str]:
@@ -247,15 +256,14 @@ def _read_log(path: Path) -> List[str]:
         return [row["status"] for row in csv.DictReader(f)]
 
 
-def _metrics(gt_path: Path, est: np.ndarray, times: np.ndarray) -> Dict[str, Any]:
-    """Ground truth associated with the estimate as `stereovo eval` does: a KITTI file pose by
-    pose, a TUM file by nearest time (within 10 ms)."""
-    from . import evaluate, load_trajectory
+def _metrics(gt_path: Path, est: np.ndarray, times: np.ndarray, d: Path) -> Dict[str, Any]:
+    """Ground truth associated with the estimate as `stereovo eval` does (a KITTI file pose by
+    pose; a TUM file or EuRoC's ground truth by nearest time, within 10 ms), written to
+    `d/ground_truth.txt` in camera 0's frame, and the metrics."""
+    from . import evaluate, load_ground_truth, save_trajectory
 
-    gt = load_trajectory(str(gt_path))
-    rows = [ln.split() for ln in gt_path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-    if rows and len(rows[0]) == 8:  # TUM: associate by time
-        gt_t = np.array([float(r[0]) for r in rows])
+    gt, gt_t = load_ground_truth(str(gt_path))
+    if gt_t is not None:  # timestamped: associate by time
         idx = np.clip(np.searchsorted(gt_t, times), 1, len(gt_t) - 1)
         idx = np.where(np.abs(gt_t[idx - 1] - times) <= np.abs(gt_t[idx] - times), idx - 1, idx)
         keep = np.abs(gt_t[idx] - times) <= 0.01
@@ -267,6 +275,7 @@ def _metrics(gt_path: Path, est: np.ndarray, times: np.ndarray) -> Dict[str, Any
     else:
         n = min(len(gt), len(est))
         g, e = gt[:n], est[:n]
+    save_trajectory(str(d / "ground_truth.txt"), g)
     ev = evaluate(g, e)
     return {
         "ground_truth": str(gt_path),
@@ -375,10 +384,10 @@ def _finish(j: Job, d: Path, row: Dict[str, Any]) -> None:
     save_trajectory(str(d / "trajectory.tum"), est, "tum", times.tolist())
     statuses = _read_log(d / "frames.csv")
     steps = np.linalg.norm(np.diff(est[:, :3, 3], axis=0), axis=1)
-    row.update(frames=len(est), ok_frames=sum(s == "ok" for s in statuses), path_length=round(float(steps.sum()), 6))
+    row.update(frames=len(est), ok_frames=sum(s in ("ok", "repeated") for s in statuses), path_length=round(float(steps.sum()), 6))
     gt = _find_gt(j)
     if gt is not None:
-        m = _metrics(gt, est, times)
+        m = _metrics(gt, est, times, d)
         (d / "metrics.json").write_text(json.dumps(m, indent=1))
         for k in ("final_drift_pct", "rpe_r_deg", "seg_t_pct", "seg_r_deg_per_m"):
             v = m[k]
@@ -553,14 +562,10 @@ def _plot_png(d: Path) -> Optional[str]:
         return None
     est = load_trajectory(str(est_p))
     fig, ax = plt.subplots(figsize=(3.2, 3.2), dpi=80)
-    m = d / "metrics.json"
-    if m.is_file():
-        gt_path = Path(json.loads(m.read_text())["ground_truth"])
-        try:
-            gt = load_trajectory(str(gt_path))
-            ax.plot(gt[:, 0, 3], gt[:, 2, 3], "-", color="0.6", label="ground truth")
-        except Exception:  # noqa: BLE001 - the plot is a convenience; the metrics are in the table
-            pass
+    gt_p = d / "ground_truth.txt"
+    if gt_p.is_file():
+        gt = load_trajectory(str(gt_p))
+        ax.plot(gt[:, 0, 3], gt[:, 2, 3], "-", color="0.6", label="ground truth")
     ax.plot(est[:, 0, 3], est[:, 2, 3], "-", color="tab:blue", label="stereovo")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(d.name, fontsize=9)

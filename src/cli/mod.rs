@@ -372,18 +372,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         to,
         max_diff,
     } = a;
-    // EuRoC's ground truth is a CSV of body poses; everything else is a KITTI or TUM file.
-    let is_euroc = gt.file_name().is_some_and(|f| f == "data.csv")
-        && gt
-            .parent()
-            .and_then(|p| p.file_name())
-            .is_some_and(|f| f == "state_groundtruth_estimate0");
-    let (g, gt_times) = if is_euroc {
-        let (p, t) = crate::io::recording::load_euroc_groundtruth(&gt)?;
-        (p, Some(t))
-    } else {
-        load_trajectory(&gt)?
-    };
+    let (g, gt_times) = crate::io::recording::load_groundtruth(&gt)?;
     let (e, est_times) = load_trajectory(&est)?;
     if let (Some(gt_t), Some(est_t)) = (gt_times, est_times) {
         // Both timestamped: associate by time, then re-base both on the first matched pose

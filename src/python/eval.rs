@@ -116,6 +116,23 @@ pub(super) fn load_trajectory<'py>(
     Ok(np_poses(py, &p))
 }
 
+/// (N, 4, 4) poses and, when the file has them, their times.
+type PosesTimes<'py> = (Bound<'py, PyArray3<f64>>, Option<Bound<'py, PyArray1<f64>>>);
+
+/// Reads a ground-truth file as `stereovo eval` does: (N, 4, 4) poses and their times (s), or
+/// None for a KITTI file. EuRoC's `state_groundtruth_estimate0/data.csv` gives cam0's poses
+/// through `mav0/cam0/sensor.yaml`'s `T_BS`; a TUM file its own times.
+#[pyfunction]
+pub(super) fn load_ground_truth<'py>(
+    py: Python<'py>,
+    path: std::path::PathBuf,
+) -> PyResult<PosesTimes<'py>> {
+    let (p, t) = py
+        .detach(|| crate::io::recording::load_groundtruth(&path))
+        .py()?;
+    Ok((np_poses(py, &p), t.map(|t| t.into_pyarray(py))))
+}
+
 /// Writes (N, 4, 4) poses as a KITTI (12 numbers a line) or TUM (`t tx ty tz qx qy qz qw`)
 /// trajectory file; TUM timestamps (s) default to the frame index.
 #[pyfunction]

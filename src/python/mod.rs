@@ -82,6 +82,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(load_trajectory, m)?)?;
+    m.add_function(wrap_pyfunction!(load_ground_truth, m)?)?;
     m.add_function(wrap_pyfunction!(save_trajectory, m)?)?;
     m.add_function(wrap_pyfunction!(load_image, m)?)?;
     m.add_function(wrap_pyfunction!(open_recording, m)?)?;

@@ -162,6 +162,55 @@ source = "{fleet / 'street-*'}"
     assert (out / "b-csv" / "trajectory.txt").read_bytes() == ref.read_bytes()
 
 
+def _quat_wxyz(r):
+    """Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method)."""
+    t = np.trace(r)
+    if t > 0:
+        w = np.sqrt(1.0 + t) / 2
+        return np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
+    i = int(np.argmax(np.diag(r)))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    q = np.empty(4)
+    q[1 + i] = np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k]) / 2
+    q[0] = (r[k, j] - r[j, k]) / (4 * q[1 + i])
+    q[1 + j] = (r[j, i] + r[i, j]) / (4 * q[1 + i])
+    q[1 + k] = (r[k, i] + r[i, k]) / (4 * q[1 + i])
+    return q
+
+
+def test_an_asl_folders_own_ground_truth_is_found_and_associated_by_time(tmp_path):
+    from test_recording import T0, write_asl
+
+    n = 6
+    seq = sv.synth.car(n)
+    src = tmp_path / "euroc-like"
+    write_asl(src, seq, drop_right=None)
+    # EuRoC's ground truth: the body (here cam0, T_BS = I) in a z-up world, at 200 Hz from
+    # before the first image to after the last, interpolated between the frames' poses.
+    w_0 = np.array([[0.0, 0.0, 1.0, 3.0], [-1.0, 0.0, 0.0, -2.0], [0.0, -1.0, 0.0, 1.5], [0.0, 0.0, 0.0, 1.0]])
+    gt_dir = src / "mav0" / "state_groundtruth_estimate0"
+    gt_dir.mkdir()
+    lines = ["#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []"]
+    poses = np.asarray(seq.poses)
+    for k in range(-4, 10 * (n - 1) + 5):
+        i = min(max(k, 0), 10 * (n - 1)) // 10
+        t = T0 + 5_000_000 * k
+        p = w_0 @ poses[i]
+        q = _quat_wxyz(p[:3, :3])
+        lines.append(f"{t}," + ",".join(repr(float(v)) for v in (*p[:3, 3], *q)))
+    (gt_dir / "data.csv").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    rows = batch.run([str(src)], out=out)
+    r = rows[0]
+    assert r["status"] == "ok" and int(r["frames"]) == n, r
+    m = json.loads((out / "euroc-like" / "metrics.json").read_text())
+    assert m["ground_truth"].endswith("data.csv") and m["frames"] == n
+    # Re-based on the first frame, the ground truth is the rendered poses again.
+    g = sv.load_trajectory(str(out / "euroc-like" / "ground_truth.txt"))
+    np.testing.assert_allclose(g, poses, atol=1e-9)
+    assert m["final_drift_pct"] < 0.5, m
+
+
 def test_compare_prints_the_change_in_drift(fleet, tmp_path, capsys):
     a, b = tmp_path / "a", tmp_path / "b"
     pf = tmp_path / "window.toml"

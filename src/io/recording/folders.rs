@@ -63,6 +63,24 @@ pub(super) fn folder_recording(
     Opened::files(kind, rig, pairs, Vec::new())
 }
 
+/// A ground-truth file as `stereovo eval` reads it: EuRoC's
+/// `state_groundtruth_estimate0/data.csv` ([`load_euroc_groundtruth`]: cam0's poses and their
+/// times), else a KITTI (no times) or TUM trajectory file.
+pub fn load_groundtruth(
+    path: &Path,
+) -> Result<(Vec<crate::geometry::pose::Pose>, Option<Vec<f64>>)> {
+    let euroc = path.file_name().is_some_and(|f| f == "data.csv")
+        && path
+            .parent()
+            .and_then(|p| p.file_name())
+            .is_some_and(|f| f == "state_groundtruth_estimate0");
+    if euroc {
+        let (p, t) = load_euroc_groundtruth(path)?;
+        return Ok((p, Some(t)));
+    }
+    crate::io::trajectory::load_trajectory(path)
+}
+
 /// EuRoC's ground truth, `mav0/state_groundtruth_estimate0/data.csv` (`timestamp [ns],
 /// p_RS_R x y z [m], q_RS w x y z, ...`: the body in the world), as poses of cam0 in the world
 /// through its `T_BS` (`mav0/cam0/sensor.yaml` beside it): T_W_cam0 = T_W_B · T_BS. Returns

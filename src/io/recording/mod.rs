@@ -35,7 +35,7 @@ use crate::geometry::camera::StereoRig;
 #[cfg(feature = "bags")]
 use folders::pair_by_time;
 use folders::{folder_recording, open_asl, open_kitti, open_kitti_raw};
-pub use folders::{list_images, load_euroc_groundtruth, read_times};
+pub use folders::{list_images, load_euroc_groundtruth, load_groundtruth, read_times};
 
 /// Where one image of a recording is.
 #[derive(Debug, Clone, PartialEq, Eq)]
