@@ -65,7 +65,7 @@ rm -rf target/sdist
 "$VENV/bin/maturin" sdist --out target/sdist 2>&1 | tail -1
 SDIST="$(ls target/sdist/*.tar.gz)"
 tar tzf "$SDIST" > target/sdist/contents.txt
-for f in Cargo.toml Cargo.lock pyproject.toml README.md src/lib.rs src/python/mod.rs python/stereovo_rs/__init__.py python/stereovo_rs/_stereovo_rs.pyi; do
+for f in Cargo.toml Cargo.lock pyproject.toml README.md LICENSE-MIT LICENSE-APACHE src/lib.rs src/python/mod.rs python/stereovo_rs/__init__.py python/stereovo_rs/_stereovo_rs.pyi; do
   grep -q "/$f\$" target/sdist/contents.txt || { echo "sdist lacks $f"; exit 1; }
 done
 if grep -qE '/tests/|\.png$|/shared/' target/sdist/contents.txt; then echo "sdist carries test files or data"; exit 1; fi
@@ -82,6 +82,9 @@ cargo package --no-verify --allow-dirty --quiet 2>&1
 PKG="target/package/stereovo-$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)"
 rm -rf "$PKG" && tar xzf "$PKG.crate" -C target/package
 echo "crate: $PKG.crate, $(tar tzf "$PKG.crate" | wc -l) files, $(du -k "$PKG.crate" | cut -f1) kB"
+for f in LICENSE-MIT LICENSE-APACHE; do
+  tar tzf "$PKG.crate" | grep -q "/$f\$" || { echo "the crate lacks $f"; exit 1; }
+done
 CARGO_TARGET_DIR="$PWD/target" cargo build --release --quiet --manifest-path "$PKG/Cargo.toml" 2>&1
 CARGO_TARGET_DIR="$PWD/target" cargo build --release --quiet --lib --no-default-features --manifest-path "$PKG/Cargo.toml" 2>&1
 echo "the packaged crate builds (default features and none)"
