@@ -197,8 +197,9 @@ fn bench_rectify(c: &mut Criterion) {
     });
 }
 
-/// `StereoOdometry::process` per frame over a sequence, one thread and all: the sequence is
-/// replayed, the odometry reset at each start.
+/// `StereoOdometry::process` per frame over a sequence, one thread and all, frame to frame
+/// and with the sliding window (6 keyframes; its time per frame is the mean over keyframes
+/// and the frames between): the sequence is replayed, the odometry reset at each start.
 fn bench_sequence(
     c: &mut Criterion,
     group: &str,
@@ -206,9 +207,15 @@ fn bench_sequence(
     frames: &[(GrayImage, GrayImage)],
 ) {
     let mut g = c.benchmark_group(group);
-    for (name, threads) in [("threads_1", 1), ("threads_all", 0)] {
+    for (name, threads, window) in [
+        ("threads_1", 1, 0),
+        ("threads_all", 0, 0),
+        ("window_threads_1", 1, 6),
+        ("window_threads_all", 0, 6),
+    ] {
         let mut params = Params::default();
         params.threads = threads;
+        params.window.size = window;
         let mut vo = StereoOdometry::new(rig, &params).unwrap();
         let mut i = 0;
         g.bench_function(name, |b| {
