@@ -10,16 +10,13 @@
 
 use stereovo::io::eval::evaluate;
 use stereovo::synth::drives::car_drive;
-use stereovo::{GrayImage, Params, Pose, StereoOdometry};
+use stereovo::{Params, Pose, StereoOdometry};
+
+mod common;
 
 fn main() -> stereovo::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let value = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
+    let value = |name: &str| common::flag(&args, name);
     let mode = args.first().cloned().unwrap_or("none".into());
     let k: usize = args
         .get(1)
@@ -62,20 +59,7 @@ fn main() -> stereovo::Result<()> {
     }
     let mut vo = StereoOdometry::new(&drive.rig, &p)?;
     let cache = value("--cache");
-    let load = |i: usize| -> stereovo::Result<Option<(GrayImage, GrayImage)>> {
-        use stereovo::base::image::load_gray;
-        if let Some(dir) = &cache {
-            let d = std::path::Path::new(dir);
-            let (lp, rp) = (
-                d.join(format!("car_l{i:06}.png")),
-                d.join(format!("car_r{i:06}.png")),
-            );
-            if lp.exists() && rp.exists() {
-                return Ok(Some((load_gray(&lp)?, load_gray(&rp)?)));
-            }
-        }
-        Ok(drive.frame(i))
-    };
+    let load = |i: usize| common::drive_frame(&drive, "car", cache.as_deref(), i);
     let (mut gt, mut steps) = (Vec::new(), Vec::new());
     let mut statuses = std::collections::BTreeMap::<String, usize>::new();
     let (mut ok, mut wrong) = (0usize, 0usize);

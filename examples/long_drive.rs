@@ -12,6 +12,8 @@
 
 use std::time::Instant;
 
+mod common;
+
 use stereovo::io::eval::{evaluate, segment_errors, Evaluation};
 use stereovo::synth::drives::{car_drive, rover_drive, Drive};
 use stereovo::{Params, Pose, StereoOdometry};
@@ -38,12 +40,7 @@ struct Run {
 
 fn main() -> stereovo::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let value = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
+    let value = |name: &str| common::flag(&args, name);
     let which = args
         .first()
         .filter(|a| !a.starts_with("--"))
@@ -125,27 +122,7 @@ fn main() -> stereovo::Result<()> {
         });
     }
     let cache = value("--cache");
-    let load = |i: usize| -> stereovo::Result<Option<(stereovo::GrayImage, stereovo::GrayImage)>> {
-        use stereovo::base::image::{load_gray, save_gray};
-        let Some(dir) = &cache else {
-            return Ok(drive.frame(i));
-        };
-        let d = std::path::Path::new(dir);
-        let (lp, rp) = (
-            d.join(format!("{which}_l{i:06}.png")),
-            d.join(format!("{which}_r{i:06}.png")),
-        );
-        if lp.exists() && rp.exists() {
-            return Ok(Some((load_gray(&lp)?, load_gray(&rp)?)));
-        }
-        let Some((l, r)) = drive.frame(i) else {
-            return Ok(None);
-        };
-        std::fs::create_dir_all(d).map_err(|e| stereovo::Error::InvalidInput(e.to_string()))?;
-        save_gray(&l, &lp)?;
-        save_gray(&r, &rp)?;
-        Ok(Some((l, r)))
-    };
+    let load = |i: usize| common::drive_frame(&drive, &which, cache.as_deref(), i);
     let mut gt = Vec::new();
     for i in (0..drive.len()).step_by(every) {
         let Some((l, r)) = load(i)? else { break };

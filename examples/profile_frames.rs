@@ -13,6 +13,8 @@ use std::time::Instant;
 use stereovo::base::image::load_gray;
 use stereovo::{io::calib::load_rig, GrayImage, Params, StereoOdometry, StereoRig};
 
+mod common;
+
 fn frames(name: &str, n: usize) -> stereovo::Result<(StereoRig, Vec<(GrayImage, GrayImage)>)> {
     let dir = std::path::Path::new(name);
     if name == "kitti" || dir.join("rig.toml").exists() {
@@ -55,12 +57,7 @@ fn frames(name: &str, n: usize) -> stereovo::Result<(StereoRig, Vec<(GrayImage, 
 
 fn main() -> stereovo::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let value = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .and_then(|v| v.parse::<usize>().ok())
-    };
+    let value = |name: &str| common::parsed::<usize>(&args, name);
     let name = args.first().map_or("paper", String::as_str);
     let (rig, pairs) = frames(name, value("--frames").unwrap_or(12))?;
     if let Some(i) = args.iter().position(|a| a == "--save") {
