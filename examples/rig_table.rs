@@ -5,13 +5,16 @@
 //! frame, how often each check fired, and the median time per frame.
 //!
 //! `cargo run --release --example rig_table [-- paper car handheld wide demo] [--threads N]
-//! [--save DIR]` (`--save` writes each rig's first and last left image). The KITTI ranges'
+//! [--save DIR] [--window N [--edge-weight W]]` (`--save` writes each rig's first and last left
+//! image; `--window` adds a row of the defaults with the sliding window on). The KITTI ranges'
 //! values can be changed for experiments with `OLD_MAX_DISPARITY`, `OLD_SEARCH_RADIUS`,
 //! `OLD_SEARCH_RADIUS_PREDICTED` and `OLD_BUCKET`.
 
 use stereovo::synth::scenarios::{self, score};
 use stereovo::synth::SyntheticSequence;
 use stereovo::Params;
+
+mod common;
 
 fn kitti_ranges() -> Params {
     let env = |k: &str, d: usize| {
@@ -58,11 +61,7 @@ fn row(name: &str, label: &str, seq: &SyntheticSequence, params: &Params) {
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let value = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-    };
+    let value = |name: &str| common::flag(&args, name);
     let threads = value("--threads").and_then(|v| v.parse().ok()).unwrap_or(1);
     let all = ["paper", "car", "handheld", "wide", "demo"];
     let wanted: Vec<&str> = args
@@ -87,7 +86,7 @@ fn main() {
         };
         if let Some(dir) = value("--save") {
             for (k, img) in [(0, &seq.left[0]), (1, &seq.left[seq.left.len() - 1])] {
-                let path = std::path::Path::new(dir).join(format!("{name}_{k}.png"));
+                let path = std::path::Path::new(&dir).join(format!("{name}_{k}.png"));
                 if let Err(e) = stereovo::base::image::save_gray(img, &path) {
                     eprintln!("{e}");
                 }
@@ -98,6 +97,15 @@ fn main() {
         let mut kitti = kitti_ranges();
         kitti.threads = threads;
         row(name, "defaults", &seq, &new);
+        if let Some(size) = common::parsed::<usize>(&args, "--window") {
+            let mut w = new;
+            w.window.size = size;
+            if let Some(e) = common::parsed::<f64>(&args, "--edge-weight") {
+                w.window.edge_weight = e;
+            }
+            let label = format!("window {size}, edges x{}", w.window.edge_weight);
+            row(name, &label, &seq, &w);
+        }
         // What the self-check costs (and changes) on the same rig.
         let mut unchecked = new;
         unchecked.check.enabled = false;

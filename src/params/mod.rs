@@ -210,8 +210,9 @@ pub struct WindowParams {
     /// `docs/accuracy.md`).
     pub odometry_edges: bool,
     /// The odometry edges' weight: how much less the chain's covariance is trusted than it
-    /// says, its errors being correlated from frame to frame. 0.03 measured best on the
-    /// rendered car drive (segments 100-800 m 0.447 %, 20 m 0.188 %; at 1: 0.561 %, 0.146 %).
+    /// says, its errors being correlated from frame to frame. On the rendered car drive 0.03
+    /// gives segments of 100-800 m 0.138 % and of 10-40 m 0.139 %; 1 gives 0.232 % and 0.096 %
+    /// (frame to frame: 0.444 %, 0.100 %; `docs/accuracy.md`).
     pub edge_weight: f64,
     /// A landmark seen again in a new keyframe is kept only within this reprojection error
     /// of where the window predicts it (px).
