@@ -74,6 +74,32 @@ fn a_repeated_pair_costs_no_step() {
 }
 
 #[test]
+fn bad_input_repeated_is_an_error_each_time() {
+    let mut vo = StereoOdometry::new(&drive().rig, &Params::default()).unwrap();
+    for i in [180, 181] {
+        let (l, r) = frame(i);
+        vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap();
+    }
+    let (l, r) = frame(182);
+    let (w, h) = (l.width(), l.height() - 8);
+    let (lc, rc) = (&l.as_slice()[..w * h], &r.as_slice()[..w * h]);
+    for _ in 0..2 {
+        let e = vo.process(
+            &stereovo::ImageView::new(lc, w, h).unwrap(),
+            &stereovo::ImageView::new(rc, w, h).unwrap(),
+        );
+        assert!(e.is_err(), "{e:?}");
+    }
+    // The pair before the bad ones, again: measured, not taken for a repeat of it.
+    let (l, r) = frame(181);
+    let e = vo
+        .process(&l.view().unwrap(), &r.view().unwrap())
+        .unwrap()
+        .unwrap();
+    assert!(!e.repeated, "the bad pairs came between: {e:?}");
+}
+
+#[test]
 fn every_third_frame_through_a_turn() {
     // Measured: 49 of 49 ok (2 placed by the guided tracking), no step more than 0.8 % off.
     // Without the guided tracking and the agreeing re-match, 15 of 79 were ok over 240 drive

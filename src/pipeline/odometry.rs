@@ -132,8 +132,24 @@ impl StereoOdometry {
         {
             return self.repeat().map(Some);
         }
-        left.copy_into(&mut self.last_pair.0);
-        right.copy_into(&mut self.last_pair.1);
+        let out = self.measure(left, right);
+        // Only a pair that was measured can be repeated: bad input stays an error each time.
+        match &out {
+            Ok(_) => {
+                left.copy_into(&mut self.last_pair.0);
+                right.copy_into(&mut self.last_pair.1);
+            }
+            Err(_) => self.last_pair = Default::default(),
+        }
+        out
+    }
+
+    /// [`StereoOdometry::process`] of a pair that is not a repeat.
+    fn measure(
+        &mut self,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+    ) -> Result<Option<PoseEstimate>> {
         // Helpers parked since the last frame get up during the size checks and copies.
         self.frontend.wake();
         let mut cur = std::mem::take(&mut self.spare);
