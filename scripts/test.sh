@@ -81,9 +81,11 @@ python3 -m venv "$SVENV"
 cargo package --no-verify --allow-dirty --quiet 2>&1
 PKG="target/package/stereovo-$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)"
 rm -rf "$PKG" && tar xzf "$PKG.crate" -C target/package
-echo "crate: $PKG.crate, $(tar tzf "$PKG.crate" | wc -l) files, $(du -k "$PKG.crate" | cut -f1) kB"
+# The list in a file: `tar | grep -q` would end tar early, and pipefail would call that a miss.
+tar tzf "$PKG.crate" > "$PKG.contents.txt"
+echo "crate: $PKG.crate, $(wc -l < "$PKG.contents.txt") files, $(du -k "$PKG.crate" | cut -f1) kB"
 for f in LICENSE-MIT LICENSE-APACHE; do
-  tar tzf "$PKG.crate" | grep -q "/$f\$" || { echo "the crate lacks $f"; exit 1; }
+  grep -q "/$f\$" "$PKG.contents.txt" || { echo "the crate lacks $f"; exit 1; }
 done
 CARGO_TARGET_DIR="$PWD/target" cargo build --release --quiet --manifest-path "$PKG/Cargo.toml" 2>&1
 CARGO_TARGET_DIR="$PWD/target" cargo build --release --quiet --lib --no-default-features --manifest-path "$PKG/Cargo.toml" 2>&1
