@@ -130,25 +130,34 @@ pub fn patch_descriptor(
     let side = 2 * r + 1;
     debug_assert_eq!(out.len(), side * side);
     let mut k = 0;
-    let mut sum = 0.0f32;
     for yy in y - r..=y + r {
         for &v in &img.row(yy)[x - r..=x + r] {
             out[k] = v as f32;
-            sum += v as f32;
             k += 1;
         }
     }
+    normalise_descriptor(out)
+}
+
+/// Makes a patch of grey levels zero-mean and unit-norm in place, as [`patch_descriptor`]
+/// does; false (and `patch` left partly normalised) if it is flat: std below 2 grey levels.
+pub fn normalise_descriptor(patch: &mut [f32]) -> bool {
+    let k = patch.len();
+    let mut sum = 0.0f32;
+    for v in patch.iter() {
+        sum += *v;
+    }
     let mean = sum / k as f32;
     let mut nn = 0.0f32;
-    for v in out.iter_mut() {
+    for v in patch.iter_mut() {
         *v -= mean;
         nn += *v * *v;
     }
     if nn < 4.0 * k as f32 {
-        return false; // std below 2 grey levels: textureless
+        return false; // textureless
     }
     let inv = 1.0 / nn.sqrt();
-    out.iter_mut().for_each(|v| *v *= inv);
+    patch.iter_mut().for_each(|v| *v *= inv);
     true
 }
 

@@ -13,7 +13,9 @@ use crate::base::image::{sample_scaled_patch, GrayImage, ImageView};
 use crate::base::par::Workers;
 use crate::features::harris::Buckets;
 use crate::features::lk::{LkParams, LkRefiner};
-use crate::features::temporal::{match_descriptors_in, GridIndex, TemporalParams};
+use crate::features::temporal::{
+    match_descriptors_in, normalise_descriptor, GridIndex, TemporalParams,
+};
 use crate::geometry::triangulate::{project_stereo, triangulate};
 use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 
@@ -173,20 +175,6 @@ impl TrackCtx<'_> {
             }
         }
         out
-    }
-}
-
-/// `patch` as a descriptor: zero mean, unit norm, into `out` (left as it is when the patch
-/// has no texture).
-fn normalise_patch(patch: &[f32], out: &mut [f32]) {
-    let mean = patch.iter().sum::<f32>() / patch.len().max(1) as f32;
-    let nn: f32 = patch.iter().map(|v| (v - mean) * (v - mean)).sum();
-    if nn <= 0.0 || patch.len() != out.len() {
-        return;
-    }
-    let inv = 1.0 / nn.sqrt();
-    for (o, v) in out.iter_mut().zip(patch) {
-        *o = (v - mean) * inv;
     }
 }
 
@@ -392,16 +380,14 @@ impl Track {
                 continue;
             }
             let grow = (f.p.z / z).clamp(0.5, 2.0) as f32;
-            // Offsets in the current image are `grow` times those in the reference.
-            if sample_scaled_patch(
-                &left,
-                f.obs.u as f32,
-                f.obs.v as f32,
-                r,
-                1.0 / grow,
-                &mut patch,
-            ) {
-                normalise_patch(&patch, d);
+            // Offsets in the current image are `grow` times those in the reference; a patch
+            // that leaves the image or is flat keeps the stored descriptor.
+            let (u, v) = (f.obs.u as f32, f.obs.v as f32);
+            if sample_scaled_patch(&left, u, v, r, 1.0 / grow, &mut patch)
+                && patch.len() == d.len()
+                && normalise_descriptor(&mut patch)
+            {
+                d.copy_from_slice(&patch);
             }
         }
         let radius = self.params.search_radius;
