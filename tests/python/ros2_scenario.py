@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -132,6 +133,13 @@ def main():
             li_msg.k = [v * (1.01 if k == 0 else 1.0) for k, v in enumerate(li_msg.k)]
         pubs["lc"].publish(li_msg)
         pubs["rc"].publish(ri_msg)
+        if cfg.get("info_change_at") == i:
+            # The changed CameraInfo must reach the node before this frame's images. A sample
+            # lost on the way (1.4 MB images overflow the receive buffer) is only sent again
+            # after the writer's next heartbeat, seconds later, and a reliable reader delivers
+            # in order; so wait until the node has acknowledged every CameraInfo sent.
+            for p in (pubs["lc"], pubs["rc"]):
+                p.wait_for_all_acked(Duration(seconds=10.0))
         spin(0.02 if i == 0 else 0.0)
         pubs["li"].publish(image_msg(l, stamp, info_frame))
         pubs["ri"].publish(image_msg(r, stamp, "cam_right_optical"))

@@ -157,5 +157,9 @@ def test_reset_restarts_from_identity(tmp_path):
 
 def test_a_changed_camera_info_reinitialises(tmp_path):
     rep = run_scenario(tmp_path, n=8, info_change_at=4)
-    assert "the CameraInfo changed" in rep["log"], rep["log"]
-    assert len(rep["odom"]) == 8
+    frames = [s.get("frame") for s in rep["statuses"]]
+    assert "the CameraInfo changed" in rep["log"], (frames, rep["log"])
+    assert len(rep["odom"]) == 8, (frames, rep["log"])
+    # The new estimator starts from the pair sent with the new CameraInfo (or, if the executor
+    # ran that pair's image callbacks first, the next one), continuing from the last pose.
+    assert frames[:4] == [0, 1, 2, 3] and 0 in frames[4:6], frames
