@@ -7,8 +7,8 @@
 
 use numpy::ndarray::{Array2, Array3};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
-    PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyReadonlyArray2,
+    PyReadonlyArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::create_exception;
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
@@ -104,6 +104,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_submodule(&st)?;
     let ros = PyModule::new(py, "_ros")?;
     ros.add_class::<ros::PyStampPairer>()?;
+    ros.add_class::<ros::PyOdomFrame>()?;
     ros.add_function(wrap_pyfunction!(ros::decode_image, &ros)?)?;
     ros.add_function(wrap_pyfunction!(ros::header_stamp, &ros)?)?;
     ros.add_function(wrap_pyfunction!(ros::camera_info_size, &ros)?)?;

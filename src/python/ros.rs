@@ -6,6 +6,7 @@
 use std::sync::Mutex;
 
 use super::*;
+use crate::io::odom;
 use crate::io::recording::live;
 
 /// `(stamp ns, image)` of a `sensor_msgs/Image` (or, with `compressed`, a
@@ -108,5 +109,111 @@ impl PyStampPairer {
         self.inner
             .lock()
             .map_err(|_| pyo3::exceptions::PyRuntimeError::new_err("pairer poisoned"))
+    }
+}
+
+/// A `rows x cols` float64 array as a matrix, or an error naming `name`.
+fn fixed_mat<const R: usize, const C: usize>(
+    a: &PyReadonlyArray2<'_, f64>,
+    name: &str,
+) -> PyResult<nalgebra::SMatrix<f64, R, C>> {
+    let v = a.as_array();
+    if v.shape() != [R, C] {
+        return Err(PyValueError::new_err(format!(
+            "{name} must be {R}x{C}, got shape {:?}",
+            v.shape()
+        )));
+    }
+    Ok(nalgebra::SMatrix::from_fn(|i, j| v[(i, j)]))
+}
+
+fn pose_arg(a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<nalgebra::Isometry3<f64>> {
+    crate::geometry::pose::iso_from_matrix4(&fixed_mat::<4, 4>(a, name)?, name).py()
+}
+
+type TwistTuple<'py> = ([f64; 3], [f64; 3], Bound<'py, PyArray1<f64>>);
+type OdomTuple<'py> = (
+    [f64; 3],
+    [f64; 4],
+    Bound<'py, PyArray1<f64>>,
+    Option<TwistTuple<'py>>,
+);
+
+/// The numbers of the node's `nav_msgs/Odometry` (`io::odom`) for a sensor mounted at
+/// `base_to_sensor` (4x4 `T_base_sensor`).
+#[pyclass(name = "OdomFrame", module = "stereovo_rs", frozen)]
+pub(super) struct PyOdomFrame {
+    inner: odom::BaseFrame,
+}
+
+#[pymethods]
+impl PyOdomFrame {
+    #[new]
+    fn new(base_to_sensor: PyReadonlyArray2<'_, f64>) -> PyResult<Self> {
+        Ok(Self {
+            inner: odom::BaseFrame::new(pose_arg(&base_to_sensor, "base_to_sensor")?),
+        })
+    }
+
+    /// `(position, orientation xyzw, pose covariance (36,), twist)` of the base for the
+    /// sensor pose `t_sensor` with covariance `cov`; `twist` is `(linear, angular,
+    /// covariance (36,))` of `step = (T_ref_cur, its covariance, dt s)` when dt > 0, else None.
+    #[pyo3(signature = (t_sensor, cov, step = None))]
+    fn fields<'py>(
+        &self,
+        py: Python<'py>,
+        t_sensor: PyReadonlyArray2<'_, f64>,
+        cov: PyReadonlyArray2<'_, f64>,
+        step: Option<(PyReadonlyArray2<'_, f64>, PyReadonlyArray2<'_, f64>, f64)>,
+    ) -> PyResult<OdomTuple<'py>> {
+        let t = pose_arg(&t_sensor, "t_sensor")?;
+        let c = fixed_mat::<6, 6>(&cov, "cov")?;
+        let step = match &step {
+            Some((m, sc, dt)) => Some((
+                pose_arg(m, "step motion")?,
+                fixed_mat::<6, 6>(sc, "step covariance")?,
+                *dt,
+            )),
+            None => None,
+        };
+        let f = self.inner.odometry(
+            &t,
+            &c,
+            step.as_ref().map(|(m, sc, dt)| odom::Step {
+                motion: m,
+                covariance: sc,
+                dt: *dt,
+            }),
+        );
+        let twist = f.twist.map(|tw| {
+            (
+                tw.linear,
+                tw.angular,
+                tw.covariance.to_vec().into_pyarray(py),
+            )
+        });
+        Ok((
+            f.position,
+            f.orientation_xyzw,
+            f.pose_covariance.to_vec().into_pyarray(py),
+            twist,
+        ))
+    }
+
+    /// The covariance of a frame measured against a reference (`rel` = 4x4 `T_ref_cur`):
+    /// `Ad(rel⁻¹) cov_ref Ad(rel⁻¹)ᵀ + cov_meas`.
+    fn chain<'py>(
+        &self,
+        py: Python<'py>,
+        rel: PyReadonlyArray2<'_, f64>,
+        cov_ref: PyReadonlyArray2<'_, f64>,
+        cov_meas: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let c = odom::chain_covariance(
+            &pose_arg(&rel, "rel")?,
+            &fixed_mat::<6, 6>(&cov_ref, "cov_ref")?,
+            &fixed_mat::<6, 6>(&cov_meas, "cov_meas")?,
+        );
+        Ok(Array2::from_shape_fn((6, 6), |(i, j)| c[(i, j)]).into_pyarray(py))
     }
 }

@@ -1,0 +1,201 @@
+//! The numbers of an odometry message (`nav_msgs/Odometry`, REP 105) from the sensor's poses:
+//! the pose of the robot's base in the odometry frame, its covariance, and the twist of the
+//! last measured step with its covariance, all moved from the sensor's frame into the base's
+//! by the adjoint of the fixed base-to-sensor transform. Covariances are of the left
+//! perturbation ξ = (v, ω) ([`crate::geometry::pose::adjoint`]); chaining one measurement onto
+//! its reference's covariance follows Barfoot & Furgale, "Associating uncertainty with
+//! three-dimensional poses" (2014), first order: Σ_i = Ad(T_ref_i⁻¹) Σ_ref Ad(T_ref_i⁻¹)ᵀ + Σ_meas.
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, Rotation3};
+
+use crate::geometry::pose::{adjoint, quaternion_wxyz};
+
+/// A measured step for the twist: `T_ref_cur` of the sensor, its covariance, and the time
+/// between the two frames (s).
+#[derive(Debug, Clone, Copy)]
+pub struct Step<'a> {
+    /// The sensor's motion, `T_ref_cur`.
+    pub motion: &'a Isometry3<f64>,
+    /// Its covariance (ξ = (v, ω)).
+    pub covariance: &'a Matrix6<f64>,
+    /// Seconds between the frames.
+    pub dt: f64,
+}
+
+/// The twist of a step in the base's frame: velocities and their covariance.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Twist {
+    /// Linear velocity (units a second).
+    pub linear: [f64; 3],
+    /// Angular velocity (rad/s), the step's rotation vector over its time.
+    pub angular: [f64; 3],
+    /// 6x6 row-major covariance of (linear, angular).
+    pub covariance: [f64; 36],
+}
+
+/// What an odometry message carries, in the base's frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OdomFields {
+    /// The base's position in the odometry frame.
+    pub position: [f64; 3],
+    /// Its orientation, (x, y, z, w) with w ≥ 0.
+    pub orientation_xyzw: [f64; 4],
+    /// 6x6 row-major covariance of the pose, in the odometry frame's axes (REP 105).
+    pub pose_covariance: [f64; 36],
+    /// The twist, when a step with a positive time was given.
+    pub twist: Option<Twist>,
+}
+
+/// Where the sensor sits on the robot: `T_base_sensor`, and its adjoint.
+#[derive(Debug, Clone, Copy)]
+pub struct BaseFrame {
+    t_base_sensor: Isometry3<f64>,
+    ad: Matrix6<f64>,
+}
+
+impl BaseFrame {
+    /// The base frame of a sensor mounted at `t_base_sensor`.
+    pub fn new(t_base_sensor: Isometry3<f64>) -> Self {
+        Self {
+            t_base_sensor,
+            ad: adjoint(&t_base_sensor),
+        }
+    }
+
+    /// A sensor pose `T_odom_sensor` (the sensor's first pose is the odometry origin) as the
+    /// base's pose, `T_bs T_s T_bs⁻¹`.
+    pub fn base_pose(&self, t_sensor: &Isometry3<f64>) -> Isometry3<f64> {
+        self.t_base_sensor * t_sensor * self.t_base_sensor.inverse()
+    }
+
+    /// The message's numbers for the sensor pose `t_sensor` with covariance `cov` (of the
+    /// sensor's pose in its own first frame), and the twist of `step` when given.
+    pub fn odometry(
+        &self,
+        t_sensor: &Isometry3<f64>,
+        cov: &Matrix6<f64>,
+        step: Option<Step<'_>>,
+    ) -> OdomFields {
+        let t_b = self.base_pose(t_sensor);
+        let rb = t_b.rotation.to_rotation_matrix().into_inner();
+        // The base's left perturbation, then rotated into the odometry frame's axes.
+        let mut rot = Matrix6::zeros();
+        rot.fixed_view_mut::<3, 3>(0, 0).copy_from(&rb);
+        rot.fixed_view_mut::<3, 3>(3, 3).copy_from(&rb);
+        let c = rot * (self.ad * cov * self.ad.transpose()) * rot.transpose();
+        let [w, x, y, z] = quaternion_wxyz(&rb);
+        let t = t_b.translation.vector;
+        OdomFields {
+            position: [t.x, t.y, t.z],
+            orientation_xyzw: [x, y, z, w],
+            pose_covariance: symmetric_row_major(&c),
+            twist: step.filter(|s| s.dt > 0.0).map(|s| self.twist(&s)),
+        }
+    }
+
+    fn twist(&self, s: &Step<'_>) -> Twist {
+        let rel_b = self.base_pose(s.motion);
+        let lin = rel_b.translation.vector / s.dt;
+        let r: Matrix3<f64> = rel_b.rotation.to_rotation_matrix().into_inner();
+        let ang = Rotation3::from_matrix_unchecked(r).scaled_axis() / s.dt;
+        let c = self.ad * s.covariance * self.ad.transpose() / (s.dt * s.dt);
+        Twist {
+            linear: [lin.x, lin.y, lin.z],
+            angular: [ang.x, ang.y, ang.z],
+            covariance: symmetric_row_major(&c),
+        }
+    }
+}
+
+/// The covariance of a frame measured against a reference: `rel` is `T_ref_cur`, `cov_ref`
+/// the reference's covariance, `cov_meas` the measurement's.
+pub fn chain_covariance(
+    rel: &Isometry3<f64>,
+    cov_ref: &Matrix6<f64>,
+    cov_meas: &Matrix6<f64>,
+) -> Matrix6<f64> {
+    let a = adjoint(&rel.inverse());
+    a * cov_ref * a.transpose() + cov_meas
+}
+
+/// (m + mᵀ) / 2, row-major.
+fn symmetric_row_major(m: &Matrix6<f64>) -> [f64; 36] {
+    let mut out = [0.0; 36];
+    for i in 0..6 {
+        for j in 0..6 {
+            out[6 * i + j] = 0.5 * (m[(i, j)] + m[(j, i)]);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::pose::{iso_from_rt, so3_exp};
+    use nalgebra::Vector3;
+
+    fn iso(t: [f64; 3], w: [f64; 3]) -> Isometry3<f64> {
+        iso_from_rt(&so3_exp(&Vector3::from(w)), &Vector3::from(t))
+    }
+
+    /// A camera looking forward (z) on a robot whose x is forward: REP 103's optical mount.
+    fn optical() -> Isometry3<f64> {
+        let r = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+        iso_from_rt(&r, &Vector3::new(0.3, 0.0, 1.2))
+    }
+
+    #[test]
+    fn a_camera_moving_forward_is_a_base_moving_along_x() {
+        let b = BaseFrame::new(optical());
+        let step = iso([0.0, 0.0, 1.0], [0.0, 0.0, 0.0]);
+        let cov = Matrix6::from_diagonal(&nalgebra::Vector6::new(1.0, 2.0, 3.0, 4.0, 5.0, 6.0));
+        let f = b.odometry(
+            &step,
+            &cov,
+            Some(Step {
+                motion: &step,
+                covariance: &cov,
+                dt: 0.5,
+            }),
+        );
+        for (got, want) in f.position.iter().zip([1.0, 0.0, 0.0]) {
+            assert!((got - want).abs() < 1e-12, "{:?}", f.position);
+        }
+        assert!((f.orientation_xyzw[3] - 1.0).abs() < 1e-12);
+        let tw = f.twist.as_ref().map(|t| t.linear);
+        assert!(tw.is_some_and(|l| (l[0] - 2.0).abs() < 1e-12 && l[1].abs() < 1e-12));
+        // The base's x variance: the camera's z (3), plus the lever arm: a rotation about the
+        // base's y (the camera's -x, variance 4) swings the camera, 1.2 above, along x.
+        let want = 3.0 + 1.2 * 1.2 * 4.0;
+        assert!(
+            (f.pose_covariance[0] - want).abs() < 1e-9,
+            "{:?}",
+            &f.pose_covariance[..6]
+        );
+        assert!(b.odometry(&step, &cov, None).twist.is_none());
+    }
+
+    #[test]
+    fn the_chained_covariance_is_the_propagated_reference_plus_the_measurement() {
+        let rel = iso([0.5, -0.2, 1.0], [0.01, 0.2, -0.03]);
+        let s_ref = Matrix6::from_diagonal_element(0.01);
+        let s_meas = Matrix6::from_diagonal_element(0.002);
+        let c = chain_covariance(&rel, &s_ref, &s_meas);
+        let a = adjoint(&rel.inverse());
+        assert!((c - (a * s_ref * a.transpose() + s_meas)).amax() < 1e-15);
+        assert!(c.symmetric_eigenvalues().min() > 0.0);
+        // With no reference uncertainty it is the measurement's.
+        assert_eq!(chain_covariance(&rel, &Matrix6::zeros(), &s_meas), s_meas);
+    }
+
+    #[test]
+    fn the_quaternion_keeps_w_non_negative() {
+        let b = BaseFrame::new(Isometry3::identity());
+        let t = iso([0.0; 3], [0.0, 3.0, 0.0]);
+        let f = b.odometry(&t, &Matrix6::identity(), None);
+        assert!(f.orientation_xyzw[3] >= 0.0);
+        let n: f64 = f.orientation_xyzw.iter().map(|v| v * v).sum();
+        assert!((n - 1.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,93 @@
+"""The numbers of the ROS node's `odom` messages (`_ros.OdomFrame`, `io::odom` in Rust) against
+the formulas written out here with numpy: the base's pose `T_bs T_s T_bs⁻¹`, its covariance
+moved by the adjoint of the mount and rotated into the odometry frame's axes, the twist of a
+step, and the chained covariance. Needs no ROS."""
+
+import numpy as np
+import pytest
+from stereovo_rs._stereovo_rs import _ros
+
+
+def rodrigues(w):
+    a = np.linalg.norm(w)
+    k = skew(np.asarray(w) / a) if a > 0 else np.zeros((3, 3))
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+
+
+def quat_matrix(q):
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def pose(rotvec, t):
+    m = np.eye(4)
+    m[:3, :3] = rodrigues(rotvec)
+    m[:3, 3] = t
+    return m
+
+
+def skew(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def adjoint(t):
+    a = np.zeros((6, 6))
+    a[:3, :3] = a[3:, 3:] = t[:3, :3]
+    a[:3, 3:] = skew(t[:3, 3]) @ t[:3, :3]
+    return a
+
+
+def spd(rng):
+    a = rng.normal(size=(6, 6))
+    return a @ a.T + np.eye(6) * 0.1
+
+
+# A camera looking along the base's x, 1.2 up and 0.3 ahead, a little rolled.
+MOUNT = pose([-1.2, 1.2, -1.2], [0.3, -0.05, 1.2])
+
+
+def test_pose_covariance_and_twist_follow_the_mount():
+    rng = np.random.default_rng(5)
+    odom = _ros.OdomFrame(MOUNT)
+    inv_mount = np.linalg.inv(MOUNT)
+    for _ in range(20):
+        t_s = pose(rng.normal(size=3) * 0.5, rng.normal(size=3) * 10)
+        s, c = spd(rng), spd(rng) * 1e-3
+        rel = pose(rng.normal(size=3) * 0.05, rng.normal(size=3))
+        xyz, xyzw, cov, tw = odom.fields(t_s, s, (rel, c, 0.1))
+        t_b = MOUNT @ t_s @ inv_mount
+        assert np.allclose(xyz, t_b[:3, 3], atol=1e-12)
+        assert xyzw[3] >= 0.0
+        assert np.allclose(quat_matrix(xyzw), t_b[:3, :3], atol=1e-12)
+        rot = np.zeros((6, 6))
+        rot[:3, :3] = rot[3:, 3:] = t_b[:3, :3]
+        want = rot @ adjoint(MOUNT) @ s @ adjoint(MOUNT).T @ rot.T
+        assert np.allclose(cov.reshape(6, 6), want, rtol=1e-12, atol=1e-12)
+        lin, ang, tcov = tw
+        rel_b = MOUNT @ rel @ inv_mount
+        assert np.allclose(lin, rel_b[:3, 3] / 0.1, atol=1e-12)
+        assert np.allclose(rodrigues(np.asarray(ang) * 0.1), rel_b[:3, :3], atol=1e-12)
+        assert np.allclose(tcov.reshape(6, 6), adjoint(MOUNT) @ c @ adjoint(MOUNT).T / 0.01, rtol=1e-12)
+        chained = odom.chain(rel, s, c)
+        a = adjoint(np.linalg.inv(rel))
+        assert np.allclose(chained, a @ s @ a.T + c, rtol=1e-12, atol=1e-12)
+
+
+def test_no_step_or_no_time_means_no_twist():
+    odom = _ros.OdomFrame(np.eye(4))
+    assert odom.fields(np.eye(4), np.eye(6))[3] is None
+    assert odom.fields(np.eye(4), np.eye(6), (np.eye(4), np.eye(6), 0.0))[3] is None
+
+
+def test_bad_input_is_a_value_error_naming_it():
+    with pytest.raises(ValueError, match="base_to_sensor"):
+        _ros.OdomFrame(np.diag([1.0, 2.0, 1.0, 1.0]))
+    odom = _ros.OdomFrame(np.eye(4))
+    with pytest.raises(ValueError, match="cov must be 6x6"):
+        odom.fields(np.eye(4), np.eye(5))
+    with pytest.raises(ValueError, match="t_sensor"):
+        odom.fields(np.full((4, 4), np.nan), np.eye(6))
