@@ -65,20 +65,6 @@ except ImportError as e:  # pragma: no cover - depends on the install
 Mat = np.ndarray
 
 
-def _skew(v: Mat) -> Mat:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def adjoint(t: Mat) -> Mat:
-    """The 6x6 adjoint of a 4x4 pose for xi = (rho, phi): xi_a = Ad(T_a_b) xi_b."""
-    r, p = t[:3, :3], t[:3, 3]
-    a = np.zeros((6, 6))
-    a[:3, :3] = r
-    a[:3, 3:] = _skew(p) @ r
-    a[3:, 3:] = r
-    return a
-
-
 def _inv(t: Mat) -> Mat:
     out = np.eye(4)
     out[:3, :3] = t[:3, :3].T
@@ -86,25 +72,8 @@ def _inv(t: Mat) -> Mat:
     return out
 
 
-def quaternion_xyzw(r: Mat) -> Tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix (Shepperd's method, w >= 0)."""
-    tr = float(np.trace(r))
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        w, x, y, z = 0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2.0
-        w, x, y, z = (r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s
-    elif r[1, 1] > r[2, 2]:
-        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2.0
-        w, x, y, z = (r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2.0
-        w, x, y, z = (r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    return (x / n, y / n, z / n, w / n)
+# The twist covariance of an odom message without a measured step: unknown.
+_UNKNOWN_TWIST = (np.eye(6) * 1e6).ravel()
 
 
 def pose_from_xyzquat(v: List[float]) -> Mat:
@@ -189,9 +158,8 @@ class StereoNode(Node):  # type: ignore[misc]
         self.odom_frame: str = g("odom_frame_id")
         self.base_frame: str = g("base_frame_id")
         self.sensor_frame: str = g("sensor_frame_id")
-        self.t_base_sensor = pose_from_xyzquat(list(g("base_to_sensor")))
-        self.t_sensor_base = _inv(self.t_base_sensor)
-        self.ad_base_sensor = adjoint(self.t_base_sensor)
+        # The pose, covariance and twist of `odom` in the base's frame (`io::odom`).
+        self.odom = _ros.OdomFrame(pose_from_xyzquat(list(g("base_to_sensor"))))
         self.save_path: str = g("save_trajectory")
         self.save_format: str = g("trajectory_format")
         if self.save_format not in ("kitti", "tum"):
@@ -462,8 +430,7 @@ class StereoNode(Node):  # type: ignore[misc]
             # the step from the previous frame, which differs while a keyframe is kept.
             rel = _inv(seg.vo.pose(ref)) @ seg.vo.pose(i)
             if est.ok and est.covariance is not None and s_ref is not None:
-                a = adjoint(_inv(rel))
-                seg.cov[i] = a @ s_ref @ a.T + est.covariance
+                seg.cov[i] = self.odom.chain(rel, s_ref, est.covariance)
                 dt = (stamp - seg.stamps[ref]) * 1e-9 if ref < len(seg.stamps) else 0.0
                 published = self._publish(stamp, t_s, seg.cov[i], (rel, est.covariance, dt))
             else:
@@ -484,33 +451,22 @@ class StereoNode(Node):  # type: ignore[misc]
 
     def _publish(self, stamp: int, t_s: Mat, s: Mat, twist: Optional[Tuple[Mat, Mat, float]]) -> float:
         """Publishes odom, pose, TF and path; returns when odom went out (monotonic s)."""
-        t_b = self.t_base_sensor @ t_s @ self.t_sensor_base
-        rb = t_b[:3, :3]
-        ab = self.ad_base_sensor
-        rot = np.zeros((6, 6))
-        rot[:3, :3] = rb
-        rot[3:, 3:] = rb
-        cov = rot @ (ab @ s @ ab.T) @ rot.T
+        xyz, xyzw, cov, tw = self.odom.fields(t_s, s, twist)
         sec, nsec = divmod(int(stamp), 1_000_000_000)
         o = Odometry()
         o.header.stamp.sec, o.header.stamp.nanosec = sec, nsec
         o.header.frame_id = self.odom_frame
         o.child_frame_id = self.base_frame
         p = o.pose.pose
-        p.position.x, p.position.y, p.position.z = (float(v) for v in t_b[:3, 3])
-        q = quaternion_xyzw(rb)
-        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = q
-        o.pose.covariance = [float(v) for v in ((cov + cov.T) * 0.5).ravel()]
-        if twist is not None and twist[2] > 0.0:
-            rel, c, dt = twist
-            rel_b = self.t_base_sensor @ rel @ self.t_sensor_base
-            lin, ang = rel_b[:3, 3] / dt, rotation_vector(rel_b[:3, :3]) / dt
-            o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z = (float(v) for v in lin)
-            o.twist.twist.angular.x, o.twist.twist.angular.y, o.twist.twist.angular.z = (float(v) for v in ang)
-            tc = ab @ c @ ab.T / (dt * dt)
-            o.twist.covariance = [float(v) for v in ((tc + tc.T) * 0.5).ravel()]
+        p.position.x, p.position.y, p.position.z = xyz
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = xyzw
+        o.pose.covariance = cov
+        if tw is not None:
+            lin, ang, o.twist.covariance = tw
+            o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z = lin
+            o.twist.twist.angular.x, o.twist.twist.angular.y, o.twist.twist.angular.z = ang
         else:
-            o.twist.covariance = [float(v) for v in (np.eye(6) * 1e6).ravel()]
+            o.twist.covariance = _UNKNOWN_TWIST
         self.pub_odom.publish(o)
         sent = time.monotonic()
         ps = PoseStamped()
