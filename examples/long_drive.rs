@@ -8,7 +8,8 @@
 //! [--only off|on] [--save-png DIR] [--every K] [--cache DIR]`, and the window's settings
 //! `--window N --parallax F --max-frames N --tracked F --landmarks N --gate PX --huber PX
 //! --no-edges --edge-weight W`, and `--lengths L1,L2,..` for the segment lengths. With
-//! `--only` one estimator runs, so that the peak memory is its own.
+//! `--only` one estimator runs, so that the peak memory is its own. `--parallel` turns the
+//! right camera parallel to the left (the rover's rig is toed in; give another `--cache`).
 
 use std::time::Instant;
 
@@ -55,11 +56,16 @@ fn main() -> stereovo::Result<()> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(1)
         .max(1);
-    let drive: Drive = if which == "rover" {
+    let mut drive: Drive = if which == "rover" {
         rover_drive(frames)
     } else {
         car_drive(frames)
     };
+    if args.iter().any(|a| a == "--parallel") {
+        // The right camera beside the left, parallel to it: rectified as rendered.
+        let t = drive.rig.t_right_left.translation.vector.norm();
+        drive.rig.t_right_left = nalgebra::Isometry3::translation(-t, 0.0, 0.0);
+    }
     if let Some(dir) = value("--save-png") {
         std::fs::create_dir_all(&dir).map_err(|e| stereovo::Error::InvalidInput(e.to_string()))?;
         for i in (0..drive.len()).step_by(every) {
