@@ -95,16 +95,6 @@ def pose_from_xyzquat(v: List[float]) -> Mat:
     return t
 
 
-def rotation_vector(r: Mat) -> Mat:
-    """The axis-angle vector of a rotation matrix."""
-    c = max(-1.0, min(1.0, (float(np.trace(r)) - 1.0) / 2.0))
-    a = math.acos(c)
-    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    if a < 1e-9:
-        return w / 2.0
-    return w * (a / (2.0 * math.sin(a)))
-
-
 def _calib_fields(m: Any) -> Tuple[Any, ...]:
     """What of a CameraInfo defines the calibration (not its header)."""
     return (m.width, m.height, m.distortion_model, tuple(m.d), tuple(m.k), tuple(m.r), tuple(m.p))
@@ -437,8 +427,7 @@ class StereoNode(Node):  # type: ignore[misc]
                 # No pose is published; the next ok frame measures against a frame whose
                 # covariance is known (the tracker re-initialises on a frame after a loss).
                 prev = seg.cov.get(i - 1, np.zeros((6, 6)))
-                step = np.concatenate([rel[:3, 3], rotation_vector(rel[:3, :3])]) if est.ok else np.zeros(6)
-                seg.cov[i] = prev + np.diag(np.maximum(step**2, 1e-6) * 100.0)
+                seg.cov[i] = self.odom.unmeasured(prev, rel if est.ok else None)
             for k in [k for k in seg.cov if k < i - 256]:
                 del seg.cov[k]
         self.last_pose = t_s

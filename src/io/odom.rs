@@ -1,10 +1,11 @@
 //! The numbers of an odometry message (`nav_msgs/Odometry`, REP 105) from the sensor's poses:
 //! the pose of the robot's base in the odometry frame, its covariance, and the twist of the
 //! last measured step with its covariance, all moved from the sensor's frame into the base's
-//! by the adjoint of the fixed base-to-sensor transform. Covariances are of the left
-//! perturbation ξ = (v, ω) ([`crate::geometry::pose::adjoint`]); chaining one measurement onto
+//! by the adjoint of the fixed base-to-sensor transform. Covariances are of the right
+//! perturbation ξ = (v, ω), T_true = T · exp(ξ) (docs/ros2.md); chaining one measurement onto
 //! its reference's covariance follows Barfoot & Furgale, "Associating uncertainty with
-//! three-dimensional poses" (2014), first order: Σ_i = Ad(T_ref_i⁻¹) Σ_ref Ad(T_ref_i⁻¹)ᵀ + Σ_meas.
+//! three-dimensional poses" (2014), first order: Σ_i = Ad(T_ref_i⁻¹) Σ_ref Ad(T_ref_i⁻¹)ᵀ + Σ_meas;
+//! a frame not measured inherits the uncertainty of the step it extrapolated.
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Rotation3};
 
@@ -118,6 +119,19 @@ pub fn chain_covariance(
     a * cov_ref * a.transpose() + cov_meas
 }
 
+/// The covariance kept for a frame whose motion was not measured with one (not `ok`, or `ok`
+/// without a covariance): the previous frame's plus, in each component of ξ, the variance of
+/// ten times the step `rel` (`T_prev_cur`, or none), at least (1e-2)², so that a frame
+/// measured against it later inherits an uncertainty as large as the step it did not measure.
+pub fn unmeasured_covariance(prev: &Matrix6<f64>, rel: Option<&Isometry3<f64>>) -> Matrix6<f64> {
+    let xi = rel.map_or(nalgebra::Vector6::zeros(), |r| {
+        let w = r.rotation.scaled_axis();
+        let t = r.translation.vector;
+        nalgebra::Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z)
+    });
+    prev + Matrix6::from_diagonal(&xi.map(|v| (v * v).max(1e-6) * 100.0))
+}
+
 /// (m + mᵀ) / 2, row-major.
 fn symmetric_row_major(m: &Matrix6<f64>) -> [f64; 36] {
     let mut out = [0.0; 36];
@@ -187,6 +201,18 @@ mod tests {
         assert!(c.symmetric_eigenvalues().min() > 0.0);
         // With no reference uncertainty it is the measurement's.
         assert_eq!(chain_covariance(&rel, &Matrix6::zeros(), &s_meas), s_meas);
+    }
+
+    #[test]
+    fn an_unmeasured_frame_grows_the_covariance_by_its_step() {
+        let prev = Matrix6::from_diagonal_element(0.5);
+        let grown = unmeasured_covariance(&prev, None);
+        assert!((grown - prev - Matrix6::from_diagonal_element(1e-4)).amax() < 1e-15);
+        let step = iso([0.0, 0.0, 2.0], [0.0, 0.1, 0.0]);
+        let g = unmeasured_covariance(&prev, Some(&step));
+        assert!((g[(2, 2)] - (0.5 + 400.0)).abs() < 1e-9);
+        assert!((g[(4, 4)] - (0.5 + 1.0)).abs() < 1e-9);
+        assert!((g[(0, 0)] - (0.5 + 1e-4)).abs() < 1e-15);
     }
 
     #[test]

@@ -200,6 +200,21 @@ impl PyOdomFrame {
         ))
     }
 
+    /// The covariance kept for a frame not measured with one: `prev` plus, in each
+    /// component, the variance of ten times the step `rel` (4x4 `T_prev_cur`, or None), at
+    /// least (1e-2)².
+    #[pyo3(signature = (prev, rel = None))]
+    fn unmeasured<'py>(
+        &self,
+        py: Python<'py>,
+        prev: PyReadonlyArray2<'_, f64>,
+        rel: Option<PyReadonlyArray2<'_, f64>>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let rel = rel.map(|r| pose_arg(&r, "rel")).transpose()?;
+        let c = odom::unmeasured_covariance(&fixed_mat::<6, 6>(&prev, "prev")?, rel.as_ref());
+        Ok(Array2::from_shape_fn((6, 6), |(i, j)| c[(i, j)]).into_pyarray(py))
+    }
+
     /// The covariance of a frame measured against a reference (`rel` = 4x4 `T_ref_cur`):
     /// `Ad(rel⁻¹) cov_ref Ad(rel⁻¹)ᵀ + cov_meas`.
     fn chain<'py>(

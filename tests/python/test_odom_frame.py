@@ -77,6 +77,15 @@ def test_pose_covariance_and_twist_follow_the_mount():
         assert np.allclose(chained, a @ s @ a.T + c, rtol=1e-12, atol=1e-12)
 
 
+def test_an_unmeasured_frame_inherits_its_steps_uncertainty():
+    odom = _ros.OdomFrame(np.eye(4))
+    prev = np.eye(6) * 0.5
+    rel = pose([0.0, 0.1, 0.0], [0.0, 0.0, 2.0])
+    want = prev + np.diag(np.maximum(np.array([0.0, 0.0, 2.0, 0.0, 0.1, 0.0]) ** 2, 1e-6) * 100.0)
+    assert np.allclose(odom.unmeasured(prev, rel), want, rtol=1e-12)
+    assert np.allclose(odom.unmeasured(prev), prev + np.eye(6) * 1e-4, rtol=1e-12)
+
+
 def test_no_step_or_no_time_means_no_twist():
     odom = _ros.OdomFrame(np.eye(4))
     assert odom.fields(np.eye(4), np.eye(6))[3] is None
