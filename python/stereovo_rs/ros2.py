@@ -72,10 +72,6 @@ def _inv(t: Mat) -> Mat:
     return out
 
 
-# The twist covariance of an odom message without a measured step: unknown.
-_UNKNOWN_TWIST = (np.eye(6) * 1e6).ravel()
-
-
 def pose_from_xyzquat(v: List[float]) -> Mat:
     """4x4 of [x, y, z, qx, qy, qz, qw]."""
     if len(v) != 7:
@@ -216,8 +212,12 @@ class StereoNode(Node):  # type: ignore[misc]
     # --- the executor's callbacks: short, never blocking on a frame ---------------------
 
     def _on_info(self, side: str, m: Any) -> None:
+        # Compared here, as it arrives (drivers send one with every image), rather than on
+        # the worker between an image's arrival and its odom.
+        fields = _calib_fields(m)
         with self.lock:
             self.info[side] = m
+            self.info_fields[side] = fields
             self.lock.notify()
 
     def _on_image(self, side: str, data: bytes) -> None:
@@ -321,6 +321,7 @@ class StereoNode(Node):  # type: ignore[misc]
         """The rig for images of `size` (w, h); re-initialises when the CameraInfo changed."""
         with self.lock:
             li, ri = self.info["left"], self.info["right"]
+            fields = (self.info_fields["left"], self.info_fields["right"])
         if self.calib_file:
             if self.rig is None:
                 self.rig = StereoRig.from_file(self.calib_file, image_size=size)
@@ -328,7 +329,6 @@ class StereoNode(Node):  # type: ignore[misc]
             return True
         if li is None or ri is None:  # the worker waits for both; a reset may clear nothing
             return False
-        fields = (_calib_fields(li), _calib_fields(ri))
         if self.rig is not None and fields == self.rig_fields:
             return True
         rig = _ros.rig_from_camera_info(serialize_message(li), serialize_message(ri), self.rectified)
@@ -440,31 +440,21 @@ class StereoNode(Node):  # type: ignore[misc]
 
     def _publish(self, stamp: int, t_s: Mat, s: Mat, twist: Optional[Tuple[Mat, Mat, float]]) -> float:
         """Publishes odom, pose, TF and path; returns when odom went out (monotonic s)."""
-        xyz, xyzw, cov, tw = self.odom.fields(t_s, s, twist)
-        sec, nsec = divmod(int(stamp), 1_000_000_000)
-        o = Odometry()
-        o.header.stamp.sec, o.header.stamp.nanosec = sec, nsec
-        o.header.frame_id = self.odom_frame
-        o.child_frame_id = self.base_frame
-        p = o.pose.pose
-        p.position.x, p.position.y, p.position.z = xyz
-        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = xyzw
-        o.pose.covariance = cov
-        if tw is not None:
-            lin, ang, o.twist.covariance = tw
-            o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z = lin
-            o.twist.twist.angular.x, o.twist.twist.angular.y, o.twist.twist.angular.z = ang
-        else:
-            o.twist.covariance = _UNKNOWN_TWIST
-        self.pub_odom.publish(o)
+        # The Odometry message is built in Rust as CDR bytes and published as they are:
+        # building it field by field in Python took most of the node's own time.
+        data, xyz, xyzw = self.odom.message(int(stamp), self.odom_frame, self.base_frame, t_s, s, twist)
+        self.pub_odom.publish(data)
         sent = time.monotonic()
         ps = PoseStamped()
-        ps.header = o.header
-        ps.pose = o.pose.pose
+        ps.header.stamp.sec, ps.header.stamp.nanosec = divmod(int(stamp), 1_000_000_000)
+        ps.header.frame_id = self.odom_frame
+        p = ps.pose
+        p.position.x, p.position.y, p.position.z = xyz
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = xyzw
         self.pub_pose.publish(ps)
         if self.tf is not None:
             tf = TransformStamped()
-            tf.header = o.header
+            tf.header = ps.header
             tf.child_frame_id = self.base_frame
             tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = (
                 p.position.x, p.position.y, p.position.z)
@@ -475,7 +465,7 @@ class StereoNode(Node):  # type: ignore[misc]
             poses = list(self.path) if self.pub_path.get_subscription_count() > 0 else None
         if poses is not None:  # a long path costs milliseconds to convert: only when heard
             path = PathMsg()
-            path.header = o.header
+            path.header = ps.header
             path.poses = poses
             self.pub_path.publish(path)
         return sent

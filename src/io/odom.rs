@@ -119,6 +119,90 @@ pub fn chain_covariance(
     a * cov_ref * a.transpose() + cov_meas
 }
 
+/// `fields` as a `nav_msgs/Odometry` in CDR (little-endian, with its encapsulation header), as
+/// a ROS 2 publisher sends it: header (stamp `stamp_ns`, `frame_id`), `child_frame_id`, pose
+/// with covariance, twist with covariance (zero, with covariance 1e6 · I, without a twist).
+/// The node publishes these bytes as they are, without building the message in Python.
+pub fn odometry_cdr(
+    stamp_ns: i64,
+    frame_id: &str,
+    child_frame_id: &str,
+    f: &OdomFields,
+) -> Vec<u8> {
+    let mut w =
+        CdrWriter::new(2 * 8 * (3 + 4 + 36 + 6 + 36) + 64 + frame_id.len() + child_frame_id.len());
+    let (sec, nsec) = (
+        stamp_ns.div_euclid(1_000_000_000),
+        stamp_ns.rem_euclid(1_000_000_000),
+    );
+    w.i32(sec as i32);
+    w.u32(nsec as u32);
+    w.string(frame_id);
+    w.string(child_frame_id);
+    w.f64s(&f.position);
+    w.f64s(&f.orientation_xyzw);
+    w.f64s(&f.pose_covariance);
+    match &f.twist {
+        Some(t) => {
+            w.f64s(&t.linear);
+            w.f64s(&t.angular);
+            w.f64s(&t.covariance);
+        }
+        None => {
+            w.f64s(&[0.0; 6]);
+            let mut c = [0.0; 36];
+            (0..6).for_each(|i| c[7 * i] = 1e6);
+            w.f64s(&c);
+        }
+    }
+    w.buf
+}
+
+/// Plain CDR, little-endian: each primitive aligned to its size counted from the end of the
+/// 4-byte encapsulation header; strings as a u32 length (with the NUL), the bytes and a NUL.
+struct CdrWriter {
+    buf: Vec<u8>,
+}
+
+impl CdrWriter {
+    fn new(capacity: usize) -> Self {
+        let mut buf = Vec::with_capacity(capacity);
+        buf.extend([0u8, 1, 0, 0]);
+        Self { buf }
+    }
+
+    fn align(&mut self, n: usize) {
+        while !(self.buf.len() - 4).is_multiple_of(n) {
+            self.buf.push(0);
+        }
+    }
+
+    fn i32(&mut self, v: i32) {
+        self.align(4);
+        self.buf.extend(v.to_le_bytes());
+    }
+
+    fn u32(&mut self, v: u32) {
+        self.align(4);
+        self.buf.extend(v.to_le_bytes());
+    }
+
+    fn string(&mut self, s: &str) {
+        // A name with an interior NUL would be cut there by every reader: write it up to it.
+        let s = s.split('\0').next().unwrap_or("");
+        self.u32(s.len() as u32 + 1);
+        self.buf.extend(s.as_bytes());
+        self.buf.push(0);
+    }
+
+    fn f64s(&mut self, v: &[f64]) {
+        self.align(8);
+        for x in v {
+            self.buf.extend(x.to_le_bytes());
+        }
+    }
+}
+
 /// The covariance kept for a frame whose motion was not measured with one (not `ok`, or `ok`
 /// without a covariance): the previous frame's plus, in each component of ξ, the variance of
 /// ten times the step `rel` (`T_prev_cur`, or none), at least (1e-2)², so that a frame
@@ -213,6 +297,32 @@ mod tests {
         assert!((g[(2, 2)] - (0.5 + 400.0)).abs() < 1e-9);
         assert!((g[(4, 4)] - (0.5 + 1.0)).abs() < 1e-9);
         assert!((g[(0, 0)] - (0.5 + 1e-4)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_odometry_cdr_has_the_message_layout() {
+        let b = BaseFrame::new(Isometry3::identity());
+        let f = b.odometry(&iso([1.0, 2.0, 3.0], [0.0; 3]), &Matrix6::identity(), None);
+        let m = odometry_cdr(1_500_000_000, "odom", "base_link", &f);
+        // header 4; stamp 8 (to 12); "odom" 4 + 5 (to 21); pad to 24; "base_link" 4 + 10
+        // (to 38); pad to 44 (8-aligned from byte 4); 3 + 4 + 36 doubles; 6 + 36 doubles.
+        assert_eq!(&m[..4], &[0, 1, 0, 0]);
+        assert_eq!(i32::from_le_bytes([m[4], m[5], m[6], m[7]]), 1);
+        assert_eq!(u32::from_le_bytes([m[8], m[9], m[10], m[11]]), 500_000_000);
+        assert_eq!(u32::from_le_bytes([m[12], m[13], m[14], m[15]]), 5);
+        assert_eq!(&m[16..21], b"odom\0");
+        assert_eq!(&m[28..38], b"base_link\0");
+        let f64_at = |at: usize| {
+            let mut a = [0u8; 8];
+            a.copy_from_slice(&m[at..at + 8]);
+            f64::from_le_bytes(a)
+        };
+        assert_eq!((f64_at(44), f64_at(52), f64_at(60)), (1.0, 2.0, 3.0));
+        assert_eq!(f64_at(44 + 6 * 8), 1.0); // w
+        assert_eq!(f64_at(44 + 7 * 8), 1.0); // covariance[0]
+        let twist_cov = 44 + (7 + 36 + 6) * 8;
+        assert_eq!(f64_at(twist_cov), 1e6);
+        assert_eq!(m.len(), twist_cov + 36 * 8);
     }
 
     #[test]

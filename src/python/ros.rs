@@ -146,6 +146,37 @@ pub(super) struct PyOdomFrame {
     inner: odom::BaseFrame,
 }
 
+type StepArg<'a> = (PyReadonlyArray2<'a, f64>, PyReadonlyArray2<'a, f64>, f64);
+
+impl PyOdomFrame {
+    fn odometry(
+        &self,
+        t_sensor: &PyReadonlyArray2<'_, f64>,
+        cov: &PyReadonlyArray2<'_, f64>,
+        step: Option<&StepArg<'_>>,
+    ) -> PyResult<odom::OdomFields> {
+        let t = pose_arg(t_sensor, "t_sensor")?;
+        let c = fixed_mat::<6, 6>(cov, "cov")?;
+        let step = match step {
+            Some((m, sc, dt)) => Some((
+                pose_arg(m, "step motion")?,
+                fixed_mat::<6, 6>(sc, "step covariance")?,
+                *dt,
+            )),
+            None => None,
+        };
+        Ok(self.inner.odometry(
+            &t,
+            &c,
+            step.as_ref().map(|(m, sc, dt)| odom::Step {
+                motion: m,
+                covariance: sc,
+                dt: *dt,
+            }),
+        ))
+    }
+}
+
 #[pymethods]
 impl PyOdomFrame {
     #[new]
@@ -164,27 +195,9 @@ impl PyOdomFrame {
         py: Python<'py>,
         t_sensor: PyReadonlyArray2<'_, f64>,
         cov: PyReadonlyArray2<'_, f64>,
-        step: Option<(PyReadonlyArray2<'_, f64>, PyReadonlyArray2<'_, f64>, f64)>,
+        step: Option<StepArg<'_>>,
     ) -> PyResult<OdomTuple<'py>> {
-        let t = pose_arg(&t_sensor, "t_sensor")?;
-        let c = fixed_mat::<6, 6>(&cov, "cov")?;
-        let step = match &step {
-            Some((m, sc, dt)) => Some((
-                pose_arg(m, "step motion")?,
-                fixed_mat::<6, 6>(sc, "step covariance")?,
-                *dt,
-            )),
-            None => None,
-        };
-        let f = self.inner.odometry(
-            &t,
-            &c,
-            step.as_ref().map(|(m, sc, dt)| odom::Step {
-                motion: m,
-                covariance: sc,
-                dt: *dt,
-            }),
-        );
+        let f = self.odometry(&t_sensor, &cov, step.as_ref())?;
         let twist = f.twist.map(|tw| {
             (
                 tw.linear,
@@ -197,6 +210,30 @@ impl PyOdomFrame {
             f.orientation_xyzw,
             f.pose_covariance.to_vec().into_pyarray(py),
             twist,
+        ))
+    }
+
+    /// `(message, position, orientation xyzw)`: the `nav_msgs/Odometry` of [`fields`] as CDR
+    /// bytes (publishable as they are), with stamp `stamp_ns`, `frame_id` and
+    /// `child_frame_id`, and the base's pose it holds.
+    #[pyo3(signature = (stamp_ns, frame_id, child_frame_id, t_sensor, cov, step = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn message<'py>(
+        &self,
+        py: Python<'py>,
+        stamp_ns: i64,
+        frame_id: &str,
+        child_frame_id: &str,
+        t_sensor: PyReadonlyArray2<'_, f64>,
+        cov: PyReadonlyArray2<'_, f64>,
+        step: Option<StepArg<'_>>,
+    ) -> PyResult<(Bound<'py, pyo3::types::PyBytes>, [f64; 3], [f64; 4])> {
+        let f = self.odometry(&t_sensor, &cov, step.as_ref())?;
+        let bytes = odom::odometry_cdr(stamp_ns, frame_id, child_frame_id, &f);
+        Ok((
+            pyo3::types::PyBytes::new(py, &bytes),
+            f.position,
+            f.orientation_xyzw,
         ))
     }
 

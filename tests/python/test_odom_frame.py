@@ -100,3 +100,35 @@ def test_bad_input_is_a_value_error_naming_it():
         odom.fields(np.eye(4), np.eye(5))
     with pytest.raises(ValueError, match="t_sensor"):
         odom.fields(np.full((4, 4), np.nan), np.eye(6))
+
+
+def test_the_odometry_bytes_are_what_rclpy_serialises():
+    serialization = pytest.importorskip("rclpy.serialization", reason="rclpy not installed: pip install 'stereovo-rs[ros2]'")
+    from nav_msgs.msg import Odometry
+
+    rng = np.random.default_rng(9)
+    odom = _ros.OdomFrame(MOUNT)
+    t_s, s, c = pose(rng.normal(size=3), rng.normal(size=3)), spd(rng), spd(rng) * 1e-3
+    rel = pose(rng.normal(size=3) * 0.05, rng.normal(size=3))
+    for step in [(rel, c, 0.1), None]:
+        stamp = 1_700_000_000_123_456_789
+        data, xyz, xyzw = odom.message(stamp, "odom", "base_link", t_s, s, step)
+        pos, q, cov, tw = odom.fields(t_s, s, step)
+        assert list(xyz) == list(pos) and list(xyzw) == list(q)
+        m = Odometry()
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        m.header.frame_id, m.child_frame_id = "odom", "base_link"
+        p = m.pose.pose
+        p.position.x, p.position.y, p.position.z = pos
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = q
+        m.pose.covariance = cov
+        if tw is None:
+            m.twist.covariance = (np.eye(6) * 1e6).ravel()
+        else:
+            lin, ang, m.twist.covariance = tw
+            m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z = lin
+            m.twist.twist.angular.x, m.twist.twist.angular.y, m.twist.twist.angular.z = ang
+        # Byte for byte what rclpy would send for the same message.
+        assert data == serialization.serialize_message(m)
+        back = serialization.deserialize_message(data, Odometry)
+        assert back.child_frame_id == "base_link" and back.header.stamp.nanosec == 123_456_789
