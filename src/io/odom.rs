@@ -7,7 +7,7 @@
 //! three-dimensional poses" (2014), first order: Σ_i = Ad(T_ref_i⁻¹) Σ_ref Ad(T_ref_i⁻¹)ᵀ + Σ_meas;
 //! a frame not measured inherits the uncertainty of the step it extrapolated.
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, Rotation3};
+use nalgebra::{Isometry3, Matrix6};
 
 use crate::geometry::pose::{adjoint, quaternion_wxyz};
 
@@ -79,7 +79,8 @@ impl BaseFrame {
     ) -> OdomFields {
         let t_b = self.base_pose(t_sensor);
         let rb = t_b.rotation.to_rotation_matrix().into_inner();
-        // The base's left perturbation, then rotated into the odometry frame's axes.
+        // The base's right perturbation (the mount's adjoint), then rotated into the
+        // odometry frame's axes.
         let mut rot = Matrix6::zeros();
         rot.fixed_view_mut::<3, 3>(0, 0).copy_from(&rb);
         rot.fixed_view_mut::<3, 3>(3, 3).copy_from(&rb);
@@ -97,8 +98,7 @@ impl BaseFrame {
     fn twist(&self, s: &Step<'_>) -> Twist {
         let rel_b = self.base_pose(s.motion);
         let lin = rel_b.translation.vector / s.dt;
-        let r: Matrix3<f64> = rel_b.rotation.to_rotation_matrix().into_inner();
-        let ang = Rotation3::from_matrix_unchecked(r).scaled_axis() / s.dt;
+        let ang = rel_b.rotation.scaled_axis() / s.dt;
         let c = self.ad * s.covariance * self.ad.transpose() / (s.dt * s.dt);
         Twist {
             linear: [lin.x, lin.y, lin.z],
@@ -231,7 +231,7 @@ fn symmetric_row_major(m: &Matrix6<f64>) -> [f64; 36] {
 mod tests {
     use super::*;
     use crate::geometry::pose::{iso_from_rt, so3_exp};
-    use nalgebra::Vector3;
+    use nalgebra::{Matrix3, Vector3};
 
     fn iso(t: [f64; 3], w: [f64; 3]) -> Isometry3<f64> {
         iso_from_rt(&so3_exp(&Vector3::from(w)), &Vector3::from(t))

@@ -126,8 +126,39 @@ pub(super) fn vectors_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Ve
         .collect()
 }
 
+/// A `rows x cols` float64 array as a matrix, or an error naming `name`.
+pub(super) fn fixed_mat<const R: usize, const C: usize>(
+    a: &PyReadonlyArray2<'_, f64>,
+    name: &str,
+) -> PyResult<nalgebra::SMatrix<f64, R, C>> {
+    let v = a.as_array();
+    if v.shape() != [R, C] {
+        return Err(PyValueError::new_err(format!(
+            "{name} must be {R}x{C}, got shape {:?}",
+            v.shape()
+        )));
+    }
+    Ok(nalgebra::SMatrix::from_fn(|i, j| v[(i, j)]))
+}
+
+/// A 4x4 float64 array as a rigid transform, or an error naming `name`.
+pub(super) fn pose_arg(
+    a: &PyReadonlyArray2<'_, f64>,
+    name: &str,
+) -> PyResult<nalgebra::Isometry3<f64>> {
+    crate::geometry::pose::iso_from_matrix4(&fixed_mat::<4, 4>(a, name)?, name).py()
+}
+
+/// A matrix as a 2-D float64 array.
+pub(super) fn np_fixed<'py, const R: usize, const C: usize>(
+    py: Python<'py>,
+    m: &nalgebra::SMatrix<f64, R, C>,
+) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((R, C), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
 pub(super) fn np_mat<'py>(py: Python<'py>, m: &Matrix4<f64>) -> Bound<'py, PyArray2<f64>> {
-    Array2::from_shape_fn((4, 4), |(i, j)| m[(i, j)]).into_pyarray(py)
+    np_fixed(py, m)
 }
 
 pub(super) fn np_poses<'py>(py: Python<'py>, poses: &[Pose]) -> Bound<'py, PyArray3<f64>> {

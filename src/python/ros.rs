@@ -112,25 +112,6 @@ impl PyStampPairer {
     }
 }
 
-/// A `rows x cols` float64 array as a matrix, or an error naming `name`.
-fn fixed_mat<const R: usize, const C: usize>(
-    a: &PyReadonlyArray2<'_, f64>,
-    name: &str,
-) -> PyResult<nalgebra::SMatrix<f64, R, C>> {
-    let v = a.as_array();
-    if v.shape() != [R, C] {
-        return Err(PyValueError::new_err(format!(
-            "{name} must be {R}x{C}, got shape {:?}",
-            v.shape()
-        )));
-    }
-    Ok(nalgebra::SMatrix::from_fn(|i, j| v[(i, j)]))
-}
-
-fn pose_arg(a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<nalgebra::Isometry3<f64>> {
-    crate::geometry::pose::iso_from_matrix4(&fixed_mat::<4, 4>(a, name)?, name).py()
-}
-
 type TwistTuple<'py> = ([f64; 3], [f64; 3], Bound<'py, PyArray1<f64>>);
 type OdomTuple<'py> = (
     [f64; 3],
@@ -249,7 +230,7 @@ impl PyOdomFrame {
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let rel = rel.map(|r| pose_arg(&r, "rel")).transpose()?;
         let c = odom::unmeasured_covariance(&fixed_mat::<6, 6>(&prev, "prev")?, rel.as_ref());
-        Ok(Array2::from_shape_fn((6, 6), |(i, j)| c[(i, j)]).into_pyarray(py))
+        Ok(np_fixed(py, &c))
     }
 
     /// The covariance of a frame measured against a reference (`rel` = 4x4 `T_ref_cur`):
@@ -266,6 +247,6 @@ impl PyOdomFrame {
             &fixed_mat::<6, 6>(&cov_ref, "cov_ref")?,
             &fixed_mat::<6, 6>(&cov_meas, "cov_meas")?,
         );
-        Ok(Array2::from_shape_fn((6, 6), |(i, j)| c[(i, j)]).into_pyarray(py))
+        Ok(np_fixed(py, &c))
     }
 }
