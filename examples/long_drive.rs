@@ -7,7 +7,7 @@
 //! `cargo run --release --example long_drive -- [car|rover] [--frames N] [--threads N]
 //! [--only off|on] [--save-png DIR] [--every K] [--cache DIR]`, and the window's settings
 //! `--window N --parallax F --max-frames N --tracked F --landmarks N --gate PX --huber PX
-//! --no-edges --edge-weight W`, and `--lengths L1,L2,..` for the segment lengths. With
+//! --no-edges --edge-weight W`, `--no-affine`, and `--lengths L1,L2,..` for the segment lengths. With
 //! `--only` one estimator runs, so that the peak memory is its own. `--parallel` turns the
 //! right camera parallel to the left (the rover's rig is toed in; give another `--cache`).
 
@@ -103,6 +103,9 @@ fn main() -> stereovo::Result<()> {
         }
         if args.iter().any(|a| a == "--no-edges") {
             p.window.odometry_edges = false;
+        }
+        if args.iter().any(|a| a == "--no-affine") {
+            p.window.affine = false;
         }
         if let Some(v) = value("--edge-weight").and_then(|v| v.parse().ok()) {
             p.window.edge_weight = v;

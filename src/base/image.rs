@@ -299,6 +299,50 @@ pub fn sample_scaled_patch(
     true
 }
 
+/// Samples the (2r+1)² grid (cx, cy) + M·(i, j), i, j in -r..=r, M = [[m0, m1], [m2, m3]],
+/// bilinearly into `out` (row-major): a patch under an affine warp. The grid is convex, so
+/// checking its four corners bounds every sample. Returns false when it (plus its
+/// interpolation margin) leaves the image or r is too large.
+pub fn sample_affine_patch(
+    img: &ImageView<'_>,
+    cx: f32,
+    cy: f32,
+    r: usize,
+    m: [f32; 4],
+    out: &mut Vec<f32>,
+) -> bool {
+    if r > MAX_PATCH_RADIUS || !m.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    let rf = r as f32;
+    let (w, h) = (img.width() as f32, img.height() as f32);
+    for (i, j) in [(-rf, -rf), (rf, -rf), (-rf, rf), (rf, rf)] {
+        let (x, y) = (cx + m[0] * i + m[1] * j, cy + m[2] * i + m[3] * j);
+        // One pixel of slack beyond the corner covers the rounding of the samples between.
+        if !(x >= 1.0 && y >= 1.0 && x + 2.0 < w && y + 2.0 < h) {
+            return false;
+        }
+    }
+    let side = 2 * r + 1;
+    out.resize(side * side, 0.0);
+    for (jj, o) in out.chunks_exact_mut(side).enumerate() {
+        let j = jj as f32 - rf;
+        let (x_row, y_row) = (cx + m[1] * j, cy + m[3] * j);
+        for (ii, o) in o.iter_mut().enumerate() {
+            let i = ii as f32 - rf;
+            let (x, y) = (x_row + m[0] * i, y_row + m[2] * i);
+            let (xf, yf) = (x.floor(), y.floor());
+            let (fx, fy) = (x - xf, y - yf);
+            let (a, b) = (img.row(yf as usize), img.row(yf as usize + 1));
+            let xi = xf as usize;
+            let top = a[xi] as f32 + fx * (a[xi + 1] as f32 - a[xi] as f32);
+            let bot = b[xi] as f32 + fx * (b[xi + 1] as f32 - b[xi] as f32);
+            *o = top + fy * (bot - top);
+        }
+    }
+    true
+}
+
 /// The rows of [`sample_scaled_patch`], one sample at a time: column i at `xi[i] + fx[i]`, row j
 /// at `y_min + j·step`.
 fn scaled_rows(

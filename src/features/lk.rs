@@ -5,8 +5,9 @@
 //! what makes the depth, and so the motion, accurate.
 
 use crate::base::error::{Error, Result};
-use crate::base::image::{sample_patch, sample_scaled_patch, ImageView};
+use crate::base::image::{sample_affine_patch, sample_patch, sample_scaled_patch, ImageView};
 use documented::DocumentedFields;
+use nalgebra::{Matrix2, Matrix6, Vector2, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Refinement settings.
@@ -64,6 +65,8 @@ pub struct LkRefiner {
     gt_sum: (f32, f32),
     /// Σgx², Σgx·gy, Σgy² (the inverse-compositional Hessian).
     hessian: (f32, f32, f32),
+    /// The affine refinement's steepest-descent images, one 6-vector a template pixel.
+    sd: Vec<Vector6<f64>>,
 }
 
 /// The inner `inner`² template of a `side`² sample block (one-pixel margin) and its central
@@ -312,6 +315,103 @@ impl LkRefiner {
     }
 }
 
+impl LkRefiner {
+    /// As [`LkRefiner::refine_scaled`], with an affine warp: the template (zoomed by `scale`,
+    /// the predicted growth) is fitted to B under B(c + M·w) ≈ α T(w) + β, M a free 2×2
+    /// matrix started at the identity (inverse compositional, 6 parameters; Baker & Matthews
+    /// 2004, section 3.2). A patch of a slanted surface, seen from two places far apart,
+    /// deforms by more than a zoom (a ground patch is foreshortened vertically by the square
+    /// of its growth): a translation fitted to such a patch is biased, the affine fit is not.
+    /// `None` where the refinement fails or the warp leaves [1/2, 2] in area.
+    #[allow(clippy::too_many_arguments)]
+    pub fn refine_affine(
+        &mut self,
+        a: &ImageView<'_>,
+        ax: f32,
+        ay: f32,
+        scale: f32,
+        b: &ImageView<'_>,
+        bx: f32,
+        by: f32,
+    ) -> Option<LkResult> {
+        if !(scale.is_finite()
+            && scale > 0.25
+            && scale < 4.0
+            && self.load_template(a, ax, ay, scale))
+        {
+            return None;
+        }
+        let r = self.params.radius;
+        let inner = 2 * r + 1;
+        self.sd.clear();
+        let (mut sd_sum, mut sd_t) = (Vector6::<f64>::zeros(), Vector6::<f64>::zeros());
+        for (k, ((&gx, &gy), &t)) in self.gx.iter().zip(&self.gy).zip(&self.tmpl).enumerate() {
+            let (wx, wy) = ((k % inner) as f64 - r as f64, (k / inner) as f64 - r as f64);
+            let (gx, gy) = (gx as f64, gy as f64);
+            let sd = Vector6::new(gx * wx, gx * wy, gy * wx, gy * wy, gx, gy);
+            sd_sum += sd;
+            sd_t += sd * t as f64;
+            self.sd.push(sd);
+        }
+        // Gain and offset are removed from the residual, so the steepest-descent images are
+        // projected off them as well (off 1 and T, which are orthogonal: T is zero-mean);
+        // left in, they couple the warp to the brightness and slow the convergence.
+        let n = self.tmpl.len() as f64;
+        let vt = self.t_energy as f64;
+        let mut h = Matrix6::<f64>::zeros();
+        for (sd, &t) in self.sd.iter_mut().zip(&self.tmpl) {
+            *sd -= sd_sum / n + sd_t * (t as f64 / vt);
+            h += *sd * sd.transpose();
+        }
+        let chol = h.cholesky()?;
+        let c0 = Vector2::new(bx as f64, by as f64);
+        let (mut c, mut m) = (c0, Matrix2::<f64>::identity());
+        let mut score = 0.0;
+        let eps = self.params.epsilon as f64;
+        for _ in 0..self.params.max_iterations {
+            let mf = [m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]].map(|v| v as f32);
+            if !sample_affine_patch(b, c.x as f32, c.y as f32, r, mf, &mut self.warped) {
+                return None;
+            }
+            let mean = self.warped.iter().map(|&v| v as f64).sum::<f64>() / n;
+            let (mut vb, mut cross) = (0.0, 0.0);
+            for (&w, &t) in self.warped.iter().zip(&self.tmpl) {
+                let w = w as f64 - mean;
+                vb += w * w;
+                cross += w * t as f64;
+            }
+            if vb <= 1e-6 {
+                return None;
+            }
+            score = (cross / (vb * vt).sqrt()) as f32;
+            let s = (vt / vb).sqrt();
+            let mut g = Vector6::zeros();
+            for ((&w, &t), sd) in self.warped.iter().zip(&self.tmpl).zip(&self.sd) {
+                g += sd * (s * (w as f64 - mean) - t as f64);
+            }
+            let dp = chol.solve(&g);
+            let dm = Matrix2::new(1.0 + dp[0], dp[1], dp[2], 1.0 + dp[3]);
+            let d = Vector2::new(dp[4], dp[5]);
+            // W ← W ∘ W(Δp)⁻¹: w ↦ c + M·(I + D)⁻¹·(w − d).
+            m *= dm.try_inverse()?;
+            c -= m * d;
+            let det = m.determinant();
+            if (c - c0).amax() > self.params.max_shift as f64 || !(0.5..2.0).contains(&det) {
+                return None;
+            }
+            let corner = (dp[0].abs() + dp[1].abs()).max(dp[2].abs() + dp[3].abs()) * r as f64;
+            if d.amax() < eps && corner < eps {
+                break;
+            }
+        }
+        Some(LkResult {
+            x: c.x as f32,
+            y: c.y as f32,
+            zncc: score,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -383,6 +483,57 @@ mod tests {
                 err(&scaled)
             );
         }
+    }
+
+    /// A smooth texture seen through x' = c + A·(x − c).
+    fn warped(w: usize, h: usize, m: [f32; 4], cx: f32, cy: f32) -> GrayImage {
+        let det = m[0] * m[3] - m[1] * m[2];
+        let inv = [m[3] / det, -m[1] / det, -m[2] / det, m[0] / det];
+        let mut img = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f32 - cx, y as f32 - cy);
+                let (u, v) = (
+                    cx + inv[0] * dx + inv[1] * dy,
+                    cy + inv[2] * dx + inv[3] * dy,
+                );
+                let val = 128.0
+                    + 60.0 * (u * 0.35).sin() * (v * 0.21).cos()
+                    + 45.0 * ((u * 0.5 - v) * 0.19).sin();
+                img.set(x, y, val.round().clamp(0.0, 255.0) as u8);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn affine_fit_removes_foreshortening_bias() {
+        // B foreshortens A as a ground patch does when the camera comes closer: 1.1× across,
+        // 1.21× down, about (45, 30); the point (40, 40) of A moves to (39.5, 42.1).
+        let m = [1.1, 0.0, 0.0, 1.21];
+        let a = warped(90, 90, [1.0, 0.0, 0.0, 1.0], 45.0, 30.0);
+        let b = warped(90, 90, m, 45.0, 30.0);
+        let (av, bv) = (a.view().unwrap(), b.view().unwrap());
+        let (tx, ty): (f32, f32) = (45.0 - 5.0 * 1.1, 30.0 + 10.0 * 1.21);
+        let mut lk = LkRefiner::new(LkParams::default());
+        let err = |r: &LkResult| ((r.x - tx).powi(2) + (r.y - ty).powi(2)).sqrt();
+        let affine = lk
+            .refine_affine(&av, 40.0, 40.0, 1.1, &bv, tx.round(), ty.round())
+            .unwrap();
+        assert!(err(&affine) < 0.03, "affine {affine:?}");
+        assert!(affine.zncc > 0.99, "{affine:?}");
+        let scaled = lk
+            .refine_scaled(&av, 40.0, 40.0, 1.1, &bv, tx.round(), ty.round(), false)
+            .unwrap();
+        assert!(err(&affine) < err(&scaled), "scaled {scaled:?}");
+        // An identical patch stays put.
+        let same = lk
+            .refine_affine(&av, 40.0, 40.0, 1.0, &av, 40.4, 39.7)
+            .unwrap();
+        assert!(
+            (same.x - 40.0).abs() < 0.02 && (same.y - 40.0).abs() < 0.02,
+            "{same:?}"
+        );
     }
 
     #[test]

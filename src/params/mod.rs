@@ -217,6 +217,14 @@ pub struct WindowParams {
     /// A landmark seen again in a new keyframe is kept only within this reprojection error
     /// of where the window predicts it (px).
     pub gate_px: f64,
+    /// Follow landmarks into a new keyframe under an affine warp of their keyframe's patch
+    /// (started from the zoom their depths predict) instead of the zoom alone. Over a
+    /// keyframe's baseline a slanted patch (the ground, seen at a grazing angle) deforms by
+    /// more than a zoom, and a zoomed template is followed with a bias. On the rendered rover
+    /// drive (edges x0.03) the window's segments are 0.056 % with it and 0.124 % without
+    /// (path length +0.043 % and +0.125 %; frame to frame 0.063 %); the car drive's barely
+    /// move (100-800 m: 0.148 % and 0.138 %; 10-40 m: 0.130 % and 0.139 %).
+    pub affine: bool,
 }
 
 impl WindowParams {
@@ -262,6 +270,7 @@ impl Default for WindowParams {
             odometry_edges: true,
             edge_weight: 0.03,
             gate_px: 2.0,
+            affine: true,
         }
     }
 }

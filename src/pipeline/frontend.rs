@@ -268,6 +268,7 @@ impl Frontend {
         ids: &[u32],
         cur: &FrameData,
         prior: &Isometry3<f64>,
+        affine: bool,
     ) -> Result<Vec<(u32, Correspondence)>> {
         self.track.observe(
             self.pool.as_deref(),
@@ -275,6 +276,7 @@ impl Frontend {
             ids,
             [&cur.left, &cur.right],
             prior,
+            affine,
         )
     }
 

@@ -290,19 +290,7 @@ impl StereoOdometry {
         self.statuses.push(TrackingStatus::Ok);
         let frame = self.trajectory.len() - 1;
         if let Some(w) = &mut self.window {
-            w.push(
-                &mut self.frontend,
-                &mut self.trajectory,
-                WindowInput {
-                    frame,
-                    ok: true,
-                    mean_flow: 0.0,
-                    tracked_fraction: 1.0,
-                    // Exactly no motion: nothing added to the chain's covariance.
-                    covariance: Some(nalgebra::Matrix6::zeros()),
-                    data: None,
-                },
-            )?;
+            w.repeat(frame);
         }
         Ok(PoseEstimate::repeated(self.keyframe))
     }

@@ -23,7 +23,10 @@ use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 /// [reference left, reference right, current left, current right]: Lucas-Kanade from `init`
 /// (u, v, disparity) in the current left image, then along the row in the current right image,
 /// then the circular check (reference right → current right must land where the stereo step
-/// did). `scale` warps the reference patches by the predicted growth Z_ref / Z_cur.
+/// did). `scale` warps the reference patches by the predicted growth Z_ref / Z_cur; with
+/// `affine` the reference patches are fitted under a free affine warp started from that zoom
+/// ([`LkRefiner::refine_affine`]).
+#[allow(clippy::too_many_arguments)]
 fn refine_correspondence(
     lk: &mut LkRefiner,
     g: &RectifiedStereo,
@@ -31,11 +34,19 @@ fn refine_correspondence(
     rf: &StereoFeature,
     (u0, v0, d0): (f32, f32, f32),
     scale: f32,
+    affine: bool,
     imgs: &[ImageView<'_>; 4],
 ) -> Option<Correspondence> {
     let [rl, rr, cl, cr] = imgs;
     let (ru, rv, rur) = (rf.obs.u as f32, rf.obs.v as f32, rf.obs.ur as f32);
-    let a = lk.refine_scaled(rl, ru, rv, scale, cl, u0, v0, false)?;
+    let across = |lk: &mut LkRefiner, a, ax, b, bx, by| {
+        if affine {
+            lk.refine_affine(a, ax, rv, scale, b, bx, by)
+        } else {
+            lk.refine_scaled(a, ax, rv, scale, b, bx, by, false)
+        }
+    };
+    let a = across(lk, rl, ru, cl, u0, v0)?;
     if a.zncc < tp.min_score {
         return None;
     }
@@ -44,7 +55,7 @@ fn refine_correspondence(
         return None;
     }
     if tp.circular_tolerance >= 0.0 {
-        let c = lk.refine_scaled(rr, rur, rv, scale, cr, b.x, a.y, false)?;
+        let c = across(lk, rr, rur, cr, b.x, a.y)?;
         if (c.x - b.x).abs() > tp.circular_tolerance || (c.y - a.y).abs() > tp.circular_tolerance {
             return None;
         }
@@ -114,7 +125,8 @@ impl TrackCtx<'_> {
             let Some((init, scale)) = self.predict(rf) else {
                 continue;
             };
-            let Some(c) = refine_correspondence(lk_track, g, tp, rf, init, scale, &self.imgs)
+            let Some(c) =
+                refine_correspondence(lk_track, g, tp, rf, init, scale, false, &self.imgs)
             else {
                 continue;
             };
@@ -153,6 +165,7 @@ impl TrackCtx<'_> {
         &self,
         feats: &[StereoFeature],
         ids: &[u32],
+        affine: bool,
         s: &mut StereoScratch,
     ) -> Vec<(u32, Correspondence)> {
         let (g, tp) = (&self.g, &self.tp);
@@ -170,7 +183,9 @@ impl TrackCtx<'_> {
             let Some((init, scale)) = self.predict(rf) else {
                 continue;
             };
-            if let Some(c) = refine_correspondence(lk_track, g, tp, rf, init, scale, &self.imgs) {
+            if let Some(c) =
+                refine_correspondence(lk_track, g, tp, rf, init, scale, affine, &self.imgs)
+            {
                 out.push((id, c));
             }
         }
@@ -325,14 +340,15 @@ impl Track {
         ids: &[u32],
         [left, right]: [&GrayImage; 2],
         prior: &Isometry3<f64>,
+        affine: bool,
     ) -> Result<Vec<(u32, Correspondence)>> {
         let ctx = self.ctx(reference, [left, right], prior)?;
         Ok(match pool {
-            None => ctx.observe_chunk(&reference.feats, ids, &mut self.scratch),
+            None => ctx.observe_chunk(&reference.feats, ids, affine, &mut self.scratch),
             Some(pool) => {
                 let chunk = par_chunk_len(ids.len(), pool);
                 pool.map_chunks(ids, chunk, &mut self.chunk_scratch, |ids, scratch| {
-                    ctx.observe_chunk(&reference.feats, ids, scratch)
+                    ctx.observe_chunk(&reference.feats, ids, affine, scratch)
                 })
                 .concat()
             }
@@ -471,7 +487,7 @@ impl Track {
                     cf.obs.v as f32,
                     (cf.obs.u - cf.obs.ur) as f32,
                 );
-                if let Some(c) = refine_correspondence(lk, &g, &tp, rf, init, scale, &imgs) {
+                if let Some(c) = refine_correspondence(lk, &g, &tp, rf, init, scale, false, &imgs) {
                     corrs.push(c);
                 }
             }

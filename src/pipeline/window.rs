@@ -97,6 +97,9 @@ pub(super) struct Window {
     chain_cov: Option<Matrix6<f64>>,
     /// Frames below this index are final.
     final_before: usize,
+    /// Frames in the window that repeated the pair before them (ascending): they take the
+    /// pose of the frame before and do not count as frames between keyframes.
+    repeats: VecDeque<usize>,
 }
 
 impl Window {
@@ -114,6 +117,7 @@ impl Window {
             frames: 0,
             chain_cov: Some(Matrix6::zeros()),
             final_before: 0,
+            repeats: VecDeque::new(),
         }
     }
 
@@ -126,6 +130,7 @@ impl Window {
     pub(super) fn flush(&mut self, frames: usize) {
         self.keyframes.clear();
         self.links.clear();
+        self.repeats.clear();
         self.final_before = frames;
         self.parallax = 0.0;
         self.surviving = 1.0;
@@ -141,6 +146,24 @@ impl Window {
     /// The physical pose `T_w_cam` of a rectified `T_rect_w`.
     fn physical_pose(&self, t: &Isometry3<f64>) -> Pose {
         Pose((Isometry3::from_parts(Translation3::identity(), self.q.inverse()) * t).inverse())
+    }
+
+    /// Takes in frame `frame`, a repeat of the pair before it: it keeps that frame's pose
+    /// (`traj[frame - 1]`, already copied by the frame loop) through every later rewrite, and
+    /// the window goes on as if it had not come, so the other frames' poses are those of the
+    /// run without it.
+    pub(super) fn repeat(&mut self, frame: usize) {
+        if self.keyframes.is_empty() {
+            self.final_before = self.final_before.max(frame + 1);
+        } else {
+            self.repeats.push_back(frame);
+        }
+    }
+
+    /// Frames from `a` to `b` (trajectory indices, a ≤ b), not counting repeats.
+    fn steps(&self, a: usize, b: usize) -> usize {
+        let repeated = self.repeats.iter().filter(|&&f| f > a && f <= b).count();
+        (b - a).saturating_sub(repeated)
     }
 
     /// Takes in frame `inp.frame`, whose pose `traj[inp.frame]` the frame loop has just
@@ -264,6 +287,7 @@ impl Window {
         let prev_serial = older[n - 2].serial;
         let gate = self.params.gate_px;
         let g = self.g;
+        let affine = self.params.affine;
         for kf in older.iter_mut() {
             // Landmark indices, and their features' (what tracking follows).
             let (slots, ids): (Vec<usize>, Vec<u32>) = kf
@@ -278,7 +302,7 @@ impl Window {
             }
             // T_cur_kf in the rectified frames, from the window's poses.
             let prior = cur.pose * kf.pose.inverse();
-            let found = fe.observe(&kf.data, &ids, &cur.data, &prior)?;
+            let found = fe.observe(&kf.data, &ids, &cur.data, &prior, affine)?;
             // `found` is in the order of `ids`: walk both.
             let mut k = 0;
             for (id, c) in found {
@@ -413,17 +437,26 @@ impl Window {
             {
                 let pb = self.physical_pose(&b.pose).0;
                 let c = (pa * rel_b).inverse() * pb;
-                let f = (l.frame - a.frame) as f64 / (b.frame - a.frame).max(1) as f64;
+                let f = self.steps(a.frame, l.frame) as f64
+                    / self.steps(a.frame, b.frame).max(1) as f64;
                 p *= fraction_of(&c, f);
             }
             if let Some(slot) = traj.get_mut(l.frame) {
                 *slot = Pose(p);
             }
         }
+        for &f in &self.repeats {
+            if let (Some(&prev), true) = (traj.get(f.wrapping_sub(1)), f < traj.len()) {
+                traj[f] = prev;
+            }
+        }
         // The frames up to the fixed keyframe no longer change; those after it follow the
         // keyframe after, which may.
         if let Some(first) = self.keyframes.front() {
             self.final_before = self.final_before.max(first.frame + 1);
+            while self.repeats.front().is_some_and(|&f| f <= first.frame) {
+                self.repeats.pop_front();
+            }
         }
     }
 }
