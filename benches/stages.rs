@@ -198,8 +198,9 @@ fn bench_rectify(c: &mut Criterion) {
 }
 
 /// `StereoOdometry::process` per frame over a sequence, one thread and all, frame to frame
-/// and with the sliding window (6 keyframes; its time per frame is the mean over keyframes
-/// and the frames between): the sequence is replayed, the odometry reset at each start.
+/// (`threads_*`: `window.size = 0`) and with the sliding window of the defaults
+/// (`window_threads_*`: 6 keyframes; its time per frame is the mean over keyframes and the
+/// frames between): the sequence is replayed, the odometry reset at each start.
 fn bench_sequence(
     c: &mut Criterion,
     group: &str,

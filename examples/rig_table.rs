@@ -1,12 +1,12 @@
 //! Runs the rendered rigs of `stereovo::synth::scenarios` with the defaults (ranges derived from the
-//! rig, self-check on), the defaults without the self-check, fixed KITTI pixel ranges (256 px of disparity, 220 / 40 px
+//! rig, self-check on, sliding window on), frame to frame (the window off), the defaults without the self-check, fixed KITTI pixel ranges (256 px of disparity, 220 / 40 px
 //! temporal windows, 50 px buckets, no self-check) and with those plus the self-check, and
 //! prints one table row per run: drift, per-frame rotation error, the worst step of an `ok`
 //! frame, how often each check fired, and the median time per frame.
 //!
 //! `cargo run --release --example rig_table [-- paper car handheld wide demo] [--threads N]
 //! [--save DIR] [--window N [--edge-weight W]]` (`--save` writes each rig's first and last left
-//! image; `--window` adds a row of the defaults with the sliding window on). The KITTI ranges'
+//! image; `--window` adds a row of the defaults with that window size). The KITTI ranges'
 //! values can be changed for experiments with `OLD_MAX_DISPARITY`, `OLD_SEARCH_RADIUS`,
 //! `OLD_SEARCH_RADIUS_PREDICTED` and `OLD_BUCKET`.
 
@@ -97,6 +97,9 @@ fn main() {
         let mut kitti = kitti_ranges();
         kitti.threads = threads;
         row(name, "defaults", &seq, &new);
+        let mut f2f = new;
+        f2f.window.size = 0;
+        row(name, "frame to frame (no window)", &seq, &f2f);
         if let Some(size) = common::parsed::<usize>(&args, "--window") {
             let mut w = new;
             w.window.size = size;

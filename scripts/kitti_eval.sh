@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Runs stereovo over the KITTI subset with the full pipeline, without feature tracking, and with
-# the paper's pure QUEST, and prints the evaluation of each (final drift, per-frame rotation
+# Runs stereovo over the KITTI subset with the full pipeline, without the sliding window, without
+# feature tracking, and with the paper's pure QUEST, and prints the evaluation of each (final drift, per-frame rotation
 # error, ATE...), so the gain of each stage is visible.
 # Usage: scripts/kitti_eval.sh [KITTI_DIR]   (default: $STEREOVO_KITTI_DIR or ../shared/data/...)
 set -euo pipefail
@@ -9,8 +9,9 @@ K="${1:-${STEREOVO_KITTI_DIR:-../shared/data/kitti_odometry/KITTI_sequence_1}}"
 cargo build --release --quiet
 OUT="${TMPDIR:-/tmp}/stereovo-kitti-eval"
 mkdir -p "$OUT"
-for mode in full no-track pure-quest; do
+for mode in full no-window no-track pure-quest; do
   flag=""
+  [ "$mode" = no-window ] && flag="--no-window"
   [ "$mode" = no-track ] && flag="--no-track"
   [ "$mode" = pure-quest ] && flag="--pure-quest"
   echo "== $mode"
@@ -22,3 +23,5 @@ done
 # default run from frame 12 on, re-based there.
 echo "== full, frames 12-50"
 ./target/release/stereovo eval --gt "$K/poses.txt" --est "$OUT/full.txt" --from 12
+echo "== no-window, frames 12-50"
+./target/release/stereovo eval --gt "$K/poses.txt" --est "$OUT/no-window.txt" --from 12

@@ -64,7 +64,8 @@ fn standing_still_does_not_drift() {
     assert!(t_kf < 0.05, "{t_kf}");
     // With tracking (the default) the chained noise partly telescopes, since consecutive
     // measurements share their observations, so the two modes end close; the keyframe still
-    // holds. Measured 0.0032 cm / 0.0022 deg; bounds about 3x.
+    // holds. Measured 0.0020 cm / 0.0005 deg with the defaults (frame to frame 0.0032 cm /
+    // 0.0022 deg); bounds about 3x.
     let (t_tr, r_tr, refs_tr) = run(1.0, true);
     println!("tracking with keyframes: {t_tr:.5} cm {r_tr:.5} deg");
     assert!(refs_tr.iter().all(|&r| r == 0), "{refs_tr:?}");

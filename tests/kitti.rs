@@ -63,9 +63,10 @@ fn kitti_sequence_accuracy() {
         statuses.iter().all(|s| *s == TrackingStatus::Ok),
         "{statuses:?}"
     );
-    // Measured 0.781 % / 0.0397 deg per frame / 0.791 deg final (libviso2: 1.04 % / 0.054 /
-    // 1.58); re-detecting every frame gives 0.83 %. The bounds sit between the two pipelines'
-    // figures and libviso2's.
+    // Measured with the defaults (the sliding window): 0.844 % / 0.0401 deg per frame /
+    // 0.916 deg final; frame to frame 0.787 % / 0.0397 / 0.793 (libviso2: 1.04 % / 0.054 /
+    // 1.58); re-detecting every frame gives 0.83 %. The bounds sit between these figures and
+    // libviso2's.
     assert!(ev.final_drift_percent < 1.0, "{}", ev.final_drift_percent);
     assert!(
         ev.mean_rpe_rotation_deg < 0.05,
@@ -78,8 +79,8 @@ fn kitti_sequence_accuracy() {
         ev.final_rotation_error_deg
     );
     assert!((ev.path_length - 59.86).abs() < 0.1);
-    // Frames 12-50, where the ground truth is not interpolated: measured 0.579 % and
-    // 0.0178 deg per frame.
+    // Frames 12-50, where the ground truth is not interpolated: measured 0.466 % and
+    // 0.0177 deg per frame (frame to frame 0.586 %, 0.0177).
     assert!(
         tail.final_drift_percent < 0.8,
         "{}",

@@ -93,8 +93,11 @@ fn moving_objects_do_not_bias_the_motion() {
             ev.final_drift_percent, ev.final_rotation_error_deg
         );
     }
-    // Measured: drift 0.225 % (static), 0.122 % (lead), 0.221 % (crossing); final rotation
-    // 0.011, 0.009, 0.006 deg; 43 % / 40 % of the first pair's matches rejected; inliers on
+    // Measured with the defaults (the sliding window on): drift 0.223 % (static), 0.140 %
+    // (lead), 0.338 % (crossing); final rotation 0.008, 0.002, 0.035 deg (frame to frame:
+    // 0.225, 0.122, 0.221 %; 0.011, 0.009, 0.006 deg; the window's landmarks are screened by
+    // the reprojection gate and the Huber cost, not by the front end's consensus: the crossing
+    // box's larger rotation error with the window is not yet explained); 43 % / 40 % of the first pair's matches rejected; inliers on
     // the box: none for the lead box, at most 2 of ~140 a frame for the crossing one (on its
     // silhouette, where patches mix box and background). A larger box (34 x 27 cm, 62 % of the matches) wins the
     // consensus and the estimate follows it, as any majority vote must.

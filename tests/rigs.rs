@@ -5,8 +5,9 @@
 //! `ok` step may be off by more than 10 % of the step or 0.2°. The self-check is shown to
 //! turn confident wrong motions into `degenerate` frames when the search range is too narrow.
 //!
-//! Bounds come from `cargo run --release --example rig_table` (measured 2026-12-15, stated
-//! beside each bound), with about 3x headroom.
+//! Bounds come from `cargo run --release --example rig_table` (measured 2026-12-18 with the
+//! defaults, the sliding window on, stated beside each bound with frame to frame's figure),
+//! with about 3x headroom.
 
 use std::sync::OnceLock;
 
@@ -30,28 +31,32 @@ fn assert_good(name: &str, r: &Score, drift: f64, rot: f64) {
 
 #[test]
 fn paper_rover_closing_on_bricks_with_defaults() {
-    // Measured: drift 0.048 %, 0.0028°/frame, worst step 0.9 % / 0.020°.
+    // Measured: drift 0.043 %, 0.0026°/frame, worst step 1.1 % / 0.025° (frame to frame:
+    // 0.033 %, 0.0026°).
     let r = score(paper(), &Params::default()).unwrap();
     assert_good("paper", &r, 0.15, 0.01);
 }
 
 #[test]
 fn kitti_like_car_with_defaults() {
-    // Measured: drift 0.018 %, 0.0058°/frame, worst step 0.3 % / 0.015°.
+    // Measured: drift 0.045 %, 0.0060°/frame, worst step 0.4 % / 0.017° (frame to frame:
+    // 0.021 %, 0.0064°).
     let r = score(&scenarios::car(20), &Params::default()).unwrap();
-    assert_good("car", &r, 0.06, 0.02);
+    assert_good("car", &r, 0.15, 0.02);
 }
 
 #[test]
 fn handheld_depth_camera_with_defaults() {
-    // Measured: drift 0.097 %, 0.0024°/frame, worst step 1.0 % / 0.013°.
+    // Measured: drift 0.023 %, 0.0020°/frame, worst step 0.8 % / 0.008° (frame to frame:
+    // 0.089 %, 0.0019°).
     let r = score(&scenarios::handheld(25), &Params::default()).unwrap();
     assert_good("handheld", &r, 0.3, 0.01);
 }
 
 #[test]
 fn wide_baseline_rig_with_defaults() {
-    // Measured: drift 0.029 %, 0.0015°/frame, worst step 0.1 % / 0.003°.
+    // Measured: drift 0.034 %, 0.0017°/frame, worst step 0.1 % / 0.004° (frame to frame:
+    // 0.030 %, 0.0015°).
     let r = score(&scenarios::wide_baseline(12), &Params::default()).unwrap();
     assert_good("wide", &r, 0.1, 0.006);
 }

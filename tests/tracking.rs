@@ -41,8 +41,9 @@ fn tracks_give_more_matches_and_an_accurate_path() {
     // From the second pair on, tracks carry more correspondences than re-detection.
     let (sd, st): (usize, usize) = (m_det[1..].iter().sum(), m_trk[1..].iter().sum());
     assert!(st > sd, "tracked {st} vs re-detected {sd}");
-    // Measured (13.6 cm path): drift 0.202 % / 0.162 %, final rotation 0.0135 / 0.0086 deg for
-    // re-detection / tracking (tracking has ~1.5 times the matches); bounds about 3x.
+    // Measured (13.6 cm path, the defaults: the sliding window on): drift 0.125 % / 0.155 %,
+    // final rotation 0.0090 / 0.0093 deg for re-detection / tracking (tracking has ~1.4 times
+    // the matches); frame to frame 0.202 % / 0.162 %, 0.0135 / 0.0086 deg; bounds about 3x.
     for ev in [&ev_det, &ev_trk] {
         assert!(ev.final_drift_percent < 0.6, "{ev:?}");
         assert!(ev.final_rotation_error_deg < 0.035, "{ev:?}");
@@ -72,7 +73,11 @@ fn tracks_survive_the_demo_rovers_bumps() {
     let fewest = inliers[2..].iter().min().copied().unwrap_or(0);
     assert!(fewest >= 450, "{inliers:?}");
     let ev = evaluate(&seq.poses, vo.trajectory()).unwrap();
-    // Measured 0.030 % / 0.0012 deg per frame (0.019 % before the disparity range reached
-    // 914 px).
+    println!(
+        "drift {:.4} %, {:.5} deg per frame",
+        ev.final_drift_percent, ev.mean_rpe_rotation_deg
+    );
+    // Measured with the defaults (the sliding window on) 0.014 % / 0.0011 deg per frame;
+    // frame to frame 0.030 % / 0.0012 deg.
     assert!(ev.final_drift_percent < 0.06, "{ev:?}");
 }

@@ -331,12 +331,18 @@ pub fn sample_affine_patch(
         for (ii, o) in o.iter_mut().enumerate() {
             let i = ii as f32 - rf;
             let (x, y) = (x_row + m[0] * i, y_row + m[2] * i);
-            let (xf, yf) = (x.floor(), y.floor());
-            let (fx, fy) = (x - xf, y - yf);
-            let (a, b) = (img.row(yf as usize), img.row(yf as usize + 1));
-            let xi = xf as usize;
-            let top = a[xi] as f32 + fx * (a[xi + 1] as f32 - a[xi] as f32);
-            let bot = b[xi] as f32 + fx * (b[xi + 1] as f32 - b[xi] as f32);
+            // Every sample is ≥ 1 (the corners were checked): truncation is the floor, and
+            // is a single instruction where `floor` is a call on baseline x86_64.
+            let (xi, yi) = (x as usize, y as usize);
+            let (fx, fy) = (x - xi as f32, y - yi as f32);
+            let k = yi * img.stride + xi;
+            let (p00, p01) = (img.data[k] as f32, img.data[k + 1] as f32);
+            let (p10, p11) = (
+                img.data[k + img.stride] as f32,
+                img.data[k + img.stride + 1] as f32,
+            );
+            let top = p00 + fx * (p01 - p00);
+            let bot = p10 + fx * (p11 - p10);
             *o = top + fy * (bot - top);
         }
     }

@@ -69,6 +69,9 @@ pub(crate) struct Tuning {
     /// Re-detect and match every frame's features instead of tracking them (temporal.track).
     #[arg(long)]
     no_track: bool,
+    /// Frame-to-frame odometry alone, without the sliding window (window.size = 0).
+    #[arg(long)]
+    no_window: bool,
 }
 
 impl Tuning {
@@ -98,6 +101,9 @@ impl Tuning {
         }
         if self.no_track {
             p.temporal.track = false;
+        }
+        if self.no_window {
+            p.window.size = 0;
         }
         p
     }
@@ -433,4 +439,29 @@ fn params(a: ParamsArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tuning flags land on the parameters they name, over the defaults.
+    #[test]
+    fn tuning_flags_override_the_defaults() {
+        let cli = Cli::try_parse_from(["stereovo", "demo", "--no-window", "--no-track"]);
+        let Ok(Cli {
+            command: Command::Demo(d),
+        }) = cli
+        else {
+            panic!("{cli:?}");
+        };
+        let p = d.tuning.params().unwrap();
+        assert_eq!(p.window.size, 0);
+        assert!(!p.temporal.track);
+        assert_ne!(
+            Params::default().window.size,
+            0,
+            "the window is on by default"
+        );
+    }
 }

@@ -65,8 +65,8 @@ pub struct LkRefiner {
     gt_sum: (f32, f32),
     /// Σgx², Σgx·gy, Σgy² (the inverse-compositional Hessian).
     hessian: (f32, f32, f32),
-    /// The affine refinement's steepest-descent images, one 6-vector a template pixel.
-    sd: Vec<Vector6<f64>>,
+    /// The affine refinement's steepest-descent images, one plane a parameter.
+    sd: [Vec<f32>; 6],
 }
 
 /// The inner `inner`² template of a `side`² sample block (one-pixel margin) and its central
@@ -343,27 +343,47 @@ impl LkRefiner {
         }
         let r = self.params.radius;
         let inner = 2 * r + 1;
-        self.sd.clear();
-        let (mut sd_sum, mut sd_t) = (Vector6::<f64>::zeros(), Vector6::<f64>::zeros());
-        for (k, ((&gx, &gy), &t)) in self.gx.iter().zip(&self.gy).zip(&self.tmpl).enumerate() {
-            let (wx, wy) = ((k % inner) as f64 - r as f64, (k / inner) as f64 - r as f64);
-            let (gx, gy) = (gx as f64, gy as f64);
-            let sd = Vector6::new(gx * wx, gx * wy, gy * wx, gy * wy, gx, gy);
-            sd_sum += sd;
-            sd_t += sd * t as f64;
-            self.sd.push(sd);
+        let n = self.tmpl.len();
+        // Steepest-descent images as six planes (each a row of the Jacobian over the
+        // template), so that every sum below is one vectorised dot product.
+        for (p, sd) in self.sd.iter_mut().enumerate() {
+            sd.resize(n, 0.0);
+            let g = if p < 2 || p == 4 { &self.gx } else { &self.gy };
+            let rows = sd.chunks_exact_mut(inner).zip(g.chunks_exact(inner));
+            for (y, (row, g)) in rows.enumerate() {
+                let wy = y as f32 - r as f32;
+                match p {
+                    0 | 2 => {
+                        for (x, (v, &g)) in row.iter_mut().zip(g).enumerate() {
+                            *v = g * (x as f32 - r as f32);
+                        }
+                    }
+                    1 | 3 => row.iter_mut().zip(g).for_each(|(v, &g)| *v = g * wy),
+                    _ => row.copy_from_slice(g),
+                }
+            }
         }
         // Gain and offset are removed from the residual, so the steepest-descent images are
         // projected off them as well (off 1 and T, which are orthogonal: T is zero-mean);
-        // left in, they couple the warp to the brightness and slow the convergence.
-        let n = self.tmpl.len() as f64;
-        let vt = self.t_energy as f64;
+        // left in, they couple the warp to the brightness and slow the convergence (a test
+        // patch took 27 iterations instead of 3-4).
+        let vt = self.t_energy;
+        for sd in &mut self.sd {
+            let (mean, along_t) = (dot8(sd, None) / n as f32, dot8(sd, Some(&self.tmpl)) / vt);
+            for (v, &t) in sd.iter_mut().zip(&self.tmpl) {
+                *v -= mean + along_t * t;
+            }
+        }
         let mut h = Matrix6::<f64>::zeros();
-        for (sd, &t) in self.sd.iter_mut().zip(&self.tmpl) {
-            *sd -= sd_sum / n + sd_t * (t as f64 / vt);
-            h += *sd * sd.transpose();
+        for p in 0..6 {
+            for q in p..6 {
+                let v = dot8(&self.sd[p], Some(&self.sd[q])) as f64;
+                h[(p, q)] = v;
+                h[(q, p)] = v;
+            }
         }
         let chol = h.cholesky()?;
+        let vt = vt as f64;
         let c0 = Vector2::new(bx as f64, by as f64);
         let (mut c, mut m) = (c0, Matrix2::<f64>::identity());
         let mut score = 0.0;
@@ -373,22 +393,19 @@ impl LkRefiner {
             if !sample_affine_patch(b, c.x as f32, c.y as f32, r, mf, &mut self.warped) {
                 return None;
             }
-            let mean = self.warped.iter().map(|&v| v as f64).sum::<f64>() / n;
-            let (mut vb, mut cross) = (0.0, 0.0);
-            for (&w, &t) in self.warped.iter().zip(&self.tmpl) {
-                let w = w as f64 - mean;
-                vb += w * w;
-                cross += w * t as f64;
-            }
+            let mean = dot8(&self.warped, None) / n as f32;
+            self.warped.iter_mut().for_each(|w| *w -= mean);
+            let w = &self.warped;
+            let (vb, cross) = (dot8(w, Some(w)) as f64, dot8(w, Some(&self.tmpl)) as f64);
             if vb <= 1e-6 {
                 return None;
             }
             score = (cross / (vb * vt).sqrt()) as f32;
-            let s = (vt / vb).sqrt();
-            let mut g = Vector6::zeros();
-            for ((&w, &t), sd) in self.warped.iter().zip(&self.tmpl).zip(&self.sd) {
-                g += sd * (s * (w as f64 - mean) - t as f64);
-            }
+            let s = (vt / vb).sqrt() as f32;
+            self.raw.clear();
+            self.raw
+                .extend(w.iter().zip(&self.tmpl).map(|(&w, &t)| s * w - t));
+            let g = Vector6::from_fn(|p, _| dot8(&self.sd[p], Some(&self.raw)) as f64);
             let dp = chol.solve(&g);
             let dm = Matrix2::new(1.0 + dp[0], dp[1], dp[2], 1.0 + dp[3]);
             let d = Vector2::new(dp[4], dp[5]);

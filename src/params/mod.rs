@@ -185,9 +185,9 @@ impl Default for KeyframeParams {
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]
 pub struct WindowParams {
-    /// Keyframes in the window; 0 (the default) switches it off: the frame-to-frame
-    /// estimator, bit for bit. 1 keeps the fixed keyframe alone (nothing to refine); 6 is the
-    /// size measured in `docs/accuracy.md`.
+    /// Keyframes in the window (6, the size measured in `docs/accuracy.md`); 0 switches it
+    /// off (`--no-window`): the frame-to-frame estimator, bit for bit. 1 keeps the fixed
+    /// keyframe alone (nothing to refine).
     pub size: usize,
     /// A frame becomes a keyframe when the image has moved this much since the last one: the
     /// summed mean flow of the frames' inliers, as a fraction of the focal length.
@@ -210,9 +210,11 @@ pub struct WindowParams {
     /// `docs/accuracy.md`).
     pub odometry_edges: bool,
     /// The odometry edges' weight: how much less the chain's covariance is trusted than it
-    /// says, its errors being correlated from frame to frame. On the rendered car drive 0.03
-    /// gives segments of 100-800 m 0.138 % and of 10-40 m 0.139 %; 1 gives 0.232 % and 0.096 %
-    /// (frame to frame: 0.444 %, 0.100 %; `docs/accuracy.md`).
+    /// says, its errors being correlated from frame to frame. Lower trusts the landmarks
+    /// more: better over hundreds of metres, worse over a few. On the rendered car drive 0.3
+    /// gives segments of 100-800 m 0.192 % and of 10-40 m 0.097 %, 0.03 gives 0.148 % and
+    /// 0.130 %, 1 gives 0.241 % and 0.092 % (frame to frame: 0.444 %, 0.100 %;
+    /// `docs/accuracy.md`).
     pub edge_weight: f64,
     /// A landmark seen again in a new keyframe is kept only within this reprojection error
     /// of where the window predicts it (px).
@@ -260,7 +262,7 @@ impl WindowParams {
 impl Default for WindowParams {
     fn default() -> Self {
         Self {
-            size: 0,
+            size: 6,
             parallax: 0.25,
             min_tracked_fraction: 0.1,
             max_frames: 12,
@@ -268,7 +270,7 @@ impl Default for WindowParams {
             iterations: 3,
             huber: 1.0,
             odometry_edges: true,
-            edge_weight: 0.03,
+            edge_weight: 0.3,
             gate_px: 2.0,
             affine: true,
         }

@@ -25,7 +25,7 @@ use crate::params::Params;
 /// Every frame gets a pose: a frame that cannot be measured is extrapolated at constant
 /// velocity with a status that says so, and the run goes on.
 ///
-/// With the sliding window (`window.size > 0`; off by default) the recent keyframes' poses and
+/// With the sliding window (`window.size > 0`, the default) the recent keyframes' poses and
 /// their landmarks are refined by a bundle adjustment at every new keyframe: the poses of the
 /// frames still in the window change as later frames arrive, and
 /// [`StereoOdometry::final_frames`] says how many have settled. `process` still returns at

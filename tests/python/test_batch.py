@@ -121,7 +121,7 @@ def test_resume_skips_what_is_done_after_a_killed_batch_and_force_runs_again(fle
     assert not list(out.glob(".*tmp*"))
     # Changed parameters are a different run; so is --force.
     pf = tmp_path / "p.toml"
-    pf.write_text("[window]\nsize = 6\n")
+    pf.write_text("[window]\nsize = 0\n")
     rows = batch.run(srcs[:1], out, params=pf)
     assert rows[0]["status"] == "ok" and (out / "street-a" / "trajectory.txt").stat().st_mtime_ns != first_mtime
     again = (out / "street-a" / "trajectory.txt").stat().st_mtime_ns
@@ -136,9 +136,9 @@ def test_manifest_with_per_source_overrides_and_globs(fleet, tmp_path):
         f"""
 [[run]]
 source = "{fleet / 'street-b'}"
-name = "b-window"
+name = "b-f2f"
 [run.params.window]
-size = 6
+size = 0
 
 [[run]]
 source = "{fleet / 'street-*'}"
@@ -146,17 +146,17 @@ source = "{fleet / 'street-*'}"
     )
     out = tmp_path / "out"
     rows = batch.run(out=out, manifest=man, workers=2)
-    assert [r["name"] for r in rows] == ["b-window", *FRAMES]
+    assert [r["name"] for r in rows] == ["b-f2f", *FRAMES]
     assert all(r["status"] == "ok" for r in rows), rows
     pf = tmp_path / "window.toml"
-    pf.write_text("[window]\nsize = 6\n")
+    pf.write_text("[window]\nsize = 0\n")
     ref = tmp_path / "ref.txt"
     stereovo_run(fleet / "street-b", ref, "--params", str(pf))
-    assert (out / "b-window" / "trajectory.txt").read_bytes() == ref.read_bytes()
-    assert "size = 6" in (out / "b-window" / "params.toml").read_text()
+    assert (out / "b-f2f" / "trajectory.txt").read_bytes() == ref.read_bytes()
+    assert "size = 0" in (out / "b-f2f" / "params.toml").read_text()
     # A CSV manifest: `section.field` columns are overrides.
     mc = tmp_path / "runs.csv"
-    mc.write_text(f"source,name,window.size\n{fleet / 'street-b'},b-csv,6\n")
+    mc.write_text(f"source,name,window.size\n{fleet / 'street-b'},b-csv,0\n")
     rows = batch.run(out=out, manifest=mc)
     assert rows[0]["status"] == "ok"
     assert (out / "b-csv" / "trajectory.txt").read_bytes() == ref.read_bytes()
@@ -214,7 +214,7 @@ def test_an_asl_folders_own_ground_truth_is_found_and_associated_by_time(tmp_pat
 def test_compare_prints_the_change_in_drift(fleet, tmp_path, capsys):
     a, b = tmp_path / "a", tmp_path / "b"
     pf = tmp_path / "window.toml"
-    pf.write_text("[window]\nsize = 6\n")
+    pf.write_text("[window]\nsize = 0\n")
     srcs = [str(fleet / n) for n in FRAMES]
     batch.run(srcs, a)
     batch.run(srcs, b, params=pf)
