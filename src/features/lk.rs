@@ -213,6 +213,11 @@ impl LkRefiner {
         var / n > 1.0
     }
 
+    /// [`LkRefiner::load_template`] for a sane zoom only (the && short-circuits).
+    fn load_scaled_template(&mut self, a: &ImageView<'_>, ax: f32, ay: f32, scale: f32) -> bool {
+        scale.is_finite() && scale > 0.25 && scale < 4.0 && self.load_template(a, ax, ay, scale)
+    }
+
     /// Samples B around (bx, by) and compares it with the template, gain and offset removed
     /// (the patch scaled to the template's energy, as ZNCC does). Returns the ZNCC and the
     /// gradient-weighted residual (Σ gx·e, Σ gy·e) with e = s·(w - w̄) - t, from one pass of
@@ -273,12 +278,7 @@ impl LkRefiner {
         by: f32,
         horizontal_only: bool,
     ) -> Option<LkResult> {
-        // The template is loaded only for a sane scale (the && short-circuits).
-        if !(scale.is_finite()
-            && scale > 0.25
-            && scale < 4.0
-            && self.load_template(a, ax, ay, scale))
-        {
+        if !self.load_scaled_template(a, ax, ay, scale) {
             return None;
         }
         // Hessian of the template (constant: inverse compositional).
@@ -334,11 +334,7 @@ impl LkRefiner {
         bx: f32,
         by: f32,
     ) -> Option<LkResult> {
-        if !(scale.is_finite()
-            && scale > 0.25
-            && scale < 4.0
-            && self.load_template(a, ax, ay, scale))
-        {
+        if !self.load_scaled_template(a, ax, ay, scale) {
             return None;
         }
         let r = self.params.radius;
@@ -465,17 +461,7 @@ mod tests {
 
     /// A smooth texture zoomed by `s` about (cx, cy).
     fn zoomed(w: usize, h: usize, s: f32, cx: f32, cy: f32) -> GrayImage {
-        let mut img = GrayImage::new(w, h);
-        for y in 0..h {
-            for x in 0..w {
-                let (u, v) = (cx + (x as f32 - cx) / s, cy + (y as f32 - cy) / s);
-                let val = 128.0
-                    + 60.0 * (u * 0.35).sin() * (v * 0.21).cos()
-                    + 45.0 * ((u * 0.5 - v) * 0.19).sin();
-                img.set(x, y, val.round().clamp(0.0, 255.0) as u8);
-            }
-        }
-        img
+        warped(w, h, [s, 0.0, 0.0, s], cx, cy)
     }
 
     #[test]
