@@ -65,8 +65,10 @@ pub struct LkRefiner {
     gt_sum: (f32, f32),
     /// Σgx², Σgx·gy, Σgy² (the inverse-compositional Hessian).
     hessian: (f32, f32, f32),
-    /// The affine refinement's steepest-descent images, one plane a parameter.
+    /// The affine refinement's steepest-descent images, one plane a parameter, and its
+    /// residual.
     sd: [Vec<f32>; 6],
+    resid: Vec<f32>,
 }
 
 /// The inner `inner`² template of a `side`² sample block (one-pixel margin) and its central
@@ -313,9 +315,7 @@ impl LkRefiner {
         }
         Some(LkResult { x, y, zncc: score })
     }
-}
 
-impl LkRefiner {
     /// As [`LkRefiner::refine_scaled`], with an affine warp: the template (zoomed by `scale`,
     /// the predicted growth) is fitted to B under B(c + M·w) ≈ α T(w) + β, M a free 2×2
     /// matrix started at the identity (inverse compositional, 6 parameters; Baker & Matthews
@@ -398,10 +398,10 @@ impl LkRefiner {
             }
             score = (cross / (vb * vt).sqrt()) as f32;
             let s = (vt / vb).sqrt() as f32;
-            self.raw.clear();
-            self.raw
+            self.resid.clear();
+            self.resid
                 .extend(w.iter().zip(&self.tmpl).map(|(&w, &t)| s * w - t));
-            let g = Vector6::from_fn(|p, _| dot8(&self.sd[p], Some(&self.raw)) as f64);
+            let g = Vector6::from_fn(|p, _| dot8(&self.sd[p], Some(&self.resid)) as f64);
             let dp = chol.solve(&g);
             let dm = Matrix2::new(1.0 + dp[0], dp[1], dp[2], 1.0 + dp[3]);
             let d = Vector2::new(dp[4], dp[5]);

@@ -446,8 +446,8 @@ impl Window {
             }
         }
         for &f in &self.repeats {
-            if let (Some(&prev), true) = (traj.get(f.wrapping_sub(1)), f < traj.len()) {
-                traj[f] = prev;
+            if f > 0 && f < traj.len() {
+                traj[f] = traj[f - 1];
             }
         }
         // The frames up to the fixed keyframe no longer change; those after it follow the
