@@ -3,10 +3,12 @@
 //! with a pair repeated every `K` frames (`repeat K`: the same images twice; the truth does
 //! not move), with only every `K`-th frame (`every K`), or with `N` frames missing from the
 //! middle (`gap N`). Prints the frames `ok`, the `ok` frames whose step is more than 10 % (and
-//! 2 cm) off the true step ("wrong"), the other statuses, and the final drift.
+//! 2 cm) off the true step ("wrong"), the other statuses, and the final drift; with
+//! `--verbose`, each frame that is not `ok` and each `ok` one the self-check looked at twice.
 //!
 //! `cargo run --release --example frame_drops -- [none|repeat K|every K|gap N] [--start S]
-//! [--frames N] [--window N] [--no-check] [--cache DIR] [--verbose]`
+//! [--frames N] [--window N] [--threads N] [--no-check] [--cache DIR] [--out FILE] [--verbose]`
+//! (`--out`: the trajectory, KITTI format)
 
 use stereovo::io::eval::evaluate;
 use stereovo::synth::drives::car_drive;
@@ -47,7 +49,7 @@ fn main() -> stereovo::Result<()> {
         _ => (start..start + frames).collect(),
     };
     let mut p = Params::default();
-    p.threads = 1;
+    p.threads = value("--threads").and_then(|v| v.parse().ok()).unwrap_or(1);
     if let Some(w) = value("--window").and_then(|v| v.parse().ok()) {
         p.window.size = w;
     }
@@ -81,10 +83,23 @@ fn main() -> stereovo::Result<()> {
             if err > (0.1 * len).max(0.02) {
                 wrong += 1;
                 eprintln!("frame {n} (drive {i}): ok but {err:.3} off a {len:.3} step");
+            } else if verbose && est.check.fired() {
+                eprintln!(
+                    "frame {n} (drive {i}): ok, {} inliers, {:.3} off a {len:.3} step, {:?}",
+                    est.num_inliers, err, est.check
+                );
             }
         } else if verbose {
             eprintln!("frame {n} (drive {i}): {} ({})", est.status, est.reason);
         }
+    }
+    if let Some(path) = value("--out") {
+        stereovo::io::trajectory::save_trajectory(
+            std::path::Path::new(&path),
+            vo.trajectory(),
+            stereovo::io::trajectory::TrajectoryFormat::Kitti,
+            None,
+        )?;
     }
     let ev = evaluate(&gt, vo.trajectory())?;
     let worst = steps

@@ -2,7 +2,9 @@
 //! (drive frames 180-330; `examples/frame_drops` runs the same cases over longer stretches).
 //! A repeated pair must cost no step and leave the rest of the run bit for bit as it was; with
 //! only every third frame (3-4 m steps through the turn, the prediction missing the turn's
-//! start), almost every frame must still be `ok`, and none wrong.
+//! start), almost every frame must still be `ok`, and none wrong; with every fifth frame
+//! (4-5 m steps, where most near corners are not detected again at the same points), at
+//! least 95 % of them.
 
 use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
@@ -131,4 +133,36 @@ fn every_third_frame_through_a_turn() {
     );
     assert!(ok >= 48, "{ok} of {} ok", idx.len() - 1);
     assert!(guided >= 1, "the turn needs the guided tracking");
+}
+
+#[test]
+fn every_fifth_frame_through_a_turn() {
+    // Measured: 29 of 29 ok, 2 placed by tracking from a seed (the first pair, with no
+    // velocity yet, and the frame where the turn tightens), no step more than 1.1 % off.
+    // Without the seeds, 26 of 29 were ok.
+    let idx: Vec<usize> = (180..330).step_by(5).collect();
+    let (_, est) = run(&idx);
+    let (mut ok, mut guided) = (0, 0);
+    let poses = &drive().poses;
+    for (n, e) in est.iter().enumerate() {
+        let Some(e) = e.as_ref().filter(|e| e.ok()) else {
+            continue;
+        };
+        ok += 1;
+        guided += e.check.guided as usize;
+        let truth = poses[idx[n - 1]].0.inverse() * poses[idx[n]].0;
+        let err = (e.motion.to_pose().0.inverse() * truth)
+            .translation
+            .vector
+            .norm();
+        let len = truth.translation.vector.norm();
+        assert!(
+            err <= 0.1 * len,
+            "frame {n}: ok but {err:.3} m off a {len:.3} m step"
+        );
+    }
+    let frames = idx.len() - 1;
+    eprintln!("{ok} of {frames} ok, {guided} placed by guided tracking");
+    assert!(ok * 100 >= 95 * frames, "{ok} of {frames} ok");
+    assert!(guided >= 1, "the first pair needs a seed");
 }

@@ -242,7 +242,7 @@ class SelfCheck:
     def retried(self) -> bool: ...
     @property
     def guided(self) -> bool:
-        """Tracking from the re-match's motion placed the frame (the prediction had missed)."""
+        """Tracking from the re-match's motion, or from a seed, placed the frame (the prediction had missed)."""
     @property
     def rejected(self) -> bool: ...
     @property

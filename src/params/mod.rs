@@ -75,7 +75,8 @@ impl Default for SceneParams {
 /// support is consistent with the recent frames and with the constant-velocity prediction;
 /// a frame that fails is measured again with the full search (every corner re-detected,
 /// the whole disparity range, descriptor matching without the prior), then tracked from
-/// that measurement's motion, before it is declared `degenerate`.
+/// that measurement's motion, or from seeds (the consensus of a few descriptor matches),
+/// before it is declared `degenerate`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
 #[non_exhaustive]

@@ -2,8 +2,9 @@
 //! judged against the recent `ok` frames (inlier count and ratio) and against the
 //! constant-velocity prediction (a gate of a few sigma, the sigma combining the bundle
 //! adjustment's covariance with the spread of the recent changes); a frame that fails is
-//! measured again with the full search, and then tracked from that measurement's motion,
-//! before it is declared `degenerate`.
+//! measured again with the full search, and then tracked from that measurement's motion or
+//! from seeds (rough motions from a few consistent descriptor matches), before it is declared
+//! `degenerate`.
 
 use std::collections::VecDeque;
 
@@ -58,6 +59,7 @@ impl SelfChecker {
     /// when it and the first measurement agree with ample inliers each. Failing that, the
     /// reference is tracked again from the re-match's motion, and that measurement is
     /// accepted with the usual support and agreement with the re-match (`SelfCheck::guided`).
+    /// Last, the reference is tracked from seeds ([`SelfChecker::seeded`]).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn run(
         &mut self,
@@ -93,6 +95,9 @@ impl SelfChecker {
         fe.redetect(cur, true)?;
         let (second_motion, second) = fe.estimate(reference, cur, None)?;
         let Some(m2) = second_motion else {
+            if let Some(placed) = self.seeded(fe, reference, cur, prior, &mut check)? {
+                return Ok(placed);
+            }
             let reason = match first_motion {
                 Some(_) => format!(
                     "self-check: {}; the full re-match failed too: {}",
@@ -140,6 +145,9 @@ impl SelfChecker {
                 }
             }
         }
+        if let Some(placed) = self.seeded(fe, reference, cur, prior, &mut check)? {
+            return Ok(placed);
+        }
         check.rejected = true;
         let reason = format!(
             "self-check: {}; the full re-match ({} inliers of {} matches) {}",
@@ -165,6 +173,65 @@ impl SelfChecker {
                 ..failed
             },
         ))
+    }
+
+    /// The last resort: the reference tracked from each rough motion the descriptor matches
+    /// suggest (see `Estimate::seeds`); the tracking with the most inliers places the frame
+    /// when its support is like the recent frames' and at least `SEED_TRACK_INLIERS` times
+    /// `motion.min_inliers`. From a wrong seed Lucas-Kanade finds few of the features, and
+    /// those few disagree. When no tracking places the frame, `cur` gets its fully re-matched
+    /// features back.
+    fn seeded(
+        &mut self,
+        fe: &mut Frontend,
+        reference: &FrameData,
+        cur: &mut FrameData,
+        prior: Option<Isometry3<f64>>,
+        check: &mut SelfCheck,
+    ) -> Result<Option<(Option<Isometry3<f64>>, PoseEstimate)>> {
+        let need = fe.params().motion.min_inliers * SEED_TRACK_INLIERS;
+        let seeds = fe.seeds(reference, cur, prior.as_ref())?;
+        let mut best: Option<(usize, Isometry3<f64>, PoseEstimate)> = None;
+        for (k, s) in seeds.iter().enumerate() {
+            let tracked = fe.follow_prepared(reference, cur, Some(s))?.tracked;
+            if tracked.is_none() {
+                continue;
+            }
+            let (Some(m), e) = fe.estimate_from(reference, cur, Some(s), tracked)? else {
+                continue;
+            };
+            let j = self.judge(&e, &m, prior.as_ref());
+            if e.num_inliers >= need
+                && !(j.weak_inliers || j.weak_ratio)
+                && best
+                    .as_ref()
+                    .is_none_or(|b| e.num_inliers > b.2.num_inliers)
+            {
+                best = Some((k, m, e));
+            }
+        }
+        let Some((k, mut m, mut e)) = best else {
+            if !seeds.is_empty() {
+                // The frame may become the new reference: its features as the full
+                // re-match found them, not a failed tracking's.
+                fe.redetect(cur, true)?;
+            }
+            return Ok(None);
+        };
+        if k + 1 < seeds.len() {
+            // `cur` holds a later tracking's features: the best one again (the same
+            // computation, so the same result).
+            let tracked = fe.follow_prepared(reference, cur, Some(&seeds[k]))?.tracked;
+            let (again, again_e) = fe.estimate_from(reference, cur, Some(&seeds[k]), tracked)?;
+            let Some(again) = again else {
+                return Ok(None);
+            };
+            (m, e) = (again, again_e);
+        }
+        let j = self.judge(&e, &m, prior.as_ref());
+        check.guided = true;
+        self.remember(&e, j.change);
+        Ok(Some((Some(m), PoseEstimate { check: *check, ..e })))
     }
 
     /// What fired on the first measurement, in words with its numbers.
@@ -283,6 +350,9 @@ impl SelfChecker {
 /// Inliers (in `motion.min_inliers`) each of two agreeing measurements needs for the
 /// agreement to stand in for support like the recent frames'.
 const CORROBORATION_INLIERS: usize = 4;
+
+/// Inliers (in `motion.min_inliers`) a tracking from a seed needs to place a frame.
+const SEED_TRACK_INLIERS: usize = 3;
 
 /// A change of translation always allowed, in baselines (standing still, the step and its
 /// 5 % are zero; the estimate's own noise is about this size).

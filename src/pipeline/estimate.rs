@@ -5,7 +5,8 @@
 //! correspondences come from descriptor matching, refined a second time with the scale change
 //! the first estimate predicts (`temporal.scale_aware`); without a motion prior, a match that
 //! gives no motion is tried again under a few steps along the view, with the reference's
-//! descriptors re-sampled at the patch growth each step predicts.
+//! descriptors re-sampled at the patch growth each step predicts. When every measurement
+//! failed, the same matches give seeds: motions from as few as six of them, to track from.
 
 use nalgebra::Isometry3;
 
@@ -18,6 +19,11 @@ use crate::base::par::Workers;
 use crate::geometry::pose::Motion;
 use crate::geometry::{Correspondence, RectifiedStereo};
 use crate::motion::{estimate_motion_valid as estimate_motion, MotionEstimate, MotionParams};
+
+/// Consistent matches a seed needs (see [`Estimate::seeds`]): the fewest for which a
+/// chance consensus is rare. A seed is only a starting point; its tracks are judged as any
+/// measurement.
+const SEED_INLIERS: usize = 6;
 
 /// The motion stage: the estimator's parameters and the geometry it works in.
 #[derive(Debug, Clone)]
@@ -54,6 +60,39 @@ impl Estimate {
                 Isometry3::translation(0.0, 0.0, -tz)
             })
             .collect()
+    }
+
+    /// Rough motions to track from when every measurement failed: for the descriptor
+    /// matches without a prior, under `prior` and under each step along the view (the
+    /// reference's descriptors re-sampled at the growth each predicts), the consensus of
+    /// as few as `SEED_INLIERS` matches. Across a large step most near corners are not
+    /// detected again at the same points, so the matches rarely reach `motion.min_inliers`;
+    /// a few consistent ones still place the reference's features close enough for
+    /// Lucas-Kanade, whose tracks are then the measurement. Oldest hypothesis first.
+    pub(super) fn seeds(
+        &self,
+        track: &mut Track,
+        pool: Option<&Workers>,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Result<Vec<Isometry3<f64>>> {
+        let mut mp = self.params;
+        mp.min_inliers = mp.min_inliers.min(SEED_INLIERS);
+        let mut hyps: Vec<Option<Isometry3<f64>>> = vec![None];
+        hyps.extend(prior.copied().map(Some));
+        hyps.extend(self.step_hypotheses(reference).into_iter().map(Some));
+        let mut seeds = Vec::new();
+        for h in hyps {
+            let c = match &h {
+                None => track.correspondences(pool, reference, current, None, None)?,
+                Some(h) => track.correspondences_under(pool, reference, current, h)?,
+            };
+            if let Ok(e) = estimate_motion(&self.g, &c, &mp, None) {
+                seeds.push(e.motion);
+            }
+        }
+        Ok(seeds)
     }
 
     /// The motion of the tracks alone (`None` with fewer than three times

@@ -296,6 +296,23 @@ impl Frontend {
         self.estimate_from(reference, current, prior, None)
     }
 
+    /// Rough motions from `reference` into `current` to track from when every measurement
+    /// failed (see [`Estimate::seeds`]).
+    pub(super) fn seeds(
+        &mut self,
+        reference: &FrameData,
+        current: &FrameData,
+        prior: Option<&Isometry3<f64>>,
+    ) -> Result<Vec<Isometry3<f64>>> {
+        self.estimate.seeds(
+            &mut self.track,
+            self.pool.as_deref(),
+            reference,
+            current,
+            prior,
+        )
+    }
+
     /// As [`Frontend::estimate`], or from `tracked` when given (see [`Estimate::run`]).
     pub(super) fn estimate_from(
         &mut self,

@@ -175,9 +175,10 @@ pub struct SelfCheck {
     /// The frame was measured again: corners re-detected, the whole disparity range,
     /// descriptor matching without the prior.
     pub retried: bool,
-    /// The re-match's motion was the prior of a second tracking, which placed the frame:
-    /// the prediction had missed (a turn, a change of speed, a dropped frame) and the full
-    /// re-match alone had weak support.
+    /// A tracking from a motion other than the prediction placed the frame: from the full
+    /// re-match's motion, or, when the re-match failed, from a seed (a consensus of a few
+    /// descriptor matches). The prediction had missed (a turn, a change of speed, a dropped
+    /// frame) and the full re-match alone had weak support or none.
     pub guided: bool,
     /// The check rejected the frame (status `degenerate` although a motion was found).
     pub rejected: bool,

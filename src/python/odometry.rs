@@ -169,7 +169,7 @@ impl PySelfCheck {
     fn retried(&self) -> bool {
         self.inner.retried
     }
-    /// Tracking from the re-match's motion placed the frame.
+    /// Tracking from the re-match's motion, or from a seed, placed the frame.
     #[getter]
     fn guided(&self) -> bool {
         self.inner.guided
