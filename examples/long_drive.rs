@@ -113,6 +113,9 @@ fn main() -> stereovo::Result<()> {
         if let Some(v) = value("--gate").and_then(|v| v.parse().ok()) {
             p.window.gate_px = v;
         }
+        if let Some(v) = value("--gate-spread").and_then(|v| v.parse().ok()) {
+            p.window.gate_spread = v;
+        }
         if let Some(v) = value("--huber").and_then(|v| v.parse().ok()) {
             p.window.huber = v;
         }

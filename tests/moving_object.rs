@@ -94,16 +94,18 @@ fn moving_objects_do_not_bias_the_motion() {
         );
     }
     // Measured with the defaults (the sliding window on): drift 0.223 % (static), 0.140 %
-    // (lead), 0.338 % (crossing); final rotation 0.008, 0.002, 0.035 deg (frame to frame:
-    // 0.225, 0.122, 0.221 %; 0.011, 0.009, 0.006 deg; the window's landmarks are screened by
-    // the reprojection gate and the Huber cost, not by the front end's consensus: the crossing
-    // box's larger rotation error with the window is not yet explained); 43 % / 40 % of the first pair's matches rejected; inliers on
-    // the box: none for the lead box, at most 2 of ~140 a frame for the crossing one (on its
-    // silhouette, where patches mix box and background). A larger box (34 x 27 cm, 62 % of the matches) wins the
-    // consensus and the estimate follows it, as any majority vote must.
+    // (lead), 0.154 % (crossing); final rotation 0.008, 0.002, 0.006 deg (frame to frame:
+    // 0.225, 0.122, 0.221 %; 0.011, 0.009, 0.006 deg). The window's landmarks are screened by
+    // the reprojection gate and the Huber cost, not by the front end's consensus: with the
+    // fixed 2 px gate alone (`window.gate_spread = 0`) the crossing box's silhouette, followed
+    // 1-2 px off, got in and its final rotation error was 0.035 deg. 43 % / 40 % of the first
+    // pair's matches rejected; inliers on the box: none for the lead box, at most 2 of ~240 a
+    // frame for the crossing one (on its silhouette, where patches mix box and background).
+    // A larger box (34 x 27 cm, 62 % of the matches) wins the consensus and the estimate
+    // follows it, as any majority vote must.
     for (name, (ev, counts)) in &runs {
         assert!(ev.final_drift_percent < 0.5, "{name}: {ev:?}");
-        assert!(ev.final_rotation_error_deg < 0.05, "{name}: {ev:?}");
+        assert!(ev.final_rotation_error_deg < 0.02, "{name}: {ev:?}");
         assert!(
             counts.iter().all(|c| 100 * c.2 <= 3 * c.1),
             "{name}: inliers on the box: {counts:?}"

@@ -31,7 +31,7 @@ fn assert_good(name: &str, r: &Score, drift: f64, rot: f64) {
 
 #[test]
 fn paper_rover_closing_on_bricks_with_defaults() {
-    // Measured: drift 0.043 %, 0.0026°/frame, worst step 1.1 % / 0.025° (frame to frame:
+    // Measured: drift 0.038 %, 0.0025°/frame, worst step 1.1 % / 0.025° (frame to frame:
     // 0.033 %, 0.0026°).
     let r = score(paper(), &Params::default()).unwrap();
     assert_good("paper", &r, 0.15, 0.01);
@@ -47,7 +47,7 @@ fn kitti_like_car_with_defaults() {
 
 #[test]
 fn handheld_depth_camera_with_defaults() {
-    // Measured: drift 0.023 %, 0.0020°/frame, worst step 0.8 % / 0.008° (frame to frame:
+    // Measured: drift 0.020 %, 0.0019°/frame, worst step 0.8 % / 0.008° (frame to frame:
     // 0.089 %, 0.0019°).
     let r = score(&scenarios::handheld(25), &Params::default()).unwrap();
     assert_good("handheld", &r, 0.3, 0.01);

@@ -198,6 +198,7 @@ class WindowParams:
     odometry_edges: bool
     edge_weight: float
     gate_px: float
+    gate_spread: float
     affine: bool
     def __new__(cls) -> "WindowParams": ...
     def to_dict(self) -> dict[str, object]: ...

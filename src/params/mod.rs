@@ -212,14 +212,20 @@ pub struct WindowParams {
     pub odometry_edges: bool,
     /// The odometry edges' weight: how much less the chain's covariance is trusted than it
     /// says, its errors being correlated from frame to frame. Lower trusts the landmarks
-    /// more: better over hundreds of metres, worse over a few. On the rendered car drive 0.3
-    /// gives segments of 100-800 m 0.192 % and of 10-40 m 0.097 %, 0.03 gives 0.148 % and
+    /// more: better over hundreds of metres, worse over a few. On the rendered car drive
+    /// (`gate_spread` 0) 0.3 gives segments of 100-800 m 0.192 % and of 10-40 m 0.097 %, 0.03 gives 0.148 % and
     /// 0.130 %, 1 gives 0.241 % and 0.092 % (frame to frame: 0.444 %, 0.100 %;
     /// `docs/accuracy.md`).
     pub edge_weight: f64,
     /// A landmark seen again in a new keyframe is kept only within this reprojection error
     /// of where the window predicts it (px).
     pub gate_px: f64,
+    /// ... and within this many times the median error of all the landmarks the new keyframe
+    /// sees again (but at least 0.5 px); 0 leaves `gate_px` alone. A moving
+    /// object's silhouette, followed 1-2 px off where the scene is followed 0.2 px off,
+    /// stays out: with a box crossing the view of the paper's rover the final rotation error
+    /// is 0.006° with it (6) and 0.035° without.
+    pub gate_spread: f64,
     /// Follow landmarks into a new keyframe under an affine warp of their keyframe's patch
     /// (started from the zoom their depths predict) instead of the zoom alone. Over a
     /// keyframe's baseline a slanted patch (the ground, seen at a grazing angle) deforms by
@@ -243,6 +249,12 @@ impl WindowParams {
         positive(self.parallax, "window.parallax")?;
         positive(self.huber, "window.huber")?;
         positive(self.gate_px, "window.gate_px")?;
+        if !(self.gate_spread >= 0.0 && self.gate_spread.is_finite()) {
+            return Err(Error::param(
+                "window.gate_spread",
+                "must be finite and >= 0 (0: the fixed gate_px alone)",
+            ));
+        }
         positive(self.edge_weight, "window.edge_weight")?;
         if !(0.0..1.0).contains(&self.min_tracked_fraction) {
             return Err(Error::param(
@@ -273,6 +285,7 @@ impl Default for WindowParams {
             odometry_edges: true,
             edge_weight: 0.3,
             gate_px: 2.0,
+            gate_spread: 6.0,
             affine: true,
         }
     }

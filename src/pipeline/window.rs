@@ -24,6 +24,10 @@ use crate::geometry::{RectifiedStereo, StereoObs};
 use crate::motion::window::{residual_variance, window_ba, PoseEdge, WindowObs, WindowProblem};
 use crate::params::WindowParams;
 
+/// The narrowest gate `window.gate_spread` makes (px): about the error of a landmark followed
+/// on a clean patch, so that an almost noiseless scene does not lose its landmarks.
+const MIN_GATE_PX: f64 = 0.5;
+
 /// A keyframe's feature as a landmark: its point in the world (the trajectory's frame) and
 /// where each keyframe saw it (its own first).
 #[derive(Debug, Clone)]
@@ -276,7 +280,9 @@ impl Window {
     }
 
     /// Follows into the newest keyframe the landmarks of the older ones that the keyframe
-    /// before it still saw, from their own keyframe's images.
+    /// before it still saw, from their own keyframe's images; an observation is kept within
+    /// `gate_px` of the window's prediction, and within `gate_spread` times the median error
+    /// of all of them.
     fn observe_older(&mut self, fe: &mut Frontend) -> Result<()> {
         let n = self.keyframes.len();
         if n < 2 {
@@ -285,10 +291,12 @@ impl Window {
         let (older, newest) = self.keyframes.make_contiguous().split_at_mut(n - 1);
         let cur = &newest[0];
         let prev_serial = older[n - 2].serial;
-        let gate = self.params.gate_px;
         let g = self.g;
         let affine = self.params.affine;
-        for kf in older.iter_mut() {
+        // Each landmark found: (keyframe, landmark slot, observation, its largest error
+        // against the window's prediction, px).
+        let mut seen: Vec<(usize, usize, StereoObs, f64)> = Vec::new();
+        for (ki, kf) in older.iter().enumerate() {
             // Landmark indices, and their features' (what tracking follows).
             let (slots, ids): (Vec<usize>, Vec<u32>) = kf
                 .landmarks
@@ -309,7 +317,8 @@ impl Window {
                 while k < ids.len() && ids[k] != id {
                     k += 1;
                 }
-                let Some(l) = slots.get(k).and_then(|&s| kf.landmarks.get_mut(s)) else {
+                let Some((s, l)) = slots.get(k).and_then(|&s| Some((s, kf.landmarks.get(s)?)))
+                else {
                     continue;
                 };
                 let p = cur.pose.transform_point(&l.point.into()).coords;
@@ -320,9 +329,26 @@ impl Window {
                     .abs()
                     .max((pr[1] - c.cur_obs.v).abs())
                     .max((pr[2] - c.cur_obs.ur).abs());
-                if err <= gate {
-                    l.obs.push((cur.serial, c.cur_obs));
-                    l.last_seen = cur.serial;
+                seen.push((ki, s, c.cur_obs, err));
+            }
+        }
+        // The gate: `gate_px`, narrowed to `gate_spread` times the median error of this
+        // keyframe's re-observations.
+        let mut gate = self.params.gate_px;
+        let mut errs: Vec<f64> = seen.iter().map(|s| s.3).collect();
+        if self.params.gate_spread > 0.0 && !errs.is_empty() {
+            let mid = errs.len() / 2;
+            let median = *errs.select_nth_unstable_by(mid, f64::total_cmp).1;
+            if median.is_finite() {
+                gate = (self.params.gate_spread * median).clamp(MIN_GATE_PX.min(gate), gate);
+            }
+        }
+        let serial = cur.serial;
+        for (ki, s, o, err) in seen {
+            if err <= gate {
+                if let Some(l) = older.get_mut(ki).and_then(|k| k.landmarks.get_mut(s)) {
+                    l.obs.push((serial, o));
+                    l.last_seen = serial;
                 }
             }
         }

@@ -81,7 +81,7 @@ section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
 
 section!(PyKeyframeParams, crate::params::KeyframeParams, "KeyframeParams", { min_flow_px: f64 });
 section!(PyWindowParams, crate::params::WindowParams, "WindowParams", {
-    size: usize, parallax: f64, min_tracked_fraction: f64, max_frames: usize, landmarks: usize, iterations: usize, huber: f64, odometry_edges: bool, edge_weight: f64, gate_px: f64, affine: bool
+    size: usize, parallax: f64, min_tracked_fraction: f64, max_frames: usize, landmarks: usize, iterations: usize, huber: f64, odometry_edges: bool, edge_weight: f64, gate_px: f64, gate_spread: f64, affine: bool
 });
 section!(PySceneParams, crate::params::SceneParams, "SceneParams", { min_depth_baselines: f64, max_flow: f64, predicted_flow: f64 });
 section!(PyCheckParams, crate::params::CheckParams, "CheckParams", {
