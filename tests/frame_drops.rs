@@ -101,47 +101,11 @@ fn bad_input_repeated_is_an_error_each_time() {
     assert!(!e.repeated, "the bad pairs came between: {e:?}");
 }
 
-#[test]
-fn every_third_frame_through_a_turn() {
-    // Measured: 49 of 49 ok (2 placed by the guided tracking), no step more than 0.8 % off.
-    // Without the guided tracking and the agreeing re-match, 15 of 79 were ok over 240 drive
-    // frames; without the step hypotheses, the second pair (no velocity yet) failed.
-    let idx: Vec<usize> = (180..330).step_by(3).collect();
-    let (_, est) = run(&idx);
-    let (mut ok, mut guided) = (0, 0);
-    let poses = &drive().poses;
-    for (n, e) in est.iter().enumerate() {
-        let Some(e) = e.as_ref().filter(|e| e.ok()) else {
-            continue;
-        };
-        ok += 1;
-        guided += e.check.guided as usize;
-        let truth = poses[idx[n - 1]].0.inverse() * poses[idx[n]].0;
-        let err = (e.motion.to_pose().0.inverse() * truth)
-            .translation
-            .vector
-            .norm();
-        let len = truth.translation.vector.norm();
-        assert!(
-            err <= 0.1 * len,
-            "frame {n}: ok but {err:.3} m off a {len:.3} m step"
-        );
-    }
-    eprintln!(
-        "{ok} of {} ok, {guided} placed by guided tracking",
-        idx.len() - 1
-    );
-    assert!(ok >= 48, "{ok} of {} ok", idx.len() - 1);
-    assert!(guided >= 1, "the turn needs the guided tracking");
-}
-
-#[test]
-fn every_fifth_frame_through_a_turn() {
-    // Measured: 29 of 29 ok, 2 placed by tracking from a seed (the first pair, with no
-    // velocity yet, and the frame where the turn tightens), no step more than 1.1 % off.
-    // Without the seeds, 26 of 29 were ok.
-    let idx: Vec<usize> = (180..330).step_by(5).collect();
-    let (_, est) = run(&idx);
+/// Feeds the drive frames `idx` and checks every `ok` step against the true one (within 10 %
+/// of its length); returns how many of the measured frames were `ok`, how many of them the
+/// guided tracking placed, and how many were measured.
+fn ok_skipping(idx: &[usize]) -> (usize, usize, usize) {
+    let (_, est) = run(idx);
     let (mut ok, mut guided) = (0, 0);
     let poses = &drive().poses;
     for (n, e) in est.iter().enumerate() {
@@ -163,6 +127,27 @@ fn every_fifth_frame_through_a_turn() {
     }
     let frames = idx.len() - 1;
     eprintln!("{ok} of {frames} ok, {guided} placed by guided tracking");
+    (ok, guided, frames)
+}
+
+#[test]
+fn every_third_frame_through_a_turn() {
+    // Measured: 49 of 49 ok (2 placed by the guided tracking), no step more than 0.8 % off.
+    // Without the guided tracking and the agreeing re-match, 15 of 79 were ok over 240 drive
+    // frames; without the step hypotheses, the second pair (no velocity yet) failed.
+    let idx: Vec<usize> = (180..330).step_by(3).collect();
+    let (ok, guided, frames) = ok_skipping(&idx);
+    assert!(ok >= 48, "{ok} of {frames} ok");
+    assert!(guided >= 1, "the turn needs the guided tracking");
+}
+
+#[test]
+fn every_fifth_frame_through_a_turn() {
+    // Measured: 29 of 29 ok, 2 placed by tracking from a seed (the first pair, with no
+    // velocity yet, and the frame where the turn tightens), no step more than 1.1 % off.
+    // Without the seeds, 26 of 29 were ok.
+    let idx: Vec<usize> = (180..330).step_by(5).collect();
+    let (ok, guided, frames) = ok_skipping(&idx);
     assert!(ok * 100 >= 95 * frames, "{ok} of {frames} ok");
     assert!(guided >= 1, "the first pair needs a seed");
 }
