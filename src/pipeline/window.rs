@@ -16,6 +16,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3};
 
+use super::calibration::median;
 use super::frame::FrameData;
 use super::frontend::Frontend;
 use crate::base::error::Result;
@@ -334,15 +335,13 @@ impl Window {
         }
         // The gate: `gate_px`, narrowed to `gate_spread` times the median error of this
         // keyframe's re-observations.
-        let mut gate = self.params.gate_px;
-        let mut errs: Vec<f64> = seen.iter().map(|s| s.3).collect();
-        if self.params.gate_spread > 0.0 && !errs.is_empty() {
-            let mid = errs.len() / 2;
-            let median = *errs.select_nth_unstable_by(mid, f64::total_cmp).1;
-            if median.is_finite() {
-                gate = (self.params.gate_spread * median).clamp(MIN_GATE_PX.min(gate), gate);
+        let (spread, widest) = (self.params.gate_spread, self.params.gate_px);
+        let gate = match median(seen.iter().map(|s| s.3).collect()) {
+            Some(m) if spread > 0.0 && m.is_finite() => {
+                (spread * m).clamp(MIN_GATE_PX.min(widest), widest)
             }
-        }
+            _ => widest,
+        };
         let serial = cur.serial;
         for (ki, s, o, err) in seen {
             if err <= gate {
