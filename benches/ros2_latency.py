@@ -55,6 +55,7 @@ def main():
         wait = [s["wait_ms"] for s in st]
         e2e = rep["latency_ms"][1:]
         last = rep["statuses"][-1]
+        first = [s for s in rep["statuses"] if "process_ms" in s][0]
         print(
             f"threads {threads}: image sent -> odom received {pct(e2e, 50):.2f} / {pct(e2e, 99):.2f} | "
             f"arrival -> published {pct(node, 50):.2f} / {pct(node, 99):.2f} | process {pct(proc, 50):.2f} / "
@@ -62,6 +63,9 @@ def main():
             f"(decode {pct(dec, 50):.2f}, wait {pct(wait, 50):.2f}) | "
             f"processed {last['processed']}, dropped {last['dropped']}"
         )
+        # The first pair also checks the calibration; the second may queue behind it, and with
+        # 50 pairs it is the 99th percentile.
+        print(f"  first pair processed in {first['process_ms']:.1f} ms; the second waited {st[0]['wait_ms']:.2f} ms for it")
 
 
 if __name__ == "__main__":

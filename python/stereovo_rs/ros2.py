@@ -63,6 +63,9 @@ except ImportError as e:  # pragma: no cover - depends on the install
     ) from e
 
 Mat = np.ndarray
+# How long an image callback waits for the idle worker to take the pair it completed (it
+# takes tens of microseconds; the bound only matters if the worker thread cannot run).
+HAND_OVER_TIMEOUT_S = 0.005
 
 
 def _inv(t: Mat) -> Mat:
@@ -157,6 +160,9 @@ class StereoNode(Node):  # type: ignore[misc]
         self.msgs: Dict[int, bytes] = {}
         self.next_id = 0
         self.pending: Deque[Tuple[int, bytes, bytes, float]] = deque()
+        # Set by the worker once it has taken a pair it was waiting for (see `_on_image`).
+        self.worker_idle = False
+        self.taken = threading.Event()
         self.stopping = False
         self.warned_info = False
         self.counts = {"pairs": 0, "dropped": 0, "unpaired": 0, "bad": 0, "processed": 0}
@@ -238,6 +244,7 @@ class StereoNode(Node):  # type: ignore[misc]
                 self.counts["bad"] += 1
             else:
                 self.counts["unpaired"] += len(dropped)
+            hand_over = False
             if pair is not None:
                 _, lid, rid = pair
                 l, r = self.msgs.pop(lid), self.msgs.pop(rid)
@@ -246,7 +253,16 @@ class StereoNode(Node):  # type: ignore[misc]
                 while len(self.pending) > self.queue_size:
                     self.pending.popleft()
                     self.counts["dropped"] += 1
+                hand_over = self.worker_idle and not self._info_missing()
+                if hand_over:
+                    self.taken.clear()
                 self.lock.notify()
+        if hand_over:
+            # The idle worker needs the GIL to start, and this thread would otherwise keep it
+            # for the executor's next wait set (about half a millisecond of Python): wait,
+            # with the GIL released, until the worker has the pair (tens of microseconds).
+            # The bound keeps the executor going should the worker not wake.
+            self.taken.wait(HAND_OVER_TIMEOUT_S)
         if out_of_order:
             msg = (
                 f"{self.resolve_topic_name(self.topics[side])}: stamp {stamp * 1e-9:.6f} s is not "
@@ -292,10 +308,13 @@ class StereoNode(Node):  # type: ignore[misc]
                             f"waiting for CameraInfo on {self._info_missing()}; publish it, or "
                             "give the calibration with -p calib:=FILE"
                         )
+                    self.worker_idle = True
                     self.lock.wait()
+                self.worker_idle = False
                 if self.stopping:
                     return
                 stamp, l, r, arrival = self.pending.popleft()
+            self.taken.set()
             try:
                 self._frame(stamp, l, r, arrival)
             except Exception as e:  # noqa: BLE001 - the node keeps running

@@ -184,11 +184,13 @@ pub(super) fn poses_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Pose
         .collect()
 }
 
-pub(super) fn gray_to_np<'py>(
+/// `img` as a 2-D uint8 array that takes over its pixels (no copy).
+pub(super) fn gray_into_np<'py>(
     py: Python<'py>,
-    img: &GrayImage,
+    img: GrayImage,
 ) -> PyResult<Bound<'py, PyArray2<u8>>> {
-    let a = Array2::from_shape_vec((img.height(), img.width()), img.as_slice().to_vec())
+    let shape = (img.height(), img.width());
+    let a = Array2::from_shape_vec(shape, img.into_vec())
         .map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(a.into_pyarray(py))
 }

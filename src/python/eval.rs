@@ -103,7 +103,7 @@ pub(super) fn load_image<'py>(
     path: std::path::PathBuf,
 ) -> PyResult<Bound<'py, PyArray2<u8>>> {
     let img = py.detach(|| crate::base::image::load_gray(&path)).py()?;
-    gray_to_np(py, &img)
+    gray_into_np(py, img)
 }
 
 /// Reads a KITTI or TUM trajectory file as (N, 4, 4) poses.

@@ -45,7 +45,7 @@ impl PyRecordingIter {
             .map_err(|_| pyo3::exceptions::PyRuntimeError::new_err("iterator poisoned"))?;
         let t = self.times.get(*k).copied().unwrap_or(f64::NAN);
         *k += 1;
-        Ok(Some((gray_to_np(py, &l)?, gray_to_np(py, &r)?, t)))
+        Ok(Some((gray_into_np(py, l)?, gray_into_np(py, r)?, t)))
     }
 }
 
@@ -96,8 +96,8 @@ impl PyRecording {
         let k = k as usize;
         let (l, r) = py.detach(|| self.inner.read_pair(k)).py()?;
         Ok((
-            gray_to_np(py, &l)?,
-            gray_to_np(py, &r)?,
+            gray_into_np(py, l)?,
+            gray_into_np(py, r)?,
             self.inner.pairs[k].time,
         ))
     }

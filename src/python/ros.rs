@@ -17,8 +17,16 @@ pub(super) fn decode_image<'py>(
     data: &[u8],
     compressed: bool,
 ) -> PyResult<(i64, Bound<'py, PyArray2<u8>>)> {
-    let (t, img) = py.detach(|| live::decode_image(data, compressed)).py()?;
-    Ok((t, gray_to_np(py, &img)?))
+    // A raw image is one copy (tens of µs): it keeps the GIL, since giving it up would make
+    // the caller wait for it to come back, on a node often longer than the copy. A JPEG or
+    // PNG takes milliseconds to decode, and decodes without it.
+    let (t, img) = if compressed {
+        py.detach(|| live::decode_image(data, compressed))
+    } else {
+        live::decode_image(data, compressed)
+    }
+    .py()?;
+    Ok((t, gray_into_np(py, img)?))
 }
 
 /// The header stamp (ns) of a message in CDR bytes that starts with a `std_msgs/Header`.

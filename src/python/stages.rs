@@ -131,5 +131,5 @@ pub fn rectify<'py>(
             Ok((a, b))
         })
         .py()?;
-    Ok((gray_to_np(py, &a)?, gray_to_np(py, &b)?))
+    Ok((gray_into_np(py, a)?, gray_into_np(py, b)?))
 }

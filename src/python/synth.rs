@@ -19,11 +19,19 @@ impl PySequence {
     /// Left images, a list of (H, W) uint8 arrays.
     #[getter]
     fn left<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyArray2<u8>>>> {
-        self.inner.left.iter().map(|i| gray_to_np(py, i)).collect()
+        self.inner
+            .left
+            .iter()
+            .map(|i| gray_into_np(py, i.clone()))
+            .collect()
     }
     #[getter]
     fn right<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyArray2<u8>>>> {
-        self.inner.right.iter().map(|i| gray_to_np(py, i)).collect()
+        self.inner
+            .right
+            .iter()
+            .map(|i| gray_into_np(py, i.clone()))
+            .collect()
     }
     /// (N, 4, 4) ground-truth poses of left camera i in left camera 0.
     #[getter]
