@@ -5,7 +5,7 @@ Thin typed wrappers over the Rust renderer in ``src/synth/``.
 
 import os
 from pathlib import Path
-from typing import Any, List, Tuple
+from typing import Any, List, Optional, Tuple
 
 import numpy as np
 import numpy.typing as npt
@@ -30,11 +30,17 @@ def paper_cases() -> List[Tuple[str, npt.NDArray[np.float64]]]:
 
 
 def render_paper_scene(
-    rover_poses: npt.ArrayLike, supersample: int = 2, noise_sigma: float = 0.0, seed: int = 1
+    rover_poses: npt.ArrayLike,
+    supersample: int = 2,
+    noise_sigma: float = 0.0,
+    seed: int = 1,
+    rig: Optional[StereoRig] = None,
 ) -> Any:
-    """Renders the paper's scene with the rover at each (N, 4, 4) pose; returns a SyntheticSequence
-    with ``left``, ``right`` (lists of uint8 arrays), ``poses`` (ground truth) and ``rig``."""
-    return _s.render_paper_scene(np.asarray(rover_poses, dtype=np.float64), supersample, noise_sigma, seed)
+    """Renders the paper's scene with the rover at each (N, 4, 4) pose, through the paper's rig or
+    through ``rig`` (its left camera on the paper's left mount; a rig read from a file renders
+    with its lens distortion); returns a SyntheticSequence with ``left``, ``right`` (lists of
+    uint8 arrays), ``poses`` (ground truth) and ``rig``."""
+    return _s.render_paper_scene(np.asarray(rover_poses, dtype=np.float64), supersample, noise_sigma, seed, rig)
 
 
 def paper_rover(frames: int = 12) -> Any:

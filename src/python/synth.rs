@@ -68,16 +68,18 @@ pub(super) fn paper_cases<'py>(py: Python<'py>) -> Vec<(&'static str, Bound<'py,
         .collect()
 }
 
-/// Renders the paper's scene through the paper's rig with the rover at each of `rover_poses`
-/// ((N, 4, 4), pose of the rover in the scene frame; identity is the reference).
+/// Renders the paper's scene through the paper's rig (or `rig`, its left camera on the paper's
+/// left mount, lens distortion included) with the rover at each of `rover_poses` ((N, 4, 4),
+/// pose of the rover in the scene frame; identity is the reference).
 #[pyfunction]
-#[pyo3(signature = (rover_poses, supersample=2, noise_sigma=0.0, seed=1))]
+#[pyo3(signature = (rover_poses, supersample=2, noise_sigma=0.0, seed=1, rig=None))]
 pub(super) fn render_paper_scene(
     py: Python<'_>,
     rover_poses: &Bound<'_, PyAny>,
     supersample: usize,
     noise_sigma: f64,
     seed: u64,
+    rig: Option<PyRef<'_, PyStereoRig>>,
 ) -> PyResult<PySequence> {
     let poses: Vec<_> = poses_arg(rover_poses, "rover_poses")?
         .into_iter()
@@ -91,8 +93,8 @@ pub(super) fn render_paper_scene(
         noise_sigma,
         noise_seed: seed,
     };
+    let rig = rig.map_or_else(crate::synth::paper_rig, |r| r.inner);
     let seq = py.detach(|| {
-        let rig = crate::synth::paper_rig();
         let (t_rl, _) = crate::synth::paper_mounts();
         crate::synth::render_sequence(&crate::synth::paper_scene(), &rig, &t_rl, &poses, &rp)
     });

@@ -81,11 +81,52 @@ def _pil():
     return PILImage
 
 
+# The radial-tangential lenses of `distorted_walk` (plumb_bob: k1, k2, p1, p2, k3), the
+# left one as strong as a wide-angle machine-vision lens, the right one a little weaker.
+RADTAN = ([-0.12, 0.03, 4e-4, -3e-4, 0.0], [-0.1, 0.02, -2e-4, 5e-4, 0.0])
+
+
+def distorted_walk(frames, tmp_dir):
+    """The paper's scene through two 640x480 cameras with the lenses of RADTAN (principal
+    points off centre, focal lengths 0.7 % apart, 20 cm apart; units cm), the rover walking
+    3 cm a frame while turning 0.3 degrees: a raw pair as a camera driver publishes it."""
+    import stereovo_rs as sv
+
+    def cam(f, d):
+        return (f"width = 640\nheight = 480\nK = [[{f}, 0, 321.5], [0, {f}, 238.0], [0, 0, 1]]\n"
+                f"distortion = {{ model = \"radtan\", coeffs = {d} }}\n")
+
+    toml = tmp_dir / "radtan_rig.toml"
+    toml.write_text("T_right_left = [[1, 0, 0, -20], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n"
+                    f"[left]\n{cam(600.0, RADTAN[0])}[right]\n{cam(604.0, RADTAN[1])}")
+    rig = sv.StereoRig.from_file(toml)
+    poses = []
+    for i in range(frames):
+        a = np.radians(0.3 * i)
+        m = np.eye(4)
+        m[:3, :3] = [[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]]
+        m[2, 3] = 3.0 * i
+        poses.append(m)
+    return sv.synth.render_paper_scene(np.array(poses), rig=rig)
+
+
+def camera_infos(rig, distortion=None):
+    """Per camera, the CameraInfo fields `write_bag` writes (width, height, d, k, r, p as
+    lists), with `distortion` (a plumb_bob D per camera) or none."""
+    out = []
+    for cam, (width, height, K, R, P) in enumerate(camera_info_fields(rig)):
+        d = list(distortion[cam]) if distortion is not None else [0.0] * 5
+        out.append({"width": width, "height": height, "d": d, "k": K.ravel().tolist(),
+                    "r": R.ravel().tolist(), "p": P.ravel().tolist()})
+    return out
+
+
 def write_bag(
     path,
     seq,
     kind,
     *,
+    distortion=None,
     topics=("/stereo/left/image_raw", "/stereo/right/image_raw"),
     encoding="mono8",
     compressed=None,
@@ -96,7 +137,8 @@ def write_bag(
 ):
     """Writes `seq` (a `stereovo_rs.synth` sequence) to `path` as `kind`: "ros1", "sqlite3",
     "mcap" (a ROS 2 folder with MCAP storage) or "mcap_file" (that folder's lone .mcap file,
-    moved to `path`). Returns the header stamps of the left images (ns)."""
+    moved to `path`), the CameraInfos with `distortion` (see `camera_infos`). Returns the
+    header stamps of the left images (ns)."""
     path = Path(path)
     ros1 = kind == "ros1"
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
@@ -122,7 +164,7 @@ def write_bag(
                 )
         for t in extra_topics:
             w.add_connection(t, "std_msgs/msg/String", typestore=store)
-        fields = camera_info_fields(seq.rig)
+        fields = camera_infos(seq.rig, distortion)
         for i in range(len(seq)):
             t_ns = T0_NS + PERIOD_NS * i
             stamps.append(t_ns)
@@ -139,16 +181,16 @@ def write_bag(
                 msg = _image_msg(store, imgs[i], encoding, header, compressed)
                 w.write(conn, t, serialize(msg, img_type))
                 if camera_info:
-                    width, height, K, R, P = fields[cam]
+                    f = fields[cam]
                     roi = ts["sensor_msgs/msg/RegionOfInterest"](
                         x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
                     )
                     # ROS 1 spells the matrices D K R P, ROS 2 d k r p.
-                    mats = dict(zip("DKRP" if ros1 else "dkrp", (np.zeros(5), K.ravel(), R.ravel(), P.ravel())))
+                    mats = dict(zip("DKRP" if ros1 else "dkrp", (np.array(f[k]) for k in "dkrp")))
                     info = ts[info_type](
                         header=header,
-                        height=height,
-                        width=width,
+                        height=f["height"],
+                        width=f["width"],
                         distortion_model="plumb_bob",
                         binning_x=0,
                         binning_y=0,

@@ -4,11 +4,13 @@ publishes, and writes a JSON report.
 
     python ros2_scenario.py CONFIG.json OUT.json
 
-CONFIG: frames ("demo" | "kitti"), n, mode ("lockstep": each pair waits for its status; or
+CONFIG: frames ("demo" | "kitti" | "bag": the images of `bag`, with the CameraInfo fields
+`infos`), n, mode ("lockstep": each pair waits for its status; or
 "rate": played at rate_hz), node_args (after --ros-args), ns (the node's namespace, for the
 topic names), bad (bad messages sent after frame `bad_at`), reset_at (call ~/reset after that
 frame), sigint (stop the node with SIGINT at the end), reference (compute the Python API's
-poses on the same frames, with the rig from the same CameraInfo).
+poses on the same frames, with the rig from the same CameraInfo), fake_tf (give the node a
+stand-in tf2_ros that publishes its transforms on `tf_fake`).
 """
 
 import json
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from geometry_msgs.msg import TransformStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -34,6 +37,20 @@ from stereovo_rs._stereovo_rs import _ros
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bags import camera_info_fields  # noqa: E402
+
+
+FAKE_TF2_ROS = """
+from geometry_msgs.msg import TransformStamped
+
+
+class TransformBroadcaster:
+    def __init__(self, node, qos=100):
+        self.pub = node.create_publisher(TransformStamped, "tf_fake", qos)
+
+    def sendTransform(self, transform):
+        for t in transform if isinstance(transform, list) else [transform]:
+            self.pub.publish(t)
+"""
 
 
 def load_frames(cfg):
@@ -50,6 +67,16 @@ def load_frames(cfg):
             m.k, m.r, m.p = [float(v) for v in K.ravel()], [float(v) for v in R.ravel()], [float(v) for v in P.ravel()]
             infos.append(m)
         return list(seq.left), list(seq.right), infos, False
+    if cfg["frames"] == "bag":
+        # A bag of bags.write_bag, its CameraInfos given as bags.camera_infos writes them.
+        infos = []
+        for f in cfg["infos"]:
+            m = CameraInfo()
+            m.width, m.height, m.distortion_model = f["width"], f["height"], "plumb_bob"
+            m.d, m.k, m.r, m.p = f["d"], f["k"], f["r"], f["p"]
+            infos.append(m)
+        pairs = [(l, r) for k, (l, r, _) in zip(range(n), sv.open_recording(cfg["bag"]))]
+        return [l for l, _ in pairs], [r for _, r in pairs], infos, False
     rec = sv.open_recording(cfg["kitti_dir"])
     rig = rec.rig
     K = np.asarray(rig.left.K)
@@ -94,7 +121,15 @@ def main():
     if rectified:
         node_args += ["-p", "rectified:=true"]
     cmd = [sys.executable, "-m", "stereovo_rs.ros2", *cfg.get("cli_args", []), "--ros-args", *node_args]
-    node = subprocess.Popen(cmd, stdout=node_log, stderr=subprocess.STDOUT)
+    env = dict(os.environ)
+    if cfg.get("fake_tf"):
+        # tf2_ros is not on PyPI: a stand-in with its TransformBroadcaster's interface
+        # publishes each transform the node sends on `tf_fake`.
+        fake = out_path.parent / "fake_tf"
+        (fake / "tf2_ros").mkdir(parents=True, exist_ok=True)
+        (fake / "tf2_ros" / "__init__.py").write_text(FAKE_TF2_ROS)
+        env["PYTHONPATH"] = os.pathsep.join([str(fake), env.get("PYTHONPATH", "")])
+    node = subprocess.Popen(cmd, stdout=node_log, stderr=subprocess.STDOUT, env=env)
 
     rclpy.init()
     player = Node("player")
@@ -108,6 +143,9 @@ def main():
     odoms, statuses = [], []
     player.create_subscription(Odometry, t("odom"), lambda m: odoms.append((time.monotonic(), m)), 100)
     player.create_subscription(String, t("status"), lambda m: statuses.append((time.monotonic(), json.loads(m.data))), 100)
+    tfs = []
+    if cfg.get("fake_tf"):
+        player.create_subscription(TransformStamped, t("tf_fake"), tfs.append, 100)
     reset = player.create_client(Trigger, t("stereovo/reset"))
 
     def spin(seconds, until=lambda: False):
@@ -210,6 +248,16 @@ def main():
                 "twist_cov": list(m.twist.covariance),
             }
         )
+    tf_report = [
+        {
+            "stamp_ns": m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
+            "frame_id": m.header.frame_id,
+            "child_frame_id": m.child_frame_id,
+            "xyz": [m.transform.translation.x, m.transform.translation.y, m.transform.translation.z],
+            "xyzw": [m.transform.rotation.x, m.transform.rotation.y, m.transform.rotation.z, m.transform.rotation.w],
+        }
+        for m in tfs
+    ]
     sent_at = dict(sent)
     latencies = [1e3 * (ta - sent_at[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec])
                  for ta, m in odoms if m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec in sent_at]
@@ -217,6 +265,7 @@ def main():
         "ready": ready,
         "sent": [s for s, _ in sent],
         "odom": rels,
+        "tf": tf_report,
         "statuses": [s for _, s in statuses],
         "latency_ms": latencies,
         "exit_s": exit_s,

@@ -163,3 +163,49 @@ def test_a_changed_camera_info_reinitialises(tmp_path):
     # The new estimator starts from the pair sent with the new CameraInfo (or, if the executor
     # ran that pair's image callbacks first, the next one), continuing from the last pose.
     assert frames[:4] == [0, 1, 2, 3] and 0 in frames[4:6], frames
+
+
+def test_raw_distorted_camera_info_gives_stereovo_runs_trajectory(tmp_path):
+    from bags import RADTAN, camera_infos, distorted_walk, write_bag
+
+    n = 8
+    seq = distorted_walk(n, tmp_path)
+    bag = tmp_path / "walk.bag"
+    write_bag(bag, seq, "ros1", distortion=RADTAN)
+    stereovo = str(Path(sys.executable).parent / "stereovo")
+    out = tmp_path / "run.txt"
+    subprocess.run([stereovo, "run", str(bag), "--out", str(out)], check=True, capture_output=True)
+    ref = np.loadtxt(out).reshape(-1, 3, 4)
+    saved = tmp_path / "node.txt"
+    rep = run_scenario(tmp_path, frames="bag", bag=str(bag), infos=camera_infos(seq.rig, RADTAN), n=n,
+                       node_args=["-p", "save_trajectory:=" + str(saved)])
+    assert len(rep["odom"]) == n, rep["log"]
+    assert "raw (rectified by warping)" in rep["log"], rep["log"]
+    got = np.loadtxt(saved).reshape(-1, 3, 4)
+    assert got.shape == ref.shape and np.abs(got - ref).max() < 1e-8
+    # The lenses are undone: against the rendered path the error is a fraction of what it is
+    # when the CameraInfo leaves them out. Measured: 0.017 cm with the lenses, 0.117 cm
+    # without (7x), over 21 cm.
+    flat = tmp_path / "flat.bag"
+    write_bag(flat, seq, "ros1")
+    subprocess.run([stereovo, "run", str(flat), "--out", str(tmp_path / "flat.txt")], check=True, capture_output=True)
+    truth = np.asarray(seq.poses)[:, :3, 3]
+    err = np.linalg.norm(got[:, :, 3] - truth, axis=1).max()
+    err_flat = np.linalg.norm(np.loadtxt(tmp_path / "flat.txt").reshape(-1, 3, 4)[:, :, 3] - truth, axis=1).max()
+    print(f"largest position error over {n} frames: {err:.4f} cm with the lenses, {err_flat:.4f} cm without")
+    assert err < 0.05 and err_flat > 4 * err, (err, err_flat)
+
+
+def test_tf_carries_the_odom_pose(tmp_path):
+    # With a stand-in tf2_ros (the real one is not on PyPI): every odom message has its
+    # transform odom -> base_link, with the same stamp and pose, the camera mounted on the
+    # base as an optical frame (z forward, x right) 10 cm ahead and 20 cm up.
+    rep = run_scenario(tmp_path, n=5, fake_tf=True,
+                       node_args=["-p", "base_to_sensor:=[0.1,0.0,0.2,-0.5,0.5,-0.5,0.5]"])
+    assert "TF is off" not in rep["log"], rep["log"]
+    assert len(rep["tf"]) == len(rep["odom"]) == 5, rep["log"]
+    for t, o in zip(rep["tf"], rep["odom"]):
+        assert (t["stamp_ns"], t["frame_id"], t["child_frame_id"]) == (o["stamp_ns"], "odom", "base_link")
+        assert np.abs(np.array(t["xyz"] + t["xyzw"]) - np.array(o["xyz"] + o["xyzw"])).max() < 1e-12
+    # The base moves forward (its x) as the camera moves along its z.
+    assert rep["tf"][-1]["xyz"][0] > 0.0
