@@ -68,6 +68,21 @@ Mat = np.ndarray
 HAND_OVER_TIMEOUT_S = 0.005
 
 
+def _peak_rss_mb() -> Optional[float]:
+    """The process's peak resident memory (MB), from /proc (Linux; None elsewhere).
+
+    Not ``getrusage``: Linux carries its ``ru_maxrss`` over ``exec``, so a node started by a
+    big process would report its parent's peak."""
+    try:
+        with open("/proc/self/status", "rb") as f:
+            for line in f:
+                if line.startswith(b"VmHWM:"):
+                    return round(int(line.split()[1]) / 1024.0, 1)
+    except OSError:
+        pass
+    return None
+
+
 def _inv(t: Mat) -> Mat:
     out = np.eye(4)
     out[:3, :3] = t[:3, :3].T
@@ -159,7 +174,8 @@ class StereoNode(Node):  # type: ignore[misc]
         self.lock = threading.Condition()
         self.msgs: Dict[int, bytes] = {}
         self.next_id = 0
-        self.pending: Deque[Tuple[int, bytes, bytes, float]] = deque()
+        # (stamp, left, right, arrival, the pair's number among the pairs completed)
+        self.pending: Deque[Tuple[int, bytes, bytes, float, int]] = deque()
         # Set by the worker once it has taken a pair it was waiting for (see `_on_image`).
         self.worker_idle = False
         self.taken = threading.Event()
@@ -249,7 +265,7 @@ class StereoNode(Node):  # type: ignore[misc]
                 _, lid, rid = pair
                 l, r = self.msgs.pop(lid), self.msgs.pop(rid)
                 self.counts["pairs"] += 1
-                self.pending.append((stamp, l, r, arrival))
+                self.pending.append((stamp, l, r, arrival, self.counts["pairs"]))
                 while len(self.pending) > self.queue_size:
                     self.pending.popleft()
                     self.counts["dropped"] += 1
@@ -313,10 +329,11 @@ class StereoNode(Node):  # type: ignore[misc]
                 self.worker_idle = False
                 if self.stopping:
                     return
-                stamp, l, r, arrival = self.pending.popleft()
+                stamp, l, r, arrival, number = self.pending.popleft()
+                behind = self.counts["pairs"] - number
             self.taken.set()
             try:
-                self._frame(stamp, l, r, arrival)
+                self._frame(stamp, l, r, arrival, behind)
             except Exception as e:  # noqa: BLE001 - the node keeps running
                 self.get_logger().error(f"frame at {stamp * 1e-9:.6f} s: {e}")
 
@@ -379,7 +396,7 @@ class StereoNode(Node):  # type: ignore[misc]
                 self.segments.append(Segment(StereoOdometry(self.rig, self.vo_params), self.last_pose.copy()))
             return self.segments[-1]
 
-    def _frame(self, stamp: int, l_data: bytes, r_data: bytes, arrival: float) -> None:
+    def _frame(self, stamp: int, l_data: bytes, r_data: bytes, arrival: float, behind: int) -> None:
         start = time.monotonic()
         left, right = self._decode("left", l_data), self._decode("right", r_data)
         decoded = time.monotonic()
@@ -421,6 +438,7 @@ class StereoNode(Node):  # type: ignore[misc]
             "wait_ms": round((start - arrival) * 1e3, 3),
             "decode_ms": round((decoded - start) * 1e3, 3),
             "process_ms": round(ms, 3),
+            "behind": behind,
         }
         published = None
         if est is None:
@@ -455,6 +473,7 @@ class StereoNode(Node):  # type: ignore[misc]
             status.update(self.counts)
         # From the second image's arrival to the odom message (or to now, without one).
         status["latency_ms"] = round(((published or time.monotonic()) - arrival) * 1e3, 3)
+        status["peak_rss_mb"] = _peak_rss_mb()
         self.pub_status.publish(String(data=json.dumps(status)))
 
     def _publish(self, stamp: int, t_s: Mat, s: Mat, twist: Optional[Tuple[Mat, Mat, float]]) -> float:

@@ -116,9 +116,17 @@ def test_played_faster_than_it_runs_pairs_are_dropped_not_queued(tmp_path):
     last = st[-1]
     assert last["dropped"] > 0, last
     assert last["processed"] + last["dropped"] <= 40
-    # Never more than one pair waits: each processed frame is at most one pair behind the
-    # newest pair that had arrived when processing began (queue_size 1).
     assert last["processed"] < 40
+    # Never more than one pair waits: each processed pair was the newest one completed when its
+    # processing began (queue_size 1), so no pose is more than the pair in hand stale.
+    frames = [s for s in st if "process_ms" in s]
+    assert frames and all(s["behind"] == 0 for s in frames), [s["behind"] for s in frames]
+    # Memory stays flat: a queue that kept the dropped pairs would grow by 2.8 MB a pair (the
+    # demo's 1392x1040 images), 100 MB over this run. Measured, 100 pairs in lockstep: the
+    # node's peak RSS grows from 120 to 137 MB over the first 50 frames (the window filling,
+    # the allocator's pools) and stays there over the next 50.
+    rss = [s["peak_rss_mb"] for s in frames]
+    assert rss[-1] - rss[0] < 30.0, rss
 
 
 def test_remapping_namespace_and_parameter_file(tmp_path):
