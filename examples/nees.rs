@@ -5,7 +5,7 @@
 //! NEES = xiᵀ C⁻¹ xi; a consistent 6-dof covariance gives a mean of 6 and a 95th percentile
 //! of 12.6. Also the per-axis ratio mean(xi_k²) / mean(C_kk) (1 when consistent).
 //!
-//!     cargo run --release --example nees [-- --frames 60 --drive 200]
+//!     cargo run --release --example nees [-- --frames 60 --drive 200 --window]
 
 use nalgebra::{Isometry3, Matrix6, Vector6};
 use stereovo::geometry::camera::StereoRig;
@@ -149,10 +149,13 @@ fn main() -> stereovo::Result<()> {
             .unwrap_or(d)
     };
     let (n, drive_n) = (value("--frames", 60), value("--drive", 200));
-    // The front end's covariance, so the window (which refines the reference frames' poses
-    // after their measurement) is off.
+    // The front end's covariance, so by default the window (which refines the reference
+    // frames' poses after their measurement) is off; `--window` scores the defaults, the
+    // errors taken against the trajectory as the window leaves it.
     let mut p = Params::default();
-    p.window.size = 0;
+    if !args.iter().any(|a| a == "--window") {
+        p.window.size = 0;
+    }
     for (name, seq) in [
         ("rover", scenarios::paper_rover(n)),
         ("car", scenarios::car(n)),
