@@ -99,7 +99,13 @@ def test_the_node_matches_stereovo_run_on_kitti_frames(tmp_path):
     d = kitti_dir()
     n = 8
     saved = tmp_path / "node.txt"
-    rep = run_scenario(tmp_path, frames="kitti", kitti_dir=str(d), n=n, node_args=["-p", "save_trajectory:=" + str(saved)])
+    rep = run_scenario(tmp_path, frames="kitti", kitti_dir=str(d), n=n, reference=True,
+                       node_args=["-p", "save_trajectory:=" + str(saved)])
+    # odom: each frame's pose as the Python API's process returned it on the same pairs, with
+    # the images' stamps.
+    streamed = [np.array(p).reshape(4, 4) for p in rep["reference"]["streamed"]]
+    assert [o["stamp_ns"] for o in rep["odom"]] == rep["sent"]
+    assert len(streamed) == n and all(np.abs(a - b).max() < 1e-9 for a, b in zip(odom_matrices(rep), streamed))
     out = tmp_path / "run.txt"
     subprocess.run([str(Path(sys.executable).parent / "stereovo"), "run", str(d), "--max-frames", str(n), "--out", str(out)], check=True, capture_output=True)
     ref = np.loadtxt(out).reshape(-1, 3, 4)
