@@ -16,28 +16,21 @@ fn mean_p95(mut v: Vec<f64>) -> (f64, f64) {
 }
 
 #[test]
-fn the_covariance_is_consistent_on_the_rover_the_car_and_the_handheld_rig() {
-    // Measured, 40 frames: rover mean 7.0 (p95 16.5), car 6.2 (p95 27), handheld 4.9 (p95
-    // 15.5); without the consider term for errors common to a frame's points, the rover and
-    // the car gave 14 and 16.
+fn the_covariance_is_consistent_on_every_rendered_rig() {
+    // A consistent covariance: mean NEES within [4, 9] (6 expected) and a 95th percentile of
+    // at most 16 (12.6 expected) on each rig; 60 frames, since the 95th percentile of 40 is
+    // one frame. Measured (deterministic renders): rover 5.12 / 14.0, car 4.24 / 11.2,
+    // handheld 4.55 / 12.5, wide 7.26 / 15.5. Without the residuals' sandwich estimate (the
+    // model and the consider term alone): 7.0 / 16.5, 7.2 / 30.8, 5.1 / 15.5, 14.4 / 35.5.
     for (name, seq) in [
-        ("rover", paper_rover(40)),
-        ("car", car(40)),
-        ("handheld", handheld(40)),
+        ("rover", paper_rover(60)),
+        ("car", car(60)),
+        ("handheld", handheld(60)),
+        ("wide", wide_baseline(60)),
     ] {
         let (mean, p95) = mean_p95(covariance_nees(&seq, &Params::default()).unwrap());
         eprintln!("{name}: mean NEES {mean:.2}, p95 {p95:.2}");
         assert!((4.0..9.0).contains(&mean), "{name}: mean NEES {mean}");
-        assert!(p95 < 35.0, "{name}: p95 {p95}");
+        assert!(p95 <= 16.0, "{name}: p95 {p95}");
     }
-}
-
-#[test]
-fn the_wide_baseline_rig_is_still_optimistic_by_what_was_measured() {
-    // Measured, 40 frames: mean 16.6, p95 44 (23 and 60 without the consider term): its
-    // lateral translation and yaw errors are about 2.5x larger than their sigmas, from an
-    // error the model does not have yet. The bound keeps it from getting worse unnoticed.
-    let (mean, p95) = mean_p95(covariance_nees(&wide_baseline(40), &Params::default()).unwrap());
-    eprintln!("wide: mean NEES {mean:.2}, p95 {p95:.2}");
-    assert!(mean < 20.0 && p95 < 55.0, "wide: mean {mean}, p95 {p95}");
 }

@@ -356,7 +356,9 @@ class PoseEstimate:
     @property
     def covariance(self) -> Optional[npt.NDArray[np.float64]]:
         """(6, 6) covariance of xi = (tx, ty, tz, rx, ry, rz), T_true = pose @ exp(xi), of the
-        measurement against reference_frame; None when not ok or without the bundle adjustment."""
+        measurement against reference_frame (the bundle adjustment's, with errors common to the
+        frame's points and what its residuals show beyond them); None when not ok or without the
+        bundle adjustment."""
     @property
     def mean_flow(self) -> float:
         """Mean inlier image motion from the reference frame (px)."""

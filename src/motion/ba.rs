@@ -20,6 +20,8 @@ pub(super) struct TwoViewBa {
     pub(super) covariance: Option<Matrix6<f64>>,
     /// What image errors common to the pair's points add to it ([`consider_covariance`]).
     pub(super) consider: Option<Matrix6<f64>>,
+    /// What the residuals show beyond `covariance` + `consider` ([`empirical_excess`]).
+    pub(super) excess: Option<Matrix6<f64>>,
 }
 
 /// How [`two_view_ba`] runs.
@@ -31,7 +33,8 @@ pub(super) struct BaSettings {
     pub(super) huber: f64,
     /// The disparity offset's start, when it is estimated.
     pub(super) delta0: Option<f64>,
-    /// Whether to give the consider covariance (the pass whose covariance is kept).
+    /// Whether to give the consider covariance and the empirical excess (the pass whose
+    /// covariance is kept).
     pub(super) with_consider: bool,
 }
 
@@ -65,10 +68,13 @@ pub(super) fn two_view_ba(
             delta,
             covariance: None,
             consider: None,
+            excess: None,
         };
     }
-    // Reduced information and residual variance of the last linearisation.
-    let mut information: Option<(M7, f64)> = None;
+    // Reduced information and residual variance of the last linearisation, and the sum of
+    // the outer products of the points' reduced gradients there (upper triangle).
+    let mut information: Option<(M7, f64, usize)> = None;
+    let mut meat = [[0.0f64; 7]; 7];
     let mut pts: Vec<Vector3<f64>> = idx
         .iter()
         .map(|&i| {
@@ -88,6 +94,7 @@ pub(super) fn two_view_ba(
         let mut b = [0.0f64; 7];
         let (mut ssr, mut used) = (0.0, 0usize);
         blocks.clear();
+        meat = [[0.0f64; 7]; 7];
         for (k, &i) in idx.iter().enumerate() {
             let c = &corrs[i];
             let x = pts[k];
@@ -111,6 +118,8 @@ pub(super) fn two_view_ba(
             // the motion not at all and on δ through d only.
             let jcx = jp * r;
             let jrot = -(jp * skew(&p));
+            // This point's share of the reduced gradient b.
+            let mut bk = [0.0f64; 7];
             let mut a = [[0.0f64; 7]; 3];
             for (row, ar) in a.iter_mut().enumerate() {
                 for col in 0..3 {
@@ -125,12 +134,14 @@ pub(super) fn two_view_ba(
                         + wc[1] * a[1][row] * a[1][col]
                         + wc[2] * a[2][row] * a[2][col];
                 }
-                b[row] += a[0][row] * (wc[0] * rc[0])
+                bk[row] = a[0][row] * (wc[0] * rc[0])
                     + a[1][row] * (wc[1] * rc[1])
                     + a[2][row] * (wc[2] * rc[2]);
+                b[row] += bk[row];
             }
             h[6][6] += wr[2];
             b[6] -= wr[2] * rr[2];
+            bk[6] -= wr[2] * rr[2];
             // The weighted point Jacobians W J.
             let wjr = Matrix3::from_fn(|row, col| wr[row] * jr[(row, col)]);
             let wjc = Matrix3::from_fn(|row, col| wc[row] * jcx[(row, col)]);
@@ -154,7 +165,16 @@ pub(super) fn two_view_ba(
                         + gk[(row, 1)] * htx[(col, 1)]
                         + gk[(row, 2)] * htx[(col, 2)];
                 }
-                b[row] -= gk[(row, 0)] * bx[0] + gk[(row, 1)] * bx[1] + gk[(row, 2)] * bx[2];
+                let gbx = gk[(row, 0)] * bx[0] + gk[(row, 1)] * bx[1] + gk[(row, 2)] * bx[2];
+                b[row] -= gbx;
+                bk[row] -= gbx;
+            }
+            if with_consider {
+                for row in 0..7 {
+                    for col in row..7 {
+                        meat[row][col] += bk[row] * bk[col];
+                    }
+                }
             }
             blocks.push(Some((htx, hinv, bx)));
         }
@@ -162,7 +182,7 @@ pub(super) fn two_view_ba(
         let b = V7::from_fn(|row, _| b[row]);
         let unknowns = if delta0.is_some() { 7 } else { 6 };
         let dof = (3 * used).saturating_sub(unknowns);
-        information = Some((h, ssr / dof.max(1) as f64));
+        information = Some((h, ssr / dof.max(1) as f64, used));
         let d = if delta0.is_some() {
             h.cholesky().map(|c| c.solve(&(-b)))
         } else {
@@ -202,7 +222,7 @@ pub(super) fn two_view_ba(
         }
     }
     let covariance = information
-        .and_then(|(h, sigma2)| {
+        .and_then(|(h, sigma2, _)| {
             if delta0.is_some() {
                 h.try_inverse()
                     .map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned() * sigma2)
@@ -226,12 +246,59 @@ pub(super) fn two_view_ba(
         .filter(|_| with_consider)
         .and_then(|_| consider_covariance(&ctx, delta0.is_some()))
         .filter(|c| c.iter().all(|v| v.is_finite()));
+    let excess = match (covariance, information) {
+        (Some(c), Some((h, _, used))) if with_consider => {
+            let meat = M7::from_fn(|row, col| meat[row.min(col)][row.max(col)]);
+            empirical_excess(
+                &(c + consider.unwrap_or_default()),
+                &h,
+                &meat,
+                used,
+                delta0.is_some(),
+            )
+        }
+        _ => None,
+    };
     TwoViewBa {
         motion: iso_from_rt(&r, &t),
         delta,
         covariance,
         consider,
+        excess,
     }
+}
+
+/// What the residuals show beyond the model's covariance `c` (σ² H⁻¹ plus the consider term).
+/// σ² H⁻¹ takes every point's error to be of the same spread, whereas the errors of points far away, on a
+/// grazing surface or on a repeated texture are larger and pull along directions of their
+/// own (on the renderer's rigs the lateral translation and the yaw, 2-5x their sigmas). The
+/// sandwich (Huber-White) estimate H⁻¹ (Σ g_k g_kᵀ) H⁻¹ · n / (n - p), with g_k the point's
+/// share of the reduced gradient at the last linearisation, follows the errors as they are.
+/// The excess is its positive part over `c`, direction by direction: `c` plus the excess is the
+/// larger of the two along every direction (White 1980; MacKinnon & White 1985 for n/(n-p)).
+fn empirical_excess(
+    c: &Matrix6<f64>,
+    h: &nalgebra::SMatrix<f64, 7, 7>,
+    meat: &nalgebra::SMatrix<f64, 7, 7>,
+    used: usize,
+    with_delta: bool,
+) -> Option<Matrix6<f64>> {
+    let p = if with_delta { 7 } else { 6 };
+    if used <= p {
+        return None;
+    }
+    let scale = used as f64 / (used - p) as f64;
+    let sandwich = if with_delta {
+        let hi = h.try_inverse()?;
+        (hi * meat * hi).fixed_view::<6, 6>(0, 0).into_owned()
+    } else {
+        let hi = h.fixed_view::<6, 6>(0, 0).into_owned().try_inverse()?;
+        hi * meat.fixed_view::<6, 6>(0, 0) * hi
+    } * scale;
+    let d = (sandwich - c).symmetric_eigen();
+    let pos = Matrix6::from_diagonal(&d.eigenvalues.map(|v| v.max(0.0)));
+    let e = d.eigenvectors * pos * d.eigenvectors.transpose();
+    e.iter().all(|v| v.is_finite()).then_some(e)
 }
 
 /// What [`consider_covariance`] linearises at: the final motion, points and δ.

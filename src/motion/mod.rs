@@ -128,6 +128,10 @@ pub struct MotionEstimate {
     /// What image errors common to every point of the pair (a disparity offset, a shift of
     /// the current image) add to `covariance`, which leaves them out (same perturbation).
     pub consider_covariance: Option<Matrix6<f64>>,
+    /// What the inliers' residuals show beyond `covariance` + `consider_covariance` (errors of
+    /// unequal spread: the positive part of the sandwich estimate over them, same
+    /// perturbation).
+    pub excess_covariance: Option<Matrix6<f64>>,
 }
 
 /// A motion as its rotation matrix and translation: scoring many points against one motion
@@ -259,6 +263,7 @@ pub(crate) fn estimate_motion_valid(
     let mut offset = 0.0;
     let mut covariance = None;
     let mut consider_covariance = None;
+    let mut excess_covariance = None;
     if params.refine {
         let mut thr = params.inlier_threshold * 2.0;
         for pass in 0..2 {
@@ -288,6 +293,7 @@ pub(crate) fn estimate_motion_valid(
                 offset = ba.delta;
                 covariance = ba.covariance;
                 consider_covariance = ba.consider;
+                excess_covariance = ba.excess;
                 ba.motion
             } else {
                 refine_motion(g, corrs, &inl, &m, iterations, params.huber)
@@ -313,6 +319,7 @@ pub(crate) fn estimate_motion_valid(
         disparity_offset: offset,
         covariance,
         consider_covariance,
+        excess_covariance,
     })
 }
 
@@ -408,8 +415,9 @@ mod tests {
         }
     }
 
-    /// Mean normalised error ξᵀ Σ⁻¹ ξ over `draws` noisy scenes of one motion.
-    fn mean_nees(params: &MotionParams, draws: u64) -> f64 {
+    /// Mean normalised error ξᵀ Σ⁻¹ ξ over `draws` noisy scenes of one motion; with `excess`,
+    /// of the covariance with the residuals' excess added.
+    fn mean_nees(params: &MotionParams, draws: u64, excess: bool) -> f64 {
         let truth = iso_from_rt(
             &so3_exp(&Vector3::new(0.004, -0.02, 0.002)),
             &Vector3::new(0.05, -0.02, -1.2),
@@ -418,9 +426,17 @@ mod tests {
         for seed in 0..draws {
             let corrs = synthetic_seeded(150, &truth, 10, 0.6, 100 + seed);
             let est = estimate_motion(&geom(), &corrs, params, None).unwrap();
-            let cov = est
+            let mut cov = est
                 .covariance
                 .expect("the bundle adjustment gives a covariance");
+            if excess {
+                let e = est
+                    .excess_covariance
+                    .expect("the last pass gives the excess");
+                assert!((e - e.transpose()).abs().max() < 1e-12 * e.abs().max().max(1e-300));
+                assert!(e.symmetric_eigenvalues().min() > -1e-12 * cov.abs().max());
+                cov += e;
+            }
             // motion_true = exp(ξ) motion_est  =>  ξ ≈ (translation, rotation vector) of
             // truth · est⁻¹.
             let d = truth * est.motion.inverse();
@@ -443,10 +459,15 @@ mod tests {
             adaptive_threshold: false,
             ..Default::default()
         };
-        let m = mean_nees(&fixed, 500);
+        let m = mean_nees(&fixed, 500, false);
         assert!((5.4..6.6).contains(&m), "fixed cut: mean NEES {m}");
-        let m = mean_nees(&MotionParams::default(), 500);
+        let m = mean_nees(&MotionParams::default(), 500, false);
         assert!((6.0..7.4).contains(&m), "adaptive cut: mean NEES {m}");
+        // Where every point's error has the same spread the model is nearly right, and the
+        // sandwich estimate adds little: measured 5.81 with it (6.50 without; the adaptive
+        // cut's slight optimism is what it takes up).
+        let m = mean_nees(&MotionParams::default(), 500, true);
+        assert!((5.2..6.4).contains(&m), "with the excess: mean NEES {m}");
         // The errors common to all points add a symmetric positive semi-definite term, which
         // grows the forward translation's variance (a disparity offset scales the depths).
         let truth = iso_from_rt(&Matrix3::identity(), &Vector3::new(0.0, 0.0, -1.0));

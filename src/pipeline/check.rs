@@ -292,7 +292,7 @@ impl SelfChecker {
         if let Some(p) = prior {
             let (dt, dr) = motion_change(p, m);
             j.change = Some((dt, dr));
-            let (var_t, var_r) = covariance_traces(e.covariance.as_ref());
+            let (var_t, var_r) = covariance_traces(e.model_covariance.as_ref());
             // RMS of the recent changes, translation and rotation.
             let (mut sq, mut n) = ((0.0, 0.0), 0usize);
             for (t, r) in self.history.iter().filter_map(|h| h.change) {
@@ -324,8 +324,8 @@ impl SelfChecker {
     ) -> bool {
         let c = self.params;
         let (dt, dr) = motion_change(m1, m2);
-        let (t1, r1) = covariance_traces(e1.covariance.as_ref());
-        let (t2, r2) = covariance_traces(e2.covariance.as_ref());
+        let (t1, r1) = covariance_traces(e1.model_covariance.as_ref());
+        let (t2, r2) = covariance_traces(e2.model_covariance.as_ref());
         let step = m2.translation.vector.norm();
         let b = self.baseline;
         dt <= c.prediction_gate * (t1 + t2).sqrt()

@@ -221,8 +221,15 @@ impl Estimate {
                     mean_flow,
                     reference_frame: 0,
                     disparity_offset: est.disparity_offset,
-                    // The pose's uncertainty: the points' noise and the errors common to them.
+                    // The pose's uncertainty: the points' noise, the errors common to them
+                    // and what the residuals show beyond the model.
                     covariance: est.covariance.map(|c| {
+                        prepare.covariance_to_physical(
+                            &(c + est.consider_covariance.unwrap_or_default()
+                                + est.excess_covariance.unwrap_or_default()),
+                        )
+                    }),
+                    model_covariance: est.covariance.map(|c| {
                         prepare.covariance_to_physical(
                             &(c + est.consider_covariance.unwrap_or_default()),
                         )

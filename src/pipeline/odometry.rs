@@ -271,7 +271,7 @@ impl StereoOdometry {
                     ok: est.ok(),
                     mean_flow: est.mean_flow,
                     tracked_fraction,
-                    covariance: est.covariance,
+                    covariance: est.model_covariance,
                     data: if keep_keyframe {
                         None
                     } else {

@@ -74,11 +74,15 @@ pub struct PoseEstimate {
     /// of the physical left camera (a twist in the current camera's axes; translation first,
     /// as ROS orders it; calibration units and radians). From the bundle adjustment's
     /// information with the points marginalised, plus what errors common to the pair's
-    /// points (a disparity offset, a shift of the current image) add; `None` when not `Ok`
-    /// or without `motion.refine_structure`. On rendered rigs its mean NEES is 6-7 (6 when
-    /// consistent), on a wide-baseline rig 14; chained over long spans it is optimistic
-    /// (docs/accuracy.md, "The covariance").
+    /// points (a disparity offset, a shift of the current image) add, plus what the inliers'
+    /// residuals show beyond that model (errors of unequal spread: the sandwich estimate's
+    /// excess); `None` when not `Ok` or without `motion.refine_structure`. On the rendered
+    /// rigs its mean NEES is 3.6-7.3 (6 when consistent) with a 95th percentile of 9-16;
+    /// chained over long spans it is optimistic (docs/accuracy.md, "The covariance").
     pub covariance: Option<Matrix6<f64>>,
+    /// `covariance` without the residuals' excess: what the self-check's gates and the
+    /// sliding window's odometry edges weigh with (they were tuned on it).
+    pub(crate) model_covariance: Option<Matrix6<f64>>,
     /// What the per-frame self-check of `StereoOdometry` found (all false for
     /// `estimate_pose`, which has no sequence to compare with).
     pub check: SelfCheck,
@@ -131,6 +135,7 @@ impl PoseEstimate {
             points: Vec::new(),
             disparity_offset: 0.0,
             covariance: None,
+            model_covariance: None,
             check: SelfCheck::default(),
             repeated: false,
         }
@@ -152,6 +157,7 @@ impl PoseEstimate {
             points: Vec::new(),
             disparity_offset: 0.0,
             covariance: None,
+            model_covariance: None,
             check: SelfCheck::default(),
             repeated: true,
         }
