@@ -269,9 +269,9 @@ pub(super) fn two_view_ba(
 }
 
 /// What the residuals show beyond the model's covariance `c` (σ² H⁻¹ plus the consider term).
-/// σ² H⁻¹ takes every point's error to be of the same spread, whereas the errors of points far away, on a
-/// grazing surface or on a repeated texture are larger and pull along directions of their
-/// own (on the renderer's rigs the lateral translation and the yaw, 2-5x their sigmas). The
+/// σ² H⁻¹ takes every point's error to be of the same spread, whereas the errors of points far
+/// away, on a grazing surface or on a repeated texture are larger and pull along directions of
+/// their own (on the renderer's rigs the lateral translation and the yaw, 2-5x their sigmas). The
 /// sandwich (Huber-White) estimate H⁻¹ (Σ g_k g_kᵀ) H⁻¹ · n / (n - p), with g_k the point's
 /// share of the reduced gradient at the last linearisation, follows the errors as they are.
 /// The excess is its positive part over `c`, direction by direction: `c` plus the excess is the

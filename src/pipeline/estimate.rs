@@ -209,6 +209,15 @@ impl Estimate {
                             .sqrt()
                     });
                 let mean_flow = flows.sum::<f64>() / est.num_inliers.max(1) as f64;
+                // The pose's uncertainty: the points' noise and the errors common to them (the
+                // model), plus what the residuals show beyond it.
+                let model_covariance = est.covariance.map(|c| {
+                    prepare
+                        .covariance_to_physical(&(c + est.consider_covariance.unwrap_or_default()))
+                });
+                let excess = est
+                    .excess_covariance
+                    .map(|e| prepare.covariance_to_physical(&e));
                 let pe = PoseEstimate {
                     motion: Motion(motion),
                     status: TrackingStatus::Ok,
@@ -221,19 +230,8 @@ impl Estimate {
                     mean_flow,
                     reference_frame: 0,
                     disparity_offset: est.disparity_offset,
-                    // The pose's uncertainty: the points' noise, the errors common to them
-                    // and what the residuals show beyond the model.
-                    covariance: est.covariance.map(|c| {
-                        prepare.covariance_to_physical(
-                            &(c + est.consider_covariance.unwrap_or_default()
-                                + est.excess_covariance.unwrap_or_default()),
-                        )
-                    }),
-                    model_covariance: est.covariance.map(|c| {
-                        prepare.covariance_to_physical(
-                            &(c + est.consider_covariance.unwrap_or_default()),
-                        )
-                    }),
+                    covariance: model_covariance.map(|m| m + excess.unwrap_or_default()),
+                    model_covariance,
                     check: SelfCheck::default(),
                     repeated: false,
                     points: corrs
