@@ -1,7 +1,9 @@
 //! How honest the covariance is: the normalised estimation error squared (NEES) of every `ok`
 //! frame's `PoseEstimate::covariance` on rendered sequences with exact ground truth, and of
-//! the covariance chained along the trajectory (as the ROS node publishes it) over windows of
-//! 10, 50 and 200 frames. xi = log(pose⁻¹ T_true) (first order: translation, rotation vector),
+//! the covariance chained along the trajectory (as the ROS node publishes it: independent
+//! per-frame covariances plus the summed systematic factors, `io::odom::ChainedCovariance`)
+//! over windows of 10, 50 and 200 frames, each chained afresh from its first frame as an
+//! `odom` started there would be. xi = log(pose⁻¹ T_true) (first order: translation, rotation vector),
 //! NEES = xiᵀ C⁻¹ xi; a consistent 6-dof covariance gives a mean of 6 and a 95th percentile
 //! of 12.6. Also the per-axis ratio mean(xi_k²) / mean(C_kk) (1 when consistent).
 //!
@@ -9,7 +11,7 @@
 
 use nalgebra::{Isometry3, Matrix6, Vector6};
 use stereovo::geometry::camera::StereoRig;
-use stereovo::geometry::pose::adjoint;
+use stereovo::io::odom::{chained_windows, ChainStep};
 use stereovo::synth::drives::car_drive;
 use stereovo::synth::scenarios;
 use stereovo::{Params, Pose, StereoOdometry};
@@ -67,23 +69,23 @@ fn run(
     let verbose = std::env::var_os("NEES_VERBOSE").is_some();
     let mut vo = StereoOdometry::new(rig, params)?;
     let mut frame = Stats::default();
-    // Chained covariance per frame (None: unknown, after a frame that was not ok).
-    let mut chain: Vec<Option<Matrix6<f64>>> = Vec::new();
+    let mut steps: Vec<ChainStep> = Vec::new();
     for i in 0..truth.len() {
         let Some((l, r)) = pair(i) else { break };
         let est = vo.process(&l.view()?, &r.view()?)?;
         let Some(e) = est else {
-            chain.push(Some(Matrix6::zeros()));
+            steps.push((i, None));
             continue;
         };
+        let rf = e.reference_frame;
         let c = match (e.ok(), e.covariance) {
             (true, Some(c)) => c,
             _ => {
-                chain.push(None);
+                steps.push((rf, None));
                 continue;
             }
         };
-        let rf = e.reference_frame;
+        steps.push((rf, Some((c, e.systematic_factor))));
         let t_true = truth[rf].0.inverse() * truth[i].0;
         // Against the reference frame, as the covariance is (`pose` is the step from the
         // previous frame, which differs while a keyframe is kept).
@@ -104,33 +106,15 @@ fn run(
                 );
             }
         }
-        let a = adjoint(&rel.inverse());
-        chain.push(
-            chain
-                .get(rf)
-                .copied()
-                .flatten()
-                .map(|s| a * s * a.transpose() + c),
-        );
     }
     println!("{name:10} per frame   {}", frame.line());
     let traj = vo.trajectory();
     for w in [10usize, 50, 200] {
         let mut s = Stats::default();
-        let mut k = 0;
-        // Non-overlapping windows [k, k + w]: the pose of frame k + w in frame k, with the
-        // covariance chained from k (the difference of the two chains, first order).
-        while k + w < chain.len() {
-            let (Some(a), Some(b)) = (chain[k], chain[k + w]) else {
-                k += w;
-                continue;
-            };
-            let rel = traj[k].0.inverse() * traj[k + w].0;
-            let t_true = truth[k].0.inverse() * truth[k + w].0;
-            let ad = adjoint(&rel.inverse());
-            let c = b - ad * a * ad.transpose();
+        for (start, end, c) in chained_windows(&steps, traj, w) {
+            let rel = traj[start].0.inverse() * traj[end].0;
+            let t_true = truth[start].0.inverse() * truth[end].0;
             s.add(&xi_of(&(rel.inverse() * t_true)), &c);
-            k += w;
         }
         if !s.nees.is_empty() {
             println!("{name:10} chained {w:3} {}", s.line());

@@ -1,14 +1,21 @@
 //! How honest `PoseEstimate::covariance` is on rendered rigs with exact ground truth: the mean
-//! normalised estimation error squared of the `ok` frames (6 for a consistent covariance).
+//! normalised estimation error squared of the `ok` frames (6 for a consistent covariance), per
+//! frame and chained over 10 frames as the ROS node's `odom` carries it.
 //! `cargo run --release --example nees` gives the full table (per axis, chained windows).
 
-use stereovo::synth::scenarios::{car, covariance_nees, handheld, paper_rover, wide_baseline};
+use stereovo::synth::scenarios::{
+    car, chained_nees, covariance_nees, handheld, paper_rover, wide_baseline,
+};
 use stereovo::Params;
 
-fn mean_p95(mut v: Vec<f64>) -> (f64, f64) {
+fn mean_p95(v: Vec<f64>) -> (f64, f64) {
+    assert!(v.len() >= 20, "too few ok frames: {}", v.len());
+    mean_p95_of(v)
+}
+
+fn mean_p95_of(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    assert!(n >= 20, "too few ok frames: {n}");
     (
         v.iter().sum::<f64>() / n as f64,
         v[(n * 95 / 100).min(n - 1)],
@@ -32,5 +39,54 @@ fn the_covariance_is_consistent_on_every_rendered_rig() {
         eprintln!("{name}: mean NEES {mean:.2}, p95 {p95:.2}");
         assert!((4.0..9.0).contains(&mean), "{name}: mean NEES {mean}");
         assert!(p95 <= 16.0, "{name}: p95 {p95}");
+    }
+}
+
+#[test]
+fn the_chained_covariance_holds_the_systematic_drift() {
+    // The covariance chained over 10 frames as `odom` carries it (each window chained from its
+    // own first frame, windows ending every 5 frames: 6-10 a rig), against the pose error over
+    // the window. Errors the same in every frame (`PoseEstimate::systematic_factor`) add up
+    // before they are squared. Measured, mean NEES (p95), with / without the systematic part:
+    // rover 5.23 (12.2) / 19.0 (26.9), car 0.78 (1.5) / 3.22 (9.4), handheld 4.73 (8.9) /
+    // 6.87 (12.2), wide 6.63 (20.1) / 26.8 (58.2). The car's first 60 frames drift less than
+    // the defaults allow for (pessimistic, the safe side). Bounds: no rig optimistic by more
+    // than 1.7x in the mean (a mean of at most 10) or pessimistic beyond 12x (at least 0.5);
+    // without the systematic part the rover and the wide rig are 3-4x optimistic.
+    let no_systematic = {
+        let mut p = Params::default();
+        p.motion.principal_point_sigma = 0.0;
+        p.motion.baseline_sigma = 0.0;
+        p.motion.rotation_sigma = 0.0;
+        p.motion.rotation_drift_sigma = 0.0;
+        p
+    };
+    for (name, seq) in [
+        ("rover", paper_rover(60)),
+        ("car", car(60)),
+        ("handheld", handheld(60)),
+        ("wide", wide_baseline(60)),
+    ] {
+        let v = chained_nees(&seq, &Params::default(), 10).unwrap();
+        let n = v.len();
+        assert!(n >= 6, "{name}: {n} windows");
+        let (mean, p95) = mean_p95_of(v);
+        let (mean0, p950) = mean_p95_of(chained_nees(&seq, &no_systematic, 10).unwrap());
+        eprintln!(
+            "{name}: {n} windows, mean NEES {mean:.2}, p95 {p95:.2}; \
+             without the systematic part {mean0:.2}, {p950:.2}"
+        );
+        assert!(
+            (0.5..10.0).contains(&mean),
+            "{name}: chained mean NEES {mean}"
+        );
+        assert!(p95 <= 30.0, "{name}: chained p95 {p95}");
+        assert!(
+            mean <= mean0,
+            "{name}: {mean} with the systematic part, {mean0} without"
+        );
+        if name == "rover" || name == "wide" {
+            assert!(mean0 > 15.0, "{name}: without the systematic part {mean0}");
+        }
     }
 }

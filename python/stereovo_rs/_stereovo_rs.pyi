@@ -175,6 +175,10 @@ class MotionParams:
     refine_structure: bool
     estimate_disparity_offset: bool
     adaptive_threshold: bool
+    principal_point_sigma: float
+    baseline_sigma: float
+    rotation_sigma: float
+    rotation_drift_sigma: float
     def __new__(cls) -> "MotionParams": ...
     def to_dict(self) -> dict[str, object]: ...
 
@@ -359,6 +363,14 @@ class PoseEstimate:
         measurement against reference_frame (the bundle adjustment's, with errors common to the
         frame's points and what its residuals show beyond them); None when not ok or without the
         bundle adjustment."""
+    @property
+    def systematic_factor(self) -> Optional[npt.NDArray[np.float64]]:
+        """(6, 7) response of the motion to errors that are the same in every frame, at their
+        spreads (columns: principal point in u, in v, baseline, rotation size, rotation drift
+        about x, y, z; motion.principal_point_sigma, baseline_sigma, rotation_sigma,
+        rotation_drift_sigma), in the perturbation of
+        covariance, which leaves them out. A chain of motions sums these (moved by the
+        adjoint) and adds G @ G.T of the sum G. None when covariance is."""
     @property
     def mean_flow(self) -> float:
         """Mean inlier image motion from the reference frame (px)."""

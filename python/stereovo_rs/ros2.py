@@ -21,9 +21,11 @@ A frame that is not ``ok`` publishes no pose: its ``status`` says why, and the n
 frame's covariance carries the uncertainty of the frames in between (see ``docs/ros2.md``).
 
 Pose covariance. A frame's estimate has the covariance C of xi, T_true = T_ref^-1 T_cur exp(xi)
-(right perturbation, translation first), against its reference frame. Chained,
-S_cur = Ad(T_rel^-1) S_ref Ad(T_rel^-1)^T + C, with S = 0 at the first frame. ``odom``
-carries S moved to the base frame (Ad of ``base_to_sensor``) and rotated into the odometry
+(right perturbation, translation first), against its reference frame, and the factor F of the
+calibration's systematic errors (``systematic_factor``), which are the same in every frame.
+Chained, S_cur = Ad(T_rel^-1) S_ref Ad(T_rel^-1)^T + C and G_cur = Ad(T_rel^-1) G_ref + F,
+with S = 0 and G = 0 at the first frame; the pose covariance is S + G G^T. ``odom``
+carries it moved to the base frame (Ad of ``base_to_sensor``) and rotated into the odometry
 axes (a right perturbation's position error is R rho, its rotation error R phi). The twist is
 the motion against the reference frame over the time between them, with covariance C / dt^2 in
 the base frame.
@@ -116,13 +118,14 @@ def _calib_fields(m: Any) -> Tuple[Any, ...]:
 
 class Segment:
     """The odometry since the last (re)start: its estimator, where it starts in ``odom``, and
-    per frame the image stamp and the chained covariance."""
+    per frame the image stamp and the chain state of its covariance: (independent 6x6,
+    systematic 6x7), the pose covariance being S + G G^T."""
 
     def __init__(self, vo: StereoOdometry, origin: Mat) -> None:
         self.vo = vo
         self.origin = origin
         self.stamps: List[int] = []
-        self.cov: Dict[int, Mat] = {}
+        self.cov: Dict[int, Tuple[Mat, Mat]] = {}
 
 
 class StereoNode(Node):  # type: ignore[misc]
@@ -442,9 +445,9 @@ class StereoNode(Node):  # type: ignore[misc]
         }
         published = None
         if est is None:
-            seg.cov[i] = np.zeros((6, 6))
+            seg.cov[i] = (np.zeros((6, 6)), np.zeros((6, 7)))
             status.update(status="ok", reason="first frame: the origin")
-            published = self._publish(stamp, t_s, seg.cov[i], None)
+            published = self._publish(stamp, t_s, seg.cov[i][0], None)
         else:
             status.update(
                 status=est.status, failure=est.failure, reason=est.reason,
@@ -457,14 +460,15 @@ class StereoNode(Node):  # type: ignore[misc]
             # the step from the previous frame, which differs while a keyframe is kept.
             rel = _inv(seg.vo.pose(ref)) @ seg.vo.pose(i)
             if est.ok and est.covariance is not None and s_ref is not None:
-                seg.cov[i] = self.odom.chain(rel, s_ref, est.covariance)
+                s, g = self.odom.chain(rel, s_ref[0], s_ref[1], est.covariance, est.systematic_factor)
+                seg.cov[i] = (s, g)
                 dt = (stamp - seg.stamps[ref]) * 1e-9 if ref < len(seg.stamps) else 0.0
-                published = self._publish(stamp, t_s, seg.cov[i], (rel, est.covariance, dt))
+                published = self._publish(stamp, t_s, s + g @ g.T, (rel, est.covariance, dt))
             else:
                 # No pose is published; the next ok frame measures against a frame whose
                 # covariance is known (the tracker re-initialises on a frame after a loss).
-                prev = seg.cov.get(i - 1, np.zeros((6, 6)))
-                seg.cov[i] = self.odom.unmeasured(prev, rel if est.ok else None)
+                prev = seg.cov.get(i - 1, (np.zeros((6, 6)), np.zeros((6, 7))))
+                seg.cov[i] = self.odom.unmeasured(prev[0], prev[1], rel if est.ok else None)
             for k in [k for k in seg.cov if k < i - 256]:
                 del seg.cov[k]
         self.last_pose = t_s

@@ -172,6 +172,12 @@ pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
 
+/// How a motion moves under errors that are the same in every frame, a column per error at
+/// its spread: principal point in u, in v, baseline, rotation size, and a rotation drift with
+/// the distance about x, y and z. Its share of a covariance is F Fᵀ; along a chain the
+/// factors add before they are squared.
+pub type SystematicFactor = nalgebra::SMatrix<f64, 6, 7>;
+
 /// The adjoint of `t` acting on a left perturbation ξ = (v, ω), `[[R, [t]x R], [0, R]]`, so
 /// that `exp(ξ) t = t exp(Ad(t⁻¹) ξ)`; it moves a pose covariance from one frame into another.
 pub fn adjoint(t: &Isometry3<f64>) -> Matrix6<f64> {

@@ -5,11 +5,13 @@
 //! perturbation ξ = (v, ω), T_true = T · exp(ξ) (docs/ros2.md); chaining one measurement onto
 //! its reference's covariance follows Barfoot & Furgale, "Associating uncertainty with
 //! three-dimensional poses" (2014), first order: Σ_i = Ad(T_ref_i⁻¹) Σ_ref Ad(T_ref_i⁻¹)ᵀ + Σ_meas;
-//! a frame not measured inherits the uncertainty of the step it extrapolated.
+//! a frame not measured inherits the uncertainty of the step it extrapolated. The calibration's
+//! systematic errors are the same in every frame, so their factors add up along the chain
+//! before they are squared ([`ChainedCovariance`]).
 
 use nalgebra::{Isometry3, Matrix6};
 
-use crate::geometry::pose::{adjoint, quaternion_wxyz};
+use crate::geometry::pose::{adjoint, quaternion_wxyz, Pose, SystematicFactor};
 
 /// A measured step for the twist: `T_ref_cur` of the sensor, its covariance, and the time
 /// between the two frames (s).
@@ -117,6 +119,110 @@ pub fn chain_covariance(
 ) -> Matrix6<f64> {
     let a = adjoint(&rel.inverse());
     a * cov_ref * a.transpose() + cov_meas
+}
+
+/// A pose's covariance in its chain from the origin, in two parts: `independent`, the chained
+/// per-frame covariances (errors that differ from frame to frame), and `systematic`, the sum
+/// G of the frames' `PoseEstimate::systematic_factor`s, each moved along by the adjoint like
+/// the covariances (errors that are the same in every frame: a step's share F adds to the sum
+/// rather than F Fᵀ to the covariance, so their drift grows with the distance). The pose's
+/// covariance is `independent + G Gᵀ`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChainedCovariance {
+    /// Σ of the errors independent from frame to frame.
+    pub independent: Matrix6<f64>,
+    /// G, 6 x 7: the summed response to the systematic errors (at their spreads).
+    pub systematic: SystematicFactor,
+}
+
+impl Default for ChainedCovariance {
+    fn default() -> Self {
+        Self::origin()
+    }
+}
+
+impl ChainedCovariance {
+    /// The origin's: exactly known.
+    pub fn origin() -> Self {
+        Self {
+            independent: Matrix6::zeros(),
+            systematic: SystematicFactor::zeros(),
+        }
+    }
+
+    /// A frame measured against this one (the reference): `rel` is `T_ref_cur`, `cov` and
+    /// `factor` the measurement's covariance and systematic factor (none: no systematic part).
+    pub fn chain(
+        &self,
+        rel: &Isometry3<f64>,
+        cov: &Matrix6<f64>,
+        factor: Option<&SystematicFactor>,
+    ) -> Self {
+        let a = adjoint(&rel.inverse());
+        Self {
+            independent: a * self.independent * a.transpose() + cov,
+            systematic: a * self.systematic + factor.copied().unwrap_or_default(),
+        }
+    }
+
+    /// A frame not measured with a covariance, after this one: the independent part grows as
+    /// [`unmeasured_covariance`]; the systematic sum is carried over (moved by the step `rel`,
+    /// `T_prev_cur`, when known).
+    pub fn unmeasured(&self, rel: Option<&Isometry3<f64>>) -> Self {
+        Self {
+            independent: unmeasured_covariance(&self.independent, rel),
+            systematic: rel.map_or(self.systematic, |r| adjoint(&r.inverse()) * self.systematic),
+        }
+    }
+
+    /// The pose's covariance: `independent + G Gᵀ`.
+    pub fn covariance(&self) -> Matrix6<f64> {
+        self.independent + self.systematic * self.systematic.transpose()
+    }
+}
+
+/// One frame of a run, for [`chained_windows`]: its reference frame and, when it was measured
+/// (`ok` with a covariance), its covariance and systematic factor.
+pub type ChainStep = (usize, Option<(Matrix6<f64>, Option<SystematicFactor>)>);
+
+/// The chained covariance over windows of `w` frames, as an `odom` started at each window's
+/// first frame would carry it at its last: `(start, end, covariance of the pose of end in
+/// start)`. Windows end every `w / 2` frames; each starts at the latest frame at least `w`
+/// back on its end's chain of references, so the chain from there is the end's own. A window
+/// over a frame that was not measured is left out. `poses` are the run's (`T_0_i`).
+pub fn chained_windows(
+    steps: &[ChainStep],
+    poses: &[Pose],
+    w: usize,
+) -> Vec<(usize, usize, Matrix6<f64>)> {
+    let mut out = Vec::new();
+    let w = w.max(1);
+    let mut end = w;
+    while end < steps.len().min(poses.len()) {
+        let mut path = vec![end];
+        while let Some(&k) = path.last() {
+            let r = steps[k].0;
+            if k + w <= end || r >= k {
+                break;
+            }
+            path.push(r);
+        }
+        let start = path.last().copied().unwrap_or(0);
+        let mut ch = Some(ChainedCovariance::origin());
+        for pair in path.windows(2).rev() {
+            let (cur, prev) = (pair[0], pair[1]);
+            let rel = poses[prev].0.inverse() * poses[cur].0;
+            ch = match (ch, &steps[cur].1) {
+                (Some(c), Some((cov, f))) => Some(c.chain(&rel, cov, f.as_ref())),
+                _ => None,
+            };
+        }
+        if let (Some(ch), true) = (ch, end >= start + w) {
+            out.push((start, end, ch.covariance()));
+        }
+        end += (w / 2).max(1);
+    }
+    out
 }
 
 /// `fields` as a `nav_msgs/Odometry` in CDR (little-endian, with its encapsulation header), as
@@ -285,6 +391,32 @@ mod tests {
         assert!(c.symmetric_eigenvalues().min() > 0.0);
         // With no reference uncertainty it is the measurement's.
         assert_eq!(chain_covariance(&rel, &Matrix6::zeros(), &s_meas), s_meas);
+    }
+
+    #[test]
+    fn systematic_errors_add_up_before_they_are_squared() {
+        // Ten equal forward steps, each with a scale error of 1e-3 of its length: the chain's
+        // systematic part is that of one step of ten times the length, 100x the variance of
+        // one step rather than the 10x of independent errors.
+        let step = iso([0.0, 0.0, 1.0], [0.0; 3]);
+        let mut f = SystematicFactor::zeros();
+        f[(2, 2)] = 1e-3;
+        let c = Matrix6::from_diagonal_element(1e-8);
+        let mut ch = ChainedCovariance::origin();
+        for _ in 0..10 {
+            ch = ch.chain(&step, &c, Some(&f));
+        }
+        assert!((ch.covariance()[(2, 2)] - (1e-4 + 10.0 * 1e-8)).abs() < 1e-15);
+        assert!((ch.independent[(0, 0)] - 10.0 * 1e-8).abs() < 1e-18);
+        // Without factors it is the plain chain.
+        let plain = (0..3).fold(ChainedCovariance::origin(), |a, _| a.chain(&step, &c, None));
+        let want = (0..3).fold(Matrix6::zeros(), |s, _| chain_covariance(&step, &s, &c));
+        assert_eq!(plain.covariance(), want);
+        // An unmeasured frame keeps the sum, moved by its step.
+        let turn = iso([0.0; 3], [0.0, 0.5, 0.0]);
+        let u = ch.unmeasured(Some(&turn));
+        assert!((u.systematic - adjoint(&turn.inverse()) * ch.systematic).amax() < 1e-18);
+        assert_eq!(ch.unmeasured(None).systematic, ch.systematic);
     }
 
     #[test]

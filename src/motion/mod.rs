@@ -56,6 +56,26 @@ pub struct MotionParams {
     /// count, so slightly wrong matches (occlusion edges, drifting tracks) stop pulling the
     /// solution where the noise is low.
     pub adaptive_threshold: bool,
+    /// Spread (px) of an error of the rectified principal point common to both cameras, a
+    /// systematic calibration error: every motion is then seen turned by the same rotation
+    /// (its size over the focal length), so a chain of motions drifts sideways with the
+    /// distance travelled. One frame's share is within its noise; it enters only
+    /// `PoseEstimate::systematic_factor`, which the odometry chain sums.
+    pub principal_point_sigma: f64,
+    /// Relative spread of the baseline, a systematic calibration error too: it scales every
+    /// motion's translation alike (`PoseEstimate::systematic_factor`).
+    pub baseline_sigma: f64,
+    /// Relative spread of an error of every rotation's size common to all frames
+    /// (`PoseEstimate::systematic_factor`). The renderer's rigs show one that the principal
+    /// point and the baseline do not explain: the wide rig's yaw, turning 0.3° a frame before
+    /// scenery 40-70 m away, comes out 0.6 % short in the mean (docs/accuracy.md).
+    pub rotation_sigma: f64,
+    /// Spread of a rotation drift common to all frames, in rad per baseline travelled, about
+    /// each axis (`PoseEstimate::systematic_factor`): visual odometry's heading and attitude
+    /// drift with the distance (KITTI ranks it in degrees per 100 m). 1.5e-5 is 0.16° per
+    /// 100 m on KITTI's 0.54 m baseline; on the renderer's 650-frame car drive the pitch
+    /// drifts by 2.2e-5 rad a frame (1 m) in the mean (docs/accuracy.md).
+    pub rotation_drift_sigma: f64,
 }
 
 impl Default for MotionParams {
@@ -73,6 +93,10 @@ impl Default for MotionParams {
             refine_structure: true,
             estimate_disparity_offset: false,
             adaptive_threshold: true,
+            principal_point_sigma: 0.5,
+            baseline_sigma: 5e-4,
+            rotation_sigma: 3e-3,
+            rotation_drift_sigma: 1.5e-5,
         }
     }
 }
@@ -103,6 +127,16 @@ impl MotionParams {
         }
         if !(self.huber > 0.0) {
             return Err(Error::param("motion.huber", "must be > 0"));
+        }
+        for (name, v) in [
+            ("motion.principal_point_sigma", self.principal_point_sigma),
+            ("motion.baseline_sigma", self.baseline_sigma),
+            ("motion.rotation_sigma", self.rotation_sigma),
+            ("motion.rotation_drift_sigma", self.rotation_drift_sigma),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::param(name, format!("must be >= 0, got {v}")));
+            }
         }
         Ok(())
     }

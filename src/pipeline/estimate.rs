@@ -45,6 +45,38 @@ impl Estimate {
 
     /// Motions along the view (rectified z, forward and back) by which the patch of a point at
     /// the reference's median depth grows by 1.25x, 1.6x or shrinks by as much.
+    /// The factor F (columns: principal point in u, in v, baseline, rotation size) of how the
+    /// rectified motion `m` (`T_cur_ref`) moves under systematic errors, at their spreads, in
+    /// the perturbation of the motion's covariance (left, ξ = (v, ω)). A principal point off
+    /// by c in u seems to turn both cameras by c / f about y: M' = Q M Qᵀ, so
+    /// ξ = (I - Ad(M)) (0, ω_c), i.e. v = -t × (R ω_c), ω = ω_c - R ω_c. A baseline off by the
+    /// fraction s scales the translation: v = s t. A rotation size off by the fraction k:
+    /// ω = k θ, θ the rotation vector. A rotation drift of d rad per baseline travelled, about
+    /// each axis: ω_k = d |t| / b.
+    fn systematic_factor(&self, m: &Isometry3<f64>) -> crate::geometry::pose::SystematicFactor {
+        let r = m.rotation.to_rotation_matrix().into_inner();
+        let t = m.translation.vector;
+        let (c, g) = (self.params.principal_point_sigma, &self.g);
+        let mut f = crate::geometry::pose::SystematicFactor::zeros();
+        for (col, w) in [
+            (0, nalgebra::Vector3::new(0.0, c / g.fx, 0.0)),
+            (1, nalgebra::Vector3::new(c / g.fy, 0.0, 0.0)),
+        ] {
+            let rw = r * w;
+            f.fixed_view_mut::<3, 1>(0, col).copy_from(&-t.cross(&rw));
+            f.fixed_view_mut::<3, 1>(3, col).copy_from(&(w - rw));
+        }
+        f.fixed_view_mut::<3, 1>(0, 2)
+            .copy_from(&(t * self.params.baseline_sigma));
+        f.fixed_view_mut::<3, 1>(3, 3)
+            .copy_from(&(m.rotation.scaled_axis() * self.params.rotation_sigma));
+        let drift = self.params.rotation_drift_sigma * t.norm() / g.baseline;
+        for k in 0..3 {
+            f[(3 + k, 4 + k)] = drift;
+        }
+        f
+    }
+
     fn step_hypotheses(&self, reference: &FrameData) -> Vec<Isometry3<f64>> {
         let mut z: Vec<f64> = reference.feats.iter().map(|f| f.p.z).collect();
         if z.is_empty() {
@@ -232,6 +264,9 @@ impl Estimate {
                     disparity_offset: est.disparity_offset,
                     covariance: model_covariance.map(|m| m + excess.unwrap_or_default()),
                     model_covariance,
+                    systematic_factor: est
+                        .covariance
+                        .map(|_| prepare.factor_to_physical(&self.systematic_factor(&est.motion))),
                     check: SelfCheck::default(),
                     repeated: false,
                     points: corrs

@@ -46,6 +46,14 @@ impl Prepare {
         self.rect.covariance_to_physical(c)
     }
 
+    /// A covariance factor (6 x 7) of a rectified motion, for the physical left camera.
+    pub(super) fn factor_to_physical(
+        &self,
+        f: &crate::geometry::pose::SystematicFactor,
+    ) -> crate::geometry::pose::SystematicFactor {
+        self.rect.factor_to_physical(f)
+    }
+
     /// A point of the rectified left frame, in the physical left camera.
     pub(super) fn point_to_physical(&self, p: &Vector3<f64>) -> Vector3<f64> {
         self.rect.point_to_physical(p)

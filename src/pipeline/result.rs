@@ -77,12 +77,22 @@ pub struct PoseEstimate {
     /// points (a disparity offset, a shift of the current image) add, plus what the inliers'
     /// residuals show beyond that model (errors of unequal spread: the sandwich estimate's
     /// excess); `None` when not `Ok` or without `motion.refine_structure`. On the rendered
-    /// rigs its mean NEES is 3.6-7.3 (6 when consistent) with a 95th percentile of 9-16;
-    /// chained over long spans it is optimistic (docs/accuracy.md, "The covariance").
+    /// rigs its mean NEES is 3.6-7.3 (6 when consistent) with a 95th percentile of 9-16. It
+    /// leaves out the errors the same in every frame (`systematic_factor`), which a chain of
+    /// motions must add (docs/accuracy.md, "The covariance").
     pub covariance: Option<Matrix6<f64>>,
     /// `covariance` without the residuals' excess: what the self-check's gates and the
     /// sliding window's odometry edges weigh with (they were tuned on it).
     pub(crate) model_covariance: Option<Matrix6<f64>>,
+    /// How the motion moves under errors that are the same in every frame, at their spreads
+    /// (`motion.principal_point_sigma`, `baseline_sigma`, `rotation_sigma`,
+    /// `rotation_drift_sigma`): a 6x7 factor F whose columns are a principal point off in u,
+    /// in v, the baseline off, every rotation's size off and a rotation drift with the distance
+    /// about x, y and z; same perturbation and frame as `covariance`, which leaves them out
+    /// (one frame's share, F Fᵀ, is within its noise). A chain of motions sums the factors
+    /// (moved along by the adjoint) and adds G Gᵀ of the sum G: the drift they cause grows with
+    /// the distance, not with its square root. `None` when `covariance` is.
+    pub systematic_factor: Option<crate::geometry::pose::SystematicFactor>,
     /// What the per-frame self-check of `StereoOdometry` found (all false for
     /// `estimate_pose`, which has no sequence to compare with).
     pub check: SelfCheck,
@@ -136,6 +146,7 @@ impl PoseEstimate {
             disparity_offset: 0.0,
             covariance: None,
             model_covariance: None,
+            systematic_factor: None,
             check: SelfCheck::default(),
             repeated: false,
         }
@@ -158,6 +169,7 @@ impl PoseEstimate {
             disparity_offset: 0.0,
             covariance: None,
             model_covariance: None,
+            systematic_factor: None,
             check: SelfCheck::default(),
             repeated: true,
         }

@@ -103,6 +103,16 @@ impl PyPoseEstimate {
             .covariance
             .map(|c| Array2::from_shape_fn((6, 6), |(i, j)| c[(i, j)]).into_pyarray(py))
     }
+    /// (6, 7) response of the motion to errors that are the same in every frame, at their
+    /// spreads (columns: principal point in u, in v, baseline, rotation size, rotation drift
+    /// about x, y, z; `motion.principal_point_sigma`, `baseline_sigma`, `rotation_sigma`,
+    /// `rotation_drift_sigma`), in the
+    /// perturbation of `covariance`, which leaves them out. A chain of motions sums these
+    /// (moved by the adjoint) and adds G Gᵀ of the sum G. None when `covariance` is.
+    #[getter]
+    fn systematic_factor<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
+        self.inner.systematic_factor.map(|f| np_fixed(py, &f))
+    }
     /// Mean inlier image motion from the reference frame (px).
     #[getter]
     fn mean_flow(&self) -> f64 {

@@ -76,7 +76,8 @@ section!(PyTemporalParams, crate::features::temporal::TemporalParams, "TemporalP
 });
 section!(PyMotionParams, crate::motion::MotionParams, "MotionParams", {
     ransac_iterations: usize, ransac_confidence: f64, inlier_threshold: f64, min_inliers: usize, seed: u64,
-    uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64, refine_structure: bool, estimate_disparity_offset: bool, adaptive_threshold: bool
+    uncertainty_weighting: bool, refine: bool, refine_iterations: usize, huber: f64, refine_structure: bool, estimate_disparity_offset: bool, adaptive_threshold: bool,
+    principal_point_sigma: f64, baseline_sigma: f64, rotation_sigma: f64, rotation_drift_sigma: f64
 });
 
 section!(PyKeyframeParams, crate::params::KeyframeParams, "KeyframeParams", { min_flow_px: f64 });

@@ -226,35 +226,58 @@ impl PyOdomFrame {
         ))
     }
 
-    /// The covariance kept for a frame not measured with one: `prev` plus, in each
-    /// component, the variance of ten times the step `rel` (4x4 `T_prev_cur`, or None), at
-    /// least (1e-2)².
-    #[pyo3(signature = (prev, rel = None))]
+    /// The chain state `(independent (6, 6), systematic (6, 7))` of a frame not measured with
+    /// a covariance, after one with state `(independent, systematic)`: the independent part
+    /// plus, in each component, the variance of ten times the step `rel` (4x4 `T_prev_cur`,
+    /// or None), at least (1e-2)²; the systematic sum carried over (moved by `rel`).
+    #[pyo3(signature = (independent, systematic, rel = None))]
     fn unmeasured<'py>(
         &self,
         py: Python<'py>,
-        prev: PyReadonlyArray2<'_, f64>,
+        independent: PyReadonlyArray2<'_, f64>,
+        systematic: PyReadonlyArray2<'_, f64>,
         rel: Option<PyReadonlyArray2<'_, f64>>,
-    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    ) -> PyResult<ChainPair<'py>> {
         let rel = rel.map(|r| pose_arg(&r, "rel")).transpose()?;
-        let c = odom::unmeasured_covariance(&fixed_mat::<6, 6>(&prev, "prev")?, rel.as_ref());
-        Ok(np_fixed(py, &c))
+        let c = chain_state(&independent, &systematic)?.unmeasured(rel.as_ref());
+        Ok((np_fixed(py, &c.independent), np_fixed(py, &c.systematic)))
     }
 
-    /// The covariance of a frame measured against a reference (`rel` = 4x4 `T_ref_cur`):
-    /// `Ad(rel⁻¹) cov_ref Ad(rel⁻¹)ᵀ + cov_meas`.
+    /// The chain state `(independent (6, 6), systematic (6, 7))` of a frame measured against
+    /// a reference (`rel` = 4x4 `T_ref_cur`) whose state is `(independent_ref,
+    /// systematic_ref)`: `Ad(rel⁻¹) S Ad(rel⁻¹)ᵀ + cov_meas` and `Ad(rel⁻¹) G + factor_meas`
+    /// (the measurement's `systematic_factor`, None: zero). Its pose covariance is S + G Gᵀ.
+    #[pyo3(signature = (rel, independent_ref, systematic_ref, cov_meas, factor_meas = None))]
     fn chain<'py>(
         &self,
         py: Python<'py>,
         rel: PyReadonlyArray2<'_, f64>,
-        cov_ref: PyReadonlyArray2<'_, f64>,
+        independent_ref: PyReadonlyArray2<'_, f64>,
+        systematic_ref: PyReadonlyArray2<'_, f64>,
         cov_meas: PyReadonlyArray2<'_, f64>,
-    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let c = odom::chain_covariance(
+        factor_meas: Option<PyReadonlyArray2<'_, f64>>,
+    ) -> PyResult<ChainPair<'py>> {
+        let f = factor_meas
+            .map(|f| fixed_mat::<6, 7>(&f, "factor_meas"))
+            .transpose()?;
+        let c = chain_state(&independent_ref, &systematic_ref)?.chain(
             &pose_arg(&rel, "rel")?,
-            &fixed_mat::<6, 6>(&cov_ref, "cov_ref")?,
             &fixed_mat::<6, 6>(&cov_meas, "cov_meas")?,
+            f.as_ref(),
         );
-        Ok(np_fixed(py, &c))
+        Ok((np_fixed(py, &c.independent), np_fixed(py, &c.systematic)))
     }
+}
+
+/// A chain state as the two arrays Python holds.
+type ChainPair<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
+fn chain_state(
+    independent: &PyReadonlyArray2<'_, f64>,
+    systematic: &PyReadonlyArray2<'_, f64>,
+) -> PyResult<odom::ChainedCovariance> {
+    Ok(odom::ChainedCovariance {
+        independent: fixed_mat::<6, 6>(independent, "independent")?,
+        systematic: fixed_mat::<6, 7>(systematic, "systematic")?,
+    })
 }

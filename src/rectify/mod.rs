@@ -352,11 +352,25 @@ impl Rectifier {
     /// perturbation is also the right perturbation of its inverse, the pose, by -ξ: same
     /// covariance.
     pub fn covariance_to_physical(&self, c: &Matrix6<f64>) -> Matrix6<f64> {
+        let a = self.rotation_to_physical();
+        a * c * a.transpose()
+    }
+
+    /// A covariance factor F (C = F Fᵀ) of a rectified motion, for the physical left camera.
+    pub fn factor_to_physical(
+        &self,
+        f: &crate::geometry::pose::SystematicFactor,
+    ) -> crate::geometry::pose::SystematicFactor {
+        self.rotation_to_physical() * f
+    }
+
+    /// Rotates a perturbation (v, ω) of the rectified frame into the physical left camera's.
+    fn rotation_to_physical(&self) -> Matrix6<f64> {
         let qt = self.r_rect_left.transpose();
         let mut a = Matrix6::zeros();
         a.fixed_view_mut::<3, 3>(0, 0).copy_from(&qt);
         a.fixed_view_mut::<3, 3>(3, 3).copy_from(&qt);
-        a * c * a.transpose()
+        a
     }
 }
 

@@ -7,7 +7,7 @@
 
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Matrix3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 
 use super::render::SyntheticSequence;
 use super::render::{paper_mounts, paper_rig, render_sequence, Pattern, RenderParams, Scene};
@@ -415,6 +415,44 @@ fn step_error(g: &Motion, e: &Motion) -> (f64, f64) {
     (dt, dr)
 }
 
+/// The NEES of the covariance chained over windows of `w` frames (`io::odom::chained_windows`:
+/// each window chained afresh from its first frame, as an `odom` started there would carry it)
+/// against the pose of its last frame in its first, over `seq` with the sliding window off
+/// (as [`covariance_nees`]).
+pub fn chained_nees(seq: &SyntheticSequence, params: &Params, w: usize) -> Result<Vec<f64>> {
+    let mut params = *params;
+    params.window.size = 0;
+    let mut vo = StereoOdometry::new(&seq.rig, &params)?;
+    let mut steps: Vec<crate::io::odom::ChainStep> = Vec::new();
+    for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
+        steps.push(match vo.process(&l.view()?, &r.view()?)? {
+            None => (i, None),
+            Some(e) => (
+                e.reference_frame,
+                e.covariance
+                    .filter(|_| e.ok())
+                    .map(|c| (c, e.systematic_factor)),
+            ),
+        });
+    }
+    let traj = vo.trajectory();
+    let mut out = Vec::new();
+    for (start, end, c) in crate::io::odom::chained_windows(&steps, traj, w) {
+        out.extend(nees(traj, &seq.poses, start, end, &c));
+    }
+    Ok(out)
+}
+
+/// xiᵀ C⁻¹ xi for the pose of frame `end` in frame `start`, xi = log(est⁻¹ T_true) to first
+/// order (translation, rotation vector); `None` when C is singular.
+fn nees(traj: &[Pose], truth: &[Pose], start: usize, end: usize, c: &Matrix6<f64>) -> Option<f64> {
+    let est = traj[start].0.inverse() * traj[end].0;
+    let d = est.inverse() * (truth[start].0.inverse() * truth[end].0);
+    let (t, w) = (d.translation.vector, d.rotation.scaled_axis());
+    let xi = nalgebra::Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z);
+    c.try_inverse().map(|ci| (xi.transpose() * ci * xi)[0])
+}
+
 /// The normalised estimation error squared xiᵀ C⁻¹ xi of every `ok` frame's covariance C over
 /// `seq`, with xi = log(pose⁻¹ T_true) to first order (translation, rotation vector) against
 /// the frame's reference. A consistent covariance gives a mean of 6 (χ², 6 degrees of freedom).
@@ -434,16 +472,7 @@ pub fn covariance_nees(seq: &SyntheticSequence, params: &Params) -> Result<Vec<f
         };
         // The covariance is the measurement's against the reference frame (`pose` is the
         // step from the previous frame, which differs while a keyframe is kept).
-        let rf = e.reference_frame;
-        let traj = vo.trajectory();
-        let est = traj[rf].0.inverse() * traj[i].0;
-        let truth = seq.poses[rf].0.inverse() * seq.poses[i].0;
-        let d = est.inverse() * truth;
-        let (t, w) = (d.translation.vector, d.rotation.scaled_axis());
-        let xi = nalgebra::Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z);
-        if let Some(ci) = c.try_inverse() {
-            out.push((xi.transpose() * ci * xi)[0]);
-        }
+        out.extend(nees(vo.trajectory(), &seq.poses, e.reference_frame, i, &c));
     }
     Ok(out)
 }

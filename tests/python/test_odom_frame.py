@@ -72,9 +72,13 @@ def test_pose_covariance_and_twist_follow_the_mount():
         assert np.allclose(lin, rel_b[:3, 3] / 0.1, atol=1e-12)
         assert np.allclose(rodrigues(np.asarray(ang) * 0.1), rel_b[:3, :3], atol=1e-12)
         assert np.allclose(tcov.reshape(6, 6), adjoint(MOUNT) @ c @ adjoint(MOUNT).T / 0.01, rtol=1e-12)
-        chained = odom.chain(rel, s, c)
+        g, f = rng.normal(size=(6, 7)) * 1e-2, rng.normal(size=(6, 7)) * 1e-3
+        s2, g2 = odom.chain(rel, s, g, c, f)
         a = adjoint(np.linalg.inv(rel))
-        assert np.allclose(chained, a @ s @ a.T + c, rtol=1e-12, atol=1e-12)
+        assert np.allclose(s2, a @ s @ a.T + c, rtol=1e-12, atol=1e-12)
+        assert np.allclose(g2, a @ g + f, rtol=1e-12, atol=1e-15)
+        # Without a factor the systematic sum is only moved along.
+        assert np.allclose(odom.chain(rel, s, g, c)[1], a @ g, rtol=1e-12, atol=1e-15)
 
 
 def test_an_unmeasured_frame_inherits_its_steps_uncertainty():
@@ -82,8 +86,14 @@ def test_an_unmeasured_frame_inherits_its_steps_uncertainty():
     prev = np.eye(6) * 0.5
     rel = pose([0.0, 0.1, 0.0], [0.0, 0.0, 2.0])
     want = prev + np.diag(np.maximum(np.array([0.0, 0.0, 2.0, 0.0, 0.1, 0.0]) ** 2, 1e-6) * 100.0)
-    assert np.allclose(odom.unmeasured(prev, rel), want, rtol=1e-12)
-    assert np.allclose(odom.unmeasured(prev), prev + np.eye(6) * 1e-4, rtol=1e-12)
+    g = np.arange(42.0).reshape(6, 7) * 1e-3
+    s2, g2 = odom.unmeasured(prev, g, rel)
+    assert np.allclose(s2, want, rtol=1e-12)
+    a = adjoint(np.linalg.inv(rel))
+    assert np.allclose(g2, a @ g, rtol=1e-12)
+    s3, g3 = odom.unmeasured(prev, g)
+    assert np.allclose(s3, prev + np.eye(6) * 1e-4, rtol=1e-12)
+    assert np.array_equal(g3, g)
 
 
 def test_no_step_or_no_time_means_no_twist():
