@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any, Dict
 
 import numpy as np
 import rclpy
@@ -228,12 +229,28 @@ def main():
         rig = _ros.rig_from_camera_info(serialize_message(infos[0]), serialize_message(infos[1]), rectified)
         vo = sv.StereoOdometry(rig, sv.Params())
         streamed = []
-        for l, r in zip(lefts, rights):
-            vo.process(l, r)
+        # The pose covariance odom should carry (base_to_sensor identity): each ok frame's
+        # covariance and systematic factor chained onto its reference's, as docs/ros2.md says.
+        frame = _ros.OdomFrame(np.eye(4))
+        chain: Dict[int, Any] = {}
+        covs = []
+        for i, (l, r) in enumerate(zip(lefts, rights)):
+            est = vo.process(l, r)
             streamed.append(vo.pose(-1).reshape(16).tolist())
+            if est is None:
+                chain[i] = (np.zeros((6, 6)), np.zeros((6, 7)))
+            elif est.ok and est.covariance is not None:
+                ref = est.reference_frame
+                rel = np.linalg.inv(vo.pose(ref)) @ vo.pose(i)
+                chain[i] = frame.chain(rel, *chain[ref], est.covariance, est.systematic_factor)
+            else:
+                continue
+            s_, g_ = chain[i]
+            covs.append(list(frame.fields(vo.pose(i), s_ + g_ @ g_.T)[2]))
         # `streamed`: each frame's pose as `process` returned it (what odom carries); `poses`:
         # the trajectory at the end, refined by the window (what save_trajectory writes).
-        reference = {"poses": vo.trajectory.reshape(-1, 16).tolist(), "streamed": streamed, "statuses": vo.statuses}
+        reference = {"poses": vo.trajectory.reshape(-1, 16).tolist(), "streamed": streamed,
+                     "statuses": vo.statuses, "covs": covs}
     rels = []
     for _, m in odoms:
         p, q = m.pose.pose.position, m.pose.pose.orientation

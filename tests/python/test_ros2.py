@@ -85,6 +85,12 @@ def test_the_node_publishes_the_python_apis_poses_with_their_stamps(tmp_path):
     for o in rep["odom"][1:]:
         c = np.array(o["cov"]).reshape(6, 6)
         assert np.allclose(c, c.T) and np.linalg.eigvalsh(c).min() > 0
+    # It is the Python API's per-frame covariances and systematic factors, chained (the
+    # scenario chains them itself): the same numbers to rounding.
+    want = rep["reference"]["covs"]
+    assert len(want) == len(rep["odom"])
+    for o, w in zip(rep["odom"], want):
+        assert np.allclose(o["cov"], w, rtol=1e-9, atol=1e-18)
     # SIGINT ends it within a second and the trajectory is written.
     assert rep["exit_s"] is not None and rep["exit_s"] < 1.0, rep["log"]
     assert rep["returncode"] == 0
