@@ -5,9 +5,9 @@
 //! perturbation ξ = (v, ω), T_true = T · exp(ξ) (docs/ros2.md); chaining one measurement onto
 //! its reference's covariance follows Barfoot & Furgale, "Associating uncertainty with
 //! three-dimensional poses" (2014), first order: Σ_i = Ad(T_ref_i⁻¹) Σ_ref Ad(T_ref_i⁻¹)ᵀ + Σ_meas;
-//! a frame not measured inherits the uncertainty of the step it extrapolated. The calibration's
-//! systematic errors are the same in every frame, so their factors add up along the chain
-//! before they are squared ([`ChainedCovariance`]).
+//! a frame not measured inherits the uncertainty of the step it extrapolated. Errors that are
+//! the same in every frame (the calibration's, a drift with the distance) add up along the
+//! chain before they are squared ([`ChainedCovariance`]).
 
 use nalgebra::{Isometry3, Matrix6};
 
@@ -407,7 +407,7 @@ mod tests {
             ch = ch.chain(&step, &c, Some(&f));
         }
         assert!((ch.covariance()[(2, 2)] - (1e-4 + 10.0 * 1e-8)).abs() < 1e-15);
-        assert!((ch.independent[(0, 0)] - 10.0 * 1e-8).abs() < 1e-18);
+        assert!((ch.independent[(2, 2)] - 10.0 * 1e-8).abs() < 1e-18);
         // Without factors it is the plain chain.
         let plain = (0..3).fold(ChainedCovariance::origin(), |a, _| a.chain(&step, &c, None));
         let want = (0..3).fold(Matrix6::zeros(), |s, _| chain_covariance(&step, &s, &c));
