@@ -78,14 +78,9 @@ fn run(
             continue;
         };
         let rf = e.reference_frame;
-        let c = match (e.ok(), e.covariance) {
-            (true, Some(c)) => c,
-            _ => {
-                steps.push((rf, None));
-                continue;
-            }
-        };
-        steps.push((rf, Some((c, e.systematic_factor))));
+        let measured = e.measured();
+        steps.push((rf, measured));
+        let Some((c, _)) = measured else { continue };
         let t_true = truth[rf].0.inverse() * truth[i].0;
         // Against the reference frame, as the covariance is (`pose` is the step from the
         // previous frame, which differs while a keyframe is kept).

@@ -116,6 +116,10 @@ def _calib_fields(m: Any) -> Tuple[Any, ...]:
     return (m.width, m.height, m.distortion_model, tuple(m.d), tuple(m.k), tuple(m.r), tuple(m.p))
 
 
+# The chain state (independent, systematic) of the odometry's origin: exactly known.
+_ORIGIN_CHAIN: Tuple[Mat, Mat] = (np.zeros((6, 6)), np.zeros((6, 7)))
+
+
 class Segment:
     """The odometry since the last (re)start: its estimator, where it starts in ``odom``, and
     per frame the image stamp and the chain state of its covariance: (independent 6x6,
@@ -445,7 +449,7 @@ class StereoNode(Node):  # type: ignore[misc]
         }
         published = None
         if est is None:
-            seg.cov[i] = (np.zeros((6, 6)), np.zeros((6, 7)))
+            seg.cov[i] = _ORIGIN_CHAIN
             status.update(status="ok", reason="first frame: the origin")
             published = self._publish(stamp, t_s, seg.cov[i][0], None)
         else:
@@ -467,7 +471,7 @@ class StereoNode(Node):  # type: ignore[misc]
             else:
                 # No pose is published; the next ok frame measures against a frame whose
                 # covariance is known (the tracker re-initialises on a frame after a loss).
-                prev = seg.cov.get(i - 1, (np.zeros((6, 6)), np.zeros((6, 7))))
+                prev = seg.cov.get(i - 1, _ORIGIN_CHAIN)
                 seg.cov[i] = self.odom.unmeasured(prev[0], prev[1], rel if est.ok else None)
             for k in [k for k in seg.cov if k < i - 256]:
                 del seg.cov[k]

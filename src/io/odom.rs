@@ -110,17 +110,6 @@ impl BaseFrame {
     }
 }
 
-/// The covariance of a frame measured against a reference: `rel` is `T_ref_cur`, `cov_ref`
-/// the reference's covariance, `cov_meas` the measurement's.
-pub fn chain_covariance(
-    rel: &Isometry3<f64>,
-    cov_ref: &Matrix6<f64>,
-    cov_meas: &Matrix6<f64>,
-) -> Matrix6<f64> {
-    let a = adjoint(&rel.inverse());
-    a * cov_ref * a.transpose() + cov_meas
-}
-
 /// A pose's covariance in its chain from the origin, in two parts: `independent`, the chained
 /// per-frame covariances (errors that differ from frame to frame), and `systematic`, the sum
 /// G of the frames' `PoseEstimate::systematic_factor`s, each moved along by the adjoint like
@@ -385,12 +374,17 @@ mod tests {
         let rel = iso([0.5, -0.2, 1.0], [0.01, 0.2, -0.03]);
         let s_ref = Matrix6::from_diagonal_element(0.01);
         let s_meas = Matrix6::from_diagonal_element(0.002);
-        let c = chain_covariance(&rel, &s_ref, &s_meas);
+        let from = |s: Matrix6<f64>| ChainedCovariance {
+            independent: s,
+            systematic: SystematicFactor::zeros(),
+        };
+        let c = from(s_ref).chain(&rel, &s_meas, None).covariance();
         let a = adjoint(&rel.inverse());
         assert!((c - (a * s_ref * a.transpose() + s_meas)).amax() < 1e-15);
         assert!(c.symmetric_eigenvalues().min() > 0.0);
         // With no reference uncertainty it is the measurement's.
-        assert_eq!(chain_covariance(&rel, &Matrix6::zeros(), &s_meas), s_meas);
+        let origin = ChainedCovariance::origin();
+        assert_eq!(origin.chain(&rel, &s_meas, None).covariance(), s_meas);
     }
 
     #[test]
@@ -410,7 +404,8 @@ mod tests {
         assert!((ch.independent[(2, 2)] - 10.0 * 1e-8).abs() < 1e-18);
         // Without factors it is the plain chain.
         let plain = (0..3).fold(ChainedCovariance::origin(), |a, _| a.chain(&step, &c, None));
-        let want = (0..3).fold(Matrix6::zeros(), |s, _| chain_covariance(&step, &s, &c));
+        let a = adjoint(&step.inverse());
+        let want = (0..3).fold(Matrix6::zeros(), |s, _| a * s * a.transpose() + c);
         assert_eq!(plain.covariance(), want);
         // An unmeasured frame keeps the sum, moved by its step.
         let turn = iso([0.0; 3], [0.0, 0.5, 0.0]);

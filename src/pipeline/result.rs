@@ -108,6 +108,19 @@ impl PoseEstimate {
         self.status == TrackingStatus::Ok
     }
 
+    /// The covariance and systematic factor of an `ok` frame's measurement (what a chain of
+    /// motions adds for it); `None` when not `ok` or without a covariance.
+    pub fn measured(
+        &self,
+    ) -> Option<(
+        Matrix6<f64>,
+        Option<crate::geometry::pose::SystematicFactor>,
+    )> {
+        self.covariance
+            .filter(|_| self.ok())
+            .map(|c| (c, self.systematic_factor))
+    }
+
     /// Inliers per temporal match (0 without matches).
     pub fn inlier_ratio(&self) -> f64 {
         self.num_inliers as f64 / self.num_matches.max(1) as f64

@@ -106,9 +106,9 @@ impl PyPoseEstimate {
     /// (6, 7) response of the motion to errors that are the same in every frame, at their
     /// spreads (columns: principal point in u, in v, baseline, rotation size, rotation drift
     /// about x, y, z; `motion.principal_point_sigma`, `baseline_sigma`, `rotation_sigma`,
-    /// `rotation_drift_sigma`), in the
-    /// perturbation of `covariance`, which leaves them out. A chain of motions sums these
-    /// (moved by the adjoint) and adds G Gᵀ of the sum G. None when `covariance` is.
+    /// `rotation_drift_sigma`), in the perturbation of `covariance`, which leaves them out. A
+    /// chain of motions sums these (moved by the adjoint) and adds G Gᵀ of the sum G. None
+    /// when `covariance` is.
     #[getter]
     fn systematic_factor<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
         self.inner.systematic_factor.map(|f| np_fixed(py, &f))

@@ -427,12 +427,7 @@ pub fn chained_nees(seq: &SyntheticSequence, params: &Params, w: usize) -> Resul
     for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
         steps.push(match vo.process(&l.view()?, &r.view()?)? {
             None => (i, None),
-            Some(e) => (
-                e.reference_frame,
-                e.covariance
-                    .filter(|_| e.ok())
-                    .map(|c| (c, e.systematic_factor)),
-            ),
+            Some(e) => (e.reference_frame, e.measured()),
         });
     }
     let traj = vo.trajectory();
