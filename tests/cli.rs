@@ -7,7 +7,7 @@ mod common;
 
 use nalgebra::{Matrix3, Vector3};
 use stereovo::base::image::save_gray;
-use stereovo::cli::main_with_args;
+use stereovo::cli::{main_with_args, main_with_interrupt};
 use stereovo::geometry::pose::iso_from_rt;
 use stereovo::io::calib::rig_to_toml;
 use stereovo::io::trajectory::{load_trajectory, save_trajectory, TrajectoryFormat};
@@ -34,6 +34,10 @@ fn tmpdir(name: &str) -> PathBuf {
 }
 
 fn run(dir: &Path, out: &Path, extra: &[&str]) -> i32 {
+    main_with_args(run_args(dir, out, extra))
+}
+
+fn run_args(dir: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
     let mut args: Vec<String> = ["stereovo", "run", "--quiet", "--calib"]
         .iter()
         .map(|s| s.to_string())
@@ -50,7 +54,7 @@ fn run(dir: &Path, out: &Path, extra: &[&str]) -> i32 {
         args.push(a.display().to_string());
     }
     args.extend(extra.iter().map(|s| s.to_string()));
-    main_with_args(args)
+    args
 }
 
 #[test]
@@ -76,19 +80,33 @@ fn full_run_interrupted_run_and_corrupt_images() {
         "partial file renamed at the end"
     );
 
-    // Interrupted after 4 frames: the partial file holds them; --resume finishes the run.
+    // Interrupted before the 5th frame (as Ctrl-C would): exit 130, the partial file holds
+    // the 4 frames done, the window's too; --resume finishes the run from them.
     let out2 = dir.join("est2.txt");
     let partial = dir.join("est2.txt.partial");
-    save_trajectory(&partial, &full[..4], TrajectoryFormat::Kitti, None).unwrap();
+    let asked = std::cell::Cell::new(0);
+    let code = main_with_interrupt(run_args(&dir, &out2, &[]), &|| {
+        asked.set(asked.get() + 1);
+        asked.get() > 4
+    });
+    assert_eq!(code, 130);
+    let (kept, _) = load_trajectory(&partial).unwrap();
+    assert_eq!(kept.len(), 4, "the frames done before the interruption");
+    assert!(
+        dir.join("est2.txt.partial.toml").is_file(),
+        "the run's record"
+    );
+    assert!(!out2.exists());
     assert_eq!(run(&dir, &out2, &["--resume"]), 0);
     let (resumed, _) = load_trajectory(&out2).unwrap();
     assert_eq!(resumed.len(), 8);
-    for (a, b) in full[..4].iter().zip(&resumed[..4]) {
+    for (a, b) in kept.iter().zip(&resumed[..4]) {
         assert!(
             (a.matrix() - b.matrix()).amax() < 1e-8,
             "kept poses are unchanged"
         );
     }
+    assert!(!partial.exists() && !dir.join("est2.txt.partial.toml").exists());
     let ev = stereovo::io::eval::evaluate(&gt, &resumed).unwrap();
     assert!(ev.final_drift_percent < 1.0, "resumed run: {ev}");
 
@@ -369,5 +387,168 @@ fn eval_associates_tum_files_by_timestamp() {
     let out = eval(&["--max-diff", "0.001"]);
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("same clock"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What a run writes never lands on an input, another output, a folder or a symbolic link's
+/// target; --resume continues only its own partial; an error mid-run keeps the poses so far.
+#[test]
+fn outputs_never_overwrite_inputs_and_resume_checks_what_it_resumes() {
+    let dir = tmpdir("safe");
+    recording(&dir);
+    let rig = dir.join("rig.toml");
+    let rig_text = std::fs::read(&rig).unwrap();
+    let image = dir.join("left/000003.png");
+    let image_bytes = std::fs::read(&image).unwrap();
+    let s = |p: &Path| p.display().to_string();
+    // The calibration, an image, or the same file twice: refused before anything is written.
+    let out = dir.join("est.txt");
+    for extra in [
+        vec!["--log".to_string(), s(&rig)],
+        vec!["--log".to_string(), s(&out)],
+        vec!["--log".to_string(), s(&dir.join(".").join("rig.toml"))],
+    ] {
+        let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+        assert_eq!(run(&dir, &out, &extra), 1, "{extra:?}");
+    }
+    assert_eq!(run(&dir, &image, &[]), 1, "--out on an image");
+    let params = dir.join("p.toml");
+    std::fs::write(&params, "threads = 1\n").unwrap();
+    assert_eq!(
+        run(&dir, &params, &["--params", &s(&params)]),
+        1,
+        "--out on the params"
+    );
+    assert_eq!(std::fs::read(&rig).unwrap(), rig_text);
+    assert_eq!(std::fs::read(&image).unwrap(), image_bytes);
+    assert_eq!(std::fs::read_to_string(&params).unwrap(), "threads = 1\n");
+    assert!(!out.exists() && !dir.join("est.txt.partial").exists());
+
+    // An existing folder as --out: refused at once, nothing left behind.
+    let folder = dir.join("outdir");
+    std::fs::create_dir(&folder).unwrap();
+    assert_eq!(run(&dir, &folder, &[]), 1);
+    assert!(!dir.join("outdir.partial").exists());
+
+    // A symbolic link planted where the partial goes: not followed.
+    #[cfg(unix)]
+    {
+        let victim = dir.join("important.txt");
+        std::fs::write(&victim, "keep me").unwrap();
+        std::os::unix::fs::symlink(&victim, dir.join("linked.txt.partial")).unwrap();
+        assert_eq!(run(&dir, &dir.join("linked.txt"), &[]), 1);
+        assert_eq!(run(&dir, &dir.join("linked.txt"), &["--resume"]), 1);
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "keep me");
+    }
+
+    // A partial of another run: other frames, another format, no record: not resumed.
+    let a = dir.join("a.txt");
+    let stop_after = |n: usize| {
+        let asked = std::cell::Cell::new(0);
+        move || {
+            asked.set(asked.get() + 1);
+            asked.get() > n
+        }
+    };
+    assert_eq!(
+        main_with_interrupt(run_args(&dir, &a, &[]), &stop_after(3)),
+        130
+    );
+    let a_partial = dir.join("a.txt.partial");
+    let before = std::fs::read(&a_partial).unwrap();
+    assert_eq!(
+        run(&dir, &a, &["--resume", "--max-frames", "5"]),
+        1,
+        "other frame count"
+    );
+    assert_eq!(
+        run(&dir, &a, &["--resume", "--format", "tum"]),
+        1,
+        "other format"
+    );
+    assert_eq!(
+        run(&dir, &a, &["--resume", "--seed", "7"]),
+        1,
+        "other parameters"
+    );
+    assert_eq!(
+        run(&dir, &a, &[]),
+        1,
+        "a partial is not overwritten without --resume"
+    );
+    assert_eq!(std::fs::read(&a_partial).unwrap(), before);
+    let b = dir.join("b.txt");
+    std::fs::copy(&a_partial, dir.join("b.txt.partial")).unwrap();
+    assert_eq!(
+        run(&dir, &b, &["--resume"]),
+        1,
+        "a partial without its record"
+    );
+
+    // A last line cut by the interruption: dropped, and that frame run again.
+    let cut = before.len() - 20;
+    std::fs::write(&a_partial, &before[..cut]).unwrap();
+    assert_eq!(run(&dir, &a, &["--resume"]), 0);
+    let text = std::fs::read_to_string(&a).unwrap();
+    assert_eq!(text.lines().count(), 8);
+    assert!(
+        text.lines().all(|l| l.split_whitespace().count() == 12),
+        "whole lines only"
+    );
+
+    // An image of another size mid-run: an error, and the poses before it are kept.
+    let small = stereovo::GrayImage::from_vec(vec![128; 320 * 240], 320, 240).unwrap();
+    save_gray(&small, &dir.join("left/000005.png")).unwrap();
+    save_gray(&small, &dir.join("right/000005.png")).unwrap();
+    let c = dir.join("c.txt");
+    assert_eq!(run(&dir, &c, &["--on-bad-image", "stop"]), 1);
+    let (kept, _) = load_trajectory(&dir.join("c.txt.partial")).unwrap();
+    assert_eq!(kept.len(), 5, "frames 0-4, the window's included");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Ctrl-C on the binary: it stops within a frame, keeps its partial, says how to resume and
+/// exits 130; the same command with --resume completes the run.
+#[cfg(unix)]
+#[test]
+fn sigint_stops_the_binary_and_resume_completes_it() {
+    let dir = tmpdir("sigint");
+    recording(&dir);
+    // Slow frames (every refinement runs its 1000 iterations), so the signal lands mid-run.
+    let params = dir.join("slow.toml");
+    std::fs::write(
+        &params,
+        "threads = 1\n[lk]\nmax_iterations = 1000\nepsilon = 0.0\n",
+    )
+    .unwrap();
+    let out = dir.join("est.txt");
+    let mut args = run_args(&dir, &out, &["--params", params.to_str().unwrap()]);
+    args.remove(0);
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_stereovo"))
+        .args(&args)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let partial = dir.join("est.txt.partial");
+    let t0 = std::time::Instant::now();
+    while !partial.exists() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: kill(2) on the child's pid, which has not been waited for.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let done = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{err}");
+    assert!(err.contains("--resume"), "{err}");
+    assert!(!out.exists());
+    assert_eq!(
+        run(
+            &dir,
+            &out,
+            &["--resume", "--params", params.to_str().unwrap()]
+        ),
+        0
+    );
+    assert_eq!(load_trajectory(&out).unwrap().0.len(), 8);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -22,9 +22,15 @@ def _plot_main(argv: List[str]) -> int:
     ap.add_argument("--units", default="trajectory units", help="axis unit label: the calibration's (m for KITTI, cm for the paper's rig)")
     ap.add_argument("--title", help="figure title")
     a = ap.parse_args(argv)
+    from . import StereoVOError
     from .plot import plot_run
 
-    print(f"wrote {plot_run(a.est, a.out, gt=a.gt, log=a.log, title=a.title, units=a.units)}")
+    try:
+        wrote = plot_run(a.est, a.out, gt=a.gt, log=a.log, title=a.title, units=a.units)
+    except (StereoVOError, ValueError, OSError) as e:
+        print(f"stereovo plot: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {wrote}")
     return 0
 
 

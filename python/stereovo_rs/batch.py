@@ -14,7 +14,35 @@ recording and `OUT/report.html` a sortable table with a top view of each path (w
 Each recording's `stereovo run` is a process of its own, so that one that crashes or is
 killed is a `failed` row and the batch goes on. Results go to a temporary folder renamed into
 place when complete, and a recording whose `run.json` matches the same inputs, parameters and
-version is `skipped` (its earlier row kept) unless `force`.
+version is `skipped` (its earlier row kept) unless `force`; a `run.json` that cannot be read
+counts as not done.
+
+What a batch writes, and nothing else:
+- A run's name is one plain path component (`valid_name`): not empty, not `.` or `..`, no
+  leading `.`, no `/`, `\\` or control character, and not `summary.csv` or `report.html`. A
+  manifest with a bad or repeated name is refused whole, before anything runs. A name derived
+  from a source is its folder's (or file's stem's) name, resolved (so `..` names the folder it
+  is), `mav0` replaced by its parent's, characters other than letters, digits, `-`, `_` and `.`
+  replaced by `_`, leading dots dropped; de-duplication adds `-2`, `-3`, ... skipping every name
+  already taken.
+- `OUT` is locked while a batch runs (`OUT/.stereovo-batch.lock`); a second batch on it is
+  refused. An existing, non-empty `OUT` that is not a batch folder (no `.stereovo-batch` marker
+  and no `summary.csv` of a batch) is refused unless `force`.
+- No source, calibration or ground truth may lie inside `OUT`, and `OUT` may not lie inside a
+  source.
+- A result is moved into place only at `OUT/<name>`, checked to resolve inside `OUT`; an existing
+  `OUT/<name>` is replaced only when it is an earlier result (it has a `run.json`), and then that
+  folder alone is removed. Temporary folders are named by the batch's process and a random
+  part, and clean-up removes only the batch's own (and, under the lock, those of an earlier
+  batch that died, which carry its marker file).
+
+`force` re-runs recordings whose results match and accepts a non-empty `OUT` that is not a
+batch folder; it never removes or overwrites anything the batch did not write (a `<name>`
+that is not a stereovo result stays, and its row fails, as do a foreign `summary.csv` or
+`report.html`).
+
+Ctrl-C stops the batch: the running recordings stop within a frame (their partial results are
+discarded), their rows say `interrupted`, `summary.csv` is written and the exit code is 130.
 """
 
 from __future__ import annotations
@@ -22,6 +50,8 @@ from __future__ import annotations
 import argparse
 import csv
 import ctypes
+import errno
+import fcntl
 import glob
 import hashlib
 import html
@@ -30,6 +60,7 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -37,6 +68,7 @@ import sys
 import threading
 import time
 import tomllib
+import unicodedata
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -89,11 +121,68 @@ def _expand(pattern: str, base: Path) -> List[str]:
     return [pattern if os.path.isabs(pattern) or base == Path(".") else p]
 
 
-def _overrides_from_flat(row: Mapping[str, str]) -> Dict[str, Any]:
-    """CSV columns named `section.field` as nested overrides, values parsed as TOML scalars."""
+# The batch's own files in OUT, which no run may be named.
+RESERVED_NAMES = ("summary.csv", "report.html")
+MARKER = ".stereovo-batch"
+LOCK = ".stereovo-batch.lock"
+# Inside a temporary result folder: whose it is (a batch that died leaves it behind).
+TMP_MARK = ".stereovo-tmp"
+_MANIFEST_KEYS = ("source", "name", "calib", "gt", "params")
+
+
+class ManifestError(ValueError):
+    """A manifest refused as a whole: the message names the file, the entry and the rule."""
+
+
+def name_problem(name: Any) -> Optional[str]:
+    """Why `name` cannot name a run's folder in OUT (one plain path component), or None."""
+    if not isinstance(name, str):
+        return f"must be a string, got {type(name).__name__}"
+    if name == "":
+        return "is empty"
+    if name in (".", ".."):
+        return f"is `{name}`, which is not a folder of its own"
+    if "/" in name or "\\" in name:
+        return "contains a path separator (`/` or `\\`): a name is one folder inside --out"
+    if any(unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") for c in name):
+        return "contains a control character"
+    if name.startswith("."):
+        return "starts with `.` (hidden names are the batch's own temporary files)"
+    if name in RESERVED_NAMES:
+        return f"is the batch's own `{name}`"
+    if len(name.encode("utf-8", "surrogateescape")) > 255:
+        return "is longer than 255 bytes"
+    return None
+
+
+def valid_name(name: Any) -> bool:
+    """True when `name` is one plain path component that a run may be called (see
+    `name_problem`)."""
+    return name_problem(name) is None
+
+
+def _param_columns() -> List[str]:
+    from . import Params
+
+    return [f for f in Params.field_names() if "." in f]
+
+
+def _overrides_from_flat(row: Mapping[str, str], where: str = "") -> Dict[str, Any]:
+    """CSV columns named `section.field` as nested overrides, values parsed as TOML scalars;
+    a column that is neither a manifest key nor a known parameter is refused by name."""
+    known = set(_param_columns())
     out: Dict[str, Any] = {}
     for k, v in row.items():
-        if "." not in k or v is None or v.strip() == "":
+        if k is None:
+            raise ManifestError(f"{where}: more values than columns")
+        if k in _MANIFEST_KEYS:
+            continue
+        if k not in known:
+            raise ManifestError(
+                f"{where}: unknown column `{k}` (columns: {', '.join(_MANIFEST_KEYS[:4])}, and "
+                f"parameters as `section.field`, e.g. `stereo.max_disparity`; "
+                f"`stereovo params` lists them)")
+        if v is None or v.strip() == "":
             continue
         section, key = k.split(".", 1)
         try:
@@ -107,64 +196,116 @@ def _overrides_from_flat(row: Mapping[str, str]) -> Dict[str, Any]:
 def load_manifest(path: _PathLike) -> List[Job]:
     """Reads a manifest: TOML (`[[run]]` tables with `source` and optional `name`,
     `calib`, `gt` and a `[run.params]` table of overrides) or CSV (columns `source`,
-    optional `name`, `calib`, `gt`, and `section.field` columns as overrides). Relative
-    paths are relative to the manifest; sources may be globs."""
+    optional `name`, `calib`, `gt`, and `section.field` columns as overrides; UTF-8, with or
+    without a byte-order mark). Relative paths are relative to the manifest; sources may be
+    globs. A bad entry (no source, an unknown key or column, a bad name) refuses the whole
+    manifest with a `ManifestError` naming the entry."""
     path = Path(path)
     base = path.parent
     entries: List[Dict[str, Any]] = []
     if path.suffix.lower() == ".csv":
-        with path.open(newline="") as f:
-            for row in csv.DictReader(f):
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            reader = csv.DictReader(f)
+            for row in reader:
+                where = f"{path}: row {reader.line_num}"
                 entries.append(
                     {
                         "source": row.get("source", ""),
                         "name": row.get("name") or None,
                         "calib": row.get("calib") or None,
                         "gt": row.get("gt") or None,
-                        "params": _overrides_from_flat(row),
+                        "params": _overrides_from_flat(row, where),
+                        "_where": where,
                     }
                 )
     else:
-        doc = tomllib.loads(path.read_text())
+        try:
+            doc = tomllib.loads(path.read_text(encoding="utf-8-sig"))
+        except tomllib.TOMLDecodeError as e:
+            raise ManifestError(f"{path}: {e}") from e
         runs = doc.get("run", [])
         if not isinstance(runs, list):
-            raise ValueError(f"{path}: `run` must be an array of tables ([[run]])")
-        entries = runs
+            raise ManifestError(f"{path}: `run` must be an array of tables ([[run]])")
+        for i, r in enumerate(runs):
+            where = f"{path}: [[run]] {i + 1}"
+            if not isinstance(r, dict):
+                raise ManifestError(f"{where}: must be a table")
+            unknown = [k for k in r if k not in _MANIFEST_KEYS]
+            if unknown:
+                raise ManifestError(f"{where}: unknown key `{unknown[0]}` (keys: {', '.join(_MANIFEST_KEYS)})")
+            for k in ("source", "name", "calib", "gt"):
+                if k in r and not isinstance(r[k], str):
+                    raise ManifestError(f"{where}: `{k}` must be a string")
+            if "params" in r and not isinstance(r["params"], dict):
+                raise ManifestError(f"{where}: `params` must be a table ([run.params])")
+            entries.append(dict(r, _where=where))
     jobs: List[Job] = []
-    for i, e in enumerate(entries):
+    for e in entries:
+        where = e["_where"]
         src = e.get("source")
         if not src:
-            raise ValueError(f"{path}: entry {i + 1} has no `source`")
+            raise ManifestError(f"{where}: no `source`")
+        name = e.get("name")
+        if name is not None:
+            why = name_problem(name)
+            if why is not None:
+                raise ManifestError(f"{where}: name {name!r} {why}; a name is one plain folder name inside --out")
+
         def rel(v: Optional[str]) -> Optional[str]:
             return None if v is None else (v if os.path.isabs(v) else str(base / v))
 
         hits = _expand(str(src), base)
+        if name is not None and len(hits) > 1:
+            raise ManifestError(f"{where}: name {name!r} given to a glob that matches {len(hits)} recordings; "
+                                f"leave the name out (each is named after its folder) or list them one by one")
         for h in hits:
-            name = e.get("name") if len(hits) == 1 else None
             jobs.append(Job(h, name or "", rel(e.get("calib")), rel(e.get("gt")), dict(e.get("params") or {})))
     return jobs
 
 
-def _name_of(source: str) -> str:
-    p = Path(source.rstrip("/"))
+def derived_name(source: str) -> str:
+    """The name a source gives its run: its folder's name (or a file's stem), the path resolved
+    first (`..` names the folder it is), `mav0` replaced by its parent's, characters other
+    than letters, digits, `-`, `_` and `.` replaced by `_`, leading dots dropped; `recording`
+    when nothing is left. Always a valid name."""
+    p = Path(os.path.abspath(source.rstrip("/") or "/"))
+    try:
+        p = p.resolve()
+    except OSError:
+        pass
     stem = p.name if p.is_dir() or not p.suffix else p.stem
     if stem in ("mav0", "") and p.parent.name:
         stem = p.parent.name
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in stem) or "recording"
+    name = "".join(c if (c.isascii() and c.isalnum()) or c in "-_." else "_" for c in stem).lstrip(".")
+    if not valid_name(name):
+        name = "recording"
+    return name
 
 
 def plan(sources: Sequence[_PathLike] = (), manifest: Optional[_PathLike] = None) -> List[Job]:
-    """The jobs of a batch: the sources (paths or globs) and the manifest's entries, named
-    after their folders or files (made unique with `-2`, `-3`, ...)."""
+    """The jobs of a batch: the sources (paths or globs) and the manifest's entries, named as
+    given or after their folders or files (`derived_name`). A name given twice refuses the
+    batch; a derived name already taken gets `-2`, `-3`, ..., the first not taken."""
     jobs = [Job(s, "") for src in sources for s in _expand(str(src), Path("."))]
     if manifest is not None:
         jobs += load_manifest(manifest)
-    seen: Dict[str, int] = {}
+    taken: Dict[str, str] = {}
+    for j in jobs:
+        if j.name:
+            if j.name in taken:
+                raise ManifestError(f"name {j.name!r} is given to two recordings ({taken[j.name]} and {j.source})")
+            taken[j.name] = j.source
     named = []
     for j in jobs:
-        base = j.name or _name_of(j.source)
-        seen[base] = seen.get(base, 0) + 1
-        named.append(Job(j.source, base if seen[base] == 1 else f"{base}-{seen[base]}", j.calib, j.gt, j.overrides))
+        name = j.name
+        if not name:
+            base = derived_name(j.source)
+            name, k = base, 1
+            while name in taken:
+                k += 1
+                name = f"{base}-{k}"
+            taken[name] = j.source
+        named.append(Job(j.source, name, j.calib, j.gt, j.overrides))
     return named
 
 
@@ -322,50 +463,141 @@ def _die_with_parent() -> None:
         _PRCTL(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
-def run_job(job: Dict[str, Any]) -> Dict[str, Any]:
+class _Children:
+    """The `stereovo run` processes a local batch has running, so that Ctrl-C reaches each of
+    them (a SIGINT sent to the batch alone does not reach its children) and no new one starts."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.procs: set = set()
+        self.stopped = False
+
+    def start(self, argv: List[str]) -> Optional[subprocess.Popen]:
+        with self.lock:
+            if self.stopped:
+                return None
+            p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                 preexec_fn=_die_with_parent)
+            self.procs.add(p)
+            return p
+
+    def done(self, p: subprocess.Popen) -> None:
+        with self.lock:
+            self.procs.discard(p)
+
+    def interrupt(self) -> None:
+        with self.lock:
+            self.stopped = True
+            for p in self.procs:
+                try:
+                    p.send_signal(signal.SIGINT)
+                except OSError:
+                    pass
+
+
+def _read_run_json(path: Path) -> Optional[Dict[str, Any]]:
+    """An earlier result's record, or None when it is missing or cannot be read (then the
+    recording counts as not done, and runs again)."""
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) else None
+
+
+def _is_result(d: Path) -> bool:
+    """An earlier batch result: a real folder (no link) with its `run.json`."""
+    return d.is_dir() and not d.is_symlink() and (d / "run.json").is_file()
+
+
+def _inside(child: Path, parent: Path) -> bool:
+    try:
+        child.relative_to(parent)
+        return True
+    except ValueError:
+        return False
+
+
+def run_job(job: Dict[str, Any], children: Optional[_Children] = None) -> Dict[str, Any]:
     """Runs one recording (a dict of `Job` fields plus `out`, `params`, `threads`,
     `force`, `engine`) and returns its summary row. Never raises for the recording's own
     errors: they are the row's `error`."""
     j = Job(job["source"], job["name"], job.get("calib"), job.get("gt"), job.get("overrides") or {})
-    out = Path(job["out"])
-    final = out / j.name
+    out = Path(job["out"]).resolve()
     row: Dict[str, Any] = {c: "" for c in COLUMNS}
     row.update(name=j.name, source=j.source, status="failed")
     t0 = time.monotonic()
-    tmp = out / f".{j.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp: Optional[Path] = None
     try:
+        why = name_problem(j.name)
+        if why is not None:
+            raise ValueError(f"name {j.name!r} {why}")
+        final = out / j.name
+        if final.parent.resolve() != out:
+            raise ValueError(f"{final} does not lie inside {out}")
         params_text = resolved_params(job.get("params"), j.overrides, int(job.get("threads", 1)))
         # Results do not depend on the thread count: a run on other threads is the same run.
         ident = _identity(j, resolved_params(job.get("params"), j.overrides, 1), _digest(j.source))
-        done = final / "run.json"
-        if not job.get("force") and done.is_file():
-            prev = json.loads(done.read_text())
-            if prev.get("identity") == ident and prev.get("row", {}).get("status") == "ok":
+        if final.exists() or final.is_symlink():
+            if not _is_result(final):
+                raise ValueError(f"{final} exists and is not a stereovo result: it is left as it is "
+                                 f"(name the run otherwise, or move it)")
+            prev = _read_run_json(final / "run.json")
+            if not job.get("force") and prev is not None and prev.get("identity") == ident \
+                    and isinstance(prev.get("row"), dict) and prev["row"].get("status") == "ok":
                 r = dict(prev["row"])
                 r["status"] = "skipped"
                 return r
-        tmp.mkdir(parents=True)
+        tmp = out / f".{j.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        tmp.mkdir()
+        (tmp / TMP_MARK).write_text(f"{os.getpid()}\n")
         (tmp / "params.toml").write_text(params_text)
         argv = [sys.executable, "-c", "import sys; from stereovo_rs._cli import main; main(sys.argv[1:])", "run", j.source, "--out", str(tmp / "trajectory.txt"),
-                "--log", str(tmp / "frames.csv"), "--params", str(tmp / "params.toml")]
+                "--log", str(tmp / "frames.csv"), "--params", str(tmp / "params.toml"), "--quiet"]
         if j.calib:
             argv += ["--calib", j.calib]
-        p = subprocess.run(argv, capture_output=True, text=True, preexec_fn=_die_with_parent)
-        if p.returncode != 0:
-            why = f"killed by signal {-p.returncode}" if p.returncode < 0 else f"exit code {p.returncode}"
-            lines = [ln for ln in (p.stderr or "").splitlines() if ln.strip()]
+        if children is None:
+            p = subprocess.run(argv, capture_output=True, text=True, preexec_fn=_die_with_parent)
+            code, err = p.returncode, p.stderr
+        else:
+            proc = children.start(argv)
+            if proc is None:
+                row.update(status="interrupted", error="interrupted before it started; run the batch again to finish it")
+                return row
+            try:
+                _, err = proc.communicate()
+                code = proc.returncode
+            finally:
+                children.done(proc)
+        if code in (130, -signal.SIGINT):
+            row.update(status="interrupted", error="interrupted (Ctrl-C); run the batch again to finish it",
+                       seconds=round(time.monotonic() - t0, 3))
+            return row
+        if code != 0:
+            why = f"killed by signal {-code}" if code < 0 else f"exit code {code}"
+            lines = [ln for ln in (err or "").splitlines() if ln.strip()]
             raise RuntimeError(f"stereovo run failed ({why}): " + (lines[-1] if lines else "no message"))
         _finish(j, tmp, row)
         row.update(status="ok", seconds=round(time.monotonic() - t0, 3))
         (tmp / "run.json").write_text(json.dumps({"identity": ident, "engine": job.get("engine", "local"),
                                                   "host": os.uname().nodename, "row": row}, indent=1))
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        (tmp / TMP_MARK).unlink()
+        if final.exists() or final.is_symlink():
+            # Only an earlier result is replaced, and only it is removed: moved aside under a
+            # name of this batch's own, the new one renamed into place, then the old removed.
+            if not _is_result(final):
+                raise ValueError(f"{final} appeared during the run and is not a stereovo result: left as it is")
+            old = out / f".{j.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            os.rename(final, old)
+            os.rename(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, final)
+        tmp = None
     except Exception as e:  # noqa: BLE001 - a recording's failure is its row, not the batch's
         row.update(status="failed", error=str(e).replace("\n", " "), seconds=round(time.monotonic() - t0, 3))
     finally:
-        if tmp.exists():
+        if tmp is not None and tmp.is_dir() and not tmp.is_symlink():
             shutil.rmtree(tmp, ignore_errors=True)
     return row
 
@@ -484,43 +716,167 @@ def run(
         raise ValueError("no recordings: give sources or a manifest")
     if threads_per_run < 1:
         raise ValueError("threads_per_run must be at least 1")
-    outp = Path(out)
-    outp.mkdir(parents=True, exist_ok=True)
-    for stale in outp.glob(".*.tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
     if workers is None:
         workers = max(1, (os.cpu_count() or 1) // threads_per_run)
     if workers < 1:
         raise ValueError("workers must be at least 1")
+    outp = Path(out)
+    _check_places(jobs, outp)
+    _check_out(outp, force)
     # Check the parameter file once, before anything runs: an error here is the user's, not a
     # recording's.
     resolved_params(params, {}, threads_per_run)
-    payload = [
-        dict(asdict(j), out=str(outp.resolve()), params=None if params is None else str(Path(params).resolve()),
-             threads=threads_per_run, force=force, engine="local")
-        for j in jobs
-    ]
-    bar = _Progress(len(jobs), progress)
+    outp.mkdir(parents=True, exist_ok=True)
+    with _Lock(outp):
+        if not (outp / MARKER).exists():
+            (outp / MARKER).write_text(json.dumps({"stereovo": _version(), "created": time.time()}) + "\n")
+        _remove_stale(outp)
+        payload = [
+            dict(asdict(j), out=str(outp.resolve()), params=None if params is None else str(Path(params).resolve()),
+                 threads=threads_per_run, force=force, engine="local")
+            for j in jobs
+        ]
+        bar = _Progress(len(jobs), progress)
 
-    def done(r: Dict[str, Any]) -> None:
-        log.info("%s: %s%s", r["name"], r["status"], f" ({r['error']})" if r.get("error") else "")
-        bar.update(r)
+        def done(r: Dict[str, Any]) -> None:
+            log.info("%s: %s%s", r["name"], r["status"], f" ({r['error']})" if r.get("error") else "")
+            bar.update(r)
 
-    t0 = time.monotonic()
-    if ray is None:
-        with ThreadPoolExecutor(max_workers=workers) as ex:
-            futs = [ex.submit(run_job, j) for j in payload]
+        t0 = time.monotonic()
+        interrupted = False
+        if ray is None:
+            children = _Children()
+            ex = ThreadPoolExecutor(max_workers=workers)
+            futs = [ex.submit(run_job, j, children) for j in payload]
             for f in futs:
-                f.add_done_callback(lambda f: done(f.result()))
-            rows = [f.result() for f in futs]
-    else:
-        rows = _ray_engine(ray, workers, threads_per_run, retries)(payload, done)
-    for stale in outp.glob(".*.tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    write_summary(outp, rows)
-    write_report(outp, rows)
+                f.add_done_callback(lambda f: None if f.cancelled() else done(f.result()))
+            try:
+                for f in futs:
+                    f.result()
+            except KeyboardInterrupt:
+                interrupted = True
+                children.interrupt()
+            ex.shutdown(wait=True, cancel_futures=True)
+            rows = [f.result() if not f.cancelled() else _interrupted_row(j) for f, j in zip(futs, payload)]
+        else:
+            try:
+                rows = _ray_engine(ray, workers, threads_per_run, retries)(payload, done)
+            except KeyboardInterrupt:
+                interrupted = True
+                rows = [_interrupted_row(j) for j in payload]
+                prev = {r["name"]: r for r in read_summary(outp)} if (outp / "summary.csv").is_file() else {}
+                rows = [prev.get(r["name"], r) if _is_result(outp / r["name"]) else r for r in rows]
+        write_summary(outp, rows)
+        write_report(outp, rows)
     log.info("%d recordings in %.1f s: %d failed", len(rows), time.monotonic() - t0, sum(r["status"] == "failed" for r in rows))
+    if interrupted:
+        raise BatchInterrupted(rows)
     return rows
+
+
+class BatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a batch; `rows` are its summary rows (`interrupted` where a recording did
+    not finish), already written to `summary.csv`."""
+
+    def __init__(self, rows: List[Dict[str, Any]]) -> None:
+        super().__init__("batch interrupted")
+        self.rows = rows
+
+
+def _interrupted_row(job: Mapping[str, Any]) -> Dict[str, Any]:
+    r: Dict[str, Any] = {c: "" for c in COLUMNS}
+    r.update(name=job["name"], source=job["source"], status="interrupted",
+             error="interrupted (Ctrl-C) before it finished; run the batch again to finish it")
+    return r
+
+
+def _check_places(jobs: Sequence[Job], out: Path) -> None:
+    """No input of a run inside OUT, and OUT inside no source: a result folder could otherwise
+    land on, or be removed with, what the batch reads."""
+    o = out.resolve()
+    for j in jobs:
+        for what, p in (("source", j.source), ("calibration", j.calib), ("ground truth", j.gt)):
+            if not p:
+                continue
+            q = Path(p).resolve()
+            if _inside(q, o):
+                raise ValueError(f"the {what} {p} lies inside --out {out}: results there could replace it; "
+                                 f"give an --out outside the recordings")
+        src = Path(j.source).resolve()
+        if src.is_dir() and _inside(o, src):
+            raise ValueError(f"--out {out} lies inside the recording {j.source}: give an --out outside it")
+
+
+def _is_batch_folder(out: Path) -> bool:
+    if (out / MARKER).is_file():
+        return True
+    summary = out / "summary.csv"
+    try:
+        with summary.open(newline="") as f:
+            return next(csv.reader(f), None) == COLUMNS
+    except OSError:
+        return False
+
+
+def _check_out(out: Path, force: bool) -> None:
+    """OUT is a new or empty folder, or an earlier batch's; someone else's folder only with
+    `force`, and even then no file of its own is overwritten."""
+    if out.is_symlink() and not out.is_dir():
+        raise ValueError(f"--out {out} is a broken symbolic link")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file: give a folder")
+    if not out.is_dir() or not any(out.iterdir()) or _is_batch_folder(out):
+        return
+    if not force:
+        raise ValueError(f"--out {out} is a folder with files that is not a stereovo batch folder: give a new "
+                         f"or empty folder, or --force to add the results beside its files (none of which "
+                         f"a batch removes or overwrites)")
+    for own in ("summary.csv", "report.html", LOCK):
+        if (out / own).exists():
+            raise ValueError(f"--out {out} already has a {own} that is not a batch's: it would be overwritten; "
+                             f"give another --out")
+
+
+class _Lock:
+    """An exclusive lock on OUT for one batch (flock on `OUT/.stereovo-batch.lock`, released
+    when the batch ends or dies); a second batch on the same OUT is refused at once."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / LOCK
+        self.fd = -1
+
+    def __enter__(self) -> "_Lock":
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            holder = os.pread(self.fd, 64, 0).decode(errors="replace").strip()
+            os.close(self.fd)
+            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise ValueError(f"another stereovo batch{f' (pid {holder})' if holder else ''} is writing to "
+                                 f"{self.path.parent}: wait for it to end, or give another --out") from None
+            raise
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        os.ftruncate(self.fd, 0)
+        os.close(self.fd)
+
+
+_STALE = re.compile(r"^\..+\.(tmp|old)-[0-9]+-[0-9a-f]{8}$")
+
+
+def _remove_stale(out: Path) -> None:
+    """Under the lock: the temporary folders of an earlier batch on OUT that died (the name
+    pattern this module makes, and inside either its marker file or a moved-aside result)."""
+    for d in out.iterdir():
+        if not _STALE.match(d.name) or d.is_symlink() or not d.is_dir():
+            continue
+        kind = d.name.rsplit("-", 2)[0].rsplit(".", 1)[1]
+        if (kind == "tmp" and (d / TMP_MARK).is_file()) or (kind == "old" and (d / "run.json").is_file()):
+            shutil.rmtree(d, ignore_errors=True)
 
 
 # --- outputs ---------------------------------------------------------------------------------
@@ -568,7 +924,7 @@ def _plot_png(d: Path) -> Optional[str]:
         ax.plot(gt[:, 0, 3], gt[:, 2, 3], "-", color="0.6", label="ground truth")
     ax.plot(est[:, 0, 3], est[:, 2, 3], "-", color="tab:blue", label="stereovo")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(d.name, fontsize=9)
+    ax.set_title(d.name, fontsize=9, parse_math=False)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=7, loc="best")
     buf = io.BytesIO()
@@ -648,12 +1004,22 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--ray", nargs="?", const="local", help="run on Ray: `local` (default) starts one here, an address (host:port) joins a cluster")
     ap.add_argument("--threads-per-run", type=int, default=1, help="threads (and Ray CPUs) per recording [default: 1]")
     ap.add_argument("--retries", type=int, default=2, help="Ray: retries of a task whose worker died [default: 2]")
-    ap.add_argument("--force", action="store_true", help="run recordings again even when their results match")
+    ap.add_argument("--force", action="store_true", help="run recordings again even when their results match, and "
+                    "accept a non-empty --out that is not a batch folder; never removes or overwrites what a batch did not write")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     try:
         rows = run(a.sources, a.out, manifest=a.manifest, params=a.params, workers=a.workers, ray=a.ray,
                    threads_per_run=a.threads_per_run, force=a.force, retries=a.retries)
+    except BatchInterrupted as e:
+        left = [r["name"] for r in e.rows if r["status"] == "interrupted"]
+        print(f"stereovo batch: interrupted: {len(left)} recordings not done ({', '.join(left[:5])}"
+              f"{', ...' if len(left) > 5 else ''}); {Path(a.out) / 'summary.csv'} written; the same command "
+              f"runs them (the finished ones are skipped)", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("stereovo batch: interrupted before any recording ran", file=sys.stderr)
+        return 130
     except (ValueError, OSError) as e:
         print(f"stereovo batch: {e}", file=sys.stderr)
         return 2

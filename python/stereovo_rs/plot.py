@@ -62,6 +62,11 @@ def plot_run(
     rotation error; with a `stereovo run --log` CSV, the inliers per frame. `units` labels the
     axes (the calibration's: "m" for KITTI, "cm" for the paper's rig). Writes `out` (PNG, SVG,
     PDF)."""
+    out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"{out} is a folder: give the image's file name (e.g. {out / 'trajectory.png'})")
+    if out.suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise ValueError(f"{out}: give a file name ending in .png, .svg or .pdf (the format follows it)")
     try:
         import matplotlib
 
@@ -86,8 +91,9 @@ def plot_run(
     ax.plot(e[:, 0, 3], e[:, 2, 3], "-", color="tab:blue", label="stereovo")
     if g is not None:
         ax.plot(g[:, 0, 3], g[:, 2, 3], "--", color="k", label="ground truth")
-    ax.set_xlabel(f"x, right ({units})")
-    ax.set_ylabel(f"z, forward ({units})")
+    # User strings (units, title, names) are plain text, never mathtext.
+    ax.set_xlabel(f"x, right ({units})", parse_math=False)
+    ax.set_ylabel(f"z, forward ({units})", parse_math=False)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("path seen from above")
     ax.legend(loc="upper left")
@@ -108,8 +114,8 @@ def plot_run(
         dist = err["distance"]
         ax = flat.pop(0)
         ax.plot(dist, err["position"], color="tab:blue")
-        ax.set_xlabel(f"distance travelled ({units})")
-        ax.set_ylabel(f"position error ({units})")
+        ax.set_xlabel(f"distance travelled ({units})", parse_math=False)
+        ax.set_ylabel(f"position error ({units})", parse_math=False)
         ax.set_title(f"position error; final drift {ev.final_drift_percent:.2f} % of the distance")
         ax.grid(alpha=0.3)
         # The drift of a straight drive is a few per mille of the path: too small to see in the
@@ -119,8 +125,8 @@ def plot_run(
         ax.plot(dist, err["vertical"], color="tab:green", label="vertical (y, down)")
         ax.plot(dist, err["along"], color="tab:purple", label="along track (z, forward)")
         ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_xlabel(f"distance travelled ({units})")
-        ax.set_ylabel(f"error ({units})")
+        ax.set_xlabel(f"distance travelled ({units})", parse_math=False)
+        ax.set_ylabel(f"error ({units})", parse_math=False)
         ax.set_title("position error in the true camera's axes")
         ax.legend()
         ax.grid(alpha=0.3)
@@ -137,9 +143,8 @@ def plot_run(
         ax.set_ylabel("inliers")
         ax.set_title("inliers per frame")
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, parse_math=False)
     fig.tight_layout()
-    out = Path(out)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out

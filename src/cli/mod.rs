@@ -279,7 +279,23 @@ mod log;
 mod run;
 
 /// Runs the CLI with `args` (`args[0]` is the program name); returns the process exit code.
+/// Ctrl-C (SIGINT) stops a `run` between two frames: its poses so far stay in the partial
+/// file and the code is 130; a second Ctrl-C ends the process at once.
 pub fn main_with_args(args: Vec<String>) -> i32 {
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    #[cfg(unix)]
+    {
+        use signal_hook::consts::SIGINT;
+        // The second Ctrl-C exits at once (the first set the flag); then the flag.
+        let _ = signal_hook::flag::register_conditional_shutdown(SIGINT, 130, flag.clone());
+        let _ = signal_hook::flag::register(SIGINT, flag.clone());
+    }
+    main_with_interrupt(args, &|| flag.load(std::sync::atomic::Ordering::Relaxed))
+}
+
+/// [`main_with_args`] with the caller's test for an interruption, asked between frames (the
+/// Python wheel's `stereovo` asks the interpreter for a pending KeyboardInterrupt).
+pub fn main_with_interrupt(args: Vec<String>, interrupted: &dyn Fn() -> bool) -> i32 {
     let cli = match Cli::try_parse_from(args) {
         Ok(c) => c,
         Err(e) => {
@@ -287,14 +303,38 @@ pub fn main_with_args(args: Vec<String>) -> i32 {
             return if e.use_stderr() { 2 } else { 0 };
         }
     };
-    match dispatch(cli.command) {
+    match dispatch(cli.command, interrupted) {
         Ok(()) => 0,
+        Err(Stop::Interrupted { frames, partial }) => {
+            eprintln!(
+                "stereovo: interrupted: the poses of {frames} frames are in {}; the same \
+                 command with --resume continues the run",
+                partial.display()
+            );
+            130
+        }
         // The reader of our output went away: nothing left to say, as for other Unix tools.
-        Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::BrokenPipe => 0,
-        Err(e) => {
+        Err(Stop::Failed(Error::Io { source, .. }))
+            if source.kind() == std::io::ErrorKind::BrokenPipe =>
+        {
+            0
+        }
+        Err(Stop::Failed(e)) => {
             eprintln!("stereovo: error: {e}");
             1
         }
+    }
+}
+
+/// Why a command stopped before its end.
+enum Stop {
+    Failed(Error),
+    Interrupted { frames: usize, partial: PathBuf },
+}
+
+impl From<Error> for Stop {
+    fn from(e: Error) -> Self {
+        Stop::Failed(e)
     }
 }
 
@@ -311,18 +351,23 @@ fn status_summary(statuses: &[TrackingStatus], unreadable: usize) -> String {
     )
 }
 
-fn dispatch(cmd: Command) -> Result<()> {
+fn dispatch(cmd: Command, interrupted: &dyn Fn() -> bool) -> std::result::Result<(), Stop> {
     match cmd {
-        Command::Run(a) => run::run(*a),
-        Command::Demo(a) => demo(a),
-        Command::Eval(a) => eval(a),
-        Command::Params(a) => params(a),
+        Command::Run(a) => match run::run(*a, interrupted)? {
+            run::RunEnd::Done => Ok(()),
+            run::RunEnd::Interrupted { frames, partial } => {
+                Err(Stop::Interrupted { frames, partial })
+            }
+        },
+        Command::Demo(a) => Ok(demo(a)?),
+        Command::Eval(a) => Ok(eval(a)?),
+        Command::Params(a) => Ok(params(a)?),
         Command::Batch { .. } => Err(Error::InvalidInput(
             "batches run through the Python package (processes, or Ray with the [ray] extra): pip install stereovo-rs and run its `stereovo batch`".into(),
-        )),
+        ).into()),
         Command::Plot { .. } => Err(Error::InvalidInput(
             "plotting uses matplotlib and lives in the Python package: pip install 'stereovo-rs[plot]' and run its `stereovo plot`".into(),
-        )),
+        ).into()),
     }
 }
 

@@ -6,6 +6,7 @@
 
 use crate::base::error::{Error, Result};
 use crate::base::image::{sample_affine_patch, sample_patch, sample_scaled_patch, ImageView};
+use crate::base::range::{check_fields, field, FieldRange, Range};
 use documented::DocumentedFields;
 use nalgebra::{Matrix2, Matrix6, Vector2, Vector6};
 use serde::{Deserialize, Serialize};
@@ -28,8 +29,25 @@ pub struct LkParams {
 }
 
 impl LkParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field("lk.radius", Range::int(1, 20), "px"),
+        field(
+            "lk.max_iterations",
+            Range::int(1, 1000),
+            "bounds a refinement's work",
+        ),
+        field(
+            "lk.epsilon",
+            Range::closed(0.0, 1.0),
+            "px; 0 always runs max_iterations",
+        ),
+        field("lk.max_shift", Range::above(0.0, 100.0), "px"),
+    ];
+
     /// Checks the patch radius; the error names the field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         if self.radius == 0 || self.radius > 20 {
             return Err(Error::param("lk.radius", "must be in 1..=20"));
         }

@@ -12,6 +12,7 @@
 
 use crate::base::error::{Error, Result};
 use crate::base::image::{GrayImage, ImageView};
+use crate::base::range::{check_fields, field, FieldRange, Range};
 use crate::base::simd::max_or;
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
@@ -87,8 +88,42 @@ impl Default for StereoParams {
 }
 
 impl StereoParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field("stereo.radius", Range::int(1, 20), "px"),
+        field(
+            "stereo.min_disparity",
+            Range::int(0, 16_384),
+            "px, below max_disparity",
+        ),
+        field(
+            "stereo.max_disparity",
+            Range::int(1, 16_384),
+            "px; unset derives it from the rig",
+        ),
+        field("stereo.min_score", Range::above(-1.0, 1.0), "ZNCC"),
+        field("stereo.uniqueness_margin", Range::closed(0.0, 2.0), "ZNCC"),
+        field(
+            "stereo.lr_tolerance",
+            Range::closed(-1000.0, 1000.0),
+            "px; < 0 disables the check",
+        ),
+        field(
+            "stereo.min_patch_std",
+            Range::closed(0.0, 128.0),
+            "grey levels",
+        ),
+        field(
+            "stereo.lr_search_radius",
+            Range::int(0, 16_384),
+            "px; 0 searches the whole range",
+        ),
+        field("stereo.local_ranges", Range::Bool, ""),
+    ];
+
     /// Checks the values; the error names the offending field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         if self.radius == 0 || self.radius > 20 {
             return Err(Error::param(
                 "stereo.radius",

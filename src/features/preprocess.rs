@@ -3,6 +3,7 @@
 
 use crate::base::error::{Error, Result};
 use crate::base::image::{GrayImage, ImageF32, ImageView};
+use crate::base::range::{check_fields, field, FieldRange, Range};
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
 
@@ -194,8 +195,19 @@ pub struct PreprocessParams {
 }
 
 impl PreprocessParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field("preprocess.equalize_histogram", Range::Bool, ""),
+        field(
+            "preprocess.denoise_sigma",
+            Range::closed(0.0, 10.0),
+            "0 disables the denoising",
+        ),
+    ];
+
     /// Checks the denoising sigma; the error names the field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         if !(self.denoise_sigma >= 0.0 && self.denoise_sigma <= 10.0) {
             return Err(Error::param(
                 "preprocess.denoise_sigma",

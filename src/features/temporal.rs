@@ -12,6 +12,7 @@
 use crate::base::error::{Error, Result};
 use crate::base::image::ImageView;
 use crate::base::par::Workers;
+use crate::base::range::{check_fields, field, FieldRange, Range};
 use documented::DocumentedFields;
 use serde::{Deserialize, Serialize};
 
@@ -76,8 +77,39 @@ impl Default for TemporalParams {
 }
 
 impl TemporalParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field("temporal.radius", Range::int(1, 20), "px"),
+        field(
+            "temporal.search_radius",
+            Range::int(1, 16_384),
+            "px; unset derives it from the image",
+        ),
+        field(
+            "temporal.search_radius_predicted",
+            Range::int(1, 16_384),
+            "px; unset derives it from the image",
+        ),
+        field("temporal.min_score", Range::above(-1.0, 1.0), "ZNCC"),
+        field(
+            "temporal.uniqueness_margin",
+            Range::closed(0.0, 2.0),
+            "ZNCC",
+        ),
+        field(
+            "temporal.circular_tolerance",
+            Range::closed(-1000.0, 1000.0),
+            "px; < 0 disables the check",
+        ),
+        field("temporal.scale_aware", Range::Bool, ""),
+        field("temporal.track", Range::Bool, ""),
+        field("temporal.track_max_shift", Range::above(0.0, 50.0), "px"),
+        field("temporal.new_per_bucket", Range::int(1, 10_000), ""),
+    ];
+
     /// Checks the values; the error names the offending field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         if self.radius == 0 || self.radius > 20 {
             return Err(Error::param(
                 "temporal.radius",

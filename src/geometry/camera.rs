@@ -226,6 +226,10 @@ impl Camera {
         Ok(self)
     }
 
+    /// The largest image a camera may declare: 2^28 pixels (16384 x 16384), far beyond any
+    /// odometry camera; a larger declared size is almost always a wrong resolution field.
+    pub const MAX_PIXELS: usize = 1 << 28;
+
     fn validate(&self) -> Result<()> {
         for (name, v) in [
             ("fx", self.fx),
@@ -241,6 +245,15 @@ impl Camera {
             return Err(Error::InvalidCalibration(format!(
                 "focal lengths must be > 0, got fx={} fy={}",
                 self.fx, self.fy
+            )));
+        }
+        if self.width.saturating_mul(self.height) > Self::MAX_PIXELS {
+            return Err(Error::InvalidCalibration(format!(
+                "image size {}x{} is larger than stereovo reads ({} megapixels at most): is the \
+                 declared resolution right?",
+                self.width,
+                self.height,
+                Self::MAX_PIXELS / 1_000_000
             )));
         }
         if self.width < 8 || self.height < 8 {

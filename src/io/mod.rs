@@ -5,5 +5,6 @@
 pub mod calib;
 pub mod eval;
 pub mod odom;
+pub mod output;
 pub mod recording;
 pub mod trajectory;

@@ -77,9 +77,22 @@ pub fn save_trajectory(
                 poses.len()
             )));
         }
+        if let Some(i) = t.iter().position(|v| !v.is_finite()) {
+            return Err(Error::param(
+                "timestamps",
+                format!("timestamp {i} is {}: times must be finite seconds", t[i]),
+            ));
+        }
     }
-    let mut f =
-        std::io::BufWriter::new(std::fs::File::create(path).map_err(|e| Error::io(path, e))?);
+    if let Some(i) = poses
+        .iter()
+        .position(|p| p.matrix().iter().any(|v| !v.is_finite()))
+    {
+        return Err(Error::InvalidInput(format!(
+            "pose {i} has a non-finite entry: a trajectory file holds finite poses"
+        )));
+    }
+    let mut f = open_line_file(path, false)?;
     for (i, p) in poses.iter().enumerate() {
         let ts = timestamps.map_or(i as f64, |t| t[i]);
         writeln!(f, "{}", format_pose(p, format, ts)).map_err(|e| Error::io(path, e))?;
@@ -160,16 +173,10 @@ pub fn load_trajectory(path: &Path) -> Result<(Vec<Pose>, Option<Vec<f64>>)> {
     ))
 }
 
-/// Opens a text file for line-by-line writing: appended to (resume) or truncated.
+/// Opens a text file for line-by-line writing: appended to (resume) or truncated; a symbolic
+/// link is never followed (see [`crate::io::output::open_output`]).
 pub fn open_line_file(path: &Path, append: bool) -> Result<std::io::BufWriter<std::fs::File>> {
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .write(true)
-        .append(append)
-        .truncate(!append)
-        .open(path)
-        .map_err(|e| Error::io(path, e))?;
-    Ok(std::io::BufWriter::new(file))
+    crate::io::output::open_output(path, append)
 }
 
 /// Appends poses to a file as they come, flushing each line (for interrupted runs).
@@ -184,6 +191,14 @@ impl TrajectoryWriter {
     pub fn create(path: &Path, format: TrajectoryFormat, append: bool) -> Result<Self> {
         Ok(Self {
             file: open_line_file(path, append)?,
+            path: path.to_path_buf(),
+            format,
+        })
+    }
+    /// Creates `path`, which must not exist yet (`O_EXCL`, no symbolic link followed).
+    pub fn create_new(path: &Path, format: TrajectoryFormat) -> Result<Self> {
+        Ok(Self {
+            file: crate::io::output::create_new(path)?,
             path: path.to_path_buf(),
             format,
         })

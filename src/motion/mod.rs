@@ -14,6 +14,7 @@ use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::base::error::{Error, EstimationFailure, Result};
+use crate::base::range::{check_fields, field, FieldRange, Range};
 use crate::geometry::triangulate::project_stereo;
 use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 use ba::{two_view_ba, BaSettings};
@@ -102,8 +103,57 @@ impl Default for MotionParams {
 }
 
 impl MotionParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field(
+            "motion.ransac_iterations",
+            Range::int(1, 100_000),
+            "bounds a frame's work",
+        ),
+        field("motion.ransac_confidence", Range::open(0.0, 1.0), ""),
+        field("motion.inlier_threshold", Range::above(0.0, 100.0), "px"),
+        field("motion.min_inliers", Range::int(3, 100_000), ""),
+        field(
+            "motion.seed",
+            Range::int(0, i64::MAX as u64),
+            "a TOML integer",
+        ),
+        field("motion.uncertainty_weighting", Range::Bool, ""),
+        field("motion.refine", Range::Bool, ""),
+        field(
+            "motion.refine_iterations",
+            Range::int(0, 1000),
+            "bounds a frame's work",
+        ),
+        field("motion.huber", Range::above(0.0, 100.0), "px"),
+        field("motion.refine_structure", Range::Bool, ""),
+        field("motion.estimate_disparity_offset", Range::Bool, ""),
+        field("motion.adaptive_threshold", Range::Bool, ""),
+        field(
+            "motion.principal_point_sigma",
+            Range::closed(0.0, 100.0),
+            "px",
+        ),
+        field(
+            "motion.baseline_sigma",
+            Range::closed(0.0, 1.0),
+            "a fraction of the baseline",
+        ),
+        field(
+            "motion.rotation_sigma",
+            Range::closed(0.0, 1.0),
+            "a fraction of the rotation",
+        ),
+        field(
+            "motion.rotation_drift_sigma",
+            Range::closed(0.0, 0.1),
+            "rad per baseline",
+        ),
+    ];
+
     /// Checks the values; the error names the offending field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         if self.ransac_iterations == 0 {
             return Err(Error::param("motion.ransac_iterations", "must be > 0"));
         }

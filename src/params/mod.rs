@@ -7,6 +7,7 @@
 //! kept as it is.
 
 use crate::base::error::{Error, Result};
+use crate::base::range::{check_fields, field, FieldRange, Range};
 use crate::features::harris::HarrisParams;
 use crate::features::lk::LkParams;
 use crate::features::ncc::StereoParams;
@@ -37,8 +38,28 @@ pub struct SceneParams {
 }
 
 impl SceneParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field(
+            "scene.min_depth_baselines",
+            Range::above(0.0, 1e6),
+            "baselines",
+        ),
+        field(
+            "scene.max_flow",
+            Range::above(0.0, 1.0),
+            "a fraction of the image width",
+        ),
+        field(
+            "scene.predicted_flow",
+            Range::above(0.0, 1.0),
+            "a fraction of the image width",
+        ),
+    ];
+
     /// Checks the limits; the error names the field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         let sc = self;
         if !(sc.min_depth_baselines > 0.0 && sc.min_depth_baselines.is_finite()) {
             return Err(Error::param(
@@ -102,8 +123,28 @@ pub struct CheckParams {
 }
 
 impl CheckParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field("check.enabled", Range::Bool, ""),
+        field("check.min_inlier_fraction", Range::closed(0.0, 1.0), ""),
+        field("check.min_ratio_fraction", Range::closed(0.0, 1.0), ""),
+        field("check.prediction_gate", Range::above(0.0, 1e6), "sigmas"),
+        field(
+            "check.min_step_change",
+            Range::above(0.0, 1e6),
+            "a fraction of the step",
+        ),
+        field(
+            "check.min_rotation_change_deg",
+            Range::above(0.0, 180.0),
+            "deg",
+        ),
+        field("check.history", Range::int(2, 1000), "frames"),
+    ];
+
     /// Checks the fractions, gates and history; the error names the field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         let c = self;
         for (name, v) in [
             ("check.min_inlier_fraction", c.min_inlier_fraction),
@@ -161,8 +202,16 @@ pub struct KeyframeParams {
 }
 
 impl KeyframeParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[field(
+        "keyframe.min_flow_px",
+        Range::closed(0.0, 1000.0),
+        "px; 0 makes every frame a keyframe",
+    )];
+
     /// Checks the flow threshold; the error names the field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         if !(self.min_flow_px >= 0.0 && self.min_flow_px.is_finite()) {
             return Err(Error::param(
                 "keyframe.min_flow_px",
@@ -237,8 +286,37 @@ pub struct WindowParams {
 }
 
 impl WindowParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field(
+            "window.size",
+            Range::int(0, 64),
+            "keyframes; 0 is frame to frame; bounds the adjustment's work",
+        ),
+        field(
+            "window.parallax",
+            Range::above(0.0, 10.0),
+            "a fraction of the focal length",
+        ),
+        field("window.min_tracked_fraction", Range::below(0.0, 1.0), ""),
+        field("window.max_frames", Range::int(1, 1000), "frames"),
+        field("window.landmarks", Range::int(1, 100_000), "per keyframe"),
+        field("window.iterations", Range::int(0, 100), "per keyframe"),
+        field("window.huber", Range::above(0.0, 100.0), "px"),
+        field("window.odometry_edges", Range::Bool, ""),
+        field("window.edge_weight", Range::above(0.0, 1e6), ""),
+        field("window.gate_px", Range::above(0.0, 1000.0), "px"),
+        field(
+            "window.gate_spread",
+            Range::closed(0.0, 1000.0),
+            "0 is gate_px alone",
+        ),
+        field("window.affine", Range::Bool, ""),
+    ];
+
     /// Checks the thresholds; the error names the field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         let positive = |v: f64, name: &'static str| {
             if v > 0.0 && v.is_finite() {
                 Ok(())
@@ -322,9 +400,49 @@ pub struct Params {
 }
 
 impl Params {
+    /// The range of `threads`.
+    pub const THREADS: FieldRange = field(
+        "threads",
+        Range::int(0, 256),
+        "0 is all cores; more threads than cores gain nothing",
+    );
+
+    /// Every field's documented range, in the order of [`Params::field_names`]: the table of
+    /// `docs/parameters.md`. Each section's `validate` checks its own.
+    pub fn ranges() -> Vec<FieldRange> {
+        let mut v = Vec::new();
+        for t in [
+            PreprocessParams::RANGES,
+            HarrisParams::RANGES,
+            StereoParams::RANGES,
+            LkParams::RANGES,
+            TemporalParams::RANGES,
+            MotionParams::RANGES,
+            KeyframeParams::RANGES,
+            WindowParams::RANGES,
+            SceneParams::RANGES,
+            CheckParams::RANGES,
+        ] {
+            v.extend_from_slice(t);
+        }
+        v.push(Self::THREADS);
+        v
+    }
+
     /// Checks every stage's parameters, each section by its own `validate`; the error names
     /// the offending field. The pipeline calls this once, when it is built.
     pub fn validate(&self) -> Result<()> {
+        if !Self::THREADS.range.accepts_int(self.threads as i128) {
+            return Err(Error::param(
+                "threads",
+                format!(
+                    "must be in {} ({}), got {}",
+                    Self::THREADS.range.describe(),
+                    Self::THREADS.note,
+                    self.threads
+                ),
+            ));
+        }
         self.harris.validate()?;
         self.stereo.validate()?;
         self.temporal.validate()?;

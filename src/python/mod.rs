@@ -45,7 +45,11 @@ use synth::*;
 /// Runs the `stereovo` command line with argv (argv[0] is the program name); returns the exit code.
 #[pyfunction]
 fn _cli_main(py: Python<'_>, argv: Vec<String>) -> i32 {
-    py.detach(|| crate::cli::main_with_args(argv))
+    // Ctrl-C reaches the interpreter, which is asked between frames (a pending
+    // KeyboardInterrupt stops the run as SIGINT stops the Rust binary).
+    py.detach(|| {
+        crate::cli::main_with_interrupt(argv, &|| Python::attach(|py| py.check_signals().is_err()))
+    })
 }
 
 #[pymodule]

@@ -93,7 +93,7 @@ pub fn rectify_maps<'py>(
     rig: PyRef<'py, PyStereoRig>,
 ) -> PyResult<Option<Vec<Bound<'py, PyArray2<f32>>>>> {
     let r = crate::rectify::Rectifier::new(&rig.inner).py()?;
-    let Some((ml, mr)) = r.maps() else {
+    let Some((ml, mr)) = r.maps().py()? else {
         return Ok(None);
     };
     let mut out = Vec::new();

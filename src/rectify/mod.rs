@@ -6,7 +6,9 @@
 //! axes, and whose z completes the frame; both get the same new intrinsics A (the mean of the two
 //! K, principal point shifted so the pair stays centred). The per-pixel map from rectified to
 //! original pixels (through the inverse rotation and, if present, the lens distortion) is computed
-//! once and stored in fixed point, so each new pair costs one bilinear lookup per pixel.
+//! once, for the first pair (whose size the pipeline has checked against the calibration's by
+//! then, so a calibration declaring another size allocates nothing), and stored in fixed point,
+//! so each new pair costs one bilinear lookup per pixel.
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 
@@ -39,10 +41,22 @@ impl WarpMap {
         src_width: usize,
         src_height: usize,
         mut f: impl FnMut(usize, usize) -> Option<(f64, f64)>,
-    ) -> Self {
-        let n = width * height;
-        let mut offset = Vec::with_capacity(n);
-        let mut frac = Vec::with_capacity(n);
+    ) -> Result<Self> {
+        let n = width
+            .checked_mul(height)
+            .ok_or_else(|| Error::InvalidInput(format!("a {width}x{height} map is too large")))?;
+        // Allocated fallibly: a calibration declaring a huge image is an error, not an abort.
+        let mut offset: Vec<u32> = Vec::new();
+        let mut frac: Vec<[u8; 2]> = Vec::new();
+        offset
+            .try_reserve_exact(n)
+            .and_then(|_| frac.try_reserve_exact(n))
+            .map_err(|_| {
+                Error::InvalidInput(format!(
+                    "cannot allocate the {width}x{height} rectification map ({} MB)",
+                    n * 6 / 1_000_000
+                ))
+            })?;
         for y in 0..height {
             for x in 0..width {
                 match f(x, y) {
@@ -67,14 +81,14 @@ impl WarpMap {
                 }
             }
         }
-        Self {
+        Ok(Self {
             width,
             height,
             src_width,
             src_height,
             offset,
             frac,
-        }
+        })
     }
 
     /// Output width (px).
@@ -172,8 +186,17 @@ impl<'a> ImageView<'a> {
     }
 }
 
+/// The warp maps of a rig that needs them: its cameras and rectifying rotations, and the maps
+/// once built (or why they could not be).
+#[derive(Debug, Clone)]
+struct LazyMaps {
+    cams: (Camera, Camera),
+    maps: std::sync::OnceLock<std::result::Result<(WarpMap, WarpMap), String>>,
+}
+
 /// Rectification of a stereo rig: the rectified geometry, the rotations from each physical
-/// camera into its rectified frame, and the warp maps (absent when the rig is already rectified).
+/// camera into its rectified frame, and the warp maps (absent when the rig is already
+/// rectified; built on first use).
 #[derive(Debug, Clone)]
 pub struct Rectifier {
     /// The rectified pair the pipeline works in.
@@ -182,7 +205,7 @@ pub struct Rectifier {
     pub r_rect_left: Matrix3<f64>,
     /// Rotates right-camera coordinates into the rectified right frame (same centre).
     pub r_rect_right: Matrix3<f64>,
-    maps: Option<(WarpMap, WarpMap)>,
+    maps: Option<LazyMaps>,
 }
 
 impl Rectifier {
@@ -248,23 +271,42 @@ impl Rectifier {
             width: w,
             height: h,
         };
-        let map_for = |cam: &Camera, r_rect: &Matrix3<f64>| {
-            let r_back = r_rect.transpose();
-            WarpMap::from_fn(w, h, cam.width, cam.height, |x, y| {
-                let ray = r_back * Vector3::new((x as f64 - cx) / fx, (y as f64 - cy) / fy, 1.0);
-                cam.project(&ray).map(|p| (p.x, p.y))
-            })
-        };
-        let maps = Some((
-            map_for(&rig.left, &r_rect_left),
-            map_for(&rig.right, &r_rect_right),
-        ));
         Ok(Self {
             geometry,
             r_rect_left,
             r_rect_right,
-            maps,
+            maps: Some(LazyMaps {
+                cams: (rig.left.clone(), rig.right.clone()),
+                maps: std::sync::OnceLock::new(),
+            }),
         })
+    }
+
+    /// The maps of a rig that needs them, built on the first call.
+    fn built(&self) -> Result<Option<(&WarpMap, &WarpMap)>> {
+        let Some(lazy) = &self.maps else {
+            return Ok(None);
+        };
+        let g = &self.geometry;
+        let (w, h) = (g.width, g.height);
+        let (fx, fy, cx, cy) = (g.fx, g.fy, g.cx, g.cy);
+        let built = lazy.maps.get_or_init(|| {
+            let map_for = |cam: &Camera, r_rect: &Matrix3<f64>| {
+                let r_back = r_rect.transpose();
+                WarpMap::from_fn(w, h, cam.width, cam.height, |x, y| {
+                    let ray =
+                        r_back * Vector3::new((x as f64 - cx) / fx, (y as f64 - cy) / fy, 1.0);
+                    cam.project(&ray).map(|p| (p.x, p.y))
+                })
+            };
+            map_for(&lazy.cams.0, &self.r_rect_left)
+                .and_then(|l| map_for(&lazy.cams.1, &self.r_rect_right).map(|r| (l, r)))
+                .map_err(|e| e.to_string())
+        });
+        match built {
+            Ok((l, r)) => Ok(Some((l, r))),
+            Err(e) => Err(Error::InvalidInput(e.clone())),
+        }
     }
 
     /// True when images are used as they are.
@@ -272,9 +314,10 @@ impl Rectifier {
         self.maps.is_none()
     }
 
-    /// The left and right warps (`None` for an already rectified rig).
-    pub fn maps(&self) -> Option<(&WarpMap, &WarpMap)> {
-        self.maps.as_ref().map(|(l, r)| (l, r))
+    /// The left and right warps (`None` for an already rectified rig), built on the first
+    /// call; an error when they cannot be allocated.
+    pub fn maps(&self) -> Result<Option<(&WarpMap, &WarpMap)>> {
+        self.built()
     }
 
     /// Warps a pair into caller buffers. For a rectified rig the views are copied.
@@ -297,7 +340,7 @@ impl Rectifier {
         out_left: &mut GrayImage,
         out_right: &mut GrayImage,
     ) -> Result<()> {
-        match &self.maps {
+        match self.built()? {
             Some((ml, mr)) => {
                 let (a, b) = crate::base::par::join_in(
                     pool,
@@ -551,7 +594,7 @@ mod tests {
     #[test]
     fn warp_map_shift_is_exact() {
         let src = GrayImage::from_vec((0..64u32).map(|v| (v * 3) as u8).collect(), 8, 8).unwrap();
-        let m = WarpMap::from_fn(8, 8, 8, 8, |x, y| Some((x as f64 + 0.5, y as f64)));
+        let m = WarpMap::from_fn(8, 8, 8, 8, |x, y| Some((x as f64 + 0.5, y as f64))).unwrap();
         let out = m.apply(&src.view().unwrap()).unwrap();
         // Interpolating halfway between horizontal neighbours v and v+3 gives v+1.5 -> rounds up.
         assert_eq!(out.get(0, 0), 2);
@@ -623,7 +666,8 @@ mod tests {
             let sx = (x as f64 * 1.07 - 2.0) + (rnd() % 100) as f64 / 100.0;
             let sy = (y as f64 * 0.93 - 1.5) + (rnd() % 100) as f64 / 100.0;
             Some((sx, sy))
-        });
+        })
+        .unwrap();
         let fast = map.apply(&src.view().unwrap()).unwrap();
         let mut slow = vec![0u8; map.offset.len()];
         warp_scalar(&src.data, sw, &map.offset, &map.frac, &mut slow);

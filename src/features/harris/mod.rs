@@ -17,6 +17,7 @@ mod tests;
 use crate::base::error::{Error, Result};
 use crate::base::image::{ImageF32, ImageView};
 use crate::base::par::Workers;
+use crate::base::range::{check_fields, field, FieldRange, Range};
 use crate::features::preprocess::gaussian_kernel_truncated;
 use documented::DocumentedFields;
 pub use response::sobel_into;
@@ -84,6 +85,38 @@ impl Default for HarrisParams {
 }
 
 impl HarrisParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field("harris.k", Range::open(0.0, 0.25), ""),
+        field("harris.sigma", Range::above(0.0, 10.0), "px"),
+        field("harris.truncate", Range::above(0.0, 3.0), "sigmas"),
+        field("harris.nms_radius", Range::int(0, 64), "px"),
+        field("harris.quality", Range::below(0.0, 1.0), ""),
+        field(
+            "harris.bucket_size",
+            Range::int(0, 65_536),
+            "px; unset derives it, 0 is no bucketing",
+        ),
+        field(
+            "harris.buckets",
+            Range::int(0, 1_000_000),
+            "at least 1 when bucket_size is unset",
+        ),
+        field(
+            "harris.max_per_bucket",
+            Range::int(0, 10_000),
+            "at least 1 when bucketing",
+        ),
+        field(
+            "harris.max_corners",
+            Range::int(1, 200_000),
+            "bounds a frame's work",
+        ),
+        field("harris.border", Range::int(0, 512), "px"),
+        field("harris.subpixel", Range::Bool, ""),
+        field("harris.half_resolution", Range::Bool, ""),
+    ];
+
     /// The bucket side (px) for a `width` x `height` image: `bucket_size` when set, else the
     /// side of `buckets` squares covering the image (at least 8 px). 0 = no bucketing.
     pub fn bucket_size_for(&self, width: usize, height: usize) -> usize {
@@ -98,6 +131,7 @@ impl HarrisParams {
 
     /// Checks the values; the error names the offending field.
     pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)?;
         if !(self.k > 0.0 && self.k < 0.25) {
             return Err(Error::param(
                 "harris.k",

@@ -293,11 +293,13 @@ pub fn read_times(p: &Path, frames: usize) -> Result<Vec<f64>> {
                 .next()
                 .unwrap_or("")
                 .parse::<f64>()
-                .map_err(|_| Error::Parse {
+                .ok()
+                .filter(|t| t.is_finite())
+                .ok_or_else(|| Error::Parse {
                     path: p.display().to_string(),
                     line: i + 1,
                     field: "time".into(),
-                    reason: format!("`{}` is not a number", l.trim()),
+                    reason: format!("`{}` is not a finite number of seconds", l.trim()),
                 })
         })
         .collect::<Result<_>>()?;

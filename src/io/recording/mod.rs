@@ -268,6 +268,49 @@ fn detect(path: &Path, opts: &RecordingOptions) -> Result<Opened> {
     )))
 }
 
+/// The files a recording at `source` is read from, as far as a run could overwrite them: its
+/// images, the bag (or every file of a bag folder), and the calibration, time and ground-truth
+/// files of its layout (`calib.txt`, `times.txt`, `poses.txt`, KITTI raw's
+/// `../calib_cam_to_cam.txt` and `timestamps.txt`, an ASL folder's `data.csv` and
+/// `sensor.yaml` files). Each with what it is, for an error that names it.
+pub fn input_files(source: &Path, rec: &Recording) -> Vec<(&'static str, PathBuf)> {
+    let mut v: Vec<(&'static str, PathBuf)> = Vec::new();
+    if source.is_file() {
+        v.push(("the recording", source.to_path_buf()));
+    } else if source.join("metadata.yaml").is_file() {
+        if let Ok(rd) = std::fs::read_dir(source) {
+            v.extend(rd.flatten().map(|e| ("a file of the bag", e.path())));
+        }
+    }
+    for (what, rel) in [
+        ("the calibration", "calib.txt"),
+        ("the calibration", "../calib_cam_to_cam.txt"),
+        ("the frame times", "times.txt"),
+        ("the ground truth", "poses.txt"),
+        ("the frame times", "image_00/timestamps.txt"),
+        ("the frame times", "image_01/timestamps.txt"),
+    ] {
+        v.push((what, source.join(rel)));
+    }
+    for root in [source.join("mav0"), source.to_path_buf()] {
+        if let Ok(rd) = std::fs::read_dir(&root) {
+            for e in rd.flatten() {
+                v.push(("an ASL data.csv", e.path().join("data.csv")));
+                v.push(("an ASL sensor.yaml", e.path().join("sensor.yaml")));
+            }
+        }
+    }
+    for p in &rec.pairs {
+        for r in [&p.left, &p.right] {
+            if let ImageRef::File(f) = r {
+                v.push(("an image", f.clone()));
+            }
+        }
+    }
+    v.retain(|(_, p)| p.exists());
+    v
+}
+
 /// A reader of a recording's pairs in order (see [`Recording::read_pairs`]).
 pub struct PairReader {
     files: Vec<(PathBuf, PathBuf)>,
