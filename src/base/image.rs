@@ -581,7 +581,7 @@ pub fn rgb_to_gray(data: &[u8], width: usize, height: usize, channels: usize) ->
 /// Reads a PNG, PGM, JPEG or TIFF file as an 8-bit grey image (colour is converted to grey,
 /// 16-bit images are scaled to 8 bits).
 pub fn load_gray(path: &std::path::Path) -> Result<GrayImage> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::base::file::read_bounded(path, crate::base::file::MAX_IMAGE_BYTES)?;
     decode_gray(&bytes).map_err(|reason| Error::ImageDecode {
         path: path.to_path_buf(),
         reason,

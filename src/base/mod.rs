@@ -4,6 +4,7 @@
 #[macro_use]
 pub(crate) mod simd;
 pub mod error;
+pub mod file;
 pub mod image;
 pub(crate) mod par;
 pub mod range;

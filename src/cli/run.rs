@@ -60,7 +60,7 @@ struct PartialInfo {
 
 impl PartialInfo {
     fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::base::file::read_text(path)?;
         toml::from_str(&text).map_err(|e| {
             Error::InvalidInput(format!(
                 "{}: not a stereovo run's record ({}); it cannot be resumed",

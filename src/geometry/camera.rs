@@ -230,6 +230,9 @@ impl Camera {
     /// odometry camera; a larger declared size is almost always a wrong resolution field.
     pub const MAX_PIXELS: usize = 1 << 28;
 
+    /// The largest focal length a camera may have (px): a 1000 mm lens on 1 µm pixels.
+    pub const MAX_FOCAL_PX: f64 = 1e6;
+
     fn validate(&self) -> Result<()> {
         for (name, v) in [
             ("fx", self.fx),
@@ -245,6 +248,14 @@ impl Camera {
             return Err(Error::InvalidCalibration(format!(
                 "focal lengths must be > 0, got fx={} fy={}",
                 self.fx, self.fy
+            )));
+        }
+        if self.fx > Self::MAX_FOCAL_PX || self.fy > Self::MAX_FOCAL_PX {
+            return Err(Error::InvalidCalibration(format!(
+                "focal lengths of fx={} fy={} px are no camera's (at most {:e} px)",
+                self.fx,
+                self.fy,
+                Self::MAX_FOCAL_PX
             )));
         }
         if self.width.saturating_mul(self.height) > Self::MAX_PIXELS {

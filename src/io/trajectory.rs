@@ -103,7 +103,7 @@ pub fn save_trajectory(
 /// Reads a KITTI or TUM trajectory (format detected from the number of columns: 12 or 8).
 /// Returns the poses and, for TUM, the timestamps.
 pub fn load_trajectory(path: &Path) -> Result<(Vec<Pose>, Option<Vec<f64>>)> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::base::file::read_text(path)?;
     let name = path.display().to_string();
     let mut poses = Vec::new();
     let mut stamps = Vec::new();

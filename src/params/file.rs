@@ -103,7 +103,7 @@ impl Params {
 
     /// Parameters from a TOML file, such as the presets in `configs/`.
     pub fn from_file(path: &Path) -> Result<Params> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::base::file::read_text(path)?;
         Self::from_toml_named(&text, &path.display().to_string())
     }
 }

@@ -40,9 +40,16 @@ impl ImageArg<'_> {
 /// C-contiguous 2-D array (the usual `cv2.imread` result), else into an owned image.
 pub(super) fn image_arg<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<ImageArg<'py>> {
     let arr = obj.cast::<PyArrayDyn<u8>>().map_err(|_| {
+        let is_array = obj.cast::<numpy::PyUntypedArray>().is_ok();
         let ty = obj
             .getattr("dtype")
-            .map(|d| format!("a numpy array of dtype {d}"))
+            .map(|d| {
+                if is_array {
+                    format!("a numpy array of dtype {d}")
+                } else {
+                    format!("a numpy scalar of dtype {d}, not an image (a HxW array)")
+                }
+            })
             .unwrap_or_else(|_| {
                 obj.get_type()
                     .name()
@@ -177,9 +184,20 @@ pub(super) fn poses_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Pose
                 return Err(PyValueError::new_err(format!("{name}[{k}] must be 4x4")));
             }
             let mm = Matrix4::from_fn(|i, j| m[i][j]);
+            if mm.iter().any(|v| !v.is_finite()) {
+                return Err(PyValueError::new_err(format!(
+                    "{name}[{k}] has a non-finite entry (NaN or inf): a pose is a finite rigid 4x4 matrix"
+                )));
+            }
+            // A pose, not a calibration: the message says which.
             crate::geometry::pose::iso_from_matrix4(&mm, &format!("{name}[{k}]"))
                 .map(Pose)
-                .py()
+                .map_err(|e| match e {
+                    crate::Error::InvalidCalibration(why) => {
+                        PyValueError::new_err(format!("not a rigid pose: {why}"))
+                    }
+                    e => PyValueError::new_err(e.to_string()),
+                })
         })
         .collect()
 }

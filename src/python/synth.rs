@@ -101,14 +101,22 @@ pub(super) fn render_paper_scene(
     Ok(PySequence { inner: seq })
 }
 
-/// A rendered sequence of `frames` (at least 2) pairs from `render`, off the GIL.
+/// The most frames a rendered sequence holds.
+const MAX_RENDERED_FRAMES: usize = 5000;
+
+/// A rendered sequence of `frames` (2 to [`MAX_RENDERED_FRAMES`]) pairs from `render`, off the
+/// GIL.
 fn rendered(
     py: Python<'_>,
     frames: usize,
     render: fn(usize) -> crate::synth::SyntheticSequence,
 ) -> PyResult<PySequence> {
-    if frames < 2 {
-        return Err(PyValueError::new_err("frames must be >= 2"));
+    // The frames are held in memory (about 1-3 MB a pair): a bound keeps a typo from
+    // filling it.
+    if !(2..=MAX_RENDERED_FRAMES).contains(&frames) {
+        return Err(PyValueError::new_err(format!(
+            "frames must be in 2..={MAX_RENDERED_FRAMES}, got {frames}"
+        )));
     }
     Ok(PySequence {
         inner: py.detach(|| render(frames)),

@@ -87,7 +87,7 @@ pub fn parse_asl_camera(text: &str, name: &str) -> Result<AslCamera> {
 /// The stereo rig of two ASL `sensor.yaml` files: `cam0` is the left camera.
 pub fn load_asl_rig(cam0: &Path, cam1: &Path) -> Result<StereoRig> {
     let read = |p: &Path| -> Result<AslCamera> {
-        let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
+        let text = crate::base::file::read_text(p)?;
         parse_asl_camera(&text, &p.display().to_string())
     };
     let (l, r) = (read(cam0)?, read(cam1)?);

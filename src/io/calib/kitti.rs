@@ -73,12 +73,15 @@ pub fn parse_kitti(text: &str, name: &str, width: usize, height: usize) -> Resul
         ));
     }
     let fx = k0[(0, 0)];
-    if !(fx > 0.0) {
+    if !(fx > 0.0 && fx <= crate::geometry::camera::Camera::MAX_FOCAL_PX) {
         return Err(parse_err(
             name,
             l0,
             "P0",
-            format!("focal length must be > 0, got {fx}"),
+            format!(
+                "the focal length must be > 0 and at most {:e} px, got {fx}",
+                crate::geometry::camera::Camera::MAX_FOCAL_PX
+            ),
         ));
     }
     // P = K [I | t]: t_x = P[0,3] / fx (P0's may be non-zero for KITTI's colour cameras).

@@ -12,7 +12,7 @@ use crate::geometry::camera::StereoRig;
 /// (x_x = R_0x x_0 + T_0x), so T_right_left = T_01 · T_00⁻¹.
 pub(crate) fn parse_cam_to_cam_raw(path: &Path) -> Result<StereoRig> {
     use nalgebra::{Matrix3, Vector3};
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::base::file::read_text(path)?;
     let name = path.display().to_string();
     let field = |key: &str, n: usize| -> Result<Vec<f64>> {
         let prefix = format!("{key}:");
@@ -76,7 +76,7 @@ pub(crate) fn parse_cam_to_cam_raw(path: &Path) -> Result<StereoRig> {
 /// The rectified grey pair of a KITTI raw `calib_cam_to_cam.txt`: `P_rect_00`, `P_rect_01`
 /// (read as KITTI's P0 / P1, lines kept so errors name the file's line) and `S_rect_00`.
 pub(crate) fn parse_cam_to_cam(path: &Path) -> Result<StereoRig> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::base::file::read_text(path)?;
     let name = path.display().to_string();
     let mut size = None;
     let mut kept = Vec::new();

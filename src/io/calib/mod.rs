@@ -109,9 +109,19 @@ pub fn detect_format(path: &Path, text: &str) -> CalibFormat {
         "toml" => CalibFormat::RigToml,
         "yaml" | "yml" => yaml_flavour(text),
         _ => {
-            let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
+            // The first line that is not blank or a comment: a KITTI `Pn:` label (in any
+            // order) or a row of numbers.
+            let first = text
+                .lines()
+                .map(str::trim)
+                .find(|l| !l.is_empty() && !l.starts_with('#'))
+                .unwrap_or("");
             let numeric = first.split_whitespace().all(|t| t.parse::<f64>().is_ok());
-            if first.trim_start().starts_with("P0") || numeric {
+            let kitti_label = first.split_once(':').is_some_and(|(l, _)| {
+                let l = l.trim();
+                l.len() >= 2 && l.starts_with('P') && l[1..].chars().all(|c| c.is_ascii_digit())
+            });
+            if kitti_label || numeric {
                 CalibFormat::Kitti
             } else if text.contains("T_right_left") && text.contains('=') {
                 CalibFormat::RigToml
@@ -178,7 +188,7 @@ pub fn load_rig(
     format: Option<CalibFormat>,
     image_size: Option<(usize, usize)>,
 ) -> Result<StereoRig> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::base::file::read_text(path)?;
     let fmt = format.unwrap_or_else(|| detect_format(path, &text));
     let name = path.display().to_string();
     match fmt {

@@ -5,15 +5,15 @@ use std::path::Path;
 use nalgebra::Matrix3;
 
 use super::yaml::{distortion_from, Yaml};
-use crate::base::error::{Error, Result};
+use crate::base::error::Result;
 use crate::geometry::camera::{Camera, StereoRig};
 
 /// A stereo rig from the two ROS camera_info YAML files of a calibrated pair
 /// (`camera_calibration` output): K, D, the rectification rotations R and the right projection
 /// matrix, whose P\[0,3\] = -f' B gives the baseline.
 pub fn load_ros_pair(left: &Path, right: &Path) -> Result<StereoRig> {
-    let lt = std::fs::read_to_string(left).map_err(|e| Error::io(left, e))?;
-    let rt = std::fs::read_to_string(right).map_err(|e| Error::io(right, e))?;
+    let lt = crate::base::file::read_text(left)?;
+    let rt = crate::base::file::read_text(right)?;
     let (ln, rn) = (left.display().to_string(), right.display().to_string());
     let (ly, ry) = (Yaml::parse(&lt, &ln)?, Yaml::parse(&rt, &rn)?);
     type Info = (Camera, Matrix3<f64>, nalgebra::SMatrix<f64, 3, 4>);

@@ -98,9 +98,9 @@ pub fn load_euroc_groundtruth(csv: &Path) -> Result<(Vec<crate::geometry::pose::
                 csv.display()
             ))
         })?;
-    let text = std::fs::read_to_string(&sensor).map_err(|e| Error::io(&sensor, e))?;
+    let text = crate::base::file::read_text(&sensor)?;
     let t_bs = crate::io::calib::parse_asl_camera(&text, &sensor.display().to_string())?.t_body_cam;
-    let text = std::fs::read_to_string(csv).map_err(|e| Error::io(csv, e))?;
+    let text = crate::base::file::read_text(csv)?;
     let (mut poses, mut times) = (Vec::new(), Vec::new());
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -227,7 +227,7 @@ pub(super) fn timed_files(
 /// KITTI raw `timestamps.txt`: one `YYYY-MM-DD hh:mm:ss.fffffffff` (UTC) a line, as seconds
 /// since 1970.
 pub(super) fn read_datetimes(p: &Path, frames: usize) -> Result<Vec<f64>> {
-    let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
+    let text = crate::base::file::read_text(p)?;
     let mut v = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -283,7 +283,7 @@ pub(super) fn datetime_seconds(s: &str) -> Option<f64> {
 
 /// A times.txt: the first number of each non-empty line (s), at least `frames` of them.
 pub fn read_times(p: &Path, frames: usize) -> Result<Vec<f64>> {
-    let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
+    let text = crate::base::file::read_text(p)?;
     let v: Vec<f64> = text
         .lines()
         .enumerate()
@@ -343,7 +343,7 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
 /// `(timestamp ns, image path)` of one ASL camera, sorted by time.
 pub(super) fn read_csv(dir: &Path) -> Result<Vec<(i64, PathBuf)>> {
     let csv = dir.join("data.csv");
-    let text = std::fs::read_to_string(&csv).map_err(|e| Error::io(&csv, e))?;
+    let text = crate::base::file::read_text(&csv)?;
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();

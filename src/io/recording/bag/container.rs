@@ -109,7 +109,7 @@ struct Ros2Info {
 }
 
 fn ros2_folder(dir: &Path, meta: &Path) -> Result<(Container, &'static str)> {
-    let text = std::fs::read_to_string(meta).map_err(|e| Error::io(meta, e))?;
+    let text = crate::base::file::read_text(meta)?;
     let m: Ros2Metadata = serde_yaml_ng::from_str(&text)
         .map_err(|e| bag_err(meta, format!("not a rosbag2 metadata.yaml: {e}")))?;
     let info = m.rosbag2_bagfile_information;
