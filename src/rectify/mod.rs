@@ -276,7 +276,7 @@ impl Rectifier {
             r_rect_left,
             r_rect_right,
             maps: Some(LazyMaps {
-                cams: (rig.left.clone(), rig.right.clone()),
+                cams: (rig.left, rig.right),
                 maps: std::sync::OnceLock::new(),
             }),
         })
