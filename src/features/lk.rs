@@ -4,7 +4,7 @@
 //! parabola fit is biased towards integer positions ("pixel locking"); this removes it, which is
 //! what makes the depth, and so the motion, accurate.
 
-use crate::base::error::{Error, Result};
+use crate::base::error::Result;
 use crate::base::image::{sample_affine_patch, sample_patch, sample_scaled_patch, ImageView};
 use crate::base::range::{check_fields, field, FieldRange, Range};
 use documented::DocumentedFields;
@@ -45,13 +45,9 @@ impl LkParams {
         field("lk.max_shift", Range::above(0.0, 100.0), "px"),
     ];
 
-    /// Checks the patch radius; the error names the field.
+    /// Checks every field against its range; the error names the field.
     pub fn validate(&self) -> Result<()> {
-        check_fields(self, Self::RANGES)?;
-        if self.radius == 0 || self.radius > 20 {
-            return Err(Error::param("lk.radius", "must be in 1..=20"));
-        }
-        Ok(())
+        check_fields(self, Self::RANGES)
     }
 }
 

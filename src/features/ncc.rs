@@ -121,15 +121,9 @@ impl StereoParams {
         field("stereo.local_ranges", Range::Bool, ""),
     ];
 
-    /// Checks the values; the error names the offending field.
+    /// Checks every field against its range (and the fields against each other); the error names the field.
     pub fn validate(&self) -> Result<()> {
         check_fields(self, Self::RANGES)?;
-        if self.radius == 0 || self.radius > 20 {
-            return Err(Error::param(
-                "stereo.radius",
-                format!("must be in 1..=20, got {}", self.radius),
-            ));
-        }
         if let Some(d) = self.max_disparity {
             if d <= self.min_disparity {
                 return Err(Error::param(
@@ -137,12 +131,6 @@ impl StereoParams {
                     format!("must exceed min_disparity ({d} <= {})", self.min_disparity),
                 ));
             }
-        }
-        if !(self.min_score > -1.0 && self.min_score <= 1.0) {
-            return Err(Error::param(
-                "stereo.min_score",
-                format!("must be in (-1, 1], got {}", self.min_score),
-            ));
         }
         Ok(())
     }

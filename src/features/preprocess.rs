@@ -205,16 +205,9 @@ impl PreprocessParams {
         ),
     ];
 
-    /// Checks the denoising sigma; the error names the field.
+    /// Checks every field against its range; the error names the field.
     pub fn validate(&self) -> Result<()> {
-        check_fields(self, Self::RANGES)?;
-        if !(self.denoise_sigma >= 0.0 && self.denoise_sigma <= 10.0) {
-            return Err(Error::param(
-                "preprocess.denoise_sigma",
-                "must be in [0, 10]",
-            ));
-        }
-        Ok(())
+        check_fields(self, Self::RANGES)
     }
 }
 

@@ -9,7 +9,7 @@
 //! into the current right image, so all four observations belong to the same physical point.
 //! A circular check (reference right → current right) rejects matches that do not close.
 
-use crate::base::error::{Error, Result};
+use crate::base::error::Result;
 use crate::base::image::ImageView;
 use crate::base::par::Workers;
 use crate::base::range::{check_fields, field, FieldRange, Range};
@@ -107,43 +107,9 @@ impl TemporalParams {
         field("temporal.new_per_bucket", Range::int(1, 10_000), ""),
     ];
 
-    /// Checks the values; the error names the offending field.
+    /// Checks every field against its range (and the fields against each other); the error names the field.
     pub fn validate(&self) -> Result<()> {
-        check_fields(self, Self::RANGES)?;
-        if self.radius == 0 || self.radius > 20 {
-            return Err(Error::param(
-                "temporal.radius",
-                format!("must be in 1..=20, got {}", self.radius),
-            ));
-        }
-        if self.search_radius == Some(0) {
-            return Err(Error::param("temporal.search_radius", "must be > 0"));
-        }
-        if self.search_radius_predicted == Some(0) {
-            return Err(Error::param(
-                "temporal.search_radius_predicted",
-                "must be > 0",
-            ));
-        }
-        if self.new_per_bucket == 0 {
-            return Err(Error::param(
-                "temporal.new_per_bucket",
-                "must be > 0 (new features could never replace lost tracks)",
-            ));
-        }
-        if !(self.track_max_shift > 0.0 && self.track_max_shift <= 50.0) {
-            return Err(Error::param(
-                "temporal.track_max_shift",
-                format!("must be in (0, 50], got {}", self.track_max_shift),
-            ));
-        }
-        if !(self.min_score > -1.0 && self.min_score <= 1.0) {
-            return Err(Error::param(
-                "temporal.min_score",
-                format!("must be in (-1, 1], got {}", self.min_score),
-            ));
-        }
-        Ok(())
+        check_fields(self, Self::RANGES)
     }
 }
 

@@ -151,44 +151,9 @@ impl MotionParams {
         ),
     ];
 
-    /// Checks the values; the error names the offending field.
+    /// Checks every field against its range (and the fields against each other); the error names the field.
     pub fn validate(&self) -> Result<()> {
-        check_fields(self, Self::RANGES)?;
-        if self.ransac_iterations == 0 {
-            return Err(Error::param("motion.ransac_iterations", "must be > 0"));
-        }
-        if !(self.inlier_threshold > 0.0 && self.inlier_threshold.is_finite()) {
-            return Err(Error::param(
-                "motion.inlier_threshold",
-                format!("must be > 0, got {}", self.inlier_threshold),
-            ));
-        }
-        if self.min_inliers < 3 {
-            return Err(Error::param(
-                "motion.min_inliers",
-                format!("must be >= 3, got {}", self.min_inliers),
-            ));
-        }
-        if !(self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0) {
-            return Err(Error::param(
-                "motion.ransac_confidence",
-                "must be in (0, 1)",
-            ));
-        }
-        if !(self.huber > 0.0) {
-            return Err(Error::param("motion.huber", "must be > 0"));
-        }
-        for (name, v) in [
-            ("motion.principal_point_sigma", self.principal_point_sigma),
-            ("motion.baseline_sigma", self.baseline_sigma),
-            ("motion.rotation_sigma", self.rotation_sigma),
-            ("motion.rotation_drift_sigma", self.rotation_drift_sigma),
-        ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err(Error::param(name, format!("must be >= 0, got {v}")));
-            }
-        }
-        Ok(())
+        check_fields(self, Self::RANGES)
     }
 }
 

@@ -57,28 +57,9 @@ impl SceneParams {
         ),
     ];
 
-    /// Checks the limits; the error names the field.
+    /// Checks every field against its range; the error names the field.
     pub fn validate(&self) -> Result<()> {
-        check_fields(self, Self::RANGES)?;
-        let sc = self;
-        if !(sc.min_depth_baselines > 0.0 && sc.min_depth_baselines.is_finite()) {
-            return Err(Error::param(
-                "scene.min_depth_baselines",
-                format!("must be finite and > 0, got {}", sc.min_depth_baselines),
-            ));
-        }
-        for (name, v) in [
-            ("scene.max_flow", sc.max_flow),
-            ("scene.predicted_flow", sc.predicted_flow),
-        ] {
-            if !(v > 0.0 && v <= 1.0) {
-                return Err(Error::param(
-                    name,
-                    format!("must be in (0, 1] (a fraction of the image width), got {v}"),
-                ));
-            }
-        }
-        Ok(())
+        check_fields(self, Self::RANGES)
     }
 }
 
@@ -142,37 +123,9 @@ impl CheckParams {
         field("check.history", Range::int(2, 1000), "frames"),
     ];
 
-    /// Checks the fractions, gates and history; the error names the field.
+    /// Checks every field against its range; the error names the field.
     pub fn validate(&self) -> Result<()> {
-        check_fields(self, Self::RANGES)?;
-        let c = self;
-        for (name, v) in [
-            ("check.min_inlier_fraction", c.min_inlier_fraction),
-            ("check.min_ratio_fraction", c.min_ratio_fraction),
-        ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(Error::param(name, format!("must be in [0, 1], got {v}")));
-            }
-        }
-        for (name, v) in [
-            ("check.prediction_gate", c.prediction_gate),
-            ("check.min_step_change", c.min_step_change),
-            ("check.min_rotation_change_deg", c.min_rotation_change_deg),
-        ] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(Error::param(
-                    name,
-                    format!("must be finite and > 0, got {v}"),
-                ));
-            }
-        }
-        if c.history < 2 {
-            return Err(Error::param(
-                "check.history",
-                format!("must be >= 2, got {}", c.history),
-            ));
-        }
-        Ok(())
+        check_fields(self, Self::RANGES)
     }
 }
 
@@ -209,16 +162,9 @@ impl KeyframeParams {
         "px; 0 makes every frame a keyframe",
     )];
 
-    /// Checks the flow threshold; the error names the field.
+    /// Checks every field against its range; the error names the field.
     pub fn validate(&self) -> Result<()> {
-        check_fields(self, Self::RANGES)?;
-        if !(self.min_flow_px >= 0.0 && self.min_flow_px.is_finite()) {
-            return Err(Error::param(
-                "keyframe.min_flow_px",
-                "must be finite and >= 0",
-            ));
-        }
-        Ok(())
+        check_fields(self, Self::RANGES)
     }
 }
 
@@ -314,39 +260,9 @@ impl WindowParams {
         field("window.affine", Range::Bool, ""),
     ];
 
-    /// Checks the thresholds; the error names the field.
+    /// Checks every field against its range; the error names the field.
     pub fn validate(&self) -> Result<()> {
-        check_fields(self, Self::RANGES)?;
-        let positive = |v: f64, name: &'static str| {
-            if v > 0.0 && v.is_finite() {
-                Ok(())
-            } else {
-                Err(Error::param(name, "must be finite and > 0"))
-            }
-        };
-        positive(self.parallax, "window.parallax")?;
-        positive(self.huber, "window.huber")?;
-        positive(self.gate_px, "window.gate_px")?;
-        if !(self.gate_spread >= 0.0 && self.gate_spread.is_finite()) {
-            return Err(Error::param(
-                "window.gate_spread",
-                "must be finite and >= 0 (0: the fixed gate_px alone)",
-            ));
-        }
-        positive(self.edge_weight, "window.edge_weight")?;
-        if !(0.0..1.0).contains(&self.min_tracked_fraction) {
-            return Err(Error::param(
-                "window.min_tracked_fraction",
-                "must be in [0, 1)",
-            ));
-        }
-        if self.max_frames == 0 {
-            return Err(Error::param("window.max_frames", "must be at least 1"));
-        }
-        if self.landmarks == 0 {
-            return Err(Error::param("window.landmarks", "must be at least 1"));
-        }
-        Ok(())
+        check_fields(self, Self::RANGES)
     }
 }
 

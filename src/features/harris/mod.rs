@@ -129,36 +129,9 @@ impl HarrisParams {
         }
     }
 
-    /// Checks the values; the error names the offending field.
+    /// Checks every field against its range (and the fields against each other); the error names the field.
     pub fn validate(&self) -> Result<()> {
         check_fields(self, Self::RANGES)?;
-        if !(self.k > 0.0 && self.k < 0.25) {
-            return Err(Error::param(
-                "harris.k",
-                format!("must be in (0, 0.25), got {}", self.k),
-            ));
-        }
-        if !(self.sigma > 0.0 && self.sigma <= 10.0) {
-            return Err(Error::param(
-                "harris.sigma",
-                format!("must be in (0, 10], got {}", self.sigma),
-            ));
-        }
-        if !(self.truncate > 0.0 && self.truncate <= 3.0) {
-            return Err(Error::param(
-                "harris.truncate",
-                format!("must be in (0, 3], got {}", self.truncate),
-            ));
-        }
-        if !(self.quality >= 0.0 && self.quality < 1.0) {
-            return Err(Error::param(
-                "harris.quality",
-                format!("must be in [0, 1), got {}", self.quality),
-            ));
-        }
-        if self.max_corners == 0 {
-            return Err(Error::param("harris.max_corners", "must be > 0"));
-        }
         if self.bucket_size.is_none() && self.buckets == 0 {
             return Err(Error::param(
                 "harris.buckets",
