@@ -59,6 +59,21 @@ def sentinels(d: Path) -> None:
     (d / "keep-dir" / "inner.txt").write_text("inside a user's folder\n")
 
 
+def slow_batch(seq, tmp_path: Path, names, started: str):
+    """A batch of slow recordings on one worker, started in the background and waited for
+    until `started` (a glob in its --out) appears: (sources, params file, out, process)."""
+    srcs = [kitti(seq, tmp_path / n) for n in names]
+    slow = tmp_path / "slow.toml"
+    slow.write_text(SLOW)
+    out = tmp_path / "out"
+    p = subprocess.Popen([*BATCH, *map(str, srcs), "--out", str(out), "--workers", "1", "--params", str(slow)],
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list(out.glob(started)) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return srcs, slow, out, p
+
+
 def batch_cli(*args, cwd=None):
     return subprocess.run([*BATCH, *map(str, args)], capture_output=True, text=True, cwd=cwd)
 
@@ -118,15 +133,7 @@ def test_csv_names_are_checked_and_deduplication_never_takes_a_name(seq, tmp_pat
 
 
 def test_a_second_batch_on_the_same_out_is_refused_while_the_first_runs(seq, tmp_path):
-    srcs = [kitti(seq, tmp_path / n) for n in ("s1", "s2")]
-    slow = tmp_path / "slow.toml"
-    slow.write_text(SLOW)
-    out = tmp_path / "out"
-    first = subprocess.Popen([*BATCH, *map(str, srcs), "--out", str(out), "--workers", "1", "--params", str(slow)],
-                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not list(out.glob(".*.tmp-*")) and time.monotonic() < deadline:
-        time.sleep(0.01)
+    srcs, slow, out, first = slow_batch(seq, tmp_path, ("s1", "s2"), ".*.tmp-*")
     second = batch_cli(*srcs, "--out", out)
     assert second.returncode == 2 and "another stereovo batch" in second.stderr, second.stderr
     _, err = first.communicate(timeout=600)
@@ -175,15 +182,7 @@ def test_replacing_an_earlier_result_removes_that_result_alone_and_a_corrupt_rec
 
 
 def test_ctrl_c_stops_a_batch_marks_its_runs_not_done_and_exits_130(seq, tmp_path):
-    srcs = [kitti(seq, tmp_path / n) for n in ("s1", "s2", "s3")]
-    slow = tmp_path / "slow.toml"
-    slow.write_text(SLOW)
-    out = tmp_path / "out"
-    p = subprocess.Popen([*BATCH, *map(str, srcs), "--out", str(out), "--workers", "1", "--params", str(slow)],
-                         stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not list(out.glob(".*.tmp-*/trajectory.txt.partial")) and time.monotonic() < deadline:
-        time.sleep(0.01)
+    srcs, slow, out, p = slow_batch(seq, tmp_path, ("s1", "s2", "s3"), ".*.tmp-*/trajectory.txt.partial")
     p.send_signal(signal.SIGINT)  # the batch alone: it must pass it on to its recordings
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
