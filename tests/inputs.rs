@@ -80,23 +80,6 @@ fn a_calibration_whose_rows_disagree_is_reported() {
 }
 
 #[test]
-fn rows_several_pixels_off_are_measured_and_named() {
-    let (rig, seq) = common::synthetic_drive(2, 0.0, Vector3::new(0.0, 0.0, 2.0), 1);
-    // Pitched 0.4°: the right rows move by f·tan(0.4°) = 4.19 px, beyond the row search's
-    // reach (measured with the row search alone: 30 of 255 corners matched, median -0.26 px,
-    // no warning). With the band: 200 of 255 matched, +4.26 px, and the warning says so.
-    let pitched = iso_from_rt(&rot_x(0.4f64.to_radians()), &Vector3::zeros()) * rig.t_right_left;
-    let wrong = StereoRig::from_isometry(rig.left, rig.right, pitched).unwrap();
-    let mut vo = StereoOdometry::new(&wrong, &Params::default()).unwrap();
-    vo.process(&seq.left[0].view().unwrap(), &seq.right[0].view().unwrap())
-        .unwrap();
-    let h = vo.calibration_health().unwrap();
-    eprintln!("pitched 0.4°: {h:?}");
-    assert!((h.row_offset_px.abs() - 4.19).abs() < 0.3, "{h:?}");
-    assert!(h.warning.as_deref().unwrap_or("").contains("rows"), "{h:?}");
-}
-
-#[test]
 fn principal_point_tells_images_of_another_size() {
     // KITTI's calibration (1226x370) used with images of half the size.
     let k = Matrix3::new(707.09, 0.0, 601.89, 0.0, 707.09, 183.11, 0.0, 0.0, 1.0);

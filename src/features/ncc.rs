@@ -336,34 +336,18 @@ impl StereoMatcher {
     /// sized) instead of the one given to `set_images`.
     pub fn signed_disparity_on(
         &self,
-        pair: [&GrayImage; 2],
+        [left, right]: [&GrayImage; 2],
         scratch: &mut MatchScratch,
         x: usize,
         y: usize,
         max_shift: usize,
     ) -> Option<f32> {
-        self.signed_disparity_across(pair, scratch, x, y, 0, max_shift)
-            .map(|(d, _)| d)
-    }
-
-    /// As [`StereoMatcher::signed_disparity_on`], the left pixel (x, y) searched along row
-    /// `y + dy` of the right image (rows that disagree by `dy`); the disparity and its ZNCC.
-    pub fn signed_disparity_across(
-        &self,
-        [left, right]: [&GrayImage; 2],
-        scratch: &mut MatchScratch,
-        x: usize,
-        y: usize,
-        dy: isize,
-        max_shift: usize,
-    ) -> Option<(f32, f32)> {
         let r = self.params.radius;
         let (w, h) = (left.width(), left.height());
         if right.width() != w || right.height() != h {
             return None;
         }
-        let yr = y.checked_add_signed(dy)?;
-        if w == 0 || x < r || y.min(yr) < r || x + r >= w || y.max(yr) + r >= h {
+        if w == 0 || x < r || y < r || x + r >= w || y + r >= h {
             return None;
         }
         let lo = x.saturating_sub(max_shift).max(r);
@@ -371,16 +355,17 @@ impl StereoMatcher {
         if hi < lo + 2 {
             return None;
         }
-        // Row y of the left slice and row y of the right slice are rows y and y + dy of the
-        // images: the image whose row comes later starts |dy| rows in.
-        let k = dy.unsigned_abs() * w;
-        let (a, b, row) = if dy >= 0 {
-            (left.as_slice(), right.as_slice().get(k..)?, y)
-        } else {
-            (left.as_slice().get(k..)?, right.as_slice(), yr)
-        };
-        let (xr, score, sub) = search_row(scratch, (a, b, w), x, row, lo, hi, &self.params).ok()?;
-        Some((x as f32 - (xr as f32 + sub), score))
+        let (xr, _, sub) = search_row(
+            scratch,
+            (left.as_slice(), right.as_slice(), w),
+            x,
+            y,
+            lo,
+            hi,
+            &self.params,
+        )
+        .ok()?;
+        Some(x as f32 - (xr as f32 + sub))
     }
 }
 

@@ -40,18 +40,11 @@ impl HealthCheck {
     /// disparities of either sign, then refined in 2-D by Lucas-Kanade, which gives how far
     /// their rows disagree after rectification. Most disparities negative: the images are
     /// swapped, an error that says so.
-    ///
-    /// With `band`, when fewer than 30 % of the corners match on their own row, each is also
-    /// searched on the rows around it (± the rows a 0.5° error about the baseline moves,
-    /// 4-24 px), so that rows off by several pixels are measured and named instead of
-    /// leaving too few matches to show them. The exchanged order of the swap check is
-    /// measured without it: the band would match there too.
     pub(super) fn measure(
         &mut self,
         matcher: &StereoMatcher,
         corners: &[Corner],
         frame: &FrameData,
-        band: bool,
     ) -> Result<CalibrationHealth> {
         let (lv, rv) = (frame.left.view()?, frame.right.view()?);
         let max_shift = self.max_shift;
@@ -97,12 +90,6 @@ impl HealthCheck {
             )));
         }
         let g = self.g;
-        if band && rows.len() * 10 < sampled * 3 {
-            let across = self.band_rows(matcher, corners, step, frame)?;
-            if across.len() > rows.len() {
-                rows = across;
-            }
-        }
         // Median offset of the matches in a part of the image (None with fewer than 5).
         let part = |keep: &dyn Fn(&(f32, f32, f64)) -> bool| {
             let v: Vec<f64> = rows.iter().filter(|r| keep(r)).map(|r| r.2).collect();
@@ -134,55 +121,6 @@ impl HealthCheck {
         };
         h.warning = h.assess();
         Ok(h)
-    }
-}
-
-impl HealthCheck {
-    /// (x, y, row offset) of every `step`-th corner matched on the rows around its own: the
-    /// best-scoring row of the band, refined in 2-D by Lucas-Kanade.
-    fn band_rows(
-        &mut self,
-        matcher: &StereoMatcher,
-        corners: &[Corner],
-        step: usize,
-        frame: &FrameData,
-    ) -> Result<Vec<(f32, f32, f64)>> {
-        let (lv, rv) = (frame.left.view()?, frame.right.view()?);
-        let half = (self.g.fy * 0.5f64.to_radians().tan())
-            .ceil()
-            .clamp(4.0, 24.0) as isize;
-        let mut scratch = MatchScratch::default();
-        let mut out = Vec::new();
-        for c in corners.iter().step_by(step) {
-            let (x, y) = (c.ix as usize, c.iy as usize);
-            let mut best: Option<(f32, f32, isize)> = None;
-            for dy in -half..=half {
-                let Some((d, score)) = matcher.signed_disparity_across(
-                    [&frame.left, &frame.right],
-                    &mut scratch,
-                    x,
-                    y,
-                    dy,
-                    self.max_shift,
-                ) else {
-                    continue;
-                };
-                if d >= 0.5 && score >= self.min_score && best.is_none_or(|b| score > b.1) {
-                    best = Some((d, score, dy));
-                }
-            }
-            let Some((d, _, dy)) = best else { continue };
-            let (xf, yf) = (x as f32, y as f32);
-            if let Some(r) = self
-                .lk
-                .refine(&lv, xf, yf, &rv, xf - d, yf + dy as f32, false)
-            {
-                if r.zncc >= self.min_score {
-                    out.push((xf, yf, (r.y - yf) as f64));
-                }
-            }
-        }
-        Ok(out)
     }
 }
 

@@ -345,18 +345,15 @@ impl Frontend {
         right: &ImageView<'_>,
         frame: &FrameData,
     ) -> Result<CalibrationHealth> {
-        let given =
-            self.health
-                .measure(self.stereo.matcher(), self.detect.corners(), frame, true)?;
+        let given = self
+            .health
+            .measure(self.stereo.matcher(), self.detect.corners(), frame)?;
         let mut exchanged = FrameData::default();
         self.process(right, left, &mut exchanged)?;
         // An error here says the exchanged order looks swapped: the given one is right.
-        let again = self.health.measure(
-            self.stereo.matcher(),
-            self.detect.corners(),
-            &exchanged,
-            false,
-        );
+        let again = self
+            .health
+            .measure(self.stereo.matcher(), self.detect.corners(), &exchanged);
         if let Ok(h) = again {
             // Matched fractions, as the two orders sample different corners. Correct input
             // scores the other way round: as given 0.59, exchanged 0.27 on the demo's rig.
