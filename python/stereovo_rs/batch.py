@@ -65,6 +65,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import tomllib
@@ -728,8 +729,8 @@ def run(
     resolved_params(params, {}, threads_per_run)
     outp.mkdir(parents=True, exist_ok=True)
     with _Lock(outp):
-        if not (outp / MARKER).exists():
-            (outp / MARKER).write_text(json.dumps({"stereovo": _version(), "created": time.time()}) + "\n")
+        if not os.path.lexists(outp / MARKER):
+            _write_atomic(outp / MARKER, json.dumps({"stereovo": _version(), "created": time.time()}) + "\n")
         _remove_stale(outp)
         payload = [
             dict(asdict(j), out=str(outp.resolve()), params=None if params is None else str(Path(params).resolve()),
@@ -882,16 +883,29 @@ def _remove_stale(out: Path) -> None:
 # --- outputs ---------------------------------------------------------------------------------
 
 
+def _write_atomic(path: Path, text: str) -> Path:
+    """`text` into `path` through a fresh temporary file beside it (created exclusively, so a
+    symbolic link planted in OUT is never written through), renamed over `path`."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
 def write_summary(out: Path, rows: Iterable[Mapping[str, Any]]) -> Path:
     """`summary.csv`, one row per recording, written to a temporary name and renamed."""
-    tmp = out / ".summary.csv.tmp"
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow(r)
-    os.replace(tmp, out / "summary.csv")
-    return out / "summary.csv"
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    return _write_atomic(out / "summary.csv", buf.getvalue())
 
 
 def read_summary(path: _PathLike) -> List[Dict[str, str]]:
@@ -965,10 +979,7 @@ const v=(!isNaN(na)&&!isNaN(nz))?na-nz:a.localeCompare(z);return d?-v:v}});r.for
 </head><body><h1>stereovo batch</h1><p>{len(rows)} recordings, {sum(r['status'] == 'failed' for r in rows)} failed.</p>
 <table id="t"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{figs}</body></html>
 """
-    tmp = out / ".report.html.tmp"
-    tmp.write_text(page)
-    os.replace(tmp, out / "report.html")
-    return out / "report.html"
+    return _write_atomic(out / "report.html", page)
 
 
 def compare(a: _PathLike, b: _PathLike) -> List[Dict[str, Any]]:

@@ -257,3 +257,16 @@ def test_ctrl_c_on_the_wheels_run_keeps_the_partial_and_resume_finishes(seq, tmp
     q = subprocess.run([*RUN, str(k), "--out", str(out), "--params", str(slow), "--resume"], capture_output=True, text=True)
     assert q.returncode == 0, q.stderr
     assert len(out.read_text().splitlines()) == 4
+
+
+def test_no_batch_file_is_written_through_a_link_planted_in_out(seq, tmp_path):
+    k = kitti(seq, tmp_path / "K")
+    out = tmp_path / "shared"
+    assert batch.run([str(k)], out)[0]["status"] == "ok"
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep\n")
+    for name in (".summary.csv.tmp", ".report.html.tmp", ".stereovo-batch.tmp"):
+        (out / name).symlink_to(victim)
+    batch.run([str(k)], out, force=True)
+    assert victim.read_text() == "keep\n"
+    assert batch.read_summary(out)[0]["status"] == "ok"
