@@ -764,9 +764,9 @@ def run(
                 rows = _ray_engine(ray, workers, threads_per_run, retries)(payload, done)
             except KeyboardInterrupt:
                 interrupted = True
-                rows = [_interrupted_row(j) for j in payload]
-                prev = {r["name"]: r for r in read_summary(outp)} if (outp / "summary.csv").is_file() else {}
-                rows = [prev.get(r["name"], r) if _is_result(outp / r["name"]) else r for r in rows]
+                # A recording that finished has its row in its result's run.json.
+                rows = [((_read_run_json(outp / j["name"] / "run.json") or {}).get("row") or _interrupted_row(j))
+                        for j in payload]
         write_summary(outp, rows)
         write_report(outp, rows)
     log.info("%d recordings in %.1f s: %d failed", len(rows), time.monotonic() - t0, sum(r["status"] == "failed" for r in rows))

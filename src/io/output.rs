@@ -112,7 +112,7 @@ pub fn check_outputs(outputs: &[Output<'_>], inputs: &[Input]) -> Result<()> {
     for (i, (a, ka)) in outputs.iter().zip(&keys).enumerate() {
         for (b, kb) in outputs.iter().zip(&keys).skip(i + 1) {
             if let (Some(x), Some(y)) = (ka, kb) {
-                if x.same(y) || x.resolved == y.resolved {
+                if x.same(y) {
                     return Err(Error::InvalidInput(format!(
                         "{} and {} name the same file ({}): give each its own",
                         a.flag,
@@ -129,7 +129,7 @@ pub fn check_outputs(outputs: &[Output<'_>], inputs: &[Input]) -> Result<()> {
         };
         for (o, ko) in outputs.iter().zip(&keys) {
             if let Some(ko) = ko {
-                if ko.same(&ki) || ko.resolved == ki.resolved {
+                if ko.same(&ki) {
                     return Err(Error::InvalidInput(format!(
                         "{} {} is {} of this run ({}): it would be overwritten; write the \
                          output elsewhere",
