@@ -293,6 +293,22 @@ fn params_file_and_flags_over_it() {
         stereovo::Params::from_file(&defaults).unwrap(),
         stereovo::Params::default()
     );
+    // `params --out` never writes through a symbolic link.
+    #[cfg(unix)]
+    {
+        let victim = dir.join("victim.txt");
+        std::fs::write(&victim, "keep").unwrap();
+        let link = dir.join("link.toml");
+        std::os::unix::fs::symlink(&victim, &link).unwrap();
+        let code = main_with_args(args(&[
+            "stereovo",
+            "params",
+            "--out",
+            link.to_str().unwrap(),
+        ]));
+        assert_eq!(code, 1);
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "keep");
+    }
     let (a, b) = (dir.join("a.txt"), dir.join("b.txt"));
     let log = dir.join("a.jsonl");
     assert_eq!(run(&dir, &a, &["--log", log.to_str().unwrap()]), 0);

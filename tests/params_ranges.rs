@@ -171,6 +171,19 @@ fn table() -> String {
             r.note
         ));
     }
+    s.push_str(&format!(
+        "\n## Image size\n\n\
+         A camera may declare, and an image may decode to, at most {} pixels (16384 x 16384): \
+         a larger declared size is almost always a wrong resolution field, refused before any \
+         buffer is allocated. A larger sensor sets the bound with the environment variable \
+         `{}` (a whole number of pixels, 64 to {}). Image files are read up to {} MiB (4 bytes a \
+         pixel of a raised bound), other input files up to {} MiB.\n",
+        stereovo::base::limits::DEFAULT_MAX_PIXELS,
+        stereovo::base::limits::MAX_PIXELS_VAR,
+        stereovo::base::limits::MAX_PIXELS_CEILING,
+        stereovo::base::file::MAX_IMAGE_BYTES >> 20,
+        stereovo::base::file::MAX_TEXT_BYTES >> 20,
+    ));
     s
 }
 

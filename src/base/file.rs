@@ -7,7 +7,8 @@ use std::path::Path;
 
 use crate::base::error::{Error, Result};
 
-/// The largest image file read (1 GiB).
+/// The largest image file read (1 GiB; 4 bytes a pixel when `STEREOVO_MAX_PIXELS` raises the
+/// size bound above its default).
 pub const MAX_IMAGE_BYTES: u64 = 1 << 30;
 /// The largest text file read: calibrations, times, trajectories, ground truth (256 MiB).
 pub const MAX_TEXT_BYTES: u64 = 1 << 28;

@@ -581,7 +581,10 @@ pub fn rgb_to_gray(data: &[u8], width: usize, height: usize, channels: usize) ->
 /// Reads a PNG, PGM, JPEG or TIFF file as an 8-bit grey image (colour is converted to grey,
 /// 16-bit images are scaled to 8 bits).
 pub fn load_gray(path: &std::path::Path) -> Result<GrayImage> {
-    let bytes = crate::base::file::read_bounded(path, crate::base::file::MAX_IMAGE_BYTES)?;
+    // 4 bytes a pixel of the size bound: 1 GiB by default, more when the bound is raised.
+    let max_pixels = crate::base::limits::max_pixels()? as u64;
+    let max_bytes = crate::base::file::MAX_IMAGE_BYTES.max(max_pixels.saturating_mul(4));
+    let bytes = crate::base::file::read_bounded(path, max_bytes)?;
     decode_gray(&bytes).map_err(|reason| Error::ImageDecode {
         path: path.to_path_buf(),
         reason,
@@ -590,8 +593,17 @@ pub fn load_gray(path: &std::path::Path) -> Result<GrayImage> {
 
 /// An encoded image (PNG, PNM, JPEG, TIFF; the format from its first bytes) as 8-bit grey,
 /// converted as [`load_gray`] does.
+/// The decoder may allocate 2 bytes a pixel of the size bound (512 MiB by default), so a
+/// compressed bomb fails inside the decoder, and a raised bound raises it alike.
 pub fn decode_gray(bytes: &[u8]) -> std::result::Result<GrayImage, String> {
-    let img = image::load_from_memory(bytes).map_err(|e| e.to_string())?;
+    let max_pixels = crate::base::limits::max_pixels().map_err(|e| e.to_string())?;
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| e.to_string())?;
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some((max_pixels as u64).saturating_mul(2));
+    reader.limits(limits);
+    let img = reader.decode().map_err(|e| e.to_string())?;
     let g = img.into_luma8();
     let (w, h) = (g.width() as usize, g.height() as usize);
     GrayImage::from_vec(g.into_raw(), w, h).map_err(|e| e.to_string())

@@ -473,7 +473,12 @@ fn params(a: ParamsArgs) -> Result<()> {
     let text = p.to_toml();
     match a.out {
         Some(path) => {
-            std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;
+            // Never through a link, never into a folder, device or pipe.
+            use std::io::Write as _;
+            let mut f = crate::io::output::open_output(&path, false)?;
+            f.write_all(text.as_bytes())
+                .and_then(|_| f.flush())
+                .map_err(|e| Error::io(&path, e))?;
             eprintln!("wrote {}", path.display());
         }
         None => {

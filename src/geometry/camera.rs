@@ -226,9 +226,11 @@ impl Camera {
         Ok(self)
     }
 
-    /// The largest image a camera may declare: 2^28 pixels (16384 x 16384), far beyond any
-    /// odometry camera; a larger declared size is almost always a wrong resolution field.
-    pub const MAX_PIXELS: usize = 1 << 28;
+    /// The largest image a camera may declare by default: 2^28 pixels (16384 x 16384), far
+    /// beyond any odometry camera; a larger declared size is almost always a wrong resolution
+    /// field. The environment variable `STEREOVO_MAX_PIXELS` sets another bound
+    /// ([`crate::base::limits::max_pixels`]).
+    pub const MAX_PIXELS: usize = crate::base::limits::DEFAULT_MAX_PIXELS;
 
     /// The largest focal length a camera may have (px): a 1000 mm lens on 1 µm pixels.
     pub const MAX_FOCAL_PX: f64 = 1e6;
@@ -258,13 +260,15 @@ impl Camera {
                 Self::MAX_FOCAL_PX
             )));
         }
-        if self.width.saturating_mul(self.height) > Self::MAX_PIXELS {
+        let max_pixels = crate::base::limits::max_pixels()?;
+        if self.width.saturating_mul(self.height) > max_pixels {
             return Err(Error::InvalidCalibration(format!(
                 "image size {}x{} is larger than stereovo reads ({} megapixels at most): is the \
-                 declared resolution right?",
+                 declared resolution right? (a larger sensor: set {}=<pixels>)",
                 self.width,
                 self.height,
-                Self::MAX_PIXELS / 1_000_000
+                max_pixels / 1_000_000,
+                crate::base::limits::MAX_PIXELS_VAR
             )));
         }
         if self.width < 8 || self.height < 8 {

@@ -151,7 +151,9 @@ fn options() -> OpenOptions {
     #[cfg(unix)]
     {
         use std::os::unix::fs::OpenOptionsExt;
-        o.custom_flags(libc::O_NOFOLLOW);
+        // O_NONBLOCK: opening a FIFO with no reader fails (ENXIO) instead of blocking;
+        // it changes nothing for regular files.
+        o.custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK);
     }
     o
 }
@@ -190,6 +192,13 @@ pub fn create_new(path: &Path) -> Result<BufWriter<File>> {
 /// Opens `path` for writing without following a symbolic link: appended to (`append`, the
 /// file must exist and be a regular file) or created / truncated.
 pub fn open_output(path: &Path, append: bool) -> Result<BufWriter<File>> {
+    // A folder, a device or a pipe already there is refused before it is opened (a device
+    // would be truncated, a pipe would wait for a reader).
+    if let Ok(m) = std::fs::symlink_metadata(path) {
+        if !m.is_file() && !m.file_type().is_symlink() {
+            return Err(not_regular(path));
+        }
+    }
     let mut o = options();
     if append {
         o.append(true);
@@ -199,12 +208,16 @@ pub fn open_output(path: &Path, append: bool) -> Result<BufWriter<File>> {
     let f = o.open(path).map_err(|e| open_error(path, e))?;
     let regular = f.metadata().map(|m| m.is_file()).unwrap_or(false);
     if !regular {
-        return Err(Error::InvalidInput(format!(
-            "{} is not a regular file: outputs are written to files",
-            path.display()
-        )));
+        return Err(not_regular(path));
     }
     Ok(BufWriter::new(f))
+}
+
+fn not_regular(path: &Path) -> Error {
+    Error::InvalidInput(format!(
+        "{} is not a regular file: outputs are written to files",
+        path.display()
+    ))
 }
 
 #[cfg(test)]
@@ -306,5 +319,21 @@ mod tests {
             assert!(e.contains("symbolic link"), "{e}");
         }
         assert_eq!(std::fs::read_to_string(&victim).unwrap(), "keep");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_pipe_or_a_folder_is_refused_without_waiting() {
+        let d = dir("fifo");
+        let fifo = d.join("out.txt");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: a valid NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        for append in [false, true] {
+            let e = open_output(&fifo, append).unwrap_err().to_string();
+            assert!(e.contains("not a regular file"), "{e}");
+        }
+        let e = open_output(&d, false).unwrap_err().to_string();
+        assert!(e.contains("not a regular file"), "{e}");
     }
 }

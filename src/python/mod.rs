@@ -42,6 +42,29 @@ use recording::*;
 use rig::*;
 use synth::*;
 
+/// Runs `work` off the GIL, handing it a `stop` to ask between steps: `stop` says true once
+/// the interpreter has a pending signal (Ctrl-C), and that signal's exception is then raised.
+fn interruptible<T: Send>(
+    py: Python<'_>,
+    work: impl FnOnce(&dyn Fn() -> bool) -> T + Send,
+) -> PyResult<T> {
+    let raised: std::sync::Mutex<Option<PyErr>> = std::sync::Mutex::new(None);
+    let out = py.detach(|| {
+        let stop = || {
+            let mut r = raised.lock().unwrap_or_else(|p| p.into_inner());
+            if r.is_none() {
+                *r = Python::attach(|py| py.check_signals().err());
+            }
+            r.is_some()
+        };
+        work(&stop)
+    });
+    match raised.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        Some(e) => Err(e),
+        None => Ok(out),
+    }
+}
+
 /// Runs the `stereovo` command line with argv (argv[0] is the program name); returns the exit code.
 #[pyfunction]
 fn _cli_main(py: Python<'_>, argv: Vec<String>) -> i32 {

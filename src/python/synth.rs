@@ -94,23 +94,29 @@ pub(super) fn render_paper_scene(
         noise_seed: seed,
     };
     let rig = rig.map_or_else(crate::synth::paper_rig, |r| r.inner);
-    let seq = py.detach(|| {
+    let seq = super::interruptible(py, |stop| {
         let (t_rl, _) = crate::synth::paper_mounts();
-        crate::synth::render_sequence(&crate::synth::paper_scene(), &rig, &t_rl, &poses, &rp)
-    });
+        crate::synth::render_sequence_until(
+            &crate::synth::paper_scene(),
+            &rig,
+            &t_rl,
+            &poses,
+            &rp,
+            stop,
+        )
+    })?;
     Ok(PySequence { inner: seq })
 }
 
 /// The most frames a rendered sequence holds.
 const MAX_RENDERED_FRAMES: usize = 5000;
 
+/// A renderer of `frames` pairs that asks its closure before each frame whether to stop.
+type Render = fn(usize, &dyn Fn() -> bool) -> crate::synth::SyntheticSequence;
+
 /// A rendered sequence of `frames` (2 to [`MAX_RENDERED_FRAMES`]) pairs from `render`, off the
-/// GIL.
-fn rendered(
-    py: Python<'_>,
-    frames: usize,
-    render: fn(usize) -> crate::synth::SyntheticSequence,
-) -> PyResult<PySequence> {
+/// GIL; Ctrl-C stops it between frames (KeyboardInterrupt).
+fn rendered(py: Python<'_>, frames: usize, render: Render) -> PyResult<PySequence> {
     // The frames are held in memory (about 1-3 MB a pair): a bound keeps a typo from
     // filling it.
     if !(2..=MAX_RENDERED_FRAMES).contains(&frames) {
@@ -119,7 +125,7 @@ fn rendered(
         )));
     }
     Ok(PySequence {
-        inner: py.detach(|| render(frames)),
+        inner: super::interruptible(py, |stop| render(frames, stop))?,
     })
 }
 
@@ -128,7 +134,7 @@ fn rendered(
 #[pyfunction]
 #[pyo3(signature = (frames=12))]
 pub(super) fn paper_rover(py: Python<'_>, frames: usize) -> PyResult<PySequence> {
-    rendered(py, frames, crate::synth::scenarios::paper_rover)
+    rendered(py, frames, crate::synth::scenarios::paper_rover_until)
 }
 
 /// A KITTI-like rectified rig (1241x376, f = 718.9 px, 0.54 m baseline; units m) driving 1 m
@@ -137,12 +143,12 @@ pub(super) fn paper_rover(py: Python<'_>, frames: usize) -> PyResult<PySequence>
 #[pyfunction]
 #[pyo3(signature = (frames=20))]
 pub(super) fn car(py: Python<'_>, frames: usize) -> PyResult<PySequence> {
-    rendered(py, frames, crate::synth::scenarios::car)
+    rendered(py, frames, crate::synth::scenarios::car_until)
 }
 
 /// The embedded demo sequence (`stereovo demo`).
 #[pyfunction]
 #[pyo3(signature = (frames=16))]
 pub(super) fn demo_sequence(py: Python<'_>, frames: usize) -> PyResult<PySequence> {
-    rendered(py, frames, crate::synth::demo_sequence)
+    rendered(py, frames, crate::synth::demo_sequence_until)
 }

@@ -481,6 +481,19 @@ pub fn render_sequence(
     rover_poses: &[Isometry3<f64>],
     p: &RenderParams,
 ) -> SyntheticSequence {
+    render_sequence_until(scene, rig, t_rover_left, rover_poses, p, &|| false)
+}
+
+/// [`render_sequence`], asking `stop` before each frame: when it says stop, the frames
+/// rendered so far are returned (a caller that stops knows the sequence is short).
+pub fn render_sequence_until(
+    scene: &Scene,
+    rig: &StereoRig,
+    t_rover_left: &Isometry3<f64>,
+    rover_poses: &[Isometry3<f64>],
+    p: &RenderParams,
+    stop: &dyn Fn() -> bool,
+) -> SyntheticSequence {
     let mut seq = SyntheticSequence {
         rig: *rig,
         left: vec![],
@@ -489,6 +502,9 @@ pub fn render_sequence(
     };
     let mut first: Option<Isometry3<f64>> = None;
     for (i, tr) in rover_poses.iter().enumerate() {
+        if stop() {
+            break;
+        }
         let t_w_l = tr * t_rover_left;
         let (l, r) = scene.render_stereo(
             rig,
@@ -536,6 +552,11 @@ pub fn paper_cases() -> Vec<(&'static str, Isometry3<f64>)> {
 /// The embedded demo: the paper's rig driving a gentle curve through the paper's scene
 /// (`n` frames, 2 cm forward and 0.3° of yaw per frame, slight bob), with mild pixel noise.
 pub fn demo_sequence(n: usize) -> SyntheticSequence {
+    demo_sequence_until(n, &|| false)
+}
+
+/// [`demo_sequence`], asking `stop` before each frame (see [`render_sequence_until`]).
+pub fn demo_sequence_until(n: usize, stop: &dyn Fn() -> bool) -> SyntheticSequence {
     let rig = paper_rig();
     let (t_rover_left, _) = paper_mounts();
     let mut poses = Vec::with_capacity(n);
@@ -549,7 +570,7 @@ pub fn demo_sequence(n: usize) -> SyntheticSequence {
         yaw += 0.3f64.to_radians();
         pos += rot_y(yaw) * Vector3::new(0.0, 0.0, 2.0);
     }
-    render_sequence(
+    render_sequence_until(
         &paper_scene(),
         &rig,
         &t_rover_left,
@@ -559,6 +580,7 @@ pub fn demo_sequence(n: usize) -> SyntheticSequence {
             supersample: 1,
             ..Default::default()
         },
+        stop,
     )
 }
 

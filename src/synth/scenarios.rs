@@ -10,7 +10,7 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
 
 use super::render::SyntheticSequence;
-use super::render::{paper_mounts, paper_rig, render_sequence, Pattern, RenderParams, Scene};
+use super::render::{paper_mounts, paper_rig, render_sequence_until, Pattern, RenderParams, Scene};
 use crate::base::error::Result;
 use crate::geometry::camera::StereoRig;
 use crate::geometry::pose::{iso_from_rt, rot_x, rot_y, Motion, Pose};
@@ -43,8 +43,9 @@ fn render(
     mount: &Isometry3<f64>,
     poses: &[Isometry3<f64>],
     noise: f64,
+    stop: &dyn Fn() -> bool,
 ) -> SyntheticSequence {
-    render_sequence(
+    render_sequence_until(
         scene,
         rig,
         mount,
@@ -54,6 +55,7 @@ fn render(
             noise_sigma: noise,
             noise_seed: 3,
         },
+        stop,
     )
 }
 
@@ -68,7 +70,11 @@ struct Setup {
 
 impl Setup {
     fn render(&self) -> SyntheticSequence {
-        render(&self.scene, &self.rig, &self.mount, &self.poses, 1.0)
+        self.render_until(&|| false)
+    }
+
+    fn render_until(&self, stop: &dyn Fn() -> bool) -> SyntheticSequence {
+        render(&self.scene, &self.rig, &self.mount, &self.poses, 1.0, stop)
     }
 }
 
@@ -93,6 +99,11 @@ pub fn first_frame_truth(name: &str) -> Option<(Scene, Isometry3<f64>)> {
 /// (37 frames: 52 cm, within 2.6 baselines).
 pub fn paper_rover(frames: usize) -> SyntheticSequence {
     paper_rover_setup(frames).render()
+}
+
+/// [`paper_rover`], asking `stop` before each frame (see [`render_sequence_until`]).
+pub fn paper_rover_until(frames: usize, stop: &dyn Fn() -> bool) -> SyntheticSequence {
+    paper_rover_setup(frames).render_until(stop)
 }
 
 fn paper_rover_setup(frames: usize) -> Setup {
@@ -159,6 +170,11 @@ fn paper_rover_setup(frames: usize) -> Setup {
 /// cars, turning 0.5° per frame.
 pub fn car(frames: usize) -> SyntheticSequence {
     car_setup(frames).render()
+}
+
+/// [`car`], asking `stop` before each frame (see [`render_sequence_until`]).
+pub fn car_until(frames: usize, stop: &dyn Fn() -> bool) -> SyntheticSequence {
+    car_setup(frames).render_until(stop)
 }
 
 /// The KITTI-like rectified rig of [`car`] and [`super::drives::car_drive`].

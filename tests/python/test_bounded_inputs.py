@@ -5,6 +5,7 @@ messages that once pointed the wrong way. Each case once hung, aborted or printe
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -52,6 +53,33 @@ def test_a_huge_declared_image_size_is_an_error_not_an_abort(tmp_path):
     with pytest.raises(Exception, match="752x480"):
         vo.process(img, img)
     assert time.monotonic() - t0 < 5
+
+
+def test_the_size_bound_is_raised_and_lowered_by_its_environment_variable(monkeypatch):
+    k = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    monkeypatch.setenv("STEREOVO_MAX_PIXELS", str(20000 * 20000))
+    assert sv.Camera(k, 20000, 20000).width == 20000
+    monkeypatch.setenv("STEREOVO_MAX_PIXELS", "100000")
+    with pytest.raises(Exception, match="STEREOVO_MAX_PIXELS"):
+        sv.Camera(k, 640, 480)
+    monkeypatch.setenv("STEREOVO_MAX_PIXELS", "lots")
+    with pytest.raises(Exception, match="STEREOVO_MAX_PIXELS: 'lots'"):
+        sv.Camera(k, 640, 480)
+
+
+def test_ctrl_c_stops_a_long_render_between_frames():
+    # 2000 car frames take minutes (about 0.1 s a frame); Ctrl-C must end the call within
+    # a frame or two, as a KeyboardInterrupt.
+    code = "import stereovo_rs as sv; print('go', flush=True); sv.synth.car(2000); print('finished')"
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "go"
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert "KeyboardInterrupt" in err, err
+    assert "finished" not in out
+    assert time.monotonic() - t0 < 10
 
 
 def test_parameters_out_of_range_are_refused_by_name():
