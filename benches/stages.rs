@@ -123,6 +123,7 @@ fn bench_motion(c: &mut Criterion) {
         baseline: 0.537,
         width: 1226,
         height: 370,
+        disparity_offset: 0.0,
     };
     let truth = iso_from_rt(
         &stereovo::geometry::pose::so3_exp(&nalgebra::Vector3::new(0.001, 0.01, 0.0)),
@@ -200,7 +201,8 @@ fn bench_rectify(c: &mut Criterion) {
 /// `StereoOdometry::process` per frame over a sequence, one thread and all, frame to frame
 /// (`threads_*`: `window.size = 0`) and with the sliding window of the defaults
 /// (`window_threads_*`: 6 keyframes; its time per frame is the mean over keyframes and the
-/// frames between): the sequence is replayed, the odometry reset at each start.
+/// frames between), and the last without the self-calibration (`selfcal.enabled = false`), its
+/// cost beside `window_threads_1`: the sequence is replayed, the odometry reset at each start.
 fn bench_sequence(
     c: &mut Criterion,
     group: &str,
@@ -208,15 +210,17 @@ fn bench_sequence(
     frames: &[(GrayImage, GrayImage)],
 ) {
     let mut g = c.benchmark_group(group);
-    for (name, threads, window) in [
-        ("threads_1", 1, 0),
-        ("threads_all", 0, 0),
-        ("window_threads_1", 1, 6),
-        ("window_threads_all", 0, 6),
+    for (name, threads, window, selfcal) in [
+        ("threads_1", 1, 0, true),
+        ("threads_all", 0, 0, true),
+        ("window_threads_1", 1, 6, true),
+        ("window_threads_all", 0, 6, true),
+        ("window_threads_1_no_selfcal", 1, 6, false),
     ] {
         let mut params = Params::default();
         params.threads = threads;
         params.window.size = window;
+        params.selfcal.enabled = selfcal;
         let mut vo = StereoOdometry::new(rig, &params).unwrap();
         let mut i = 0;
         g.bench_function(name, |b| {

@@ -1,10 +1,12 @@
 //! The calibration told wrong: each rendered rig is rendered with its true calibration and
 //! estimated with the right camera told slightly off (turned about its x, y or z axis, or its
-//! principal point moved), and once with the true rig. One table row per case: the final drift
-//! (% of the path), the path length's error, the final rotation error, the per-frame rotation
-//! error and the frames that were `ok`; what the first pair's calibration check measured (the
-//! rows' median offset, its difference between image halves, the corners matched) and whether
-//! it warned.
+//! principal point moved), without the self-calibration and with it (the defaults), and once
+//! with the true rig. One table row per case: the final drift (% of the path) and the path
+//! length's error without and with the correction, the true rig's drift and the ratio, the
+//! final rotation error, the disparity offset the self-calibration estimated (± its sigma, as
+//! an angle too, and what it applied), the frame it converged at, the frames that were `ok`,
+//! and what the first pair's calibration check measured (the rows' median offset, the corners
+//! matched) and whether it warned.
 //!
 //! `cargo run --release --example told_wrong [-- paper car handheld] [--frames N]`
 //! (default: the three rigs, 60 frames each; the paper's rover at most 30, before it reaches
@@ -59,27 +61,37 @@ impl Wrong {
     }
 }
 
-fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, params: &Params) {
-    let told = wrong.apply(&seq.rig);
-    let mut vo = match StereoOdometry::new(&told, params) {
-        Ok(vo) => vo,
-        Err(e) => return println!("| {name} | {} | error: {e} |", wrong.label()),
-    };
-    for (l, r) in seq.left.iter().zip(&seq.right) {
+/// One run of `seq` with the rig told `wrong`: the evaluation, the frames `ok`, the first-pair
+/// check, and the self-calibration's estimate with the frame it converged at.
+struct Run {
+    drift: f64,
+    length_error: f64,
+    rotation: f64,
+    ok: usize,
+    frames: usize,
+    check: String,
+    estimate: Option<stereovo::CalibrationEstimate>,
+    converged_at: Option<usize>,
+}
+
+fn run(seq: &SyntheticSequence, told: &StereoRig, params: &Params) -> Result<Run, String> {
+    let mut vo = StereoOdometry::new(told, params).map_err(|e| e.to_string())?;
+    let mut converged_at = None;
+    for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
         if let (Ok(lv), Ok(rv)) = (l.view(), r.view()) {
-            if let Err(e) = vo.process(&lv, &rv) {
-                return println!("| {name} | {} | error: {e} |", wrong.label());
-            }
+            vo.process(&lv, &rv).map_err(|e| e.to_string())?;
+        }
+        if converged_at.is_none() && vo.calibration_estimate().is_some_and(|e| e.converged) {
+            converged_at = Some(i);
         }
     }
     // What the first pair's calibration check measured, and whether it warned.
-    let warning = vo.calibration_health().map_or_else(
+    let check = vo.calibration_health().map_or_else(
         || "-".to_string(),
         |h| {
             format!(
-                "rows {:+.2} px, halves differ {:.2} px, {}/{} matched{}",
+                "rows {:+.2} px, {}/{} matched{}",
                 h.row_offset_px,
-                h.row_spread_px,
                 h.matches,
                 h.sampled,
                 if h.warning.is_some() { "; warned" } else { "" }
@@ -91,25 +103,70 @@ fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, params: &Params) {
         .iter()
         .filter(|&&s| s == TrackingStatus::Ok)
         .count();
-    match stereovo::io::eval::evaluate(&seq.poses, vo.trajectory()) {
-        Ok(ev) => {
-            let est_len: f64 = vo
-                .trajectory()
-                .windows(2)
-                .map(|w| (w[1].0.translation.vector - w[0].0.translation.vector).norm())
-                .sum();
-            println!(
-                "| {name} | {} | {:.3} % | {:+.2} % | {:.4}° | {:.5}° | {ok}/{} | {warning} |",
-                wrong.label(),
-                ev.final_drift_percent,
-                100.0 * (est_len / ev.path_length - 1.0),
-                ev.final_rotation_error_deg,
-                ev.mean_rpe_rotation_deg,
-                vo.statuses().len()
-            );
+    let ev =
+        stereovo::io::eval::evaluate(&seq.poses, vo.trajectory()).map_err(|e| e.to_string())?;
+    let est_len: f64 = vo
+        .trajectory()
+        .windows(2)
+        .map(|w| (w[1].0.translation.vector - w[0].0.translation.vector).norm())
+        .sum();
+    Ok(Run {
+        drift: ev.final_drift_percent,
+        length_error: 100.0 * (est_len / ev.path_length - 1.0),
+        rotation: ev.final_rotation_error_deg,
+        ok,
+        frames: vo.statuses().len(),
+        check,
+        estimate: vo.calibration_estimate(),
+        converged_at,
+    })
+}
+
+/// The table row of `seq` told `wrong`: without the correction, with it, and the true rig's
+/// drift `truth` beside them.
+fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, truth: f64) {
+    let told = wrong.apply(&seq.rig);
+    let mut off = Params::default();
+    off.selfcal.enabled = false;
+    let (without, with) = match (run(seq, &told, &off), run(seq, &told, &Params::default())) {
+        (Ok(a), Ok(b)) => (a, b),
+        (Err(e), _) | (_, Err(e)) => {
+            return println!("| {name} | {} | error: {e} |", wrong.label())
         }
-        Err(e) => println!("| {name} | {} | error: {e} |", wrong.label()),
-    }
+    };
+    let estimate = with.estimate.map_or_else(
+        || "-".to_string(),
+        |e| {
+            format!(
+                "{:+.3} ± {:.3} px ({:+.4}°){}",
+                e.disparity_offset_px,
+                e.disparity_offset_sigma_px,
+                e.convergence_deg,
+                if e.corrections > 0 {
+                    format!(", applied {:+.3}", e.applied_px)
+                } else {
+                    ", kept".into()
+                }
+            )
+        },
+    );
+    println!(
+        "| {name} | {} | {:.3} % ({:+.2} %) | {:.3} % ({:+.2} %) | {:.3} % | {:.2}x | {:.4}° | {estimate} | {} | {}/{} | {}/{} | {} |",
+        wrong.label(),
+        without.drift,
+        without.length_error,
+        with.drift,
+        with.length_error,
+        truth,
+        with.drift / truth.max(1e-9),
+        with.rotation,
+        with.converged_at.map_or("-".into(), |f| f.to_string()),
+        without.ok,
+        without.frames,
+        with.ok,
+        with.frames,
+        with.check
+    );
 }
 
 fn main() {
@@ -137,17 +194,17 @@ fn main() {
         Wrong::Cy(1.0),
         Wrong::Cy(3.0),
     ];
-    println!("| rig | told | final drift | path length | final rotation | rotation / frame | ok | first-pair check |");
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
-    let params = Params::default();
+    println!("| rig | told | drift without correction (path length) | drift with it | true rig | with / true | final rotation, with | disparity offset estimated | converged at frame | ok without | ok with | first-pair check |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for name in rigs {
         let seq = match name {
             "paper" => stereovo::synth::scenarios::paper_rover(frames.min(30)),
             "car" => stereovo::synth::scenarios::car(frames),
             _ => stereovo::synth::scenarios::handheld(frames),
         };
+        let truth = run(&seq, &seq.rig, &Params::default()).map_or(f64::NAN, |r| r.drift);
         for w in cases {
-            row(name, &seq, w, &params);
+            row(name, &seq, w, truth);
         }
     }
 }

@@ -41,4 +41,6 @@ pub use geometry::camera::{Camera, Distortion, StereoRig};
 pub use geometry::pose::{Motion, Pose};
 pub use geometry::RectifiedStereo;
 pub use params::Params;
-pub use pipeline::{estimate_pose, PoseEstimate, StereoOdometry, TrackingStatus};
+pub use pipeline::{
+    estimate_pose, CalibrationEstimate, PoseEstimate, StereoOdometry, TrackingStatus,
+};

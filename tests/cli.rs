@@ -277,6 +277,32 @@ fn eval_over_a_frame_range() {
 }
 
 #[test]
+fn save_rig_writes_a_rig_that_reads_back_and_never_onto_an_input() {
+    let dir = tmpdir("save-rig");
+    recording(&dir);
+    let (out, saved) = (dir.join("est.txt"), dir.join("refined.toml"));
+    let saved_s = saved.to_str().unwrap();
+    assert_eq!(run(&dir, &out, &["--save-rig", saved_s]), 0);
+    // 8 frames are too few to correct anything (selfcal.min_pairs): the rig as given.
+    let given = stereovo::io::calib::load_rig(&dir.join("rig.toml"), None, None).unwrap();
+    let refined = stereovo::io::calib::load_rig(&saved, None, None).unwrap();
+    assert!((refined.right.cx - given.right.cx).abs() < 1e-9);
+    // Given back with the correction off, it runs.
+    std::fs::remove_file(&out).unwrap();
+    let mut args = run_args(&dir, &out, &["--no-selfcal"]);
+    let calib = args.iter().position(|a| a == "--calib").unwrap() + 1;
+    args[calib] = saved_s.to_string();
+    assert_eq!(main_with_args(args), 0);
+    // --save-rig onto the calibration is refused before anything runs.
+    std::fs::remove_file(&out).unwrap();
+    let rig = dir.join("rig.toml");
+    let before = std::fs::read(&rig).unwrap();
+    assert_eq!(run(&dir, &out, &["--save-rig", rig.to_str().unwrap()]), 1);
+    assert_eq!(std::fs::read(&rig).unwrap(), before);
+    assert!(!out.exists());
+}
+
+#[test]
 fn params_file_and_flags_over_it() {
     let dir = tmpdir("params");
     recording(&dir);

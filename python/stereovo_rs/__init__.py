@@ -7,9 +7,11 @@ frame a; motions are reported for the physical left camera in its own axes, as
 
 from ._stereovo_rs import (
     BagError,
+    CalibrationEstimate,
     CalibrationHealth,
     Camera,
     CheckParams,
+    SelfCalParams,
     EstimationError,
     Evaluation,
     HarrisParams,
@@ -45,9 +47,11 @@ from . import synth
 __all__ = [
     "__version__",
     "BagError",
+    "CalibrationEstimate",
     "CalibrationHealth",
     "Camera",
     "CheckParams",
+    "SelfCalParams",
     "EstimationError",
     "Evaluation",
     "HarrisParams",

@@ -232,6 +232,20 @@ class CheckParams:
     def to_dict(self) -> dict[str, object]: ...
 
 @final
+class SelfCalParams:
+    """The self-calibration of the disparity offset (the right camera's cx or convergence)."""
+
+    enabled: bool
+    prior_sigma_deg: float
+    max_pair_sigma_deg: float
+    min_pairs: int
+    apply_sigmas: float
+    min_correction_deg: float
+    converged_sigma_deg: float
+    def __new__(cls) -> "SelfCalParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
 class SelfCheck:
     """The self-check's findings for one frame."""
 
@@ -271,6 +285,39 @@ class CalibrationHealth:
     def warning(self) -> Optional[str]: ...
 
 @final
+class CalibrationEstimate:
+    """What the self-calibration knows of the disparity offset."""
+
+    @property
+    def disparity_offset_px(self) -> float: ...
+    @property
+    def disparity_offset_sigma_px(self) -> float: ...
+    @property
+    def convergence_deg(self) -> float: ...
+    @property
+    def convergence_sigma_deg(self) -> float: ...
+    @property
+    def applied_px(self) -> float: ...
+    @property
+    def applied_at(self) -> Optional[int]: ...
+    @property
+    def first_applied_at(self) -> Optional[int]: ...
+    @property
+    def corrections(self) -> int: ...
+    @property
+    def frames_used(self) -> int: ...
+    @property
+    def frames_held(self) -> int: ...
+    @property
+    def converged(self) -> bool: ...
+    @property
+    def observed(self) -> bool: ...
+    @property
+    def warning(self) -> Optional[str]: ...
+    def summary(self) -> str:
+        """One line: what was estimated and applied, and how sure."""
+
+@final
 class Params:
     """All pipeline parameters, nested by stage; defaults come from Rust."""
 
@@ -284,6 +331,7 @@ class Params:
     window: WindowParams
     scene: SceneParams
     check: CheckParams
+    selfcal: SelfCalParams
     threads: int
     """Worker threads: 1 = single-threaded, 0 = all cores (results are identical)."""
     def __new__(cls) -> "Params": ...
@@ -418,8 +466,14 @@ class StereoOdometry:
     def calibration_health(self) -> Optional[CalibrationHealth]:
         """Measured on the first pair; None before it."""
     @property
+    def calibration_estimate(self) -> Optional[CalibrationEstimate]:
+        """The self-calibration's estimate; None with selfcal.enabled = False."""
+    def refined_rig(self) -> StereoRig:
+        """The rig as given with the estimated disparity offset moved into the right camera's cx."""
+    @property
     def warnings(self) -> list[str]:
-        """Warnings about the input so far (a calibration that does not fit the images)."""
+        """Warnings about the input so far: a calibration that does not fit the images, and
+        what the self-calibration corrected or could not observe."""
     def skip_frame(self) -> None:
         """Records an unreadable input frame: extrapolated pose, status 'lost'."""
     def save_trajectory(

@@ -13,7 +13,8 @@ so a live stream and a recorded bag give the same pixels. Left and right pair by
 (within ``max_stamp_diff``, default half the left frame period).
 
 Publications: ``odom`` (``nav_msgs/Odometry``), ``pose`` (``geometry_msgs/PoseStamped``),
-``path`` (``nav_msgs/Path``), ``status`` (``std_msgs/String``, JSON) and, where ``tf2_ros``
+``path`` (``nav_msgs/Path``), ``status`` (``std_msgs/String``, JSON: the frame's status and
+timing, and under ``calibration`` the self-calibration's estimate) and, where ``tf2_ros``
 can be imported, TF ``odom_frame_id`` -> ``base_frame_id``. Service ``~/reset``
 (``std_srvs/Trigger``).
 
@@ -482,6 +483,19 @@ class StereoNode(Node):  # type: ignore[misc]
         # From the second image's arrival to the odom message (or to now, without one).
         status["latency_ms"] = round(((published or time.monotonic()) - arrival) * 1e3, 3)
         status["peak_rss_mb"] = _peak_rss_mb()
+        cal = seg.vo.calibration_estimate
+        if cal is not None:
+            # The self-calibration: what it estimates and applies, and how sure.
+            status["calibration"] = {
+                "disparity_offset_px": cal.disparity_offset_px,
+                "disparity_offset_sigma_px": cal.disparity_offset_sigma_px,
+                "convergence_deg": cal.convergence_deg,
+                "convergence_sigma_deg": cal.convergence_sigma_deg,
+                "applied_px": cal.applied_px,
+                "frames_used": cal.frames_used,
+                "converged": cal.converged,
+                "warning": cal.warning,
+            }
         self.pub_status.publish(String(data=json.dumps(status)))
 
     def _publish(self, stamp: int, t_s: Mat, s: Mat, twist: Optional[Tuple[Mat, Mat, float]]) -> float:

@@ -72,6 +72,10 @@ pub(crate) struct Tuning {
     /// Frame-to-frame odometry alone, without the sliding window (window.size = 0).
     #[arg(long)]
     no_window: bool,
+    /// Take the calibration as exact: no self-calibration of the disparity offset
+    /// (selfcal.enabled = false).
+    #[arg(long)]
+    no_selfcal: bool,
 }
 
 impl Tuning {
@@ -104,6 +108,9 @@ impl Tuning {
         }
         if self.no_window {
             p.window.size = 0;
+        }
+        if self.no_selfcal {
+            p.selfcal.enabled = false;
         }
         p
     }
@@ -191,6 +198,10 @@ pub(crate) struct RunArgs {
     /// sigma_r_deg, ms), or JSON Lines when the path ends in .json/.jsonl.
     #[arg(long)]
     log: Option<PathBuf>,
+    /// Write the rig as the self-calibration refined it (a stereovo rig file, the format
+    /// --calib reads), for a later run with --no-selfcal.
+    #[arg(long, value_name = "RIG.toml")]
+    save_rig: Option<PathBuf>,
     /// Process at most this many frames.
     #[arg(long)]
     max_frames: Option<usize>,

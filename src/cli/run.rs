@@ -183,6 +183,7 @@ pub(super) fn run(a: RunArgs, interrupted: &dyn Fn() -> bool) -> Result<RunEnd> 
         out,
         format,
         log,
+        save_rig,
         max_frames,
         resume,
         on_bad_image,
@@ -289,6 +290,12 @@ pub(super) fn run(a: RunArgs, interrupted: &dyn Fn() -> bool) -> Result<RunEnd> 
         outputs.push(Output {
             flag: "--log",
             path: l,
+        });
+    }
+    if let Some(s) = &save_rig {
+        outputs.push(Output {
+            flag: "--save-rig",
+            path: s,
         });
     }
     check_outputs(&outputs, &inputs)?;
@@ -493,6 +500,18 @@ pub(super) fn run(a: RunArgs, interrupted: &dyn Fn() -> bool) -> Result<RunEnd> 
     let secs = t_all.elapsed().as_secs_f64();
     eprintln!("{}", status_summary(vo.statuses(), skipped));
     eprintln!("{checks}");
+    if let Some(est) = vo.calibration_estimate() {
+        eprintln!("self-calibration: {}", est.summary());
+        warnings.extend(est.warning());
+    }
+    if let Some(path) = &save_rig {
+        use std::io::Write as _;
+        let mut f = crate::io::output::open_output(path, false)?;
+        f.write_all(crate::io::calib::rig_to_toml(&vo.refined_rig()).as_bytes())
+            .and_then(|_| f.flush())
+            .map_err(|e| Error::io(path, e))?;
+        eprintln!("wrote the refined rig to {}", path.display());
+    }
     for w in &warnings {
         eprintln!("warning: {w}");
     }

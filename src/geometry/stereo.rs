@@ -21,12 +21,18 @@ pub struct RectifiedStereo {
     pub width: usize,
     /// Image height (px).
     pub height: usize,
+    /// Disparity offset δ (px): every observed disparity is the true one plus δ, i.e. the
+    /// right image's columns sit δ px left of where the calibration puts them (a right
+    /// principal point or a convergence angle slightly off). 0 for a calibration taken as
+    /// exact; the self-calibration sets it
+    /// ([`crate::pipeline::StereoOdometry::calibration_estimate`]).
+    pub disparity_offset: f64,
 }
 
 impl RectifiedStereo {
-    /// Disparity (px) of a point at depth z.
+    /// The disparity (px) observed for a point at depth z.
     pub fn disparity_at(&self, z: f64) -> f64 {
-        self.fx * self.baseline / z
+        self.fx * self.baseline / z + self.disparity_offset
     }
 }
 

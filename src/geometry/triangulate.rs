@@ -1,14 +1,18 @@
-//! Triangulation in the rectified frame: Z = f·b / d, X = (u - cx) Z / fx, Y = (v - cy) Z / fy
-//! (the paper's eq. 2 with its stereo geometry), plus the first-order depth uncertainty
+//! Triangulation in the rectified frame: Z = f·b / (d - δ), X = (u - cx) Z / fx, Y = (v - cy) Z / fy
+//! (the paper's eq. 2 with its stereo geometry; δ the rig's disparity offset, 0 for a
+//! calibration taken as exact), plus the first-order depth uncertainty
 //! σ_Z = Z² σ_d / (f b) used to weight correspondences.
 
 use nalgebra::Vector3;
 
 use crate::geometry::RectifiedStereo;
 
-/// The 3-D point (rectified left frame) of left pixel (u, v) with disparity d; `None` if d <= 0.
+/// The 3-D point (rectified left frame) of left pixel (u, v) with observed disparity d; `None`
+/// if d - δ <= 0.
 #[inline]
 pub fn triangulate(g: &RectifiedStereo, u: f64, v: f64, d: f64) -> Option<Vector3<f64>> {
+    // The observed disparity less the calibration's offset.
+    let d = d - g.disparity_offset;
     if !(d > 0.0) {
         return None;
     }
@@ -31,7 +35,7 @@ pub fn project_stereo(g: &RectifiedStereo, p: &Vector3<f64>) -> Option<[f64; 3]>
     Some([
         g.fx * p.x * iz + g.cx,
         g.fy * p.y * iz + g.cy,
-        g.fx * (p.x - g.baseline) * iz + g.cx,
+        g.fx * (p.x - g.baseline) * iz + g.cx - g.disparity_offset,
     ])
 }
 
@@ -55,6 +59,7 @@ mod tests {
             baseline: 0.537,
             width: 1226,
             height: 370,
+            disparity_offset: 0.0,
         };
         let p = Vector3::new(1.5, -0.4, 12.0);
         let [u, v, ur] = project_stereo(&g, &p).unwrap();

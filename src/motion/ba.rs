@@ -16,6 +16,9 @@ use crate::geometry::RectifiedStereo;
 pub(super) struct TwoViewBa {
     pub(super) motion: Isometry3<f64>,
     pub(super) delta: f64,
+    /// Standard deviation of δ (px), the motion and the points marginalised, when δ is
+    /// estimated.
+    pub(super) delta_sigma: Option<f64>,
     /// Covariance of the motion's left perturbation (v, ω), δ and the points marginalised.
     pub(super) covariance: Option<Matrix6<f64>>,
     /// What image errors common to the pair's points add to it ([`consider_covariance`]).
@@ -66,6 +69,7 @@ pub(super) fn two_view_ba(
         return TwoViewBa {
             motion: *init,
             delta,
+            delta_sigma: None,
             covariance: None,
             consider: None,
             excess: None,
@@ -232,6 +236,10 @@ pub(super) fn two_view_ba(
             }
         })
         .filter(|c| c.iter().all(|v| v.is_finite()));
+    let delta_sigma = information
+        .filter(|_| delta0.is_some())
+        .and_then(|(h, sigma2, _)| h.try_inverse().map(|hi| (hi[(6, 6)] * sigma2).sqrt()))
+        .filter(|s| s.is_finite());
     let ctx = ConsiderCtx {
         g,
         corrs,
@@ -262,6 +270,7 @@ pub(super) fn two_view_ba(
     TwoViewBa {
         motion: iso_from_rt(&r, &t),
         delta,
+        delta_sigma,
         covariance,
         consider,
         excess,

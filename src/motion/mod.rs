@@ -183,6 +183,54 @@ pub struct MotionEstimate {
     pub excess_covariance: Option<Matrix6<f64>>,
 }
 
+/// One pair's measurement of the disparity offset δ left in the geometry it was measured with
+/// (px, on top of `RectifiedStereo::disparity_offset`), from [`measure_disparity_offset`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OffsetMeasurement {
+    /// δ (px).
+    pub delta: f64,
+    /// Its standard deviation (px): large when the pair cannot tell δ from the motion's
+    /// scale (a pure rotation, every point at one depth).
+    pub sigma: f64,
+    /// Correspondences used.
+    pub used: usize,
+}
+
+/// Measures the disparity offset the inliers of a motion estimate show: the two-view bundle
+/// adjustment of `estimate`'s motion and points with δ free (u_r = f (X - b) / Z + c_x - δ),
+/// started from `estimate`, on its inliers. A near and a far point moved by one rigid motion
+/// agree only at the right δ, which makes it observable from one pair with depth contrast.
+/// `None` with too few inliers or a singular problem.
+pub fn measure_disparity_offset(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    estimate: &MotionEstimate,
+    params: &MotionParams,
+) -> Option<OffsetMeasurement> {
+    if estimate.inliers.len() != corrs.len() {
+        return None;
+    }
+    let ba = two_view_ba(
+        g,
+        corrs,
+        &estimate.inliers,
+        &estimate.motion,
+        BaSettings {
+            // Started at the converged motion, only δ and the points move: a few steps do.
+            iterations: params.refine_iterations.min(5),
+            huber: params.huber,
+            delta0: Some(0.0),
+            with_consider: false,
+        },
+    );
+    let sigma = ba.delta_sigma?;
+    ba.delta.is_finite().then_some(OffsetMeasurement {
+        delta: ba.delta,
+        sigma,
+        used: estimate.num_inliers,
+    })
+}
+
 /// A motion as its rotation matrix and translation: scoring many points against one motion
 /// rotates each by 9 products instead of the quaternion's some 30.
 pub(crate) struct RigidMatrix {
@@ -388,6 +436,7 @@ mod tests {
             baseline: 0.54,
             width: 1226,
             height: 370,
+            disparity_offset: 0.0,
         }
     }
 

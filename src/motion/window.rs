@@ -361,6 +361,7 @@ mod tests {
             baseline: 0.5,
             width: 1200,
             height: 370,
+            disparity_offset: 0.0,
         }
     }
 

@@ -38,6 +38,7 @@ impl Params {
             window,
             scene,
             check,
+            selfcal,
             threads,
         } = self;
         out.push('\n');
@@ -53,6 +54,7 @@ impl Params {
         section(&mut out, "window", window);
         section(&mut out, "scene", scene);
         section(&mut out, "check", check);
+        section(&mut out, "selfcal", selfcal);
         out
     }
 
@@ -72,6 +74,7 @@ impl Params {
                 "window" => field_names::<super::WindowParams>(),
                 "scene" => field_names::<super::SceneParams>(),
                 "check" => field_names::<super::CheckParams>(),
+                "selfcal" => field_names::<super::SelfCalParams>(),
                 _ => &[],
             };
             if sub.is_empty() {

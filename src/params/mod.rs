@@ -143,6 +143,79 @@ impl Default for CheckParams {
     }
 }
 
+/// The self-calibration of `StereoOdometry` (`SelfCal`): the disparity offset δ that a right
+/// principal point or a convergence angle slightly off puts into every disparity, measured
+/// from each `ok` pair's inliers (a near and a far point moved by one rigid motion agree only
+/// at the right δ), fused, and applied to the geometry once it has moved beyond its noise.
+/// Angles are the convergence angle about the vertical axis that shifts disparities by δ,
+/// δ = f · angle, so that they mean the same on every rig.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
+#[serde(default, deny_unknown_fields)]
+#[non_exhaustive]
+pub struct SelfCalParams {
+    /// Estimate and apply the disparity offset (off: the calibration is taken as exact, and
+    /// results are those of the estimator without it, bit for bit).
+    pub enabled: bool,
+    /// Spread of the given calibration's convergence angle (deg): the prior of δ, centred on
+    /// the calibration (δ = 0).
+    pub prior_sigma_deg: f64,
+    /// A pair whose measurement is less certain than this (deg) says too little to be used
+    /// (a pure rotation, every point at one depth): the estimate is held.
+    pub max_pair_sigma_deg: f64,
+    /// Pairs measured before the first correction.
+    pub min_pairs: usize,
+    /// The correction is applied again when the estimate has moved this many of its sigmas
+    /// away from the applied one.
+    pub apply_sigmas: f64,
+    /// Smallest offset corrected (deg): below it a constant offset cannot be told from the
+    /// calibration's other residual errors, which it does not model (measured on real rigs:
+    /// KITTI_sequence_1 shows 0.019°, where the ground truth's scale prefers none; EuRoC
+    /// MH_01 0.028°), so the estimate is reported and the calibration kept as given.
+    pub min_correction_deg: f64,
+    /// The estimate is converged when its sigma is below this (deg).
+    pub converged_sigma_deg: f64,
+}
+
+impl SelfCalParams {
+    /// Every field's documented range (`docs/parameters.md`), checked by `validate`.
+    pub const RANGES: &'static [FieldRange] = &[
+        field("selfcal.enabled", Range::Bool, ""),
+        field("selfcal.prior_sigma_deg", Range::above(0.0, 10.0), "deg"),
+        field("selfcal.max_pair_sigma_deg", Range::above(0.0, 10.0), "deg"),
+        field("selfcal.min_pairs", Range::int(2, 100_000), "pairs"),
+        field("selfcal.apply_sigmas", Range::above(0.0, 100.0), "sigmas"),
+        field(
+            "selfcal.min_correction_deg",
+            Range::closed(0.0, 10.0),
+            "deg",
+        ),
+        field(
+            "selfcal.converged_sigma_deg",
+            Range::above(0.0, 10.0),
+            "deg",
+        ),
+    ];
+
+    /// Checks every field against its range; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        check_fields(self, Self::RANGES)
+    }
+}
+
+impl Default for SelfCalParams {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            prior_sigma_deg: 0.2,
+            max_pair_sigma_deg: 0.05,
+            min_pairs: 8,
+            apply_sigmas: 2.0,
+            min_correction_deg: 0.03,
+            converged_sigma_deg: 0.005,
+        }
+    }
+}
+
 /// When a new frame replaces the reference (key) frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, DocumentedFields)]
 #[serde(default, deny_unknown_fields)]
@@ -310,6 +383,8 @@ pub struct Params {
     pub scene: SceneParams,
     /// The per-frame self-check of `StereoOdometry`.
     pub check: CheckParams,
+    /// The self-calibration of the disparity offset.
+    pub selfcal: SelfCalParams,
     /// Worker threads for the per-feature stages: 1 = single-threaded, 0 (the default) = all
     /// cores. Results are bit-identical for every value.
     pub threads: usize,
@@ -338,6 +413,7 @@ impl Params {
             WindowParams::RANGES,
             SceneParams::RANGES,
             CheckParams::RANGES,
+            SelfCalParams::RANGES,
         ] {
             v.extend_from_slice(t);
         }
@@ -369,6 +445,7 @@ impl Params {
         self.lk.validate()?;
         self.scene.validate()?;
         self.check.validate()?;
+        self.selfcal.validate()?;
         Ok(())
     }
 
@@ -417,6 +494,7 @@ impl Params {
         self.motion.refine = false;
         self.temporal.track = false;
         self.temporal.scale_aware = false;
+        self.selfcal.enabled = false;
         // Every corner searched without its neighbours' disparities, and the full 3-sigma
         // Harris window, as the paper: re-detecting every frame without refinement, the method
         // leans on each frame's corners and their disparities (KITTI: 0.087 -> 0.102 deg/frame

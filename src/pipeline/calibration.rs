@@ -21,6 +21,11 @@ pub(super) struct HealthCheck {
 }
 
 impl HealthCheck {
+    /// Works from now on in `g` (the same pair with another disparity offset).
+    pub(super) fn set_geometry(&mut self, g: RectifiedStereo) {
+        self.g = g;
+    }
+
     pub(super) fn new(
         lk: LkParams,
         g: RectifiedStereo,

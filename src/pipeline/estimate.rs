@@ -18,7 +18,10 @@ use crate::base::error::{Error, EstimationFailure, Result};
 use crate::base::par::Workers;
 use crate::geometry::pose::Motion;
 use crate::geometry::{Correspondence, RectifiedStereo};
-use crate::motion::{estimate_motion_valid as estimate_motion, MotionEstimate, MotionParams};
+use crate::motion::{
+    estimate_motion_valid as estimate_motion, measure_disparity_offset, MotionEstimate,
+    MotionParams,
+};
 
 /// Consistent matches a seed needs (see [`Estimate::seeds`]): the fewest for which a
 /// chance consensus is rare. A seed is only a starting point; its tracks are judged as any
@@ -31,16 +34,29 @@ pub(super) struct Estimate {
     params: MotionParams,
     /// `temporal.scale_aware`.
     scale_aware: bool,
+    /// Whether each motion's inliers also measure the disparity offset (`selfcal.enabled`).
+    measure_offset: bool,
     g: RectifiedStereo,
 }
 
 impl Estimate {
-    pub(super) fn new(params: MotionParams, scale_aware: bool, g: RectifiedStereo) -> Self {
+    pub(super) fn new(
+        params: MotionParams,
+        scale_aware: bool,
+        measure_offset: bool,
+        g: RectifiedStereo,
+    ) -> Self {
         Self {
             params,
             scale_aware,
+            measure_offset,
             g,
         }
+    }
+
+    /// Works from now on in `g` (the same pair with another disparity offset).
+    pub(super) fn set_geometry(&mut self, g: RectifiedStereo) {
+        self.g = g;
     }
 
     /// Motions along the view (rectified z, forward and back) by which the patch of a point at
@@ -250,6 +266,11 @@ impl Estimate {
                 let excess = est
                     .excess_covariance
                     .map(|e| prepare.covariance_to_physical(&e));
+                let offset_measurement = if self.measure_offset {
+                    measure_disparity_offset(&self.g, &corrs, &est, &mp)
+                } else {
+                    None
+                };
                 let pe = PoseEstimate {
                     motion: Motion(motion),
                     status: TrackingStatus::Ok,
@@ -262,6 +283,7 @@ impl Estimate {
                     mean_flow,
                     reference_frame: 0,
                     disparity_offset: est.disparity_offset,
+                    offset_measurement,
                     covariance: model_covariance.map(|m| m + excess.unwrap_or_default()),
                     model_covariance,
                     systematic_factor: est

@@ -37,6 +37,8 @@ pub(super) struct Frontend {
     health: HealthCheck,
     /// Worker pool when `params.threads != 1`.
     pool: Option<Arc<Workers>>,
+    /// The disparity offset applied (px; the self-calibration's, 0 without it).
+    disparity_offset: f64,
 }
 
 /// What the front end found in a pair that follows a reference.
@@ -69,7 +71,12 @@ impl Frontend {
             stereo: Stereo::new(params.stereo, params.lk, params.temporal.radius, g),
             detect,
             track,
-            estimate: Estimate::new(params.motion, params.temporal.scale_aware, g),
+            estimate: Estimate::new(
+                params.motion,
+                params.temporal.scale_aware,
+                params.selfcal.enabled,
+                g,
+            ),
             health: HealthCheck::new(
                 params.lk,
                 g,
@@ -84,6 +91,7 @@ impl Frontend {
                 )),
             },
             params,
+            disparity_offset: 0.0,
         })
     }
 
@@ -92,9 +100,25 @@ impl Frontend {
         &self.params
     }
 
-    /// The rectified geometry the pipeline works in.
+    /// The rectified geometry the pipeline works in, with the disparity offset applied.
     pub(super) fn geometry(&self) -> RectifiedStereo {
-        self.prepare.geometry()
+        RectifiedStereo {
+            disparity_offset: self.disparity_offset,
+            ..self.prepare.geometry()
+        }
+    }
+
+    /// Works from now on with the disparity offset `delta` (px; see
+    /// `RectifiedStereo::disparity_offset`): every stage's geometry changes, the rectification
+    /// stays (a disparity offset is a shift of the right image's columns, which the geometry
+    /// absorbs exactly).
+    pub(super) fn set_disparity_offset(&mut self, delta: f64) {
+        self.disparity_offset = delta;
+        let g = self.geometry();
+        self.stereo.set_geometry(g);
+        self.track.set_geometry(g);
+        self.estimate.set_geometry(g);
+        self.health.set_geometry(g);
     }
 
     /// A motion of the rectified left camera, for the physical left camera.

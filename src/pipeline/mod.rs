@@ -8,7 +8,8 @@
 //!
 //! The rooms, from the bottom: `frame` (the records the stages hand each other), the stages
 //! `prepare`, `detect`, `stereo`, `track`, `estimate` and `calibration`, the `frontend` that
-//! calls them in order, the self-check (`check`), and the frame loop (`odometry`).
+//! calls them in order, the self-check (`check`), the back end's sliding window (`window`)
+//! and the self-calibration (`selfcal`) beside it, and the frame loop (`odometry`).
 //! `result` holds what the pipeline hands out.
 
 mod calibration;
@@ -20,6 +21,7 @@ mod frontend;
 mod odometry;
 mod prepare;
 mod result;
+mod selfcal;
 mod stereo;
 mod track;
 mod window;
@@ -34,6 +36,7 @@ use frame::FrameData;
 use frontend::Frontend;
 pub use odometry::StereoOdometry;
 pub use result::{CheckCounts, PoseEstimate, SelfCheck, TrackingStatus};
+pub use selfcal::CalibrationEstimate;
 
 /// Motion of the left camera between a reference and a current stereo pair.
 ///

@@ -11,6 +11,7 @@ use super::check::SelfChecker;
 use super::frame::FrameData;
 use super::frontend::Frontend;
 use super::result::{PoseEstimate, TrackingStatus};
+use super::selfcal::{CalibrationEstimate, SelfCal};
 use super::window::{Window, WindowInput};
 use crate::base::error::Result;
 use crate::base::image::{GrayImage, ImageView};
@@ -72,6 +73,10 @@ pub struct StereoOdometry {
     window: Option<Box<Window>>,
     /// The last pair as given, to recognise a repeated one.
     last_pair: (GrayImage, GrayImage),
+    /// The self-calibration of the disparity offset (`selfcal.enabled`).
+    selfcal: Option<SelfCal>,
+    /// The rig as given.
+    rig: StereoRig,
 }
 
 impl StereoOdometry {
@@ -79,7 +84,10 @@ impl StereoOdometry {
     pub fn new(rig: &StereoRig, params: &Params) -> Result<Self> {
         let frontend = Frontend::new(rig, params)?;
         let wp = frontend.params().window;
+        let sp = frontend.params().selfcal;
         Ok(Self {
+            selfcal: sp.enabled.then(|| SelfCal::new(sp, frontend.geometry().fx)),
+            rig: *rig,
             window: (wp.size > 0).then(|| Box::new(Window::new(wp, &frontend))),
             check: SelfChecker::new(frontend.params().check, frontend.geometry().baseline),
             frontend,
@@ -111,6 +119,25 @@ impl StereoOdometry {
     /// it).
     pub fn calibration_health(&self) -> Option<&CalibrationHealth> {
         self.health.as_ref()
+    }
+
+    /// What the self-calibration knows of the disparity offset (see
+    /// [`CalibrationEstimate`]); `None` with `selfcal.enabled = false`.
+    pub fn calibration_estimate(&self) -> Option<CalibrationEstimate> {
+        self.selfcal.as_ref().map(|s| s.estimate())
+    }
+
+    /// The rig as given, with the self-calibration's disparity offset moved into the right
+    /// camera's principal point (cx less the offset, in the right camera's pixels): the rig a
+    /// later run can be given with `selfcal.enabled = false`. The rig as given before any
+    /// correction.
+    pub fn refined_rig(&self) -> StereoRig {
+        let mut r = self.rig;
+        let g = self.frontend.geometry();
+        // Rectified px to the right camera's own px: the rectifying rotation is small, so
+        // its focal lengths' ratio converts.
+        r.right.cx -= g.disparity_offset * r.right.fx / g.fx;
+        r
     }
 
     /// Processes the next stereo pair. Returns `None` for the first frame, else the motion from
@@ -159,7 +186,7 @@ impl StereoOdometry {
             Some(v) if span > 1 => Some(power(&v, span as f64)),
             v => v,
         };
-        let Some(reference) = self.reference.take() else {
+        let Some(mut reference) = self.reference.take() else {
             // The first frame, or the first after a reset: it becomes the reference.
             self.frontend.process(left, right, &mut cur)?;
             if self.health.is_none() {
@@ -251,6 +278,18 @@ impl StereoOdometry {
         }
         self.trajectory.push(pose);
         self.statuses.push(est.status);
+        // The self-calibration: an `ok` pair's measurement of the disparity offset; beyond
+        // its noise, the offset is applied from the next frame on.
+        if est.ok() {
+            let frame = self.trajectory.len() - 1;
+            let apply = self
+                .selfcal
+                .as_mut()
+                .and_then(|s| s.observe(frame, est.offset_measurement));
+            if let Some(delta) = apply {
+                self.apply_disparity_offset(delta, [&mut cur, &mut reference]);
+            }
+        }
         let tracked_fraction = est.num_inliers as f64 / reference.feats.len().max(1) as f64;
         if keep_keyframe {
             self.spare = cur;
@@ -281,6 +320,26 @@ impl StereoOdometry {
             )?;
         }
         Ok(Some(est))
+    }
+
+    /// Works with the disparity offset `delta` from now on: the front end's and the window's
+    /// geometry, and the 3-D points of the two frames at hand, triangulated again from their
+    /// observations (the poses stay: no jump).
+    fn apply_disparity_offset(&mut self, delta: f64, frames: [&mut FrameData; 2]) {
+        self.frontend.set_disparity_offset(delta);
+        let g = self.frontend.geometry();
+        if let Some(w) = &mut self.window {
+            w.set_geometry(g);
+        }
+        for frame in frames {
+            for f in frame.feats.iter_mut() {
+                let d = f.obs.u - f.obs.ur;
+                if let Some(p) = crate::geometry::triangulate::triangulate(&g, f.obs.u, f.obs.v, d)
+                {
+                    f.p = p;
+                }
+            }
+        }
     }
 
     /// A repeated pair: the previous pose again (see [`PoseEstimate::repeated`]).

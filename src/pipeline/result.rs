@@ -69,6 +69,9 @@ pub struct PoseEstimate {
     pub points: Vec<[f64; 3]>,
     /// Disparity offset (px) estimated with `motion.estimate_disparity_offset`, else 0.
     pub disparity_offset: f64,
+    /// The disparity offset this pair's inliers measure on top of the one applied, with its
+    /// sigma: the self-calibration's input (`selfcal.enabled`; `None` when not measured).
+    pub offset_measurement: Option<crate::motion::OffsetMeasurement>,
     /// 6x6 covariance of the measurement against `reference_frame`, for fusion or a pose
     /// graph: of ξ = (tx, ty, tz, rx, ry, rz) with T_true = T_est · exp(ξ) for the pose T_ref_cur
     /// of the physical left camera (a twist in the current camera's axes; translation first,
@@ -157,6 +160,7 @@ impl PoseEstimate {
             reference_frame: 0,
             points: Vec::new(),
             disparity_offset: 0.0,
+            offset_measurement: None,
             covariance: None,
             model_covariance: None,
             systematic_factor: None,
@@ -180,6 +184,7 @@ impl PoseEstimate {
             reference_frame,
             points: Vec::new(),
             disparity_offset: 0.0,
+            offset_measurement: None,
             covariance: None,
             model_covariance: None,
             systematic_factor: None,

@@ -257,6 +257,11 @@ pub(super) struct Stereo {
 }
 
 impl Stereo {
+    /// Works from now on in `g` (the same pair with another disparity offset).
+    pub(super) fn set_geometry(&mut self, g: RectifiedStereo) {
+        self.g = g;
+    }
+
     /// The stage for `params`, already validated by `Params::validate` and resolved for `g`.
     pub(super) fn new(
         params: StereoParams,

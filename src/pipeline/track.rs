@@ -221,6 +221,11 @@ pub(super) struct Track {
 }
 
 impl Track {
+    /// Works from now on in `g` (the same pair with another disparity offset).
+    pub(super) fn set_geometry(&mut self, g: RectifiedStereo) {
+        self.g = g;
+    }
+
     pub(super) fn new(
         params: TemporalParams,
         lk_params: LkParams,

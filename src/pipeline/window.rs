@@ -108,6 +108,12 @@ pub(super) struct Window {
 }
 
 impl Window {
+    /// Works from now on in `g` (the same pair with another disparity offset): the landmarks
+    /// are adjusted from their observations at the next keyframe, the poses stay.
+    pub(super) fn set_geometry(&mut self, g: RectifiedStereo) {
+        self.g = g;
+    }
+
     pub(super) fn new(params: WindowParams, fe: &Frontend) -> Self {
         let q = UnitQuaternion::from_matrix(&fe.r_rect_left());
         Self {

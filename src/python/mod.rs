@@ -96,8 +96,10 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyWindowParams>()?;
     m.add_class::<PySceneParams>()?;
     m.add_class::<PyCheckParams>()?;
+    m.add_class::<PySelfCalParams>()?;
     m.add_class::<PySelfCheck>()?;
     m.add_class::<PyCalibrationHealth>()?;
+    m.add_class::<PyCalibrationEstimate>()?;
     m.add_class::<PyPoseEstimate>()?;
     m.add_class::<PyStereoOdometry>()?;
     m.add_class::<PyEvaluation>()?;

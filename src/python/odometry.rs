@@ -252,6 +252,95 @@ impl PyCalibrationHealth {
     }
 }
 
+/// What the self-calibration knows of the disparity offset (see `StereoOdometry`).
+#[pyclass(name = "CalibrationEstimate", module = "stereovo_rs", frozen)]
+pub(super) struct PyCalibrationEstimate {
+    pub(super) inner: crate::pipeline::CalibrationEstimate,
+}
+
+#[pymethods]
+impl PyCalibrationEstimate {
+    /// Estimated disparity offset (px, rectified): observed disparities are the true ones
+    /// plus it.
+    #[getter]
+    fn disparity_offset_px(&self) -> f64 {
+        self.inner.disparity_offset_px
+    }
+    /// Its standard deviation (px).
+    #[getter]
+    fn disparity_offset_sigma_px(&self) -> f64 {
+        self.inner.disparity_offset_sigma_px
+    }
+    /// The offset as the right camera's convergence angle about its vertical axis (deg).
+    #[getter]
+    fn convergence_deg(&self) -> f64 {
+        self.inner.convergence_deg
+    }
+    /// Its standard deviation (deg).
+    #[getter]
+    fn convergence_sigma_deg(&self) -> f64 {
+        self.inner.convergence_sigma_deg
+    }
+    /// The offset the pipeline works with now (px); 0 until the first correction.
+    #[getter]
+    fn applied_px(&self) -> f64 {
+        self.inner.applied_px
+    }
+    /// Frame at which the correction was last applied, or None.
+    #[getter]
+    fn applied_at(&self) -> Option<usize> {
+        self.inner.applied_at
+    }
+    /// Frame at which a correction was first applied, or None (the frames before it carry
+    /// the calibration's error).
+    #[getter]
+    fn first_applied_at(&self) -> Option<usize> {
+        self.inner.first_applied_at
+    }
+    /// Corrections applied so far.
+    #[getter]
+    fn corrections(&self) -> usize {
+        self.inner.corrections
+    }
+    /// Pairs whose measurement was used.
+    #[getter]
+    fn frames_used(&self) -> usize {
+        self.inner.frames_used
+    }
+    /// `ok` pairs that could not tell the offset from the scale (held).
+    #[getter]
+    fn frames_held(&self) -> usize {
+        self.inner.frames_held
+    }
+    /// Whether the sigma is below `selfcal.converged_sigma_deg`.
+    #[getter]
+    fn converged(&self) -> bool {
+        self.inner.converged
+    }
+    /// Whether enough pairs measured it to correct or confirm the calibration.
+    #[getter]
+    fn observed(&self) -> bool {
+        self.inner.observed
+    }
+    /// What a user must know (a correction applied, an offset not observable), or None.
+    #[getter]
+    fn warning(&self) -> Option<String> {
+        self.inner.warning()
+    }
+    /// One line: what was estimated and applied, and how sure.
+    fn summary(&self) -> String {
+        self.inner.summary()
+    }
+    fn __repr__(&self) -> String {
+        let e = &self.inner;
+        format!(
+            "CalibrationEstimate(disparity_offset_px={:.4}, disparity_offset_sigma_px={:.4}, convergence_deg={:.5}, applied_px={:.4}, frames_used={}, converged={})",
+            e.disparity_offset_px, e.disparity_offset_sigma_px, e.convergence_deg, e.applied_px,
+            e.frames_used, e.converged.py_repr()
+        )
+    }
+}
+
 /// Motion of the left camera from a reference stereo pair to a current one. C-contiguous 2-D
 /// uint8 arrays are read in place, as in `StereoOdometry.process`.
 #[pyfunction]
@@ -393,13 +482,32 @@ impl PyStereoOdometry {
             .map(|h| PyCalibrationHealth { inner: h.clone() })
     }
 
-    /// Warnings about the input so far (calibration that does not fit the images).
+    /// What the self-calibration knows of the disparity offset; None with
+    /// `selfcal.enabled = False`.
+    #[getter]
+    fn calibration_estimate(&self) -> Option<PyCalibrationEstimate> {
+        self.inner
+            .calibration_estimate()
+            .map(|e| PyCalibrationEstimate { inner: e })
+    }
+
+    /// The rig as given with the self-calibration's disparity offset moved into the right
+    /// camera's cx: the rig to give a later run with `selfcal.enabled = False`.
+    fn refined_rig(&self) -> PyStereoRig {
+        PyStereoRig {
+            inner: self.inner.refined_rig(),
+        }
+    }
+
+    /// Warnings about the input so far: a calibration that does not fit the images (first
+    /// pair), and what the self-calibration corrected or could not observe.
     #[getter]
     fn warnings(&self) -> Vec<String> {
         self.inner
             .calibration_health()
             .and_then(|h| h.warning.clone())
             .into_iter()
+            .chain(self.inner.calibration_estimate().and_then(|e| e.warning()))
             .collect()
     }
 

@@ -88,6 +88,9 @@ section!(PySceneParams, crate::params::SceneParams, "SceneParams", { min_depth_b
 section!(PyCheckParams, crate::params::CheckParams, "CheckParams", {
     enabled: bool, min_inlier_fraction: f64, min_ratio_fraction: f64, prediction_gate: f64, min_step_change: f64, min_rotation_change_deg: f64, history: usize
 });
+section!(PySelfCalParams, crate::params::SelfCalParams, "SelfCalParams", {
+    enabled: bool, prior_sigma_deg: f64, max_pair_sigma_deg: f64, min_pairs: usize, apply_sigmas: f64, min_correction_deg: f64, converged_sigma_deg: f64
+});
 
 /// All pipeline parameters, nested by stage. Defaults are Rust's `Params::default()`.
 #[pyclass(name = "Params", module = "stereovo_rs")]
@@ -112,6 +115,8 @@ pub(super) struct PyParams {
     pub(super) scene: Py<PySceneParams>,
     #[pyo3(get, set)]
     pub(super) check: Py<PyCheckParams>,
+    #[pyo3(get, set)]
+    pub(super) selfcal: Py<PySelfCalParams>,
     /// Worker threads: 1 = single-threaded, 0 = all cores (results are identical).
     #[pyo3(get, set)]
     pub(super) threads: usize,
@@ -135,6 +140,7 @@ impl PyParams {
             window: Py::new(py, PyWindowParams { inner: p.window })?,
             scene: Py::new(py, PySceneParams { inner: p.scene })?,
             check: Py::new(py, PyCheckParams { inner: p.check })?,
+            selfcal: Py::new(py, PySelfCalParams { inner: p.selfcal })?,
             threads: p.threads,
         })
     }
@@ -150,6 +156,7 @@ impl PyParams {
             window: self.window.borrow(py).inner,
             scene: self.scene.borrow(py).inner,
             check: self.check.borrow(py).inner,
+            selfcal: self.selfcal.borrow(py).inner,
             threads: self.threads,
         }
     }
@@ -203,7 +210,7 @@ impl PyParams {
     }
     fn __repr__(&self, py: Python<'_>) -> String {
         format!(
-            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  keyframe={},\n  window={},\n  scene={},\n  check={},\n  threads={})",
+            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  keyframe={},\n  window={},\n  scene={},\n  check={},\n  selfcal={},\n  threads={})",
             self.preprocess.borrow(py).__repr__(),
             self.harris.borrow(py).__repr__(),
             self.stereo.borrow(py).__repr__(),
@@ -214,6 +221,7 @@ impl PyParams {
             self.window.borrow(py).__repr__(),
             self.scene.borrow(py).__repr__(),
             self.check.borrow(py).__repr__(),
+            self.selfcal.borrow(py).__repr__(),
             self.threads
         )
     }

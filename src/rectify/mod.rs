@@ -224,6 +224,7 @@ impl Rectifier {
                     baseline: rig.baseline(),
                     width: w,
                     height: h,
+                    disparity_offset: 0.0,
                 },
                 r_rect_left: Matrix3::identity(),
                 r_rect_right: Matrix3::identity(),
@@ -270,6 +271,7 @@ impl Rectifier {
             baseline: c2.norm(),
             width: w,
             height: h,
+            disparity_offset: 0.0,
         };
         Ok(Self {
             geometry,

@@ -1,0 +1,398 @@
+//! The self-calibration stage: the disparity offset δ of the rectified pair, the one
+//! calibration error that scales the trajectory (Z = f·b / (d − δ)), estimated while the
+//! odometry runs and applied to the geometry.
+//!
+//! What is estimated, and why this parametrisation: a right principal point off by c px and a
+//! convergence angle (the right camera turned about its vertical axis) off by ψ shift every
+//! rectified right column alike to first order, by c and f·ψ; only their sum δ is observable
+//! from image motion, so δ (px) is the parameter, reported as both readings. The rows (pitch,
+//! roll, cy) do not scale depths and are measured by the first pair's calibration check. The
+//! baseline's length sets the scale itself and no camera-only method can observe it: it stays as
+//! given.
+//!
+//! How it is observed: each `ok` pair's inliers are adjusted once more with δ free (the
+//! two-view bundle adjustment, `motion::measure_disparity_offset`), which a near and a far
+//! point moved by one rigid motion make observable. The pairs' measurements are fused into a
+//! robust weighted mean (median / MAD gate, weights 1/σ²) with the calibration's prior,
+//! N(0, `prior_sigma`²); its sigma is the larger of the information's and the measurements'
+//! own scatter, doubled in variance because consecutive pairs share a frame. A pair that
+//! cannot tell δ from the scale (a pure rotation, every point at one depth: a large σ) is not
+//! used, and the estimate holds.
+//!
+//! This is an equivalent of estimating δ inside the sliding window as a parameter shared by
+//! all its keyframes: a recursive, information-weighted fusion of the same pairwise evidence,
+//! which keeps the window's problem, its cost and its results unchanged.
+
+use crate::motion::OffsetMeasurement;
+use crate::params::SelfCalParams;
+
+/// The most recent pair measurements kept: a slowly changing calibration (a warming rig) is
+/// followed, and the fusion's work stays bounded.
+const MAX_SAMPLES: usize = 1000;
+
+/// What the self-calibration knows of the disparity offset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct CalibrationEstimate {
+    /// The estimated disparity offset δ (px, rectified): observed disparities are the true
+    /// ones plus δ.
+    pub disparity_offset_px: f64,
+    /// Its standard deviation (px).
+    pub disparity_offset_sigma_px: f64,
+    /// δ as the right camera's convergence angle about its vertical axis (deg, δ = f·angle).
+    pub convergence_deg: f64,
+    /// Its standard deviation (deg).
+    pub convergence_sigma_deg: f64,
+    /// The offset the pipeline works with now (px); 0 until the first correction, and while
+    /// the estimate is below `selfcal.min_correction_deg`.
+    pub applied_px: f64,
+    /// Frame (trajectory index) at which the correction was last applied, if ever.
+    pub applied_at: Option<usize>,
+    /// Frame at which a correction was first applied: the frames before it carry the
+    /// calibration's error.
+    pub first_applied_at: Option<usize>,
+    /// Corrections applied so far.
+    pub corrections: usize,
+    /// Pairs whose measurement was used.
+    pub frames_used: usize,
+    /// `ok` pairs that could not tell δ from the scale (held).
+    pub frames_held: usize,
+    /// Whether the sigma is below `selfcal.converged_sigma_deg`.
+    pub converged: bool,
+    /// Whether enough pairs measured it (`selfcal.min_pairs`) to correct or confirm the
+    /// calibration.
+    pub observed: bool,
+    /// The pairs it takes (`selfcal.min_pairs`).
+    pub min_pairs: usize,
+    /// The rectified focal length the angles are read with (px).
+    pub focal_px: f64,
+    /// The prior's sigma (deg): how far the calibration was trusted.
+    pub prior_sigma_deg: f64,
+    /// The smallest offset corrected (deg, `selfcal.min_correction_deg`).
+    pub min_correction_deg: f64,
+}
+
+impl CalibrationEstimate {
+    /// One line: what was estimated and applied, and how sure.
+    pub fn summary(&self) -> String {
+        let state = if self.converged {
+            "converged"
+        } else if !self.observed {
+            "not observed enough"
+        } else {
+            "not converged"
+        };
+        format!(
+            "disparity offset {:+.3} ± {:.3} px (right camera {:+.4}° ± {:.4}° about its \
+             vertical axis, or its cx {:+.3} px), {state} from {} pairs ({} held); applied \
+             {:+.3} px{}",
+            self.disparity_offset_px,
+            self.disparity_offset_sigma_px,
+            self.convergence_deg,
+            self.convergence_sigma_deg,
+            -self.disparity_offset_px,
+            self.frames_used,
+            self.frames_held,
+            self.applied_px,
+            match (self.first_applied_at, self.applied_at) {
+                (Some(first), Some(last)) if first != last => {
+                    format!(" from frame {first} (last at {last})")
+                }
+                (_, Some(f)) => format!(" from frame {f}"),
+                (_, None) if self.observed => format!(
+                    " (the calibration is kept: corrections start at {}°)",
+                    self.min_correction_deg
+                ),
+                (_, None) => String::new(),
+            }
+        )
+    }
+}
+
+impl CalibrationEstimate {
+    /// What a user must know, if anything: a correction that was applied (the frames before
+    /// it carry the calibration's scale error), an offset not observable enough to correct,
+    /// or a calibration too far off to trust the correction.
+    pub fn warning(&self) -> Option<String> {
+        let told = format!(
+            "{:+.3} ± {:.3} px, the right camera {:+.4}° about its vertical axis or its cx \
+             {:+.3} px",
+            self.disparity_offset_px,
+            self.disparity_offset_sigma_px,
+            self.convergence_deg,
+            -self.disparity_offset_px
+        );
+        if self.convergence_deg.abs() > 2.0 * self.prior_sigma_deg {
+            return Some(format!(
+                "self-calibration: the calibration looks far off (disparity offset {told}), \
+                 beyond its prior of {}°: the trajectory's scale is doubtful; recalibrate the rig",
+                self.prior_sigma_deg
+            ));
+        }
+        match self.first_applied_at {
+            Some(frame) if !self.converged => Some(format!(
+                "self-calibration: corrected a disparity offset of {:+.3} px from frame {frame}, \
+                 not yet converged ({told}); the frames before it, and the scale until it \
+                 converges, carry the calibration's error",
+                self.applied_px
+            )),
+            Some(frame) => Some(format!(
+                "self-calibration: the calibration was off (disparity offset {told}) and is \
+                 corrected from frame {frame}; the frames before it carry the uncorrected scale \
+                 (--save-rig writes the refined rig)"
+            )),
+            // Early in a run nothing is said; once as many pairs as it takes have gone by
+            // without enough measurements, it is.
+            None if !self.observed && self.frames_used + self.frames_held >= self.min_pairs => {
+                Some(format!(
+                "self-calibration: the disparity offset was not observable enough to check the \
+                 calibration ({} pairs used, {} held: a pure rotation or a scene at one depth \
+                 says nothing of it); the scale rests on the calibration as given",
+                    self.frames_used, self.frames_held
+                ))
+            }
+            None => None,
+        }
+    }
+}
+
+/// The self-calibration stage: the pairs' measurements in, the estimate and the offset to
+/// apply out.
+#[derive(Debug, Clone)]
+pub(super) struct SelfCal {
+    params: SelfCalParams,
+    /// Rectified focal length (px).
+    fx: f64,
+    /// (δ measured on top of the geometry + the offset applied then, σ), oldest first.
+    samples: Vec<(f64, f64)>,
+    /// The offset applied now (px).
+    applied: f64,
+    applied_at: Option<usize>,
+    first_applied_at: Option<usize>,
+    corrections: usize,
+    held: usize,
+    /// Scratch of the fusion.
+    scratch: Vec<f64>,
+}
+
+impl SelfCal {
+    pub(super) fn new(params: SelfCalParams, fx: f64) -> Self {
+        Self {
+            params,
+            fx,
+            samples: Vec::new(),
+            applied: 0.0,
+            applied_at: None,
+            first_applied_at: None,
+            corrections: 0,
+            held: 0,
+            scratch: Vec::new(),
+        }
+    }
+
+    fn deg_to_px(&self, deg: f64) -> f64 {
+        self.fx * deg.to_radians()
+    }
+
+    /// Takes the measurement of an `ok` frame (`frame`, its trajectory index), made with the
+    /// offset applied now; returns the offset to apply from the next frame on when it has
+    /// moved beyond its noise.
+    pub(super) fn observe(&mut self, frame: usize, m: Option<OffsetMeasurement>) -> Option<f64> {
+        let max_sigma = self.deg_to_px(self.params.max_pair_sigma_deg);
+        match m {
+            Some(m) if m.sigma.is_finite() && m.sigma > 0.0 && m.sigma <= max_sigma => {
+                if self.samples.len() == MAX_SAMPLES {
+                    self.samples.remove(0);
+                }
+                self.samples.push((self.applied + m.delta, m.sigma));
+            }
+            _ => {
+                self.held += 1;
+                return None;
+            }
+        }
+        if self.samples.len() < self.params.min_pairs {
+            return None;
+        }
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let fused = self.fuse(&mut scratch);
+        self.scratch = scratch;
+        let (mean, sigma) = fused?;
+        // Within the smallest correction, the calibration stands as given.
+        let target = if mean.abs() > self.deg_to_px(self.params.min_correction_deg) {
+            mean
+        } else {
+            0.0
+        };
+        if (target - self.applied).abs() > self.params.apply_sigmas * sigma {
+            self.applied = target;
+            self.applied_at = Some(frame);
+            self.first_applied_at.get_or_insert(frame);
+            self.corrections += 1;
+            return Some(target);
+        }
+        None
+    }
+
+    /// The fused estimate (mean, sigma) of the samples with the prior; `None` without
+    /// samples.
+    fn fuse(&self, scratch: &mut Vec<f64>) -> Option<(f64, f64)> {
+        let n = self.samples.len();
+        if n == 0 {
+            return None;
+        }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        scratch.clear();
+        scratch.extend(self.samples.iter().map(|s| s.0));
+        let med = median(scratch);
+        scratch.clear();
+        scratch.extend(self.samples.iter().map(|s| (s.0 - med).abs()));
+        // 4 robust sigmas (1.4826 MAD), and never below each sample's own 3 sigma.
+        let mad = 1.4826 * median(scratch);
+        let (mut sw, mut swx, mut kept) = (0.0, 0.0, 0usize);
+        for &(d, s) in &self.samples {
+            if (d - med).abs() <= (4.0 * mad).max(3.0 * s) {
+                let w = 1.0 / (s * s);
+                sw += w;
+                swx += w * d;
+                kept += 1;
+            }
+        }
+        if sw <= 0.0 {
+            return None;
+        }
+        let mean = swx / sw;
+        let mut scatter = 0.0;
+        for &(d, s) in &self.samples {
+            if (d - med).abs() <= (4.0 * mad).max(3.0 * s) {
+                scatter += (d - mean).powi(2) / (s * s);
+            }
+        }
+        // Variance of the weighted mean: from the information, or from the scatter (the
+        // measurements' real spread), whichever is larger; consecutive pairs share a frame,
+        // which doubles it.
+        let info_var = 1.0 / sw;
+        let scatter_var = if kept > 1 {
+            scatter / ((kept - 1) as f64 * sw)
+        } else {
+            info_var
+        };
+        let var = 2.0 * info_var.max(scatter_var);
+        // The calibration's prior, centred on δ = 0.
+        let prior = self.deg_to_px(self.params.prior_sigma_deg).powi(2);
+        let post_var = 1.0 / (1.0 / var + 1.0 / prior);
+        Some((post_var * (mean / var), post_var.sqrt()))
+    }
+
+    /// What is known now.
+    pub(super) fn estimate(&self) -> CalibrationEstimate {
+        let prior = self.deg_to_px(self.params.prior_sigma_deg);
+        let (mean, sigma) = self.fuse(&mut Vec::new()).unwrap_or((0.0, prior));
+        let deg = |px: f64| (px / self.fx).to_degrees();
+        CalibrationEstimate {
+            disparity_offset_px: mean,
+            disparity_offset_sigma_px: sigma,
+            convergence_deg: deg(mean),
+            convergence_sigma_deg: deg(sigma),
+            applied_px: self.applied,
+            applied_at: self.applied_at,
+            first_applied_at: self.first_applied_at,
+            corrections: self.corrections,
+            frames_used: self.samples.len(),
+            frames_held: self.held,
+            converged: !self.samples.is_empty() && deg(sigma) < self.params.converged_sigma_deg,
+            focal_px: self.fx,
+            prior_sigma_deg: self.params.prior_sigma_deg,
+            min_correction_deg: self.params.min_correction_deg,
+            observed: self.samples.len() >= self.params.min_pairs,
+            min_pairs: self.params.min_pairs,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(delta: f64, sigma: f64) -> Option<OffsetMeasurement> {
+        Some(OffsetMeasurement {
+            delta,
+            sigma,
+            used: 100,
+        })
+    }
+
+    #[test]
+    fn fuses_applies_once_beyond_noise_and_holds_on_weak_pairs() {
+        let p = SelfCalParams::default();
+        let mut s = SelfCal::new(p, 700.0);
+        let mut rng = crate::base::rng::SplitMix64::new(7);
+        let mut applied = vec![];
+        for k in 0..60 {
+            // Pairs measure 1.2 px with 0.3 px of noise, on top of what is applied.
+            let noise = 0.3 * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
+            let now = s.estimate().applied_px;
+            if let Some(a) = s.observe(k, m(1.2 - now + noise, 0.3)) {
+                applied.push((k, a));
+            }
+        }
+        // A pure rotation: a measurement that cannot tell (σ of 1°) is held.
+        assert_eq!(s.observe(60, m(40.0, 12.0)), None);
+        assert_eq!(s.observe(61, None), None);
+        let e = s.estimate();
+        assert_eq!(e.frames_held, 2);
+        assert_eq!(e.frames_used, 60);
+        assert!(
+            (e.disparity_offset_px - 1.2).abs() < 3.0 * e.disparity_offset_sigma_px,
+            "{e:?}"
+        );
+        assert!(e.disparity_offset_sigma_px < 0.1, "{e:?}");
+        // Applied first once the minimum of pairs is in, and again only while it moves.
+        assert_eq!(applied[0].0, p.min_pairs - 1);
+        assert!(applied.len() <= 4, "{applied:?}");
+        let want = format!("disparity offset {:+.3}", e.disparity_offset_px);
+        assert!(e.summary().contains(&want), "{}", e.summary());
+    }
+
+    #[test]
+    fn an_offset_below_the_smallest_correction_is_reported_not_applied() {
+        // 0.25 px at f = 700 px is 0.020°, below the default 0.03°.
+        for truth in [0.0, 0.25, -0.25] {
+            let mut s = SelfCal::new(SelfCalParams::default(), 700.0);
+            let mut rng = crate::base::rng::SplitMix64::new(3);
+            for k in 0..200 {
+                let noise = 0.3 * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
+                assert_eq!(s.observe(k, m(truth + noise, 0.3)), None, "frame {k}");
+            }
+            let e = s.estimate();
+            assert_eq!(e.corrections, 0);
+            assert!((e.disparity_offset_px - truth).abs() < 0.1, "{e:?}");
+            assert!(
+                e.summary().contains("the calibration is kept"),
+                "{}",
+                e.summary()
+            );
+            assert_eq!(e.warning(), None);
+        }
+    }
+
+    #[test]
+    fn pairs_that_cannot_tell_are_held_and_said_once_enough_have_gone_by() {
+        let p = SelfCalParams::default();
+        let mut s = SelfCal::new(p, 700.0);
+        for k in 0..p.min_pairs {
+            assert_eq!(s.estimate().warning(), None, "early, frame {k}");
+            // A pure rotation: σ of 1°, far above selfcal.max_pair_sigma_deg.
+            assert_eq!(s.observe(k, m(3.0, 12.0)), None);
+        }
+        let e = s.estimate();
+        assert!(!e.observed && e.frames_held == p.min_pairs);
+        assert!(
+            e.warning().is_some_and(|w| w.contains("not observable")),
+            "{e:?}"
+        );
+    }
+}
