@@ -142,7 +142,9 @@ fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, truth: f64) {
                 e.disparity_offset_px,
                 e.disparity_offset_sigma_px,
                 e.convergence_deg,
-                if e.corrections > 0 {
+                if e.blocked.is_some() {
+                    ", not applied (rows off)".into()
+                } else if e.corrections > 0 {
                     format!(", applied {:+.3}", e.applied_px)
                 } else {
                     ", kept".into()

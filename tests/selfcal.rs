@@ -53,7 +53,7 @@ fn an_exact_rig_is_left_as_it_is_bit_for_bit() {
     assert!(none.is_none());
     let est = est.unwrap();
     eprintln!("{}", est.summary());
-    // Measured: +0.01 ± 0.02 px, far below the smallest correction (0.03°, 0.38 px).
+    // Measured: +0.01 ± 0.02 px, far below the smallest correction (0.02°, 0.25 px).
     assert_eq!(est.corrections, 0, "{}", est.summary());
     assert!(est.observed && est.warning().is_none(), "{}", est.summary());
     assert!(est.disparity_offset_px.abs() < 0.1, "{}", est.summary());

@@ -168,9 +168,11 @@ pub struct SelfCalParams {
     /// away from the applied one.
     pub apply_sigmas: f64,
     /// Smallest offset corrected (deg): below it a constant offset cannot be told from the
-    /// calibration's other residual errors, which it does not model (measured on real rigs:
-    /// KITTI_sequence_1 shows 0.019°, where the ground truth's scale prefers none; EuRoC
-    /// MH_01 0.028°), so the estimate is reported and the calibration kept as given.
+    /// calibration's other residual errors, which it does not model (measured on a real rig
+    /// as calibrated: KITTI_sequence_1 shows 0.017° ± 0.002°, where the ground truth's scale
+    /// prefers none), so the estimate is reported and the calibration kept as given. An
+    /// estimate is applied once beyond it by `apply_sigmas` sigmas, withdrawn once within it
+    /// by as much.
     pub min_correction_deg: f64,
     /// The estimate is converged when its sigma is below this (deg).
     pub converged_sigma_deg: f64,
@@ -210,7 +212,7 @@ impl Default for SelfCalParams {
             max_pair_sigma_deg: 0.05,
             min_pairs: 8,
             apply_sigmas: 2.0,
-            min_correction_deg: 0.03,
+            min_correction_deg: 0.02,
             converged_sigma_deg: 0.005,
         }
     }

@@ -190,7 +190,17 @@ impl StereoOdometry {
             // The first frame, or the first after a reset: it becomes the reference.
             self.frontend.process(left, right, &mut cur)?;
             if self.health.is_none() {
-                self.health = Some(self.frontend.first_pair_check(left, right, &cur)?);
+                let health = self.frontend.first_pair_check(left, right, &cur)?;
+                // Disparities matched on rows that disagree are biased: the offset they
+                // show is not the calibration's, so it is reported, never applied.
+                if let (Some(s), Some(_)) = (&mut self.selfcal, &health.warning) {
+                    s.block(
+                        "the first pair's calibration check found the rows off, and \
+                         disparities matched on wrong rows bias it; fix the rows (pitch, roll, \
+                         cy) of the calibration first",
+                    );
+                }
+                self.health = Some(health);
             }
             self.reference = Some(cur);
             // After a reset the trajectory continues from its last pose.

@@ -64,6 +64,11 @@ pub struct CalibrationEstimate {
     pub observed: bool,
     /// The pairs it takes (`selfcal.min_pairs`).
     pub min_pairs: usize,
+    /// Why no correction is applied whatever the estimate: the first pair's calibration
+    /// check found the rows off, and disparities matched on wrong rows bias the offset
+    /// (measured: a hand-held rig told 0.3° of roll estimates -0.8 px, which would take its
+    /// drift from 1.5 % to 4.5 %).
+    pub blocked: Option<&'static str>,
     /// The rectified focal length the angles are read with (px).
     pub focal_px: f64,
     /// The prior's sigma (deg): how far the calibration was trusted.
@@ -99,6 +104,7 @@ impl CalibrationEstimate {
                     format!(" from frame {first} (last at {last})")
                 }
                 (_, Some(f)) => format!(" from frame {f}"),
+                (_, None) if self.blocked.is_some() => " (not corrected: the rows are off)".into(),
                 (_, None) if self.observed => format!(
                     " (the calibration is kept: corrections start at {}°)",
                     self.min_correction_deg
@@ -122,6 +128,16 @@ impl CalibrationEstimate {
             self.convergence_deg,
             -self.disparity_offset_px
         );
+        if let Some(why) = self.blocked {
+            return (self.observed
+                && self.disparity_offset_px.abs() > 2.0 * self.disparity_offset_sigma_px)
+                .then(|| {
+                    format!(
+                        "self-calibration: the pairs show a disparity offset ({told}) but it is \
+                         not corrected: {why}"
+                    )
+                });
+        }
         if self.convergence_deg.abs() > 2.0 * self.prior_sigma_deg {
             return Some(format!(
                 "self-calibration: the calibration looks far off (disparity offset {told}), \
@@ -130,6 +146,13 @@ impl CalibrationEstimate {
             ));
         }
         match self.first_applied_at {
+            Some(frame) if self.applied_px == 0.0 => Some(format!(
+                "self-calibration: a correction applied from frame {frame} was withdrawn at \
+                 frame {} as the estimate ({told}) fell within the smallest correction ({}°); \
+                 the frames between carry it",
+                self.applied_at.unwrap_or(frame),
+                self.min_correction_deg
+            )),
             Some(frame) if !self.converged => Some(format!(
                 "self-calibration: corrected a disparity offset of {:+.3} px from frame {frame}, \
                  not yet converged ({told}); the frames before it, and the scale until it \
@@ -171,6 +194,8 @@ pub(super) struct SelfCal {
     first_applied_at: Option<usize>,
     corrections: usize,
     held: usize,
+    /// Why corrections are not applied (see [`CalibrationEstimate::blocked`]).
+    blocked: Option<&'static str>,
     /// Scratch of the fusion.
     scratch: Vec<f64>,
 }
@@ -186,8 +211,15 @@ impl SelfCal {
             first_applied_at: None,
             corrections: 0,
             held: 0,
+            blocked: None,
             scratch: Vec::new(),
         }
+    }
+
+    /// No correction from now on (the offset is still estimated and reported): `why` says
+    /// what makes the measurements untrustworthy.
+    pub(super) fn block(&mut self, why: &'static str) {
+        self.blocked = Some(why);
     }
 
     fn deg_to_px(&self, deg: f64) -> f64 {
@@ -211,20 +243,27 @@ impl SelfCal {
                 return None;
             }
         }
-        if self.samples.len() < self.params.min_pairs {
+        if self.samples.len() < self.params.min_pairs || self.blocked.is_some() {
             return None;
         }
         let mut scratch = std::mem::take(&mut self.scratch);
         let fused = self.fuse(&mut scratch);
         self.scratch = scratch;
         let (mean, sigma) = fused?;
-        // Within the smallest correction, the calibration stands as given.
-        let target = if mean.abs() > self.deg_to_px(self.params.min_correction_deg) {
-            mean
+        // Within the smallest correction the calibration stands as given. The estimate must
+        // be beyond it by its noise to be applied, and within it by as much to be withdrawn,
+        // so that an estimate near the limit does not switch on and off.
+        let (band, k) = (
+            self.deg_to_px(self.params.min_correction_deg),
+            self.params.apply_sigmas * sigma,
+        );
+        let beyond = if self.applied == 0.0 {
+            mean.abs() - k > band
         } else {
-            0.0
+            mean.abs() + k >= band
         };
-        if (target - self.applied).abs() > self.params.apply_sigmas * sigma {
+        let target = if beyond { mean } else { 0.0 };
+        if (target - self.applied).abs() > k {
             self.applied = target;
             self.applied_at = Some(frame);
             self.first_applied_at.get_or_insert(frame);
@@ -309,6 +348,7 @@ impl SelfCal {
             min_correction_deg: self.params.min_correction_deg,
             observed: self.samples.len() >= self.params.min_pairs,
             min_pairs: self.params.min_pairs,
+            blocked: self.blocked,
         }
     }
 }
@@ -359,8 +399,8 @@ mod tests {
 
     #[test]
     fn an_offset_below_the_smallest_correction_is_reported_not_applied() {
-        // 0.25 px at f = 700 px is 0.020°, below the default 0.03°.
-        for truth in [0.0, 0.25, -0.25] {
+        // 0.15 px at f = 700 px is 0.012°, within the default 0.02°.
+        for truth in [0.0, 0.15, -0.15] {
             let mut s = SelfCal::new(SelfCalParams::default(), 700.0);
             let mut rng = crate::base::rng::SplitMix64::new(3);
             for k in 0..200 {
@@ -394,5 +434,20 @@ mod tests {
             e.warning().is_some_and(|w| w.contains("not observable")),
             "{e:?}"
         );
+    }
+
+    #[test]
+    fn a_blocked_estimate_is_reported_never_applied() {
+        let mut s = SelfCal::new(SelfCalParams::default(), 700.0);
+        s.block("the rows are off");
+        for k in 0..40 {
+            assert_eq!(s.observe(k, m(-0.8, 0.2)), None);
+        }
+        let e = s.estimate();
+        assert_eq!((e.corrections, e.applied_px), (0, 0.0));
+        assert!((e.disparity_offset_px + 0.8).abs() < 0.05, "{e:?}");
+        assert!(e
+            .warning()
+            .is_some_and(|w| w.contains("not corrected: the rows are off")));
     }
 }

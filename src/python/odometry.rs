@@ -322,6 +322,11 @@ impl PyCalibrationEstimate {
     fn observed(&self) -> bool {
         self.inner.observed
     }
+    /// Why no correction is applied whatever the estimate (the rows are off), or None.
+    #[getter]
+    fn blocked(&self) -> Option<&'static str> {
+        self.inner.blocked
+    }
     /// What a user must know (a correction applied, an offset not observable), or None.
     #[getter]
     fn warning(&self) -> Option<String> {
