@@ -85,8 +85,8 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
         assert!(with < without / 3.0, "{with} vs {without}");
         assert!(est.warning().is_some_and(|w| w.contains("corrected")));
         // The refined rig moves the offset into the right cx: given back with the correction
-        // off, it drives as the true rig does, but for the estimate's error (measured: 0.064 %
-        // and 0.233 %, the latter 0.09 px off).
+        // off, it drives as the true rig does, but for the estimate's error (measured: 0.068 %
+        // and 0.180 %, the latter 0.09 px off).
         let refined = vo.refined_rig();
         assert!(
             (refined.right.cx - car().rig.right.cx).abs() < 0.15,
@@ -105,7 +105,8 @@ fn a_convergence_told_wrong_is_corrected() {
     let (with, est, _) = drive(&told_yaw(0.1), true);
     let est = est.unwrap();
     eprintln!("yaw 0.1°: {without:.3} % -> {with:.3} %; {}", est.summary());
-    // Measured: 0.098° ± 0.004° estimated; drift 2.9 % -> 0.9 % over 40 frames.
+    // Measured over 40 frames: 0.107° ± 0.004° estimated (a turn is not quite a constant
+    // offset); drift 3.7 % -> 1.1 %.
     assert!(
         (est.convergence_deg - 0.1).abs() < 0.01,
         "{}",

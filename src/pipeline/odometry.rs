@@ -129,14 +129,19 @@ impl StereoOdometry {
 
     /// The rig as given, with the self-calibration's disparity offset moved into the right
     /// camera's principal point (cx less the offset, in the right camera's pixels): the rig a
-    /// later run can be given with `selfcal.enabled = false`. The rig as given before any
-    /// correction.
+    /// later run can be given with `selfcal.enabled = false`. While a correction is applied
+    /// the offset is the latest estimate (which the applied one follows within its noise);
+    /// without one, the rig as given.
     pub fn refined_rig(&self) -> StereoRig {
         let mut r = self.rig;
         let g = self.frontend.geometry();
+        let delta = match self.calibration_estimate() {
+            Some(e) if e.applied_px != 0.0 => e.disparity_offset_px,
+            _ => 0.0,
+        };
         // Rectified px to the right camera's own px: the rectifying rotation is small, so
         // its focal lengths' ratio converts.
-        r.right.cx -= g.disparity_offset * r.right.fx / g.fx;
+        r.right.cx -= delta * r.right.fx / g.fx;
         r
     }
 
