@@ -291,25 +291,23 @@ impl SelfCal {
         scratch.extend(self.samples.iter().map(|s| (s.0 - med).abs()));
         // 4 robust sigmas (1.4826 MAD), and never below each sample's own 3 sigma.
         let mad = 1.4826 * median(scratch);
+        let gated = || {
+            self.samples
+                .iter()
+                .filter(move |&&(d, s)| (d - med).abs() <= (4.0 * mad).max(3.0 * s))
+        };
         let (mut sw, mut swx, mut kept) = (0.0, 0.0, 0usize);
-        for &(d, s) in &self.samples {
-            if (d - med).abs() <= (4.0 * mad).max(3.0 * s) {
-                let w = 1.0 / (s * s);
-                sw += w;
-                swx += w * d;
-                kept += 1;
-            }
+        for &(d, s) in gated() {
+            let w = 1.0 / (s * s);
+            sw += w;
+            swx += w * d;
+            kept += 1;
         }
         if sw <= 0.0 {
             return None;
         }
         let mean = swx / sw;
-        let mut scatter = 0.0;
-        for &(d, s) in &self.samples {
-            if (d - med).abs() <= (4.0 * mad).max(3.0 * s) {
-                scatter += (d - mean).powi(2) / (s * s);
-            }
-        }
+        let scatter: f64 = gated().map(|&(d, s)| (d - mean).powi(2) / (s * s)).sum();
         // Variance of the weighted mean: from the information, or from the scatter (the
         // measurements' real spread), whichever is larger; consecutive pairs share a frame,
         // which doubles it.
