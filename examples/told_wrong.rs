@@ -8,7 +8,7 @@
 //! and what the first pair's calibration check measured (the rows' median offset, the corners
 //! matched) and whether it warned.
 //!
-//! `cargo run --release --example told_wrong [-- paper car handheld] [--frames N]`
+//! `cargo run --release --example told_wrong [-- paper car handheld] [--frames N] [--only TEXT]`
 //! (default: the three rigs, 60 frames each; the paper's rover at most 30, before it reaches
 //! the near field, which issue "hard motion" measures on its own).
 
@@ -90,10 +90,17 @@ fn run(seq: &SyntheticSequence, told: &StereoRig, params: &Params) -> Result<Run
         || "-".to_string(),
         |h| {
             format!(
-                "rows {:+.2} px, {}/{} matched{}",
+                "rows {:+.2} px, {}/{} matched, yaw from rows {}{}",
                 h.row_offset_px,
                 h.matches,
                 h.sampled,
+                h.row_fit.map_or("-".into(), |f| format!(
+                    "{:+.4}° ± {:.4}° (fit of {}, residual {:.2} px)",
+                    f.rotation[1].to_degrees(),
+                    f.sigma[1].to_degrees(),
+                    f.used,
+                    f.residual_px
+                )),
                 if h.warning.is_some() { "; warned" } else { "" }
             )
         },
@@ -134,6 +141,25 @@ fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, truth: f64) {
             return println!("| {name} | {} | error: {e} |", wrong.label())
         }
     };
+    let rows = with.estimate.and_then(|e| e.rows).map_or_else(
+        || "-".to_string(),
+        |c| {
+            format!(
+                "pitch {:+.4}° ± {:.4}°, yaw {:+.4}° ± {:.4}°, roll {:+.4}° ± {:.4}°, cy {:+.2} ± {:.2} px; {:.2} → {:+.2} px{}",
+                c.pitch_deg,
+                c.pitch_sigma_deg,
+                c.yaw_deg,
+                c.yaw_sigma_deg,
+                c.roll_deg,
+                c.roll_sigma_deg,
+                c.cy_px,
+                c.cy_sigma_px,
+                c.rows_before_px,
+                c.rows_after_px,
+                if c.rectified { ", rectified" } else { "" }
+            )
+        },
+    );
     let estimate = with.estimate.map_or_else(
         || "-".to_string(),
         |e| {
@@ -153,7 +179,7 @@ fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, truth: f64) {
         },
     );
     println!(
-        "| {name} | {} | {:.3} % ({:+.2} %) | {:.3} % ({:+.2} %) | {:.3} % | {:.2}x | {:.4}° | {estimate} | {} | {}/{} | {}/{} | {} |",
+        "| {name} | {} | {:.3} % ({:+.2} %) | {:.3} % ({:+.2} %) | {:.3} % | {:.2}x | {:.4}° | {rows} | {estimate} | {} | {}/{} | {}/{} | {} |",
         wrong.label(),
         without.drift,
         without.length_error,
@@ -182,6 +208,11 @@ fn main() {
     if rigs.is_empty() {
         rigs = vec!["paper", "car", "handheld"];
     }
+    // `--only TEXT`: the cases whose label holds TEXT (e.g. "about x", "cy").
+    let only = args
+        .iter()
+        .position(|a| a == "--only")
+        .and_then(|i| args.get(i + 1).cloned());
     let cases = [
         Wrong::Truth,
         Wrong::Turned(1, 0.05),
@@ -196,8 +227,8 @@ fn main() {
         Wrong::Cy(1.0),
         Wrong::Cy(3.0),
     ];
-    println!("| rig | told | drift without correction (path length) | drift with it | true rig | with / true | final rotation, with | disparity offset estimated | converged at frame | ok without | ok with | first-pair check |");
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| rig | told | drift without correction (path length) | drift with it | true rig | with / true | final rotation, with | rows corrected | disparity offset estimated | converged at frame | ok without | ok with | first-pair check |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for name in rigs {
         let seq = match name {
             "paper" => stereovo::synth::scenarios::paper_rover(frames.min(30)),
@@ -206,6 +237,12 @@ fn main() {
         };
         let truth = run(&seq, &seq.rig, &Params::default()).map_or(f64::NAN, |r| r.drift);
         for w in cases {
+            if only
+                .as_ref()
+                .is_some_and(|o| !w.label().contains(o.as_str()))
+            {
+                continue;
+            }
             row(name, &seq, w, truth);
         }
     }

@@ -42,5 +42,5 @@ pub use geometry::pose::{Motion, Pose};
 pub use geometry::RectifiedStereo;
 pub use params::Params;
 pub use pipeline::{
-    estimate_pose, CalibrationEstimate, PoseEstimate, StereoOdometry, TrackingStatus,
+    estimate_pose, CalibrationEstimate, PoseEstimate, RowCorrection, StereoOdometry, TrackingStatus,
 };

@@ -1,16 +1,18 @@
-//! The self-calibration of the disparity offset (issue "self-calibration"): the car rig
-//! rendered with its true calibration and estimated with the right camera's principal point
-//! or convergence told wrong. With the correction the offset is recovered and the drift falls;
-//! with the true rig nothing changes, bit for bit; the refined rig, saved and given back with
-//! the correction off, drives as the true rig does. The short version of
-//! `examples/told_wrong`; bounds from its measurements, stated beside each.
+//! The self-calibration (issue "self-calibration"): the car rig rendered with its true
+//! calibration and estimated with the right camera told wrong: its principal point moved, or
+//! the camera turned about its vertical axis (the convergence), its x axis (pitch) or its
+//! optical axis (roll). The rows' correction of the first pair recovers the turns and cy; the
+//! disparity offset recovers cx; the drift falls; with the true rig nothing changes, bit for
+//! bit; the refined rig, saved and given back with the correction off, drives as the true rig
+//! does. The short version of `examples/told_wrong`; bounds from its measurements, stated
+//! beside each.
 
 use std::sync::OnceLock;
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use stereovo::io::eval::evaluate;
 use stereovo::synth::{scenarios, SyntheticSequence};
-use stereovo::{CalibrationEstimate, Params, StereoOdometry, StereoRig};
+use stereovo::{CalibrationEstimate, Params, StereoOdometry, StereoRig, TrackingStatus};
 
 fn car() -> &'static SyntheticSequence {
     static S: OnceLock<SyntheticSequence> = OnceLock::new();
@@ -30,15 +32,25 @@ fn drive(rig: &StereoRig, selfcal: bool) -> (f64, Option<CalibrationEstimate>, S
     (ev.final_drift_percent, vo.calibration_estimate(), vo)
 }
 
+/// `a` is `b` but for the baseline's rounding (a turned rig's length is the told one's to an
+/// ulp or two).
+fn assert_same_rig(a: &StereoRig, b: &StereoRig) {
+    assert_eq!((a.left, a.right), (b.left, b.right));
+    assert_eq!(a.t_right_left.rotation, b.t_right_left.rotation);
+    let d = a.t_right_left.translation.vector - b.t_right_left.translation.vector;
+    assert!(d.norm() < 1e-12, "{a:?} vs {b:?}");
+}
+
 fn told_cx(dx: f64) -> StereoRig {
     let mut r = car().rig;
     r.right.cx += dx;
     r
 }
 
-fn told_yaw(deg: f64) -> StereoRig {
+/// The car rig with its right camera turned by `deg` about its own `axis` (its centre kept).
+fn told_turned(axis: Vector3<f64>, deg: f64) -> StereoRig {
     let mut r = car().rig;
-    let q = UnitQuaternion::from_scaled_axis(Vector3::y() * deg.to_radians());
+    let q = UnitQuaternion::from_scaled_axis(axis * deg.to_radians());
     r.t_right_left = Isometry3::from_parts(
         (q * r.t_right_left.translation.vector).into(),
         q * r.t_right_left.rotation,
@@ -53,6 +65,8 @@ fn an_exact_rig_is_left_as_it_is_bit_for_bit() {
     assert!(none.is_none());
     let est = est.unwrap();
     eprintln!("{}", est.summary());
+    // Measured: no part of the row fit beyond 3 sigmas (the yaw -0.0015° ± 0.0046°).
+    assert!(est.rows.is_none(), "{}", est.summary());
     // Measured: +0.01 ± 0.02 px, far below the smallest correction (0.02°, 0.25 px).
     assert_eq!(est.corrections, 0, "{}", est.summary());
     assert!(est.observed && est.warning().is_none(), "{}", est.summary());
@@ -100,17 +114,101 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
 }
 
 #[test]
-fn a_convergence_told_wrong_is_corrected() {
-    let (without, _, _) = drive(&told_yaw(0.1), false);
-    let (with, est, _) = drive(&told_yaw(0.1), true);
+fn a_convergence_told_wrong_is_corrected_from_the_rows() {
+    let truth = drive(&car().rig, false).0;
+    let (without, _, _) = drive(&told_turned(Vector3::y(), 0.1), false);
+    let (with, est, vo) = drive(&told_turned(Vector3::y(), 0.1), true);
     let est = est.unwrap();
-    eprintln!("yaw 0.1°: {without:.3} % -> {with:.3} %; {}", est.summary());
-    // Measured over 40 frames: 0.107° ± 0.004° estimated (a turn is not quite a constant
-    // offset); drift 3.7 % -> 1.1 %.
-    assert!(
-        (est.convergence_deg - 0.1).abs() < 0.01,
-        "{}",
+    eprintln!(
+        "yaw 0.1°: {without:.3} % -> {with:.3} % (true rig {truth:.3} %); {}",
         est.summary()
     );
-    assert!(with < without / 2.5, "{with} vs {without}");
+    // The rows show the convergence through x·y, where a cx error does not reach. Measured:
+    // -0.1027° ± 0.0053° turned back, within 3 sigmas of a rectified pair, so the pair is
+    // taken as the rectified one it is and drives as the true rig (drift 3.0 % -> 0.105 %
+    // over 60 frames).
+    let rows = est.rows.expect("a rows' correction");
+    assert!((rows.yaw_deg + 0.1).abs() < 0.01, "{}", rows.summary());
+    assert!(rows.yaw_sigma_deg < 0.01, "{}", rows.summary());
+    assert!(rows.rectified, "{}", rows.summary());
+    assert_same_rig(&vo.refined_rig(), &car().rig);
+    assert!(with <= 1.25 * truth + 0.01, "{with} vs {truth}");
+    assert!(without > 10.0 * truth, "{without} vs {truth}");
+}
+
+#[test]
+fn a_pitch_or_roll_told_wrong_does_not_lose_the_run() {
+    let truth = drive(&car().rig, false).0;
+    let ok = |vo: &StereoOdometry| {
+        vo.statuses()
+            .iter()
+            .filter(|&&s| s == TrackingStatus::Ok)
+            .count()
+    };
+    let truth_ok = ok(&drive(&car().rig, false).2);
+    for (axis, name) in [(Vector3::x(), "pitch"), (Vector3::z(), "roll")] {
+        let rig = told_turned(axis, 0.3);
+        let (without, _, lost) = drive(&rig, false);
+        let (with, est, vo) = drive(&rig, true);
+        let rows = est.and_then(|e| e.rows).expect("a rows' correction");
+        eprintln!(
+            "{name} 0.3°: {without:.3} % ({} ok) -> {with:.3} % ({} ok; true rig {truth:.3} %, {truth_ok} ok); {}",
+            ok(&lost),
+            ok(&vo),
+            rows.summary()
+        );
+        // Measured over 60 frames: pitch -0.3002° ± 0.0005° (4.0 px of rows; the run without
+        // it is lost from the first pair), roll -0.3005° ± 0.0008° (3.3 px; 23 % drift
+        // without); both within 3 sigmas of the rectified pair, which then drives as the
+        // true rig.
+        let (got, sigma) = if name == "pitch" {
+            (rows.pitch_deg, rows.pitch_sigma_deg)
+        } else {
+            (rows.roll_deg, rows.roll_sigma_deg)
+        };
+        assert!((got + 0.3).abs() < 0.01, "{}", rows.summary());
+        assert!(sigma < 0.005, "{}", rows.summary());
+        assert!(rows.rows_after_px.abs() < 0.1, "{}", rows.summary());
+        assert_eq!(ok(&vo), truth_ok);
+        assert!(with <= 1.25 * truth + 0.01, "{with} vs {truth}");
+        assert!(ok(&lost) < truth_ok || without > 10.0 * truth);
+        // The first pair's health says what was corrected.
+        let warning = vo.calibration_health().and_then(|h| h.warning.clone());
+        assert!(
+            warning
+                .as_deref()
+                .is_some_and(|w| w.contains("corrected before the run")),
+            "{warning:?}"
+        );
+    }
+}
+
+#[test]
+fn a_row_shift_told_wrong_is_corrected_as_cy() {
+    let truth = drive(&car().rig, false).0;
+    let mut rig = car().rig;
+    rig.right.cy += 3.0;
+    let (with, est, vo) = drive(&rig, true);
+    let rows = est.and_then(|e| e.rows).expect("a rows' correction");
+    eprintln!(
+        "cy +3 px: {with:.3} % (true rig {truth:.3} %); {}",
+        rows.summary()
+    );
+    // Measured: -3.00 ± 0.01 px, and no pitch (a pitch would curve the rows by α·f·y², which
+    // the fit does not see). The run without it is lost.
+    assert!((rows.cy_px + 3.0).abs() < 0.05, "{}", rows.summary());
+    assert_eq!(rows.pitch_deg, 0.0, "{}", rows.summary());
+    assert!(rows.rectified);
+    assert_same_rig(&vo.refined_rig(), &car().rig);
+    assert!(with <= 1.25 * truth + 0.01, "{with} vs {truth}");
+}
+
+#[test]
+fn the_rows_correction_is_off_with_the_self_calibration() {
+    let rig = told_turned(Vector3::z(), 0.3);
+    let (_, est, vo) = drive(&rig, false);
+    assert!(est.is_none());
+    assert_eq!(vo.refined_rig(), rig);
+    let warning = vo.calibration_health().and_then(|h| h.warning.clone());
+    assert!(warning.is_some_and(|w| !w.contains("corrected")));
 }

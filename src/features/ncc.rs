@@ -284,7 +284,7 @@ impl StereoMatcher {
         let (best_xr, score, sub) = search_row(
             scratch,
             (left.as_slice(), right.as_slice(), w),
-            x,
+            (x, y),
             y,
             x - d_hi,
             x - d_lo,
@@ -304,7 +304,7 @@ impl StereoMatcher {
             let (bx, _, bsub) = search_row(
                 scratch,
                 (right.as_slice(), left.as_slice(), w),
-                best_xr,
+                (best_xr, y),
                 y,
                 lo,
                 hi,
@@ -358,7 +358,7 @@ impl StereoMatcher {
         let (xr, _, sub) = search_row(
             scratch,
             (left.as_slice(), right.as_slice(), w),
-            x,
+            (x, y),
             y,
             lo,
             hi,
@@ -367,6 +367,65 @@ impl StereoMatcher {
         .ok()?;
         Some(x as f32 - (xr as f32 + sub))
     }
+
+    /// The best match of the left pixel (x, y) on the pair `pair` over the right image's rows
+    /// y - `band` ..= y + `band` and the disparities `min_disparity` ..= `max_disparity`,
+    /// without the left-right check: how a pair whose rows disagree by a few pixels is
+    /// matched at all (each row's peak must be unique on its row; the best-scoring row wins).
+    pub fn band_match_on(
+        &self,
+        [left, right]: [&GrayImage; 2],
+        scratch: &mut MatchScratch,
+        (x, y): (usize, usize),
+        band: usize,
+        (min_disparity, max_disparity): (usize, usize),
+    ) -> Option<BandMatch> {
+        let r = self.params.radius;
+        let (w, h) = (left.width(), left.height());
+        if right.width() != w || right.height() != h || w == 0 {
+            return None;
+        }
+        if x < r + min_disparity || y < r || x + r >= w || y + r >= h {
+            return None;
+        }
+        let (lo, hi) = ((x - max_disparity.min(x - r)).max(r), x - min_disparity);
+        if hi < lo + 2 {
+            return None;
+        }
+        let mut best: Option<BandMatch> = None;
+        for yb in y.saturating_sub(band).max(r)..=(y + band).min(h - 1 - r) {
+            let Ok((xr, score, sub)) = search_row(
+                scratch,
+                (left.as_slice(), right.as_slice(), w),
+                (x, y),
+                yb,
+                lo,
+                hi,
+                &self.params,
+            ) else {
+                continue;
+            };
+            if best.is_none_or(|b| score > b.score) {
+                best = Some(BandMatch {
+                    disparity: x as f32 - (xr as f32 + sub),
+                    row_offset: yb as i32 - y as i32,
+                    score,
+                });
+            }
+        }
+        best
+    }
+}
+
+/// Outcome of a search across rows ([`StereoMatcher::band_match_on`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BandMatch {
+    /// Sub-pixel disparity (left x - right x) on the best row.
+    pub disparity: f32,
+    /// The best row of the right image less the left pixel's row.
+    pub row_offset: i32,
+    /// ZNCC of the best match.
+    pub score: f32,
 }
 
 /// Why a row search found no match.
@@ -380,14 +439,14 @@ enum Miss {
 }
 
 crate::base::simd::avx2_dispatch! {
-    /// ZNCC of the patch of `a` at (x, y) against row y of `b` at positions [lo, hi] (both
-    /// images packed, `w` wide). Returns the best position, its score and the parabola
-    /// sub-pixel offset.
+    /// ZNCC of the patch of `a` at `at` = (x, y) against row `yb` of `b` at positions
+    /// [lo, hi] (both images packed, `w` wide; `yb` is `y` but in a search across rows).
+    /// Returns the best position, its score and the parabola sub-pixel offset.
     fn search_row(
         scratch: &mut MatchScratch,
         imgs: (&[u8], &[u8], usize),
-        x: usize,
-        y: usize,
+        at: (usize, usize),
+        yb: usize,
         lo: usize,
         hi: usize,
         p: &StereoParams,
@@ -398,8 +457,8 @@ crate::base::simd::avx2_dispatch! {
 fn search_row_impl(
     scratch: &mut MatchScratch,
     (a, b, w): (&[u8], &[u8], usize),
-    x: usize,
-    y: usize,
+    (x, y): (usize, usize),
+    yb: usize,
     lo: usize,
     hi: usize,
     p: &StereoParams,
@@ -448,7 +507,7 @@ fn search_row_impl(
     col_sq.clear();
     col_sq.resize(bw, 0);
     for dy in 0..side {
-        let start = (y - r + dy) * w + lo - r;
+        let start = (yb - r + dy) * w + lo - r;
         let src = &b[start..start + bw];
         let dst = &mut band[dy * bw..(dy + 1) * bw];
         let (cs, cq) = (&mut col_sum[..bw], &mut col_sq[..bw]);
@@ -613,7 +672,7 @@ mod tests {
             let res = search_row(
                 &mut s,
                 (left.as_slice(), right.as_slice(), w),
-                x,
+                (x, y),
                 y,
                 lo,
                 hi,
@@ -684,5 +743,37 @@ mod tests {
         // y = -(x - 0.3)^2 sampled at -1, 0, 1.
         let f = |x: f32| -(x - 0.3) * (x - 0.3);
         assert!((parabola_peak(f(-1.0), f(0.0), f(1.0)) - 0.3).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_band_search_finds_the_row_and_the_disparity() {
+        // The right image is the left moved 7 px left and 3 rows down: the match is on the
+        // row 3 below, at disparity 7, with a ZNCC of one; without the band it is not found
+        // on the left pixel's own row at that score.
+        let (w, h) = (120, 60);
+        let left = noise_image(w, h, 11);
+        let mut right = GrayImage::new(w, h);
+        for y in 3..h {
+            for x in 0..w - 7 {
+                right.as_mut_slice()[y * w + x] = left.get(x + 7, y - 3);
+            }
+        }
+        let m = StereoMatcher::new(StereoParams::default()).unwrap();
+        let mut s = MatchScratch::default();
+        let got = m
+            .band_match_on([&left, &right], &mut s, (60, 30), 5, (1, 30))
+            .unwrap();
+        assert_eq!(got.row_offset, 3, "{got:?}");
+        assert!((got.disparity - 7.0).abs() < 0.05, "{got:?}");
+        assert!(got.score > 0.999, "{got:?}");
+        let own_row = m.band_match_on([&left, &right], &mut s, (60, 30), 0, (1, 30));
+        assert!(own_row.is_none_or(|b| b.score < 0.5), "{own_row:?}");
+        // Outside the image, or a range that leaves no candidates: none.
+        assert!(m
+            .band_match_on([&left, &right], &mut s, (2, 30), 5, (1, 30))
+            .is_none());
+        assert!(m
+            .band_match_on([&left, &right], &mut s, (60, 30), 5, (59, 60))
+            .is_none());
     }
 }

@@ -176,6 +176,10 @@ pub struct SelfCalParams {
     pub min_correction_deg: f64,
     /// The estimate is converged when its sigma is below this (deg).
     pub converged_sigma_deg: f64,
+    /// Rows off by more than this (px, anywhere in the image, by the first pair's check) are
+    /// corrected before the run starts: the right camera's pitch and roll are refitted and
+    /// the pair rectified again. Below it the calibration's rows are kept as given.
+    pub min_row_correction_px: f64,
 }
 
 impl SelfCalParams {
@@ -196,6 +200,11 @@ impl SelfCalParams {
             Range::above(0.0, 10.0),
             "deg",
         ),
+        field(
+            "selfcal.min_row_correction_px",
+            Range::closed(0.0, 100.0),
+            "px",
+        ),
     ];
 
     /// Checks every field against its range; the error names the field.
@@ -214,6 +223,7 @@ impl Default for SelfCalParams {
             apply_sigmas: 2.0,
             min_correction_deg: 0.02,
             converged_sigma_deg: 0.005,
+            min_row_correction_px: 0.2,
         }
     }
 }

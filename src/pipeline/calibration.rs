@@ -41,10 +41,13 @@ impl HealthCheck {
     }
 
     /// Measures how well the calibration fits the pair last detected (`frame`, with
-    /// `corners` from it): up to 300 corners are matched over
-    /// disparities of either sign, then refined in 2-D by Lucas-Kanade, which gives how far
-    /// their rows disagree after rectification. Most disparities negative: the images are
-    /// swapped, an error that says so.
+    /// `corners` from it): up to 300 corners are matched over disparities of either sign on
+    /// their own row, then refined in 2-D by Lucas-Kanade, which gives how far their rows
+    /// disagree after rectification. Most disparities negative: the images are swapped, an
+    /// error that says so. When the rows look off (the check warns, or fewer than
+    /// `BAND_TRIGGER` of the corners matched on their row), the corners are matched again
+    /// across a band of rows (`row_band`), so that rows several pixels off are still
+    /// measured. The offsets are fitted by the right camera's small rotation (`RowFit`).
     pub(super) fn measure(
         &mut self,
         matcher: &StereoMatcher,
@@ -55,8 +58,8 @@ impl HealthCheck {
         let max_shift = self.max_shift;
         let step = corners.len().div_ceil(300).max(1);
         let (mut pos, mut neg) = (0usize, 0usize);
-        // (x, y, row offset) of each match refined in 2-D.
-        let mut rows: Vec<(f32, f32, f64)> = Vec::new();
+        // (x, y, row offset, right x) of each match refined in 2-D.
+        let mut rows: Vec<RowSample> = Vec::new();
         let mut scratch = MatchScratch::default();
         let min_score = self.min_score;
         let sampled = corners.len().div_ceil(step);
@@ -82,7 +85,12 @@ impl HealthCheck {
             let (xf, yf) = (x as f32, y as f32);
             if let Some(r) = self.lk.refine(&lv, xf, yf, &rv, xf - d, yf, false) {
                 if r.zncc >= min_score {
-                    rows.push((xf, yf, (r.y - yf) as f64));
+                    rows.push(RowSample {
+                        x: xf,
+                        y: yf,
+                        dv: (r.y - yf) as f64,
+                        xr: r.x,
+                    });
                 }
             }
         }
@@ -94,16 +102,91 @@ impl HealthCheck {
                  and right images (--left and --right)"
             )));
         }
+        let negative_fraction = if decided > 0 {
+            neg as f64 / decided as f64
+        } else {
+            f64::NAN
+        };
+        let mut h = self.summarise(&rows, sampled, negative_fraction, 0);
+        if h.warning.is_some() || (rows.len() as f64) < BAND_TRIGGER * sampled as f64 {
+            let band = self.row_band();
+            let banded = self.band_rows(matcher, corners, frame, step, band)?;
+            if banded.len() > rows.len() {
+                h = self.summarise(&banded, sampled, negative_fraction, band);
+            }
+        }
+        Ok(h)
+    }
+
+    /// Rows searched either side of a corner's own when the rows look off: a turn of the
+    /// right camera by `MAX_ROW_ERROR_DEG` about its x axis, at least 2 px.
+    pub(super) fn row_band(&self) -> usize {
+        let b = self.g.fy * MAX_ROW_ERROR_DEG.to_radians().tan();
+        (b.ceil() as usize).clamp(2, self.g.height / 8 + 2)
+    }
+
+    /// Every `step`-th corner matched across the rows within `band` of its own (positive
+    /// disparities up to the largest searched), then refined in 2-D from the best row.
+    fn band_rows(
+        &mut self,
+        matcher: &StereoMatcher,
+        corners: &[Corner],
+        frame: &FrameData,
+        step: usize,
+        band: usize,
+    ) -> Result<Vec<RowSample>> {
+        let (lv, rv) = (frame.left.view()?, frame.right.view()?);
+        let mut scratch = MatchScratch::default();
+        let mut rows = Vec::new();
+        for c in corners.iter().step_by(step) {
+            let (x, y) = (c.ix as usize, c.iy as usize);
+            let Some(m) = matcher.band_match_on(
+                [&frame.left, &frame.right],
+                &mut scratch,
+                (x, y),
+                band,
+                (1, self.max_shift),
+            ) else {
+                continue;
+            };
+            let (xf, yf) = (x as f32, y as f32);
+            let y0 = yf + m.row_offset as f32;
+            if let Some(r) = self
+                .lk
+                .refine(&lv, xf, yf, &rv, xf - m.disparity, y0, false)
+            {
+                // Lucas-Kanade stays near the band's peak when the peak was right.
+                if r.zncc >= self.min_score && (r.y - y0).abs() <= 1.5 {
+                    rows.push(RowSample {
+                        x: xf,
+                        y: yf,
+                        dv: (r.y - yf) as f64,
+                        xr: r.x,
+                    });
+                }
+            }
+        }
+        Ok(rows)
+    }
+
+    /// The health from the refined matches `rows` of `sampled` corners.
+    fn summarise(
+        &self,
+        rows: &[RowSample],
+        sampled: usize,
+        negative_fraction: f64,
+        band: usize,
+    ) -> CalibrationHealth {
         let g = self.g;
         // Median offset of the matches in a part of the image (None with fewer than 5).
-        let part = |keep: &dyn Fn(&(f32, f32, f64)) -> bool| {
-            let v: Vec<f64> = rows.iter().filter(|r| keep(r)).map(|r| r.2).collect();
+        let part = |keep: &dyn Fn(&RowSample) -> bool| {
+            let v: Vec<f64> = rows.iter().filter(|r| keep(r)).map(|r| r.dv).collect();
             (v.len() >= 5).then_some(v).and_then(median)
         };
         let (cx, cy) = ((g.width as f32 - 1.0) / 2.0, (g.height as f32 - 1.0) / 2.0);
         let halves = [
-            (part(&|r| r.0 < cx), part(&|r| r.0 >= cx)),
-            (part(&|r| r.1 < cy), part(&|r| r.1 >= cy)),
+            (part(&|r| r.x < cx), part(&|r| r.x >= cx)),
+            (part(&|r| r.y < cy), part(&|r| r.y >= cy)),
         ];
         let spread = halves
             .iter()
@@ -113,21 +196,181 @@ impl HealthCheck {
             })
             .fold(0.0, f64::max);
         let mut h = CalibrationHealth {
-            row_offset_px: median(rows.iter().map(|r| r.2).collect()).unwrap_or(f64::NAN),
+            row_offset_px: median(rows.iter().map(|r| r.dv).collect()).unwrap_or(f64::NAN),
             row_spread_px: spread,
-            negative_fraction: if decided > 0 {
-                neg as f64 / decided as f64
-            } else {
-                f64::NAN
-            },
+            negative_fraction,
             matches: rows.len(),
             sampled,
+            row_band_px: band,
+            row_fit: RowFit::fit(rows, &g),
             warning: None,
         };
         h.warning = h.assess();
-        Ok(h)
+        h
     }
 }
+
+/// Fraction of the sampled corners below which the rows are searched across a band.
+const BAND_TRIGGER: f64 = 0.3;
+
+/// The largest turn of the right camera about its x axis (deg) whose row offset the check
+/// still finds (the band of rows it searches).
+pub const MAX_ROW_ERROR_DEG: f64 = 0.5;
+
+/// One stereo match refined in 2-D: the left corner, the right row less the left's, the
+/// right column.
+#[derive(Debug, Clone, Copy)]
+struct RowSample {
+    x: f32,
+    y: f32,
+    dv: f64,
+    xr: f32,
+}
+
+/// The rows' offsets fitted by a small rotation of the right camera against the
+/// calibration and a shift of its rows, in the rectified right camera's axes (x right, y
+/// down, z forward). A right camera turned by ω = (α, β, γ), its rows shifted by s, sees a
+/// point of normalised rectified coordinates (x, y) on the row f·(y − α(1 + y²) + βxy + γx)
+/// plus s instead of f·y: α is pitch, β the convergence, γ roll, s a right cy error.
+///
+/// Pitch and cy move the rows alike but for the α·y² term, so the two are told apart only
+/// as far as the image's rows spread: both are fitted, and the one with the weaker evidence
+/// is dropped unless each stands beyond 3 sigmas (a pitch corrected as a shift, or the
+/// reverse, would leave α·f·y² px of rows and α·f·xy px of disparity). The convergence shows
+/// in the rows through xy alone, where a cx error does not reach: the rows tell it from cx,
+/// which only the motion shows (the disparity offset).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct RowFit {
+    /// The turn ω (rad) about x, y and z.
+    pub rotation: [f64; 3],
+    /// Its sigmas (rad) from the residuals.
+    pub sigma: [f64; 3],
+    /// The shift s of the right rows (rectified px; 0 when not fitted).
+    pub shift_px: f64,
+    /// Its sigma (px; infinite when not fitted).
+    pub shift_sigma_px: f64,
+    /// Whether pitch α was fitted (else 0, with an infinite sigma).
+    pub pitch_fitted: bool,
+    /// RMS of the residuals the fit leaves (px).
+    pub residual_px: f64,
+    /// Matches used (after the outlier gate).
+    pub used: usize,
+}
+
+impl RowFit {
+    /// The fit of pitch, convergence, roll and shift, less pitch or shift when the other
+    /// carries the rows and it does not stand beyond 3 sigmas; `None` with fewer than
+    /// `MIN_FIT_MATCHES` matches or a singular design.
+    fn fit(rows: &[RowSample], g: &RectifiedStereo) -> Option<Self> {
+        let full = Self::fit_with(rows, g, [true; 4])?;
+        let t_pitch = full.rotation[0].abs() / full.sigma[0];
+        let t_shift = full.shift_px.abs() / full.shift_sigma_px;
+        if t_pitch > 3.0 && t_shift > 3.0 {
+            return Some(full);
+        }
+        let mask = if t_pitch >= t_shift {
+            [true, true, true, false]
+        } else {
+            [false, true, true, true]
+        };
+        Self::fit_with(rows, g, mask)
+    }
+
+    /// Least squares of the regressors `active` (α, β, γ, s) with a 3-MAD gate, refitted
+    /// twice.
+    fn fit_with(rows: &[RowSample], g: &RectifiedStereo, active: [bool; 4]) -> Option<Self> {
+        if rows.len() < MIN_FIT_MATCHES {
+            return None;
+        }
+        // Regressors of dv/f: -(1 + y²), x y, x, 1 (normalised rectified right coordinates).
+        let design = |r: &RowSample| {
+            let x = (r.xr as f64 - g.cx) / g.fx;
+            let y = (r.y as f64 - g.cy) / g.fy;
+            let full = nalgebra::Vector4::new(-(1.0 + y * y), x * y, x, 1.0);
+            nalgebra::Vector4::from_fn(|i, _| if active[i] { full[i] } else { 0.0 })
+        };
+        let k = active.iter().filter(|&&a| a).count();
+        let mut keep = vec![true; rows.len()];
+        let mut out = None;
+        for _ in 0..3 {
+            let (mut ata, mut atb) = (nalgebra::Matrix4::zeros(), nalgebra::Vector4::zeros());
+            let mut n = 0usize;
+            for (r, _) in rows.iter().zip(&keep).filter(|(_, &k)| k) {
+                let a = design(r);
+                ata += a * a.transpose();
+                atb += a * (r.dv / g.fy);
+                n += 1;
+            }
+            if n < MIN_FIT_MATCHES {
+                return out;
+            }
+            // A regressor left out is held at 0: its row and column of the normal equations
+            // are the identity's.
+            for (i, _) in active.iter().enumerate().filter(|(_, &a)| !a) {
+                ata[(i, i)] = 1.0;
+            }
+            let inv = ata.try_inverse()?;
+            let w = inv * atb;
+            let res: Vec<f64> = rows
+                .iter()
+                .map(|r| r.dv - g.fy * design(r).dot(&w))
+                .collect();
+            let ss: f64 = res
+                .iter()
+                .zip(&keep)
+                .filter(|(_, &k)| k)
+                .map(|(e, _)| e * e)
+                .sum();
+            let var = ss / (n.saturating_sub(k).max(1)) as f64;
+            let s = |i: usize| {
+                if active[i] {
+                    (var * inv[(i, i)]).sqrt() / g.fy
+                } else {
+                    f64::INFINITY
+                }
+            };
+            // The fitted coefficients are (α, β, γ, s/f): the regressors' order.
+            out = Some(Self {
+                rotation: [w[0], w[1], w[2]],
+                sigma: [s(0), s(1), s(2)],
+                shift_px: g.fy * w[3],
+                shift_sigma_px: g.fy * s(3),
+                pitch_fitted: active[0],
+                residual_px: var.sqrt(),
+                used: n,
+            });
+            keep = mad_gate(&res);
+        }
+        out
+    }
+
+    /// The largest row offset (px) the fit's pitch, roll and shift make at the corners of a
+    /// `g`-sized image.
+    pub fn max_row_offset_px(&self, g: &RectifiedStereo) -> f64 {
+        let [a, _, c] = self.rotation;
+        let (xm, ym) = (
+            (g.cx.max(g.width as f64 - 1.0 - g.cx)) / g.fx,
+            (g.cy.max(g.height as f64 - 1.0 - g.cy)) / g.fy,
+        );
+        let s = self.shift_px / g.fy;
+        let pitch = (s - a * (1.0 + ym * ym)).abs().max((s - a).abs());
+        g.fy * (pitch + (c * xm).abs())
+    }
+}
+
+/// Which residuals lie within 3 MADs (as sigmas) of zero, or `MIN_GATE_PX`.
+fn mad_gate(res: &[f64]) -> Vec<bool> {
+    let mad = median(res.iter().map(|e| e.abs()).collect()).unwrap_or(0.0);
+    let gate = (3.0 * 1.4826 * mad).max(MIN_GATE_PX);
+    res.iter().map(|e| e.abs() <= gate).collect()
+}
+
+/// Matches below which the rows are not fitted.
+const MIN_FIT_MATCHES: usize = 20;
+
+/// The smallest outlier gate (px): Lucas-Kanade's own noise on a clean pair.
+const MIN_GATE_PX: f64 = 0.1;
 
 /// The upper median of `v` (`None` when empty).
 pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
@@ -152,6 +395,11 @@ pub struct CalibrationHealth {
     pub matches: usize,
     /// Corners sampled.
     pub sampled: usize,
+    /// Rows searched either side of each corner's own (px): 0 when the corners matched on
+    /// their own rows, else the band of rows the matches were found in.
+    pub row_band_px: usize,
+    /// The rows' offsets fitted by a turn of the right camera (`None` with too few matches).
+    pub row_fit: Option<RowFit>,
     /// Why the calibration looks wrong for these images; `None` when it fits.
     pub warning: Option<String>,
 }
@@ -180,5 +428,79 @@ impl CalibrationHealth {
             ));
         }
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn geometry() -> RectifiedStereo {
+        RectifiedStereo {
+            fx: 700.0,
+            fy: 700.0,
+            cx: 600.0,
+            cy: 180.0,
+            baseline: 0.5,
+            width: 1200,
+            height: 360,
+            disparity_offset: 0.0,
+        }
+    }
+
+    /// Matches over the image with the rows a turn `w` and a shift `s` (px) make, noise of
+    /// `noise` px, and one in ten a gross outlier.
+    fn samples(g: &RectifiedStereo, w: [f64; 3], s: f64, noise: f64) -> Vec<RowSample> {
+        let mut rng = crate::base::rng::SplitMix64::new(5);
+        (0..300)
+            .map(|i| {
+                let (xr, y) = (
+                    rng.uniform() * (g.width - 1) as f64,
+                    rng.uniform() * (g.height - 1) as f64,
+                );
+                let (xn, yn) = ((xr - g.cx) / g.fx, (y - g.cy) / g.fy);
+                let clean = g.fy * (-w[0] * (1.0 + yn * yn) + w[1] * xn * yn + w[2] * xn) + s;
+                let e = noise * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
+                RowSample {
+                    x: (xr + 20.0) as f32,
+                    y: y as f32,
+                    dv: clean + e + if i % 10 == 0 { 6.0 } else { 0.0 },
+                    xr: xr as f32,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_row_fit_recovers_a_turn_and_tells_pitch_from_a_shift() {
+        let g = geometry();
+        let deg = f64::to_radians;
+        // A turn of pitch 0.3°, yaw -0.1°, roll 0.2°: recovered within 3 sigmas, the
+        // outliers gated, no shift fitted.
+        let f = RowFit::fit(&samples(&g, [deg(0.3), deg(-0.1), deg(0.2)], 0.0, 0.05), &g).unwrap();
+        for (i, want) in [0.3, -0.1, 0.2].into_iter().enumerate() {
+            let got = f.rotation[i].to_degrees();
+            assert!(
+                (got - want).abs() < 3.0 * f.sigma[i].to_degrees() + 1e-4,
+                "{f:?}"
+            );
+        }
+        assert!(
+            f.pitch_fitted && f.shift_px == 0.0 && f.used < 300 && f.used >= 260,
+            "{f:?}"
+        );
+        assert!(f.residual_px < 0.06, "{f:?}");
+        // A shift of 2 px alone: fitted as the shift, not as a pitch.
+        let f = RowFit::fit(&samples(&g, [0.0; 3], 2.0, 0.05), &g).unwrap();
+        assert!(!f.pitch_fitted && (f.shift_px - 2.0).abs() < 0.02, "{f:?}");
+        // The largest row offset of a pitch is at the top and bottom rows.
+        let mut p = f;
+        p.rotation = [deg(0.1), 0.0, 0.0];
+        p.shift_px = 0.0;
+        let ym: f64 = 180.0 / 700.0;
+        let want = 700.0 * deg(0.1) * (1.0 + ym * ym);
+        assert!((p.max_row_offset_px(&g) - want).abs() < 1e-9);
+        // Too few matches: no fit.
+        assert!(RowFit::fit(&samples(&g, [0.0; 3], 0.0, 0.05)[..10], &g).is_none());
     }
 }

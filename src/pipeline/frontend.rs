@@ -121,6 +121,28 @@ impl Frontend {
         self.health.set_geometry(g);
     }
 
+    /// Works from now on with `rig` (the rig as given with its right camera turned by the
+    /// rows' correction): the pair is rectified with it, every stage takes its geometry (with
+    /// the disparity offset applied now), and the parameters stay as resolved for the rig
+    /// first given.
+    pub(super) fn set_rig(&mut self, rig: &StereoRig) -> Result<()> {
+        self.prepare = Prepare::new(rig, self.params.preprocess)?;
+        self.set_disparity_offset(self.disparity_offset);
+        Ok(())
+    }
+
+    /// The rotation from the physical right camera into the rectified right frame.
+    pub(super) fn r_rect_right(&self) -> nalgebra::Matrix3<f64> {
+        self.prepare.r_rect_right()
+    }
+
+    /// How well the calibration fits the pair in `frame`, last processed
+    /// ([`HealthCheck::measure`], without the swap hypothesis).
+    pub(super) fn check_rows(&mut self, frame: &FrameData) -> Result<CalibrationHealth> {
+        self.health
+            .measure(self.stereo.matcher(), self.detect.corners(), frame)
+    }
+
     /// A motion of the rectified left camera, for the physical left camera.
     pub(super) fn motion_to_physical(&self, m: &Isometry3<f64>) -> Isometry3<f64> {
         self.prepare.motion_to_physical(m)

@@ -31,12 +31,12 @@ use crate::base::image::ImageView;
 use crate::geometry::camera::StereoRig;
 use crate::params::Params;
 
-pub use calibration::CalibrationHealth;
+pub use calibration::{CalibrationHealth, RowFit, MAX_ROW_ERROR_DEG};
 use frame::FrameData;
 use frontend::Frontend;
 pub use odometry::StereoOdometry;
 pub use result::{CheckCounts, PoseEstimate, SelfCheck, TrackingStatus};
-pub use selfcal::CalibrationEstimate;
+pub use selfcal::{CalibrationEstimate, RowCorrection};
 
 /// Motion of the left camera between a reference and a current stereo pair.
 ///

@@ -11,7 +11,7 @@ use super::check::SelfChecker;
 use super::frame::FrameData;
 use super::frontend::Frontend;
 use super::result::{PoseEstimate, TrackingStatus};
-use super::selfcal::{CalibrationEstimate, SelfCal};
+use super::selfcal::{CalibrationEstimate, RowCorrection, SelfCal};
 use super::window::{Window, WindowInput};
 use crate::base::error::Result;
 use crate::base::image::{GrayImage, ImageView};
@@ -77,6 +77,8 @@ pub struct StereoOdometry {
     selfcal: Option<SelfCal>,
     /// The rig as given.
     rig: StereoRig,
+    /// The rig with the rows' correction (the right camera turned), when one was made.
+    rows_rig: Option<StereoRig>,
 }
 
 impl StereoOdometry {
@@ -88,6 +90,7 @@ impl StereoOdometry {
         Ok(Self {
             selfcal: sp.enabled.then(|| SelfCal::new(sp, frontend.geometry().fx)),
             rig: *rig,
+            rows_rig: None,
             window: (wp.size > 0).then(|| Box::new(Window::new(wp, &frontend))),
             check: SelfChecker::new(frontend.params().check, frontend.geometry().baseline),
             frontend,
@@ -127,13 +130,14 @@ impl StereoOdometry {
         self.selfcal.as_ref().map(|s| s.estimate())
     }
 
-    /// The rig as given, with the self-calibration's disparity offset moved into the right
-    /// camera's principal point (cx less the offset, in the right camera's pixels): the rig a
-    /// later run can be given with `selfcal.enabled = false`. While a correction is applied
-    /// the offset is the latest estimate (which the applied one follows within its noise);
-    /// without one, the rig as given.
+    /// The rig as given, with the self-calibration's corrections: the right camera turned by
+    /// the rows' correction, if one was made, and the disparity offset moved into the right
+    /// camera's principal point (cx less the offset, in the right camera's pixels). It is the
+    /// rig a later run can be given with `selfcal.enabled = false`. While a correction of the
+    /// offset is applied the offset is the latest estimate (which the applied one follows
+    /// within its noise); without corrections, the rig as given.
     pub fn refined_rig(&self) -> StereoRig {
-        let mut r = self.rig;
+        let mut r = self.rows_rig.unwrap_or(self.rig);
         let g = self.frontend.geometry();
         let delta = match self.calibration_estimate() {
             Some(e) if e.applied_px != 0.0 => e.disparity_offset_px,
@@ -195,10 +199,21 @@ impl StereoOdometry {
             // The first frame, or the first after a reset: it becomes the reference.
             self.frontend.process(left, right, &mut cur)?;
             if self.health.is_none() {
-                let health = self.frontend.first_pair_check(left, right, &cur)?;
+                let mut health = self.frontend.first_pair_check(left, right, &cur)?;
+                let mut rows_fit = health.warning.is_none();
+                if let Some(after) = self.correct_rows(&health, left, right, &mut cur)? {
+                    rows_fit = after;
+                    if let Some(c) = self.selfcal.as_ref().and_then(|s| s.estimate().rows) {
+                        let done = c.describe();
+                        health.warning = Some(match health.warning {
+                            Some(w) => format!("{w}; {done}"),
+                            None => format!("calibration did not fit these images: {done}"),
+                        });
+                    }
+                }
                 // Disparities matched on rows that disagree are biased: the offset they
                 // show is not the calibration's, so it is reported, never applied.
-                if let (Some(s), Some(_)) = (&mut self.selfcal, &health.warning) {
+                if let (Some(s), false) = (&mut self.selfcal, rows_fit) {
                     s.block(
                         "the first pair's calibration check found the rows off, and \
                          disparities matched on wrong rows bias it; fix the rows (pitch, roll, \
@@ -335,6 +350,57 @@ impl StereoOdometry {
             )?;
         }
         Ok(Some(est))
+    }
+
+    /// The rows' correction of the self-calibration, on the first pair (`cur`, processed
+    /// from `left`, `right`) measured by `health`: when its rows are off by more than
+    /// `selfcal.min_row_correction_px` the right camera's turn they show is applied to the
+    /// rig, the pipeline rectifies with the turned rig from now on, and `cur` is processed
+    /// again. A correction that leaves the rows off by as much as before is undone. Returns
+    /// whether the rows fit after the correction (`None`: none made).
+    fn correct_rows(
+        &mut self,
+        health: &CalibrationHealth,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        cur: &mut FrameData,
+    ) -> Result<Option<bool>> {
+        let Some(selfcal) = &self.selfcal else {
+            return Ok(None);
+        };
+        let g = self.frontend.geometry();
+        let p = selfcal.params();
+        let limits = (p.min_row_correction_px, p.min_correction_deg);
+        let Some(mut c) = health
+            .row_fit
+            .as_ref()
+            .and_then(|f| RowCorrection::from_fit(f, &g, self.rig.right.fy, limits))
+        else {
+            return Ok(None);
+        };
+        let turned = c.apply(&self.rig, &self.frontend.r_rect_right());
+        self.frontend.set_rig(&turned)?;
+        // Nothing is in the window yet: it starts in the new rectified frame.
+        if let Some(w) = &mut self.window {
+            **w = Window::new(self.frontend.params().window, &self.frontend);
+        }
+        self.frontend.process(left, right, cur)?;
+        let after = self.frontend.check_rows(cur)?;
+        if after.warning.is_some() && after.row_offset_px.abs() >= health.row_offset_px.abs() {
+            // The turn did not bring the rows together: back to the rig as given.
+            self.frontend.set_rig(&self.rig)?;
+            if let Some(w) = &mut self.window {
+                **w = Window::new(self.frontend.params().window, &self.frontend);
+            }
+            self.frontend.process(left, right, cur)?;
+            return Ok(None);
+        }
+        c.rows_after_px = after.row_offset_px;
+        if let Some(s) = &mut self.selfcal {
+            s.set_rows(c);
+        }
+        self.rows_rig = Some(turned);
+        Ok(Some(after.warning.is_none()))
     }
 
     /// Works with the disparity offset `delta` from now on: the front end's and the window's

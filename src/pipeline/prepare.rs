@@ -64,6 +64,11 @@ impl Prepare {
         self.rect.r_rect_left
     }
 
+    /// The rotation from the physical right camera into the rectified right frame.
+    pub(super) fn r_rect_right(&self) -> nalgebra::Matrix3<f64> {
+        self.rect.r_rect_right
+    }
+
     fn check_size(&self, img: &ImageView<'_>, which: &str) -> Result<()> {
         let g = &self.rect.geometry;
         if img.width() != g.width || img.height() != g.height {

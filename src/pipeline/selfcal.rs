@@ -23,6 +23,11 @@
 //! all its keyframes: a recursive, information-weighted fusion of the same pairwise evidence,
 //! which keeps the window's problem, its cost and its results unchanged.
 
+use nalgebra::{Isometry3, Matrix3, Rotation3, Vector3};
+
+use super::calibration::RowFit;
+use crate::geometry::camera::StereoRig;
+use crate::geometry::RectifiedStereo;
 use crate::motion::OffsetMeasurement;
 use crate::params::SelfCalParams;
 
@@ -75,7 +80,226 @@ pub struct CalibrationEstimate {
     pub prior_sigma_deg: f64,
     /// The smallest offset corrected (deg, `selfcal.min_correction_deg`).
     pub min_correction_deg: f64,
+    /// The rows' correction made before the run started, if any.
+    pub rows: Option<RowCorrection>,
 }
+
+/// The correction of the rows the first pair's calibration check led to: the right camera
+/// turned against the calibration about its rectified x axis (pitch) and its optical axis
+/// (roll), and its principal point's cy moved, as fitted to the rows of the stereo matches
+/// ([`RowFit`]), and the pair rectified again with the corrected camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct RowCorrection {
+    /// The turn applied about the rectified right camera's x axis (deg).
+    pub pitch_deg: f64,
+    /// Its sigma (deg; infinite when pitch was not fitted).
+    pub pitch_sigma_deg: f64,
+    /// The turn applied about its optical axis (deg).
+    pub roll_deg: f64,
+    /// Its sigma (deg).
+    pub roll_sigma_deg: f64,
+    /// The change applied to the right camera's cy (its pixels).
+    pub cy_px: f64,
+    /// Its sigma (px; infinite when the shift was not fitted).
+    pub cy_sigma_px: f64,
+    /// The turn applied about its vertical axis (deg): the convergence, which the rows show
+    /// through xy only and a cx error does not touch. The disparity offset corrects what is
+    /// left.
+    pub yaw_deg: f64,
+    /// Its sigma (deg).
+    pub yaw_sigma_deg: f64,
+    /// Whether the corrected rig was taken as an exactly rectified pair (it was one within
+    /// the correction's sigmas): its images are used as they are, without resampling.
+    pub rectified: bool,
+    /// The largest row offset in the image before the correction (px, from the fit).
+    pub rows_before_px: f64,
+    /// The median row offset after it (px, measured again on the first pair).
+    pub rows_after_px: f64,
+    /// Matches the fit used.
+    pub matches: usize,
+}
+
+impl RowCorrection {
+    /// The correction `fit` warrants on `g` for a right camera of focal length `right_fy`
+    /// (px): each of pitch, roll and shift kept when beyond 3 of its sigmas, and applied when
+    /// they move a row by more than `min_px` somewhere in the image; the yaw kept when beyond
+    /// 4 sigmas (its evidence, xy, is the weakest) and `min_yaw_deg`, and applied then.
+    pub(super) fn from_fit(
+        fit: &RowFit,
+        g: &RectifiedStereo,
+        right_fy: f64,
+        (min_px, min_yaw_deg): (f64, f64),
+    ) -> Option<Self> {
+        if fit.used < MIN_ROW_MATCHES {
+            return None;
+        }
+        // A fit too loose to say much (matches that slide along edges, a weak texture) would
+        // turn the camera by its noise: each part needs a sigma below MAX_ROW_SIGMA_*.
+        if !(fit
+            .sigma
+            .iter()
+            .all(|s| !s.is_finite() || s.to_degrees() <= MAX_ROW_SIGMA_DEG)
+            && (!fit.shift_sigma_px.is_finite() || fit.shift_sigma_px <= MAX_ROW_SIGMA_PX))
+        {
+            return None;
+        }
+        let beyond = |v: f64, sigma: f64| if v.abs() > 3.0 * sigma { v } else { 0.0 };
+        let (pitch, roll) = (
+            beyond(fit.rotation[0], fit.sigma[0]),
+            beyond(fit.rotation[2], fit.sigma[2]),
+        );
+        let shift = beyond(fit.shift_px, fit.shift_sigma_px);
+        let yaw = if fit.rotation[1].abs() > (4.0 * fit.sigma[1]).max(min_yaw_deg.to_radians()) {
+            fit.rotation[1]
+        } else {
+            0.0
+        };
+        let mut applied = *fit;
+        applied.rotation = [pitch, 0.0, roll];
+        applied.shift_px = shift;
+        let before = applied.max_row_offset_px(g);
+        // A rectified row shift s is a right cy told too large by s·f_right/f_rect.
+        let to_raw = right_fy / g.fy;
+        (before > min_px || yaw != 0.0).then(|| Self {
+            pitch_deg: pitch.to_degrees(),
+            pitch_sigma_deg: fit.sigma[0].to_degrees(),
+            roll_deg: roll.to_degrees(),
+            roll_sigma_deg: fit.sigma[2].to_degrees(),
+            cy_px: shift * to_raw,
+            cy_sigma_px: fit.shift_sigma_px * to_raw,
+            yaw_deg: yaw.to_degrees(),
+            yaw_sigma_deg: fit.sigma[1].to_degrees(),
+            rectified: false,
+            rows_before_px: before,
+            rows_after_px: f64::NAN,
+            matches: fit.used,
+        })
+    }
+
+    /// `rig` with its right camera turned by the correction (its centre kept) and its cy
+    /// moved: `r_rect_right` is the rectifying rotation of the right camera the rows were
+    /// measured in. A right camera turned by E' in rectified axes against the calibration is
+    /// the calibrated one turned by E = Rᵀ E' R in its own (R = `r_rect_right`):
+    /// R_right_left = E R_told. A result within 3 sigmas of an exactly rectified pair (same
+    /// intrinsics, no distortion, no rotation, the baseline along x) is made that pair, and
+    /// `self.rectified` says so: resampling images that need none only blurs them.
+    pub(super) fn apply(&mut self, rig: &StereoRig, r_rect_right: &Matrix3<f64>) -> StereoRig {
+        let omega = Vector3::new(self.pitch_deg, self.yaw_deg, self.roll_deg).map(f64::to_radians);
+        let e_rect = Rotation3::new(omega).into_inner();
+        let e = r_rect_right.transpose() * e_rect * r_rect_right;
+        let r_told = rig.t_right_left.rotation.to_rotation_matrix().into_inner();
+        let centre = -(r_told.transpose() * rig.t_right_left.translation.vector);
+        let r_new = Rotation3::from_matrix_unchecked(e * r_told);
+        let mut out = *rig;
+        out.t_right_left = Isometry3::from_parts(
+            (-(r_new * centre)).into(),
+            nalgebra::UnitQuaternion::from_rotation_matrix(&r_new),
+        );
+        out.right.cy += self.cy_px;
+        self.rectified = false;
+        if let Some(r) = self.as_rectified(&out) {
+            self.rectified = true;
+            out = r;
+        }
+        out
+    }
+
+    /// The exactly rectified pair `rig` is within 3 sigmas of the correction, if any.
+    fn as_rectified(&self, rig: &StereoRig) -> Option<StereoRig> {
+        let (l, r) = (&rig.left, &rig.right);
+        let sigma_rad = |s: f64| 3.0 * if s.is_finite() { s.to_radians() } else { 0.0 };
+        let angle_tol = [
+            sigma_rad(self.pitch_sigma_deg),
+            sigma_rad(self.yaw_sigma_deg),
+            sigma_rad(self.roll_sigma_deg),
+        ];
+        let cy_tol = 3.0
+            * if self.cy_sigma_px.is_finite() {
+                self.cy_sigma_px
+            } else {
+                0.0
+            };
+        let same = |a: f64, b: f64, tol: f64| (a - b).abs() <= tol + 1e-9 * l.fx;
+        let t = rig.t_right_left.translation.vector;
+        let b = t.norm();
+        let angles = rig.t_right_left.rotation.scaled_axis();
+        let fits = l.distortion.is_none()
+            && r.distortion.is_none()
+            && same(l.fx, r.fx, 0.0)
+            && same(l.fy, r.fy, 0.0)
+            && same(l.cx, r.cx, 0.0)
+            && same(l.cy, r.cy, cy_tol)
+            && (0..3).all(|i| angles[i].abs() <= angle_tol[i] + 1e-12)
+            && t.x < 0.0
+            && t.y.abs() <= angle_tol[2].max(angle_tol[0]) * b + 1e-9 * b
+            && t.z.abs() <= angle_tol[1] * b + 1e-9 * b;
+        fits.then(|| {
+            let mut out = *rig;
+            out.right = out.left;
+            out.t_right_left = Isometry3::translation(-b, 0.0, 0.0);
+            out
+        })
+    }
+
+    /// One line: the parts applied and the rows before and after.
+    pub fn summary(&self) -> String {
+        self.describe()
+            .trim_start_matches("corrected before the run: ")
+            .to_string()
+    }
+
+    /// The words of the health check's warning for it: the parts applied.
+    pub(super) fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if self.pitch_deg != 0.0 {
+            parts.push(format!(
+                "turned {:+.4}° ± {:.4}° about its x axis (pitch)",
+                self.pitch_deg, self.pitch_sigma_deg
+            ));
+        }
+        if self.roll_deg != 0.0 {
+            parts.push(format!(
+                "turned {:+.4}° ± {:.4}° about its optical axis (roll)",
+                self.roll_deg, self.roll_sigma_deg
+            ));
+        }
+        if self.yaw_deg != 0.0 {
+            parts.push(format!(
+                "turned {:+.4}° ± {:.4}° about its vertical axis (yaw)",
+                self.yaw_deg, self.yaw_sigma_deg
+            ));
+        }
+        if self.cy_px != 0.0 {
+            parts.push(format!(
+                "cy moved {:+.2} ± {:.2} px",
+                self.cy_px, self.cy_sigma_px
+            ));
+        }
+        format!(
+            "corrected before the run: right camera {}{}, from {} matches; rows off by up to \
+             {:.2} px before, {:+.2} px (median) after",
+            parts.join(", "),
+            if self.rectified {
+                " (a rectified pair within its sigmas: taken as one)"
+            } else {
+                ""
+            },
+            self.matches,
+            self.rows_before_px,
+            self.rows_after_px
+        )
+    }
+}
+
+/// The largest sigma of a turn in a row correction (deg).
+const MAX_ROW_SIGMA_DEG: f64 = 0.02;
+
+/// The largest sigma of the rows' shift in a row correction (px).
+const MAX_ROW_SIGMA_PX: f64 = 0.5;
+
+/// Matches a row correction needs.
+const MIN_ROW_MATCHES: usize = 30;
 
 impl CalibrationEstimate {
     /// One line: what was estimated and applied, and how sure.
@@ -111,7 +335,9 @@ impl CalibrationEstimate {
                 ),
                 (_, None) => String::new(),
             }
-        )
+        ) + &self
+            .rows
+            .map_or_else(String::new, |c| format!("; rows: {}", c.summary()))
     }
 }
 
@@ -198,6 +424,8 @@ pub(super) struct SelfCal {
     blocked: Option<&'static str>,
     /// Scratch of the fusion.
     scratch: Vec<f64>,
+    /// The rows' correction made before the run.
+    rows: Option<RowCorrection>,
 }
 
 impl SelfCal {
@@ -213,7 +441,18 @@ impl SelfCal {
             held: 0,
             blocked: None,
             scratch: Vec::new(),
+            rows: None,
         }
+    }
+
+    /// Records the rows' correction made before the run.
+    pub(super) fn set_rows(&mut self, rows: RowCorrection) {
+        self.rows = Some(rows);
+    }
+
+    /// The parameters.
+    pub(super) fn params(&self) -> &SelfCalParams {
+        &self.params
     }
 
     /// No correction from now on (the offset is still estimated and reported): `why` says
@@ -347,6 +586,7 @@ impl SelfCal {
             observed: self.samples.len() >= self.params.min_pairs,
             min_pairs: self.params.min_pairs,
             blocked: self.blocked,
+            rows: self.rows,
         }
     }
 }
@@ -354,6 +594,60 @@ impl SelfCal {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_row_correction_turns_the_told_rig_back_to_the_true_one() {
+        // A rectified pair told with its right camera turned 0.3° about x and 0.2° about z,
+        // its cy 1.5 px off; the correction of the opposite turn and shift (rectified axes
+        // are the camera's here) gives the true rig, exactly once taken as rectified.
+        let cam =
+            crate::geometry::camera::Camera::new(700.0, 700.0, 600.0, 180.0, 1200, 360).unwrap();
+        let t = Isometry3::translation(-0.5, 0.0, 0.0).to_homogeneous();
+        let truth = StereoRig::new(cam, cam, &t).unwrap();
+        let q = nalgebra::UnitQuaternion::from_scaled_axis(
+            Vector3::new(0.3, 0.0, 0.2).map(f64::to_radians),
+        );
+        let mut told = truth;
+        told.t_right_left = Isometry3::from_parts(
+            (q * truth.t_right_left.translation.vector).into(),
+            q * truth.t_right_left.rotation,
+        );
+        told.right.cy += 1.5;
+        let mut c = RowCorrection {
+            pitch_deg: -0.3,
+            pitch_sigma_deg: 0.001,
+            roll_deg: -0.2,
+            roll_sigma_deg: 0.001,
+            cy_px: -1.5,
+            cy_sigma_px: 0.01,
+            yaw_deg: 0.0,
+            yaw_sigma_deg: 0.005,
+            rectified: false,
+            rows_before_px: 4.0,
+            rows_after_px: 0.0,
+            matches: 100,
+        };
+        // Turns compose: with the rectifying rotation of the told rig the pair is back to
+        // within rounding of the truth, then snapped to it.
+        let r = crate::rectify::Rectifier::new(&told).unwrap().r_rect_right;
+        let back = c.apply(&told, &r);
+        assert!(c.rectified);
+        // The baseline is the told rig's length, to rounding.
+        assert_eq!((back.left, back.right), (truth.left, truth.right));
+        assert_eq!(back.t_right_left.rotation, truth.t_right_left.rotation);
+        assert!(
+            (back.t_right_left.translation.vector - truth.t_right_left.translation.vector).norm()
+                < 1e-12
+        );
+        assert!(c.summary().contains("-0.3000°"), "{}", c.summary());
+        // A correction that leaves the pair beyond its sigmas of rectified is kept as it is.
+        c.pitch_deg = -0.25;
+        let near = c.apply(&told, &r);
+        assert!(!c.rectified);
+        let angle = (near.t_right_left.rotation.inverse() * truth.t_right_left.rotation).angle();
+        assert!((angle.to_degrees() - 0.05).abs() < 0.005, "{angle}");
+        assert!((near.right.cy - truth.right.cy).abs() < 1e-12);
+    }
 
     fn m(delta: f64, sigma: f64) -> Option<OffsetMeasurement> {
         Some(OffsetMeasurement {

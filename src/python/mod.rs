@@ -100,6 +100,8 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySelfCheck>()?;
     m.add_class::<PyCalibrationHealth>()?;
     m.add_class::<PyCalibrationEstimate>()?;
+    m.add_class::<PyRowFit>()?;
+    m.add_class::<PyRowCorrection>()?;
     m.add_class::<PyPoseEstimate>()?;
     m.add_class::<PyStereoOdometry>()?;
     m.add_class::<PyEvaluation>()?;

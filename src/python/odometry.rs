@@ -242,12 +242,157 @@ impl PyCalibrationHealth {
     fn warning(&self) -> Option<String> {
         self.inner.warning.clone()
     }
+    /// Rows searched either side of each corner's when the rows are off (px).
+    #[getter]
+    fn row_band_px(&self) -> usize {
+        self.inner.row_band_px
+    }
+    /// The rows' offsets fitted by a turn of the right camera and a shift of its rows, or
+    /// None with too few matches.
+    #[getter]
+    fn row_fit(&self) -> Option<PyRowFit> {
+        self.inner.row_fit.map(|inner| PyRowFit { inner })
+    }
     fn __repr__(&self) -> String {
         let h = &self.inner;
         format!(
             "CalibrationHealth(row_offset_px={:.3}, row_spread_px={:.3}, negative_fraction={:.3}, matches={}, sampled={}, warning={})",
             h.row_offset_px, h.row_spread_px, h.negative_fraction, h.matches, h.sampled,
             h.warning.as_ref().map_or("None".to_string(), |w| format!("{w:?}"))
+        )
+    }
+}
+
+/// The rows' offsets of the first pair fitted by a small turn of the right camera (pitch,
+/// yaw, roll, rectified axes) and a shift of its rows (a cy error).
+#[pyclass(name = "RowFit", module = "stereovo_rs", frozen)]
+pub(super) struct PyRowFit {
+    pub(super) inner: crate::pipeline::RowFit,
+}
+
+#[pymethods]
+impl PyRowFit {
+    /// The turn (pitch, yaw, roll) in degrees.
+    #[getter]
+    fn rotation_deg(&self) -> (f64, f64, f64) {
+        let [a, b, c] = self.inner.rotation.map(f64::to_degrees);
+        (a, b, c)
+    }
+    /// Its sigmas (deg; infinite for a part not fitted).
+    #[getter]
+    fn sigma_deg(&self) -> (f64, f64, f64) {
+        let [a, b, c] = self.inner.sigma.map(f64::to_degrees);
+        (a, b, c)
+    }
+    /// The shift of the right rows (rectified px; 0 when not fitted).
+    #[getter]
+    fn shift_px(&self) -> f64 {
+        self.inner.shift_px
+    }
+    /// Its sigma (px; infinite when not fitted).
+    #[getter]
+    fn shift_sigma_px(&self) -> f64 {
+        self.inner.shift_sigma_px
+    }
+    /// RMS of the residuals (px).
+    #[getter]
+    fn residual_px(&self) -> f64 {
+        self.inner.residual_px
+    }
+    /// Matches used.
+    #[getter]
+    fn used(&self) -> usize {
+        self.inner.used
+    }
+    fn __repr__(&self) -> String {
+        let f = &self.inner;
+        let d = f.rotation.map(f64::to_degrees);
+        format!(
+            "RowFit(rotation_deg=({:.5}, {:.5}, {:.5}), shift_px={:.3}, residual_px={:.3}, used={})",
+            d[0], d[1], d[2], f.shift_px, f.residual_px, f.used
+        )
+    }
+}
+
+/// The rows' correction the first pair led to: the right camera turned and its cy moved,
+/// and the run rectified with the corrected rig.
+#[pyclass(name = "RowCorrection", module = "stereovo_rs", frozen)]
+pub(super) struct PyRowCorrection {
+    pub(super) inner: crate::pipeline::RowCorrection,
+}
+
+#[pymethods]
+impl PyRowCorrection {
+    /// Turn applied about the rectified right camera's x axis (deg).
+    #[getter]
+    fn pitch_deg(&self) -> f64 {
+        self.inner.pitch_deg
+    }
+    /// Its sigma (deg; infinite when not fitted).
+    #[getter]
+    fn pitch_sigma_deg(&self) -> f64 {
+        self.inner.pitch_sigma_deg
+    }
+    /// Turn applied about its vertical axis (deg).
+    #[getter]
+    fn yaw_deg(&self) -> f64 {
+        self.inner.yaw_deg
+    }
+    /// Its sigma (deg).
+    #[getter]
+    fn yaw_sigma_deg(&self) -> f64 {
+        self.inner.yaw_sigma_deg
+    }
+    /// Turn applied about its optical axis (deg).
+    #[getter]
+    fn roll_deg(&self) -> f64 {
+        self.inner.roll_deg
+    }
+    /// Its sigma (deg).
+    #[getter]
+    fn roll_sigma_deg(&self) -> f64 {
+        self.inner.roll_sigma_deg
+    }
+    /// Change applied to the right camera's cy (its px).
+    #[getter]
+    fn cy_px(&self) -> f64 {
+        self.inner.cy_px
+    }
+    /// Its sigma (px; infinite when not fitted).
+    #[getter]
+    fn cy_sigma_px(&self) -> f64 {
+        self.inner.cy_sigma_px
+    }
+    /// Whether the corrected rig was taken as an exactly rectified pair.
+    #[getter]
+    fn rectified(&self) -> bool {
+        self.inner.rectified
+    }
+    /// Largest row offset before the correction (px).
+    #[getter]
+    fn rows_before_px(&self) -> f64 {
+        self.inner.rows_before_px
+    }
+    /// Median row offset after it (px).
+    #[getter]
+    fn rows_after_px(&self) -> f64 {
+        self.inner.rows_after_px
+    }
+    /// Matches the fit used.
+    #[getter]
+    fn matches(&self) -> usize {
+        self.inner.matches
+    }
+    /// One line: the parts applied and the rows before and after.
+    fn summary(&self) -> String {
+        self.inner.summary()
+    }
+    fn __repr__(&self) -> String {
+        let c = &self.inner;
+        format!(
+            "RowCorrection(pitch_deg={:.5}, yaw_deg={:.5}, roll_deg={:.5}, cy_px={:.3}, rectified={}, rows_before_px={:.3}, rows_after_px={:.3})",
+            c.pitch_deg, c.yaw_deg, c.roll_deg, c.cy_px, c.rectified.py_repr(), c.rows_before_px,
+            c.rows_after_px
         )
     }
 }
@@ -331,6 +476,12 @@ impl PyCalibrationEstimate {
     #[getter]
     fn warning(&self) -> Option<String> {
         self.inner.warning()
+    }
+    /// The rows' correction made before the run started (the right camera's pitch, yaw,
+    /// roll and cy), or None.
+    #[getter]
+    fn rows(&self) -> Option<PyRowCorrection> {
+        self.inner.rows.map(|inner| PyRowCorrection { inner })
     }
     /// One line: what was estimated and applied, and how sure.
     fn summary(&self) -> String {

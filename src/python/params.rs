@@ -89,7 +89,7 @@ section!(PyCheckParams, crate::params::CheckParams, "CheckParams", {
     enabled: bool, min_inlier_fraction: f64, min_ratio_fraction: f64, prediction_gate: f64, min_step_change: f64, min_rotation_change_deg: f64, history: usize
 });
 section!(PySelfCalParams, crate::params::SelfCalParams, "SelfCalParams", {
-    enabled: bool, prior_sigma_deg: f64, max_pair_sigma_deg: f64, min_pairs: usize, apply_sigmas: f64, min_correction_deg: f64, converged_sigma_deg: f64
+    enabled: bool, prior_sigma_deg: f64, max_pair_sigma_deg: f64, min_pairs: usize, apply_sigmas: f64, min_correction_deg: f64, converged_sigma_deg: f64, min_row_correction_px: f64
 });
 
 /// All pipeline parameters, nested by stage. Defaults are Rust's `Params::default()`.
