@@ -3,10 +3,13 @@
 //! principal point moved), without the self-calibration and with it (the defaults), and once
 //! with the true rig. One table row per case: the final drift (% of the path) and the path
 //! length's error without and with the correction, the true rig's drift and the ratio, the
-//! final rotation error, the disparity offset the self-calibration estimated (± its sigma, as
-//! an angle too, and what it applied), the frame it converged at, the frames that were `ok`,
-//! and what the first pair's calibration check measured (the rows' median offset, the corners
-//! matched) and whether it warned.
+//! final rotation error, the rows' correction made on the first pair (the parts applied, ±
+//! their sigmas, the rows' offset before and after, and whether the corrected rig was taken
+//! as rectified), the disparity offset the self-calibration estimated (± its sigma, as an
+//! angle too, and what it applied), the frame it converged at, the frames that were `ok`, and
+//! what the first pair's calibration check measured (the rows' median offset, the corners
+//! matched, the rows' xy term read as a turn about the vertical axis, the fit's residual) and
+//! whether it warned.
 //!
 //! `cargo run --release --example told_wrong [-- paper car handheld] [--frames N] [--only TEXT]`
 //! (default: the three rigs, 60 frames each; the paper's rover at most 30, before it reaches
@@ -141,25 +144,11 @@ fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, truth: f64) {
             return println!("| {name} | {} | error: {e} |", wrong.label())
         }
     };
-    let rows = with.estimate.and_then(|e| e.rows).map_or_else(
-        || "-".to_string(),
-        |c| {
-            format!(
-                "pitch {:+.4}° ± {:.4}°, yaw {:+.4}° ± {:.4}°, roll {:+.4}° ± {:.4}°, cy {:+.2} ± {:.2} px; {:.2} → {:+.2} px{}",
-                c.pitch_deg,
-                c.pitch_sigma_deg,
-                c.yaw_deg,
-                c.yaw_sigma_deg,
-                c.roll_deg,
-                c.roll_sigma_deg,
-                c.cy_px,
-                c.cy_sigma_px,
-                c.rows_before_px,
-                c.rows_after_px,
-                if c.rectified { ", rectified" } else { "" }
-            )
-        },
-    );
+    // The parts of the rows' correction that were applied, ± their sigmas.
+    let rows = with
+        .estimate
+        .and_then(|e| e.rows)
+        .map_or_else(|| "-".to_string(), |c| c.summary());
     let estimate = with.estimate.map_or_else(
         || "-".to_string(),
         |e| {

@@ -1,8 +1,8 @@
 //! The self-calibration (issue "self-calibration"): the car rig rendered with its true
 //! calibration and estimated with the right camera told wrong: its principal point moved, or
 //! the camera turned about its vertical axis (the convergence), its x axis (pitch) or its
-//! optical axis (roll). The rows' correction of the first pair recovers the turns and cy; the
-//! disparity offset recovers cx; the drift falls; with the true rig nothing changes, bit for
+//! optical axis (roll). The rows' correction of the first pair recovers pitch, roll and cy;
+//! the disparity offset recovers cx and the convergence; the drift falls; with the true rig nothing changes, bit for
 //! bit; the refined rig, saved and given back with the correction off, drives as the true rig
 //! does. The short version of `examples/told_wrong`; bounds from its measurements, stated
 //! beside each.
@@ -114,26 +114,21 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
 }
 
 #[test]
-fn a_convergence_told_wrong_is_corrected_from_the_rows() {
-    let truth = drive(&car().rig, false).0;
+fn a_convergence_told_wrong_is_corrected() {
     let (without, _, _) = drive(&told_turned(Vector3::y(), 0.1), false);
-    let (with, est, vo) = drive(&told_turned(Vector3::y(), 0.1), true);
+    let (with, est, _) = drive(&told_turned(Vector3::y(), 0.1), true);
     let est = est.unwrap();
-    eprintln!(
-        "yaw 0.1°: {without:.3} % -> {with:.3} % (true rig {truth:.3} %); {}",
+    eprintln!("yaw 0.1°: {without:.3} % -> {with:.3} %; {}", est.summary());
+    // Measured over 40 frames: 0.107° ± 0.004° estimated (a turn is not quite a constant
+    // offset); drift 3.7 % -> 1.1 %. The rows see it only through their xy term, which is
+    // reported, not applied: no rows' correction.
+    assert!(
+        (est.convergence_deg - 0.1).abs() < 0.01,
+        "{}",
         est.summary()
     );
-    // The rows show the convergence through x·y, where a cx error does not reach. Measured:
-    // -0.1027° ± 0.0053° turned back, within 3 sigmas of a rectified pair, so the pair is
-    // taken as the rectified one it is and drives as the true rig (drift 3.0 % -> 0.105 %
-    // over 60 frames).
-    let rows = est.rows.expect("a rows' correction");
-    assert!((rows.yaw_deg + 0.1).abs() < 0.01, "{}", rows.summary());
-    assert!(rows.yaw_sigma_deg < 0.01, "{}", rows.summary());
-    assert!(rows.rectified, "{}", rows.summary());
-    assert_same_rig(&vo.refined_rig(), &car().rig);
-    assert!(with <= 1.25 * truth + 0.01, "{with} vs {truth}");
-    assert!(without > 10.0 * truth, "{without} vs {truth}");
+    assert!(with < without / 2.5, "{with} vs {without}");
+    assert!(est.rows.is_none(), "{}", est.summary());
 }
 
 #[test]

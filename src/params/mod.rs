@@ -177,8 +177,10 @@ pub struct SelfCalParams {
     /// The estimate is converged when its sigma is below this (deg).
     pub converged_sigma_deg: f64,
     /// Rows off by more than this (px, anywhere in the image, by the first pair's check) are
-    /// corrected before the run starts: the right camera's pitch and roll are refitted and
-    /// the pair rectified again. Below it the calibration's rows are kept as given.
+    /// corrected before the run starts: the right camera's pitch, roll and cy are refitted
+    /// and the pair rectified again. Below it the calibration's rows are kept as given: the
+    /// check tolerates 0.5 px, and real rectified pairs show a few tenths of their own
+    /// (KITTI_sequence_1: 0.38 px at its corners).
     pub min_row_correction_px: f64,
 }
 
@@ -223,7 +225,7 @@ impl Default for SelfCalParams {
             apply_sigmas: 2.0,
             min_correction_deg: 0.02,
             converged_sigma_deg: 0.005,
-            min_row_correction_px: 0.2,
+            min_row_correction_px: 0.5,
         }
     }
 }

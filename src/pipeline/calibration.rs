@@ -112,7 +112,10 @@ impl HealthCheck {
             let band = self.row_band();
             let banded = self.band_rows(matcher, corners, frame, step, band)?;
             if banded.len() > rows.len() {
-                h = self.summarise(&banded, sampled, negative_fraction, band);
+                h = CalibrationHealth {
+                    matched_on_rows: rows.len(),
+                    ..self.summarise(&banded, sampled, negative_fraction, band)
+                };
             }
         }
         Ok(h)
@@ -200,6 +203,7 @@ impl HealthCheck {
             row_spread_px: spread,
             negative_fraction,
             matches: rows.len(),
+            matched_on_rows: rows.len(),
             sampled,
             row_band_px: band,
             row_fit: RowFit::fit(rows, &g),
@@ -235,10 +239,12 @@ struct RowSample {
 ///
 /// Pitch and cy move the rows alike but for the α·y² term, so the two are told apart only
 /// as far as the image's rows spread: both are fitted, and the one with the weaker evidence
-/// is dropped unless each stands beyond 3 sigmas (a pitch corrected as a shift, or the
-/// reverse, would leave α·f·y² px of rows and α·f·xy px of disparity). The convergence shows
-/// in the rows through xy alone, where a cx error does not reach: the rows tell it from cx,
-/// which only the motion shows (the disparity offset).
+/// is dropped unless each stands beyond 10 sigmas (a pitch corrected as a shift, or the
+/// reverse, would leave α·f·y² px of rows and α·f·xy px of disparity). The convergence β
+/// shows in the rows through xy alone; it is reported, not applied: real rectified pairs
+/// carry an xy pattern of their own (KITTI_sequence_1's reads as 0.54° ± 0.014°, where the
+/// motion's disparity offset reads 0.017°), and the disparity offset corrects the
+/// convergence from the motion.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]
 pub struct RowFit {
@@ -259,14 +265,14 @@ pub struct RowFit {
 }
 
 impl RowFit {
-    /// The fit of pitch, convergence, roll and shift, less pitch or shift when the other
-    /// carries the rows and it does not stand beyond 3 sigmas; `None` with fewer than
+    /// The fit of pitch, convergence, roll and shift, less pitch or shift (the one with the
+    /// weaker evidence) unless both stand beyond `BOTH_SIGMAS`; `None` with fewer than
     /// `MIN_FIT_MATCHES` matches or a singular design.
     fn fit(rows: &[RowSample], g: &RectifiedStereo) -> Option<Self> {
         let full = Self::fit_with(rows, g, [true; 4])?;
         let t_pitch = full.rotation[0].abs() / full.sigma[0];
         let t_shift = full.shift_px.abs() / full.shift_sigma_px;
-        if t_pitch > 3.0 && t_shift > 3.0 {
+        if t_pitch > BOTH_SIGMAS && t_shift > BOTH_SIGMAS {
             return Some(full);
         }
         let mask = if t_pitch >= t_shift {
@@ -366,6 +372,11 @@ fn mad_gate(res: &[f64]) -> Vec<bool> {
     res.iter().map(|e| e.abs() <= gate).collect()
 }
 
+/// How far beyond its sigma each of pitch and shift must stand for both to be kept: they
+/// differ only by y², so the lens's residual distortion leaks between them (EuRoC MH_01 told
+/// 0.1° of pitch fits 0.156° ± 0.022° and 0.57 ± 0.19 px of shift together, 0.1° alone).
+const BOTH_SIGMAS: f64 = 10.0;
+
 /// Matches below which the rows are not fitted.
 const MIN_FIT_MATCHES: usize = 20;
 
@@ -395,6 +406,8 @@ pub struct CalibrationHealth {
     pub matches: usize,
     /// Corners sampled.
     pub sampled: usize,
+    /// Corners matched on their own row (before any search across rows).
+    pub matched_on_rows: usize,
     /// Rows searched either side of each corner's own (px): 0 when the corners matched on
     /// their own rows, else the band of rows the matches were found in.
     pub row_band_px: usize,
@@ -435,17 +448,13 @@ impl CalibrationHealth {
 mod tests {
     use super::*;
 
+    /// A rectified pair of 700 px focal length, 1200 x 360 px.
     fn geometry() -> RectifiedStereo {
-        RectifiedStereo {
-            fx: 700.0,
-            fy: 700.0,
-            cx: 600.0,
-            cy: 180.0,
-            baseline: 0.5,
-            width: 1200,
-            height: 360,
-            disparity_offset: 0.0,
-        }
+        let cam =
+            crate::geometry::camera::Camera::new(700.0, 700.0, 600.0, 180.0, 1200, 360).unwrap();
+        let t = nalgebra::Isometry3::translation(-0.5, 0.0, 0.0).to_homogeneous();
+        let rig = crate::geometry::camera::StereoRig::new(cam, cam, &t).unwrap();
+        crate::rectify::Rectifier::new(&rig).unwrap().geometry
     }
 
     /// Matches over the image with the rows a turn `w` and a shift `s` (px) make, noise of

@@ -401,15 +401,17 @@ impl Frontend {
             .health
             .measure(self.stereo.matcher(), self.detect.corners(), &exchanged);
         if let Ok(h) = again {
-            // Matched fractions, as the two orders sample different corners. Correct input
-            // scores the other way round: as given 0.59, exchanged 0.27 on the demo's rig.
-            let frac = |c: &CalibrationHealth| c.matches as f64 / c.sampled.max(1) as f64;
-            if h.warning.is_none() && h.matches >= 20 && frac(&h) >= 1.5 * frac(&given) {
+            // Fractions matched on their own rows, as the two orders sample different
+            // corners (a search across rows finds matches in swapped images too). Correct
+            // input scores the other way round: as given 0.59, exchanged 0.27 on the demo's
+            // rig.
+            let frac = |c: &CalibrationHealth| c.matched_on_rows as f64 / c.sampled.max(1) as f64;
+            if h.warning.is_none() && h.matched_on_rows >= 20 && frac(&h) >= 1.5 * frac(&given) {
                 return Err(Error::InvalidInput(format!(
                     "left and right look swapped: with the images exchanged {} of {} corners \
                      match on their rows, as given only {} of {}; swap the left and right images \
                      (--left and --right)",
-                    h.matches, h.sampled, given.matches, given.sampled
+                    h.matched_on_rows, h.sampled, given.matched_on_rows, given.sampled
                 )));
             }
         }

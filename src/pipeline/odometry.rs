@@ -369,12 +369,11 @@ impl StereoOdometry {
             return Ok(None);
         };
         let g = self.frontend.geometry();
-        let p = selfcal.params();
-        let limits = (p.min_row_correction_px, p.min_correction_deg);
+        let min_px = selfcal.params().min_row_correction_px;
         let Some(mut c) = health
             .row_fit
             .as_ref()
-            .and_then(|f| RowCorrection::from_fit(f, &g, self.rig.right.fy, limits))
+            .and_then(|f| RowCorrection::from_fit(f, &g, self.rig.right.fy, min_px))
         else {
             return Ok(None);
         };

@@ -103,12 +103,11 @@ pub struct RowCorrection {
     pub cy_px: f64,
     /// Its sigma (px; infinite when the shift was not fitted).
     pub cy_sigma_px: f64,
-    /// The turn applied about its vertical axis (deg): the convergence, which the rows show
-    /// through xy only and a cx error does not touch. The disparity offset corrects what is
-    /// left.
-    pub yaw_deg: f64,
+    /// The turn about its vertical axis the rows' xy term reads as (deg; reported, not
+    /// applied: see [`RowFit`]; the disparity offset corrects the convergence).
+    pub yaw_from_rows_deg: f64,
     /// Its sigma (deg).
-    pub yaw_sigma_deg: f64,
+    pub yaw_from_rows_sigma_deg: f64,
     /// Whether the corrected rig was taken as an exactly rectified pair (it was one within
     /// the correction's sigmas): its images are used as they are, without resampling.
     pub rectified: bool,
@@ -123,13 +122,12 @@ pub struct RowCorrection {
 impl RowCorrection {
     /// The correction `fit` warrants on `g` for a right camera of focal length `right_fy`
     /// (px): each of pitch, roll and shift kept when beyond 3 of its sigmas, and applied when
-    /// they move a row by more than `min_px` somewhere in the image; the yaw kept when beyond
-    /// 4 sigmas (its evidence, xy, is the weakest) and `min_yaw_deg`, and applied then.
+    /// they move a row by more than `min_px` somewhere in the image.
     pub(super) fn from_fit(
         fit: &RowFit,
         g: &RectifiedStereo,
         right_fy: f64,
-        (min_px, min_yaw_deg): (f64, f64),
+        min_px: f64,
     ) -> Option<Self> {
         if fit.used < MIN_ROW_MATCHES {
             return None;
@@ -150,26 +148,21 @@ impl RowCorrection {
             beyond(fit.rotation[2], fit.sigma[2]),
         );
         let shift = beyond(fit.shift_px, fit.shift_sigma_px);
-        let yaw = if fit.rotation[1].abs() > (4.0 * fit.sigma[1]).max(min_yaw_deg.to_radians()) {
-            fit.rotation[1]
-        } else {
-            0.0
-        };
         let mut applied = *fit;
         applied.rotation = [pitch, 0.0, roll];
         applied.shift_px = shift;
         let before = applied.max_row_offset_px(g);
         // A rectified row shift s is a right cy told too large by s·f_right/f_rect.
         let to_raw = right_fy / g.fy;
-        (before > min_px || yaw != 0.0).then(|| Self {
+        (before > min_px).then(|| Self {
             pitch_deg: pitch.to_degrees(),
             pitch_sigma_deg: fit.sigma[0].to_degrees(),
             roll_deg: roll.to_degrees(),
             roll_sigma_deg: fit.sigma[2].to_degrees(),
             cy_px: shift * to_raw,
             cy_sigma_px: fit.shift_sigma_px * to_raw,
-            yaw_deg: yaw.to_degrees(),
-            yaw_sigma_deg: fit.sigma[1].to_degrees(),
+            yaw_from_rows_deg: fit.rotation[1].to_degrees(),
+            yaw_from_rows_sigma_deg: fit.sigma[1].to_degrees(),
             rectified: false,
             rows_before_px: before,
             rows_after_px: f64::NAN,
@@ -185,7 +178,7 @@ impl RowCorrection {
     /// intrinsics, no distortion, no rotation, the baseline along x) is made that pair, and
     /// `self.rectified` says so: resampling images that need none only blurs them.
     pub(super) fn apply(&mut self, rig: &StereoRig, r_rect_right: &Matrix3<f64>) -> StereoRig {
-        let omega = Vector3::new(self.pitch_deg, self.yaw_deg, self.roll_deg).map(f64::to_radians);
+        let omega = Vector3::new(self.pitch_deg, 0.0, self.roll_deg).map(f64::to_radians);
         let e_rect = Rotation3::new(omega).into_inner();
         let e = r_rect_right.transpose() * e_rect * r_rect_right;
         let r_told = rig.t_right_left.rotation.to_rotation_matrix().into_inner();
@@ -205,13 +198,14 @@ impl RowCorrection {
         out
     }
 
-    /// The exactly rectified pair `rig` is within 3 sigmas of the correction, if any.
+    /// The exactly rectified pair `rig` is within 3 sigmas of the correction, if any (about
+    /// the vertical axis, which it does not turn, 3 sigmas of the rows' reading of it).
     fn as_rectified(&self, rig: &StereoRig) -> Option<StereoRig> {
         let (l, r) = (&rig.left, &rig.right);
         let sigma_rad = |s: f64| 3.0 * if s.is_finite() { s.to_radians() } else { 0.0 };
         let angle_tol = [
             sigma_rad(self.pitch_sigma_deg),
-            sigma_rad(self.yaw_sigma_deg),
+            sigma_rad(self.yaw_from_rows_sigma_deg),
             sigma_rad(self.roll_sigma_deg),
         ];
         let cy_tol = 3.0
@@ -262,12 +256,6 @@ impl RowCorrection {
             parts.push(format!(
                 "turned {:+.4}° ± {:.4}° about its optical axis (roll)",
                 self.roll_deg, self.roll_sigma_deg
-            ));
-        }
-        if self.yaw_deg != 0.0 {
-            parts.push(format!(
-                "turned {:+.4}° ± {:.4}° about its vertical axis (yaw)",
-                self.yaw_deg, self.yaw_sigma_deg
             ));
         }
         if self.cy_px != 0.0 {
@@ -620,8 +608,8 @@ mod tests {
             roll_sigma_deg: 0.001,
             cy_px: -1.5,
             cy_sigma_px: 0.01,
-            yaw_deg: 0.0,
-            yaw_sigma_deg: 0.005,
+            yaw_from_rows_deg: 0.0,
+            yaw_from_rows_sigma_deg: 0.005,
             rectified: false,
             rows_before_px: 4.0,
             rows_after_px: 0.0,

@@ -242,6 +242,11 @@ impl PyCalibrationHealth {
     fn warning(&self) -> Option<String> {
         self.inner.warning.clone()
     }
+    /// Corners matched on their own row (before any search across rows).
+    #[getter]
+    fn matched_on_rows(&self) -> usize {
+        self.inner.matched_on_rows
+    }
     /// Rows searched either side of each corner's when the rows are off (px).
     #[getter]
     fn row_band_px(&self) -> usize {
@@ -333,15 +338,16 @@ impl PyRowCorrection {
     fn pitch_sigma_deg(&self) -> f64 {
         self.inner.pitch_sigma_deg
     }
-    /// Turn applied about its vertical axis (deg).
+    /// The turn about its vertical axis the rows' xy term reads as (deg; reported, not
+    /// applied: the disparity offset corrects the convergence).
     #[getter]
-    fn yaw_deg(&self) -> f64 {
-        self.inner.yaw_deg
+    fn yaw_from_rows_deg(&self) -> f64 {
+        self.inner.yaw_from_rows_deg
     }
     /// Its sigma (deg).
     #[getter]
-    fn yaw_sigma_deg(&self) -> f64 {
-        self.inner.yaw_sigma_deg
+    fn yaw_from_rows_sigma_deg(&self) -> f64 {
+        self.inner.yaw_from_rows_sigma_deg
     }
     /// Turn applied about its optical axis (deg).
     #[getter]
@@ -390,8 +396,8 @@ impl PyRowCorrection {
     fn __repr__(&self) -> String {
         let c = &self.inner;
         format!(
-            "RowCorrection(pitch_deg={:.5}, yaw_deg={:.5}, roll_deg={:.5}, cy_px={:.3}, rectified={}, rows_before_px={:.3}, rows_after_px={:.3})",
-            c.pitch_deg, c.yaw_deg, c.roll_deg, c.cy_px, c.rectified.py_repr(), c.rows_before_px,
+            "RowCorrection(pitch_deg={:.5}, roll_deg={:.5}, cy_px={:.3}, rectified={}, rows_before_px={:.3}, rows_after_px={:.3})",
+            c.pitch_deg, c.roll_deg, c.cy_px, c.rectified.py_repr(), c.rows_before_px,
             c.rows_after_px
         )
     }
