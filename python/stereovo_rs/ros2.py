@@ -45,7 +45,7 @@ from typing import Any, Deque, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from . import Params, StereoOdometry, StereoRig, StereoVOError, save_trajectory
+from . import Params, RowCorrection, StereoOdometry, StereoRig, StereoVOError, save_trajectory
 from ._stereovo_rs import _ros  # type: ignore[attr-defined]
 
 try:
@@ -120,6 +120,29 @@ def _calib_fields(m: Any) -> Tuple[Any, ...]:
 # The chain state (independent, systematic) of the odometry's origin: exactly known.
 _ORIGIN_CHAIN: Tuple[Mat, Mat] = (np.zeros((6, 6)), np.zeros((6, 7)))
 
+
+
+def _rows_status(rows: Optional[RowCorrection]) -> Optional[Dict[str, Any]]:
+    """The rows' correction of the first pair as JSON (a sigma not fitted is null)."""
+    if rows is None:
+        return None
+
+    def fin(v: float) -> Optional[float]:
+        return v if math.isfinite(v) else None
+
+    return {
+        "pitch_deg": rows.pitch_deg,
+        "pitch_sigma_deg": fin(rows.pitch_sigma_deg),
+        "yaw_from_rows_deg": rows.yaw_from_rows_deg,
+        "yaw_from_rows_sigma_deg": fin(rows.yaw_from_rows_sigma_deg),
+        "roll_deg": rows.roll_deg,
+        "roll_sigma_deg": fin(rows.roll_sigma_deg),
+        "cy_px": rows.cy_px,
+        "cy_sigma_px": fin(rows.cy_sigma_px),
+        "rectified": rows.rectified,
+        "rows_before_px": rows.rows_before_px,
+        "rows_after_px": rows.rows_after_px,
+    }
 
 class Segment:
     """The odometry since the last (re)start: its estimator, where it starts in ``odom``, and
@@ -495,6 +518,7 @@ class StereoNode(Node):  # type: ignore[misc]
                 "frames_used": cal.frames_used,
                 "converged": cal.converged,
                 "warning": cal.warning,
+                "rows": _rows_status(cal.rows),
             }
         self.pub_status.publish(String(data=json.dumps(status)))
 

@@ -99,6 +99,9 @@ def test_the_node_publishes_the_python_apis_poses_with_their_stamps(tmp_path):
     assert len(saved) == 10 and np.abs(saved - np.array(ref)[:, :3, :]).max() < 1e-8
     st = rep["statuses"]
     assert st[-1]["status"] == "ok" and st[-1]["processed"] == 10 and st[-1]["dropped"] == 0
+    # The self-calibration's estimate rides along; the rig fits its images, so no rows' correction.
+    cal = st[-1]["calibration"]
+    assert cal["frames_used"] > 0 and "disparity_offset_px" in cal and cal["rows"] is None, cal
 
 
 def test_the_node_matches_stereovo_run_on_kitti_frames(tmp_path):

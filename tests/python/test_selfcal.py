@@ -64,3 +64,38 @@ def test_off_means_none_and_the_section_round_trips(car):
     bad.selfcal = s
     with pytest.raises(Exception, match="selfcal.min_pairs"):
         bad.validate()
+
+
+def test_a_right_camera_told_turned_is_corrected_from_the_rows(car):
+    """The right camera told 0.3° of pitch (4 px of rows): the first pair's rows fit the turn,
+    the rig is turned back (within its sigmas of the rectified pair it is) and the run drives
+    as the true rig. Measured (tests/selfcal.rs, 40 frames): -0.3002° ± 0.0005°."""
+    told = sv.StereoRig(car.rig.left, car.rig.right, rot_x(0.3) @ car.rig.T_right_left)
+    vo = drive(car, told)
+    h = vo.calibration_health
+    assert isinstance(h.row_fit, sv.RowFit) and h.row_band_px >= 2
+    assert h.row_fit.used >= 30 and "RowFit(rotation_deg=" in repr(h.row_fit)
+    assert "corrected before the run" in h.warning
+    rows = vo.calibration_estimate.rows
+    assert isinstance(rows, sv.RowCorrection)
+    assert abs(rows.pitch_deg + 0.3) < 0.01 and rows.pitch_sigma_deg < 0.005, rows
+    assert rows.roll_deg == 0.0 and rows.cy_px == 0.0 and rows.rectified
+    assert abs(rows.rows_after_px) < 0.1 and rows.rows_before_px > 3.0
+    assert "RowCorrection(pitch_deg=" in repr(rows) and "pitch" in rows.summary()
+    assert "rows:" in vo.calibration_estimate.summary()
+    with pytest.raises(AttributeError):
+        rows.pitch_deg = 0.0  # frozen
+    assert vo.statuses[:5] == ["ok"] * 5, vo.statuses[:5]
+    np.testing.assert_allclose(vo.refined_rig().T_right_left, car.rig.T_right_left, atol=1e-12)
+    # The true rig: a fit, and no correction.
+    exact = drive(car, car.rig)
+    assert exact.calibration_estimate.rows is None
+    assert exact.calibration_health.row_fit is not None
+
+
+def rot_x(deg: float) -> np.ndarray:
+    """A 4x4 turn about x: applied after T_right_left, the right camera turned about its own x."""
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    m = np.eye(4)
+    m[1:3, 1:3] = [[c, -s], [s, c]]
+    return m
