@@ -4,6 +4,7 @@
 
 use super::frame::FrameData;
 use crate::base::error::{Error, Result};
+use crate::base::image::ImageView;
 use crate::features::harris::Corner;
 use crate::features::lk::{LkParams, LkRefiner};
 use crate::features::ncc::{MatchScratch, StereoMatcher};
@@ -61,7 +62,6 @@ impl HealthCheck {
         // (x, y, row offset, right x) of each match refined in 2-D.
         let mut rows: Vec<RowSample> = Vec::new();
         let mut scratch = MatchScratch::default();
-        let min_score = self.min_score;
         let sampled = corners.len().div_ceil(step);
         for c in corners.iter().step_by(step) {
             let (x, y) = (c.ix as usize, c.iy as usize);
@@ -83,16 +83,7 @@ impl HealthCheck {
             }
             pos += 1;
             let (xf, yf) = (x as f32, y as f32);
-            if let Some(r) = self.lk.refine(&lv, xf, yf, &rv, xf - d, yf, false) {
-                if r.zncc >= min_score {
-                    rows.push(RowSample {
-                        x: xf,
-                        y: yf,
-                        dv: (r.y - yf) as f64,
-                        xr: r.x,
-                    });
-                }
-            }
+            rows.extend(self.refined(&lv, &rv, (xf, yf), (xf - d, yf), f32::INFINITY));
         }
         let decided = pos + neg;
         if decided >= 20 && neg * 10 > decided * 6 {
@@ -153,23 +144,30 @@ impl HealthCheck {
                 continue;
             };
             let (xf, yf) = (x as f32, y as f32);
-            let y0 = yf + m.row_offset as f32;
-            if let Some(r) = self
-                .lk
-                .refine(&lv, xf, yf, &rv, xf - m.disparity, y0, false)
-            {
-                // Lucas-Kanade stays near the band's peak when the peak was right.
-                if r.zncc >= self.min_score && (r.y - y0).abs() <= 1.5 {
-                    rows.push(RowSample {
-                        x: xf,
-                        y: yf,
-                        dv: (r.y - yf) as f64,
-                        xr: r.x,
-                    });
-                }
-            }
+            let start = (xf - m.disparity, yf + m.row_offset as f32);
+            // Lucas-Kanade stays near the band's peak when the peak was right.
+            rows.extend(self.refined(&lv, &rv, (xf, yf), start, 1.5));
         }
         Ok(rows)
+    }
+
+    /// The left corner `at` refined in 2-D by Lucas-Kanade from `start` in the right image:
+    /// kept when its ZNCC reaches the check's minimum and it moved at most `max_dy` rows.
+    fn refined(
+        &mut self,
+        lv: &ImageView<'_>,
+        rv: &ImageView<'_>,
+        (x, y): (f32, f32),
+        (xs, ys): (f32, f32),
+        max_dy: f32,
+    ) -> Option<RowSample> {
+        let r = self.lk.refine(lv, x, y, rv, xs, ys, false)?;
+        (r.zncc >= self.min_score && (r.y - ys).abs() <= max_dy).then_some(RowSample {
+            x,
+            y,
+            dv: (r.y - y) as f64,
+            xr: r.x,
+        })
     }
 
     /// The health from the refined matches `rows` of `sampled` corners.
@@ -250,14 +248,13 @@ struct RowSample {
 pub struct RowFit {
     /// The turn ω (rad) about x, y and z.
     pub rotation: [f64; 3],
-    /// Its sigmas (rad) from the residuals.
+    /// Its sigmas (rad) from the residuals; pitch's is infinite when pitch was not fitted
+    /// (the shift carries the rows).
     pub sigma: [f64; 3],
     /// The shift s of the right rows (rectified px; 0 when not fitted).
     pub shift_px: f64,
     /// Its sigma (px; infinite when not fitted).
     pub shift_sigma_px: f64,
-    /// Whether pitch α was fitted (else 0, with an infinite sigma).
-    pub pitch_fitted: bool,
     /// RMS of the residuals the fit leaves (px).
     pub residual_px: f64,
     /// Matches used (after the outlier gate).
@@ -342,7 +339,6 @@ impl RowFit {
                 sigma: [s(0), s(1), s(2)],
                 shift_px: g.fy * w[3],
                 shift_sigma_px: g.fy * s(3),
-                pitch_fitted: active[0],
                 residual_px: var.sqrt(),
                 used: n,
             });
@@ -495,13 +491,16 @@ mod tests {
             );
         }
         assert!(
-            f.pitch_fitted && f.shift_px == 0.0 && f.used < 300 && f.used >= 260,
+            f.sigma[0].is_finite() && f.shift_px == 0.0 && f.used < 300 && f.used >= 260,
             "{f:?}"
         );
         assert!(f.residual_px < 0.06, "{f:?}");
         // A shift of 2 px alone: fitted as the shift, not as a pitch.
         let f = RowFit::fit(&samples(&g, [0.0; 3], 2.0, 0.05), &g).unwrap();
-        assert!(!f.pitch_fitted && (f.shift_px - 2.0).abs() < 0.02, "{f:?}");
+        assert!(
+            f.sigma[0].is_infinite() && (f.shift_px - 2.0).abs() < 0.02,
+            "{f:?}"
+        );
         // The largest row offset of a pitch is at the top and bottom rows.
         let mut p = f;
         p.rotation = [deg(0.1), 0.0, 0.0];

@@ -201,15 +201,13 @@ impl StereoOdometry {
             if self.health.is_none() {
                 let mut health = self.frontend.first_pair_check(left, right, &cur)?;
                 let mut rows_fit = health.warning.is_none();
-                if let Some(after) = self.correct_rows(&health, left, right, &mut cur)? {
+                if let Some((c, after)) = self.correct_rows(&health, left, right, &mut cur)? {
                     rows_fit = after;
-                    if let Some(c) = self.selfcal.as_ref().and_then(|s| s.estimate().rows) {
-                        let done = c.describe();
-                        health.warning = Some(match health.warning {
-                            Some(w) => format!("{w}; {done}"),
-                            None => format!("calibration did not fit these images: {done}"),
-                        });
-                    }
+                    let done = c.describe();
+                    health.warning = Some(match health.warning {
+                        Some(w) => format!("{w}; {done}"),
+                        None => format!("calibration did not fit these images: {done}"),
+                    });
                 }
                 // Disparities matched on rows that disagree are biased: the offset they
                 // show is not the calibration's, so it is reported, never applied.
@@ -357,14 +355,14 @@ impl StereoOdometry {
     /// `selfcal.min_row_correction_px` the right camera's turn they show is applied to the
     /// rig, the pipeline rectifies with the turned rig from now on, and `cur` is processed
     /// again. A correction that leaves the rows off by as much as before is undone. Returns
-    /// whether the rows fit after the correction (`None`: none made).
+    /// the correction made and whether the rows fit after it (`None`: none made).
     fn correct_rows(
         &mut self,
         health: &CalibrationHealth,
         left: &ImageView<'_>,
         right: &ImageView<'_>,
         cur: &mut FrameData,
-    ) -> Result<Option<bool>> {
+    ) -> Result<Option<(RowCorrection, bool)>> {
         let Some(selfcal) = &self.selfcal else {
             return Ok(None);
         };
@@ -378,20 +376,12 @@ impl StereoOdometry {
             return Ok(None);
         };
         let turned = c.apply(&self.rig, &self.frontend.r_rect_right());
-        self.frontend.set_rig(&turned)?;
-        // Nothing is in the window yet: it starts in the new rectified frame.
-        if let Some(w) = &mut self.window {
-            **w = Window::new(self.frontend.params().window, &self.frontend);
-        }
-        self.frontend.process(left, right, cur)?;
+        self.restart_with(&turned, left, right, cur)?;
         let after = self.frontend.check_rows(cur)?;
         if after.warning.is_some() && after.row_offset_px.abs() >= health.row_offset_px.abs() {
             // The turn did not bring the rows together: back to the rig as given.
-            self.frontend.set_rig(&self.rig)?;
-            if let Some(w) = &mut self.window {
-                **w = Window::new(self.frontend.params().window, &self.frontend);
-            }
-            self.frontend.process(left, right, cur)?;
+            let given = self.rig;
+            self.restart_with(&given, left, right, cur)?;
             return Ok(None);
         }
         c.rows_after_px = after.row_offset_px;
@@ -399,7 +389,24 @@ impl StereoOdometry {
             s.set_rows(c);
         }
         self.rows_rig = Some(turned);
-        Ok(Some(after.warning.is_none()))
+        Ok(Some((c, after.warning.is_none())))
+    }
+
+    /// Rectifies with `rig` from now on and processes the first pair (`left`, `right`) into
+    /// `cur` again; nothing is in the window yet, so it starts afresh in the new rectified
+    /// frame.
+    fn restart_with(
+        &mut self,
+        rig: &StereoRig,
+        left: &ImageView<'_>,
+        right: &ImageView<'_>,
+        cur: &mut FrameData,
+    ) -> Result<()> {
+        self.frontend.set_rig(rig)?;
+        if let Some(w) = &mut self.window {
+            **w = Window::new(self.frontend.params().window, &self.frontend);
+        }
+        self.frontend.process(left, right, cur)
     }
 
     /// Works with the disparity offset `delta` from now on: the front end's and the window's
