@@ -124,6 +124,7 @@ fn bench_motion(c: &mut Criterion) {
         width: 1226,
         height: 370,
         disparity_offset: 0.0,
+        disparity_curvature: 0.0,
     };
     let truth = iso_from_rt(
         &stereovo::geometry::pose::so3_exp(&nalgebra::Vector3::new(0.001, 0.01, 0.0)),

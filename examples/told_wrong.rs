@@ -153,14 +153,23 @@ fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, truth: f64) {
         || "-".to_string(),
         |e| {
             format!(
-                "{:+.3} ± {:.3} px ({:+.4}°){}",
+                "{:+.3} ± {:.3} px + {:+.3} ± {:.3} px·x² (convergence {:+.4}° ± {:.4}°, cx \
+                 {:+.3} ± {:.3} px){}",
                 e.disparity_offset_px,
                 e.disparity_offset_sigma_px,
+                e.disparity_curvature_px,
+                e.disparity_curvature_sigma_px,
                 e.convergence_deg,
+                e.convergence_sigma_deg,
+                e.cx_error_px,
+                e.cx_error_sigma_px,
                 if e.blocked.is_some() {
                     ", not applied (rows off)".into()
                 } else if e.corrections > 0 {
-                    format!(", applied {:+.3}", e.applied_px)
+                    format!(
+                        ", applied {:+.3} + {:+.3}·x²",
+                        e.applied_px, e.applied_curvature_px
+                    )
                 } else {
                     ", kept".into()
                 }

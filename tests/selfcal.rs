@@ -86,21 +86,25 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
             "cx {dx:+}: {without:.3} % -> {with:.3} % (true rig {truth:.3} %); {}",
             est.summary()
         );
-        // Measured over 40 frames: +0.99 ± 0.03 / -0.91 ± 0.04 px; drift 2.2 % -> 0.28 %,
-        // 2.4 % -> 0.58 % (the true rig 0.07 %).
+        // Measured over 40 frames: +1.01 ± 0.03 / -0.93 ± 0.03 px; drift 2.16 % -> 0.058 %,
+        // 2.40 % -> 0.364 % (the true rig 0.068 %).
         assert!(
             (est.disparity_offset_px - dx).abs() < 0.15,
             "{}",
             est.summary()
         );
         assert!(est.disparity_offset_sigma_px < 0.1, "{}", est.summary());
-        // Measured: first applied at frame 7, the eighth pair (selfcal.min_pairs).
+        // Measured: first applied at frame 3, the third pair (selfcal.min_pairs); the
+        // disparities' growth is not confirmed by the rows (no turn), so the offset is
+        // applied as a constant, and read as the right cx.
         assert!(est.corrections > 0 && est.first_applied_at.is_some_and(|f| f < 15));
+        assert_eq!(est.applied_curvature_px, 0.0, "{}", est.summary());
+        assert!((est.cx_error_px - dx).abs() < 0.2, "{}", est.summary());
         assert!(with < without / 3.0, "{with} vs {without}");
         assert!(est.warning().is_some_and(|w| w.contains("corrected")));
         // The refined rig moves the offset into the right cx: given back with the correction
-        // off, it drives as the true rig does, but for the estimate's error (measured: 0.068 %
-        // and 0.180 %, the latter 0.09 px off).
+        // off, it drives as the true rig does, but for the estimate's error (measured: 0.072 %
+        // and 0.078 %).
         let refined = vo.refined_rig();
         assert!(
             (refined.right.cx - car().rig.right.cx).abs() < 0.15,
@@ -115,20 +119,31 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
 
 #[test]
 fn a_convergence_told_wrong_is_corrected() {
+    let truth = drive(&car().rig, false).0;
     let (without, _, _) = drive(&told_turned(Vector3::y(), 0.1), false);
-    let (with, est, _) = drive(&told_turned(Vector3::y(), 0.1), true);
+    let (with, est, vo) = drive(&told_turned(Vector3::y(), 0.1), true);
     let est = est.unwrap();
     eprintln!("yaw 0.1°: {without:.3} % -> {with:.3} %; {}", est.summary());
-    // Measured over 40 frames: 0.107° ± 0.004° estimated (a turn is not quite a constant
-    // offset); drift 3.7 % -> 1.1 %. The rows see it only through their xy term, which is
-    // reported, not applied: no rows' correction.
+    // Measured over 40 frames: the disparities' growth reads 0.0879° ± 0.0040° (a little
+    // short of the turn, as on every render), the rows' x·y term 0.1027° ± 0.0053°, which
+    // confirms it; drift 3.70 % -> 0.136 % (the true rig 0.068 %). The rows' x·y term is
+    // not applied on its own: no rows' correction.
+    assert!(est.convergence_confirmed, "{}", est.summary());
     assert!(
-        (est.convergence_deg - 0.1).abs() < 0.01,
+        (est.convergence_deg - 0.1).abs() < 0.02,
         "{}",
         est.summary()
     );
-    assert!(with < without / 2.5, "{with} vs {without}");
+    assert!(est.applied_curvature_px > 0.5, "{}", est.summary());
+    assert!(est.cx_error_px.abs() < 0.3, "{}", est.summary());
+    assert!(with < without / 10.0, "{with} vs {without}");
     assert!(est.rows.is_none(), "{}", est.summary());
+    // The refined rig turns the right camera back: given back with the correction off, it
+    // drives as the true rig does but for the estimate's error.
+    let refined = vo.refined_rig();
+    let (again, _, _) = drive(&refined, false);
+    eprintln!("refined rig, correction off: {again:.3} %");
+    assert!(again < truth + 0.3, "{again} vs {truth}");
 }
 
 #[test]

@@ -27,10 +27,16 @@ pub struct RectifiedStereo {
     /// exact; the self-calibration sets it
     /// ([`crate::pipeline::StereoOdometry::calibration_estimate`]).
     pub disparity_offset: f64,
+    /// The disparity offset's growth across the image (px): observed disparities are the true
+    /// ones plus δ + κ·x_r², x_r = (u_r - c_x) / f_x the right column's normalised x. A right
+    /// camera turned by ψ about its vertical axis moves its columns by f·ψ·(1 + x_r²), δ and
+    /// κ f·ψ each, where a principal point's error moves them all alike (κ 0). 0 for a
+    /// calibration taken as exact; the self-calibration sets it.
+    pub disparity_curvature: f64,
 }
 
 impl RectifiedStereo {
-    /// The disparity (px) observed for a point at depth z.
+    /// The disparity (px) observed for a point at depth z at the image's centre column.
     pub fn disparity_at(&self, z: f64) -> f64 {
         self.fx * self.baseline / z + self.disparity_offset
     }

@@ -1,6 +1,6 @@
-//! Triangulation in the rectified frame: Z = f·b / (d - δ), X = (u - cx) Z / fx, Y = (v - cy) Z / fy
-//! (the paper's eq. 2 with its stereo geometry; δ the rig's disparity offset, 0 for a
-//! calibration taken as exact), plus the first-order depth uncertainty
+//! Triangulation in the rectified frame: Z = f·b / (d - δ - κ·x_r²), X = (u - cx) Z / fx,
+//! Y = (v - cy) Z / fy (the paper's eq. 2 with its stereo geometry; δ and κ the rig's disparity
+//! offset and its growth with the right column's x_r², 0 for a calibration taken as exact), plus the first-order depth uncertainty
 //! σ_Z = Z² σ_d / (f b) used to weight correspondences.
 
 use nalgebra::Vector3;
@@ -12,7 +12,17 @@ use crate::geometry::RectifiedStereo;
 #[inline]
 pub fn triangulate(g: &RectifiedStereo, u: f64, v: f64, d: f64) -> Option<Vector3<f64>> {
     // The observed disparity less the calibration's offset.
-    let d = d - g.disparity_offset;
+    let mut d = d - g.disparity_offset;
+    if g.disparity_curvature != 0.0 {
+        // ... and its growth with the right column's x_r², read at the true right column
+        // (fixed-point steps from the column corrected by δ: each shrinks the error by
+        // 2κ·x_r/f, below 1e-2; three leave some 1e-6 px).
+        let d0 = d;
+        for _ in 0..3 {
+            let xr = (u - d - g.cx) / g.fx;
+            d = d0 - g.disparity_curvature * xr * xr;
+        }
+    }
     if !(d > 0.0) {
         return None;
     }
@@ -35,8 +45,21 @@ pub fn project_stereo(g: &RectifiedStereo, p: &Vector3<f64>) -> Option<[f64; 3]>
     Some([
         g.fx * p.x * iz + g.cx,
         g.fy * p.y * iz + g.cy,
-        g.fx * (p.x - g.baseline) * iz + g.cx - g.disparity_offset,
+        right_column(g, p.x - g.baseline, iz),
     ])
+}
+
+/// The right image's column of a point `x_b` right of the right camera at inverse depth `iz`:
+/// f·x_r + c_x less the disparity offset δ + κ·x_r², x_r = x_b·iz.
+#[inline]
+fn right_column(g: &RectifiedStereo, x_b: f64, iz: f64) -> f64 {
+    let u = g.fx * x_b * iz + g.cx - g.disparity_offset;
+    if g.disparity_curvature != 0.0 {
+        let xr = x_b * iz;
+        u - g.disparity_curvature * xr * xr
+    } else {
+        u
+    }
 }
 
 /// Standard deviation of depth for a disparity standard deviation `sigma_d` (px).
@@ -60,6 +83,7 @@ mod tests {
             width: 1226,
             height: 370,
             disparity_offset: 0.0,
+            disparity_curvature: 0.0,
         };
         let p = Vector3::new(1.5, -0.4, 12.0);
         let [u, v, ur] = project_stereo(&g, &p).unwrap();
@@ -67,5 +91,18 @@ mod tests {
         assert!((p - q).norm() < 1e-9);
         assert!(triangulate(&g, u, v, 0.0).is_none());
         assert!((depth_sigma(&g, 12.0, 0.1) - 144.0 * 0.1 / (707.0 * 0.537)).abs() < 1e-12);
+        // With a disparity offset and its growth across the image (3 px each, a convergence
+        // 0.24° off, more than the self-calibration corrects): still the inverse, to 1e-6 of
+        // the depth at the image's edge.
+        let g = RectifiedStereo {
+            disparity_offset: 3.0,
+            disparity_curvature: 3.0,
+            ..g
+        };
+        for p in [Vector3::new(1.5, -0.4, 12.0), Vector3::new(-9.0, 1.0, 11.0)] {
+            let [u, v, ur] = project_stereo(&g, &p).unwrap();
+            let q = triangulate(&g, u, v, u - ur).unwrap();
+            assert!((p - q).norm() < 1e-6 * p.z, "{p} {q}");
+        }
     }
 }

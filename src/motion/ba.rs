@@ -16,9 +16,12 @@ use crate::geometry::RectifiedStereo;
 pub(super) struct TwoViewBa {
     pub(super) motion: Isometry3<f64>,
     pub(super) delta: f64,
-    /// Standard deviation of δ (px), the motion and the points marginalised, when δ is
+    /// The convergence's term κ (px; `u_r` less κ·x_r² more, x_r = (X - b) / Z), when
+    /// estimated ([`BaSettings::with_convergence`]), else 0.
+    pub(super) kappa: f64,
+    /// The covariance of (δ, κ) (px²), the motion and the points marginalised, when both are
     /// estimated.
-    pub(super) delta_sigma: Option<f64>,
+    pub(super) offsets_covariance: Option<nalgebra::Matrix2<f64>>,
     /// Covariance of the motion's left perturbation (v, ω), δ and the points marginalised.
     pub(super) covariance: Option<Matrix6<f64>>,
     /// What image errors common to the pair's points add to it ([`consider_covariance`]).
@@ -36,6 +39,10 @@ pub(super) struct BaSettings {
     pub(super) huber: f64,
     /// The disparity offset's start, when it is estimated.
     pub(super) delta0: Option<f64>,
+    /// Whether to estimate, with δ, the convergence's term κ (u_r = f x_r + c_x - δ - κ x_r²,
+    /// x_r = (X - b) / Z): a right camera turned by ψ about its vertical axis moves its
+    /// columns by f ψ (1 + x_r²), which a constant δ alone cannot follow.
+    pub(super) with_convergence: bool,
     /// Whether to give the consider covariance and the empirical excess (the pass whose
     /// covariance is kept).
     pub(super) with_consider: bool,
@@ -56,20 +63,34 @@ pub(super) fn two_view_ba(
         iterations,
         huber,
         delta0,
+        with_convergence,
         with_consider,
     } = settings;
     type M7 = nalgebra::SMatrix<f64, 7, 7>;
-    type V7 = nalgebra::SVector<f64, 7>;
-    type M73 = nalgebra::SMatrix<f64, 7, 3>;
+    type M8 = nalgebra::SMatrix<f64, 8, 8>;
+    type V8 = nalgebra::SVector<f64, 8>;
+    type M83 = nalgebra::SMatrix<f64, 8, 3>;
+    // κ only with δ: the unknowns are the motion, then δ, then κ.
+    let with_kappa = with_convergence && delta0.is_some();
+    let unknowns = 6 + usize::from(delta0.is_some()) + usize::from(with_kappa);
     let mut r: Matrix3<f64> = init.rotation.to_rotation_matrix().into_inner();
     let mut t: Vector3<f64> = init.translation.vector;
     let mut delta = delta0.unwrap_or(0.0);
+    let mut kappa = 0.0;
     let idx: Vec<usize> = (0..corrs.len()).filter(|&i| use_it[i]).collect();
-    if idx.len() < if delta0.is_some() { 8 } else { 3 } {
+    // Points for a determined problem with some redundancy: 3 for the motion alone, 8 with δ,
+    // 12 with κ too.
+    let min_points = match unknowns {
+        8 => 12,
+        7 => 8,
+        _ => 3,
+    };
+    if idx.len() < min_points {
         return TwoViewBa {
             motion: *init,
             delta,
-            delta_sigma: None,
+            kappa,
+            offsets_covariance: None,
             covariance: None,
             consider: None,
             excess: None,
@@ -77,8 +98,8 @@ pub(super) fn two_view_ba(
     }
     // Reduced information and residual variance of the last linearisation, and the sum of
     // the outer products of the points' reduced gradients there (upper triangle).
-    let mut information: Option<(M7, f64, usize)> = None;
-    let mut meat = [[0.0f64; 7]; 7];
+    let mut information: Option<(M8, f64, usize)> = None;
+    let mut meat = [[0.0f64; 8]; 8];
     let mut pts: Vec<Vector3<f64>> = idx
         .iter()
         .map(|&i| {
@@ -90,15 +111,15 @@ pub(super) fn two_view_ba(
         .collect();
     // Per point: its motion-point coupling, inverse point block and point gradient, kept for
     // the back-substitution.
-    type PointBlock = (M73, Matrix3<f64>, Vector3<f64>);
+    type PointBlock = (M83, Matrix3<f64>, Vector3<f64>);
     let mut blocks: Vec<Option<PointBlock>> = Vec::with_capacity(idx.len());
     for _ in 0..iterations {
         // Upper triangle of the reduced information, mirrored after the sum.
-        let mut h = [[0.0f64; 7]; 7];
-        let mut b = [0.0f64; 7];
+        let mut h = [[0.0f64; 8]; 8];
+        let mut b = [0.0f64; 8];
         let (mut ssr, mut used) = (0.0, 0usize);
         blocks.clear();
-        meat = [[0.0f64; 7]; 7];
+        meat = [[0.0f64; 8]; 8];
         for (k, &i) in idx.iter().enumerate() {
             let c = &corrs[i];
             let x = pts[k];
@@ -108,23 +129,39 @@ pub(super) fn two_view_ba(
                 blocks.push(None);
                 continue;
             };
-            let (rr, rc) = (
-                rr - Vector3::new(0.0, 0.0, delta),
-                rc - Vector3::new(0.0, 0.0, delta),
-            );
+            // The right columns' x_r², by which κ moves them (0 unless κ is estimated).
+            let (xr2, xc2) = if with_kappa {
+                let xr = (x.x - g.baseline) / x.z;
+                let xc = (p.x - g.baseline) / p.z;
+                (xr * xr, xc * xc)
+            } else {
+                (0.0, 0.0)
+            };
+            let (rr, rc) = if with_kappa {
+                (
+                    rr - Vector3::new(0.0, 0.0, delta + kappa * xr2),
+                    rc - Vector3::new(0.0, 0.0, delta + kappa * xc2),
+                )
+            } else {
+                (
+                    rr - Vector3::new(0.0, 0.0, delta),
+                    rc - Vector3::new(0.0, 0.0, delta),
+                )
+            };
             ssr += rr.norm_squared() + rc.norm_squared();
             used += 1;
             let (wr, wc) = (huber_diagonal(&rr, huber), huber_diagonal(&rc, huber));
             let jr = stereo_jacobian(g, &x);
             let jp = stereo_jacobian(g, &p);
             // Current residual by the point (jp R) and by the motion and δ: the rows of
-            // [jp, -jp [p]x, d] with d = ∂/∂δ = (0, 0, -1). The reference residual depends on
-            // the motion not at all and on δ through d only.
+            // [jp, -jp [p]x, d, k] with d = ∂/∂δ = (0, 0, -1), k = ∂/∂κ = (0, 0, -x_c²). The
+            // reference residual depends on the motion not at all and on δ and κ through its
+            // right column only.
             let jcx = jp * r;
             let jrot = -(jp * skew(&p));
             // This point's share of the reduced gradient b.
-            let mut bk = [0.0f64; 7];
-            let mut a = [[0.0f64; 7]; 3];
+            let mut bk = [0.0f64; 8];
+            let mut a = [[0.0f64; 8]; 3];
             for (row, ar) in a.iter_mut().enumerate() {
                 for col in 0..3 {
                     ar[col] = jp[(row, col)];
@@ -132,8 +169,9 @@ pub(super) fn two_view_ba(
                 }
             }
             a[2][6] = -1.0;
-            for row in 0..7 {
-                for col in row..7 {
+            a[2][7] = -xc2;
+            for row in 0..8 {
+                for col in row..8 {
                     h[row][col] += wc[0] * a[0][row] * a[0][col]
                         + wc[1] * a[1][row] * a[1][col]
                         + wc[2] * a[2][row] * a[2][col];
@@ -146,25 +184,30 @@ pub(super) fn two_view_ba(
             h[6][6] += wr[2];
             b[6] -= wr[2] * rr[2];
             bk[6] -= wr[2] * rr[2];
+            h[6][7] += wr[2] * xr2;
+            h[7][7] += wr[2] * xr2 * xr2;
+            b[7] -= wr[2] * xr2 * rr[2];
+            bk[7] -= wr[2] * xr2 * rr[2];
             // The weighted point Jacobians W J.
             let wjr = Matrix3::from_fn(|row, col| wr[row] * jr[(row, col)]);
             let wjc = Matrix3::from_fn(|row, col| wc[row] * jcx[(row, col)]);
             let hxx = jr.transpose() * wjr + jcx.transpose() * wjc;
             let bx = wjr.transpose() * rr + wjc.transpose() * rc;
-            let mut htx = M73::from_fn(|row, col| {
+            let mut htx = M83::from_fn(|row, col| {
                 a[0][row] * wjc[(0, col)] + a[1][row] * wjc[(1, col)] + a[2][row] * wjc[(2, col)]
             });
             for col in 0..3 {
                 htx[(6, col)] -= wjr[(2, col)];
+                htx[(7, col)] -= xr2 * wjr[(2, col)];
             }
             let Some(hinv) = hxx.try_inverse() else {
                 blocks.push(None);
                 continue;
             };
             // Schur complement: h -= htx hinv htxᵀ, b -= htx hinv bx.
-            let gk: M73 = htx * hinv;
-            for row in 0..7 {
-                for col in row..7 {
+            let gk: M83 = htx * hinv;
+            for row in 0..8 {
+                for col in row..8 {
                     h[row][col] -= gk[(row, 0)] * htx[(col, 0)]
                         + gk[(row, 1)] * htx[(col, 1)]
                         + gk[(row, 2)] * htx[(col, 2)];
@@ -174,30 +217,23 @@ pub(super) fn two_view_ba(
                 bk[row] -= gbx;
             }
             if with_consider {
-                for row in 0..7 {
-                    for col in row..7 {
+                for row in 0..8 {
+                    for col in row..8 {
                         meat[row][col] += bk[row] * bk[col];
                     }
                 }
             }
             blocks.push(Some((htx, hinv, bx)));
         }
-        let h = M7::from_fn(|row, col| h[row.min(col)][row.max(col)]);
-        let b = V7::from_fn(|row, _| b[row]);
-        let unknowns = if delta0.is_some() { 7 } else { 6 };
+        let h = M8::from_fn(|row, col| h[row.min(col)][row.max(col)]);
+        let b = V8::from_fn(|row, _| b[row]);
         let dof = (3 * used).saturating_sub(unknowns);
         information = Some((h, ssr / dof.max(1) as f64, used));
-        let d = if delta0.is_some() {
-            h.cholesky().map(|c| c.solve(&(-b)))
-        } else {
-            let (h6, b6) = (
-                h.fixed_view::<6, 6>(0, 0).into_owned(),
-                b.fixed_rows::<6>(0).into_owned(),
-            );
-            h6.cholesky().map(|c| {
-                let d6 = c.solve(&(-b6));
-                V7::from_fn(|i, _| if i < 6 { d6[i] } else { 0.0 })
-            })
+        // The unknowns' block alone: the rows and columns of what is held are exact zeros.
+        let d = match unknowns {
+            8 => h.cholesky().map(|c| c.solve(&(-b))),
+            7 => solve_leading::<7>(&h, &b),
+            _ => solve_leading::<6>(&h, &b),
         };
         let Some(d) = d else { break };
         if d.iter().any(|v| !v.is_finite()) {
@@ -215,31 +251,46 @@ pub(super) fn two_view_ba(
         r = dr * r;
         t = dr * t + Vector3::new(d[0], d[1], d[2]);
         delta += d[6];
+        kappa += d[7];
         // Converged when the step is far below any measurable motion: 1e-7 rad, and 1e-7 of
         // the rig's scale in translation (units are the calibration's).
         let scale = t.norm() + g.baseline;
         if Vector3::new(d[3], d[4], d[5]).norm() < 1e-7
             && Vector3::new(d[0], d[1], d[2]).norm() < 1e-7 * scale
             && d[6].abs() < 1e-6
+            && d[7].abs() < 1e-6
         {
             break;
         }
     }
-    let covariance = information
-        .and_then(|(h, sigma2, _)| {
-            if delta0.is_some() {
+    // The information of the unknowns alone (with δ alone, its 7x7 block, as the solve).
+    let information7 =
+        information.map(|(h, s2, n)| (h.fixed_view::<7, 7>(0, 0).into_owned(), s2, n));
+    let (covariance, offsets_covariance) = match unknowns {
+        8 => {
+            let hi = information.and_then(|(h, s2, _)| h.try_inverse().map(|hi| hi * s2));
+            (
+                hi.map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned()),
+                hi.map(|hi| hi.fixed_view::<2, 2>(6, 6).into_owned())
+                    .filter(|c| c.iter().all(|v| v.is_finite())),
+            )
+        }
+        7 => (
+            information7.and_then(|(h, s2, _)| {
                 h.try_inverse()
-                    .map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned() * sigma2)
-            } else {
+                    .map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned() * s2)
+            }),
+            None,
+        ),
+        _ => (
+            information7.and_then(|(h, s2, _)| {
                 let h6 = h.fixed_view::<6, 6>(0, 0).into_owned();
-                h6.try_inverse().map(|hi| hi * sigma2)
-            }
-        })
-        .filter(|c| c.iter().all(|v| v.is_finite()));
-    let delta_sigma = information
-        .filter(|_| delta0.is_some())
-        .and_then(|(h, sigma2, _)| h.try_inverse().map(|hi| (hi[(6, 6)] * sigma2).sqrt()))
-        .filter(|s| s.is_finite());
+                h6.try_inverse().map(|hi| hi * s2)
+            }),
+            None,
+        ),
+    };
+    let covariance = covariance.filter(|c| c.iter().all(|v| v.is_finite()));
     let ctx = ConsiderCtx {
         g,
         corrs,
@@ -251,11 +302,12 @@ pub(super) fn two_view_ba(
         huber,
     };
     let consider = covariance
-        .filter(|_| with_consider)
+        .filter(|_| with_consider && !with_kappa)
         .and_then(|_| consider_covariance(&ctx, delta0.is_some()))
         .filter(|c| c.iter().all(|v| v.is_finite()));
-    let excess = match (covariance, information) {
-        (Some(c), Some((h, _, used))) if with_consider => {
+    // The consider and excess terms serve the motion's covariance, with δ at most.
+    let excess = match (covariance, information7) {
+        (Some(c), Some((h, _, used))) if with_consider && !with_kappa => {
             let meat = M7::from_fn(|row, col| meat[row.min(col)][row.max(col)]);
             empirical_excess(
                 &(c + consider.unwrap_or_default()),
@@ -270,11 +322,28 @@ pub(super) fn two_view_ba(
     TwoViewBa {
         motion: iso_from_rt(&r, &t),
         delta,
-        delta_sigma,
+        kappa,
+        offsets_covariance,
         covariance,
         consider,
         excess,
     }
+}
+
+/// The solution of the leading N x N block of `h d = -b`, the rest of `d` 0; `None` when the
+/// block is not positive definite.
+fn solve_leading<const N: usize>(
+    h: &nalgebra::SMatrix<f64, 8, 8>,
+    b: &nalgebra::SVector<f64, 8>,
+) -> Option<nalgebra::SVector<f64, 8>> {
+    let (hn, bn) = (
+        h.fixed_view::<N, N>(0, 0).into_owned(),
+        b.fixed_rows::<N>(0).into_owned(),
+    );
+    hn.cholesky().map(|c| {
+        let dn = c.solve(&(-bn));
+        nalgebra::SVector::<f64, 8>::from_fn(|i, _| if i < N { dn[i] } else { 0.0 })
+    })
 }
 
 /// What the residuals show beyond the model's covariance `c` (σ² H⁻¹ plus the consider term).

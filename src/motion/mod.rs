@@ -183,8 +183,9 @@ pub struct MotionEstimate {
     pub excess_covariance: Option<Matrix6<f64>>,
 }
 
-/// One pair's measurement of the disparity offset δ left in the geometry it was measured with
-/// (px, on top of `RectifiedStereo::disparity_offset`), from [`measure_disparity_offset`].
+/// One pair's measurement of the disparity offset δ and its growth across the image κ left in
+/// the geometry it was measured with (px, on top of `RectifiedStereo::disparity_offset` and
+/// `disparity_curvature`), from [`measure_disparity_offset`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OffsetMeasurement {
     /// δ (px).
@@ -192,15 +193,22 @@ pub struct OffsetMeasurement {
     /// Its standard deviation (px): large when the pair cannot tell δ from the motion's
     /// scale (a pure rotation, every point at one depth).
     pub sigma: f64,
+    /// κ (px): the disparity offset grows by κ·x_r² towards the image's sides.
+    pub curvature: f64,
+    /// Its standard deviation (px).
+    pub curvature_sigma: f64,
+    /// The covariance of (δ, κ) (px²).
+    pub covariance: nalgebra::Matrix2<f64>,
     /// Correspondences used.
     pub used: usize,
 }
 
 /// Measures the disparity offset the inliers of a motion estimate show: the two-view bundle
-/// adjustment of `estimate`'s motion and points with δ free (u_r = f (X - b) / Z + c_x - δ),
-/// started from `estimate`, on its inliers. A near and a far point moved by one rigid motion
-/// agree only at the right δ, which makes it observable from one pair with depth contrast.
-/// `None` with too few inliers or a singular problem.
+/// adjustment of `estimate`'s motion and points with δ and κ free (u_r = f x_r + c_x - δ -
+/// κ x_r², x_r = (X - b) / Z), started from `estimate`, on its inliers. A near and a far point
+/// moved by one rigid motion agree only at the right δ, which makes it observable from one
+/// pair with depth contrast; a point seen at two columns, or points at one depth across the
+/// image, make κ so. `None` with too few inliers or a singular problem.
 pub fn measure_disparity_offset(
     g: &RectifiedStereo,
     corrs: &[Correspondence],
@@ -220,13 +228,17 @@ pub fn measure_disparity_offset(
             iterations: params.refine_iterations.min(5),
             huber: params.huber,
             delta0: Some(0.0),
+            with_convergence: true,
             with_consider: false,
         },
     );
-    let sigma = ba.delta_sigma?;
-    ba.delta.is_finite().then_some(OffsetMeasurement {
+    let covariance = ba.offsets_covariance?;
+    (ba.delta.is_finite() && ba.kappa.is_finite()).then_some(OffsetMeasurement {
         delta: ba.delta,
-        sigma,
+        sigma: covariance[(0, 0)].sqrt(),
+        curvature: ba.kappa,
+        curvature_sigma: covariance[(1, 1)].sqrt(),
+        covariance,
         used: estimate.num_inliers,
     })
 }
@@ -384,6 +396,7 @@ pub(crate) fn estimate_motion_valid(
                     iterations,
                     huber: params.huber,
                     delta0,
+                    with_convergence: false,
                     with_consider: last,
                 };
                 let ba = two_view_ba(g, corrs, &inl, &m, settings);
@@ -437,6 +450,7 @@ mod tests {
             width: 1226,
             height: 370,
             disparity_offset: 0.0,
+            disparity_curvature: 0.0,
         }
     }
 

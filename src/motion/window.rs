@@ -362,6 +362,7 @@ mod tests {
             width: 1200,
             height: 370,
             disparity_offset: 0.0,
+            disparity_curvature: 0.0,
         }
     }
 

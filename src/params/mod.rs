@@ -162,7 +162,11 @@ pub struct SelfCalParams {
     /// A pair whose measurement is less certain than this (deg) says too little to be used
     /// (a pure rotation, every point at one depth): the estimate is held.
     pub max_pair_sigma_deg: f64,
-    /// Pairs measured before the first correction.
+    /// Pairs measured before the first correction. Every frame before it carries the
+    /// calibration's whole scale error, and an estimate from few pairs is applied only once
+    /// beyond the smallest correction by `apply_sigmas` of its (larger) sigmas: on the car
+    /// told 0.1° of convergence, 3 pairs give 0.199 % drift and 8 pairs 0.482 % (the true
+    /// rig 0.105 %).
     pub min_pairs: usize,
     /// The correction is applied again when the estimate has moved this many of its sigmas
     /// away from the applied one.
@@ -172,7 +176,8 @@ pub struct SelfCalParams {
     /// as calibrated: KITTI_sequence_1 shows 0.017° ± 0.002°, where the ground truth's scale
     /// prefers none), so the estimate is reported and the calibration kept as given. An
     /// estimate is applied once beyond it by `apply_sigmas` sigmas, withdrawn once within it
-    /// by as much.
+    /// by as much; and only while its sigma is below it (a correction cannot be finer than
+    /// what it corrects).
     pub min_correction_deg: f64,
     /// The estimate is converged when its sigma is below this (deg).
     pub converged_sigma_deg: f64,
@@ -221,7 +226,7 @@ impl Default for SelfCalParams {
             enabled: true,
             prior_sigma_deg: 0.2,
             max_pair_sigma_deg: 0.05,
-            min_pairs: 8,
+            min_pairs: 3,
             apply_sigmas: 2.0,
             min_correction_deg: 0.02,
             converged_sigma_deg: 0.005,

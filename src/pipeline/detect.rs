@@ -166,6 +166,7 @@ mod tests {
             width: 100,
             height: 100,
             disparity_offset: 0.0,
+            disparity_curvature: 0.0,
         };
         let p = Params::default();
         let mut d = Detect::new(p.resolve(&g).harris, p.temporal.new_per_bucket, &g);

@@ -39,6 +39,8 @@ pub(super) struct Frontend {
     pool: Option<Arc<Workers>>,
     /// The disparity offset applied (px; the self-calibration's, 0 without it).
     disparity_offset: f64,
+    /// Its growth with the right column's x_r² (px), likewise.
+    disparity_curvature: f64,
 }
 
 /// What the front end found in a pair that follows a reference.
@@ -92,6 +94,7 @@ impl Frontend {
             },
             params,
             disparity_offset: 0.0,
+            disparity_curvature: 0.0,
         })
     }
 
@@ -104,16 +107,19 @@ impl Frontend {
     pub(super) fn geometry(&self) -> RectifiedStereo {
         RectifiedStereo {
             disparity_offset: self.disparity_offset,
+            disparity_curvature: self.disparity_curvature,
             ..self.prepare.geometry()
         }
     }
 
-    /// Works from now on with the disparity offset `delta` (px; see
-    /// `RectifiedStereo::disparity_offset`): every stage's geometry changes, the rectification
-    /// stays (a disparity offset is a shift of the right image's columns, which the geometry
-    /// absorbs exactly).
-    pub(super) fn set_disparity_offset(&mut self, delta: f64) {
+    /// Works from now on with the disparity offset `delta` and its growth `kappa` (px; see
+    /// `RectifiedStereo::disparity_offset`, `disparity_curvature`): every stage's geometry
+    /// changes, the rectification stays (they move the right image's columns, which the
+    /// geometry absorbs; a turn's share in the rows, f·ψ·x·y, stays: 0.5 px at the corners
+    /// of a wide lens turned 0.1°, within what row matching tolerates).
+    pub(super) fn set_disparity_offset(&mut self, delta: f64, kappa: f64) {
         self.disparity_offset = delta;
+        self.disparity_curvature = kappa;
         let g = self.geometry();
         self.stereo.set_geometry(g);
         self.track.set_geometry(g);
@@ -127,7 +133,7 @@ impl Frontend {
     /// first given.
     pub(super) fn set_rig(&mut self, rig: &StereoRig) -> Result<()> {
         self.prepare = Prepare::new(rig, self.params.preprocess)?;
-        self.set_disparity_offset(self.disparity_offset);
+        self.set_disparity_offset(self.disparity_offset, self.disparity_curvature);
         Ok(())
     }
 

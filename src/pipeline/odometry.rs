@@ -4,14 +4,14 @@
 //! reference moves on unless the image barely moved, and the back end (the sliding window
 //! over keyframes, `window`) refines the recent poses.
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Vector2, Vector3};
 
 use super::calibration::CalibrationHealth;
 use super::check::SelfChecker;
 use super::frame::FrameData;
 use super::frontend::Frontend;
 use super::result::{PoseEstimate, TrackingStatus};
-use super::selfcal::{CalibrationEstimate, RowCorrection, SelfCal};
+use super::selfcal::{turn_right, CalibrationEstimate, RowCorrection, SelfCal};
 use super::window::{Window, WindowInput};
 use crate::base::error::Result;
 use crate::base::image::{GrayImage, ImageView};
@@ -131,21 +131,24 @@ impl StereoOdometry {
     }
 
     /// The rig as given, with the self-calibration's corrections: the right camera turned by
-    /// the rows' correction, if one was made, and the disparity offset moved into the right
-    /// camera's principal point (cx less the offset, in the right camera's pixels). It is the
-    /// rig a later run can be given with `selfcal.enabled = false`. While a correction of the
-    /// offset is applied the offset is the latest estimate (which the applied one follows
-    /// within its noise); without corrections, the rig as given.
+    /// the rows' correction, if one was made; turned about its rectified vertical axis by the
+    /// convergence the disparity offset's growth reads (κ / f), when applied; and the rest of
+    /// the offset applied (δ - κ) moved into its principal point (cx less it, in the right
+    /// camera's pixels). It is the rig a later run can be given with `selfcal.enabled =
+    /// false`; without corrections, the rig as given.
     pub fn refined_rig(&self) -> StereoRig {
         let mut r = self.rows_rig.unwrap_or(self.rig);
         let g = self.frontend.geometry();
-        let delta = match self.calibration_estimate() {
-            Some(e) if e.applied_px != 0.0 => e.disparity_offset_px,
-            _ => 0.0,
-        };
+        let (delta, kappa) = (g.disparity_offset, g.disparity_curvature);
+        if kappa != 0.0 {
+            // The right columns move by f·ψ·(1 + x_r²) for a turn ψ about the rectified
+            // vertical axis: turned back by -κ / f, which takes κ from δ as well.
+            let turn = Vector3::new(0.0, -kappa / g.fx, 0.0);
+            r = turn_right(&r, &self.frontend.r_rect_right(), &turn);
+        }
         // Rectified px to the right camera's own px: the rectifying rotation is small, so
         // its focal lengths' ratio converts.
-        r.right.cx -= delta * r.right.fx / g.fx;
+        r.right.cx -= (delta - kappa) * r.right.fx / g.fx;
         r
     }
 
@@ -217,6 +220,10 @@ impl StereoOdometry {
                          disparities matched on wrong rows bias it; fix the rows (pitch, roll, \
                          cy) of the calibration first",
                     );
+                }
+                // The rows' x·y term reads the convergence independently of the disparities.
+                if let (Some(s), Some(f)) = (&mut self.selfcal, &health.row_fit) {
+                    s.set_rows_turn(-f.rotation[1], f.sigma[1]);
                 }
                 self.health = Some(health);
             }
@@ -314,8 +321,8 @@ impl StereoOdometry {
                 .selfcal
                 .as_mut()
                 .and_then(|s| s.observe(frame, est.offset_measurement));
-            if let Some(delta) = apply {
-                self.apply_disparity_offset(delta, [&mut cur, &mut reference]);
+            if let Some(offsets) = apply {
+                self.apply_disparity_offset(offsets, [&mut cur, &mut reference]);
             }
         }
         let tracked_fraction = est.num_inliers as f64 / reference.feats.len().max(1) as f64;
@@ -409,11 +416,11 @@ impl StereoOdometry {
         self.frontend.process(left, right, cur)
     }
 
-    /// Works with the disparity offset `delta` from now on: the front end's and the window's
-    /// geometry, and the 3-D points of the two frames at hand, triangulated again from their
-    /// observations (the poses stay: no jump).
-    fn apply_disparity_offset(&mut self, delta: f64, frames: [&mut FrameData; 2]) {
-        self.frontend.set_disparity_offset(delta);
+    /// Works with the disparity offset and its growth (δ, κ) from now on: the front end's and
+    /// the window's geometry, and the 3-D points of the two frames at hand, triangulated
+    /// again from their observations (the poses stay: no jump).
+    fn apply_disparity_offset(&mut self, offsets: Vector2<f64>, frames: [&mut FrameData; 2]) {
+        self.frontend.set_disparity_offset(offsets[0], offsets[1]);
         let g = self.frontend.geometry();
         if let Some(w) = &mut self.window {
             w.set_geometry(g);

@@ -1,29 +1,34 @@
-//! The self-calibration stage: the disparity offset δ of the rectified pair, the one
-//! calibration error that scales the trajectory (Z = f·b / (d − δ)), estimated while the
-//! odometry runs and applied to the geometry.
+//! The self-calibration stage: the disparity offset of the rectified pair, the one
+//! calibration error that scales the trajectory (Z = f·b / (d − δ − κ·x_r²)), estimated while
+//! the odometry runs and applied to the geometry.
 //!
-//! What is estimated, and why this parametrisation: a right principal point off by c px and a
-//! convergence angle (the right camera turned about its vertical axis) off by ψ shift every
-//! rectified right column alike to first order, by c and f·ψ; only their sum δ is observable
-//! from image motion, so δ (px) is the parameter, reported as both readings. The rows (pitch,
-//! roll, cy) do not scale depths and are measured by the first pair's calibration check. The
-//! baseline's length sets the scale itself and no camera-only method can observe it: it stays as
-//! given.
+//! What is estimated, and why this parametrisation: a right principal point off by c px moves
+//! every rectified right column alike, by c; a convergence angle (the right camera turned
+//! about its vertical axis) off by ψ moves them by f·ψ·(1 + x_r²), x_r the right column's
+//! normalised x. To first order the two are alike, and a constant offset alone cannot tell
+//! them apart nor follow the turn across a wide image (a 0.1° turn of the hand-held rig's lens,
+//! x_r up to 0.9, was read as 0.46 px of its 0.74 at the centre). The parameters are the
+//! offset at the centre δ and its growth κ: δ = c + f·ψ, κ = f·ψ, so that both readings, ψ
+//! = κ / f and c = δ − κ, are reported. The rows (pitch, roll, cy) do not scale depths and are
+//! measured by the first pair's calibration check. The baseline's length sets the scale itself
+//! and no camera-only method can observe it: it stays as given.
 //!
-//! How it is observed: each `ok` pair's inliers are adjusted once more with δ free (the
-//! two-view bundle adjustment, `motion::measure_disparity_offset`), which a near and a far
-//! point moved by one rigid motion make observable. The pairs' measurements are fused into a
-//! robust weighted mean (median / MAD gate, weights 1/σ²) with the calibration's prior,
-//! N(0, `prior_sigma`²); its sigma is the larger of the information's and the measurements'
-//! own scatter, doubled in variance because consecutive pairs share a frame. A pair that
-//! cannot tell δ from the scale (a pure rotation, every point at one depth: a large σ) is not
-//! used, and the estimate holds.
+//! How it is observed: each `ok` pair's inliers are adjusted once more with δ and κ free (the
+//! two-view bundle adjustment, `motion::measure_disparity_offset`): a near and a far point
+//! moved by one rigid motion make δ observable, a point seen at two columns and points across
+//! the image make κ so. The pairs' measurements are fused into a robust information-weighted
+//! mean (median / MAD gate on each part, weights the inverse covariances) with the
+//! calibration's prior, N(0, `prior_sigma`²) on each; its covariance is the larger of the
+//! information's and the measurements' own scatter, doubled because consecutive pairs share
+//! a frame. A pair that cannot tell δ from the scale (a pure rotation, every point at one
+//! depth: a large σ) is not used, and the estimate holds. Each part is applied once beyond
+//! `selfcal.min_correction_deg` by `apply_sigmas` of its sigmas.
 //!
-//! This is an equivalent of estimating δ inside the sliding window as a parameter shared by
-//! all its keyframes: a recursive, information-weighted fusion of the same pairwise evidence,
-//! which keeps the window's problem, its cost and its results unchanged.
+//! This is an equivalent of estimating δ and κ inside the sliding window as parameters shared
+//! by all its keyframes: a recursive, information-weighted fusion of the same pairwise
+//! evidence, which keeps the window's problem, its cost and its results unchanged.
 
-use nalgebra::{Isometry3, Matrix3, Rotation3, Vector3};
+use nalgebra::{Isometry3, Matrix2, Matrix3, Rotation3, Vector2, Vector3};
 
 use super::calibration::RowFit;
 use crate::geometry::camera::StereoRig;
@@ -40,17 +45,39 @@ const MAX_SAMPLES: usize = 1000;
 #[non_exhaustive]
 pub struct CalibrationEstimate {
     /// The estimated disparity offset δ (px, rectified): observed disparities are the true
-    /// ones plus δ.
+    /// ones plus δ + κ·x_r² (x_r the right column's normalised x; δ at the image's centre).
     pub disparity_offset_px: f64,
     /// Its standard deviation (px).
     pub disparity_offset_sigma_px: f64,
-    /// δ as the right camera's convergence angle about its vertical axis (deg, δ = f·angle).
+    /// The estimated growth κ of the offset towards the image's sides (px).
+    pub disparity_curvature_px: f64,
+    /// Its standard deviation (px).
+    pub disparity_curvature_sigma_px: f64,
+    /// κ as the right camera's turn about its vertical axis, the convergence (deg, κ =
+    /// f·angle): the calibration's convergence is this much too small.
     pub convergence_deg: f64,
     /// Its standard deviation (deg).
     pub convergence_sigma_deg: f64,
+    /// The rest of δ, δ - κ, as the right camera's principal point: its cx is told this much
+    /// too large (rectified px).
+    pub cx_error_px: f64,
+    /// Its standard deviation (px).
+    pub cx_error_sigma_px: f64,
     /// The offset the pipeline works with now (px); 0 until the first correction, and while
     /// the estimate is below `selfcal.min_correction_deg`.
     pub applied_px: f64,
+    /// The growth of it the pipeline works with now (px), likewise; 0 while the convergence
+    /// is not confirmed, when the offset is applied as a constant (δ with κ held at 0, what
+    /// the pairs show on average).
+    pub applied_curvature_px: f64,
+    /// The convergence the first pair's rows read (deg; their x·y term), when they were fitted.
+    pub convergence_from_rows_deg: Option<f64>,
+    /// Its sigma (deg).
+    pub convergence_from_rows_sigma_deg: f64,
+    /// Whether the first pair's rows read the convergence the disparities' growth reads (two
+    /// independent observations of one turn: the rows' beyond 3 of its sigmas, within 0.02°
+    /// of sigma, and the two within 3 combined sigmas and 30 %): only then is κ applied.
+    pub convergence_confirmed: bool,
     /// Frame (trajectory index) at which the correction was last applied, if ever.
     pub applied_at: Option<usize>,
     /// Frame at which a correction was first applied: the frames before it carry the
@@ -179,16 +206,7 @@ impl RowCorrection {
     /// `self.rectified` says so: resampling images that need none only blurs them.
     pub(super) fn apply(&mut self, rig: &StereoRig, r_rect_right: &Matrix3<f64>) -> StereoRig {
         let omega = Vector3::new(self.pitch_deg, 0.0, self.roll_deg).map(f64::to_radians);
-        let e_rect = Rotation3::new(omega).into_inner();
-        let e = r_rect_right.transpose() * e_rect * r_rect_right;
-        let r_told = rig.t_right_left.rotation.to_rotation_matrix().into_inner();
-        let centre = -(r_told.transpose() * rig.t_right_left.translation.vector);
-        let r_new = Rotation3::from_matrix_unchecked(e * r_told);
-        let mut out = *rig;
-        out.t_right_left = Isometry3::from_parts(
-            (-(r_new * centre)).into(),
-            nalgebra::UnitQuaternion::from_rotation_matrix(&r_new),
-        );
+        let mut out = turn_right(rig, r_rect_right, &omega);
         out.right.cy += self.cy_px;
         self.rectified = false;
         if let Some(r) = self.as_rectified(&out) {
@@ -280,6 +298,28 @@ impl RowCorrection {
     }
 }
 
+/// `rig` with its right camera turned by `omega` (rad, rotation vector) in the rectified
+/// right camera's axes, its centre kept. `r_rect_right` is the rectifying rotation of the
+/// right camera: a turn E' in rectified axes is E = Rᵀ E' R in the camera's own (R =
+/// `r_rect_right`), R_right_left = E R_told.
+pub(super) fn turn_right(
+    rig: &StereoRig,
+    r_rect_right: &Matrix3<f64>,
+    omega: &Vector3<f64>,
+) -> StereoRig {
+    let e_rect = Rotation3::new(*omega).into_inner();
+    let e = r_rect_right.transpose() * e_rect * r_rect_right;
+    let r_told = rig.t_right_left.rotation.to_rotation_matrix().into_inner();
+    let centre = -(r_told.transpose() * rig.t_right_left.translation.vector);
+    let r_new = Rotation3::from_matrix_unchecked(e * r_told);
+    let mut out = *rig;
+    out.t_right_left = Isometry3::from_parts(
+        (-(r_new * centre)).into(),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&r_new),
+    );
+    out
+}
+
 /// The largest sigma of a turn in a row correction (deg).
 const MAX_ROW_SIGMA_DEG: f64 = 0.02;
 
@@ -299,18 +339,40 @@ impl CalibrationEstimate {
         } else {
             "not converged"
         };
+        let rows = match self.convergence_from_rows_deg {
+            Some(r) => format!(
+                "the rows read {r:+.4}° ± {:.4}°",
+                self.convergence_from_rows_sigma_deg
+            ),
+            None => "the rows were not fitted".into(),
+        };
+        let reading = if self.convergence_confirmed {
+            format!(
+                "the right camera's convergence {:+.4}° ± {:.4}° too small ({rows}: \
+                 confirmed), its cx {:+.3} ± {:.3} px too large",
+                self.convergence_deg,
+                self.convergence_sigma_deg,
+                self.cx_error_px,
+                self.cx_error_sigma_px
+            )
+        } else {
+            format!(
+                "the growth reads a convergence {:+.4}° ± {:.4}° too small, not confirmed \
+                 ({rows}): the offset is taken as constant",
+                self.convergence_deg, self.convergence_sigma_deg
+            )
+        };
         format!(
-            "disparity offset {:+.3} ± {:.3} px (right camera {:+.4}° ± {:.4}° about its \
-             vertical axis, or its cx {:+.3} px), {state} from {} pairs ({} held); applied \
-             {:+.3} px{}",
+            "disparity offset {:+.3} ± {:.3} px + {:+.3} ± {:.3} px·x² ({reading}), {state} \
+             from {} pairs ({} held); applied {:+.3} px + {:+.3} px·x²{}",
             self.disparity_offset_px,
             self.disparity_offset_sigma_px,
-            self.convergence_deg,
-            self.convergence_sigma_deg,
-            -self.disparity_offset_px,
+            self.disparity_curvature_px,
+            self.disparity_curvature_sigma_px,
             self.frames_used,
             self.frames_held,
             self.applied_px,
+            self.applied_curvature_px,
             match (self.first_applied_at, self.applied_at) {
                 (Some(first), Some(last)) if first != last => {
                     format!(" from frame {first} (last at {last})")
@@ -335,16 +397,26 @@ impl CalibrationEstimate {
     /// or a calibration too far off to trust the correction.
     pub fn warning(&self) -> Option<String> {
         let told = format!(
-            "{:+.3} ± {:.3} px, the right camera {:+.4}° about its vertical axis or its cx \
-             {:+.3} px",
+            "{:+.3} ± {:.3} px + {:+.3} ± {:.3} px·x²: {}",
             self.disparity_offset_px,
             self.disparity_offset_sigma_px,
-            self.convergence_deg,
-            -self.disparity_offset_px
+            self.disparity_curvature_px,
+            self.disparity_curvature_sigma_px,
+            if self.convergence_confirmed {
+                format!(
+                    "the right camera's convergence {:+.4}° too small, its cx {:+.3} px too \
+                     large",
+                    self.convergence_deg, self.cx_error_px
+                )
+            } else {
+                "a constant offset, the rows confirming no turn".to_string()
+            }
         );
         if let Some(why) = self.blocked {
             return (self.observed
-                && self.disparity_offset_px.abs() > 2.0 * self.disparity_offset_sigma_px)
+                && (self.disparity_offset_px.abs() > 2.0 * self.disparity_offset_sigma_px
+                    || self.disparity_curvature_px.abs()
+                        > 2.0 * self.disparity_curvature_sigma_px))
                 .then(|| {
                     format!(
                         "self-calibration: the pairs show a disparity offset ({told}) but it is \
@@ -352,7 +424,11 @@ impl CalibrationEstimate {
                     )
                 });
         }
-        if self.convergence_deg.abs() > 2.0 * self.prior_sigma_deg {
+        let largest_deg = (self.disparity_offset_px.abs())
+            .max(self.disparity_curvature_px.abs())
+            .atan2(self.focal_px)
+            .to_degrees();
+        if largest_deg > 2.0 * self.prior_sigma_deg {
             return Some(format!(
                 "self-calibration: the calibration looks far off (disparity offset {told}), \
                  beyond its prior of {}°: the trajectory's scale is doubtful; recalibrate the rig",
@@ -360,18 +436,20 @@ impl CalibrationEstimate {
             ));
         }
         match self.first_applied_at {
-            Some(frame) if self.applied_px == 0.0 => Some(format!(
-                "self-calibration: a correction applied from frame {frame} was withdrawn at \
+            Some(frame) if self.applied_px == 0.0 && self.applied_curvature_px == 0.0 => {
+                Some(format!(
+                    "self-calibration: a correction applied from frame {frame} was withdrawn at \
                  frame {} as the estimate ({told}) fell within the smallest correction ({}°); \
                  the frames between carry it",
-                self.applied_at.unwrap_or(frame),
-                self.min_correction_deg
-            )),
+                    self.applied_at.unwrap_or(frame),
+                    self.min_correction_deg
+                ))
+            }
             Some(frame) if !self.converged => Some(format!(
-                "self-calibration: corrected a disparity offset of {:+.3} px from frame {frame}, \
-                 not yet converged ({told}); the frames before it, and the scale until it \
-                 converges, carry the calibration's error",
-                self.applied_px
+                "self-calibration: corrected a disparity offset of {:+.3} px + {:+.3} px·x² from \
+                 frame {frame}, not yet converged ({told}); the frames before it, and the scale \
+                 until it converges, carry the calibration's error",
+                self.applied_px, self.applied_curvature_px
             )),
             Some(frame) => Some(format!(
                 "self-calibration: the calibration was off (disparity offset {told}) and is \
@@ -400,10 +478,11 @@ pub(super) struct SelfCal {
     params: SelfCalParams,
     /// Rectified focal length (px).
     fx: f64,
-    /// (δ measured on top of the geometry + the offset applied then, σ), oldest first.
-    samples: Vec<(f64, f64)>,
-    /// The offset applied now (px).
-    applied: f64,
+    /// The pairs' measurements of (δ, κ) on top of what was applied then, plus it, oldest
+    /// first.
+    samples: Vec<Sample>,
+    /// The offset and its growth applied now (px).
+    applied: Vector2<f64>,
     applied_at: Option<usize>,
     first_applied_at: Option<usize>,
     corrections: usize,
@@ -414,6 +493,53 @@ pub(super) struct SelfCal {
     scratch: Vec<f64>,
     /// The rows' correction made before the run.
     rows: Option<RowCorrection>,
+    /// The first pair's rows' reading of the convergence (rad, as κ / f) and its sigma.
+    rows_turn: Option<(f64, f64)>,
+}
+
+/// How far the rows' and the disparities' readings of the convergence may differ beyond
+/// their sigmas, as a fraction of the disparities' (measured on the renders: the car told
+/// 0.05-0.3° reads 5-18 % less from the disparities than from the rows, which read it to
+/// 3 %). On real rectified pairs the two can disagree outright: KITTI_sequence_1 as
+/// calibrated reads +0.54° ± 0.014° from the rows and -0.12° ± 0.006° from the disparities,
+/// a pattern no turn makes, and its ground truth's scale agrees with the calibration's.
+const CONFIRM_FRACTION: f64 = 0.3;
+
+/// One pair's (δ, κ) with its covariance (px, px²).
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    x: Vector2<f64>,
+    cov: Matrix2<f64>,
+}
+
+/// The fused estimate of (δ, κ) and its covariance.
+#[derive(Debug, Clone, Copy)]
+struct Fused {
+    mean: Vector2<f64>,
+    cov: Matrix2<f64>,
+}
+
+impl Fused {
+    fn sigma(&self, i: usize) -> f64 {
+        self.cov[(i, i)].max(0.0).sqrt()
+    }
+
+    /// The constant offset: δ given κ = 0 (the Gaussian conditional), with κ held at 0.
+    fn constant(&self) -> Self {
+        let c = &self.cov;
+        let (gain, var) = if c[(1, 1)] > 0.0 {
+            (
+                c[(0, 1)] / c[(1, 1)],
+                c[(0, 0)] - c[(0, 1)] * c[(0, 1)] / c[(1, 1)],
+            )
+        } else {
+            (0.0, c[(0, 0)])
+        };
+        Self {
+            mean: Vector2::new(self.mean[0] - gain * self.mean[1], 0.0),
+            cov: Matrix2::new(var.max(0.0), 0.0, 0.0, 0.0),
+        }
+    }
 }
 
 impl SelfCal {
@@ -422,7 +548,7 @@ impl SelfCal {
             params,
             fx,
             samples: Vec::new(),
-            applied: 0.0,
+            applied: Vector2::zeros(),
             applied_at: None,
             first_applied_at: None,
             corrections: 0,
@@ -430,7 +556,28 @@ impl SelfCal {
             blocked: None,
             scratch: Vec::new(),
             rows: None,
+            rows_turn: None,
         }
+    }
+
+    /// Records the first pair's rows' reading of the convergence: `turn` (rad, as κ / f) ±
+    /// `sigma`.
+    pub(super) fn set_rows_turn(&mut self, turn: f64, sigma: f64) {
+        self.rows_turn = Some((turn, sigma));
+    }
+
+    /// Whether the rows confirm the convergence `f` reads (see [`CONFIRM_FRACTION`]): a fit
+    /// of the rows precise enough for a correction of its own (`MAX_ROW_SIGMA_DEG`) that
+    /// sees a turn beyond 3 of its sigmas, which agrees with κ / f within 3 of their combined
+    /// sigmas and the fraction.
+    fn confirmed(&self, f: &Fused) -> bool {
+        let Some((rows, rows_sigma)) = self.rows_turn else {
+            return false;
+        };
+        let (turn, sigma) = (f.mean[1] / self.fx, f.sigma(1) / self.fx);
+        rows_sigma.to_degrees() <= MAX_ROW_SIGMA_DEG
+            && rows.abs() > 3.0 * rows_sigma
+            && (rows - turn).abs() <= 3.0 * rows_sigma.hypot(sigma) + CONFIRM_FRACTION * turn.abs()
     }
 
     /// Records the rows' correction made before the run.
@@ -454,16 +601,29 @@ impl SelfCal {
     }
 
     /// Takes the measurement of an `ok` frame (`frame`, its trajectory index), made with the
-    /// offset applied now; returns the offset to apply from the next frame on when it has
-    /// moved beyond its noise.
-    pub(super) fn observe(&mut self, frame: usize, m: Option<OffsetMeasurement>) -> Option<f64> {
+    /// offset applied now; returns the offset and its growth (δ, κ) to apply from the next
+    /// frame on when they have moved beyond their noise.
+    pub(super) fn observe(
+        &mut self,
+        frame: usize,
+        m: Option<OffsetMeasurement>,
+    ) -> Option<Vector2<f64>> {
         let max_sigma = self.deg_to_px(self.params.max_pair_sigma_deg);
         match m {
-            Some(m) if m.sigma.is_finite() && m.sigma > 0.0 && m.sigma <= max_sigma => {
+            Some(m)
+                if m.sigma.is_finite()
+                    && m.sigma > 0.0
+                    && m.sigma <= max_sigma
+                    && m.curvature_sigma.is_finite()
+                    && m.covariance.determinant() > 0.0 =>
+            {
                 if self.samples.len() == MAX_SAMPLES {
                     self.samples.remove(0);
                 }
-                self.samples.push((self.applied + m.delta, m.sigma));
+                self.samples.push(Sample {
+                    x: self.applied + Vector2::new(m.delta, m.curvature),
+                    cov: m.covariance,
+                });
             }
             _ => {
                 self.held += 1;
@@ -476,21 +636,33 @@ impl SelfCal {
         let mut scratch = std::mem::take(&mut self.scratch);
         let fused = self.fuse(&mut scratch);
         self.scratch = scratch;
-        let (mean, sigma) = fused?;
-        // Within the smallest correction the calibration stands as given. The estimate must
-        // be beyond it by its noise to be applied, and within it by as much to be withdrawn,
-        // so that an estimate near the limit does not switch on and off.
-        let (band, k) = (
-            self.deg_to_px(self.params.min_correction_deg),
-            self.params.apply_sigmas * sigma,
-        );
-        let beyond = if self.applied == 0.0 {
-            mean.abs() - k > band
-        } else {
-            mean.abs() + k >= band
-        };
-        let target = if beyond { mean } else { 0.0 };
-        if (target - self.applied).abs() > k {
+        let f = fused?;
+        // An unconfirmed growth is not applied: the offset is taken as constant.
+        let f = if self.confirmed(&f) { f } else { f.constant() };
+        // Within the smallest correction the calibration stands as given, part by part. A
+        // part must be beyond it by its noise to be applied, and within it by as much to be
+        // withdrawn, so that an estimate near the limit does not switch on and off.
+        let band = self.deg_to_px(self.params.min_correction_deg);
+        let mut target = Vector2::zeros();
+        let mut moved = false;
+        for i in 0..2 {
+            // A part known less well than the smallest correction cannot be corrected by it
+            // (the paper's rig past a box that holds most of its matches read +1.2 ± 0.35 px
+            // from its first 3 pairs, where the truth is 0): it stays as it is.
+            if f.sigma(i) > band {
+                target[i] = self.applied[i];
+                continue;
+            }
+            let k = self.params.apply_sigmas * f.sigma(i);
+            let beyond = if self.applied[i] == 0.0 {
+                f.mean[i].abs() - k > band
+            } else {
+                f.mean[i].abs() + k >= band
+            };
+            target[i] = if beyond { f.mean[i] } else { 0.0 };
+            moved |= (target[i] - self.applied[i]).abs() > k;
+        }
+        if moved {
             self.applied = target;
             self.applied_at = Some(frame);
             self.first_applied_at.get_or_insert(frame);
@@ -500,74 +672,105 @@ impl SelfCal {
         None
     }
 
-    /// The fused estimate (mean, sigma) of the samples with the prior; `None` without
-    /// samples.
-    fn fuse(&self, scratch: &mut Vec<f64>) -> Option<(f64, f64)> {
+    /// The fused estimate of the samples with the prior; `None` without samples.
+    fn fuse(&self, scratch: &mut Vec<f64>) -> Option<Fused> {
         let n = self.samples.len();
         if n == 0 {
             return None;
         }
-        let median = |v: &mut Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        scratch.clear();
-        scratch.extend(self.samples.iter().map(|s| s.0));
-        let med = median(scratch);
-        scratch.clear();
-        scratch.extend(self.samples.iter().map(|s| (s.0 - med).abs()));
-        // 4 robust sigmas (1.4826 MAD), and never below each sample's own 3 sigma.
-        let mad = 1.4826 * median(scratch);
+        // Each part's median and robust spread (1.4826 MAD).
+        let mut centre = [0.0; 2];
+        let mut spread = [0.0; 2];
+        for i in 0..2 {
+            let median = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            scratch.clear();
+            scratch.extend(self.samples.iter().map(|s| s.x[i]));
+            centre[i] = median(scratch);
+            scratch.clear();
+            scratch.extend(self.samples.iter().map(|s| (s.x[i] - centre[i]).abs()));
+            spread[i] = 1.4826 * median(scratch);
+        }
+        // Within 4 robust sigmas of the median in each part, and never below each sample's
+        // own 3 sigma.
         let gated = || {
-            self.samples
-                .iter()
-                .filter(move |&&(d, s)| (d - med).abs() <= (4.0 * mad).max(3.0 * s))
+            self.samples.iter().filter(move |s| {
+                (0..2).all(|i| {
+                    (s.x[i] - centre[i]).abs()
+                        <= (4.0 * spread[i]).max(3.0 * s.cov[(i, i)].max(0.0).sqrt())
+                })
+            })
         };
-        let (mut sw, mut swx, mut kept) = (0.0, 0.0, 0usize);
-        for &(d, s) in gated() {
-            let w = 1.0 / (s * s);
-            sw += w;
-            swx += w * d;
+        let (mut info, mut weighted, mut kept) = (Matrix2::zeros(), Vector2::zeros(), 0usize);
+        for s in gated() {
+            let w = s.cov.try_inverse()?;
+            info += w;
+            weighted += w * s.x;
             kept += 1;
         }
-        if sw <= 0.0 {
-            return None;
-        }
-        let mean = swx / sw;
-        let scatter: f64 = gated().map(|&(d, s)| (d - mean).powi(2) / (s * s)).sum();
-        // Variance of the weighted mean: from the information, or from the scatter (the
-        // measurements' real spread), whichever is larger; consecutive pairs share a frame,
-        // which doubles it.
-        let info_var = 1.0 / sw;
-        let scatter_var = if kept > 1 {
-            scatter / ((kept - 1) as f64 * sw)
+        let info_cov = info.try_inverse()?;
+        let mean = info_cov * weighted;
+        let scatter: f64 = gated()
+            .filter_map(|s| {
+                let r = s.x - mean;
+                s.cov.try_inverse().map(|w| (r.transpose() * w * r)[0])
+            })
+            .sum();
+        // Covariance of the weighted mean: from the information, or from the scatter (the
+        // measurements' real spread: χ² over its 2 (kept - 1) degrees of freedom), whichever
+        // is larger; consecutive pairs share a frame, which doubles it.
+        let factor = if kept > 1 {
+            (scatter / (2 * (kept - 1)) as f64).max(1.0)
         } else {
-            info_var
+            1.0
         };
-        let var = 2.0 * info_var.max(scatter_var);
-        // The calibration's prior, centred on δ = 0.
+        let cov = info_cov * (2.0 * factor);
+        // The calibration's prior, centred on the calibration (δ = κ = 0), of one spread in
+        // each part.
         let prior = self.deg_to_px(self.params.prior_sigma_deg).powi(2);
-        let post_var = 1.0 / (1.0 / var + 1.0 / prior);
-        Some((post_var * (mean / var), post_var.sqrt()))
+        let data_info = cov.try_inverse()?;
+        let post = (data_info + Matrix2::identity() / prior).try_inverse()?;
+        Some(Fused {
+            mean: post * (data_info * mean),
+            cov: post,
+        })
     }
 
     /// What is known now.
     pub(super) fn estimate(&self) -> CalibrationEstimate {
         let prior = self.deg_to_px(self.params.prior_sigma_deg);
-        let (mean, sigma) = self.fuse(&mut Vec::new()).unwrap_or((0.0, prior));
+        let f = self.fuse(&mut Vec::new()).unwrap_or(Fused {
+            mean: Vector2::zeros(),
+            cov: Matrix2::identity() * prior * prior,
+        });
         let deg = |px: f64| (px / self.fx).to_degrees();
+        let cx_var = f.cov[(0, 0)] + f.cov[(1, 1)] - 2.0 * f.cov[(0, 1)];
+        let confirmed = !self.samples.is_empty() && self.confirmed(&f);
         CalibrationEstimate {
-            disparity_offset_px: mean,
-            disparity_offset_sigma_px: sigma,
-            convergence_deg: deg(mean),
-            convergence_sigma_deg: deg(sigma),
-            applied_px: self.applied,
+            disparity_offset_px: f.mean[0],
+            disparity_offset_sigma_px: f.sigma(0),
+            disparity_curvature_px: f.mean[1],
+            disparity_curvature_sigma_px: f.sigma(1),
+            convergence_deg: deg(f.mean[1]),
+            convergence_sigma_deg: deg(f.sigma(1)),
+            cx_error_px: f.mean[0] - f.mean[1],
+            cx_error_sigma_px: cx_var.max(0.0).sqrt(),
+            applied_px: self.applied[0],
+            applied_curvature_px: self.applied[1],
+            convergence_from_rows_deg: self.rows_turn.map(|(t, _)| t.to_degrees()),
+            convergence_from_rows_sigma_deg: self
+                .rows_turn
+                .map_or(f64::NAN, |(_, s)| s.to_degrees()),
+            convergence_confirmed: confirmed,
             applied_at: self.applied_at,
             first_applied_at: self.first_applied_at,
             corrections: self.corrections,
             frames_used: self.samples.len(),
             frames_held: self.held,
-            converged: !self.samples.is_empty() && deg(sigma) < self.params.converged_sigma_deg,
+            converged: !self.samples.is_empty()
+                && deg(f.sigma(0).max(f.sigma(1))) < self.params.converged_sigma_deg,
             focal_px: self.fx,
             prior_sigma_deg: self.params.prior_sigma_deg,
             min_correction_deg: self.params.min_correction_deg,
@@ -638,9 +841,13 @@ mod tests {
     }
 
     fn m(delta: f64, sigma: f64) -> Option<OffsetMeasurement> {
+        // No growth across the image, measured 1.5x less well than the offset.
         Some(OffsetMeasurement {
             delta,
             sigma,
+            curvature: 0.0,
+            curvature_sigma: 1.5 * sigma,
+            covariance: Matrix2::new(sigma * sigma, 0.0, 0.0, 2.25 * sigma * sigma),
             used: 100,
         })
     }
@@ -652,10 +859,10 @@ mod tests {
         let mut rng = crate::base::rng::SplitMix64::new(7);
         let mut applied = vec![];
         for k in 0..60 {
-            // Pairs measure 1.2 px with 0.3 px of noise, on top of what is applied.
-            let noise = 0.3 * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
+            // Pairs measure 1.2 px with 0.2 px of noise, on top of what is applied.
+            let noise = 0.2 * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
             let now = s.estimate().applied_px;
-            if let Some(a) = s.observe(k, m(1.2 - now + noise, 0.3)) {
+            if let Some(a) = s.observe(k, m(1.2 - now + noise, 0.2)) {
                 applied.push((k, a));
             }
         }
@@ -670,11 +877,90 @@ mod tests {
             "{e:?}"
         );
         assert!(e.disparity_offset_sigma_px < 0.1, "{e:?}");
-        // Applied first once the minimum of pairs is in, and again only while it moves.
+        // Applied first once the minimum of pairs is in (its sigma, 0.16 px, below the
+        // smallest correction, 0.24 px), and again only while it moves.
         assert_eq!(applied[0].0, p.min_pairs - 1);
         assert!(applied.len() <= 4, "{applied:?}");
         let want = format!("disparity offset {:+.3}", e.disparity_offset_px);
         assert!(e.summary().contains(&want), "{}", e.summary());
+    }
+
+    #[test]
+    fn a_growth_is_applied_only_when_the_rows_confirm_the_turn() {
+        // Pairs that read a turn of 0.1° at f = 700 px (δ = κ = 1.22 px) with 0.2 / 0.3 px of
+        // noise, anti-correlated as the bundle adjustment's are.
+        let (f, psi) = (700.0, 0.1f64.to_radians());
+        let k = f * psi;
+        let pair = |rng: &mut crate::base::rng::SplitMix64, applied: Vector2<f64>| {
+            let (a, b) = (rng.uniform() * 2.0 - 1.0, rng.uniform() * 2.0 - 1.0);
+            let noise = Vector2::new(0.2 * a, 0.3 * b) * 3f64.sqrt();
+            let x = Vector2::new(k, k) - applied + noise;
+            Some(OffsetMeasurement {
+                delta: x[0],
+                sigma: 0.2,
+                curvature: x[1],
+                curvature_sigma: 0.3,
+                covariance: Matrix2::new(0.04, -0.018, -0.018, 0.09),
+                used: 100,
+            })
+        };
+        for (rows, confirmed) in [
+            // The rows read the same turn: both parts are applied.
+            (Some((psi * 1.05, 0.005f64.to_radians())), true),
+            // They read none, or another (a real rig's x·y pattern), or too loosely.
+            (Some((0.0, 0.005f64.to_radians())), false),
+            (Some((psi * 5.0, 0.005f64.to_radians())), false),
+            (Some((psi, 0.04f64.to_radians())), false),
+            (None, false),
+        ] {
+            let mut s = SelfCal::new(SelfCalParams::default(), f);
+            if let Some((t, sigma)) = rows {
+                s.set_rows_turn(t, sigma);
+            }
+            let mut rng = crate::base::rng::SplitMix64::new(11);
+            for frame in 0..80 {
+                let applied =
+                    Vector2::new(s.estimate().applied_px, s.estimate().applied_curvature_px);
+                s.observe(frame, pair(&mut rng, applied));
+            }
+            let e = s.estimate();
+            assert_eq!(
+                e.convergence_confirmed,
+                confirmed,
+                "{rows:?}: {}",
+                e.summary()
+            );
+            assert!((e.convergence_deg - 0.1).abs() < 0.01, "{}", e.summary());
+            if confirmed {
+                assert!((e.applied_curvature_px - k).abs() < 0.15, "{}", e.summary());
+                assert!((e.applied_px - k).abs() < 0.15, "{}", e.summary());
+                assert!(e.summary().contains("confirmed)"), "{}", e.summary());
+            } else {
+                // The constant offset the pairs show, δ given κ = 0: δ - ρ σ_δ/σ_κ κ with
+                // the measurements' correlation, 1.22 + 0.2·1.22 = 1.47 px.
+                assert_eq!(e.applied_curvature_px, 0.0, "{}", e.summary());
+                assert!((e.applied_px - 1.2 * k).abs() < 0.15, "{}", e.summary());
+                assert!(e.summary().contains("taken as constant"), "{}", e.summary());
+            }
+        }
+    }
+
+    #[test]
+    fn an_offset_known_less_well_than_the_smallest_correction_is_not_applied() {
+        // 1.2 px measured by pairs of 0.6 px sigma: beyond the smallest correction (0.24 px at
+        // f = 700 px) by 2 sigmas from the fourth pair on, but not known to 0.24 px until
+        // some 12 pairs.
+        let mut s = SelfCal::new(SelfCalParams::default(), 700.0);
+        let mut first = None;
+        for k in 0..40 {
+            let now = s.estimate().applied_px;
+            if s.observe(k, m(1.2 - now, 0.6)).is_some() && first.is_none() {
+                first = Some((k, s.estimate()));
+            }
+        }
+        let (k, e) = first.expect("applied once known");
+        assert!(k >= 8, "applied at {k}: {}", e.summary());
+        assert!(e.disparity_offset_sigma_px <= 0.245, "{}", e.summary());
     }
 
     #[test]

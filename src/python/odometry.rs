@@ -411,8 +411,8 @@ pub(super) struct PyCalibrationEstimate {
 
 #[pymethods]
 impl PyCalibrationEstimate {
-    /// Estimated disparity offset (px, rectified): observed disparities are the true ones
-    /// plus it.
+    /// Estimated disparity offset δ (px, rectified): observed disparities are the true ones
+    /// plus δ + κ·x_r² (x_r the right column's normalised x).
     #[getter]
     fn disparity_offset_px(&self) -> f64 {
         self.inner.disparity_offset_px
@@ -422,7 +422,18 @@ impl PyCalibrationEstimate {
     fn disparity_offset_sigma_px(&self) -> f64 {
         self.inner.disparity_offset_sigma_px
     }
-    /// The offset as the right camera's convergence angle about its vertical axis (deg).
+    /// Estimated growth κ of the offset towards the image's sides (px).
+    #[getter]
+    fn disparity_curvature_px(&self) -> f64 {
+        self.inner.disparity_curvature_px
+    }
+    /// Its standard deviation (px).
+    #[getter]
+    fn disparity_curvature_sigma_px(&self) -> f64 {
+        self.inner.disparity_curvature_sigma_px
+    }
+    /// κ as the right camera's convergence (deg, its turn about its vertical axis): the
+    /// calibration's is this much too small.
     #[getter]
     fn convergence_deg(&self) -> f64 {
         self.inner.convergence_deg
@@ -432,10 +443,43 @@ impl PyCalibrationEstimate {
     fn convergence_sigma_deg(&self) -> f64 {
         self.inner.convergence_sigma_deg
     }
+    /// The rest of the offset, δ - κ, as the right camera's cx: told this much too large
+    /// (rectified px).
+    #[getter]
+    fn cx_error_px(&self) -> f64 {
+        self.inner.cx_error_px
+    }
+    /// Its standard deviation (px).
+    #[getter]
+    fn cx_error_sigma_px(&self) -> f64 {
+        self.inner.cx_error_sigma_px
+    }
     /// The offset the pipeline works with now (px); 0 until the first correction.
     #[getter]
     fn applied_px(&self) -> f64 {
         self.inner.applied_px
+    }
+    /// The growth of it the pipeline works with now (px); 0 until the first correction and
+    /// while the convergence is not confirmed (the offset then applied as a constant).
+    #[getter]
+    fn applied_curvature_px(&self) -> f64 {
+        self.inner.applied_curvature_px
+    }
+    /// The convergence the first pair's rows read (deg; their x·y term), or None.
+    #[getter]
+    fn convergence_from_rows_deg(&self) -> Option<f64> {
+        self.inner.convergence_from_rows_deg
+    }
+    /// Its sigma (deg; NaN without it).
+    #[getter]
+    fn convergence_from_rows_sigma_deg(&self) -> f64 {
+        self.inner.convergence_from_rows_sigma_deg
+    }
+    /// Whether the rows read the convergence the disparities' growth reads: only then is the
+    /// growth applied.
+    #[getter]
+    fn convergence_confirmed(&self) -> bool {
+        self.inner.convergence_confirmed
     }
     /// Frame at which the correction was last applied, or None.
     #[getter]
@@ -496,8 +540,9 @@ impl PyCalibrationEstimate {
     fn __repr__(&self) -> String {
         let e = &self.inner;
         format!(
-            "CalibrationEstimate(disparity_offset_px={:.4}, disparity_offset_sigma_px={:.4}, convergence_deg={:.5}, applied_px={:.4}, frames_used={}, converged={})",
-            e.disparity_offset_px, e.disparity_offset_sigma_px, e.convergence_deg, e.applied_px,
+            "CalibrationEstimate(disparity_offset_px={:.4}, disparity_offset_sigma_px={:.4}, disparity_curvature_px={:.4}, convergence_deg={:.5}, cx_error_px={:.4}, applied_px={:.4}, applied_curvature_px={:.4}, frames_used={}, converged={})",
+            e.disparity_offset_px, e.disparity_offset_sigma_px, e.disparity_curvature_px,
+            e.convergence_deg, e.cx_error_px, e.applied_px, e.applied_curvature_px,
             e.frames_used, e.converged.py_repr()
         )
     }

@@ -225,6 +225,7 @@ impl Rectifier {
                     width: w,
                     height: h,
                     disparity_offset: 0.0,
+                    disparity_curvature: 0.0,
                 },
                 r_rect_left: Matrix3::identity(),
                 r_rect_right: Matrix3::identity(),
@@ -272,6 +273,7 @@ impl Rectifier {
             width: w,
             height: h,
             disparity_offset: 0.0,
+            disparity_curvature: 0.0,
         };
         Ok(Self {
             geometry,

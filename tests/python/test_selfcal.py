@@ -35,7 +35,12 @@ def test_a_principal_point_told_wrong_is_estimated_corrected_and_said(car, tmp_p
     assert isinstance(e, sv.CalibrationEstimate)
     assert abs(e.disparity_offset_px - 1.0) < 0.2, e
     assert e.disparity_offset_sigma_px < 0.15
-    assert e.convergence_deg == pytest.approx(np.degrees(e.disparity_offset_px / car.rig.left.fx), rel=0.05)
+    # A principal point moves every column alike: no growth across the image, none applied,
+    # and the offset read as the right cx (measured: +1.01 ± 0.03 px over the car's frames).
+    assert abs(e.cx_error_px - 1.0) < 0.2, e
+    assert e.applied_curvature_px == 0.0 and not e.convergence_confirmed, e
+    assert abs(e.convergence_deg) < 3 * e.convergence_sigma_deg + 0.01, e
+    assert e.convergence_from_rows_deg is not None
     assert e.corrections >= 1 and e.applied_at is not None and e.observed
     assert "CalibrationEstimate(disparity_offset_px=" in repr(e)
     assert "disparity offset" in e.summary()
