@@ -1,8 +1,8 @@
-"""The self-calibration converging: the disparity offset it estimates (± its sigma) and the one
-it applies, against the frame, on the rendered car rig told wrong in two ways (the right
-principal point +1 px, the right camera turned 0.1° about its vertical axis), with the
-offset the told calibration actually has (for cx, exactly +1 px; for the turn, f·angle to first
-order). Writes docs/img/selfcal_convergence.png.
+"""The self-calibration converging: the disparity offset at the image's centre δ and its growth
+towards the sides κ it estimates (± their sigmas) and the ones it applies, against the frame, on
+the rendered car rig told wrong in two ways (the right principal point +1 px: δ = 1 px, κ = 0;
+the right camera turned 0.1° about its vertical axis: δ = κ = f·angle to first order), with what
+the told calibration actually has. Writes docs/img/selfcal_convergence.png.
 
     python scripts/plot_selfcal.py [--frames 60] [--out docs/img/selfcal_convergence.png]
 """
@@ -36,7 +36,18 @@ def trace(seq, rig):
     for i, (l, r) in enumerate(zip(seq.left, seq.right)):
         vo.process(l, r)
         e = vo.calibration_estimate
-        rows.append((i, e.disparity_offset_px, e.disparity_offset_sigma_px, e.applied_px, e.frames_used))
+        rows.append(
+            (
+                i,
+                e.disparity_offset_px,
+                e.disparity_offset_sigma_px,
+                e.applied_px,
+                e.frames_used,
+                e.disparity_curvature_px,
+                e.disparity_curvature_sigma_px,
+                e.applied_curvature_px,
+            )
+        )
     return np.array(rows), vo
 
 
@@ -47,18 +58,23 @@ def main() -> None:
     a = ap.parse_args()
     seq = sv.synth.car(a.frames)
     f = seq.rig.left.fx
-    cases = [("right cx +1 px", told(seq.rig, dx=1.0), 1.0), ("right turned +0.1° about y", told(seq.rig, yaw_deg=0.1), f * math.radians(0.1))]
+    turn = f * math.radians(0.1)
+    cases = [
+        ("right cx +1 px", told(seq.rig, dx=1.0), (1.0, 0.0)),
+        ("right turned +0.1° about y", told(seq.rig, yaw_deg=0.1), (turn, turn)),
+    ]
     fig, axes = plt.subplots(1, len(cases), figsize=(11, 4), sharey=False)
     for ax, (label, rig, expected) in zip(axes, cases):
         t, vo = trace(seq, rig)
         seen = t[:, 4] > 0
-        ax.fill_between(t[seen, 0], t[seen, 1] - t[seen, 2], t[seen, 1] + t[seen, 2], alpha=0.25, label="estimate ± sigma")
-        ax.plot(t[seen, 0], t[seen, 1], label="estimate")
-        ax.step(t[:, 0], t[:, 3], where="post", label="applied")
-        ax.axhline(expected, color="k", ls="--", lw=0.8, label="told error (first order)")
+        for (m, sd, ap_col), name, colour, want in zip(((1, 2, 3), (5, 6, 7)), ("δ", "κ"), ("C0", "C1"), expected):
+            ax.fill_between(t[seen, 0], t[seen, m] - t[seen, sd], t[seen, m] + t[seen, sd], color=colour, alpha=0.2)
+            ax.plot(t[seen, 0], t[seen, m], color=colour, label=f"{name} estimate ± sigma")
+            ax.step(t[:, 0], t[:, ap_col], where="post", color=colour, ls=":", label=f"{name} applied")
+            ax.axhline(want, color=colour, ls="--", lw=0.8, label=f"{name} told (first order)")
         ax.set_title(label, fontdict={"fontsize": 10})
         ax.set_xlabel("frame")
-        ax.set_ylabel("disparity offset (px)")
+        ax.set_ylabel("disparity offset, growth (px)")
         ax.legend(fontsize=8)
         print(f"{label}: {vo.calibration_estimate.summary()}")
     fig.suptitle("Self-calibration on the rendered car rig (f = %.0f px, 0.54 m baseline)" % f, fontsize=11)
