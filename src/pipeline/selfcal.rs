@@ -501,15 +501,17 @@ pub(super) struct SelfCal {
 /// their sigmas, as a fraction of the disparities' (measured on the renders: the car told
 /// 0.05-0.3° reads 5-18 % less from the disparities than from the rows, which read it to
 /// 3 %). On real rectified pairs the two can disagree outright: KITTI_sequence_1 as
-/// calibrated reads +0.54° ± 0.014° from the rows and -0.12° ± 0.006° from the disparities,
+/// calibrated reads -0.54° ± 0.014° from the rows and -0.07° ± 0.006° from the disparities,
 /// a pattern no turn makes, and its ground truth's scale agrees with the calibration's.
 const CONFIRM_FRACTION: f64 = 0.3;
 
-/// One pair's (δ, κ) with its covariance (px, px²).
+/// One pair's (δ, κ) with its information (the inverse of its covariance, 1/px²) and the
+/// two parts' sigmas (px), computed once when it is taken.
 #[derive(Debug, Clone, Copy)]
 struct Sample {
     x: Vector2<f64>,
-    cov: Matrix2<f64>,
+    info: Matrix2<f64>,
+    sigma: [f64; 2],
 }
 
 /// The fused estimate of (δ, κ) and its covariance.
@@ -617,12 +619,18 @@ impl SelfCal {
                     && m.curvature_sigma.is_finite()
                     && m.covariance.determinant() > 0.0 =>
             {
+                let Some(info) = m.covariance.try_inverse() else {
+                    self.held += 1;
+                    return None;
+                };
                 if self.samples.len() == MAX_SAMPLES {
                     self.samples.remove(0);
                 }
+                let c = &m.covariance;
                 self.samples.push(Sample {
                     x: self.applied + Vector2::new(m.delta, m.curvature),
-                    cov: m.covariance,
+                    info,
+                    sigma: [c[(0, 0)].max(0.0).sqrt(), c[(1, 1)].max(0.0).sqrt()],
                 });
             }
             _ => {
@@ -647,8 +655,8 @@ impl SelfCal {
         let mut moved = false;
         for i in 0..2 {
             // A part known less well than the smallest correction cannot be corrected by it
-            // (the paper's rig past a box that holds most of its matches read +1.2 ± 0.35 px
-            // from its first 3 pairs, where the truth is 0): it stays as it is.
+            // (the true rig of tests/moving_object.rs, past a box that holds most of its
+            // matches, read +1.2 ± 0.35 px from its first 3 pairs): it stays as it is.
             if f.sigma(i) > band {
                 target[i] = self.applied[i];
                 continue;
@@ -697,25 +705,22 @@ impl SelfCal {
         // own 3 sigma.
         let gated = || {
             self.samples.iter().filter(move |s| {
-                (0..2).all(|i| {
-                    (s.x[i] - centre[i]).abs()
-                        <= (4.0 * spread[i]).max(3.0 * s.cov[(i, i)].max(0.0).sqrt())
-                })
+                (0..2)
+                    .all(|i| (s.x[i] - centre[i]).abs() <= (4.0 * spread[i]).max(3.0 * s.sigma[i]))
             })
         };
         let (mut info, mut weighted, mut kept) = (Matrix2::zeros(), Vector2::zeros(), 0usize);
         for s in gated() {
-            let w = s.cov.try_inverse()?;
-            info += w;
-            weighted += w * s.x;
+            info += s.info;
+            weighted += s.info * s.x;
             kept += 1;
         }
         let info_cov = info.try_inverse()?;
         let mean = info_cov * weighted;
         let scatter: f64 = gated()
-            .filter_map(|s| {
+            .map(|s| {
                 let r = s.x - mean;
-                s.cov.try_inverse().map(|w| (r.transpose() * w * r)[0])
+                (r.transpose() * s.info * r)[0]
             })
             .sum();
         // Covariance of the weighted mean: from the information, or from the scatter (the
