@@ -151,3 +151,16 @@ fn every_fifth_frame_through_a_turn() {
     assert!(ok * 100 >= 95 * frames, "{ok} of {frames} ok");
     assert!(guided >= 1, "the first pair needs a seed");
 }
+
+#[test]
+fn every_sixth_frame_through_a_turn() {
+    // 4.5-5 m steps, where only 10-20 % of the reference's features survive tracking. The
+    // sixth frame (drive 210) measured 4.97 m for a 4.48 m step from 21 of 42 tracks: far
+    // points (Z 50-110 m) fit any step along the view, and they with a few bad near tracks
+    // outnumbered the near points that measure it (those agree, among the rejected matches,
+    // on a motion nearer the prediction: the rival check). Measured: 21 of 24 ok, none wrong;
+    // the rival check fires on that frame only, and its re-measurement is 0.005 m off.
+    let idx: Vec<usize> = (180..330).step_by(6).collect();
+    let (ok, _, frames) = ok_skipping(&idx);
+    assert!(ok * 100 >= 75 * frames, "{ok} of {frames} ok");
+}

@@ -266,6 +266,9 @@ class SelfCheck:
     @property
     def rejected(self) -> bool: ...
     @property
+    def rival(self) -> bool:
+        """The matches the motion rejected agree on another motion, nearer the constant-velocity prediction (the check fired on it)."""
+    @property
     def fired(self) -> bool: ...
 
 @final

@@ -78,6 +78,7 @@ impl SelfChecker {
                 check.weak_inliers = j.weak_inliers;
                 check.weak_ratio = j.weak_ratio;
                 check.prediction = j.prediction;
+                check.rival = j.rival;
                 if !check.fired() {
                     self.remember(&first, j.change);
                     return Ok((first_motion, PoseEstimate { check, ..first }));
@@ -256,6 +257,10 @@ impl SelfChecker {
         if c.prediction {
             parts.push("motion far from the constant-velocity prediction".into());
         }
+        if c.rival {
+            parts
+                .push("the rejected matches agree on another motion, nearer the prediction".into());
+        }
         parts.join(", ")
     }
 
@@ -309,6 +314,13 @@ impl SelfChecker {
             let sig_t = (var_t + proc_t * proc_t).sqrt();
             let sig_r = (var_r + proc_r * proc_r).sqrt();
             j.prediction = dt > c.prediction_gate * sig_t || dr > c.prediction_gate * sig_r;
+            // A rival nearer the prediction in both parts, and apart from the motion beyond
+            // the motion's own noise.
+            j.rival = e.rival.as_ref().is_some_and(|r| {
+                let (rt, rr) = motion_change(p, r);
+                let (apart, _) = motion_change(m, r);
+                rt < dt && rr < dr && apart > RIVAL_SIGMAS * var_t.sqrt() + MIN_CHANGE_BASELINES * b
+            });
         }
         j
     }
@@ -351,6 +363,10 @@ impl SelfChecker {
 /// agreement to stand in for support like the recent frames'.
 const CORROBORATION_INLIERS: usize = 4;
 
+/// How far (in the motion's translation sigmas) a rival motion must lie from the motion for
+/// the check to fire on it.
+const RIVAL_SIGMAS: f64 = 3.0;
+
 /// Inliers (in `motion.min_inliers`) a tracking from a seed needs to place a frame.
 const SEED_TRACK_INLIERS: usize = 3;
 
@@ -364,6 +380,7 @@ struct Judgement {
     weak_inliers: bool,
     weak_ratio: bool,
     prediction: bool,
+    rival: bool,
     /// Support well above the weak limits (or no history to compare with).
     strong: bool,
     change: Option<(f64, f64)>,
@@ -384,4 +401,67 @@ fn covariance_traces(c: Option<&Matrix6<f64>>) -> (f64, f64) {
             c[(3, 3)] + c[(4, 4)] + c[(5, 5)],
         )
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::base::error::EstimationFailure;
+    use crate::pipeline::result::TrackingStatus;
+
+    /// An `ok` measurement of `m` with 20 inliers of 40 and a translation sigma of 5 cm
+    /// (each axis), carrying `rival`.
+    fn measured(rival: Option<Isometry3<f64>>) -> PoseEstimate {
+        let failed = EstimationFailure::NoHypothesis;
+        let mut e = PoseEstimate::failed(failed, 100, 40);
+        e.status = TrackingStatus::Ok;
+        e.num_inliers = 20;
+        let mut c = Matrix6::identity() * 1e-8;
+        for k in 0..3 {
+            c[(k, k)] = 0.05f64.powi(2) / 3.0;
+        }
+        e.model_covariance = Some(c);
+        e.rival = rival;
+        e
+    }
+
+    fn forward(z: f64) -> Isometry3<f64> {
+        Isometry3::translation(0.0, 0.0, -z)
+    }
+
+    fn turned(m: Isometry3<f64>, deg: f64) -> Isometry3<f64> {
+        let r = nalgebra::UnitQuaternion::from_euler_angles(0.0, deg.to_radians(), 0.0);
+        Isometry3::from_parts(m.translation, r)
+    }
+
+    #[test]
+    fn a_rival_nearer_the_prediction_fires_the_check() {
+        // The sixth frame of the car drive fed every sixth frame, in round numbers: predicted
+        // 4.5 m, measured 4.97 m (sigma 0.05 m: within the prediction's gate), the rejected
+        // matches agreeing on 4.6 m. The prediction gate alone lets it through.
+        let check = SelfChecker::new(CheckParams::default(), 0.54);
+        let (prior, m) = (turned(forward(4.5), 6.7), turned(forward(4.97), 6.5));
+        let j = check.judge(&measured(None), &m, Some(&prior));
+        assert!(!j.prediction && !j.rival, "{j:?}");
+        let j = check.judge(&measured(Some(turned(forward(4.6), 6.6))), &m, Some(&prior));
+        assert!(j.rival && !j.prediction, "{j:?}");
+    }
+
+    #[test]
+    fn a_rival_farther_away_or_within_the_noise_does_not() {
+        let check = SelfChecker::new(CheckParams::default(), 0.54);
+        let (prior, m) = (turned(forward(4.5), 6.7), turned(forward(4.97), 6.5));
+        // Farther from the prediction in translation, or in rotation: the motion is the
+        // likelier one (a moving object's points, noise).
+        for r in [turned(forward(5.6), 6.6), turned(forward(4.6), 7.5)] {
+            let j = check.judge(&measured(Some(r)), &m, Some(&prior));
+            assert!(!j.rival, "{r:?}: {j:?}");
+        }
+        // Nearer, but within three of the motion's sigmas of it: the same motion.
+        let j = check.judge(&measured(Some(turned(forward(4.9), 6.6))), &m, Some(&prior));
+        assert!(!j.rival, "{j:?}");
+        // Without a prediction there is nothing to prefer the rival by.
+        let j = check.judge(&measured(Some(turned(forward(4.6), 6.6))), &m, None);
+        assert!(!j.rival, "{j:?}");
+    }
 }

@@ -93,6 +93,27 @@ impl Estimate {
         f
     }
 
+    /// The consensus of the matches `est` rejected (at least `motion.min_inliers` of them,
+    /// `SEED_INLIERS` agreeing; a rough motion, without the bundle adjustment), for the
+    /// self-check to compare with `est` (`SelfCheck::rival`).
+    fn rival(&self, corrs: &[Correspondence], est: &MotionEstimate) -> Option<Isometry3<f64>> {
+        let rejected: Vec<Correspondence> = corrs
+            .iter()
+            .zip(&est.inliers)
+            .filter(|(_, &k)| !k)
+            .map(|(c, _)| *c)
+            .collect();
+        if rejected.len() < self.params.min_inliers {
+            return None;
+        }
+        let mut mp = self.params;
+        mp.min_inliers = SEED_INLIERS;
+        mp.refine_structure = false;
+        estimate_motion(&self.g, &rejected, &mp, None)
+            .ok()
+            .map(|e| e.motion)
+    }
+
     fn step_hypotheses(&self, reference: &FrameData) -> Vec<Isometry3<f64>> {
         let mut z: Vec<f64> = reference.feats.iter().map(|f| f.p.z).collect();
         if z.is_empty() {
@@ -286,6 +307,7 @@ impl Estimate {
                     offset_measurement,
                     covariance: model_covariance.map(|m| m + excess.unwrap_or_default()),
                     model_covariance,
+                    rival: self.rival(&corrs, &est),
                     systematic_factor: est
                         .covariance
                         .map(|_| prepare.factor_to_physical(&self.systematic_factor(&est.motion))),

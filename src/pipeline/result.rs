@@ -87,6 +87,10 @@ pub struct PoseEstimate {
     /// `covariance` without the residuals' excess: what the self-check's gates and the
     /// sliding window's odometry edges weigh with (they were tuned on it).
     pub(crate) model_covariance: Option<Matrix6<f64>>,
+    /// The motion (`T_cur_ref`, rectified) on which the matches the estimate rejected agree,
+    /// when enough of them do: a second motion the pair supports, which the self-check
+    /// compares with the estimate (`SelfCheck::rival`).
+    pub(crate) rival: Option<nalgebra::Isometry3<f64>>,
     /// How the motion moves under errors that are the same in every frame, at their spreads
     /// (`motion.principal_point_sigma`, `baseline_sigma`, `rotation_sigma`,
     /// `rotation_drift_sigma`): a 6x7 factor F whose columns are a principal point off in u,
@@ -163,6 +167,7 @@ impl PoseEstimate {
             offset_measurement: None,
             covariance: None,
             model_covariance: None,
+            rival: None,
             systematic_factor: None,
             check: SelfCheck::default(),
             repeated: false,
@@ -187,6 +192,7 @@ impl PoseEstimate {
             offset_measurement: None,
             covariance: None,
             model_covariance: None,
+            rival: None,
             systematic_factor: None,
             check: SelfCheck::default(),
             repeated: true,
@@ -218,12 +224,18 @@ pub struct SelfCheck {
     pub guided: bool,
     /// The check rejected the frame (status `degenerate` although a motion was found).
     pub rejected: bool,
+    /// The matches the motion rejected agree on another motion, and that one is nearer the
+    /// constant-velocity prediction in both translation and rotation: the pair supports two
+    /// motions and the inlier count chose the one the prediction favours less. Far points fit
+    /// any translation along the view, so over a long step a consensus of them and a few bad
+    /// near matches can outnumber the near points that measure the step.
+    pub rival: bool,
 }
 
 impl SelfCheck {
     /// Whether any check fired on the first measurement.
     pub fn fired(&self) -> bool {
-        self.weak_inliers || self.weak_ratio || self.prediction || self.first_failed
+        self.weak_inliers || self.weak_ratio || self.prediction || self.first_failed || self.rival
     }
 }
 
@@ -240,6 +252,8 @@ pub struct CheckCounts {
     pub weak_ratio: usize,
     /// Frames far from the prediction.
     pub prediction: usize,
+    /// Frames whose rejected matches agree on a motion nearer the prediction.
+    pub rival: usize,
     /// Frames whose first measurement failed.
     pub first_failed: usize,
     /// Frames measured again with the full search.
@@ -257,6 +271,7 @@ impl CheckCounts {
         self.weak_inliers += c.weak_inliers as usize;
         self.weak_ratio += c.weak_ratio as usize;
         self.prediction += c.prediction as usize;
+        self.rival += c.rival as usize;
         self.first_failed += c.first_failed as usize;
         self.retried += c.retried as usize;
         self.guided += c.guided as usize;
@@ -269,11 +284,13 @@ impl std::fmt::Display for CheckCounts {
         write!(
             f,
             "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
-             first measurement failed {}), placed by tracking from the re-match {}, rejected {}",
+             a rival motion {}, first measurement failed {}), placed by tracking from the \
+             re-match {}, rejected {}",
             self.retried,
             self.weak_inliers,
             self.weak_ratio,
             self.prediction,
+            self.rival,
             self.first_failed,
             self.guided,
             self.rejected

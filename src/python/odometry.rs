@@ -189,6 +189,11 @@ impl PySelfCheck {
     fn rejected(&self) -> bool {
         self.inner.rejected
     }
+    /// The rejected matches agree on another motion, nearer the prediction.
+    #[getter]
+    fn rival(&self) -> bool {
+        self.inner.rival
+    }
     /// Whether any check fired on the first measurement.
     #[getter]
     fn fired(&self) -> bool {
@@ -197,8 +202,8 @@ impl PySelfCheck {
     fn __repr__(&self) -> String {
         let c = &self.inner;
         format!(
-            "SelfCheck(weak_inliers={}, weak_ratio={}, prediction={}, first_failed={}, retried={}, guided={}, rejected={})",
-            c.weak_inliers.py_repr(), c.weak_ratio.py_repr(), c.prediction.py_repr(),
+            "SelfCheck(weak_inliers={}, weak_ratio={}, prediction={}, rival={}, first_failed={}, retried={}, guided={}, rejected={})",
+            c.weak_inliers.py_repr(), c.weak_ratio.py_repr(), c.prediction.py_repr(), c.rival.py_repr(),
             c.first_failed.py_repr(), c.retried.py_repr(), c.guided.py_repr(), c.rejected.py_repr()
         )
     }

@@ -189,6 +189,8 @@ def test_calibration_health_self_check_and_skipped_frames(yaw_case):
     est = vo.process(seq.left[1], seq.right[1])
     assert est is not None and est.ok, repr(est)
     assert isinstance(est.check, svo.SelfCheck) and "retried=" in repr(est.check)
+    # A clean render: nothing fired, so no rival either (the repr names it).
+    assert est.check.rival is False and "rival=False" in repr(est.check)
     assert vo.statuses == ["ok", "lost", "ok"] and len(vo) == 3
 
 
