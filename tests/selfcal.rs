@@ -86,8 +86,8 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
             "cx {dx:+}: {without:.3} % -> {with:.3} % (true rig {truth:.3} %); {}",
             est.summary()
         );
-        // Measured over 40 frames: +1.01 ± 0.03 / -0.93 ± 0.03 px; drift 2.16 % -> 0.058 %,
-        // 2.40 % -> 0.364 % (the true rig 0.068 %).
+        // Measured over 40 frames: +1.01 ± 0.03 / -0.93 ± 0.03 px; drift 2.16 % -> 0.041 %,
+        // 2.40 % -> 0.338 % (the true rig 0.068 %).
         assert!(
             (est.disparity_offset_px - dx).abs() < 0.15,
             "{}",
@@ -103,8 +103,8 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
         assert!(with < without / 3.0, "{with} vs {without}");
         assert!(est.warning().is_some_and(|w| w.contains("corrected")));
         // The refined rig moves the offset into the right cx: given back with the correction
-        // off, it drives as the true rig does, but for the estimate's error (measured: 0.072 %
-        // and 0.078 %).
+        // off, it drives as the true rig does, but for the estimate's error (measured: 0.064 %
+        // and 0.230 %: -0.925 px read for -1 px leaves 0.08 px, 0.15 % on this rig).
         let refined = vo.refined_rig();
         assert!(
             (refined.right.cx - car().rig.right.cx).abs() < 0.15,
@@ -126,8 +126,9 @@ fn a_convergence_told_wrong_is_corrected() {
     eprintln!("yaw 0.1°: {without:.3} % -> {with:.3} %; {}", est.summary());
     // Measured over 40 frames: the disparities' growth reads 0.0879° ± 0.0040° (a little
     // short of the turn, as on every render), the rows' x·y term 0.1027° ± 0.0053°, which
-    // confirms it; drift 3.70 % -> 0.136 % (the true rig 0.068 %). The rows' x·y term is
-    // not applied on its own: no rows' correction.
+    // confirms it; drift 3.70 % -> 0.047 % (the true rig 0.068 %; 0.136 % when the window's
+    // odometry edges measured before a correction kept their old scale). The rows' x·y term
+    // is not applied on its own: no rows' correction.
     assert!(est.convergence_confirmed, "{}", est.summary());
     assert!(
         (est.convergence_deg - 0.1).abs() < 0.02,
@@ -137,6 +138,8 @@ fn a_convergence_told_wrong_is_corrected() {
     assert!(est.applied_curvature_px > 0.5, "{}", est.summary());
     assert!(est.cx_error_px.abs() < 0.3, "{}", est.summary());
     assert!(with < without / 10.0, "{with} vs {without}");
+    // The target: within 1.25 times the true rig's drift.
+    assert!(with <= 1.25 * truth, "{with} vs {truth}");
     assert!(est.rows.is_none(), "{}", est.summary());
     // The refined rig turns the right camera back: given back with the correction off, it
     // drives as the true rig does but for the estimate's error.

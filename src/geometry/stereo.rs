@@ -40,6 +40,22 @@ impl RectifiedStereo {
     pub fn disparity_at(&self, z: f64) -> f64 {
         self.fx * self.baseline / z + self.disparity_offset
     }
+
+    /// A KITTI-like pair for unit tests: f = 700 px, a 0.5 m baseline, 1200 x 370 px.
+    #[cfg(test)]
+    pub(crate) fn kitti_like() -> Self {
+        Self {
+            fx: 700.0,
+            fy: 700.0,
+            cx: 600.0,
+            cy: 180.0,
+            baseline: 0.5,
+            width: 1200,
+            height: 370,
+            disparity_offset: 0.0,
+            disparity_curvature: 0.0,
+        }
+    }
 }
 
 /// A stereo observation in a rectified pair: left pixel (u, v) and right column ur.

@@ -353,17 +353,7 @@ mod tests {
     use crate::geometry::triangulate::project_stereo;
 
     fn geometry() -> RectifiedStereo {
-        RectifiedStereo {
-            fx: 700.0,
-            fy: 700.0,
-            cx: 600.0,
-            cy: 180.0,
-            baseline: 0.5,
-            width: 1200,
-            height: 370,
-            disparity_offset: 0.0,
-            disparity_curvature: 0.0,
-        }
+        RectifiedStereo::kitti_like()
     }
 
     /// The robust residual variance the odometry edges are scaled by: Gaussian pixel noise

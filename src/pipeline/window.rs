@@ -21,6 +21,7 @@ use super::frame::FrameData;
 use super::frontend::Frontend;
 use crate::base::error::Result;
 use crate::geometry::pose::Pose;
+use crate::geometry::triangulate::triangulate;
 use crate::geometry::{RectifiedStereo, StereoObs};
 use crate::motion::window::{residual_variance, window_ba, PoseEdge, WindowObs, WindowProblem};
 use crate::params::WindowParams;
@@ -109,9 +110,17 @@ pub(super) struct Window {
 
 impl Window {
     /// Works from now on in `g` (the same pair with another disparity offset): the landmarks
-    /// are adjusted from their observations at the next keyframe, the poses stay.
+    /// are adjusted from their observations at the next keyframe, the poses stay, and the
+    /// odometry edges of the keyframes in the window, measured in the previous geometry, take
+    /// the scale `g` gives their keyframe's depths ([`depth_scale`]), so that the adjustment
+    /// moves the window's steps to the new scale instead of holding them at the old one.
     pub(super) fn set_geometry(&mut self, g: RectifiedStereo) {
-        self.g = g;
+        let old = std::mem::replace(&mut self.g, g);
+        for k in &mut self.keyframes {
+            if let (Some((z, _)), Some(s)) = (&mut k.edge, depth_scale(&old, &g, &k.data.feats)) {
+                z.translation.vector *= s;
+            }
+        }
     }
 
     pub(super) fn new(params: WindowParams, fe: &Frontend) -> Self {
@@ -493,7 +502,63 @@ impl Window {
 }
 
 /// `c` scaled along its screw by `f` in [0, 1] (rotation angle and translation times `f`).
+/// How far the depths of `feats` move from geometry `old` to `new` (a disparity offset
+/// changed): the mean of Z_new / Z_old, each point weighted by its disparity squared (a
+/// point's pixel residual moves with a step by f·t / Z, so its weight in the step's
+/// translation goes as 1 / Z²). `None` without a point both geometries triangulate.
+fn depth_scale(
+    old: &RectifiedStereo,
+    new: &RectifiedStereo,
+    feats: &[super::frame::StereoFeature],
+) -> Option<f64> {
+    let (mut sw, mut swr) = (0.0, 0.0);
+    for f in feats {
+        let (u, v, d) = (f.obs.u, f.obs.v, f.obs.u - f.obs.ur);
+        if let (Some(a), Some(b)) = (triangulate(old, u, v, d), triangulate(new, u, v, d)) {
+            sw += d * d;
+            swr += d * d * b.z / a.z;
+        }
+    }
+    (sw > 0.0).then(|| swr / sw)
+}
+
 fn fraction_of(c: &Isometry3<f64>, f: f64) -> Isometry3<f64> {
     let r = UnitQuaternion::from_scaled_axis(c.rotation.scaled_axis() * f);
     Isometry3::from_parts((c.translation.vector * f).into(), r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::frame::StereoFeature;
+
+    fn feature(g: &RectifiedStereo, u: f64, d: f64) -> StereoFeature {
+        let obs = StereoObs {
+            u,
+            v: 200.0,
+            ur: u - d,
+        };
+        StereoFeature {
+            obs,
+            p: triangulate(g, obs.u, obs.v, d).unwrap_or_default(),
+        }
+    }
+
+    #[test]
+    fn depth_scale_weighs_each_point_by_its_disparity_squared() {
+        let old = RectifiedStereo::kitti_like();
+        let new = RectifiedStereo {
+            disparity_offset: 1.0,
+            ..old
+        };
+        // Z_new / Z_old = d / (d - 1): 1.25 at 5 px, 1.0526 at 20 px, weights 25 and 400.
+        let feats = [feature(&old, 600.0, 5.0), feature(&old, 600.0, 20.0)];
+        let s = depth_scale(&old, &new, &feats).unwrap();
+        let expected = (25.0 * 1.25 + 400.0 * 20.0 / 19.0) / 425.0;
+        assert!((s - expected).abs() < 1e-12, "{s} vs {expected}");
+        // The same geometry moves nothing; a point the new offset puts behind is left out.
+        assert_eq!(depth_scale(&old, &old, &feats), Some(1.0));
+        let behind = [feature(&old, 600.0, 0.5)];
+        assert_eq!(depth_scale(&old, &new, &behind), None);
+    }
 }
