@@ -95,7 +95,8 @@ impl Estimate {
 
     /// The consensus of the matches `est` rejected (at least `motion.min_inliers` of them,
     /// `SEED_INLIERS` agreeing; a rough motion, without the bundle adjustment), for the
-    /// self-check to compare with `est` (`SelfCheck::rival`).
+    /// self-check to compare with `est` (`SelfCheck::rival`). Only a measurement with a prior
+    /// needs one: without a prediction nothing prefers a rival.
     fn rival(&self, corrs: &[Correspondence], est: &MotionEstimate) -> Option<Isometry3<f64>> {
         let rejected: Vec<Correspondence> = corrs
             .iter()
@@ -307,7 +308,7 @@ impl Estimate {
                     offset_measurement,
                     covariance: model_covariance.map(|m| m + excess.unwrap_or_default()),
                     model_covariance,
-                    rival: self.rival(&corrs, &est),
+                    rival: prior.and_then(|_| self.rival(&corrs, &est)),
                     systematic_factor: est
                         .covariance
                         .map(|_| prepare.factor_to_physical(&self.systematic_factor(&est.motion))),

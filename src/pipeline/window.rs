@@ -501,7 +501,6 @@ impl Window {
     }
 }
 
-/// `c` scaled along its screw by `f` in [0, 1] (rotation angle and translation times `f`).
 /// How far the depths of `feats` move from geometry `old` to `new` (a disparity offset
 /// changed): the mean of Z_new / Z_old, each point weighted by its disparity squared (a
 /// point's pixel residual moves with a step by f·t / Z, so its weight in the step's
@@ -522,6 +521,7 @@ fn depth_scale(
     (sw > 0.0).then(|| swr / sw)
 }
 
+/// `c` scaled along its screw by `f` in [0, 1] (rotation angle and translation times `f`).
 fn fraction_of(c: &Isometry3<f64>, f: f64) -> Isometry3<f64> {
     let r = UnitQuaternion::from_scaled_axis(c.rotation.scaled_axis() * f);
     Isometry3::from_parts((c.translation.vector * f).into(), r)
