@@ -62,6 +62,10 @@ impl Default for LkParams {
     }
 }
 
+/// The growth of a patch from A to B from which [`LkRefiner::refine_pyramid`] fits it at full
+/// resolution from B's half-resolution image ([`LkRefiner::refine_across_scale`]).
+pub const HALF_RES_GROWTH: f32 = 1.5;
+
 /// Reusable template and warped-patch buffers.
 #[derive(Debug, Clone, Default)]
 pub struct LkRefiner {
@@ -437,6 +441,95 @@ impl LkRefiner {
             zncc: score,
         })
     }
+
+    /// As [`LkRefiner::refine_scaled`] for a patch that grows by `scale` ≥ 1.5 from A to B,
+    /// with `b_half` B's half-resolution image ([`downsample2_into`]): the fit runs first on
+    /// `b_half`, the template shrunk to its pixels (step 2 / `scale` in A), so that both
+    /// patches hold the same detail: at full resolution B shows detail the template, zoomed
+    /// from A's coarser view, does not have, which pulls its ZNCC under the matching
+    /// threshold and shrinks the basin (a point 15 m ahead after an 8 m step grows 2×). A
+    /// half-resolution pixel is two of B's, so the same `max_shift` reaches twice as far,
+    /// as the prediction's error does for near points after a long step. The full-resolution
+    /// fit, started from there, gives the position when it stays within a pixel of it (its
+    /// score the better of the two); else the half-resolution one does.
+    ///
+    /// [`downsample2_into`]: crate::features::harris::downsample2_into
+    #[allow(clippy::too_many_arguments)]
+    pub fn refine_across_scale(
+        &mut self,
+        a: &ImageView<'_>,
+        ax: f32,
+        ay: f32,
+        scale: f32,
+        b: &ImageView<'_>,
+        b_half: &ImageView<'_>,
+        bx: f32,
+        by: f32,
+    ) -> Option<LkResult> {
+        // Half-resolution pixel (x, y) averages B's pixels 2x..2x+1: its centre is 2x + 0.5.
+        let (hx, hy) = ((bx - 0.5) / 2.0, (by - 0.5) / 2.0);
+        let c = self.refine_scaled(a, ax, ay, scale / 2.0, b_half, hx, hy, false)?;
+        let coarse = LkResult {
+            x: 2.0 * c.x + 0.5,
+            y: 2.0 * c.y + 0.5,
+            zncc: c.zncc,
+        };
+        match self.refine_scaled(a, ax, ay, scale, b, coarse.x, coarse.y, false) {
+            Some(f) if (f.x - coarse.x).abs() <= 1.0 && (f.y - coarse.y).abs() <= 1.0 => {
+                Some(LkResult {
+                    zncc: f.zncc.max(coarse.zncc),
+                    ..f
+                })
+            }
+            _ => Some(coarse),
+        }
+    }
+
+    /// Coarse-to-fine [`LkRefiner::refine_scaled`] (Bouguet 2000): `a_levels` and `b_levels`
+    /// are A and B at full, half and quarter resolution ([`downsample2_into`] applied again
+    /// and again). The fit runs from (bx, by) on the coarsest level, each solution starting
+    /// the next finer one; `max_shift` holds at each level in its own pixels, so the
+    /// full-resolution start may be some 7 `max_shift` off. A coarse level that fails (the
+    /// patch, four times larger at quarter resolution, covers another surface too) passes
+    /// its start on unchanged. The full-resolution fit is [`LkRefiner::refine_across_scale`]
+    /// for a growth of [`HALF_RES_GROWTH`] or more, [`LkRefiner::refine_scaled`] otherwise; its `max_shift`
+    /// holds from the start it is given.
+    ///
+    /// [`downsample2_into`]: crate::features::harris::downsample2_into
+    #[allow(clippy::too_many_arguments)]
+    pub fn refine_pyramid(
+        &mut self,
+        a_levels: &[ImageView<'_>; 3],
+        ax: f32,
+        ay: f32,
+        scale: f32,
+        b_levels: &[ImageView<'_>; 3],
+        bx: f32,
+        by: f32,
+    ) -> Option<LkResult> {
+        // Level l's pixel x covers 2^l pixels of level 0 from 2^l·x: its centre is at
+        // 2^l·x + (2^l - 1) / 2.
+        let to_level = |x: f32, l: i32| {
+            let k = (1 << l) as f32;
+            (x - (k - 1.0) / 2.0) / k
+        };
+        let (mut x, mut y) = (bx, by);
+        for l in (1..3).rev() {
+            let k = (1 << l) as f32;
+            let (la, lb) = (&a_levels[l as usize], &b_levels[l as usize]);
+            let (sx, sy) = (to_level(x, l), to_level(y, l));
+            let (tx, ty) = (to_level(ax, l), to_level(ay, l));
+            if let Some(r) = self.refine_scaled(la, tx, ty, scale, lb, sx, sy, false) {
+                (x, y) = (k * r.x + (k - 1.0) / 2.0, k * r.y + (k - 1.0) / 2.0);
+            }
+        }
+        let (a, b) = (&a_levels[0], &b_levels[0]);
+        if scale >= HALF_RES_GROWTH {
+            self.refine_across_scale(a, ax, ay, scale, b, &b_levels[1], x, y)
+        } else {
+            self.refine_scaled(a, ax, ay, scale, b, x, y, false)
+        }
+    }
 }
 
 #[cfg(test)]
@@ -476,6 +569,87 @@ mod tests {
     /// A smooth texture zoomed by `s` about (cx, cy).
     fn zoomed(w: usize, h: usize, s: f32, cx: f32, cy: f32) -> GrayImage {
         warped(w, h, [s, 0.0, 0.0, s], cx, cy)
+    }
+
+    /// `img` at half and quarter resolution, with it: the levels of `refine_pyramid`.
+    fn levels(img: &GrayImage) -> [GrayImage; 3] {
+        let (mut h, mut q) = (GrayImage::default(), GrayImage::default());
+        crate::features::harris::downsample2_into(&img.view().unwrap(), &mut h);
+        crate::features::harris::downsample2_into(&h.view().unwrap(), &mut q);
+        [img.clone(), h, q]
+    }
+
+    #[test]
+    fn pyramid_reaches_past_the_full_resolution_basin() {
+        // Started 12 px off: beyond max_shift (5 px) at full resolution, 3 px at quarter.
+        // A texture coarse enough to survive two halvings (periods of 60-150 px).
+        let coarse = |ox: f32, oy: f32| {
+            let mut img = GrayImage::new(160, 160);
+            for y in 0..160 {
+                for x in 0..160 {
+                    let (u, v) = (x as f32 - ox, y as f32 - oy);
+                    let val = 128.0
+                        + 50.0 * (u * 0.07).sin() * (v * 0.05).cos()
+                        + 40.0 * ((u + 2.0 * v) * 0.04).sin();
+                    img.set(x, y, val.round() as u8);
+                }
+            }
+            img
+        };
+        let (a, b) = (coarse(0.0, 0.0), coarse(12.4, -9.3));
+        let (al, bl) = (levels(&a), levels(&b));
+        let av = [
+            al[0].view().unwrap(),
+            al[1].view().unwrap(),
+            al[2].view().unwrap(),
+        ];
+        let bv = [
+            bl[0].view().unwrap(),
+            bl[1].view().unwrap(),
+            bl[2].view().unwrap(),
+        ];
+        let mut lk = LkRefiner::new(LkParams {
+            max_shift: 5.0,
+            ..LkParams::default()
+        });
+        // Full resolution alone fails, or settles on another fold of the texture.
+        let full = lk.refine(&av[0], 80.0, 80.0, &bv[0], 80.0, 80.0, false);
+        assert!(
+            full.is_none_or(|f| (f.x - 92.4).abs() + (f.y - 70.7).abs() > 1.0),
+            "{full:?}"
+        );
+        let r = lk
+            .refine_pyramid(&av, 80.0, 80.0, 1.0, &bv, 80.0, 80.0)
+            .unwrap();
+        // Within 0.2 px (measured 0.09, 0.14): over an 11 px window this texture's gradients
+        // are shallow, and its 8-bit rounding weighs.
+        assert!(
+            (r.x - 92.4).abs() < 0.2 && (r.y - 70.7).abs() < 0.2,
+            "{r:?}"
+        );
+        assert!(r.zncc > 0.99, "{r:?}");
+    }
+
+    #[test]
+    fn a_doubled_patch_is_found_at_half_resolution() {
+        // B is A zoomed 2x about (60, 60): A's (52, 56) is at (44, 52) in B.
+        let a = zoomed(140, 140, 1.0, 60.0, 60.0);
+        let b = zoomed(140, 140, 2.0, 60.0, 60.0);
+        let (al, bl) = (levels(&a), levels(&b));
+        let (av, bv, bh) = (
+            al[0].view().unwrap(),
+            bl[0].view().unwrap(),
+            bl[1].view().unwrap(),
+        );
+        let mut lk = LkRefiner::new(LkParams::default());
+        let r = lk
+            .refine_across_scale(&av, 52.0, 56.0, 2.0, &bv, &bh, 45.0, 53.0)
+            .unwrap();
+        assert!(
+            (r.x - 44.0).abs() < 0.1 && (r.y - 52.0).abs() < 0.1,
+            "{r:?}"
+        );
+        assert!(r.zncc > 0.95, "{r:?}");
     }
 
     #[test]
