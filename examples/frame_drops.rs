@@ -82,7 +82,11 @@ fn main() -> stereovo::Result<()> {
             steps.push((n, err, len));
             if err > (0.1 * len).max(0.02) {
                 wrong += 1;
-                eprintln!("frame {n} (drive {i}): ok but {err:.3} off a {len:.3} step");
+                eprintln!(
+                    "frame {n} (drive {i}): ok but {err:.3} off a {len:.3} step ({} inliers of {} \
+                     matches, {:?})",
+                    est.num_inliers, est.num_matches, est.check
+                );
             } else if verbose && est.check.fired() {
                 eprintln!(
                     "frame {n} (drive {i}): ok, {} inliers, {:.3} off a {len:.3} step, {:?}",

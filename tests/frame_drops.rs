@@ -3,8 +3,8 @@
 //! A repeated pair must cost no step and leave the rest of the run bit for bit as it was; with
 //! only every third frame (3-4 m steps through the turn, the prediction missing the turn's
 //! start), almost every frame must still be `ok`, and none wrong; with every fifth frame
-//! (4-5 m steps, where most near corners are not detected again at the same points), at
-//! least 95 % of them.
+//! (4-5 m steps, where most near corners are not detected again at the same points) and
+//! every sixth, at least 95 % of them; with every tenth (7-9 m steps), half, none wrong.
 
 use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
@@ -158,9 +158,23 @@ fn every_sixth_frame_through_a_turn() {
     // sixth frame (drive 210) measured 4.97 m for a 4.48 m step from 21 of 42 tracks: far
     // points (Z 50-110 m) fit any step along the view, and they with a few bad near tracks
     // outnumbered the near points that measure it (those agree, among the rejected matches,
-    // on a motion nearer the prediction: the rival check). Measured: 21 of 24 ok, none wrong;
-    // the rival check fires on that frame only, and its re-measurement is 0.005 m off.
+    // on a motion nearer the prediction: the rival check). Measured: 23 of 24 ok, none wrong,
+    // with the tracking from the prediction and the seeds coarse to fine; 21 of 24 with it at
+    // full resolution from the seeds only.
     let idx: Vec<usize> = (180..330).step_by(6).collect();
     let (ok, _, frames) = ok_skipping(&idx);
-    assert!(ok * 100 >= 75 * frames, "{ok} of {frames} ok");
+    assert!(ok * 100 >= 95 * frames, "{ok} of {frames} ok");
+}
+
+#[test]
+fn every_tenth_frame_through_a_turn() {
+    // 7-9 m steps: some 60 % of the reference's features leave the view, and a near point's
+    // match lands 2-5 px from where the true motion puts it (its depth noise carried over
+    // the step). Measured: 8 of 14 ok, none wrong, all placed by tracking from the prediction
+    // or a seed, coarse to fine, with the inlier test following that noise; none of the 14
+    // without them.
+    let idx: Vec<usize> = (180..330).step_by(10).collect();
+    let (ok, guided, frames) = ok_skipping(&idx);
+    assert!(ok >= 7, "{ok} of {frames} ok");
+    assert!(guided >= 6, "{guided} of {ok} placed by seeds");
 }

@@ -18,6 +18,7 @@ use crate::base::range::{check_fields, field, FieldRange, Range};
 use crate::geometry::triangulate::project_stereo;
 use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 use ba::{two_view_ba, BaSettings};
+use ransac::ransac_gained;
 pub use ransac::{ransac, MotionSolver, QuestSolver};
 use refine::{adaptive_threshold, refine_motion};
 
@@ -259,9 +260,16 @@ impl RigidMatrix {
     }
 }
 
-/// Symmetric stereo reprojection error (max over both directions and both images), in px.
+/// Symmetric stereo reprojection error (max over both directions and both images), in px,
+/// each direction's error divided by its `gain` ([`depth_noise_gains`]; 1 for the plain
+/// error).
 #[inline]
-pub(crate) fn reprojection_error(g: &RectifiedStereo, m: &RigidMatrix, c: &Correspondence) -> f64 {
+pub(crate) fn reprojection_error(
+    g: &RectifiedStereo,
+    m: &RigidMatrix,
+    c: &Correspondence,
+    [gf, gb]: [f64; 2],
+) -> f64 {
     let fwd = m.r * c.p_ref + m.t;
     let bwd = m.r.tr_mul(&(c.p_cur - m.t));
     let (Some(a), Some(b)) = (project_stereo(g, &fwd), project_stereo(g, &bwd)) else {
@@ -271,7 +279,66 @@ pub(crate) fn reprojection_error(g: &RectifiedStereo, m: &RigidMatrix, c: &Corre
         .max((a[2] - c.cur_obs.ur).powi(2));
     let eb = ((b[0] - c.ref_obs.u).powi(2) + (b[1] - c.ref_obs.v).powi(2))
         .max((b[2] - c.ref_obs.ur).powi(2));
-    ef.max(eb).sqrt()
+    (ef / (gf * gf)).max(eb / (gb * gb)).sqrt()
+}
+
+/// The depth-noise gains of `c` under the motion `m` ([`depth_noise_gain`]), forward and
+/// backward (1 where a point does not project).
+pub(crate) fn depth_noise_gains(
+    g: &RectifiedStereo,
+    m: &RigidMatrix,
+    c: &Correspondence,
+) -> [f64; 2] {
+    let fwd = m.r * c.p_ref + m.t;
+    let bwd = m.r.tr_mul(&(c.p_cur - m.t));
+    let (Some(a), Some(b)) = (project_stereo(g, &fwd), project_stereo(g, &bwd)) else {
+        return [1.0; 2];
+    };
+    [
+        depth_noise_gain(g, &c.p_ref, &fwd, &(m.r * c.p_ref), &a, &c.ref_obs),
+        depth_noise_gain(g, &c.p_cur, &bwd, &m.r.tr_mul(&c.p_cur), &b, &c.cur_obs),
+    ]
+}
+
+/// The amplification J of a point's depth noise that `motion.inlier_threshold` is taken to
+/// tolerate: a point seen alike in both frames has J = 1, and the threshold was set on steps
+/// of 1-5 m, where all but the nearest points stay within J = 2.
+const TOLERATED_GAIN: f64 = 2.0;
+
+/// How much the depth noise of point `p` (observed as `obs`) grows in its projection into the
+/// other frame under the motion: `moved` is it there, `turned` it under the rotation alone,
+/// `proj` the projection of `moved`. One pixel of `obs`'s disparity error moves the
+/// projection by J = max(g², F·g / d) pixels, with g = Z / Z_moved the point's growth and d
+/// its disparity: the disparity by g², the image position by the translation's share of
+/// the point's predicted image motion (F, from `turned` to `proj`), which scales with its
+/// inverse depth. The gain is the factor by which that projection's residual may exceed a
+/// point that J = [`TOLERATED_GAIN`] moves, √((1 + J²) / (1 + J₀²)), at least 1: 1 at
+/// KITTI's 1 m steps; about 6 for a point 15 m ahead and 3 m aside after an 8 m step.
+/// Only the point's own measurement and the motion enter, never where its match lies, so a
+/// wrong match gains nothing.
+#[inline]
+fn depth_noise_gain(
+    g: &RectifiedStereo,
+    p: &Vector3<f64>,
+    moved: &Vector3<f64>,
+    turned: &Vector3<f64>,
+    proj: &[f64; 3],
+    obs: &StereoObs,
+) -> f64 {
+    let d = obs.u - obs.ur;
+    if !(d > 0.0 && moved.z > 0.0 && turned.z > 0.0) {
+        return 1.0;
+    }
+    let (u, v) = (
+        g.fx * turned.x / turned.z + g.cx,
+        g.fy * turned.y / turned.z + g.cy,
+    );
+    let flow = (proj[0] - u).hypot(proj[1] - v);
+    let grow = p.z / moved.z;
+    let j = (grow * grow).max(flow * grow / d);
+    ((1.0 + j * j) / (1.0 + TOLERATED_GAIN * TOLERATED_GAIN))
+        .sqrt()
+        .max(1.0)
 }
 
 /// Per-point QUEST weights from triangulation uncertainty: 1 / (Z_ref⁴ + Z_cur⁴), normalised.
@@ -295,12 +362,13 @@ pub(crate) fn classify(
     corrs: &[Correspondence],
     thr: f64,
     inl: &mut [bool],
+    gains: Option<&[[f64; 2]]>,
 ) -> (usize, f64) {
     let mut n = 0;
     let mut sum = 0.0;
     let rm = RigidMatrix::new(m);
-    for (c, f) in corrs.iter().zip(inl.iter_mut()) {
-        let e = reprojection_error(g, &rm, c);
+    for (i, (c, f)) in corrs.iter().zip(inl.iter_mut()).enumerate() {
+        let e = reprojection_error(g, &rm, c, gains.map_or([1.0; 2], |k| k[i]));
         *f = e < thr;
         if *f {
             n += 1;
@@ -330,6 +398,31 @@ pub(crate) fn estimate_motion_valid(
     params: &MotionParams,
     prior: Option<&Isometry3<f64>>,
 ) -> Result<MotionEstimate> {
+    estimate_motion_gained(g, corrs, params, prior, false)
+}
+
+/// [`estimate_motion_valid`] of correspondences tracked from `rough`, a rough motion over a
+/// long step: each correspondence's inlier test follows the growth of its points' depth
+/// noise under `rough` ([`depth_noise_gains`]). Where the reference's points are carried
+/// far, a correct match of a near point lands a few pixels from where the true motion puts
+/// it; at ordinary steps the gains change the inliers of a few near points, and the car
+/// drive fed every frame drifted 0.195 % with them against 0.167 % without.
+pub(crate) fn estimate_motion_from_rough(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    params: &MotionParams,
+    rough: &Isometry3<f64>,
+) -> Result<MotionEstimate> {
+    estimate_motion_gained(g, corrs, params, Some(rough), true)
+}
+
+fn estimate_motion_gained(
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    params: &MotionParams,
+    prior: Option<&Isometry3<f64>>,
+    gained: bool,
+) -> Result<MotionEstimate> {
     let n = corrs.len();
     if n < params.min_inliers.max(3) {
         return Err(Error::Estimation(EstimationFailure::FewCorrespondences {
@@ -339,7 +432,16 @@ pub(crate) fn estimate_motion_valid(
     }
     let solver = QuestSolver;
     let mut inl = vec![false; n];
-    let Some((mut m, mut k)) = ransac(&solver, g, corrs, params, prior, &mut inl) else {
+    // Under the prior, not under each hypothesis: a hypothesis's gains grow with its
+    // translation, so a wild one (40 m for a 10 m step) would find every match within its
+    // widened thresholds.
+    let gains: Option<Vec<[f64; 2]>> = prior.filter(|_| gained).map(|p| {
+        let rm = RigidMatrix::new(p);
+        corrs.iter().map(|c| depth_noise_gains(g, &rm, c)).collect()
+    });
+    let gains = gains.as_deref();
+    let Some((mut m, mut k)) = ransac_gained(&solver, g, corrs, params, prior, &mut inl, gains)
+    else {
         return Err(Error::Estimation(EstimationFailure::NoHypothesis));
     };
     if k < params.min_inliers {
@@ -356,14 +458,14 @@ pub(crate) fn estimate_motion_valid(
     };
     // Refit on inliers, re-classify, refit once more.
     for _ in 0..2 {
-        classify(g, &m, corrs, params.inlier_threshold, &mut inl);
+        classify(g, &m, corrs, params.inlier_threshold, &mut inl, gains);
         let idx: Vec<usize> = (0..n).filter(|&i| inl[i]).collect();
         if idx.len() < 3 {
             break;
         }
         if let Ok(m2) = solver.solve(corrs, &idx, weights.as_deref()) {
             let mut tmp = vec![false; n];
-            let (k2, _) = classify(g, &m2, corrs, params.inlier_threshold, &mut tmp);
+            let (k2, _) = classify(g, &m2, corrs, params.inlier_threshold, &mut tmp, gains);
             if k2 >= k.saturating_sub(k / 20) {
                 m = m2;
             }
@@ -377,9 +479,9 @@ pub(crate) fn estimate_motion_valid(
         let mut thr = params.inlier_threshold * 2.0;
         for pass in 0..2 {
             if pass == 1 && params.adaptive_threshold {
-                thr = adaptive_threshold(g, &m, corrs, &inl, thr, params.min_inliers);
+                thr = adaptive_threshold(g, &m, corrs, &inl, thr, params.min_inliers, gains);
             }
-            classify(g, &m, corrs, thr, &mut inl);
+            classify(g, &m, corrs, thr, &mut inl, gains);
             // The first pass only has to bring the residuals down to the noise so that the
             // second one can choose its inliers: three Gauss-Newton steps do (measured on
             // KITTI: same trajectory to 0.001 %, 3 % less time per frame).
@@ -410,7 +512,7 @@ pub(crate) fn estimate_motion_valid(
             };
         }
     }
-    let (k2, sum) = classify(g, &m, corrs, params.inlier_threshold, &mut inl);
+    let (k2, sum) = classify(g, &m, corrs, params.inlier_threshold, &mut inl, gains);
     k = k2;
     if k < params.min_inliers {
         return Err(Error::Estimation(
@@ -495,6 +597,54 @@ mod tests {
             });
         }
         out
+    }
+
+    /// The correspondence of the point `p` (reference frame) under the motion `m`, observed
+    /// exactly.
+    fn exact(g: &RectifiedStereo, p: Vector3<f64>, m: &Isometry3<f64>) -> Correspondence {
+        let q = m.transform_point(&p.into()).coords;
+        let (a, b) = (
+            project_stereo(g, &p).unwrap(),
+            project_stereo(g, &q).unwrap(),
+        );
+        let obs = |o: [f64; 3]| StereoObs {
+            u: o[0],
+            v: o[1],
+            ur: o[2],
+        };
+        Correspondence {
+            ref_obs: obs(a),
+            cur_obs: obs(b),
+            p_ref: p,
+            p_cur: q,
+        }
+    }
+
+    #[test]
+    fn depth_noise_gains_grow_with_the_step_not_at_ordinary_ones() {
+        let g = geom();
+        let p = Vector3::new(3.0, 1.0, 15.0);
+        let gains = |tz: f64| {
+            let m = Isometry3::translation(0.0, 0.0, -tz);
+            depth_noise_gains(&g, &RigidMatrix::new(&m), &exact(&g, p, &m))
+        };
+        // A 1 m step (KITTI's): the threshold as it is, both ways.
+        assert_eq!(gains(1.0), [1.0, 1.0]);
+        // An 8 m step: the point grows by g = 15 / 7; the translation moves it 169 px, so
+        // one pixel of its 25 px reference disparity moves its forward projection by
+        // J = 169 g / 25 = 14 px (13.2 px moving the point along its ray by that pixel's
+        // 0.6 m), its gain sqrt((1 + J^2) / 5) = 6.4; backward the current point shrinks,
+        // gain 1.
+        let [f, b] = gains(8.0);
+        assert!((5.5..7.5).contains(&f), "{f}");
+        assert_eq!(b, 1.0);
+        // A wrong match gains nothing from the error it makes: the gain is the point's.
+        let m = Isometry3::translation(0.0, 0.0, -8.0);
+        let mut c = exact(&g, p, &m);
+        c.cur_obs.u += 40.0;
+        c.cur_obs.ur += 40.0;
+        let [f2, _] = depth_noise_gains(&g, &RigidMatrix::new(&m), &c);
+        assert_eq!(f2, f);
     }
 
     #[test]

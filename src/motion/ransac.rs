@@ -68,12 +68,26 @@ pub fn ransac<S: MotionSolver>(
     prior: Option<&Isometry3<f64>>,
     inl: &mut [bool],
 ) -> Option<(Isometry3<f64>, usize)> {
+    ransac_gained(solver, g, corrs, params, prior, inl, None)
+}
+
+/// [`ransac`] with each correspondence's errors divided by its depth-noise gains
+/// (`depth_noise_gains`), when given.
+pub(crate) fn ransac_gained<S: MotionSolver>(
+    solver: &S,
+    g: &RectifiedStereo,
+    corrs: &[Correspondence],
+    params: &MotionParams,
+    prior: Option<&Isometry3<f64>>,
+    inl: &mut [bool],
+    gains: Option<&[[f64; 2]]>,
+) -> Option<(Isometry3<f64>, usize)> {
     let n = corrs.len();
     let mut rng = SplitMix64::new(params.seed);
     let mut best: Option<(Isometry3<f64>, usize, f64)> = None;
     let consider =
         |m: Isometry3<f64>, inl: &mut [bool], best: &mut Option<(Isometry3<f64>, usize, f64)>| {
-            let (k, s) = classify(g, &m, corrs, params.inlier_threshold, inl);
+            let (k, s) = classify(g, &m, corrs, params.inlier_threshold, inl, gains);
             let better = match best {
                 None => true,
                 Some((_, bk, bs)) => k > *bk || (k == *bk && s < *bs),

@@ -9,7 +9,8 @@ use crate::geometry::pose::{iso_from_rt, skew, so3_exp};
 use crate::geometry::triangulate::project_stereo;
 use crate::geometry::RectifiedStereo;
 
-/// Three times the median reprojection error of the flagged correspondences under `m`, at most
+/// Three times the median reprojection error (divided by `gains`, when given) of the flagged
+/// correspondences under `m`, at most
 /// `cap`; `cap` when that would keep fewer than `min_inliers` or half of them.
 pub(super) fn adaptive_threshold(
     g: &RectifiedStereo,
@@ -18,13 +19,15 @@ pub(super) fn adaptive_threshold(
     inl: &[bool],
     cap: f64,
     min_inliers: usize,
+    gains: Option<&[[f64; 2]]>,
 ) -> f64 {
     let rm = RigidMatrix::new(m);
     let mut e: Vec<f64> = corrs
         .iter()
         .zip(inl)
-        .filter(|(_, &f)| f)
-        .map(|(c, _)| reprojection_error(g, &rm, c))
+        .enumerate()
+        .filter(|(_, (_, &f))| f)
+        .map(|(i, (c, _))| reprojection_error(g, &rm, c, gains.map_or([1.0; 2], |k| k[i])))
         .collect();
     if e.len() < min_inliers.max(3) {
         return cap;

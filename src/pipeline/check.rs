@@ -133,7 +133,7 @@ impl SelfChecker {
         // The re-match as the prior of tracking: where it puts the reference's features,
         // Lucas-Kanade finds most of them again when it is right (a turn the prediction
         // missed), and few when it is wrong.
-        let guided = fe.follow_prepared(reference, cur, Some(&m2))?;
+        let guided = fe.follow_prepared(reference, cur, Some(&m2), false)?;
         if guided.tracked.is_some() {
             let (m3, third) = fe.estimate_from(reference, cur, Some(&m2), guided.tracked)?;
             if let Some(m3) = m3 {
@@ -176,8 +176,8 @@ impl SelfChecker {
         ))
     }
 
-    /// The last resort: the reference tracked from each rough motion the descriptor matches
-    /// suggest (see `Estimate::seeds`); the tracking with the most inliers places the frame
+    /// The last resort: the reference tracked, coarse to fine, from the prediction and from
+    /// each rough motion the descriptor matches suggest (see `Estimate::seeds`); the tracking with the most inliers places the frame
     /// when its support is like the recent frames' and at least `SEED_TRACK_INLIERS` times
     /// `motion.min_inliers`. From a wrong seed Lucas-Kanade finds few of the features, and
     /// those few disagree. When no tracking places the frame, `cur` gets its fully re-matched
@@ -191,10 +191,13 @@ impl SelfChecker {
         check: &mut SelfCheck,
     ) -> Result<Option<(Option<Isometry3<f64>>, PoseEstimate)>> {
         let need = fe.params().motion.min_inliers * SEED_TRACK_INLIERS;
-        let seeds = fe.seeds(reference, cur, prior.as_ref())?;
+        // The prediction is a rough motion too: after a long step its error exceeds the
+        // full-resolution tracking's reach, not the coarse levels'.
+        let mut seeds: Vec<Isometry3<f64>> = prior.into_iter().collect();
+        seeds.extend(fe.seeds(reference, cur, prior.as_ref())?);
         let mut best: Option<(usize, Isometry3<f64>, PoseEstimate)> = None;
         for (k, s) in seeds.iter().enumerate() {
-            let tracked = fe.follow_prepared(reference, cur, Some(s))?.tracked;
+            let tracked = fe.follow_prepared(reference, cur, Some(s), true)?.tracked;
             if tracked.is_none() {
                 continue;
             }
@@ -222,7 +225,9 @@ impl SelfChecker {
         if k + 1 < seeds.len() {
             // `cur` holds a later tracking's features: the best one again (the same
             // computation, so the same result).
-            let tracked = fe.follow_prepared(reference, cur, Some(&seeds[k]))?.tracked;
+            let tracked = fe
+                .follow_prepared(reference, cur, Some(&seeds[k]), true)?
+                .tracked;
             let (again, again_e) = fe.estimate_from(reference, cur, Some(&seeds[k]), tracked)?;
             let Some(again) = again else {
                 return Ok(None);
@@ -367,8 +372,12 @@ const CORROBORATION_INLIERS: usize = 4;
 /// the check to fire on it.
 const RIVAL_SIGMAS: f64 = 3.0;
 
-/// Inliers (in `motion.min_inliers`) a tracking from a seed needs to place a frame.
-const SEED_TRACK_INLIERS: usize = 3;
+/// Inliers (in `motion.min_inliers`) a tracking from a seed needs to place a frame. A long
+/// step leaves few of the reference's features in view: on the car drive fed every 10th
+/// frame (7-9 m steps) tracking from the true motion holds 24-46 inliers, where 3 (36)
+/// placed none of its frames; with 2 no placed frame of the drive fed every 5th to 15th
+/// frame is more than 10 % off.
+const SEED_TRACK_INLIERS: usize = 2;
 
 /// A change of translation always allowed, in baselines (standing still, the step and its
 /// 5 % are zero; the estimate's own noise is about this size).

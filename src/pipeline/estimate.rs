@@ -19,14 +19,21 @@ use crate::base::par::Workers;
 use crate::geometry::pose::Motion;
 use crate::geometry::{Correspondence, RectifiedStereo};
 use crate::motion::{
-    estimate_motion_valid as estimate_motion, measure_disparity_offset, MotionEstimate,
-    MotionParams,
+    estimate_motion_from_rough, estimate_motion_valid as estimate_motion, measure_disparity_offset,
+    MotionEstimate, MotionParams,
 };
 
 /// Consistent matches a seed needs (see [`Estimate::seeds`]): the fewest for which a
 /// chance consensus is rare. A seed is only a starting point; its tracks are judged as any
 /// measurement.
 const SEED_INLIERS: usize = 6;
+
+/// A seed's inlier threshold, in `motion.inlier_threshold`s. After a long step the
+/// reference's depth noise moves a near point's forward projection by more than the
+/// threshold (car drive, 8 m steps: a point 15 m ahead and 3 m aside, 0.1 px of disparity
+/// noise, lands 2.5 px off under the true motion), so a correct near match fails it; a seed
+/// only has to place the features within Lucas-Kanade's reach.
+const SEED_THRESHOLD_FACTOR: f64 = 2.0;
 
 /// The motion stage: the estimator's parameters and the geometry it works in.
 #[derive(Debug, Clone)]
@@ -149,6 +156,7 @@ impl Estimate {
     ) -> Result<Vec<Isometry3<f64>>> {
         let mut mp = self.params;
         mp.min_inliers = mp.min_inliers.min(SEED_INLIERS);
+        mp.inlier_threshold *= SEED_THRESHOLD_FACTOR;
         let mut hyps: Vec<Option<Isometry3<f64>>> = vec![None];
         hyps.extend(prior.copied().map(Some));
         hyps.extend(self.step_hypotheses(reference).into_iter().map(Some));
@@ -166,14 +174,26 @@ impl Estimate {
     }
 
     /// The motion of the tracks alone (`None` with fewer than three times
-    /// `motion.min_inliers` of them), as [`Estimate::run`] computes it from them.
+    /// `motion.min_inliers` of them, twice when `wide`), as [`Estimate::run`] computes it from
+    /// them. Tracks from a rough motion (`wide`) are the last measurement of a frame, where
+    /// a long step leaves few features in view (car drive fed every 10th frame: 25-45 of
+    /// some 480 hold from the true motion), and they still need the support of a seed
+    /// tracking to place it (`SelfChecker::seeded`); their inlier test follows the depth
+    /// noise carried over the step ([`estimate_motion_from_rough`]).
     pub(super) fn tracks_motion(
         &self,
         corrs: &[Correspondence],
         prior: &Isometry3<f64>,
+        wide: bool,
     ) -> Option<Result<MotionEstimate>> {
-        (corrs.len() >= 3 * self.params.min_inliers)
-            .then(|| estimate_motion(&self.g, corrs, &self.params, Some(prior)))
+        let (need, mp) = (
+            if wide { 2 } else { 3 } * self.params.min_inliers,
+            &self.params,
+        );
+        (corrs.len() >= need).then(|| match wide {
+            true => estimate_motion_from_rough(&self.g, corrs, mp, prior),
+            false => estimate_motion(&self.g, corrs, mp, Some(prior)),
+        })
     }
 
     /// Motion between two processed frames, in the rectified left frame, with diagnostics:

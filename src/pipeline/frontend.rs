@@ -251,15 +251,18 @@ impl Frontend {
         prior: Option<&Isometry3<f64>>,
     ) -> Result<FrontResult> {
         self.prepare(left, right, cur)?;
-        self.follow_prepared(reference, cur, prior)
+        self.follow_prepared(reference, cur, prior, false)
     }
 
     /// [`Frontend::follow`] on the pair already prepared in `cur`: its features are replaced.
+    /// With `wide`, `prior` is a rough motion, tracked from coarse to fine (see
+    /// [`Track::track`]).
     pub(super) fn follow_prepared(
         &mut self,
         reference: &FrameData,
         cur: &mut FrameData,
         prior: Option<&Isometry3<f64>>,
+        wide: bool,
     ) -> Result<FrontResult> {
         cur.clear_features();
         let (Some(prior), true) = (prior, self.params.temporal.track) else {
@@ -288,8 +291,9 @@ impl Frontend {
         let (tracks, detected) = join_in(
             pool,
             || {
-                let corrs = track.track(pool, reference, [left, right], feats, desc, prior)?;
-                let motion = estimate.tracks_motion(&corrs, prior);
+                let corrs =
+                    track.track(pool, reference, [left, right], feats, desc, prior, wide)?;
+                let motion = estimate.tracks_motion(&corrs, prior, wide);
                 Ok::<_, Error>(motion.map(|m| (corrs, m)))
             },
             || detect.detect(pool, left),

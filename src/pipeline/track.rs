@@ -11,6 +11,7 @@ use super::stereo::{anchored_feature, StereoScratch};
 use crate::base::error::Result;
 use crate::base::image::{sample_scaled_patch, GrayImage, ImageView};
 use crate::base::par::Workers;
+use crate::features::harris::downsample2_into;
 use crate::features::harris::Buckets;
 use crate::features::lk::{LkParams, LkRefiner};
 use crate::features::temporal::{
@@ -19,13 +20,52 @@ use crate::features::temporal::{
 use crate::geometry::triangulate::{project_stereo, triangulate};
 use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 
+/// The largest growth a patch is fitted under when tracking coarse to fine (twice that of one
+/// half-resolution level); 2 otherwise.
+const MAX_GROWTH: f64 = 2.8;
+
+/// The images of a correspondence, [reference left, reference right, current left, current
+/// right], at half and quarter resolution ([`downsample2_into`]): the levels Lucas-Kanade
+/// fits a patch on before full resolution, across a large growth or from a rough motion.
+#[derive(Debug, Clone, Default)]
+struct Coarse {
+    levels: [[GrayImage; 4]; 2],
+}
+
+/// Views of [`Coarse`]: `[half, quarter]`, each in the order of the four images.
+type CoarseViews<'a> = [[ImageView<'a>; 4]; 2];
+
+impl Coarse {
+    fn fill(&mut self, imgs: [&GrayImage; 4]) -> Result<()> {
+        let [half, quarter] = &mut self.levels;
+        for ((img, h), q) in imgs.iter().zip(half.iter_mut()).zip(quarter.iter_mut()) {
+            downsample2_into(&img.view()?, h);
+            downsample2_into(&h.view()?, q);
+        }
+        Ok(())
+    }
+
+    /// The views when `filled`.
+    fn views(&self, filled: bool) -> Result<Option<CoarseViews<'_>>> {
+        if !filled {
+            return Ok(None);
+        }
+        fn v(l: &[GrayImage; 4]) -> Result<[ImageView<'_>; 4]> {
+            Ok([l[0].view()?, l[1].view()?, l[2].view()?, l[3].view()?])
+        }
+        Ok(Some([v(&self.levels[0])?, v(&self.levels[1])?]))
+    }
+}
+
 /// Sub-pixel correspondence of the reference feature `rf` in the current pair, `imgs` =
 /// [reference left, reference right, current left, current right]: Lucas-Kanade from `init`
 /// (u, v, disparity) in the current left image, then along the row in the current right image,
 /// then the circular check (reference right → current right must land where the stereo step
 /// did). `scale` warps the reference patches by the predicted growth Z_ref / Z_cur; with
 /// `affine` the reference patches are fitted under a free affine warp started from that zoom
-/// ([`LkRefiner::refine_affine`]).
+/// ([`LkRefiner::refine_affine`]). With `wide` and `coarse` (the images' coarse levels) every
+/// patch is fitted coarse to fine ([`LkRefiner::refine_pyramid`]): the start is a rough
+/// motion's prediction.
 #[allow(clippy::too_many_arguments)]
 fn refine_correspondence(
     lk: &mut LkRefiner,
@@ -36,17 +76,30 @@ fn refine_correspondence(
     scale: f32,
     affine: bool,
     imgs: &[ImageView<'_>; 4],
+    coarse: Option<&CoarseViews<'_>>,
+    wide: bool,
 ) -> Option<Correspondence> {
-    let [rl, rr, cl, cr] = imgs;
+    let [_, _, cl, cr] = imgs;
     let (ru, rv, rur) = (rf.obs.u as f32, rf.obs.v as f32, rf.obs.ur as f32);
-    let across = |lk: &mut LkRefiner, a, ax, b, bx, by| {
-        if affine {
-            lk.refine_affine(a, ax, rv, scale, b, bx, by)
-        } else {
-            lk.refine_scaled(a, ax, rv, scale, b, bx, by, false)
+    let coarse = coarse.filter(|_| wide && !affine);
+    let scale = if coarse.is_some() {
+        scale
+    } else {
+        scale.min(2.0)
+    };
+    // `side` 0: reference left into current left; 1: reference right into current right.
+    let across = |lk: &mut LkRefiner, side: usize, ax, bx, by| {
+        let (a, b) = (&imgs[side], &imgs[side + 2]);
+        match coarse {
+            _ if affine => lk.refine_affine(a, ax, rv, scale, b, bx, by),
+            Some([h, q]) => {
+                let (al, bl) = ([*a, h[side], q[side]], [*b, h[side + 2], q[side + 2]]);
+                lk.refine_pyramid(&al, ax, rv, scale, &bl, bx, by)
+            }
+            None => lk.refine_scaled(a, ax, rv, scale, b, bx, by, false),
         }
     };
-    let a = across(lk, rl, ru, cl, u0, v0)?;
+    let a = across(lk, 0, ru, u0, v0)?;
     if a.zncc < tp.min_score {
         return None;
     }
@@ -55,7 +108,7 @@ fn refine_correspondence(
         return None;
     }
     if tp.circular_tolerance >= 0.0 {
-        let c = across(lk, rr, rur, cr, b.x, a.y)?;
+        let c = across(lk, 1, rur, b.x, a.y)?;
         if (c.x - b.x).abs() > tp.circular_tolerance || (c.y - a.y).abs() > tp.circular_tolerance {
             return None;
         }
@@ -91,6 +144,10 @@ struct TrackCtx<'a> {
     prior: &'a Isometry3<f64>,
     /// [reference left, reference right, current left, current right]
     imgs: [ImageView<'a>; 4],
+    /// The four images at half and quarter resolution, when tracking is `wide`.
+    coarse: Option<CoarseViews<'a>>,
+    /// Track coarse to fine ([`LkRefiner::refine_pyramid`]): the prior is a rough motion.
+    wide: bool,
     stereo_min_score: f32,
     lk: LkParams,
 }
@@ -103,7 +160,7 @@ impl TrackCtx<'_> {
         let q = self.prior.transform_point(&rf.p.into()).coords;
         let pr = project_stereo(&self.g, &q)?;
         let scale = if self.tp.scale_aware && q.z > 0.0 {
-            (rf.p.z / q.z).clamp(0.5, 2.0) as f32
+            (rf.p.z / q.z).clamp(0.5, MAX_GROWTH) as f32
         } else {
             1.0
         };
@@ -125,9 +182,18 @@ impl TrackCtx<'_> {
             let Some((init, scale)) = self.predict(rf) else {
                 continue;
             };
-            let Some(c) =
-                refine_correspondence(lk_track, g, tp, rf, init, scale, false, &self.imgs)
-            else {
+            let Some(c) = refine_correspondence(
+                lk_track,
+                g,
+                tp,
+                rf,
+                init,
+                scale,
+                false,
+                &self.imgs,
+                self.coarse.as_ref(),
+                self.wide,
+            ) else {
                 continue;
             };
             // The track continues from the nearest whole pixel, stereo-matched there like a
@@ -183,9 +249,18 @@ impl TrackCtx<'_> {
             let Some((init, scale)) = self.predict(rf) else {
                 continue;
             };
-            if let Some(c) =
-                refine_correspondence(lk_track, g, tp, rf, init, scale, affine, &self.imgs)
-            {
+            if let Some(c) = refine_correspondence(
+                lk_track,
+                g,
+                tp,
+                rf,
+                init,
+                scale,
+                affine,
+                &self.imgs,
+                self.coarse.as_ref(),
+                self.wide,
+            ) {
                 out.push((id, c));
             }
         }
@@ -218,6 +293,8 @@ pub(super) struct Track {
     bucket_count: Vec<usize>,
     /// The current features' positions (scratch of descriptor matching).
     grid: GridIndex,
+    /// The coarse levels of the images (scratch, filled when tracking is wide).
+    coarse: Coarse,
 }
 
 impl Track {
@@ -246,7 +323,22 @@ impl Track {
             chunk_scratch: Vec::new(),
             bucket_count: Vec::new(),
             grid: GridIndex::default(),
+            coarse: Coarse::default(),
         }
+    }
+
+    /// Fills `self.coarse` from `reference` and `[left, right]` when `wide`; whether it did.
+    fn fill_coarse(
+        &mut self,
+        reference: &FrameData,
+        [left, right]: [&GrayImage; 2],
+        wide: bool,
+    ) -> Result<bool> {
+        if wide {
+            self.coarse
+                .fill([&reference.left, &reference.right, left, right])?;
+        }
+        Ok(wide)
     }
 
     /// What tracking `reference` into the pair `[left, right]` under `prior` reads.
@@ -255,6 +347,8 @@ impl Track {
         reference: &'a FrameData,
         [left, right]: [&'a GrayImage; 2],
         prior: &'a Isometry3<f64>,
+        coarse: Option<CoarseViews<'a>>,
+        wide: bool,
     ) -> Result<TrackCtx<'a>> {
         Ok(TrackCtx {
             g: self.g,
@@ -266,6 +360,8 @@ impl Track {
                 left.view()?,
                 right.view()?,
             ],
+            coarse,
+            wide,
             stereo_min_score: self.stereo_min_score,
             lk: self.lk_params,
         })
@@ -275,7 +371,9 @@ impl Track {
     /// position `prior` predicts: Lucas-Kanade in the left image, along the row in the right
     /// image from the predicted disparity, and the same circular check as matched features.
     /// The survivors become the first features of `current`; their correspondences are
-    /// returned.
+    /// returned. With `wide`, `prior` is a rough motion and each feature is tracked coarse to
+    /// fine ([`LkRefiner::refine_pyramid`]).
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn track(
         &mut self,
         pool: Option<&Workers>,
@@ -284,10 +382,13 @@ impl Track {
         feats: &mut Vec<StereoFeature>,
         desc: &mut Vec<f32>,
         prior: &Isometry3<f64>,
+        wide: bool,
     ) -> Result<Vec<Correspondence>> {
         let tp = self.params;
         let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
-        let ctx = self.ctx(reference, [left, right], prior)?;
+        let filled = self.fill_coarse(reference, [left, right], wide)?;
+        let coarse = self.coarse.views(filled)?;
+        let ctx = self.ctx(reference, [left, right], prior, coarse, wide)?;
         let chunks: Vec<TrackChunk> = match pool {
             None => {
                 let mut out = TrackChunk::default();
@@ -347,7 +448,7 @@ impl Track {
         prior: &Isometry3<f64>,
         affine: bool,
     ) -> Result<Vec<(u32, Correspondence)>> {
-        let ctx = self.ctx(reference, [left, right], prior)?;
+        let ctx = self.ctx(reference, [left, right], prior, None, false)?;
         Ok(match pool {
             None => ctx.observe_chunk(&reference.feats, ids, affine, &mut self.scratch),
             Some(pool) => {
@@ -492,7 +593,9 @@ impl Track {
                     cf.obs.v as f32,
                     (cf.obs.u - cf.obs.ur) as f32,
                 );
-                if let Some(c) = refine_correspondence(lk, &g, &tp, rf, init, scale, false, &imgs) {
+                if let Some(c) =
+                    refine_correspondence(lk, &g, &tp, rf, init, scale, false, &imgs, None, false)
+                {
                     corrs.push(c);
                 }
             }
