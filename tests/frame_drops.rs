@@ -4,7 +4,7 @@
 //! only every third frame (3-4 m steps through the turn, the prediction missing the turn's
 //! start), almost every frame must still be `ok`, and none wrong; with every fifth frame
 //! (4-5 m steps, where most near corners are not detected again at the same points) and
-//! every sixth, at least 95 % of them; with every tenth (7-9 m steps), half, none wrong.
+//! every sixth, at least 95 % of them; with every tenth (7-11 m steps), half, none wrong.
 
 use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
@@ -168,7 +168,7 @@ fn every_sixth_frame_through_a_turn() {
 
 #[test]
 fn every_tenth_frame_through_a_turn() {
-    // 7-9 m steps: some 60 % of the reference's features leave the view, and a near point's
+    // 7-11 m steps: some 60 % of the reference's features leave the view, and a near point's
     // match lands 2-5 px from where the true motion puts it (its depth noise carried over
     // the step). Measured: 8 of 14 ok, none wrong, all placed by tracking from the prediction
     // or a seed, coarse to fine, with the inlier test following that noise; none of the 14

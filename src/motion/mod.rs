@@ -406,7 +406,8 @@ pub(crate) fn estimate_motion_valid(
 /// noise under `rough` ([`depth_noise_gains`]). Where the reference's points are carried
 /// far, a correct match of a near point lands a few pixels from where the true motion puts
 /// it; at ordinary steps the gains change the inliers of a few near points, and the car
-/// drive fed every frame drifted 0.195 % with them against 0.167 % without.
+/// drive fed every frame drifted 0.195 % with them in every estimate against 0.167 %
+/// without (docs/accuracy.md, "Long steps").
 pub(crate) fn estimate_motion_from_rough(
     g: &RectifiedStereo,
     corrs: &[Correspondence],

@@ -374,7 +374,7 @@ const RIVAL_SIGMAS: f64 = 3.0;
 
 /// Inliers (in `motion.min_inliers`) a tracking from a seed needs to place a frame. A long
 /// step leaves few of the reference's features in view: on the car drive fed every 10th
-/// frame (7-9 m steps) tracking from the true motion holds 24-46 inliers, where 3 (36)
+/// frame (7-8 m steps) tracking from the true motion holds 24-46 inliers, where 3 (36)
 /// placed none of its frames; with 2 no placed frame of the drive fed every 5th to 15th
 /// frame is more than 10 % off.
 const SEED_TRACK_INLIERS: usize = 2;
