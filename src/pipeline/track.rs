@@ -63,7 +63,7 @@ impl Coarse {
 /// then the circular check (reference right → current right must land where the stereo step
 /// did). `scale` warps the reference patches by the predicted growth Z_ref / Z_cur; with
 /// `affine` the reference patches are fitted under a free affine warp started from that zoom
-/// ([`LkRefiner::refine_affine`]). With `wide` and `coarse` (the images' coarse levels) every
+/// ([`LkRefiner::refine_affine`]). With `coarse` (the images' coarse levels) every other
 /// patch is fitted coarse to fine ([`LkRefiner::refine_pyramid`]): the start is a rough
 /// motion's prediction.
 #[allow(clippy::too_many_arguments)]
@@ -77,11 +77,10 @@ fn refine_correspondence(
     affine: bool,
     imgs: &[ImageView<'_>; 4],
     coarse: Option<&CoarseViews<'_>>,
-    wide: bool,
 ) -> Option<Correspondence> {
     let [_, _, cl, cr] = imgs;
     let (ru, rv, rur) = (rf.obs.u as f32, rf.obs.v as f32, rf.obs.ur as f32);
-    let coarse = coarse.filter(|_| wide && !affine);
+    let coarse = coarse.filter(|_| !affine);
     let scale = if coarse.is_some() {
         scale
     } else {
@@ -144,10 +143,9 @@ struct TrackCtx<'a> {
     prior: &'a Isometry3<f64>,
     /// [reference left, reference right, current left, current right]
     imgs: [ImageView<'a>; 4],
-    /// The four images at half and quarter resolution, when tracking is `wide`.
+    /// The four images at half and quarter resolution when the prior is a rough motion:
+    /// each feature is then tracked coarse to fine ([`LkRefiner::refine_pyramid`]).
     coarse: Option<CoarseViews<'a>>,
-    /// Track coarse to fine ([`LkRefiner::refine_pyramid`]): the prior is a rough motion.
-    wide: bool,
     stereo_min_score: f32,
     lk: LkParams,
 }
@@ -192,7 +190,6 @@ impl TrackCtx<'_> {
                 false,
                 &self.imgs,
                 self.coarse.as_ref(),
-                self.wide,
             ) else {
                 continue;
             };
@@ -259,7 +256,6 @@ impl TrackCtx<'_> {
                 affine,
                 &self.imgs,
                 self.coarse.as_ref(),
-                self.wide,
             ) {
                 out.push((id, c));
             }
@@ -348,7 +344,6 @@ impl Track {
         [left, right]: [&'a GrayImage; 2],
         prior: &'a Isometry3<f64>,
         coarse: Option<CoarseViews<'a>>,
-        wide: bool,
     ) -> Result<TrackCtx<'a>> {
         Ok(TrackCtx {
             g: self.g,
@@ -361,7 +356,6 @@ impl Track {
                 right.view()?,
             ],
             coarse,
-            wide,
             stereo_min_score: self.stereo_min_score,
             lk: self.lk_params,
         })
@@ -388,7 +382,7 @@ impl Track {
         let dim = (2 * tp.radius + 1) * (2 * tp.radius + 1);
         let filled = self.fill_coarse(reference, [left, right], wide)?;
         let coarse = self.coarse.views(filled)?;
-        let ctx = self.ctx(reference, [left, right], prior, coarse, wide)?;
+        let ctx = self.ctx(reference, [left, right], prior, coarse)?;
         let chunks: Vec<TrackChunk> = match pool {
             None => {
                 let mut out = TrackChunk::default();
@@ -448,7 +442,7 @@ impl Track {
         prior: &Isometry3<f64>,
         affine: bool,
     ) -> Result<Vec<(u32, Correspondence)>> {
-        let ctx = self.ctx(reference, [left, right], prior, None, false)?;
+        let ctx = self.ctx(reference, [left, right], prior, None)?;
         Ok(match pool {
             None => ctx.observe_chunk(&reference.feats, ids, affine, &mut self.scratch),
             Some(pool) => {
@@ -594,7 +588,7 @@ impl Track {
                     (cf.obs.u - cf.obs.ur) as f32,
                 );
                 if let Some(c) =
-                    refine_correspondence(lk, &g, &tp, rf, init, scale, false, &imgs, None, false)
+                    refine_correspondence(lk, &g, &tp, rf, init, scale, false, &imgs, None)
                 {
                     corrs.push(c);
                 }
