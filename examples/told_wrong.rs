@@ -11,9 +11,11 @@
 //! matched, the rows' xy term read as a turn about the vertical axis, the fit's residual) and
 //! whether it warned.
 //!
-//! `cargo run --release --example told_wrong [-- paper car handheld] [--frames N] [--only TEXT]`
-//! (default: the three rigs, 60 frames each; the paper's rover at most 30, before it reaches
-//! the near field, which issue "hard motion" measures on its own).
+//! `cargo run --release --example told_wrong [-- paper car handheld] [--frames N] [--only TEXT]
+//! [--steps]` (default: the three rigs, 60 frames each; the paper's rover at most 30, before it
+//! reaches the near field, which issue "hard motion" measures on its own; the car at most 40,
+//! before its turn takes it through the street's left wall). `--steps` prints each corrected
+//! run's frames and step errors to stderr.
 
 use nalgebra::{UnitQuaternion, Vector3};
 use stereovo::synth::SyntheticSequence;
@@ -77,12 +79,29 @@ struct Run {
     converged_at: Option<usize>,
 }
 
-fn run(seq: &SyntheticSequence, told: &StereoRig, params: &Params) -> Result<Run, String> {
+/// With `steps`, each frame's result and each step's error against the truth go to stderr.
+fn run(
+    seq: &SyntheticSequence,
+    told: &StereoRig,
+    params: &Params,
+    steps: bool,
+) -> Result<Run, String> {
     let mut vo = StereoOdometry::new(told, params).map_err(|e| e.to_string())?;
     let mut converged_at = None;
     for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
         if let (Ok(lv), Ok(rv)) = (l.view(), r.view()) {
-            vo.process(&lv, &rv).map_err(|e| e.to_string())?;
+            let est = vo.process(&lv, &rv).map_err(|e| e.to_string())?;
+            if let (true, Some(e)) = (steps, est) {
+                eprintln!(
+                    "frame {i} {:?}: {} features, {} matches, {} inliers, reference {} {}",
+                    e.status,
+                    e.num_features,
+                    e.num_matches,
+                    e.num_inliers,
+                    e.reference_frame,
+                    e.reason
+                );
+            }
         }
         if converged_at.is_none() && vo.calibration_estimate().is_some_and(|e| e.converged) {
             converged_at = Some(i);
@@ -113,6 +132,22 @@ fn run(seq: &SyntheticSequence, told: &StereoRig, params: &Params) -> Result<Run
         .iter()
         .filter(|&&s| s == TrackingStatus::Ok)
         .count();
+    if steps {
+        let t = vo.trajectory();
+        for (i, w) in t.windows(2).enumerate() {
+            let est = w[0].0.inverse() * w[1].0;
+            let gt = seq.poses[i].0.inverse() * seq.poses[i + 1].0;
+            let e = est.inverse() * gt;
+            eprintln!(
+                "step {i} {:?}: length {:.4} (true {:.4}), error {:.4}, rotation error {:.4}°",
+                vo.statuses()[i + 1],
+                est.translation.vector.norm(),
+                gt.translation.vector.norm(),
+                e.translation.vector.norm(),
+                e.rotation.angle().to_degrees()
+            );
+        }
+    }
     let ev =
         stereovo::io::eval::evaluate(&seq.poses, vo.trajectory()).map_err(|e| e.to_string())?;
     let est_len: f64 = vo
@@ -134,11 +169,14 @@ fn run(seq: &SyntheticSequence, told: &StereoRig, params: &Params) -> Result<Run
 
 /// The table row of `seq` told `wrong`: without the correction, with it, and the true rig's
 /// drift `truth` beside them.
-fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, truth: f64) {
+fn row(name: &str, seq: &SyntheticSequence, wrong: Wrong, truth: f64, steps: bool) {
     let told = wrong.apply(&seq.rig);
     let mut off = Params::default();
     off.selfcal.enabled = false;
-    let (without, with) = match (run(seq, &told, &off), run(seq, &told, &Params::default())) {
+    let (without, with) = match (
+        run(seq, &told, &off, false),
+        run(seq, &told, &Params::default(), steps),
+    ) {
         (Ok(a), Ok(b)) => (a, b),
         (Err(e), _) | (_, Err(e)) => {
             return println!("| {name} | {} | error: {e} |", wrong.label())
@@ -206,6 +244,7 @@ fn main() {
     if rigs.is_empty() {
         rigs = vec!["paper", "car", "handheld"];
     }
+    let steps = args.iter().any(|a| a == "--steps");
     // `--only TEXT`: the cases whose label holds TEXT (e.g. "about x", "cy").
     let only = args
         .iter()
@@ -230,10 +269,12 @@ fn main() {
     for name in rigs {
         let seq = match name {
             "paper" => stereovo::synth::scenarios::paper_rover(frames.min(30)),
-            "car" => stereovo::synth::scenarios::car(frames),
+            // The car's turn takes it through the street's left wall at frame 42 (three
+            // frames lost whatever the calibration), so it is measured before it.
+            "car" => stereovo::synth::scenarios::car(frames.min(40)),
             _ => stereovo::synth::scenarios::handheld(frames),
         };
-        let truth = run(&seq, &seq.rig, &Params::default()).map_or(f64::NAN, |r| r.drift);
+        let truth = run(&seq, &seq.rig, &Params::default(), false).map_or(f64::NAN, |r| r.drift);
         for w in cases {
             if only
                 .as_ref()
@@ -241,7 +282,7 @@ fn main() {
             {
                 continue;
             }
-            row(name, &seq, w, truth);
+            row(name, &seq, w, truth, steps);
         }
     }
 }
