@@ -86,8 +86,8 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
             "cx {dx:+}: {without:.3} % -> {with:.3} % (true rig {truth:.3} %); {}",
             est.summary()
         );
-        // Measured over 40 frames: +1.01 ± 0.03 / -0.93 ± 0.03 px; drift 2.16 % -> 0.041 %,
-        // 2.40 % -> 0.338 % (the true rig 0.068 %).
+        // Measured over 40 frames: +1.01 ± 0.03 / -0.93 ± 0.03 px; drift 2.16 % -> 0.049 %,
+        // 2.40 % -> 0.267 % (the true rig 0.068 %).
         assert!(
             (est.disparity_offset_px - dx).abs() < 0.15,
             "{}",
@@ -126,7 +126,7 @@ fn a_convergence_told_wrong_is_corrected() {
     eprintln!("yaw 0.1°: {without:.3} % -> {with:.3} %; {}", est.summary());
     // Measured over 40 frames: the disparities' growth reads 0.0879° ± 0.0040° (a little
     // short of the turn, as on every render), the rows' x·y term 0.1027° ± 0.0053°, which
-    // confirms it; drift 3.70 % -> 0.047 % (the true rig 0.068 %; 0.136 % when the window's
+    // confirms it; drift 3.70 % -> 0.074 % (the true rig 0.068 %; 0.136 % when the window's
     // odometry edges measured before a correction kept their old scale). The rows' x·y term
     // is not applied on its own: no rows' correction.
     assert!(est.convergence_confirmed, "{}", est.summary());
@@ -224,4 +224,44 @@ fn the_rows_correction_is_off_with_the_self_calibration() {
     assert_eq!(vo.refined_rig(), rig);
     let warning = vo.calibration_health().and_then(|h| h.warning.clone());
     assert!(warning.is_some_and(|w| !w.contains("corrected")));
+}
+
+#[test]
+fn the_frames_chained_before_a_correction_take_its_scale() {
+    // cx +3 px: 6 % of scale on this rig. The offset is first applied at frame 3, after that
+    // frame's step was measured in the told geometry, between two of the window's keyframes.
+    let (with, est, vo) = drive(&told_cx(3.0), true);
+    let est = est.unwrap();
+    let seq = car();
+    let steps = |poses: &mut dyn Iterator<Item = Isometry3<f64>>| {
+        let p: Vec<_> = poses.collect();
+        p.windows(2)
+            .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
+            .collect::<Vec<f64>>()
+    };
+    let got = steps(&mut vo.trajectory().iter().map(|p| p.0));
+    let truth = steps(&mut seq.poses.iter().map(|p| p.0));
+    let worst = got
+        .iter()
+        .zip(&truth)
+        .take(10)
+        .map(|(g, t)| (g / t - 1.0).abs())
+        .fold(0.0, f64::max);
+    let length = got.iter().sum::<f64>() / truth.iter().sum::<f64>() - 1.0;
+    eprintln!(
+        "cx +3 px: drift {with:.3} %, path {:+.3} %, worst of the first 10 steps {:.2} %; {}",
+        100.0 * length,
+        100.0 * worst,
+        est.summary()
+    );
+    // Measured over 40 frames: path +0.002 %, the worst of the first 10 steps 0.76 % off
+    // (before the chained frames were rescaled: path -0.24 %, the step into frame 3 6.4 %
+    // short, the full error of the told cx).
+    assert!(
+        est.first_applied_at.is_some_and(|f| f <= 5),
+        "{}",
+        est.summary()
+    );
+    assert!(length.abs() < 0.001, "path {:+.3} %", 100.0 * length);
+    assert!(worst < 0.03, "a step {:.2} % off", 100.0 * worst);
 }

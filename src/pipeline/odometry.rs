@@ -423,7 +423,7 @@ impl StereoOdometry {
         self.frontend.set_disparity_offset(offsets[0], offsets[1]);
         let g = self.frontend.geometry();
         if let Some(w) = &mut self.window {
-            w.set_geometry(g);
+            w.set_geometry(g, &mut self.trajectory);
         }
         for frame in frames {
             for f in frame.feats.iter_mut() {

@@ -113,13 +113,35 @@ impl Window {
     /// are adjusted from their observations at the next keyframe, the poses stay, and the
     /// odometry edges of the keyframes in the window, measured in the previous geometry, take
     /// the scale `g` gives their keyframe's depths ([`depth_scale`]), so that the adjustment
-    /// moves the window's steps to the new scale instead of holding them at the old one.
-    pub(super) fn set_geometry(&mut self, g: RectifiedStereo) {
+    /// moves the window's steps to the new scale instead of holding them at the old one. The
+    /// frames chained since the newest keyframe (`traj` past it, up to the frame being
+    /// processed, whose step was measured in the previous geometry) take that keyframe's
+    /// scale at once: the next keyframe's edge is their chain, and nothing else in the window
+    /// would move them.
+    pub(super) fn set_geometry(&mut self, g: RectifiedStereo, traj: &mut [Pose]) {
         let old = std::mem::replace(&mut self.g, g);
         for k in &mut self.keyframes {
             if let (Some((z, _)), Some(s)) = (&mut k.edge, depth_scale(&old, &g, &k.data.feats)) {
                 z.translation.vector *= s;
             }
+        }
+        let Some(last) = self.keyframes.back() else {
+            return;
+        };
+        let Some(s) = depth_scale(&old, &g, &last.data.feats) else {
+            return;
+        };
+        let Some(&kf_pose) = traj.get(last.frame) else {
+            return;
+        };
+        let scaled = |rel: &Isometry3<f64>| {
+            Isometry3::from_parts((rel.translation.vector * s).into(), rel.rotation)
+        };
+        for l in self.links.iter_mut().filter(|l| l.keyframe == last.serial) {
+            l.rel = scaled(&l.rel);
+        }
+        for p in traj.iter_mut().skip(last.frame + 1) {
+            *p = Pose(kf_pose.0 * scaled(&(kf_pose.0.inverse() * p.0)));
         }
     }
 
