@@ -139,10 +139,10 @@ fn run(
             let gt = seq.poses[i].0.inverse() * seq.poses[i + 1].0;
             let e = est.inverse() * gt;
             eprintln!(
-                "step {i} {:?}: length {:.4} (true {:.4}), error {:.4}, rotation error {:.4}°",
+                "step {i} {:?}: length {:.5} ({:+.2} % of the true), error {:.5}, rotation error {:.4}°",
                 vo.statuses()[i + 1],
                 est.translation.vector.norm(),
-                gt.translation.vector.norm(),
+                100.0 * (est.translation.vector.norm() / gt.translation.vector.norm() - 1.0),
                 e.translation.vector.norm(),
                 e.rotation.angle().to_degrees()
             );

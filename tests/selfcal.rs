@@ -86,8 +86,8 @@ fn a_principal_point_told_wrong_is_recovered_and_corrected() {
             "cx {dx:+}: {without:.3} % -> {with:.3} % (true rig {truth:.3} %); {}",
             est.summary()
         );
-        // Measured over 40 frames: +1.01 ± 0.03 / -0.93 ± 0.03 px; drift 2.16 % -> 0.049 %,
-        // 2.40 % -> 0.267 % (the true rig 0.068 %).
+        // Measured over 40 frames: +1.01 ± 0.03 / -0.93 ± 0.03 px; drift 2.16 % -> 0.042 %,
+        // 2.40 % -> 0.288 % (the true rig 0.068 %).
         assert!(
             (est.disparity_offset_px - dx).abs() < 0.15,
             "{}",
@@ -126,7 +126,7 @@ fn a_convergence_told_wrong_is_corrected() {
     eprintln!("yaw 0.1°: {without:.3} % -> {with:.3} %; {}", est.summary());
     // Measured over 40 frames: the disparities' growth reads 0.0879° ± 0.0040° (a little
     // short of the turn, as on every render), the rows' x·y term 0.1027° ± 0.0053°, which
-    // confirms it; drift 3.70 % -> 0.074 % (the true rig 0.068 %; 0.136 % when the window's
+    // confirms it; drift 3.70 % -> 0.062 % (the true rig 0.068 %; 0.136 % when the window's
     // odometry edges measured before a correction kept their old scale). The rows' x·y term
     // is not applied on its own: no rows' correction.
     assert!(est.convergence_confirmed, "{}", est.summary());
@@ -254,7 +254,7 @@ fn the_frames_chained_before_a_correction_take_its_scale() {
         100.0 * worst,
         est.summary()
     );
-    // Measured over 40 frames: path +0.002 %, the worst of the first 10 steps 0.76 % off
+    // Measured over 40 frames: path -0.047 %, the worst of the first 10 steps 2.0 % off
     // (before the chained frames were rescaled: path -0.24 %, the step into frame 3 6.4 %
     // short, the full error of the told cx).
     assert!(

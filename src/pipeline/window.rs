@@ -112,23 +112,26 @@ impl Window {
     /// Works from now on in `g` (the same pair with another disparity offset): the landmarks
     /// are adjusted from their observations at the next keyframe, the poses stay, and the
     /// odometry edges of the keyframes in the window, measured in the previous geometry, take
-    /// the scale `g` gives their keyframe's depths ([`depth_scale`]), so that the adjustment
-    /// moves the window's steps to the new scale instead of holding them at the old one. The
-    /// frames chained since the newest keyframe (`traj` past it, up to the frame being
-    /// processed, whose step was measured in the previous geometry) take that keyframe's
-    /// scale at once: the next keyframe's edge is their chain, and nothing else in the window
-    /// would move them.
+    /// the scale `g` gives their keyframe's depths ([`depth_scale`], points weighted by d²),
+    /// so that the adjustment moves the window's steps to the new scale instead of holding
+    /// them at the old one. The frames chained since the newest keyframe (`traj` past it, up
+    /// to the frame being processed, whose step was measured in the previous geometry) take
+    /// that keyframe's scale at once, its points weighted by d⁴: the next keyframe's edge is
+    /// their chain, and nothing else in the window would move them. (The weights are the
+    /// told-wrong table's: d² on the chain too took the hand-held rig's 0.3° of convergence
+    /// to a path 0.32 % long; d⁴ on the edges took the car's cx +3 px 0.110 % -> 0.138 %.)
     pub(super) fn set_geometry(&mut self, g: RectifiedStereo, traj: &mut [Pose]) {
         let old = std::mem::replace(&mut self.g, g);
         for k in &mut self.keyframes {
-            if let (Some((z, _)), Some(s)) = (&mut k.edge, depth_scale(&old, &g, &k.data.feats)) {
+            if let (Some((z, _)), Some(s)) = (&mut k.edge, depth_scale(&old, &g, &k.data.feats, 2))
+            {
                 z.translation.vector *= s;
             }
         }
         let Some(last) = self.keyframes.back() else {
             return;
         };
-        let Some(s) = depth_scale(&old, &g, &last.data.feats) else {
+        let Some(s) = depth_scale(&old, &g, &last.data.feats, 4) else {
             return;
         };
         let Some(&kf_pose) = traj.get(last.frame) else {
@@ -524,20 +527,23 @@ impl Window {
 }
 
 /// How far the depths of `feats` move from geometry `old` to `new` (a disparity offset
-/// changed): the mean of Z_new / Z_old, each point weighted by its disparity squared (a
-/// point's pixel residual moves with a step by f·t / Z, so its weight in the step's
-/// translation goes as 1 / Z²). `None` without a point both geometries triangulate.
+/// changed): the mean of Z_new / Z_old, each point weighted by its disparity to the power
+/// `power`. With 2: a point's pixel residual moves with a step by f·t / Z, so its weight in
+/// the step's translation goes as 1 / Z²; with 4, its depth's precision (σ_Z ∝ Z²) counted
+/// too. `None` without a point both geometries triangulate.
 fn depth_scale(
     old: &RectifiedStereo,
     new: &RectifiedStereo,
     feats: &[super::frame::StereoFeature],
+    power: i32,
 ) -> Option<f64> {
     let (mut sw, mut swr) = (0.0, 0.0);
     for f in feats {
         let (u, v, d) = (f.obs.u, f.obs.v, f.obs.u - f.obs.ur);
         if let (Some(a), Some(b)) = (triangulate(old, u, v, d), triangulate(new, u, v, d)) {
-            sw += d * d;
-            swr += d * d * b.z / a.z;
+            let w = d.powi(power);
+            sw += w;
+            swr += w * b.z / a.z;
         }
     }
     (sw > 0.0).then(|| swr / sw)
@@ -567,7 +573,7 @@ mod tests {
     }
 
     #[test]
-    fn depth_scale_weighs_each_point_by_its_disparity_squared() {
+    fn depth_scale_weighs_each_point_by_a_power_of_its_disparity() {
         let old = RectifiedStereo::kitti_like();
         let new = RectifiedStereo {
             disparity_offset: 1.0,
@@ -575,12 +581,16 @@ mod tests {
         };
         // Z_new / Z_old = d / (d - 1): 1.25 at 5 px, 1.0526 at 20 px, weights 25 and 400.
         let feats = [feature(&old, 600.0, 5.0), feature(&old, 600.0, 20.0)];
-        let s = depth_scale(&old, &new, &feats).unwrap();
+        let s = depth_scale(&old, &new, &feats, 2).unwrap();
         let expected = (25.0 * 1.25 + 400.0 * 20.0 / 19.0) / 425.0;
         assert!((s - expected).abs() < 1e-12, "{s} vs {expected}");
+        // By d⁴: weights 625 and 160000.
+        let s = depth_scale(&old, &new, &feats, 4).unwrap();
+        let expected = (625.0 * 1.25 + 160000.0 * 20.0 / 19.0) / 160625.0;
+        assert!((s - expected).abs() < 1e-12, "{s} vs {expected}");
         // The same geometry moves nothing; a point the new offset puts behind is left out.
-        assert_eq!(depth_scale(&old, &old, &feats), Some(1.0));
+        assert_eq!(depth_scale(&old, &old, &feats, 2), Some(1.0));
         let behind = [feature(&old, 600.0, 0.5)];
-        assert_eq!(depth_scale(&old, &new, &behind), None);
+        assert_eq!(depth_scale(&old, &new, &behind, 2), None);
     }
 }
