@@ -105,3 +105,9 @@ if [ -f "$EUROC/cam0_sensor.yaml" ]; then
 else
   echo "skipped: tests/recordings.rs euroc_sensor_yaml_parses_to_its_documented_values: no EuRoC calibration; set STEREOVO_EUROC_CALIB_DIR"
 fi
+MH01="${STEREOVO_EUROC_HANDHELD_DIR:-../shared/data/euroc_mh01_handheld}"
+if [ -f "$MH01/poses_cam0_kitti.txt" ]; then
+  echo "EuRoC MH_01 hand-held slice found at $MH01: tests/euroc_handheld.rs ran"
+else
+  echo "skipped: tests/euroc_handheld.rs: no EuRoC MH_01 slice at $MH01; set STEREOVO_EUROC_HANDHELD_DIR"
+fi
