@@ -11,23 +11,15 @@ use std::path::PathBuf;
 use stereovo::io::eval::evaluate;
 use stereovo::io::trajectory::load_trajectory;
 
+mod shared_data;
+
 fn data_dir() -> Option<PathBuf> {
-    let d = std::env::var("STEREOVO_EUROC_HANDHELD_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/euroc_mh01_handheld")
-        });
-    if d.join("poses_cam0_kitti.txt").exists() {
-        return Some(d);
-    }
-    if std::env::var("CI").as_deref() == Ok("true") {
-        panic!(
-            "EuRoC MH_01 slice missing at {} (required under CI=true)",
-            d.display()
-        );
-    }
-    eprintln!("skipping: EuRoC MH_01 slice not found at {}", d.display());
-    None
+    shared_data::shared_data(
+        "STEREOVO_EUROC_HANDHELD_DIR",
+        "euroc_mh01_handheld",
+        "poses_cam0_kitti.txt",
+        "EuRoC MH_01 slice",
+    )
 }
 
 #[test]
@@ -70,7 +62,11 @@ fn the_hand_held_slice_is_measured_in_every_frame_within_its_targets() {
         ev.final_rotation_error_deg,
         ev.ate_rmse
     );
-    std::fs::remove_dir_all(&out).ok();
+    // Only what this test wrote goes: the folder stays if anything else is in it.
+    for f in [&est, &log] {
+        std::fs::remove_file(f).ok();
+    }
+    std::fs::remove_dir(&out).ok();
     // Measured: 149/149 ok, drift 0.106 % (the target 0.15 %), 0.00821°/frame (target
     // 0.008°, not met: guarded at the measured figure plus 10 %), final rotation 0.209°.
     assert_eq!(statuses.len(), 149);

@@ -10,24 +10,15 @@ use stereovo::io::eval::{evaluate, evaluate_range, Evaluation};
 use stereovo::io::trajectory::load_trajectory;
 use stereovo::{Params, StereoOdometry, TrackingStatus};
 
+mod shared_data;
+
 fn kitti_dir() -> Option<PathBuf> {
-    let d = std::env::var("STEREOVO_KITTI_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-                .join("../shared/data/kitti_odometry/KITTI_sequence_1")
-        });
-    if d.join("calib.txt").exists() {
-        return Some(d);
-    }
-    if std::env::var("CI").as_deref() == Ok("true") {
-        panic!(
-            "KITTI data missing at {} (required under CI=true)",
-            d.display()
-        );
-    }
-    eprintln!("skipping: KITTI data not found at {}", d.display());
-    None
+    shared_data::shared_data(
+        "STEREOVO_KITTI_DIR",
+        "kitti_odometry/KITTI_sequence_1",
+        "calib.txt",
+        "KITTI data",
+    )
 }
 
 /// The whole sequence's evaluation, frames 12-50's (the ground truth's frames 1-12 are

@@ -15,6 +15,8 @@ use stereovo::io::trajectory::load_trajectory;
 use stereovo::synth::{paper_scene, render_sequence, RenderParams};
 use stereovo::StereoRig;
 
+mod shared_data;
+
 fn tmpdir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("stereovo-rec-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -429,21 +431,14 @@ fn a_kitti_odometry_folder_runs_like_the_image_folders() {
 /// The shared KITTI folder as a recording gives the --calib/--left/--right run's trajectory.
 #[test]
 fn the_kitti_subset_as_a_recording() {
-    let d = std::env::var("STEREOVO_KITTI_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| {
-            Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../shared/data/kitti_odometry/KITTI_sequence_1")
-        });
-    if !d.join("calib.txt").exists() {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "KITTI data missing at {} (required under CI=true)",
-            d.display()
-        );
-        eprintln!("skipping: KITTI data not found at {}", d.display());
+    let Some(d) = shared_data::shared_data(
+        "STEREOVO_KITTI_DIR",
+        "kitti_odometry/KITTI_sequence_1",
+        "calib.txt",
+        "KITTI data",
+    ) else {
         return;
-    }
+    };
     let dir = tmpdir("kitti-subset");
     let (a, b) = (dir.join("a.txt"), dir.join("b.txt"));
     assert_eq!(

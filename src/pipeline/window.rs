@@ -30,6 +30,12 @@ use crate::params::WindowParams;
 /// on a clean patch, so that an almost noiseless scene does not lose its landmarks.
 const MIN_GATE_PX: f64 = 0.5;
 
+/// The power of its disparity a point's weight takes in [`depth_scale`] for the window's
+/// odometry edges at a new geometry, and for the frames chained since its newest keyframe
+/// (see [`Window::set_geometry`]).
+const EDGE_SCALE_POWER: i32 = 2;
+const CHAIN_SCALE_POWER: i32 = 4;
+
 /// A keyframe's feature as a landmark: its point in the world (the trajectory's frame) and
 /// where each keyframe saw it (its own first).
 #[derive(Debug, Clone)]
@@ -123,15 +129,17 @@ impl Window {
     pub(super) fn set_geometry(&mut self, g: RectifiedStereo, traj: &mut [Pose]) {
         let old = std::mem::replace(&mut self.g, g);
         for k in &mut self.keyframes {
-            if let (Some((z, _)), Some(s)) = (&mut k.edge, depth_scale(&old, &g, &k.data.feats, 2))
-            {
+            if let (Some((z, _)), Some(s)) = (
+                &mut k.edge,
+                depth_scale(&old, &g, &k.data.feats, EDGE_SCALE_POWER),
+            ) {
                 z.translation.vector *= s;
             }
         }
         let Some(last) = self.keyframes.back() else {
             return;
         };
-        let Some(s) = depth_scale(&old, &g, &last.data.feats, 4) else {
+        let Some(s) = depth_scale(&old, &g, &last.data.feats, CHAIN_SCALE_POWER) else {
             return;
         };
         let Some(&kf_pose) = traj.get(last.frame) else {
