@@ -264,4 +264,34 @@ fn the_frames_chained_before_a_correction_take_its_scale() {
     );
     assert!(length.abs() < 0.001, "path {:+.3} %", 100.0 * length);
     assert!(worst < 0.03, "a step {:.2} % off", 100.0 * worst);
+    // The window held every frame at the first correction: the warning says none was left
+    // at the told scale.
+    assert_eq!(est.rescaled_from, Some(1), "{}", est.summary());
+    let warning = est.warning().unwrap_or_default();
+    assert!(
+        warning.contains("every frame before it was rescaled with it"),
+        "{warning}"
+    );
+}
+
+#[test]
+fn without_the_window_the_warning_names_the_frames_left_at_the_told_scale() {
+    let seq = car();
+    let mut p = Params::default();
+    p.window.size = 0;
+    let mut vo = StereoOdometry::new(&told_cx(3.0), &p).unwrap();
+    for (l, r) in seq.left.iter().zip(&seq.right) {
+        vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap();
+    }
+    let est = vo.calibration_estimate().unwrap();
+    let first = est.first_applied_at.unwrap();
+    // Frame to frame, the step the correction comes with was measured in the told geometry
+    // and stays: the first step at the corrected scale is the next one.
+    assert_eq!(est.rescaled_from, Some(first + 1), "{}", est.summary());
+    let warning = est.warning().unwrap_or_default();
+    let expected = format!(
+        "the frames before {} carry the calibration's scale error",
+        first + 1
+    );
+    assert!(warning.contains(&expected), "{warning}");
 }

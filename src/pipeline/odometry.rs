@@ -75,6 +75,9 @@ pub struct StereoOdometry {
     last_pair: (GrayImage, GrayImage),
     /// The self-calibration of the disparity offset (`selfcal.enabled`).
     selfcal: Option<SelfCal>,
+    /// The first frame whose step took the first correction's scale (see
+    /// [`CalibrationEstimate::rescaled_from`]).
+    rescaled_from: Option<usize>,
     /// The rig as given.
     rig: StereoRig,
     /// The rig with the rows' correction (the right camera turned), when one was made.
@@ -89,6 +92,7 @@ impl StereoOdometry {
         let sp = frontend.params().selfcal;
         Ok(Self {
             selfcal: sp.enabled.then(|| SelfCal::new(sp, frontend.geometry().fx)),
+            rescaled_from: None,
             rig: *rig,
             rows_rig: None,
             window: (wp.size > 0).then(|| Box::new(Window::new(wp, &frontend))),
@@ -127,7 +131,10 @@ impl StereoOdometry {
     /// What the self-calibration knows of the disparity offset (see
     /// [`CalibrationEstimate`]); `None` with `selfcal.enabled = false`.
     pub fn calibration_estimate(&self) -> Option<CalibrationEstimate> {
-        self.selfcal.as_ref().map(|s| s.estimate())
+        self.selfcal.as_ref().map(|s| CalibrationEstimate {
+            rescaled_from: self.rescaled_from,
+            ..s.estimate()
+        })
     }
 
     /// The rig as given, with the self-calibration's corrections: the right camera turned by
@@ -422,9 +429,12 @@ impl StereoOdometry {
     fn apply_disparity_offset(&mut self, offsets: Vector2<f64>, frames: [&mut FrameData; 2]) {
         self.frontend.set_disparity_offset(offsets[0], offsets[1]);
         let g = self.frontend.geometry();
-        if let Some(w) = &mut self.window {
-            w.set_geometry(g, &mut self.trajectory);
-        }
+        // Without the window the step just measured keeps the told geometry's scale.
+        let from = match &mut self.window {
+            Some(w) => w.set_geometry(g, &mut self.trajectory),
+            None => self.trajectory.len(),
+        };
+        self.rescaled_from.get_or_insert(from);
         for frame in frames {
             for f in frame.feats.iter_mut() {
                 let d = f.obs.u - f.obs.ur;

@@ -80,9 +80,13 @@ pub struct CalibrationEstimate {
     pub convergence_confirmed: bool,
     /// Frame (trajectory index) at which the correction was last applied, if ever.
     pub applied_at: Option<usize>,
-    /// Frame at which a correction was first applied: the frames before it carry the
-    /// calibration's error.
+    /// Frame at which a correction was first applied.
     pub first_applied_at: Option<usize>,
+    /// The first frame whose step took the first correction's scale: the steps into the
+    /// frames before it carry the calibration's error. With the sliding window, the frames
+    /// after its fixed keyframe at the first correction were rescaled with it (1: every
+    /// step); without, the correction starts with the step after `first_applied_at`.
+    pub rescaled_from: Option<usize>,
     /// Corrections applied so far.
     pub corrections: usize,
     /// Pairs whose measurement was used.
@@ -392,8 +396,20 @@ impl CalibrationEstimate {
 }
 
 impl CalibrationEstimate {
-    /// What a user must know, if anything: a correction that was applied (the frames before
-    /// it carry the calibration's scale error), an offset not observable enough to correct,
+    /// Which frames the first correction did not reach.
+    fn uncorrected(&self) -> String {
+        match self.rescaled_from {
+            Some(r) if r <= 1 => "every frame before it was rescaled with it".to_string(),
+            Some(r) => format!(
+                "the frames before {r} carry the calibration's scale error (those from {r} on \
+                 were rescaled with it)"
+            ),
+            None => "the frames before it carry the calibration's scale error".to_string(),
+        }
+    }
+
+    /// What a user must know, if anything: a correction that was applied (and which frames
+    /// it did not reach), an offset not observable enough to correct,
     /// or a calibration too far off to trust the correction.
     pub fn warning(&self) -> Option<String> {
         let told = format!(
@@ -447,14 +463,16 @@ impl CalibrationEstimate {
             }
             Some(frame) if !self.converged => Some(format!(
                 "self-calibration: corrected a disparity offset of {:+.3} px + {:+.3} px·x² from \
-                 frame {frame}, not yet converged ({told}); the frames before it, and the scale \
-                 until it converges, carry the calibration's error",
-                self.applied_px, self.applied_curvature_px
+                 frame {frame}, not yet converged ({told}); {}, and until it converges the \
+                 scale carries part of the calibration's error",
+                self.applied_px,
+                self.applied_curvature_px,
+                self.uncorrected()
             )),
             Some(frame) => Some(format!(
                 "self-calibration: the calibration was off (disparity offset {told}) and is \
-                 corrected from frame {frame}; the frames before it carry the uncorrected scale \
-                 (--save-rig writes the refined rig)"
+                 corrected from frame {frame}; {} (--save-rig writes the refined rig)",
+                self.uncorrected()
             )),
             // Early in a run nothing is said; once as many pairs as it takes have gone by
             // without enough measurements, it is.
@@ -771,6 +789,7 @@ impl SelfCal {
             convergence_confirmed: confirmed,
             applied_at: self.applied_at,
             first_applied_at: self.first_applied_at,
+            rescaled_from: None,
             corrections: self.corrections,
             frames_used: self.samples.len(),
             frames_held: self.held,

@@ -126,7 +126,20 @@ impl Window {
     /// their chain, and nothing else in the window would move them. (The weights are the
     /// told-wrong table's: d² on the chain too took the hand-held rig's 0.3° of convergence
     /// to a path 0.32 % long; d⁴ on the edges took the car's cx +3 px 0.110 % -> 0.138 %.)
-    pub(super) fn set_geometry(&mut self, g: RectifiedStereo, traj: &mut [Pose]) {
+    ///
+    /// Returns the first frame whose step takes the new scale: the one after the window's
+    /// fixed (oldest) keyframe, or with no keyframe yet the next frame.
+    pub(super) fn set_geometry(&mut self, g: RectifiedStereo, traj: &mut [Pose]) -> usize {
+        let from = self
+            .keyframes
+            .front()
+            .map_or(traj.len(), |k| (k.frame + 1).min(traj.len()));
+        self.rescale(g, traj);
+        from
+    }
+
+    /// [`Window::set_geometry`]'s work.
+    fn rescale(&mut self, g: RectifiedStereo, traj: &mut [Pose]) {
         let old = std::mem::replace(&mut self.g, g);
         for k in &mut self.keyframes {
             if let (Some((z, _)), Some(s)) = (

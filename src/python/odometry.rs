@@ -491,11 +491,17 @@ impl PyCalibrationEstimate {
     fn applied_at(&self) -> Option<usize> {
         self.inner.applied_at
     }
-    /// Frame at which a correction was first applied, or None (the frames before it carry
-    /// the calibration's error).
+    /// Frame at which a correction was first applied, or None.
     #[getter]
     fn first_applied_at(&self) -> Option<usize> {
         self.inner.first_applied_at
+    }
+    /// The first frame whose step took the first correction's scale, or None: the frames
+    /// before it carry the calibration's error (with the sliding window, the frames after
+    /// its fixed keyframe were rescaled with the correction; 1: every frame).
+    #[getter]
+    fn rescaled_from(&self) -> Option<usize> {
+        self.inner.rescaled_from
     }
     /// Corrections applied so far.
     #[getter]

@@ -42,6 +42,8 @@ def test_a_principal_point_told_wrong_is_estimated_corrected_and_said(car, tmp_p
     assert abs(e.convergence_deg) < 3 * e.convergence_sigma_deg + 0.01, e
     assert e.convergence_from_rows_deg is not None
     assert e.corrections >= 1 and e.applied_at is not None and e.observed
+    # The sliding window held every frame at the first correction and rescaled them with it.
+    assert e.first_applied_at is not None and e.rescaled_from == 1, e.summary()
     assert "CalibrationEstimate(disparity_offset_px=" in repr(e)
     assert "disparity offset" in e.summary()
     assert any("self-calibration" in w for w in vo.warnings)
