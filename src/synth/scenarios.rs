@@ -106,7 +106,35 @@ pub fn paper_rover_until(frames: usize, stop: &dyn Fn() -> bool) -> SyntheticSeq
     paper_rover_setup(frames).render_until(stop)
 }
 
-fn paper_rover_setup(frames: usize) -> Setup {
+/// The paper's rig closing in on a wall: the rover of [`paper_rover`] (3 cm a frame, the same
+/// curve and bob) over the same gravel towards a gravel-faced wall 160 cm ahead, turned
+/// `slant_deg` about the vertical from facing the rover (0: square on), so that frame
+/// `frames - 1` is 160 - 3 (frames - 1) cm from it along the path (41 frames: 40 cm, two
+/// baselines). Unlike the bricks of [`paper_rover`]'s boxes, whose texture is magnified past
+/// its detail below about 50 cm, gravel keeps detail at that range, as a real surface does.
+pub fn paper_approach(frames: usize, slant_deg: f64) -> SyntheticSequence {
+    paper_approach_setup(frames, slant_deg).render()
+}
+
+fn paper_approach_setup(frames: usize, slant_deg: f64) -> Setup {
+    let mut setup = paper_rover_setup(frames);
+    let mut s = rover_ground();
+    let t = slant_deg.to_radians();
+    s.add_plane_with(
+        Vector3::new(0.0, 0.0, 160.0),
+        Vector3::new(t.cos(), 0.0, t.sin()),
+        Vector3::y(),
+        21,
+        1.5,
+        Pattern::Gravel,
+    );
+    setup.scene = s;
+    setup
+}
+
+/// The paper rover's scene before its boxes: gravel 24.7 cm below the camera, a dark
+/// background.
+fn rover_ground() -> Scene {
     let mut s = Scene {
         background: 20,
         ..Default::default()
@@ -119,6 +147,11 @@ fn paper_rover_setup(frames: usize) -> Setup {
         1.5,
         Pattern::Gravel,
     );
+    s
+}
+
+fn paper_rover_setup(frames: usize) -> Setup {
+    let mut s = rover_ground();
     s.add_box_with(
         Vector3::new(-25.0, -20.0, 160.0),
         Vector3::new(50.0, 44.7, 30.0),
