@@ -5,9 +5,11 @@
 //! why not `ok`), the stereo features, matches and inliers, the step's length error and
 //! rotation error against the truth, and the drift so far (the position error over the path
 //! so far), with the defaults (the window on) and frame to frame. Frames not `ok` are placed
-//! at constant velocity, as in a run.
+//! at constant velocity, as in a run. `--toe DEG` tells the estimators the right camera turned
+//! DEG further about its vertical axis than it is (the images keep the true rig).
 //!
-//! `cargo run --release --example approach [-- --frames N] [--slant DEG] [--threads N]`
+//! `cargo run --release --example approach [-- --frames N] [--slant DEG] [--toe DEG]
+//! [--threads N]`
 
 mod common;
 
@@ -28,13 +30,23 @@ fn main() -> Result<()> {
         Some(deg) => scenarios::paper_approach(frames, deg),
         None => scenarios::paper_rover(frames),
     };
+    let mut rig = seq.rig;
+    if let Some(deg) = common::parsed::<f64>(&args, "--toe") {
+        // A turn of the right camera about its own y axis: applied after T_right_left.
+        let q =
+            nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::y() * deg.to_radians());
+        rig.t_right_left = nalgebra::Isometry3::from_parts(
+            (q * rig.t_right_left.translation.vector).into(),
+            q * rig.t_right_left.rotation,
+        );
+    }
     let mut on = Params::default();
     on.threads = threads;
     let mut off = on;
     off.window.size = 0;
     let mut vos = [
-        StereoOdometry::new(&seq.rig, &on)?,
-        StereoOdometry::new(&seq.rig, &off)?,
+        StereoOdometry::new(&rig, &on)?,
+        StereoOdometry::new(&rig, &off)?,
     ];
     println!("| frame | box ahead | window: status, features / matches / inliers, step length, step rotation, drift so far | frame to frame: the same |");
     println!("| --- | --- | --- | --- |");

@@ -11,12 +11,17 @@ use stereovo::geometry::pose::rotation_angle_deg;
 use stereovo::io::eval::evaluate;
 use stereovo::synth::scenarios;
 use stereovo::synth::SyntheticSequence;
-use stereovo::{Params, StereoOdometry};
+use stereovo::{Params, StereoOdometry, StereoRig};
 
-/// Runs the defaults over `seq`: (frames `ok`, final drift %, the worst `ok` step's length
+/// Runs the defaults over `seq` with its own rig: (frames `ok`, final drift %, the worst `ok` step's length
 /// error as a fraction of the true step and its rotation error in degrees, statuses).
 fn run(seq: &SyntheticSequence) -> (usize, f64, (f64, f64), Vec<String>) {
-    let mut vo = StereoOdometry::new(&seq.rig, &Params::default()).unwrap();
+    run_told(seq, &seq.rig)
+}
+
+/// [`run`], the estimator told `rig`.
+fn run_told(seq: &SyntheticSequence, rig: &StereoRig) -> (usize, f64, (f64, f64), Vec<String>) {
+    let mut vo = StereoOdometry::new(rig, &Params::default()).unwrap();
     let mut ok = Vec::new();
     let mut statuses = Vec::new();
     for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
@@ -59,6 +64,30 @@ fn closing_in_on_a_wall_to_two_baselines_is_measured_in_every_frame() {
         assert!(drift < 0.1, "{slant}°: drift {drift} %");
         assert!(worst.0 < 0.005 && worst.1 < 0.02, "{slant}°: {worst:?}");
     }
+}
+
+#[test]
+fn closing_in_with_the_toe_in_told_a_tenth_of_a_degree_wrong_stays_within_the_target() {
+    let seq = scenarios::paper_approach(41, 50.0);
+    // The right camera told turned 0.1° further in about its own vertical axis.
+    let mut rig = seq.rig;
+    let q =
+        nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::y() * 0.1f64.to_radians());
+    rig.t_right_left = nalgebra::Isometry3::from_parts(
+        (q * rig.t_right_left.translation.vector).into(),
+        q * rig.t_right_left.rotation,
+    );
+    let (ok, drift, worst, statuses) = run_told(&seq, &rig);
+    eprintln!(
+        "wall turned 50°, toe-in told +0.1°: {ok}/40 ok, drift {drift:.4} %, worst ok step {:.3} % / {:.4}°",
+        100.0 * worst.0,
+        worst.1
+    );
+    // Measured: 40/40 ok, drift 0.083 % (frame to frame 0.160 %; the true rig 0.040 %), the
+    // first step 0.62 % short, before the self-calibration's first correction.
+    assert_eq!(ok, 40, "{statuses:?}");
+    assert!(drift < 0.3, "drift {drift} %");
+    assert!(worst.0 < 0.02 && worst.1 < 0.02, "{worst:?}");
 }
 
 #[test]
