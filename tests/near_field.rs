@@ -48,21 +48,38 @@ fn run_told(seq: &SyntheticSequence, rig: &StereoRig) -> (usize, f64, (f64, f64)
     (ok.len(), drift, worst, statuses)
 }
 
+/// Asserts that the estimator told `rig` measures every frame of `seq` (41 frames), with a
+/// final drift below `max_drift` (%) and every step within `max_step` (fraction of the true
+/// step, degrees).
+fn measured_in_every_frame(
+    label: &str,
+    seq: &SyntheticSequence,
+    rig: &StereoRig,
+    max_drift: f64,
+    max_step: (f64, f64),
+) {
+    let (ok, drift, worst, statuses) = run_told(seq, rig);
+    eprintln!(
+        "{label}, 160 -> 40 cm: {ok}/40 ok, drift {drift:.4} %, worst ok step {:.3} % / {:.4}°",
+        100.0 * worst.0,
+        worst.1
+    );
+    assert_eq!(ok, 40, "{label}: {statuses:?}");
+    assert!(drift < max_drift, "{label}: drift {drift} %");
+    assert!(
+        worst.0 < max_step.0 && worst.1 < max_step.1,
+        "{label}: {worst:?}"
+    );
+}
+
 #[test]
 fn closing_in_on_a_wall_to_two_baselines_is_measured_in_every_frame() {
+    // Measured: 40/40 ok both; drift 0.014 % (square on) and 0.040 % (50°), the issue's
+    // target 0.3 %; the worst step 0.08 % / 0.0064° and 0.11 % / 0.0045°.
     for slant in [0.0, 50.0] {
         let seq = scenarios::paper_approach(41, slant);
-        let (ok, drift, worst, statuses) = run(&seq);
-        eprintln!(
-            "wall turned {slant}°, 160 -> 40 cm: {ok}/40 ok, drift {drift:.4} %, worst ok step {:.3} % / {:.4}°",
-            100.0 * worst.0,
-            worst.1
-        );
-        // Measured: 40/40 ok both; drift 0.014 % (square on) and 0.040 % (50°), the issue's
-        // target 0.3 %; the worst step 0.08 % / 0.0064° and 0.11 % / 0.0045°.
-        assert_eq!(ok, 40, "{slant}°: {statuses:?}");
-        assert!(drift < 0.1, "{slant}°: drift {drift} %");
-        assert!(worst.0 < 0.005 && worst.1 < 0.02, "{slant}°: {worst:?}");
+        let label = format!("wall turned {slant}°");
+        measured_in_every_frame(&label, &seq, &seq.rig, 0.1, (0.005, 0.02));
     }
 }
 
@@ -77,17 +94,11 @@ fn closing_in_with_the_toe_in_told_a_tenth_of_a_degree_wrong_stays_within_the_ta
         (q * rig.t_right_left.translation.vector).into(),
         q * rig.t_right_left.rotation,
     );
-    let (ok, drift, worst, statuses) = run_told(&seq, &rig);
-    eprintln!(
-        "wall turned 50°, toe-in told +0.1°: {ok}/40 ok, drift {drift:.4} %, worst ok step {:.3} % / {:.4}°",
-        100.0 * worst.0,
-        worst.1
-    );
     // Measured: 40/40 ok, drift 0.083 % (frame to frame 0.160 %; the true rig 0.040 %), the
-    // first step 0.62 % short, before the self-calibration's first correction.
-    assert_eq!(ok, 40, "{statuses:?}");
-    assert!(drift < 0.3, "drift {drift} %");
-    assert!(worst.0 < 0.02 && worst.1 < 0.02, "{worst:?}");
+    // first step 0.62 % short, before the self-calibration's first correction; bound: the
+    // issue's target.
+    let label = "wall turned 50°, toe-in told +0.1°";
+    measured_in_every_frame(label, &seq, &rig, 0.3, (0.02, 0.02));
 }
 
 #[test]
