@@ -7,7 +7,9 @@
 //! few hundredths of a percent either way, mostly chance; over many runs it is a distribution.
 //!
 //! `cargo run --release --example short_runs -- [car|rover] [--length N] [--runs N]
-//! [--stride N] [--cache DIR] [--threads N] [--quiet] [--steps R]` (`--stride`: frames from
+//! [--stride N] [--cache DIR] [--told-cx PX] [--threads N] [--quiet] [--steps R]`
+//! (`--told-cx`: both estimators told the right principal point PX off, the images keep the
+//! true rig; `--stride`: frames from
 //! one run's start to the next's, default the length; `--cache`: the drive's frames as PNGs,
 //! as `long_drive` writes them; `--steps R` prints run R's step length errors and position
 //! errors to stderr).
@@ -55,6 +57,10 @@ fn main() -> Result<()> {
     } else {
         car_drive(frames)
     };
+    let mut rig = drive.rig;
+    if let Some(px) = common::parsed::<f64>(&args, "--told-cx") {
+        rig.right.cx += px;
+    }
     let mut on = Params::default();
     on.threads = threads;
     let mut off = on;
@@ -70,8 +76,8 @@ fn main() -> Result<()> {
             break;
         }
         let mut vos = [
-            StereoOdometry::new(&drive.rig, &on)?,
-            StereoOdometry::new(&drive.rig, &off)?,
+            StereoOdometry::new(&rig, &on)?,
+            StereoOdometry::new(&rig, &off)?,
         ];
         let mut not_ok = [0usize; 2];
         for i in s..s + length {

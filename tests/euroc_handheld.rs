@@ -30,21 +30,9 @@ fn the_hand_held_slice_is_measured_in_every_frame_within_its_targets() {
     let Some(d) = data_dir() else { return };
     let out = std::env::temp_dir().join(format!("stereovo-mh01-{}", std::process::id()));
     std::fs::create_dir_all(&out).unwrap();
-    let est = out.join("est.txt");
     let log = out.join("log.csv");
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_stereovo"))
-        .arg("run")
-        .arg(&d)
-        .arg("--out")
-        .arg(&est)
-        .arg("--log")
-        .arg(&log)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert_eq!(run.status.code(), Some(0), "{stderr}");
+    let traj = run(&d, &out, "est", &["--log", log.to_str().unwrap()]);
     let (gt, _) = load_trajectory(&d.join("poses_cam0_kitti.txt")).unwrap();
-    let (traj, _) = load_trajectory(&est).unwrap();
     assert_eq!(traj.len(), 150);
     let ev = evaluate(&gt, &traj).unwrap();
     // The per-frame log (frame, status, ...) after its header and the first frame (`first`):
@@ -65,10 +53,9 @@ fn the_hand_held_slice_is_measured_in_every_frame_within_its_targets() {
         ev.final_rotation_error_deg,
         ev.ate_rmse
     );
-    // Only what this test wrote goes: the folder stays if anything else is in it.
-    for f in [&est, &log] {
-        std::fs::remove_file(f).ok();
-    }
+    // Only what this test wrote goes (`run` removed the trajectory): the folder stays if
+    // anything else is in it.
+    std::fs::remove_file(&log).ok();
     std::fs::remove_dir(&out).ok();
     // Measured: 149/149 ok, drift 0.106 % (the target 0.15 %), 0.00821°/frame (target
     // 0.008°, not met: guarded at the measured figure plus 10 %), final rotation 0.209°.
@@ -151,6 +138,8 @@ fn turn_t_bs(text: &str, r: &Matrix3<f64>) -> String {
 #[cfg(unix)]
 fn told_turned(mav0: &Path, dir: &Path, r: &Matrix3<f64>) -> PathBuf {
     use std::os::unix::fs::symlink;
+    // A folder of its own, never one that was there: the caller removes it whole.
+    std::fs::create_dir(dir).unwrap();
     let m = dir.join("mav0");
     std::fs::create_dir_all(m.join("cam1")).unwrap();
     for e in std::fs::read_dir(mav0).unwrap() {

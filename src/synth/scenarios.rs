@@ -117,7 +117,6 @@ pub fn paper_approach(frames: usize, slant_deg: f64) -> SyntheticSequence {
 }
 
 fn paper_approach_setup(frames: usize, slant_deg: f64) -> Setup {
-    let mut setup = paper_rover_setup(frames);
     let mut s = rover_ground();
     let t = slant_deg.to_radians();
     s.add_plane_with(
@@ -128,8 +127,7 @@ fn paper_approach_setup(frames: usize, slant_deg: f64) -> Setup {
         1.5,
         Pattern::Gravel,
     );
-    setup.scene = s;
-    setup
+    rover_setup(s, frames)
 }
 
 /// The paper rover's scene before its boxes: gravel 24.7 cm below the camera, a dark
@@ -181,6 +179,11 @@ fn paper_rover_setup(frames: usize) -> Setup {
         21.0,
         Pattern::Bricks,
     );
+    rover_setup(s, frames)
+}
+
+/// The paper's rig on the rover in `scene`, driving 3 cm a frame with a slight curve and bob.
+fn rover_setup(scene: Scene, frames: usize) -> Setup {
     let poses: Vec<Isometry3<f64>> = (0..frames)
         .map(|i| {
             let f = i as f64;
@@ -191,7 +194,7 @@ fn paper_rover_setup(frames: usize) -> Setup {
         })
         .collect();
     Setup {
-        scene: s,
+        scene,
         rig: paper_rig(),
         mount: paper_mounts().0,
         poses,
