@@ -10,6 +10,7 @@ use nalgebra::Isometry3;
 use stereovo::base::image::{load_gray, GrayImage};
 use stereovo::features::harris::{HarrisDetector, HarrisParams};
 use stereovo::features::ncc::{StereoMatcher, StereoParams};
+use stereovo::features::scale_space::{Pyramid, ScaleSpaceDetector, ScaleSpaceParams};
 use stereovo::geometry::pose::iso_from_rt;
 use stereovo::geometry::triangulate::{project_stereo, triangulate};
 use stereovo::geometry::{Correspondence, StereoObs};
@@ -66,6 +67,31 @@ fn bench_harris(c: &mut Criterion) {
         let v = img.view().unwrap();
         g.bench_function(*name, |b| {
             b.iter(|| det.detect_into(black_box(&v), &mut out))
+        });
+    }
+    g.finish();
+}
+
+/// The multi-scale corners of one image (the pyramid and Harris on each of its levels), run
+/// only when a frame has no usable prior: against `harris_response_nms` of the same image.
+fn bench_scale_space(c: &mut Criterion) {
+    let mut g = c.benchmark_group("scale_space_pyramid_detect");
+    let (paper_l, _) = paper_pair();
+    let mut imgs = vec![("1392x1040", paper_l)];
+    if let Some((l, _)) = kitti_pair(0) {
+        imgs.push(("1226x370", l));
+    }
+    let levels = ScaleSpaceParams::default().levels;
+    for (name, img) in &imgs {
+        let mut det = ScaleSpaceDetector::new(&HarrisParams::default(), levels);
+        let (mut pyr, mut out) = (Pyramid::default(), Vec::new());
+        let v = img.view().unwrap();
+        g.bench_function(*name, |b| {
+            b.iter(|| {
+                out.clear();
+                pyr.build(black_box(&v), levels).unwrap();
+                det.detect_into(&pyr, &mut out).unwrap();
+            })
         });
     }
     g.finish();
@@ -262,6 +288,6 @@ fn bench_full_frame(c: &mut Criterion) {
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(20).measurement_time(std::time::Duration::from_secs(3));
-    targets = bench_harris, bench_stereo, bench_motion, bench_rectify, bench_paper_frame, bench_full_frame
+    targets = bench_harris, bench_scale_space, bench_stereo, bench_motion, bench_rectify, bench_paper_frame, bench_full_frame
 }
 criterion_main!(benches);

@@ -7,7 +7,7 @@
 //! `--verbose`, each frame that is not `ok` and each `ok` one the self-check looked at twice.
 //!
 //! `cargo run --release --example frame_drops -- [none|repeat K|every K|gap N] [--start S]
-//! [--frames N] [--window N] [--threads N] [--no-check] [--cache DIR] [--out FILE] [--verbose]`
+//! [--frames N] [--window N] [--threads N] [--no-check] [--no-scale-space] [--cache DIR] [--out FILE] [--verbose]`
 //! (`--out`: the trajectory, KITTI format)
 
 use stereovo::io::eval::evaluate;
@@ -58,6 +58,9 @@ fn main() -> stereovo::Result<()> {
     }
     if args.iter().any(|a| a == "--no-check") {
         p.check.enabled = false;
+    }
+    if args.iter().any(|a| a == "--no-scale-space") {
+        p.scale_space.enabled = false;
     }
     let mut vo = StereoOdometry::new(&drive.rig, &p)?;
     let cache = value("--cache");

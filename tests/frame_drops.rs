@@ -4,7 +4,8 @@
 //! only every third frame (3-4 m steps through the turn, the prediction missing the turn's
 //! start), almost every frame must still be `ok`, and none wrong; with every fifth frame
 //! (4-5 m steps, where most near corners are not detected again at the same points) and
-//! every sixth, at least 95 % of them; with every tenth (7-11 m steps), half, none wrong.
+//! every sixth, at least 95 % of them; with every tenth (7-11 m steps), most, none wrong; and a
+//! cold start at 5 m steps is `ok` from its first pair.
 
 use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
@@ -105,7 +106,11 @@ fn bad_input_repeated_is_an_error_each_time() {
 /// of its length); returns how many of the measured frames were `ok`, how many of them the
 /// guided tracking placed, and how many were measured.
 fn ok_skipping(idx: &[usize]) -> (usize, usize, usize) {
-    let (_, est) = run(idx);
+    ok_steps(idx, &run(idx).1)
+}
+
+/// As [`ok_skipping`], on the estimates `est` of the drive frames `idx`.
+fn ok_steps(idx: &[usize], est: &[Option<stereovo::PoseEstimate>]) -> (usize, usize, usize) {
     let (mut ok, mut guided) = (0, 0);
     let poses = &drive().poses;
     for (n, e) in est.iter().enumerate() {
@@ -153,6 +158,21 @@ fn every_fifth_frame_through_a_turn() {
 }
 
 #[test]
+fn a_cold_start_at_five_metre_steps_is_ok_from_the_first_pair() {
+    // The drive's start fed every 5th frame (5.3-5.8 m steps) from a cold start: no velocity,
+    // and near corners grown 1.3-1.7x, which single-scale Harris does not detect again at the
+    // same points. Measured: 29 of 29 ok, the first placed by tracking from the multi-scale
+    // matches' seed (63 inliers, 9 mm off a 5.32 m step); without them (`scale_space.enabled
+    // = false`) the first three pairs were `degenerate`.
+    let idx: Vec<usize> = (0..150).step_by(5).collect();
+    let (_, est) = run(&idx);
+    let first = est[1].as_ref().unwrap();
+    assert!(first.ok() && first.check.guided, "{first:?}");
+    let (ok, _, frames) = ok_steps(&idx, &est);
+    assert!(ok == frames, "{ok} of {frames} ok");
+}
+
+#[test]
 fn every_sixth_frame_through_a_turn() {
     // 4.5-5 m steps, where only 10-20 % of the reference's features survive tracking. The
     // sixth frame (drive 210) measured 4.97 m for a 4.48 m step from 21 of 42 tracks: far
@@ -170,11 +190,11 @@ fn every_sixth_frame_through_a_turn() {
 fn every_tenth_frame_through_a_turn() {
     // 7-11 m steps: some 60 % of the reference's features leave the view, and a near point's
     // match lands 2-5 px from where the true motion puts it (its depth noise carried over
-    // the step). Measured: 8 of 14 ok, none wrong, all placed by tracking from the prediction
-    // or a seed, coarse to fine, with the inlier test following that noise; none of the 14
-    // without them.
+    // the step). Measured: 10 of 14 ok, none wrong, all placed by tracking from the prediction
+    // or a seed, coarse to fine, with the inlier test following that noise (8 of 14 without
+    // the multi-scale matches' seed); none of the 14 without them.
     let idx: Vec<usize> = (180..330).step_by(10).collect();
     let (ok, guided, frames) = ok_skipping(&idx);
-    assert!(ok >= 7, "{ok} of {frames} ok");
+    assert!(ok >= 9, "{ok} of {frames} ok");
     assert!(guided >= 6, "{guided} of {ok} placed by seeds");
 }

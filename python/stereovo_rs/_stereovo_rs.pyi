@@ -247,6 +247,16 @@ class SelfCalParams:
     def to_dict(self) -> dict[str, object]: ...
 
 @final
+class ScaleSpaceParams:
+    """Multi-scale corners, matched when a frame has no usable motion prior."""
+
+    enabled: bool
+    levels: int
+    max_level_step: int
+    def __new__(cls) -> "ScaleSpaceParams": ...
+    def to_dict(self) -> dict[str, object]: ...
+
+@final
 class SelfCheck:
     """The self-check's findings for one frame."""
 
@@ -414,6 +424,7 @@ class Params:
     scene: SceneParams
     check: CheckParams
     selfcal: SelfCalParams
+    scale_space: ScaleSpaceParams
     threads: int
     """Worker threads: 1 = single-threaded, 0 = all cores (results are identical)."""
     def __new__(cls) -> "Params": ...

@@ -39,6 +39,7 @@ impl Params {
             scene,
             check,
             selfcal,
+            scale_space,
             threads,
         } = self;
         out.push('\n');
@@ -55,6 +56,7 @@ impl Params {
         section(&mut out, "scene", scene);
         section(&mut out, "check", check);
         section(&mut out, "selfcal", selfcal);
+        section(&mut out, "scale_space", scale_space);
         out
     }
 
@@ -75,6 +77,7 @@ impl Params {
                 "scene" => field_names::<super::SceneParams>(),
                 "check" => field_names::<super::CheckParams>(),
                 "selfcal" => field_names::<super::SelfCalParams>(),
+                "scale_space" => field_names::<crate::features::scale_space::ScaleSpaceParams>(),
                 _ => &[],
             };
             if sub.is_empty() {

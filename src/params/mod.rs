@@ -12,6 +12,7 @@ use crate::features::harris::HarrisParams;
 use crate::features::lk::LkParams;
 use crate::features::ncc::StereoParams;
 use crate::features::preprocess::PreprocessParams;
+use crate::features::scale_space::ScaleSpaceParams;
 use crate::features::temporal::TemporalParams;
 use crate::geometry::RectifiedStereo;
 use crate::motion::MotionParams;
@@ -404,6 +405,8 @@ pub struct Params {
     pub check: CheckParams,
     /// The self-calibration of the disparity offset.
     pub selfcal: SelfCalParams,
+    /// Multi-scale corners, matched when a frame has no usable motion prior.
+    pub scale_space: ScaleSpaceParams,
     /// Worker threads for the per-feature stages: 1 = single-threaded, 0 (the default) = all
     /// cores. Results are bit-identical for every value.
     pub threads: usize,
@@ -433,6 +436,7 @@ impl Params {
             SceneParams::RANGES,
             CheckParams::RANGES,
             SelfCalParams::RANGES,
+            ScaleSpaceParams::RANGES,
         ] {
             v.extend_from_slice(t);
         }
@@ -465,6 +469,7 @@ impl Params {
         self.scene.validate()?;
         self.check.validate()?;
         self.selfcal.validate()?;
+        self.scale_space.validate()?;
         Ok(())
     }
 
@@ -514,6 +519,7 @@ impl Params {
         self.temporal.track = false;
         self.temporal.scale_aware = false;
         self.selfcal.enabled = false;
+        self.scale_space.enabled = false;
         // Every corner searched without its neighbours' disparities, and the full 3-sigma
         // Harris window, as the paper: re-detecting every frame without refinement, the method
         // leans on each frame's corners and their disparities (KITTI: 0.087 -> 0.102 deg/frame

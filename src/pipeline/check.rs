@@ -3,7 +3,8 @@
 //! constant-velocity prediction (a gate of a few sigma, the sigma combining the bundle
 //! adjustment's covariance with the spread of the recent changes); a frame that fails is
 //! measured again with the full search, and then tracked from that measurement's motion or
-//! from seeds (rough motions from a few consistent descriptor matches), before it is declared
+//! from seeds (rough motions from a few consistent descriptor matches, single-scale or
+//! across the levels of a pyramid), before it is declared
 //! `degenerate`.
 
 use std::collections::VecDeque;
@@ -177,7 +178,8 @@ impl SelfChecker {
     }
 
     /// The last resort: the reference tracked, coarse to fine, from the prediction and from
-    /// each rough motion the descriptor matches suggest (see `Estimate::seeds`); the tracking with the most inliers places the frame
+    /// each rough motion the descriptor matches suggest (see `Frontend::seeds`: single-scale,
+    /// then multi-scale); the tracking with the most inliers places the frame
     /// when its support is like the recent frames' and at least `SEED_TRACK_INLIERS` times
     /// `motion.min_inliers`. From a wrong seed Lucas-Kanade finds few of the features, and
     /// those few disagree. When no tracking places the frame, `cur` gets its fully re-matched

@@ -35,6 +35,14 @@ const SEED_INLIERS: usize = 6;
 /// only has to place the features within Lucas-Kanade's reach.
 const SEED_THRESHOLD_FACTOR: f64 = 2.0;
 
+/// How much wider a multi-scale seed's inlier threshold is than a seed's: a match from level
+/// k is placed to about s_k / 2 px and its reference point's depth to s_k times the
+/// full-resolution noise, which a long step carries into several pixels. On the car drive fed
+/// every 10th frame (five stretches of 240 frames), 1x, 2x and 4x gave 73, 79 and 87 of 115
+/// frames `ok`, 8x the same as 4x on the first two, none wrong; a wrong seed costs a tracking, which
+/// it does not pass.
+const SCALE_SEED_THRESHOLD_FACTOR: f64 = 4.0;
+
 /// The motion stage: the estimator's parameters and the geometry it works in.
 #[derive(Debug, Clone)]
 pub(super) struct Estimate {
@@ -171,6 +179,18 @@ impl Estimate {
             }
         }
         Ok(seeds)
+    }
+
+    /// The consensus of the multi-scale matches `corrs` as a seed (see `ScaleSpace`): at
+    /// least `SEED_INLIERS` of them agreeing within the seeds' threshold widened by
+    /// `SCALE_SEED_THRESHOLD_FACTOR`.
+    pub(super) fn seed(&self, corrs: &[Correspondence]) -> Option<Isometry3<f64>> {
+        let mut mp = self.params;
+        mp.min_inliers = mp.min_inliers.min(SEED_INLIERS);
+        mp.inlier_threshold *= SEED_THRESHOLD_FACTOR * SCALE_SEED_THRESHOLD_FACTOR;
+        estimate_motion(&self.g, corrs, &mp, None)
+            .ok()
+            .map(|e| e.motion)
     }
 
     /// The motion of the tracks alone (`None` with fewer than three times

@@ -2,6 +2,7 @@
 //! its state and scratch (`Prepare`: size check, rectification, pre-processing; `Detect`:
 //! Harris corners and their selection; `Stereo`: NCC row matching, Lucas-Kanade sub-pixel
 //! disparity, triangulation; `Track`: temporal correspondences; `Estimate`: the motion;
+//! `ScaleSpace`: multi-scale matches for one more seed when every measurement failed;
 //! `HealthCheck`: the calibration check of the first pair), called in the paper's order, with
 //! the worker pool they share.
 
@@ -15,6 +16,7 @@ use super::estimate::Estimate;
 use super::frame::FrameData;
 use super::prepare::Prepare;
 use super::result::PoseEstimate;
+use super::scale_space::{ScaleFrame, ScaleSpace};
 use super::stereo::Stereo;
 use super::track::Track;
 use crate::base::error::{Error, Result};
@@ -34,6 +36,10 @@ pub(super) struct Frontend {
     stereo: Stereo,
     track: Track,
     estimate: Estimate,
+    /// Multi-scale correspondences for one more seed (`scale_space.enabled`).
+    scale_space: Option<ScaleSpace>,
+    /// Scratch of the scale-space stage: the reference's and the current pair's features.
+    scale_frames: [ScaleFrame; 2],
     health: HealthCheck,
     /// Worker pool when `params.threads != 1`.
     pool: Option<Arc<Workers>>,
@@ -79,6 +85,16 @@ impl Frontend {
                 params.selfcal.enabled,
                 g,
             ),
+            scale_space: params.scale_space.enabled.then(|| {
+                ScaleSpace::new(
+                    params.scale_space,
+                    &params.harris,
+                    &params.stereo,
+                    &params.temporal,
+                    g,
+                )
+            }),
+            scale_frames: Default::default(),
             health: HealthCheck::new(
                 params.lk,
                 g,
@@ -124,6 +140,9 @@ impl Frontend {
         self.stereo.set_geometry(g);
         self.track.set_geometry(g);
         self.estimate.set_geometry(g);
+        if let Some(s) = &mut self.scale_space {
+            s.set_geometry(g);
+        }
         self.health.set_geometry(g);
     }
 
@@ -353,20 +372,29 @@ impl Frontend {
     }
 
     /// Rough motions from `reference` into `current` to track from when every measurement
-    /// failed (see [`Estimate::seeds`]).
+    /// failed (see [`Estimate::seeds`]), and last the consensus of the multi-scale matches
+    /// (see `ScaleSpace`).
     pub(super) fn seeds(
         &mut self,
         reference: &FrameData,
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
     ) -> Result<Vec<Isometry3<f64>>> {
-        self.estimate.seeds(
+        let mut seeds = self.estimate.seeds(
             &mut self.track,
             self.pool.as_deref(),
             reference,
             current,
             prior,
-        )
+        )?;
+        if let Some(ss) = &mut self.scale_space {
+            let [a, b] = &mut self.scale_frames;
+            ss.describe([&reference.left, &reference.right], a)?;
+            ss.describe([&current.left, &current.right], b)?;
+            let corrs = ss.correspondences(a, b);
+            seeds.extend(self.estimate.seed(&corrs));
+        }
+        Ok(seeds)
     }
 
     /// As [`Frontend::estimate`], or from `tracked` when given (see [`Estimate::run`]).

@@ -7,7 +7,8 @@
 //! Every motion is reported for the physical left camera in its own (unrectified) axes.
 //!
 //! The rooms, from the bottom: `frame` (the records the stages hand each other), the stages
-//! `prepare`, `detect`, `stereo`, `track`, `estimate` and `calibration`, the `frontend` that
+//! `prepare`, `detect`, `stereo`, `track`, `estimate`, `scale_space` (multi-scale matches
+//! for a seed when a frame has no usable prior) and `calibration`, the `frontend` that
 //! calls them in order, the self-check (`check`), the back end's sliding window (`window`)
 //! and the self-calibration (`selfcal`) beside it, and the frame loop (`odometry`).
 //! `result` holds what the pipeline hands out.
@@ -21,6 +22,7 @@ mod frontend;
 mod odometry;
 mod prepare;
 mod result;
+mod scale_space;
 mod selfcal;
 mod stereo;
 mod track;

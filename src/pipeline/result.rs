@@ -219,7 +219,7 @@ pub struct SelfCheck {
     pub retried: bool,
     /// A tracking from a motion other than the prediction placed the frame: from the full
     /// re-match's motion, or, when the re-match failed, from a seed (a consensus of a few
-    /// descriptor matches). The prediction had missed (a turn, a change of speed, a dropped
+    /// descriptor matches, single-scale or multi-scale). The prediction had missed (a turn, a change of speed, a dropped
     /// frame) and the full re-match alone had weak support or none.
     pub guided: bool,
     /// The check rejected the frame (status `degenerate` although a motion was found).

@@ -97,6 +97,7 @@ fn _stereovo_rs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySceneParams>()?;
     m.add_class::<PyCheckParams>()?;
     m.add_class::<PySelfCalParams>()?;
+    m.add_class::<PyScaleSpaceParams>()?;
     m.add_class::<PySelfCheck>()?;
     m.add_class::<PyCalibrationHealth>()?;
     m.add_class::<PyCalibrationEstimate>()?;

@@ -92,6 +92,10 @@ section!(PySelfCalParams, crate::params::SelfCalParams, "SelfCalParams", {
     enabled: bool, prior_sigma_deg: f64, max_pair_sigma_deg: f64, min_pairs: usize, apply_sigmas: f64, min_correction_deg: f64, converged_sigma_deg: f64, min_row_correction_px: f64
 });
 
+section!(PyScaleSpaceParams, crate::features::scale_space::ScaleSpaceParams, "ScaleSpaceParams", {
+    enabled: bool, levels: usize, max_level_step: usize
+});
+
 /// All pipeline parameters, nested by stage. Defaults are Rust's `Params::default()`.
 #[pyclass(name = "Params", module = "stereovo_rs")]
 pub(super) struct PyParams {
@@ -117,6 +121,8 @@ pub(super) struct PyParams {
     pub(super) check: Py<PyCheckParams>,
     #[pyo3(get, set)]
     pub(super) selfcal: Py<PySelfCalParams>,
+    #[pyo3(get, set)]
+    pub(super) scale_space: Py<PyScaleSpaceParams>,
     /// Worker threads: 1 = single-threaded, 0 = all cores (results are identical).
     #[pyo3(get, set)]
     pub(super) threads: usize,
@@ -141,6 +147,12 @@ impl PyParams {
             scene: Py::new(py, PySceneParams { inner: p.scene })?,
             check: Py::new(py, PyCheckParams { inner: p.check })?,
             selfcal: Py::new(py, PySelfCalParams { inner: p.selfcal })?,
+            scale_space: Py::new(
+                py,
+                PyScaleSpaceParams {
+                    inner: p.scale_space,
+                },
+            )?,
             threads: p.threads,
         })
     }
@@ -157,6 +169,7 @@ impl PyParams {
             scene: self.scene.borrow(py).inner,
             check: self.check.borrow(py).inner,
             selfcal: self.selfcal.borrow(py).inner,
+            scale_space: self.scale_space.borrow(py).inner,
             threads: self.threads,
         }
     }
@@ -210,7 +223,7 @@ impl PyParams {
     }
     fn __repr__(&self, py: Python<'_>) -> String {
         format!(
-            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  keyframe={},\n  window={},\n  scene={},\n  check={},\n  selfcal={},\n  threads={})",
+            "Params(\n  preprocess={},\n  harris={},\n  stereo={},\n  lk={},\n  temporal={},\n  motion={},\n  keyframe={},\n  window={},\n  scene={},\n  check={},\n  selfcal={},\n  scale_space={},\n  threads={})",
             self.preprocess.borrow(py).__repr__(),
             self.harris.borrow(py).__repr__(),
             self.stereo.borrow(py).__repr__(),
@@ -222,6 +235,7 @@ impl PyParams {
             self.scene.borrow(py).__repr__(),
             self.check.borrow(py).__repr__(),
             self.selfcal.borrow(py).__repr__(),
+            self.scale_space.borrow(py).__repr__(),
             self.threads
         )
     }
