@@ -4,8 +4,8 @@
 //! only every third frame (3-4 m steps through the turn, the prediction missing the turn's
 //! start), almost every frame must still be `ok`, and none wrong; with every fifth frame
 //! (4-5 m steps, where most near corners are not detected again at the same points) and
-//! every sixth, at least 95 % of them; with every tenth (7-11 m steps), most, none wrong; and a
-//! cold start at 5 m steps is `ok` from its first pair.
+//! every sixth, at least 95 % of them; with every tenth (7-11 m steps), nearly all, none
+//! wrong; and a cold start at 5 m steps is `ok` from its first pair.
 
 use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
@@ -190,11 +190,12 @@ fn every_sixth_frame_through_a_turn() {
 fn every_tenth_frame_through_a_turn() {
     // 7-11 m steps: some 60 % of the reference's features leave the view, and a near point's
     // match lands 2-5 px from where the true motion puts it (its depth noise carried over
-    // the step). Measured: 10 of 14 ok, none wrong, all placed by tracking from the prediction
-    // or a seed, coarse to fine, with the inlier test following that noise (8 of 14 without
-    // the multi-scale matches' seed); none of the 14 without them.
+    // the step). Measured: 14 of 14 ok, none wrong, all placed by tracking from the prediction
+    // or a seed, coarse to fine, with the inlier test following that noise (10 of 14 with the
+    // multi-scale matches' seed but without the multi-scale features followed, 8 of 14
+    // without either); none of the 14 without them.
     let idx: Vec<usize> = (180..330).step_by(10).collect();
     let (ok, guided, frames) = ok_skipping(&idx);
-    assert!(ok >= 9, "{ok} of {frames} ok");
+    assert!(ok >= 13, "{ok} of {frames} ok");
     assert!(guided >= 6, "{guided} of {ok} placed by seeds");
 }

@@ -4,7 +4,7 @@
 //! range, square on and turned 50°, every frame is measured; on the brick box of the rover
 //! scene, whose texture is magnified past its detail below about 50 cm (Harris finds some ten
 //! corners in the overlap there, at full, half or quarter resolution), the frames go
-//! `few_matches` and `lost`, never a wrong `ok`. Tolerances: the measured figures (beside each
+//! `lost` from 46 cm, never a wrong `ok`. Tolerances: the measured figures (beside each
 //! bound, printed with --nocapture) with room for the renderer's and the platform's noise.
 
 use stereovo::geometry::pose::rotation_angle_deg;
@@ -110,8 +110,9 @@ fn the_brick_box_below_fifty_centimetres_is_reported_not_measured() {
         100.0 * worst.0,
         worst.1
     );
-    // Measured: frames 1-36 ok (to 52 cm), 37 few_matches, 38-40 lost; the worst ok step
-    // 0.23 % / 0.025° (frame 35, 55 cm). A wrong `ok` is a step more than 10 % or 0.2° off.
+    // Measured: frames 1-37 ok (to 49 cm; 37 with the multi-scale features followed, which
+    // before them was few_matches), 38-40 lost; the worst ok step 0.23 % / 0.025° (frame 35,
+    // 55 cm). A wrong `ok` is a step more than 10 % or 0.2° off.
     assert!(ok >= 36, "{statuses:?}");
     assert!(worst.0 < 0.1 && worst.1 < 0.2, "{worst:?}");
 }

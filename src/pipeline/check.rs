@@ -182,8 +182,9 @@ impl SelfChecker {
     /// then multi-scale); the tracking with the most inliers places the frame
     /// when its support is like the recent frames' and at least `SEED_TRACK_INLIERS` times
     /// `motion.min_inliers`. From a wrong seed Lucas-Kanade finds few of the features, and
-    /// those few disagree. When no tracking places the frame, `cur` gets its fully re-matched
-    /// features back.
+    /// those few disagree. When no seed places the frame so, each is tried again with the
+    /// reference's multi-scale features followed too (`Frontend::scale_follow`). When no
+    /// tracking places the frame, `cur` gets its fully re-matched features back.
     fn seeded(
         &mut self,
         fe: &mut Frontend,
@@ -198,22 +199,32 @@ impl SelfChecker {
         let mut seeds: Vec<Isometry3<f64>> = prior.into_iter().collect();
         seeds.extend(fe.seeds(reference, cur, prior.as_ref())?);
         let mut best: Option<(usize, Isometry3<f64>, PoseEstimate)> = None;
-        for (k, s) in seeds.iter().enumerate() {
-            let tracked = fe.follow_prepared(reference, cur, Some(s), true)?.tracked;
-            if tracked.is_none() {
-                continue;
+        // First the reference's own features; only when no seed places the frame with them,
+        // the same with the reference's multi-scale features followed too.
+        let passes: &[bool] = if fe.has_scale_space() {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        let mut scaled = false;
+        for &with_scale in passes {
+            for (k, s) in seeds.iter().enumerate() {
+                let Some((m, e)) = Self::track_seed(fe, reference, cur, s, with_scale)? else {
+                    continue;
+                };
+                let j = self.judge(&e, &m, prior.as_ref());
+                if e.num_inliers >= need
+                    && !(j.weak_inliers || j.weak_ratio)
+                    && best
+                        .as_ref()
+                        .is_none_or(|b| e.num_inliers > b.2.num_inliers)
+                {
+                    best = Some((k, m, e));
+                }
             }
-            let (Some(m), e) = fe.estimate_from(reference, cur, Some(s), tracked)? else {
-                continue;
-            };
-            let j = self.judge(&e, &m, prior.as_ref());
-            if e.num_inliers >= need
-                && !(j.weak_inliers || j.weak_ratio)
-                && best
-                    .as_ref()
-                    .is_none_or(|b| e.num_inliers > b.2.num_inliers)
-            {
-                best = Some((k, m, e));
+            if best.is_some() {
+                scaled = with_scale;
+                break;
             }
         }
         let Some((k, mut m, mut e)) = best else {
@@ -227,19 +238,45 @@ impl SelfChecker {
         if k + 1 < seeds.len() {
             // `cur` holds a later tracking's features: the best one again (the same
             // computation, so the same result).
-            let tracked = fe
-                .follow_prepared(reference, cur, Some(&seeds[k]), true)?
-                .tracked;
-            let (again, again_e) = fe.estimate_from(reference, cur, Some(&seeds[k]), tracked)?;
-            let Some(again) = again else {
+            let Some(again) = Self::track_seed(fe, reference, cur, &seeds[k], scaled)? else {
                 return Ok(None);
             };
-            (m, e) = (again, again_e);
+            (m, e) = again;
         }
         let j = self.judge(&e, &m, prior.as_ref());
         check.guided = true;
         self.remember(&e, j.change);
         Ok(Some((Some(m), PoseEstimate { check: *check, ..e })))
+    }
+
+    /// The reference tracked into `cur` from the seed `s`, coarse to fine, and the motion of
+    /// the tracks (`None` when too few hold); `with_scale` adds the reference's multi-scale
+    /// features followed from `s` (`Frontend::scale_follow`) to the tracks, the two together
+    /// judged as one measurement.
+    fn track_seed(
+        fe: &mut Frontend,
+        reference: &FrameData,
+        cur: &mut FrameData,
+        s: &Isometry3<f64>,
+        with_scale: bool,
+    ) -> Result<Option<(Isometry3<f64>, PoseEstimate)>> {
+        let front = fe.follow_prepared(reference, cur, Some(s), true)?;
+        let tracked = if with_scale {
+            let mut corrs = front.tracked.map_or(front.few_tracks, |t| t.0);
+            let more = fe.scale_follow(reference, s)?;
+            if more.is_empty() {
+                return Ok(None);
+            }
+            corrs.extend(more);
+            fe.wide_tracks_motion(&corrs, s).map(|m| (corrs, m))
+        } else {
+            front.tracked
+        };
+        if tracked.is_none() {
+            return Ok(None);
+        }
+        let (m, e) = fe.estimate_from(reference, cur, Some(s), tracked)?;
+        Ok(m.map(|m| (m, e)))
     }
 
     /// What fired on the first measurement, in words with its numbers.

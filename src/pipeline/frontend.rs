@@ -55,6 +55,9 @@ pub(super) struct FrontResult {
     pub(super) tracked: Option<(Vec<Correspondence>, Result<MotionEstimate>)>,
     /// Whether new corners were searched at narrowed disparities first.
     pub(super) narrowed: bool,
+    /// The tracks' correspondences when they were too few for a motion (`tracked` is
+    /// `None`).
+    pub(super) few_tracks: Vec<Correspondence>,
 }
 
 impl Frontend {
@@ -91,6 +94,7 @@ impl Frontend {
                     &params.harris,
                     &params.stereo,
                     &params.temporal,
+                    &params.lk,
                     g,
                 )
             }),
@@ -290,6 +294,7 @@ impl Frontend {
             return Ok(FrontResult {
                 tracked: None,
                 narrowed: range.is_some(),
+                few_tracks: Vec::new(),
             });
         };
         // Tracking and detection read the same new pair and nothing of each other: side by
@@ -312,12 +317,14 @@ impl Frontend {
             || {
                 let corrs =
                     track.track(pool, reference, [left, right], feats, desc, prior, wide)?;
-                let motion = estimate.tracks_motion(&corrs, prior, wide);
-                Ok::<_, Error>(motion.map(|m| (corrs, m)))
+                Ok::<_, Error>(match estimate.tracks_motion(&corrs, prior, wide) {
+                    Some(m) => (Some((corrs, m)), Vec::new()),
+                    None => (None, corrs),
+                })
             },
             || detect.detect(pool, left),
         );
-        let tracks = tracks?;
+        let (tracks, few_tracks) = tracks?;
         detected?;
         let tracked = tracks.is_some();
         if !tracked {
@@ -332,6 +339,7 @@ impl Frontend {
         Ok(FrontResult {
             tracked: tracks,
             narrowed: true,
+            few_tracks,
         })
     }
 
@@ -389,12 +397,42 @@ impl Frontend {
         )?;
         if let Some(ss) = &mut self.scale_space {
             let [a, b] = &mut self.scale_frames;
-            ss.describe([&reference.left, &reference.right], a)?;
-            ss.describe([&current.left, &current.right], b)?;
+            ss.describe([&reference.left, &reference.right], false, a)?;
+            ss.describe([&current.left, &current.right], true, b)?;
             let corrs = ss.correspondences(a, b);
             seeds.extend(self.estimate.seed(&corrs));
         }
         Ok(seeds)
+    }
+
+    /// Whether the scale-space stage runs (`scale_space.enabled`).
+    pub(super) fn has_scale_space(&self) -> bool {
+        self.scale_space.is_some()
+    }
+
+    /// The reference's multi-scale features, as the last [`Frontend::seeds`] described them,
+    /// followed into that call's current pair from the rough motion `m` (see
+    /// `ScaleSpace::follow`), less those near one of `reference`'s own features: empty without
+    /// the stage.
+    pub(super) fn scale_follow(
+        &mut self,
+        reference: &FrameData,
+        m: &Isometry3<f64>,
+    ) -> Result<Vec<Correspondence>> {
+        let Some(ss) = &mut self.scale_space else {
+            return Ok(Vec::new());
+        };
+        let taken: Vec<_> = reference.feats.iter().map(|f| f.obs).collect();
+        ss.follow(&self.scale_frames[0], m, &taken)
+    }
+
+    /// The motion of tracks from a rough motion `prior` (see [`Estimate::tracks_motion`]).
+    pub(super) fn wide_tracks_motion(
+        &self,
+        corrs: &[Correspondence],
+        prior: &Isometry3<f64>,
+    ) -> Option<Result<MotionEstimate>> {
+        self.estimate.tracks_motion(corrs, prior, true)
     }
 
     /// As [`Frontend::estimate`], or from `tracked` when given (see [`Estimate::run`]).

@@ -11,18 +11,24 @@
 //! coarser, where single-scale Harris no longer repeats; the consensus of these matches is one
 //! more rough motion for the self-check to track from (`SelfChecker::seeded`). The matches
 //! are only as precise as their level, so they seed, and the tracking they start measures.
+//! When too few of the reference's own features hold from any seed, the reference's
+//! multi-scale features are followed from it too, each by Lucas-Kanade on the level where its
+//! patch keeps its size ([`ScaleSpace::follow`]), and join the tracks as one measurement.
+
+use nalgebra::Isometry3;
 
 use super::frame::StereoFeature;
 use crate::base::error::Result;
 use crate::base::image::GrayImage;
 use crate::features::harris::HarrisParams;
+use crate::features::lk::{LkParams, LkRefiner};
 use crate::features::ncc::{MatchScratch, StereoMatcher, StereoParams};
 use crate::features::scale_space::{
     level_descriptor, level_scale, to_full, LevelCorner, Pyramid, ScaleSpaceDetector,
     ScaleSpaceParams,
 };
 use crate::features::temporal::TemporalParams;
-use crate::geometry::triangulate::triangulate;
+use crate::geometry::triangulate::{project_stereo, triangulate};
 use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 
 /// One pair's multi-scale stereo features: each feature's observation and point in
@@ -54,7 +60,12 @@ pub(super) struct ScaleSpace {
     g: RectifiedStereo,
     detector: ScaleSpaceDetector,
     matchers: Vec<StereoMatcher>,
-    pyramids: [Pyramid; 2],
+    /// [reference left, reference right, current left, current right], as last described.
+    pyramids: [Pyramid; 4],
+    /// Lucas-Kanade for following features on their levels (`temporal.track_max_shift`).
+    lk: LkRefiner,
+    /// `stereo.min_score`.
+    stereo_min_score: f32,
     corners: Vec<LevelCorner>,
     scratch: MatchScratch,
     /// The search half-window (full-resolution px) around a corner's own position.
@@ -70,6 +81,7 @@ impl ScaleSpace {
         harris: &HarrisParams,
         stereo: &StereoParams,
         temporal: &TemporalParams,
+        lk: &LkParams,
         g: RectifiedStereo,
     ) -> Self {
         let n = params.levels;
@@ -92,6 +104,11 @@ impl ScaleSpace {
             detector: ScaleSpaceDetector::new(harris, n),
             matchers,
             pyramids: Default::default(),
+            lk: LkRefiner::new(LkParams {
+                max_shift: temporal.track_max_shift,
+                ..*lk
+            }),
+            stereo_min_score: stereo.min_score,
             corners: Vec::new(),
             scratch: MatchScratch::default(),
             search_radius: temporal.search_radius.unwrap_or(g.width) as f32,
@@ -103,14 +120,18 @@ impl ScaleSpace {
         self.g = g;
     }
 
-    /// The multi-scale stereo features of the rectified pair `[left, right]` into `out`.
+    /// The multi-scale stereo features of the rectified pair `[left, right]` into `out`; the
+    /// pair's pyramids are kept as the reference's (`current` false) or the current pair's,
+    /// for [`ScaleSpace::follow`].
     pub(super) fn describe(
         &mut self,
         [left, right]: [&GrayImage; 2],
+        current: bool,
         out: &mut ScaleFrame,
     ) -> Result<()> {
         let n = self.params.levels;
-        let [pl, pr] = &mut self.pyramids;
+        let [rl, rr, cl, cr] = &mut self.pyramids;
+        let (pl, pr) = if current { (cl, cr) } else { (rl, rr) };
         pl.build(&left.view()?, n)?;
         pr.build(&right.view()?, n)?;
         self.corners.clear();
@@ -215,11 +236,100 @@ impl ScaleSpace {
     }
 }
 
+impl ScaleSpace {
+    /// The features of `a` (the reference last described) followed into the current pair last
+    /// described from where the rough motion `m` (`T_cur_ref`) puts them, each on the level
+    /// where its patch has the size it had (its own level plus the growth Z_ref / Z_cur in
+    /// levels): Lucas-Kanade from the reference's level into the current one, the residual
+    /// growth warping the template, then along the row in the current right level from the
+    /// predicted disparity. Features within a pixel of their level of one of `taken` (the
+    /// reference's observations tracked already) are left out, so that no point counts
+    /// twice. Correspondences in full-resolution pixels, as precise as their levels.
+    pub(super) fn follow(
+        &mut self,
+        a: &ScaleFrame,
+        m: &Isometry3<f64>,
+        taken: &[StereoObs],
+    ) -> Result<Vec<Correspondence>> {
+        let (g, min_score) = (self.g, self.temporal.min_score);
+        let [rl, _, cl, cr] = &self.pyramids;
+        let top = rl
+            .levels()
+            .len()
+            .min(cl.levels().len())
+            .min(cr.levels().len());
+        let mut out = Vec::new();
+        for (f, &la) in a.feats.iter().zip(&a.levels) {
+            if la >= top || taken.iter().any(|t| same_obs(t, &f.obs, la)) {
+                continue;
+            }
+            let q = m.transform_point(&f.p.into()).coords;
+            let Some(pr) = project_stereo(&g, &q) else {
+                continue;
+            };
+            // Growth in levels (√2 apart), rounded to the nearest level that exists.
+            let grow = f.p.z / q.z;
+            let lb = (la as f64 + 2.0 * grow.log2())
+                .round()
+                .clamp(0.0, (top - 1) as f64) as usize;
+            let residual =
+                (grow * (level_scale(la) / level_scale(lb)) as f64).clamp(0.5, 2.0) as f32;
+            let at = |x: f64, k: usize| ((x as f32 + 0.5) / level_scale(k)) - 0.5;
+            let (ra, ca, cb) = (
+                rl.levels()[la].view()?,
+                cl.levels()[lb].view()?,
+                cr.levels()[lb].view()?,
+            );
+            let Some(t) = self.lk.refine_scaled(
+                &ra,
+                at(f.obs.u, la),
+                at(f.obs.v, la),
+                residual,
+                &ca,
+                at(pr[0], lb),
+                at(pr[1], lb),
+                false,
+            ) else {
+                continue;
+            };
+            if t.zncc < min_score {
+                continue;
+            }
+            let Some(rt) = self.lk.refine(&ca, t.x, t.y, &cb, at(pr[2], lb), t.y, true) else {
+                continue;
+            };
+            if rt.zncc < self.stereo_min_score {
+                continue;
+            }
+            let cur_obs = StereoObs {
+                u: to_full(t.x, lb) as f64,
+                v: to_full(t.y, lb) as f64,
+                ur: to_full(rt.x, lb) as f64,
+            };
+            let Some(p_cur) = triangulate(&g, cur_obs.u, cur_obs.v, cur_obs.u - cur_obs.ur) else {
+                continue;
+            };
+            out.push(Correspondence {
+                ref_obs: f.obs,
+                cur_obs,
+                p_ref: f.p,
+                p_cur,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// Whether the observations `a` and `b` of one image are within a pixel of level `k`.
+fn same_obs(a: &StereoObs, b: &StereoObs, k: usize) -> bool {
+    let tol = level_scale(k) as f64;
+    (a.u - b.u).abs() <= tol && (a.v - b.v).abs() <= tol
+}
+
 /// Whether two features of one pair are one corner seen on neighbouring levels: within a
 /// pixel of the coarser level `k`.
 fn same_point(a: &StereoFeature, b: &StereoFeature, k: usize) -> bool {
-    let tol = level_scale(k) as f64;
-    (a.obs.u - b.obs.u).abs() <= tol && (a.obs.v - b.obs.v).abs() <= tol
+    same_obs(&a.obs, &b.obs, k)
 }
 
 #[cfg(test)]
@@ -233,7 +343,9 @@ mod tests {
 
     /// The car drive's first pair and the pair 5 m on (frame 5), matched with `levels` levels
     /// `max_step` apart: the matches, and how many of them the true motion puts within 4 px.
-    fn matches_over_five_metres(levels: usize, max_step: usize) -> (usize, usize) {
+    /// Also the features followed from the true motion ([`ScaleSpace::follow`]), and how many
+    /// of them are within 1.5 px.
+    fn matches_over_five_metres(levels: usize, max_step: usize) -> (usize, usize, usize, usize) {
         let drive = car_drive(6);
         let mut p = Params::default();
         p.scale_space.levels = levels;
@@ -246,37 +358,66 @@ mod tests {
                 .unwrap();
         }
         let (rp, g) = (fe.params(), fe.geometry());
-        let mut ss = ScaleSpace::new(rp.scale_space, &rp.harris, &rp.stereo, &rp.temporal, g);
+        let mut ss = ScaleSpace::new(
+            rp.scale_space,
+            &rp.harris,
+            &rp.stereo,
+            &rp.temporal,
+            &rp.lk,
+            g,
+        );
         let (mut a, mut b) = (ScaleFrame::default(), ScaleFrame::default());
-        ss.describe([&frames[0].left, &frames[0].right], &mut a)
+        ss.describe([&frames[0].left, &frames[0].right], false, &mut a)
             .unwrap();
-        ss.describe([&frames[1].left, &frames[1].right], &mut b)
+        ss.describe([&frames[1].left, &frames[1].right], true, &mut b)
             .unwrap();
         // T_cur_ref in the rectified frame.
         let r = nalgebra::UnitQuaternion::from_matrix(&fe.r_rect_left());
         let rect = nalgebra::Isometry3::from_parts(Default::default(), r);
         let truth = rect * drive.poses[5].0.inverse() * drive.poses[0].0 * rect.inverse();
+        let near = |corrs: &[Correspondence], px: f64| {
+            corrs
+                .iter()
+                .filter(|c| {
+                    let q = truth.transform_point(&c.p_ref.into()).coords;
+                    project_stereo(&g, &q)
+                        .is_some_and(|pr| (pr[0] - c.cur_obs.u).hypot(pr[1] - c.cur_obs.v) < px)
+                })
+                .count()
+        };
         let corrs = ss.correspondences(&a, &b);
-        let right = corrs
-            .iter()
-            .filter(|c| {
-                let q = truth.transform_point(&c.p_ref.into()).coords;
-                project_stereo(&g, &q)
-                    .is_some_and(|pr| (pr[0] - c.cur_obs.u).hypot(pr[1] - c.cur_obs.v) < 4.0)
-            })
-            .count();
-        (corrs.len(), right)
+        // Followed from the true motion, less those at the reference's own features.
+        let mut reference = FrameData::default();
+        let (l, r) = drive.frame(0).unwrap();
+        fe.process(&l.view().unwrap(), &r.view().unwrap(), &mut reference)
+            .unwrap();
+        let taken: Vec<StereoObs> = reference.feats.iter().map(|f| f.obs).collect();
+        let followed = ss.follow(&a, &truth, &taken).unwrap();
+        (
+            corrs.len(),
+            near(&corrs, 4.0),
+            followed.len(),
+            near(&followed, 1.5),
+        )
     }
 
     #[test]
     fn corners_match_across_a_five_metre_step() {
         // Measured: 5 levels, 2 apart at most: 44 of 160 matches within 4 px of where the true
         // motion puts them; one level (single-scale Harris, the same matching): 7 of 73. The
-        // wrong ones are the consensus's to reject.
-        let (n, right) = matches_over_five_metres(5, 2);
-        let (n1, right1) = matches_over_five_metres(1, 0);
-        eprintln!("multi-scale {right} of {n}, single-scale {right1} of {n1}");
+        // wrong ones are the consensus's to reject. Followed from the true motion
+        // (`ScaleSpace::follow`, away from the reference's own features): 39 of 58 within
+        // 1.5 px.
+        let (n, right, nf, close) = matches_over_five_metres(5, 2);
+        let (n1, right1, _, _) = matches_over_five_metres(1, 0);
+        eprintln!(
+            "multi-scale {right} of {n}, single-scale {right1} of {n1}; followed {close} of {nf}"
+        );
         assert!(right >= 30, "{right} of {n}");
         assert!(right >= 3 * right1, "{right} against {right1}");
+        assert!(
+            close >= 20 && close * 2 >= nf,
+            "{close} of {nf} followed within 1.5 px"
+        );
     }
 }
