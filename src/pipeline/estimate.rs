@@ -162,9 +162,7 @@ impl Estimate {
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
     ) -> Result<Vec<Isometry3<f64>>> {
-        let mut mp = self.params;
-        mp.min_inliers = mp.min_inliers.min(SEED_INLIERS);
-        mp.inlier_threshold *= SEED_THRESHOLD_FACTOR;
+        let mp = self.seed_params(1.0);
         let mut hyps: Vec<Option<Isometry3<f64>>> = vec![None];
         hyps.extend(prior.copied().map(Some));
         hyps.extend(self.step_hypotheses(reference).into_iter().map(Some));
@@ -181,13 +179,20 @@ impl Estimate {
         Ok(seeds)
     }
 
+    /// The motion parameters of a seed's consensus: `SEED_INLIERS` matches, within the seeds'
+    /// threshold widened `wider` times more.
+    fn seed_params(&self, wider: f64) -> MotionParams {
+        let mut mp = self.params;
+        mp.min_inliers = mp.min_inliers.min(SEED_INLIERS);
+        mp.inlier_threshold *= SEED_THRESHOLD_FACTOR * wider;
+        mp
+    }
+
     /// The consensus of the multi-scale matches `corrs` as a seed (see `ScaleSpace`): at
     /// least `SEED_INLIERS` of them agreeing within the seeds' threshold widened by
     /// `SCALE_SEED_THRESHOLD_FACTOR`.
     pub(super) fn seed(&self, corrs: &[Correspondence]) -> Option<Isometry3<f64>> {
-        let mut mp = self.params;
-        mp.min_inliers = mp.min_inliers.min(SEED_INLIERS);
-        mp.inlier_threshold *= SEED_THRESHOLD_FACTOR * SCALE_SEED_THRESHOLD_FACTOR;
+        let mp = self.seed_params(SCALE_SEED_THRESHOLD_FACTOR);
         estimate_motion(&self.g, corrs, &mp, None)
             .ok()
             .map(|e| e.motion)

@@ -202,12 +202,14 @@ impl ScaleSpace {
                 if s > ba.0 {
                     // The runner-up is another point, not the best one's neighbour on the
                     // next level: a corner seen on two levels is one candidate.
-                    if ba.2 == usize::MAX || !same_point(&b.feats[ba.2], fb, lb.max(b.levels[ba.2]))
+                    if ba.2 == usize::MAX
+                        || !same_obs(&b.feats[ba.2].obs, &fb.obs, lb.max(b.levels[ba.2]))
                     {
                         ba.1 = ba.0;
                     }
                     *ba = (s, ba.1, j);
-                } else if s > ba.1 && !same_point(&b.feats[ba.2], fb, lb.max(b.levels[ba.2])) {
+                } else if s > ba.1 && !same_obs(&b.feats[ba.2].obs, &fb.obs, lb.max(b.levels[ba.2]))
+                {
                     ba.1 = s;
                 }
                 if s > best_b[j].0 {
@@ -324,12 +326,6 @@ impl ScaleSpace {
 fn same_obs(a: &StereoObs, b: &StereoObs, k: usize) -> bool {
     let tol = level_scale(k) as f64;
     (a.u - b.u).abs() <= tol && (a.v - b.v).abs() <= tol
-}
-
-/// Whether two features of one pair are one corner seen on neighbouring levels: within a
-/// pixel of the coarser level `k`.
-fn same_point(a: &StereoFeature, b: &StereoFeature, k: usize) -> bool {
-    same_obs(&a.obs, &b.obs, k)
 }
 
 #[cfg(test)]
