@@ -1,17 +1,21 @@
-//! A stretch of the rendered car drive (`stereovo::synth::drives::car_drive`, by default the
-//! 240 frames from 180 on, through its first 90° turn) fed as a user's recording may arrive:
+//! A stretch of a rendered drive (by default the car's, `stereovo::synth::drives::car_drive`,
+//! the 240 frames from 180 on, through its first 90° turn; `--drive rover` for the paper's
+//! rig on `rover_drive`) fed as a user's recording may arrive:
 //! with a pair repeated every `K` frames (`repeat K`: the same images twice; the truth does
 //! not move), with only every `K`-th frame (`every K`), or with `N` frames missing from the
 //! middle (`gap N`). Prints the frames `ok`, the `ok` frames whose step is more than 10 % (and
 //! 2 cm) off the true step ("wrong"), the other statuses, and the final drift; with
 //! `--verbose`, each frame that is not `ok` and each `ok` one the self-check looked at twice.
+//! `--told-cx PX` tells the estimator the right camera's principal point `PX` pixels off (the
+//! images are rendered with the true rig).
 //!
 //! `cargo run --release --example frame_drops -- [none|repeat K|every K|gap N] [--start S]
-//! [--frames N] [--window N] [--threads N] [--no-check] [--no-scale-space] [--cache DIR] [--out FILE] [--verbose]`
+//! [--frames N] [--drive car|rover] [--told-cx PX] [--window N] [--threads N] [--no-check]
+//! [--no-scale-space] [--cache DIR] [--out FILE] [--verbose]`
 //! (`--out`: the trajectory, KITTI format)
 
 use stereovo::io::eval::evaluate;
-use stereovo::synth::drives::car_drive;
+use stereovo::synth::drives::{car_drive, rover_drive};
 use stereovo::{Params, Pose, StereoOdometry};
 
 mod common;
@@ -30,7 +34,16 @@ fn main() -> stereovo::Result<()> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(240);
     let verbose = args.iter().any(|a| a == "--verbose");
-    let drive = car_drive(start + frames);
+    let which = value("--drive").unwrap_or("car".into());
+    let drive = match which.as_str() {
+        "car" => car_drive(start + frames),
+        "rover" => rover_drive(start + frames),
+        other => {
+            return Err(stereovo::Error::InvalidInput(format!(
+                "--drive {other}: car or rover"
+            )))
+        }
+    };
     // Indices of the drive's frames in the order they are fed.
     let idx: Vec<usize> = match mode.as_str() {
         "repeat" => (start..start + frames)
@@ -62,9 +75,13 @@ fn main() -> stereovo::Result<()> {
     if args.iter().any(|a| a == "--no-scale-space") {
         p.scale_space.enabled = false;
     }
-    let mut vo = StereoOdometry::new(&drive.rig, &p)?;
+    let mut rig = drive.rig;
+    if let Some(px) = value("--told-cx").and_then(|v| v.parse::<f64>().ok()) {
+        rig.right.cx += px;
+    }
+    let mut vo = StereoOdometry::new(&rig, &p)?;
     let cache = value("--cache");
-    let load = |i: usize| common::drive_frame(&drive, "car", cache.as_deref(), i);
+    let load = |i: usize| common::drive_frame(&drive, &which, cache.as_deref(), i);
     let (mut gt, mut steps) = (Vec::new(), Vec::new());
     let mut statuses = std::collections::BTreeMap::<String, usize>::new();
     let (mut ok, mut wrong) = (0usize, 0usize);

@@ -102,6 +102,17 @@ fn bad_input_repeated_is_an_error_each_time() {
     assert!(!e.repeated, "the bad pairs came between: {e:?}");
 }
 
+/// How far the step `e` reports is from the true one between drive frames `from` and `to`,
+/// and the true step's length.
+fn step_error(poses: &[Pose], from: usize, to: usize, e: &stereovo::PoseEstimate) -> (f64, f64) {
+    let truth = poses[from].0.inverse() * poses[to].0;
+    let err = (e.motion.to_pose().0.inverse() * truth)
+        .translation
+        .vector
+        .norm();
+    (err, truth.translation.vector.norm())
+}
+
 /// Feeds the drive frames `idx` and checks every `ok` step against the true one (within 10 %
 /// of its length); returns how many of the measured frames were `ok`, how many of them the
 /// guided tracking placed, and how many were measured.
@@ -119,12 +130,7 @@ fn ok_steps(idx: &[usize], est: &[Option<stereovo::PoseEstimate>]) -> (usize, us
         };
         ok += 1;
         guided += e.check.guided as usize;
-        let truth = poses[idx[n - 1]].0.inverse() * poses[idx[n]].0;
-        let err = (e.motion.to_pose().0.inverse() * truth)
-            .translation
-            .vector
-            .norm();
-        let len = truth.translation.vector.norm();
+        let (err, len) = step_error(poses, idx[n - 1], idx[n], e);
         assert!(
             err <= 0.1 * len,
             "frame {n}: ok but {err:.3} m off a {len:.3} m step"
@@ -198,4 +204,39 @@ fn every_tenth_frame_through_a_turn() {
     let (ok, guided, frames) = ok_skipping(&idx);
     assert!(ok >= 13, "{ok} of {frames} ok");
     assert!(guided >= 6, "{guided} of {ok} placed by seeds");
+}
+
+#[test]
+fn the_rover_fed_every_fifth_frame_past_the_far_wall() {
+    // The paper's rig (cm) on its rover drive, frames 250-295 fed every 5th (15-20 cm steps).
+    // At drive 280 and 290 the gravel's corners are not matched again at that step, and the
+    // inliers are points of the far wall (17-19 m, which fix the rotation but hardly the
+    // translation) with two near ones, or none: 35 and 33 inliers that put the steps 5.0 cm
+    // off 17.3 cm and 3.0 cm off 19.6 cm, with no other check firing. The translation resting
+    // on a few points (`SelfCheck::thin_translation`: without the three that inform it most,
+    // sigmas of 1.3 and 1.1 cm) sends both to be measured again, and tracking from the
+    // prediction finds the gravel. Measured: 9 of 9 ok, the worst step 0.2 % off; drift 0.09 %.
+    let d = stereovo::synth::drives::rover_drive(296);
+    let mut vo = StereoOdometry::new(&d.rig, &Params::default()).unwrap();
+    let idx: Vec<usize> = (250..296).step_by(5).collect();
+    let (mut ok, mut thin) = (0, 0);
+    for (n, &i) in idx.iter().enumerate() {
+        let (l, r) = d.frame(i).unwrap();
+        let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() else {
+            continue;
+        };
+        thin += e.check.thin_translation as usize;
+        if !e.ok() {
+            continue;
+        }
+        ok += 1;
+        let (err, len) = step_error(&d.poses, idx[n - 1], i, &e);
+        assert!(
+            err <= 0.1 * len,
+            "drive {i}: ok but {err:.2} cm off a {len:.2} cm step ({:?})",
+            e.check
+        );
+    }
+    assert!(ok >= 8, "{ok} of {} ok", idx.len() - 1);
+    assert!(thin >= 2, "the thin translation fired on {thin} frames");
 }

@@ -279,6 +279,9 @@ class SelfCheck:
     def rival(self) -> bool:
         """The matches the motion rejected agree on another motion, nearer the constant-velocity prediction (the check fired on it)."""
     @property
+    def thin_translation(self) -> bool:
+        """The translation rests on a few points: without the three inliers that inform it most its sigma exceeds a fortieth of the step (of the baseline, for shorter steps), or the rest put the motion far from it (the check fired on it)."""
+    @property
     def fired(self) -> bool: ...
 
 @final

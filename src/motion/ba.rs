@@ -5,7 +5,7 @@
 //! (u_r = f (X - b) / Z + c_x - δ), a residual calibration error that points at different
 //! depths make observable from one frame pair. Gives the motion's covariance too.
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Vector3, Vector6};
 
 use super::refine::{huber_diagonal, residual, stereo_jacobian};
 use super::Correspondence;
@@ -28,7 +28,16 @@ pub(super) struct TwoViewBa {
     pub(super) consider: Option<Matrix6<f64>>,
     /// What the residuals show beyond `covariance` + `consider` ([`empirical_excess`]).
     pub(super) excess: Option<Matrix6<f64>>,
+    /// The translation's sigma (RMS over the three axes, calibration units) with the
+    /// [`LEAVE_OUT`] points that inform it most left out ([`leave_out_translation_sigma`]);
+    /// infinite when the rest leave it undetermined. With the consider pass only.
+    pub(super) leave_out_sigma: Option<LeaveOut>,
 }
+
+/// Points the leave-out ([`LeaveOut`]) leaves out: a translation that rests on this few
+/// points is not measured, however well they fit (a wrong match among them has nothing to
+/// disagree with).
+pub const LEAVE_OUT: usize = 3;
 
 /// How [`two_view_ba`] runs.
 #[derive(Debug, Clone, Copy)]
@@ -94,12 +103,16 @@ pub(super) fn two_view_ba(
             covariance: None,
             consider: None,
             excess: None,
+            leave_out_sigma: None,
         };
     }
     // Reduced information and residual variance of the last linearisation, and the sum of
     // the outer products of the points' reduced gradients there (upper triangle).
     let mut information: Option<(M8, f64, usize)> = None;
     let mut meat = [[0.0f64; 8]; 8];
+    // Each used point's share of the motion's reduced information (consider pass only).
+    let mut shares: Vec<(Matrix6<f64>, Vector6<f64>)> = Vec::new();
+    let mut gradient = Vector6::zeros();
     let mut pts: Vec<Vector3<f64>> = idx
         .iter()
         .map(|&i| {
@@ -120,6 +133,7 @@ pub(super) fn two_view_ba(
         let (mut ssr, mut used) = (0.0, 0usize);
         blocks.clear();
         meat = [[0.0f64; 8]; 8];
+        shares.clear();
         for (k, &i) in idx.iter().enumerate() {
             let c = &corrs[i];
             let x = pts[k];
@@ -222,11 +236,21 @@ pub(super) fn two_view_ba(
                         meat[row][col] += bk[row] * bk[col];
                     }
                 }
+                let hk = Matrix6::from_fn(|row, col| {
+                    wc[0] * a[0][row] * a[0][col]
+                        + wc[1] * a[1][row] * a[1][col]
+                        + wc[2] * a[2][row] * a[2][col]
+                        - (gk[(row, 0)] * htx[(col, 0)]
+                            + gk[(row, 1)] * htx[(col, 1)]
+                            + gk[(row, 2)] * htx[(col, 2)])
+                });
+                shares.push((hk, Vector6::from_fn(|row, _| bk[row])));
             }
             blocks.push(Some((htx, hinv, bx)));
         }
         let h = M8::from_fn(|row, col| h[row.min(col)][row.max(col)]);
         let b = V8::from_fn(|row, _| b[row]);
+        gradient = b.fixed_rows::<6>(0).into_owned();
         let dof = (3 * used).saturating_sub(unknowns);
         information = Some((h, ssr / dof.max(1) as f64, used));
         // The unknowns' block alone: the rows and columns of what is held are exact zeros.
@@ -319,6 +343,12 @@ pub(super) fn two_view_ba(
         }
         _ => None,
     };
+    let leave_out_sigma = match (covariance, information) {
+        (Some(c), Some((_, s2, _))) if with_consider && s2 > 0.0 => Some(
+            leave_out_translation_sigma(&(c / s2), &shares, &gradient, s2),
+        ),
+        _ => None,
+    };
     TwoViewBa {
         motion: iso_from_rt(&r, &t),
         delta,
@@ -327,7 +357,80 @@ pub(super) fn two_view_ba(
         covariance,
         consider,
         excess,
+        leave_out_sigma,
     }
+}
+
+/// The translation's sigma (RMS over its axes) with the [`LEAVE_OUT`] points that inform it
+/// most left out, and where the rest put the motion: `c` the motion's unscaled covariance
+/// (the inverse of the information the `shares` sum to; with δ estimated, its coupling to
+/// the points is left out of their shares), `shares` each point's (H_k, b_k) of the
+/// last linearisation, `gradient` their sum b, `s2` the residual variance. A point's weight
+/// on the translation is the variance it takes off it, tr[(C H_k C)_tt]; the information
+/// without the heaviest ones, H - Σ H_k, gives the sigma (infinite when it is no longer
+/// positive definite), and one Gauss-Newton step of the rest, -(H - Σ H_k)⁻¹ (b - Σ b_k),
+/// against the whole's, -C b, the shift. Where the near points that measure a step are few,
+/// among many far ones that fix only the rotation, the sigma is large however small the
+/// full covariance is: the leverage of the few (Baarda's reliability, in its simplest form).
+fn leave_out_translation_sigma(
+    c: &Matrix6<f64>,
+    shares: &[(Matrix6<f64>, Vector6<f64>)],
+    gradient: &Vector6<f64>,
+    s2: f64,
+) -> LeaveOut {
+    let none = LeaveOut {
+        sigma: f64::INFINITY,
+        shift: f64::INFINITY,
+        moved: f64::INFINITY,
+    };
+    let Some(h) = c.try_inverse() else {
+        return none;
+    };
+    // The LEAVE_OUT heaviest, by insertion into a short sorted list (no allocation).
+    let mut top = [(0.0f64, usize::MAX); LEAVE_OUT];
+    for (k, (sk, _)) in shares.iter().enumerate() {
+        let w = (c * sk * c).fixed_view::<3, 3>(0, 0).trace();
+        if let Some(pos) = top.iter().position(|t| w > t.0) {
+            top.copy_within(pos..LEAVE_OUT - 1, pos + 1);
+            top[pos] = (w, k);
+        }
+    }
+    let (mut rest, mut g_rest) = (h, *gradient);
+    for &(_, k) in &top {
+        if let Some((sk, bk)) = shares.get(k) {
+            rest -= sk;
+            g_rest -= bk;
+        }
+    }
+    let Some(ch) = rest.cholesky() else {
+        return none;
+    };
+    let cov = ch.inverse();
+    let v = s2 * cov.fixed_view::<3, 3>(0, 0).trace() / 3.0;
+    // Where the rest alone would move the motion, against where all of it does.
+    let d = -(ch.solve(&g_rest)) + c * gradient;
+    let shift = (d.transpose() * rest * d)[(0, 0)] / s2;
+    if !(v.is_finite() && v >= 0.0 && shift.is_finite()) {
+        return none;
+    }
+    LeaveOut {
+        sigma: v.sqrt(),
+        shift,
+        moved: d.fixed_rows::<3>(0).norm(),
+    }
+}
+
+/// The translation without the [`LEAVE_OUT`] inliers that inform it most (their reduced
+/// information and gradient taken off the two-view bundle adjustment's last linearisation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LeaveOut {
+    /// The translation's sigma without the points (RMS over its axes, calibration units).
+    pub sigma: f64,
+    /// How far the motion of the rest lies from the motion of all, in the rest's sigmas
+    /// (squared Mahalanobis distance, 6 degrees of freedom).
+    pub shift: f64,
+    /// How far the translation of the rest lies from that of all (calibration units).
+    pub moved: f64,
 }
 
 /// The solution of the leading N x N block of `h d = -b`, the rest of `d` 0; `None` when the

@@ -18,6 +18,7 @@ use crate::base::range::{check_fields, field, FieldRange, Range};
 use crate::geometry::triangulate::project_stereo;
 use crate::geometry::{Correspondence, RectifiedStereo, StereoObs};
 use ba::{two_view_ba, BaSettings};
+pub use ba::{LeaveOut, LEAVE_OUT};
 use ransac::ransac_gained;
 pub use ransac::{ransac, MotionSolver, QuestSolver};
 use refine::{adaptive_threshold, refine_motion};
@@ -182,6 +183,10 @@ pub struct MotionEstimate {
     /// unequal spread: the positive part of the sandwich estimate over them, same
     /// perturbation).
     pub excess_covariance: Option<Matrix6<f64>>,
+    /// The translation's sigma (RMS over its axes, calibration units) with the three inliers
+    /// that inform it most left out: how far the step rests on a few points (infinite when
+    /// without them it is undetermined); `None` without the structure refinement.
+    pub leave_out_sigma: Option<LeaveOut>,
 }
 
 /// One pair's measurement of the disparity offset δ and its growth across the image κ left in
@@ -476,6 +481,7 @@ fn estimate_motion_gained(
     let mut covariance = None;
     let mut consider_covariance = None;
     let mut excess_covariance = None;
+    let mut leave_out_sigma = None;
     if params.refine {
         let mut thr = params.inlier_threshold * 2.0;
         for pass in 0..2 {
@@ -507,6 +513,7 @@ fn estimate_motion_gained(
                 covariance = ba.covariance;
                 consider_covariance = ba.consider;
                 excess_covariance = ba.excess;
+                leave_out_sigma = ba.leave_out_sigma;
                 ba.motion
             } else {
                 refine_motion(g, corrs, &inl, &m, iterations, params.huber)
@@ -533,6 +540,7 @@ fn estimate_motion_gained(
         covariance,
         consider_covariance,
         excess_covariance,
+        leave_out_sigma,
     })
 }
 
@@ -619,6 +627,96 @@ mod tests {
             p_ref: p,
             p_cur: q,
         }
+    }
+
+    /// Correspondences of a 1 m step: `far` points 100-300 m away, `near` ones 6-9 m away and
+    /// `close` ones 2.5-3 m away, every observation with uniform noise of 0.3 px; the close
+    /// ones' current columns moved by `close_shift` px in both images (a wrong match that
+    /// keeps its disparity).
+    fn far_and_near(
+        far: usize,
+        near: usize,
+        close: usize,
+        close_shift: f64,
+    ) -> (Vec<Correspondence>, Isometry3<f64>) {
+        let g = geom();
+        let m = iso_from_rt(
+            &so3_exp(&Vector3::new(0.0, 0.01, 0.0)),
+            &Vector3::new(0.02, 0.0, -1.0),
+        );
+        let mut rng = SplitMix64::new(11);
+        let mut u = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut out = Vec::new();
+        while out.len() < far + near + close {
+            let k = out.len();
+            let z = if k < far {
+                100.0 + 200.0 * u()
+            } else if k < far + near {
+                6.0 + 3.0 * u()
+            } else {
+                2.5 + 0.5 * u()
+            };
+            let p = Vector3::new((u() - 0.5) * 0.8 * z, (u() - 0.5) * 0.4 * z, z);
+            let q = m.transform_point(&p.into()).coords;
+            if project_stereo(&g, &p).is_none() || project_stereo(&g, &q).is_none() {
+                continue;
+            }
+            let mut c = exact(&g, p, &m);
+            for o in [&mut c.ref_obs, &mut c.cur_obs] {
+                o.u += 0.3 * (u() - 0.5);
+                o.v += 0.3 * (u() - 0.5);
+                o.ur += 0.3 * (u() - 0.5);
+            }
+            if k >= far + near {
+                c.cur_obs.u += close_shift;
+                c.cur_obs.ur += close_shift;
+            }
+            let tri = |o: &StereoObs| {
+                crate::geometry::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap()
+            };
+            (c.p_ref, c.p_cur) = (tri(&c.ref_obs), tri(&c.cur_obs));
+            out.push(c);
+        }
+        (out, m)
+    }
+
+    /// The two-view bundle adjustment of every correspondence, started at the truth.
+    fn adjusted(corrs: &[Correspondence], m: &Isometry3<f64>) -> ba::TwoViewBa {
+        let settings = BaSettings {
+            iterations: 20,
+            huber: 0.7,
+            delta0: None,
+            with_convergence: false,
+            with_consider: true,
+        };
+        two_view_ba(&geom(), corrs, &vec![true; corrs.len()], m, settings)
+    }
+
+    #[test]
+    fn a_step_that_rests_on_three_near_points_says_so() {
+        let run = |far, near, close, shift| {
+            let (corrs, m) = far_and_near(far, near, close, shift);
+            let ba = adjusted(&corrs, &m);
+            let c = ba.covariance.expect("a covariance");
+            let full = (c.fixed_view::<3, 3>(0, 0).trace() / 3.0).sqrt();
+            let err = (ba.motion.inverse() * m).translation.vector.norm();
+            (full, ba.leave_out_sigma.expect("the leave-out"), err)
+        };
+        // Three near points among 60 far ones: the full sigma is 1.5 mm, without the three
+        // 13 mm (measured 8.7 times).
+        let (full, lo, _) = run(60, 3, 0, 0.0);
+        assert!(lo.sigma > 5.0 * full && lo.sigma > 0.01, "{full} {lo:?}");
+        // Twenty near ones: any three are a small part (measured 1.17 times).
+        let (full, lo, _) = run(60, 20, 0, 0.0);
+        assert!(lo.sigma < 1.5 * full, "{full} {lo:?}");
+        // Three close ones that inform the step most, matched right: the rest agree (shift
+        // measured 0.41); matched 2 px wrong, still inliers: the rest put the motion 3.4 mm
+        // away (the error is 3.6 mm), 94 in the rest's squared sigmas.
+        let (_, lo, _) = run(60, 20, 3, 0.0);
+        assert!(lo.shift < 5.0, "{lo:?}");
+        let (_, lo, err) = run(60, 20, 3, 2.0);
+        assert!(lo.shift > 40.0, "{lo:?}");
+        assert!((lo.moved - err).abs() < 0.3 * err, "{lo:?} against {err}");
     }
 
     #[test]

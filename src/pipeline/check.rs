@@ -1,7 +1,9 @@
 //! The per-frame self-check of `StereoOdometry` (see `CheckParams`): a measurement is
 //! judged against the recent `ok` frames (inlier count and ratio) and against the
 //! constant-velocity prediction (a gate of a few sigma, the sigma combining the bundle
-//! adjustment's covariance with the spread of the recent changes); a frame that fails is
+//! adjustment's covariance with the spread of the recent changes) and by whether its
+//! translation rests on a few points (the leverage of the inliers that inform it most:
+//! `motion::LeaveOut`); a frame that fails is
 //! measured again with the full search, and then tracked from that measurement's motion or
 //! from seeds (rough motions from a few consistent descriptor matches, single-scale or
 //! across the levels of a pyramid), before it is declared
@@ -16,6 +18,7 @@ use super::frame::FrameData;
 use super::frontend::Frontend;
 use super::result::{PoseEstimate, SelfCheck};
 use crate::base::error::{EstimationFailure, Result};
+use crate::motion::LEAVE_OUT;
 use crate::params::CheckParams;
 
 /// A recent `ok` frame, as the self-check remembers it.
@@ -80,6 +83,7 @@ impl SelfChecker {
                 check.weak_ratio = j.weak_ratio;
                 check.prediction = j.prediction;
                 check.rival = j.rival;
+                check.thin_translation = j.thin;
                 if !check.fired() {
                     self.remember(&first, j.change);
                     return Ok((first_motion, PoseEstimate { check, ..first }));
@@ -121,12 +125,15 @@ impl SelfChecker {
         let j = self.judge(&second, &m2, prior.as_ref());
         let agrees = first_motion.is_some_and(|m1| self.agree(&m1, &first, &m2, &second));
         let strong = first_motion.is_none() && j.strong;
-        let supported = !(j.weak_inliers || j.weak_ratio);
+        let supported = j.supported();
         // Two measurements that share nothing but the images (the first from the prior, the
         // re-match from a full search without it) and agree, each with ample support.
         let min = fe.params().motion.min_inliers * CORROBORATION_INLIERS;
-        let corroborated =
-            agrees && !j.weak_ratio && first.num_inliers >= min && second.num_inliers >= min;
+        let corroborated = agrees
+            && !j.weak_ratio
+            && !j.thin
+            && first.num_inliers >= min
+            && second.num_inliers >= min;
         if (supported && (!j.prediction || agrees || strong)) || corroborated {
             self.remember(&second, j.change);
             return Ok((second_motion, PoseEstimate { check, ..second }));
@@ -140,7 +147,7 @@ impl SelfChecker {
             if let Some(m3) = m3 {
                 let j3 = self.judge(&third, &m3, prior.as_ref());
                 let agrees3 = self.agree(&m2, &second, &m3, &third);
-                if !(j3.weak_inliers || j3.weak_ratio) && agrees3 {
+                if j3.supported() && agrees3 {
                     check.guided = true;
                     self.remember(&third, j3.change);
                     return Ok((Some(m3), PoseEstimate { check, ..third }));
@@ -156,7 +163,9 @@ impl SelfChecker {
             self.describe(&first, &check),
             second.num_inliers,
             second.num_matches,
-            if j.weak_inliers || j.weak_ratio {
+            if j.thin {
+                "rests on a few points too"
+            } else if j.weak_inliers || j.weak_ratio {
                 "has weak support too"
             } else {
                 "disagrees with both the prediction and the first measurement"
@@ -214,7 +223,7 @@ impl SelfChecker {
                 };
                 let j = self.judge(&e, &m, prior.as_ref());
                 if e.num_inliers >= need
-                    && !(j.weak_inliers || j.weak_ratio)
+                    && j.supported()
                     && best
                         .as_ref()
                         .is_none_or(|b| e.num_inliers > b.2.num_inliers)
@@ -305,6 +314,18 @@ impl SelfChecker {
             parts
                 .push("the rejected matches agree on another motion, nearer the prediction".into());
         }
+        if c.thin_translation {
+            if let Some(lo) = e.leave_out_sigma {
+                parts.push(format!(
+                    "the translation rests on a few points (without the {LEAVE_OUT} that inform \
+                     it most its sigma is {:.3}, {:.1} % of the step, and the rest move it by \
+                     {:.3})",
+                    lo.sigma,
+                    100.0 * lo.sigma / e.motion.translation().norm().max(f64::MIN_POSITIVE),
+                    lo.moved
+                ));
+            }
+        }
         parts.join(", ")
     }
 
@@ -337,6 +358,12 @@ impl SelfChecker {
                 && ratio >= 0.5 * (1.0 + c.min_ratio_fraction) * mr;
         } else {
             j.strong = true;
+        }
+        // A translation that rests on a few points: imprecise without them, or moved far by
+        // them (their leverage lets a wrong match among them fit as well as a right one).
+        if let Some(lo) = e.leave_out_sigma {
+            let step = m.translation.vector.norm().max(self.baseline);
+            j.thin = lo.sigma > THIN_SIGMA_FRACTION * step || lo.shift > THIN_SHIFT;
         }
         if let Some(p) = prior {
             let (dt, dr) = motion_change(p, m);
@@ -422,6 +449,24 @@ const SEED_TRACK_INLIERS: usize = 2;
 /// 5 % are zero; the estimate's own noise is about this size).
 const MIN_CHANGE_BASELINES: f64 = 2e-3;
 
+/// The largest translation sigma, without the points that inform it most, a measurement may
+/// have, as a fraction of its step (of the baseline, for shorter steps): four sigmas within a
+/// tenth of the step. Measured on the rover (the paper's rig) fed every 5th to 15th frame:
+/// the steps that saw only the far wall and a few near points had 3.2-8.6 %, and those
+/// more than 10 % off had at least 3.2 % (two at 3.2-3.3 %, which a thirtieth let through);
+/// on the car fed every 1st to 10th frame (1-10 m steps) no frame had more than 1.6 %, and
+/// the car's long-step table, KITTI_sequence_1, EuRoC MH_01 and the fingerprint are unchanged
+/// bit for bit.
+const THIN_SIGMA_FRACTION: f64 = 1.0 / 40.0;
+
+/// The largest distance, in the rest's own sigmas (squared, six degrees of freedom), by which
+/// the points that inform the translation most may move the motion away from where the rest
+/// of the inliers put it. Measured: at most 28 on the right steps of the car and the rover
+/// fed every 1st to 12th frame (their tails are heavier than a chi-square's); 53 and 59 on
+/// the two wrong ones among them it catches (the rover at drive 280, fed every 5th; the car
+/// fed every 10th, at drive 440).
+const THIN_SHIFT: f64 = 40.0;
+
 /// What the self-check found on one measurement.
 #[derive(Debug, Clone, Copy, Default)]
 struct Judgement {
@@ -429,9 +474,18 @@ struct Judgement {
     weak_ratio: bool,
     prediction: bool,
     rival: bool,
+    /// The translation rests on a few points (`SelfCheck::thin_translation`).
+    thin: bool,
     /// Support well above the weak limits (or no history to compare with).
     strong: bool,
     change: Option<(f64, f64)>,
+}
+
+impl Judgement {
+    /// Support like the recent frames', and a translation that does not rest on a few points.
+    fn supported(&self) -> bool {
+        !(self.weak_inliers || self.weak_ratio || self.thin)
+    }
 }
 
 /// Size of the difference of two motions: |translation| and rotation angle (rad) of

@@ -87,6 +87,10 @@ pub struct PoseEstimate {
     /// `covariance` without the residuals' excess: what the self-check's gates and the
     /// sliding window's odometry edges weigh with (they were tuned on it).
     pub(crate) model_covariance: Option<Matrix6<f64>>,
+    /// The translation's sigma with the three inliers that inform it most left out
+    /// (calibration units; `MotionEstimate::leave_out_sigma`): the self-check's measure of a
+    /// step that rests on a few points (`SelfCheck::thin_translation`).
+    pub(crate) leave_out_sigma: Option<crate::motion::LeaveOut>,
     /// The motion (`T_cur_ref`, rectified) on which the matches the estimate rejected agree,
     /// when enough of them do: a second motion the pair supports, which the self-check
     /// compares with the estimate (`SelfCheck::rival`).
@@ -167,6 +171,7 @@ impl PoseEstimate {
             offset_measurement: None,
             covariance: None,
             model_covariance: None,
+            leave_out_sigma: None,
             rival: None,
             systematic_factor: None,
             check: SelfCheck::default(),
@@ -192,6 +197,7 @@ impl PoseEstimate {
             offset_measurement: None,
             covariance: None,
             model_covariance: None,
+            leave_out_sigma: None,
             rival: None,
             systematic_factor: None,
             check: SelfCheck::default(),
@@ -230,12 +236,23 @@ pub struct SelfCheck {
     /// any translation along the view, so over a long step a consensus of them and a few bad
     /// near matches can outnumber the near points that measure the step.
     pub rival: bool,
+    /// The translation rests on a few points: without the three inliers that inform it most,
+    /// its sigma exceeds a fortieth of the step (of the baseline, for shorter steps), or the
+    /// rest of the inliers put the motion far from it. A long step that sees mostly far
+    /// points, which fix the rotation but not the translation, and a few near ones: a wrong
+    /// match among those few fits as well as a right one, so the step is not measured.
+    pub thin_translation: bool,
 }
 
 impl SelfCheck {
     /// Whether any check fired on the first measurement.
     pub fn fired(&self) -> bool {
-        self.weak_inliers || self.weak_ratio || self.prediction || self.first_failed || self.rival
+        self.weak_inliers
+            || self.weak_ratio
+            || self.prediction
+            || self.first_failed
+            || self.rival
+            || self.thin_translation
     }
 }
 
@@ -254,6 +271,8 @@ pub struct CheckCounts {
     pub prediction: usize,
     /// Frames whose rejected matches agree on a motion nearer the prediction.
     pub rival: usize,
+    /// Frames whose translation rested on a few points.
+    pub thin_translation: usize,
     /// Frames whose first measurement failed.
     pub first_failed: usize,
     /// Frames measured again with the full search.
@@ -272,6 +291,7 @@ impl CheckCounts {
         self.weak_ratio += c.weak_ratio as usize;
         self.prediction += c.prediction as usize;
         self.rival += c.rival as usize;
+        self.thin_translation += c.thin_translation as usize;
         self.first_failed += c.first_failed as usize;
         self.retried += c.retried as usize;
         self.guided += c.guided as usize;
@@ -284,13 +304,14 @@ impl std::fmt::Display for CheckCounts {
         write!(
             f,
             "self-check: re-matched {} frames (weak inliers {}, inlier ratio {}, prediction {}, \
-             a rival motion {}, first measurement failed {}), placed by tracking from the \
-             re-match {}, rejected {}",
+             a rival motion {}, translation on a few points {}, first measurement failed {}), \
+             placed by tracking from the re-match {}, rejected {}",
             self.retried,
             self.weak_inliers,
             self.weak_ratio,
             self.prediction,
             self.rival,
+            self.thin_translation,
             self.first_failed,
             self.guided,
             self.rejected

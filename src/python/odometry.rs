@@ -194,6 +194,13 @@ impl PySelfCheck {
     fn rival(&self) -> bool {
         self.inner.rival
     }
+    /// The translation rests on a few points: without the three inliers that inform it most
+    /// its sigma exceeds a fortieth of the step (of the baseline, for shorter steps), or the
+    /// rest put the motion far from it.
+    #[getter]
+    fn thin_translation(&self) -> bool {
+        self.inner.thin_translation
+    }
     /// Whether any check fired on the first measurement.
     #[getter]
     fn fired(&self) -> bool {
@@ -202,8 +209,8 @@ impl PySelfCheck {
     fn __repr__(&self) -> String {
         let c = &self.inner;
         format!(
-            "SelfCheck(weak_inliers={}, weak_ratio={}, prediction={}, rival={}, first_failed={}, retried={}, guided={}, rejected={})",
-            c.weak_inliers.py_repr(), c.weak_ratio.py_repr(), c.prediction.py_repr(), c.rival.py_repr(),
+            "SelfCheck(weak_inliers={}, weak_ratio={}, prediction={}, rival={}, thin_translation={}, first_failed={}, retried={}, guided={}, rejected={})",
+            c.weak_inliers.py_repr(), c.weak_ratio.py_repr(), c.prediction.py_repr(), c.rival.py_repr(), c.thin_translation.py_repr(),
             c.first_failed.py_repr(), c.retried.py_repr(), c.guided.py_repr(), c.rejected.py_repr()
         )
     }

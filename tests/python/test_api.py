@@ -191,6 +191,7 @@ def test_calibration_health_self_check_and_skipped_frames(yaw_case):
     assert isinstance(est.check, svo.SelfCheck) and "retried=" in repr(est.check)
     # A clean render: nothing fired, so no rival either (the repr names it).
     assert est.check.rival is False and "rival=False" in repr(est.check)
+    assert est.check.thin_translation is False and "thin_translation=False" in repr(est.check)
     assert vo.statuses == ["ok", "lost", "ok"] and len(vo) == 3
 
 
