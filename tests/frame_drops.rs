@@ -214,8 +214,9 @@ fn the_rover_fed_every_fifth_frame_past_the_far_wall() {
     // translation) with two near ones, or none: 35 and 33 inliers that put the steps 5.0 cm
     // off 17.3 cm and 3.0 cm off 19.6 cm, with no other check firing. The translation resting
     // on a few points (`SelfCheck::thin_translation`: without the three that inform it most,
-    // sigmas of 1.3 and 1.1 cm) sends both to be measured again, and tracking from the
-    // prediction finds the gravel. Measured: 9 of 9 ok, the worst step 0.2 % off; drift 0.09 %.
+    // sigmas of 1.3 and 1.1 cm) sends both to be measured again, and tracking from the seeds
+    // (the prediction among them) finds the gravel: 138 and 114 inliers. Measured: 9 of 9 ok
+    // (the check fired on the last 5), the worst step 0.2 % off; drift 0.09 %.
     let d = stereovo::synth::drives::rover_drive(296);
     let mut vo = StereoOdometry::new(&d.rig, &Params::default()).unwrap();
     let idx: Vec<usize> = (250..296).step_by(5).collect();

@@ -451,12 +451,13 @@ const MIN_CHANGE_BASELINES: f64 = 2e-3;
 
 /// The largest translation sigma, without the points that inform it most, a measurement may
 /// have, as a fraction of its step (of the baseline, for shorter steps): four sigmas within a
-/// tenth of the step. Measured on the rover (the paper's rig) fed every 5th to 15th frame:
-/// the steps that saw only the far wall and a few near points had 3.2-8.6 %, and those
-/// more than 10 % off had at least 3.2 % (two at 3.2-3.3 %, which a thirtieth let through);
-/// on the car fed every 1st to 10th frame (1-10 m steps) no frame had more than 1.6 %, and
-/// the car's long-step table, KITTI_sequence_1, EuRoC MH_01 and the fingerprint are unchanged
-/// bit for bit.
+/// tenth of the step. Measured on the rover (the paper's rig) fed every 5th, 8th and 12th
+/// frame without the check: the five steps more than 10 % off, which saw only the far wall
+/// and a few near points, had 3.5-8.6 %; with a thirtieth, two steps 10.6 % and 12.2 % off
+/// (every 12th and 15th frame) went through at 3.3 % and 3.2 %. On the car fed every 1st to
+/// 10th frame (1-10 m steps) no frame had more than 1.6 %. A wrong step whose translation
+/// rests on many points that agree (the rover fed every 15th frame, drive 120: 0.09 %) is
+/// beyond this test.
 const THIN_SIGMA_FRACTION: f64 = 1.0 / 40.0;
 
 /// The largest distance, in the rest's own sigmas (squared, six degrees of freedom), by which
