@@ -285,13 +285,10 @@ fn without_the_window_the_warning_names_the_frames_left_at_the_told_scale() {
     }
     let est = vo.calibration_estimate().unwrap();
     let first = est.first_applied_at.unwrap();
-    // Frame to frame, the step the correction comes with was measured in the told geometry
-    // and stays: the first step at the corrected scale is the next one.
-    assert_eq!(est.rescaled_from, Some(first + 1), "{}", est.summary());
+    // Frame to frame, the step the correction comes with is measured at it, and the steps
+    // before stay at the told scale.
+    assert_eq!(est.rescaled_from, Some(first), "{}", est.summary());
     let warning = est.warning().unwrap_or_default();
-    let expected = format!(
-        "the frames before {} carry the calibration's scale error",
-        first + 1
-    );
+    let expected = format!("the frames before {first} carry the calibration's scale error");
     assert!(warning.contains(&expected), "{warning}");
 }

@@ -22,6 +22,10 @@ pub(super) struct TwoViewBa {
     /// The covariance of (δ, κ) (px²), the motion and the points marginalised, when both are
     /// estimated.
     pub(super) offsets_covariance: Option<nalgebra::Matrix2<f64>>,
+    /// How the motion's left perturbation (v, ω) follows the offsets (δ, κ) when they are held
+    /// away from their estimate and the rest adjusted again (the regression of the motion on
+    /// them, Σ_mo Σ_oo⁻¹), when both are estimated.
+    pub(super) offsets_gain: Option<nalgebra::SMatrix<f64, 6, 2>>,
     /// Covariance of the motion's left perturbation (v, ω), δ and the points marginalised.
     pub(super) covariance: Option<Matrix6<f64>>,
     /// What image errors common to the pair's points add to it ([`consider_covariance`]).
@@ -100,6 +104,7 @@ pub(super) fn two_view_ba(
             delta,
             kappa,
             offsets_covariance: None,
+            offsets_gain: None,
             covariance: None,
             consider: None,
             excess: None,
@@ -290,13 +295,19 @@ pub(super) fn two_view_ba(
     // The information of the unknowns alone (with δ alone, its 7x7 block, as the solve).
     let information7 =
         information.map(|(h, s2, n)| (h.fixed_view::<7, 7>(0, 0).into_owned(), s2, n));
-    let (covariance, offsets_covariance) = match unknowns {
+    let (covariance, offsets_covariance, offsets_gain) = match unknowns {
         8 => {
             let hi = information.and_then(|(h, s2, _)| h.try_inverse().map(|hi| hi * s2));
+            let offsets = hi
+                .map(|hi| hi.fixed_view::<2, 2>(6, 6).into_owned())
+                .filter(|c| c.iter().all(|v| v.is_finite()));
+            let gain = hi
+                .zip(offsets.and_then(|c| c.try_inverse()))
+                .map(|(hi, oi)| hi.fixed_view::<6, 2>(0, 6).into_owned() * oi);
             (
                 hi.map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned()),
-                hi.map(|hi| hi.fixed_view::<2, 2>(6, 6).into_owned())
-                    .filter(|c| c.iter().all(|v| v.is_finite())),
+                offsets,
+                gain.filter(|k| k.iter().all(|v| v.is_finite())),
             )
         }
         7 => (
@@ -305,12 +316,14 @@ pub(super) fn two_view_ba(
                     .map(|hi| hi.fixed_view::<6, 6>(0, 0).into_owned() * s2)
             }),
             None,
+            None,
         ),
         _ => (
             information7.and_then(|(h, s2, _)| {
                 let h6 = h.fixed_view::<6, 6>(0, 0).into_owned();
                 h6.try_inverse().map(|hi| hi * s2)
             }),
+            None,
             None,
         ),
     };
@@ -354,6 +367,7 @@ pub(super) fn two_view_ba(
         delta,
         kappa,
         offsets_covariance,
+        offsets_gain,
         covariance,
         consider,
         excess,

@@ -207,6 +207,27 @@ pub struct OffsetMeasurement {
     pub covariance: nalgebra::Matrix2<f64>,
     /// Correspondences used.
     pub used: usize,
+    /// The motion adjusted with δ and κ free (reference to current, in the geometry's
+    /// frame): the pair's step with the offsets it shows.
+    pub motion: Isometry3<f64>,
+    /// How that motion's left perturbation (v, ω) follows (δ, κ) held elsewhere, the rest
+    /// adjusted again (first order; see [`OffsetMeasurement::motion_at`]).
+    pub motion_gain: nalgebra::SMatrix<f64, 6, 2>,
+}
+
+impl OffsetMeasurement {
+    /// The pair's motion with the offsets held at `offsets` (δ, κ, px, on top of the geometry
+    /// it was measured with) and the motion and points adjusted again: the adjustment's
+    /// motion moved along [`OffsetMeasurement::motion_gain`] by the offsets' difference from
+    /// the measured ones. First order: the depths' dependence on δ is smooth over the pixel
+    /// or so the offsets differ by.
+    pub fn motion_at(&self, offsets: &nalgebra::Vector2<f64>) -> Isometry3<f64> {
+        let d = self.motion_gain * (offsets - nalgebra::Vector2::new(self.delta, self.curvature));
+        let dr = crate::geometry::pose::so3_exp(&Vector3::new(d[3], d[4], d[5]));
+        let r = dr * self.motion.rotation.to_rotation_matrix().into_inner();
+        let t = dr * self.motion.translation.vector + Vector3::new(d[0], d[1], d[2]);
+        crate::geometry::pose::iso_from_rt(&r, &t)
+    }
 }
 
 /// Measures the disparity offset the inliers of a motion estimate show: the two-view bundle
@@ -239,6 +260,7 @@ pub fn measure_disparity_offset(
         },
     );
     let covariance = ba.offsets_covariance?;
+    let motion_gain = ba.offsets_gain?;
     (ba.delta.is_finite() && ba.kappa.is_finite()).then_some(OffsetMeasurement {
         delta: ba.delta,
         sigma: covariance[(0, 0)].sqrt(),
@@ -246,6 +268,8 @@ pub fn measure_disparity_offset(
         curvature_sigma: covariance[(1, 1)].sqrt(),
         covariance,
         used: estimate.num_inliers,
+        motion: ba.motion,
+        motion_gain,
     })
 }
 
@@ -862,6 +886,62 @@ mod tests {
         let d = est.motion.inverse() * truth;
         assert!(d.translation.vector.norm() < 1e-9);
         assert!(est.rms_error < 1e-6);
+    }
+
+    #[test]
+    fn the_offsets_gain_moves_the_motion_to_the_offsets_it_is_held_at() {
+        // Right columns 0.3 px too far left, as in `recovers_a_disparity_offset`: the pair's
+        // adjustment with δ and κ free reads the offset, and held back at none its motion
+        // must return to the one fitted with none (the plain estimate), and held at the
+        // offsets it read stay where it is.
+        let truth = iso_from_rt(
+            &so3_exp(&Vector3::new(0.002, 0.01, 0.0)),
+            &Vector3::new(0.05, 0.0, -1.2),
+        );
+        let mut corrs = synthetic(300, &truth, 0, 0.05);
+        let g = geom();
+        for c in corrs.iter_mut() {
+            c.ref_obs.ur -= 0.3;
+            c.cur_obs.ur -= 0.3;
+            let tri = |o: &StereoObs| {
+                crate::geometry::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap()
+            };
+            (c.p_ref, c.p_cur) = (tri(&c.ref_obs), tri(&c.cur_obs));
+        }
+        let p = MotionParams::default();
+        let plain = estimate_motion(&g, &corrs, &p, None).unwrap();
+        let m = measure_disparity_offset(&g, &corrs, &plain, &p).unwrap();
+        assert!((m.delta - 0.3).abs() < 0.02, "offset {}", m.delta);
+        let apart = |a: &Isometry3<f64>, b: &Isometry3<f64>| {
+            let d = a.inverse() * b;
+            d.translation.vector.norm() + d.rotation.angle()
+        };
+        // The same adjustment with the offsets held at none.
+        let none = two_view_ba(
+            &g,
+            &corrs,
+            &plain.inliers,
+            &m.motion,
+            BaSettings {
+                iterations: 20,
+                huber: p.huber,
+                delta0: None,
+                with_convergence: false,
+                with_consider: false,
+            },
+        )
+        .motion;
+        let moved = apart(&m.motion, &none);
+        let at_none = m.motion_at(&nalgebra::Vector2::zeros());
+        let at_read = m.motion_at(&nalgebra::Vector2::new(m.delta, m.curvature));
+        assert!(apart(&at_read, &m.motion) < 1e-15);
+        // Measured: 0.65 % of the move (5.6e-5 of 8.6e-3), the first order's error.
+        assert!(
+            apart(&at_none, &none) < 0.02 * moved,
+            "held at none {:.2e} from the motion adjusted at none, which the offset moved \
+             {moved:.2e}",
+            apart(&at_none, &none)
+        );
     }
 
     #[test]

@@ -288,7 +288,23 @@ impl StereoOdometry {
                 front.narrowed,
             )?;
         }
-        // 4. The trajectory and the keyframe.
+        // 4. The self-calibration: an `ok` pair's measurement of the disparity offset. Beyond
+        //    its noise the offset is applied from the next frame on, and at the first
+        //    correction this frame's step is measured at it too.
+        if est.ok() {
+            let frame = self.trajectory.len();
+            let m = est.offset_measurement;
+            let correction = self.selfcal.as_mut().and_then(|s| s.observe(frame, m));
+            if let Some(c) = correction {
+                if let (Some(added), Some(m)) = (c.first_added, m) {
+                    let at = m.motion_at(&added);
+                    rect_motion = Some(at);
+                    est.motion = Motion(self.frontend.motion_to_physical(&at));
+                }
+                self.apply_disparity_offset(c.offsets, [&mut cur, &mut reference]);
+            }
+        }
+        // 5. The trajectory and the keyframe.
         let last = *self.trajectory.last().unwrap_or(&Pose::identity());
         let kf_pose = self.trajectory.get(self.keyframe).copied().unwrap_or(last);
         est.reference_frame = self.keyframe;
@@ -320,18 +336,6 @@ impl StereoOdometry {
         }
         self.trajectory.push(pose);
         self.statuses.push(est.status);
-        // The self-calibration: an `ok` pair's measurement of the disparity offset; beyond
-        // its noise, the offset is applied from the next frame on.
-        if est.ok() {
-            let frame = self.trajectory.len() - 1;
-            let apply = self
-                .selfcal
-                .as_mut()
-                .and_then(|s| s.observe(frame, est.offset_measurement));
-            if let Some(offsets) = apply {
-                self.apply_disparity_offset(offsets, [&mut cur, &mut reference]);
-            }
-        }
         let tracked_fraction = est.num_inliers as f64 / reference.feats.len().max(1) as f64;
         if keep_keyframe {
             self.spare = cur;
@@ -341,7 +345,7 @@ impl StereoOdometry {
             self.reference = Some(cur);
             self.keyframe = self.trajectory.len() - 1;
         }
-        // 5. The window: at a keyframe, the bundle adjustment rewrites the window's poses.
+        // 6. The window: at a keyframe, the bundle adjustment rewrites the window's poses.
         if let Some(w) = &mut self.window {
             let frame = self.trajectory.len() - 1;
             w.push(
@@ -425,11 +429,14 @@ impl StereoOdometry {
 
     /// Works with the disparity offset and its growth (δ, κ) from now on: the front end's and
     /// the window's geometry, and the 3-D points of the two frames at hand, triangulated
-    /// again from their observations (the poses stay: no jump).
+    /// again from their observations (the poses stay: no jump). It runs before the pose of
+    /// the frame whose pair led to it is written, which is placed after the frames the window
+    /// rescaled; at the first correction its step is measured at the new offsets
+    /// ([`super::selfcal::Correction::first_added`]).
     fn apply_disparity_offset(&mut self, offsets: Vector2<f64>, frames: [&mut FrameData; 2]) {
         self.frontend.set_disparity_offset(offsets[0], offsets[1]);
         let g = self.frontend.geometry();
-        // Without the window the step just measured keeps the told geometry's scale.
+        // Without the window the step being measured is the first with the new scale.
         let from = match &mut self.window {
             Some(w) => w.set_geometry(g, &mut self.trajectory),
             None => self.trajectory.len(),

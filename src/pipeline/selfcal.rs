@@ -85,7 +85,8 @@ pub struct CalibrationEstimate {
     /// The first frame whose step took the first correction's scale: the steps into the
     /// frames before it carry the calibration's error. With the sliding window, the frames
     /// after its fixed keyframe at the first correction were rescaled with it (1: every
-    /// step); without, the correction starts with the step after `first_applied_at`.
+    /// step); without, the correction starts with the step into `first_applied_at`, which
+    /// is measured at it.
     pub rescaled_from: Option<usize>,
     /// Corrections applied so far.
     pub corrections: usize,
@@ -489,6 +490,22 @@ impl CalibrationEstimate {
     }
 }
 
+/// A correction of the offsets ([`SelfCal::observe`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Correction {
+    /// The offset and its growth (δ, κ, px) the geometry works with from now on.
+    pub(super) offsets: Vector2<f64>,
+    /// At the first correction, what it adds to the offsets the pair that led to it was
+    /// measured with: that pair's own step is measured at it too (its two-view adjustment
+    /// held at the corrected offsets), not in the geometry before, which carries the
+    /// calibration's whole error (the car fed every 10th frame, told the right cx 1 px off,
+    /// had that step 15 % short). Later corrections are small, within a few of the
+    /// estimate's sigmas, and the step stays as measured: measured at them too, the car told
+    /// its right camera turned 0.1° and 0.3° drifted 0.102 % and 0.056 % over 40 frames,
+    /// against 0.075 % and 0.023 % (its true rig 0.068 %).
+    pub(super) first_added: Option<Vector2<f64>>,
+}
+
 /// The self-calibration stage: the pairs' measurements in, the estimate and the offset to
 /// apply out.
 #[derive(Debug, Clone)]
@@ -621,13 +638,13 @@ impl SelfCal {
     }
 
     /// Takes the measurement of an `ok` frame (`frame`, its trajectory index), made with the
-    /// offset applied now; returns the offset and its growth (δ, κ) to apply from the next
-    /// frame on when they have moved beyond their noise.
+    /// offset applied now; returns the correction to apply when the estimate has moved beyond
+    /// its noise from the offsets applied.
     pub(super) fn observe(
         &mut self,
         frame: usize,
         m: Option<OffsetMeasurement>,
-    ) -> Option<Vector2<f64>> {
+    ) -> Option<Correction> {
         let max_sigma = self.deg_to_px(self.params.max_pair_sigma_deg);
         match m {
             Some(m)
@@ -688,14 +705,21 @@ impl SelfCal {
             target[i] = if beyond { f.mean[i] } else { 0.0 };
             moved |= (target[i] - self.applied[i]).abs() > k;
         }
-        if moved {
-            self.applied = target;
-            self.applied_at = Some(frame);
-            self.first_applied_at.get_or_insert(frame);
-            self.corrections += 1;
-            return Some(target);
+        if !moved {
+            return None;
         }
-        None
+        let first_added = self
+            .first_applied_at
+            .is_none()
+            .then(|| target - self.applied);
+        self.applied = target;
+        self.applied_at = Some(frame);
+        self.first_applied_at.get_or_insert(frame);
+        self.corrections += 1;
+        Some(Correction {
+            offsets: target,
+            first_added,
+        })
     }
 
     /// The fused estimate of the samples with the prior; `None` without samples.
@@ -873,6 +897,8 @@ mod tests {
             curvature_sigma: 1.5 * sigma,
             covariance: Matrix2::new(sigma * sigma, 0.0, 0.0, 2.25 * sigma * sigma),
             used: 100,
+            motion: Isometry3::identity(),
+            motion_gain: nalgebra::SMatrix::zeros(),
         })
     }
 
@@ -886,13 +912,13 @@ mod tests {
             // Pairs measure 1.2 px with 0.2 px of noise, on top of what is applied.
             let noise = 0.2 * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
             let now = s.estimate().applied_px;
-            if let Some(a) = s.observe(k, m(1.2 - now + noise, 0.2)) {
+            if let Some(a) = s.observe(k, m(1.2 - now + noise, 0.2)).map(|c| c.offsets) {
                 applied.push((k, a));
             }
         }
         // A pure rotation: a measurement that cannot tell (σ of 1°) is held.
-        assert_eq!(s.observe(60, m(40.0, 12.0)), None);
-        assert_eq!(s.observe(61, None), None);
+        assert_eq!(s.observe(60, m(40.0, 12.0)).map(|c| c.offsets), None);
+        assert_eq!(s.observe(61, None).map(|c| c.offsets), None);
         let e = s.estimate();
         assert_eq!(e.frames_held, 2);
         assert_eq!(e.frames_used, 60);
@@ -926,6 +952,8 @@ mod tests {
                 curvature_sigma: 0.3,
                 covariance: Matrix2::new(0.04, -0.018, -0.018, 0.09),
                 used: 100,
+                motion: Isometry3::identity(),
+                motion_gain: nalgebra::SMatrix::zeros(),
             })
         };
         for (rows, confirmed) in [
@@ -978,7 +1006,7 @@ mod tests {
         let mut first = None;
         for k in 0..40 {
             let now = s.estimate().applied_px;
-            if s.observe(k, m(1.2 - now, 0.6)).is_some() && first.is_none() {
+            if s.observe(k, m(1.2 - now, 0.6)).map(|c| c.offsets).is_some() && first.is_none() {
                 first = Some((k, s.estimate()));
             }
         }
@@ -995,7 +1023,11 @@ mod tests {
             let mut rng = crate::base::rng::SplitMix64::new(3);
             for k in 0..200 {
                 let noise = 0.3 * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
-                assert_eq!(s.observe(k, m(truth + noise, 0.3)), None, "frame {k}");
+                assert_eq!(
+                    s.observe(k, m(truth + noise, 0.3)).map(|c| c.offsets),
+                    None,
+                    "frame {k}"
+                );
             }
             let e = s.estimate();
             assert_eq!(e.corrections, 0);
@@ -1016,7 +1048,7 @@ mod tests {
         for k in 0..p.min_pairs {
             assert_eq!(s.estimate().warning(), None, "early, frame {k}");
             // A pure rotation: σ of 1°, far above selfcal.max_pair_sigma_deg.
-            assert_eq!(s.observe(k, m(3.0, 12.0)), None);
+            assert_eq!(s.observe(k, m(3.0, 12.0)).map(|c| c.offsets), None);
         }
         let e = s.estimate();
         assert!(!e.observed && e.frames_held == p.min_pairs);
@@ -1031,7 +1063,7 @@ mod tests {
         let mut s = SelfCal::new(SelfCalParams::default(), 700.0);
         s.block("the rows are off");
         for k in 0..40 {
-            assert_eq!(s.observe(k, m(-0.8, 0.2)), None);
+            assert_eq!(s.observe(k, m(-0.8, 0.2)).map(|c| c.offsets), None);
         }
         let e = s.estimate();
         assert_eq!((e.corrections, e.applied_px), (0, 0.0));

@@ -120,8 +120,8 @@ impl Window {
     /// odometry edges of the keyframes in the window, measured in the previous geometry, take
     /// the scale `g` gives their keyframe's depths ([`depth_scale`], points weighted by d²),
     /// so that the adjustment moves the window's steps to the new scale instead of holding
-    /// them at the old one. The frames chained since the newest keyframe (`traj` past it, up
-    /// to the frame being processed, whose step was measured in the previous geometry) take
+    /// them at the old one. The frames chained since the newest keyframe (`traj` past it: the
+    /// frames before the one being processed, whose step is measured in `g`) take
     /// that keyframe's scale at once, its points weighted by d⁴: the next keyframe's edge is
     /// their chain, and nothing else in the window would move them. (The weights are the
     /// told-wrong table's: d² on the chain too took the hand-held rig's 0.3° of convergence
