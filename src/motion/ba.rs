@@ -32,10 +32,10 @@ pub(super) struct TwoViewBa {
     pub(super) consider: Option<Matrix6<f64>>,
     /// What the residuals show beyond `covariance` + `consider` ([`empirical_excess`]).
     pub(super) excess: Option<Matrix6<f64>>,
-    /// The translation's sigma (RMS over the three axes, calibration units) with the
-    /// [`LEAVE_OUT`] points that inform it most left out ([`leave_out_translation_sigma`]);
-    /// infinite when the rest leave it undetermined. With the consider pass only.
-    pub(super) leave_out_sigma: Option<LeaveOut>,
+    /// The step without the [`LEAVE_OUT`] points that inform its translation most
+    /// ([`leave_out_translation_sigma`]): the rest's sigma (infinite when they leave it
+    /// undetermined) and how far they move it. With the consider pass only.
+    pub(super) leave_out: Option<LeaveOut>,
 }
 
 /// Points the leave-out ([`LeaveOut`]) leaves out: a translation that rests on this few
@@ -108,7 +108,7 @@ pub(super) fn two_view_ba(
             covariance: None,
             consider: None,
             excess: None,
-            leave_out_sigma: None,
+            leave_out: None,
         };
     }
     // Reduced information and residual variance of the last linearisation, and the sum of
@@ -356,7 +356,7 @@ pub(super) fn two_view_ba(
         }
         _ => None,
     };
-    let leave_out_sigma = match (covariance, information) {
+    let leave_out = match (covariance, information) {
         (Some(c), Some((_, s2, _))) if with_consider && s2 > 0.0 => Some(
             leave_out_translation_sigma(&(c / s2), &shares, &gradient, s2),
         ),
@@ -371,7 +371,7 @@ pub(super) fn two_view_ba(
         covariance,
         consider,
         excess,
-        leave_out_sigma,
+        leave_out,
     }
 }
 

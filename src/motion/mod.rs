@@ -183,10 +183,11 @@ pub struct MotionEstimate {
     /// unequal spread: the positive part of the sandwich estimate over them, same
     /// perturbation).
     pub excess_covariance: Option<Matrix6<f64>>,
-    /// The translation's sigma (RMS over its axes, calibration units) with the three inliers
-    /// that inform it most left out: how far the step rests on a few points (infinite when
-    /// without them it is undetermined); `None` without the structure refinement.
-    pub leave_out_sigma: Option<LeaveOut>,
+    /// The step without the three inliers that inform its translation most ([`LeaveOut`]:
+    /// the rest's translation sigma, RMS over its axes in calibration units, infinite when
+    /// they leave it undetermined, and how far they move the motion): how far the step
+    /// rests on a few points; `None` without the structure refinement.
+    pub leave_out: Option<LeaveOut>,
 }
 
 /// One pair's measurement of the disparity offset δ and its growth across the image κ left in
@@ -505,7 +506,7 @@ fn estimate_motion_gained(
     let mut covariance = None;
     let mut consider_covariance = None;
     let mut excess_covariance = None;
-    let mut leave_out_sigma = None;
+    let mut leave_out = None;
     if params.refine {
         let mut thr = params.inlier_threshold * 2.0;
         for pass in 0..2 {
@@ -537,7 +538,7 @@ fn estimate_motion_gained(
                 covariance = ba.covariance;
                 consider_covariance = ba.consider;
                 excess_covariance = ba.excess;
-                leave_out_sigma = ba.leave_out_sigma;
+                leave_out = ba.leave_out;
                 ba.motion
             } else {
                 refine_motion(g, corrs, &inl, &m, iterations, params.huber)
@@ -564,7 +565,7 @@ fn estimate_motion_gained(
         covariance,
         consider_covariance,
         excess_covariance,
-        leave_out_sigma,
+        leave_out,
     })
 }
 
@@ -724,7 +725,7 @@ mod tests {
             let c = ba.covariance.expect("a covariance");
             let full = (c.fixed_view::<3, 3>(0, 0).trace() / 3.0).sqrt();
             let err = (ba.motion.inverse() * m).translation.vector.norm();
-            (full, ba.leave_out_sigma.expect("the leave-out"), err)
+            (full, ba.leave_out.expect("the leave-out"), err)
         };
         // Three near points among 60 far ones: the full sigma is 1.5 mm, without the three
         // 13 mm (measured 8.7 times).

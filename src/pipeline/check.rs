@@ -315,7 +315,7 @@ impl SelfChecker {
                 .push("the rejected matches agree on another motion, nearer the prediction".into());
         }
         if c.thin_translation {
-            if let Some(lo) = e.leave_out_sigma {
+            if let Some(lo) = e.leave_out {
                 parts.push(format!(
                     "the translation rests on a few points (without the {LEAVE_OUT} that inform \
                      it most its sigma is {:.3}, {:.1} % of the step, and the rest move it by \
@@ -361,7 +361,7 @@ impl SelfChecker {
         }
         // A translation that rests on a few points: imprecise without them, or moved far by
         // them (their leverage lets a wrong match among them fit as well as a right one).
-        if let Some(lo) = e.leave_out_sigma {
+        if let Some(lo) = e.leave_out {
             let step = m.translation.vector.norm().max(self.baseline);
             j.thin = lo.sigma > THIN_SIGMA_FRACTION * step || lo.shift > THIN_SHIFT;
         }

@@ -353,7 +353,7 @@ impl Estimate {
                     offset_measurement,
                     covariance: model_covariance.map(|m| m + excess.unwrap_or_default()),
                     model_covariance,
-                    leave_out_sigma: est.leave_out_sigma,
+                    leave_out: est.leave_out,
                     rival: prior.and_then(|_| self.rival(&corrs, &est)),
                     systematic_factor: est
                         .covariance

@@ -87,10 +87,10 @@ pub struct PoseEstimate {
     /// `covariance` without the residuals' excess: what the self-check's gates and the
     /// sliding window's odometry edges weigh with (they were tuned on it).
     pub(crate) model_covariance: Option<Matrix6<f64>>,
-    /// The translation's sigma with the three inliers that inform it most left out
-    /// (calibration units; `MotionEstimate::leave_out_sigma`): the self-check's measure of a
-    /// step that rests on a few points (`SelfCheck::thin_translation`).
-    pub(crate) leave_out_sigma: Option<crate::motion::LeaveOut>,
+    /// The step without the three inliers that inform its translation most
+    /// (`MotionEstimate::leave_out`): the self-check's measure of a step that rests on a
+    /// few points (`SelfCheck::thin_translation`).
+    pub(crate) leave_out: Option<crate::motion::LeaveOut>,
     /// The motion (`T_cur_ref`, rectified) on which the matches the estimate rejected agree,
     /// when enough of them do: a second motion the pair supports, which the self-check
     /// compares with the estimate (`SelfCheck::rival`).
@@ -171,7 +171,7 @@ impl PoseEstimate {
             offset_measurement: None,
             covariance: None,
             model_covariance: None,
-            leave_out_sigma: None,
+            leave_out: None,
             rival: None,
             systematic_factor: None,
             check: SelfCheck::default(),
@@ -197,7 +197,7 @@ impl PoseEstimate {
             offset_measurement: None,
             covariance: None,
             model_covariance: None,
-            leave_out_sigma: None,
+            leave_out: None,
             rival: None,
             systematic_factor: None,
             check: SelfCheck::default(),
