@@ -891,24 +891,12 @@ mod tests {
 
     #[test]
     fn the_offsets_gain_moves_the_motion_to_the_offsets_it_is_held_at() {
-        // Right columns 0.3 px too far left, as in `recovers_a_disparity_offset`: the pair's
+        // Right columns 0.3 px too far left (`offset_by_0_3_px`): the pair's
         // adjustment with δ and κ free reads the offset, and held back at none its motion
         // must return to the one fitted with none (the plain estimate), and held at the
         // offsets it read stay where it is.
-        let truth = iso_from_rt(
-            &so3_exp(&Vector3::new(0.002, 0.01, 0.0)),
-            &Vector3::new(0.05, 0.0, -1.2),
-        );
-        let mut corrs = synthetic(300, &truth, 0, 0.05);
+        let (_, corrs) = offset_by_0_3_px();
         let g = geom();
-        for c in corrs.iter_mut() {
-            c.ref_obs.ur -= 0.3;
-            c.cur_obs.ur -= 0.3;
-            let tri = |o: &StereoObs| {
-                crate::geometry::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap()
-            };
-            (c.p_ref, c.p_cur) = (tri(&c.ref_obs), tri(&c.cur_obs));
-        }
         let p = MotionParams::default();
         let plain = estimate_motion(&g, &corrs, &p, None).unwrap();
         let m = measure_disparity_offset(&g, &corrs, &plain, &p).unwrap();
@@ -945,10 +933,10 @@ mod tests {
         );
     }
 
-    #[test]
-    fn recovers_a_disparity_offset() {
-        // Every right column observed 0.3 px too far left (u_r,obs = u_r - 0.3): disparities
-        // 0.3 px too large, depths too short, the motion's scale biased.
+    /// A step whose right columns are all observed 0.3 px too far left (u_r,obs = u_r - 0.3):
+    /// disparities 0.3 px too large, depths too short, the motion's scale biased. The true
+    /// motion and the correspondences.
+    fn offset_by_0_3_px() -> (Isometry3<f64>, Vec<Correspondence>) {
         let truth = iso_from_rt(
             &so3_exp(&Vector3::new(0.002, 0.01, 0.0)),
             &Vector3::new(0.05, 0.0, -1.2),
@@ -958,21 +946,18 @@ mod tests {
         for c in corrs.iter_mut() {
             c.ref_obs.ur -= 0.3;
             c.cur_obs.ur -= 0.3;
-            c.p_ref = crate::geometry::triangulate::triangulate(
-                &g,
-                c.ref_obs.u,
-                c.ref_obs.v,
-                c.ref_obs.u - c.ref_obs.ur,
-            )
-            .unwrap();
-            c.p_cur = crate::geometry::triangulate::triangulate(
-                &g,
-                c.cur_obs.u,
-                c.cur_obs.v,
-                c.cur_obs.u - c.cur_obs.ur,
-            )
-            .unwrap();
+            let tri = |o: &StereoObs| {
+                crate::geometry::triangulate::triangulate(&g, o.u, o.v, o.u - o.ur).unwrap()
+            };
+            (c.p_ref, c.p_cur) = (tri(&c.ref_obs), tri(&c.cur_obs));
         }
+        (truth, corrs)
+    }
+
+    #[test]
+    fn recovers_a_disparity_offset() {
+        let (truth, corrs) = offset_by_0_3_px();
+        let g = geom();
         let terr = |m: &Isometry3<f64>| (m.inverse() * truth).translation.vector.norm();
         let plain = estimate_motion(&g, &corrs, &MotionParams::default(), None).unwrap();
         let p = MotionParams {
