@@ -195,6 +195,17 @@ pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
     Rotation3::new(*w).into_inner()
 }
 
+/// `m` moved by the left perturbation `d` = (v, ω), the update of the estimators' Gauss-Newton
+/// steps: R' = exp(ω) R, t' = exp(ω) t + v.
+pub fn left_perturbed(m: &Isometry3<f64>, d: &[f64]) -> Isometry3<f64> {
+    let dr = so3_exp(&Vector3::new(d[3], d[4], d[5]));
+    let r = m.rotation.to_rotation_matrix().into_inner();
+    iso_from_rt(
+        &(dr * r),
+        &(dr * m.translation.vector + Vector3::new(d[0], d[1], d[2])),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -224,10 +224,7 @@ impl OffsetMeasurement {
     /// or so the offsets differ by.
     pub fn motion_at(&self, offsets: &nalgebra::Vector2<f64>) -> Isometry3<f64> {
         let d = self.motion_gain * (offsets - nalgebra::Vector2::new(self.delta, self.curvature));
-        let dr = crate::geometry::pose::so3_exp(&Vector3::new(d[3], d[4], d[5]));
-        let r = dr * self.motion.rotation.to_rotation_matrix().into_inner();
-        let t = dr * self.motion.translation.vector + Vector3::new(d[0], d[1], d[2]);
-        crate::geometry::pose::iso_from_rt(&r, &t)
+        crate::geometry::pose::left_perturbed(&self.motion, d.as_slice())
     }
 }
 

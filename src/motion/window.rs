@@ -9,7 +9,7 @@
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix3x6, Matrix6, Vector3};
 
 use super::refine::{d_point_d_xi, huber_diagonal, residual, stereo_jacobian};
-use crate::geometry::pose::{adjoint, iso_from_rt, so3_exp};
+use crate::geometry::pose::{adjoint, left_perturbed};
 use crate::geometry::{RectifiedStereo, StereoObs};
 
 /// One observation: keyframe `frame` saw landmark `point` at `obs` (rectified pixels).
@@ -303,13 +303,7 @@ pub fn window_ba(
         let mut new_poses = poses.to_vec();
         for k in 0..free {
             let d = dc.fixed_rows::<6>(6 * k);
-            let dr = so3_exp(&Vector3::new(d[3], d[4], d[5]));
-            let pose = &poses[fixed + k];
-            let r: Matrix3<f64> = pose.rotation.to_rotation_matrix().into_inner();
-            new_poses[fixed + k] = iso_from_rt(
-                &(dr * r),
-                &(dr * pose.translation.vector + Vector3::new(d[0], d[1], d[2])),
-            );
+            new_poses[fixed + k] = left_perturbed(&poses[fixed + k], d.as_slice());
         }
         let mut new_points = points.to_vec();
         for (j, sys) in point_sys.iter().enumerate() {
@@ -350,6 +344,7 @@ pub fn window_ba(
 mod tests {
     use super::*;
     use crate::base::rng::SplitMix64;
+    use crate::geometry::pose::{iso_from_rt, so3_exp};
     use crate::geometry::triangulate::project_stereo;
 
     fn geometry() -> RectifiedStereo {
