@@ -241,3 +241,37 @@ fn the_rover_fed_every_fifth_frame_past_the_far_wall() {
     assert!(ok >= 8, "{ok} of {} ok", idx.len() - 1);
     assert!(thin >= 2, "the thin translation fired on {thin} frames");
 }
+
+#[test]
+fn the_rover_fed_every_fifteenth_frame_past_a_brick_box() {
+    // The paper's rig on its rover drive from a cold start, fed every 15th frame (30-60 cm
+    // steps). At drive 120 the prediction's tracking fails, and the full re-match holds 15
+    // inliers, its translation resting on a few points, 17 cm off. Tracked from it, 47 of 47
+    // features agreed with it on a brick box 2.5 m ahead (periodic: tracking converges near
+    // wherever it starts), so it was `ok` 19.3 cm off a 59.3 cm step. The trackings from the
+    // seeds (the prediction and that re-match among them) hold 30-54 features each, all
+    // inliers, at four motions; the one with the most is right. Measured: 6 of 8 ok (drive 15 and 90
+    // `degenerate`), drive 120 0.01 cm off with 54 inliers, no step more than 1.3 % off.
+    let d = stereovo::synth::drives::rover_drive(121);
+    let mut vo = StereoOdometry::new(&d.rig, &Params::default()).unwrap();
+    let idx: Vec<usize> = (0..121).step_by(15).collect();
+    let mut ok = 0;
+    for (n, &i) in idx.iter().enumerate() {
+        let (l, r) = d.frame(i).unwrap();
+        let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() else {
+            continue;
+        };
+        if !e.ok() {
+            assert!(i != 120, "drive 120 is measured: {e:?}");
+            continue;
+        }
+        ok += 1;
+        let (err, len) = step_error(&d.poses, idx[n - 1], i, &e);
+        assert!(
+            err <= 0.1 * len,
+            "drive {i}: ok but {err:.2} cm off a {len:.2} cm step ({:?})",
+            e.check
+        );
+    }
+    assert!(ok >= 6, "{ok} of {} ok", idx.len() - 1);
+}

@@ -101,7 +101,7 @@ impl SelfChecker {
         fe.redetect(cur, true)?;
         let (second_motion, second) = fe.estimate(reference, cur, None)?;
         let Some(m2) = second_motion else {
-            if let Some(placed) = self.seeded(fe, reference, cur, prior, &mut check)? {
+            if let Some(placed) = self.seeded(fe, reference, cur, prior, None, &mut check)? {
                 return Ok(placed);
             }
             let reason = match first_motion {
@@ -140,9 +140,17 @@ impl SelfChecker {
         }
         // The re-match as the prior of tracking: where it puts the reference's features,
         // Lucas-Kanade finds most of them again when it is right (a turn the prediction
-        // missed), and few when it is wrong.
-        let guided = fe.follow_prepared(reference, cur, Some(&m2), false)?;
-        if guided.tracked.is_some() {
+        // missed), and few when it is wrong. Unless its translation rests on a few points:
+        // then tracking converges near it on a periodic texture whether or not it is right,
+        // and agreeing with it says nothing (the rover fed every 15th frame, drive 120: a
+        // re-match of 15 inliers 17 cm off, whose tracking held 47 of 47 on a brick box at
+        // 2.5 m); it is one more seed instead, competing with the others.
+        let guided = if j.thin {
+            None
+        } else {
+            Some(fe.follow_prepared(reference, cur, Some(&m2), false)?)
+        };
+        if let Some(guided) = guided.filter(|g| g.tracked.is_some()) {
             let (m3, third) = fe.estimate_from(reference, cur, Some(&m2), guided.tracked)?;
             if let Some(m3) = m3 {
                 let j3 = self.judge(&third, &m3, prior.as_ref());
@@ -154,7 +162,8 @@ impl SelfChecker {
                 }
             }
         }
-        if let Some(placed) = self.seeded(fe, reference, cur, prior, &mut check)? {
+        let rematch = j.thin.then_some(m2);
+        if let Some(placed) = self.seeded(fe, reference, cur, prior, rematch, &mut check)? {
             return Ok(placed);
         }
         check.rejected = true;
@@ -186,8 +195,9 @@ impl SelfChecker {
         ))
     }
 
-    /// The last resort: the reference tracked, coarse to fine, from the prediction and from
-    /// each rough motion the descriptor matches suggest (see `Frontend::seeds`: single-scale,
+    /// The last resort: the reference tracked, coarse to fine, from the prediction, from the
+    /// full re-match's motion `rematch` when it is not to guide the tracking on its own, and
+    /// from each rough motion the descriptor matches suggest (see `Frontend::seeds`: single-scale,
     /// then multi-scale); the tracking with the most inliers places the frame
     /// when its support is like the recent frames' and at least `SEED_TRACK_INLIERS` times
     /// `motion.min_inliers`. From a wrong seed Lucas-Kanade finds few of the features, and
@@ -200,12 +210,13 @@ impl SelfChecker {
         reference: &FrameData,
         cur: &mut FrameData,
         prior: Option<Isometry3<f64>>,
+        rematch: Option<Isometry3<f64>>,
         check: &mut SelfCheck,
     ) -> Result<Option<(Option<Isometry3<f64>>, PoseEstimate)>> {
         let need = fe.params().motion.min_inliers * SEED_TRACK_INLIERS;
         // The prediction is a rough motion too: after a long step its error exceeds the
         // full-resolution tracking's reach, not the coarse levels'.
-        let mut seeds: Vec<Isometry3<f64>> = prior.into_iter().collect();
+        let mut seeds: Vec<Isometry3<f64>> = prior.into_iter().chain(rematch).collect();
         seeds.extend(fe.seeds(reference, cur, prior.as_ref())?);
         let mut best: Option<(usize, Isometry3<f64>, PoseEstimate)> = None;
         // First the reference's own features; only when no seed places the frame with them,
@@ -456,8 +467,9 @@ const MIN_CHANGE_BASELINES: f64 = 2e-3;
 /// and a few near points, had 3.5-8.6 %; with a thirtieth, two steps 10.6 % and 12.2 % off
 /// (every 12th and 15th frame) went through at 3.3 % and 3.2 %. On the car fed every 1st to
 /// 10th frame (1-10 m steps) no frame had more than 1.6 %. A wrong step whose translation
-/// rests on many points that agree (the rover fed every 15th frame, drive 120: 0.09 %) is
-/// beyond this test.
+/// rests on many points that agree (tracked on a periodic texture from a wrong start: the
+/// rover fed every 15th frame, drive 120, 0.09 %) is beyond this test; see the guided
+/// tracking in `SelfChecker::run`.
 const THIN_SIGMA_FRACTION: f64 = 1.0 / 40.0;
 
 /// The largest distance, in the rest's own sigmas (squared, six degrees of freedom), by which
