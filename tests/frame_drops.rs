@@ -242,36 +242,64 @@ fn the_rover_fed_every_fifth_frame_past_the_far_wall() {
     assert!(thin >= 2, "the thin translation fired on {thin} frames");
 }
 
+/// Feeds the rover drive's frames `idx` from a cold start and checks every `ok` step
+/// against the true one (within 10 % of its length): the estimates, by drive frame.
+fn rover_steps(idx: &[usize]) -> HashMap<usize, stereovo::PoseEstimate> {
+    let d = stereovo::synth::drives::rover_drive(idx.last().map_or(0, |&i| i + 1));
+    let mut vo = StereoOdometry::new(&d.rig, &Params::default()).unwrap();
+    let mut out = HashMap::new();
+    for (n, &i) in idx.iter().enumerate() {
+        let (l, r) = d.frame(i).unwrap();
+        let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() else {
+            continue;
+        };
+        if e.ok() {
+            let (err, len) = step_error(&d.poses, idx[n - 1], i, &e);
+            assert!(
+                err <= 0.1 * len,
+                "drive {i}: ok but {err:.2} cm off a {len:.2} cm step ({:?})",
+                e.check
+            );
+        }
+        out.insert(i, e);
+    }
+    out
+}
+
 #[test]
 fn the_rover_fed_every_fifteenth_frame_past_a_brick_box() {
     // The paper's rig on its rover drive from a cold start, fed every 15th frame (30-60 cm
     // steps). At drive 120 the prediction's tracking fails, and the full re-match holds 15
     // inliers, its translation resting on a few points, 17 cm off. Tracked from it, 47 of 47
     // features agreed with it on a brick box 2.5 m ahead (periodic: tracking converges near
-    // wherever it starts), so it was `ok` 19.3 cm off a 59.3 cm step. The trackings from the
-    // seeds (the prediction and that re-match among them) hold 30-54 features each, all
-    // inliers, at four motions; the one with the most is right. Measured: 6 of 8 ok (drive 15 and 90
-    // `degenerate`), drive 120 0.01 cm off with 54 inliers, no step more than 1.3 % off.
-    let d = stereovo::synth::drives::rover_drive(121);
-    let mut vo = StereoOdometry::new(&d.rig, &Params::default()).unwrap();
+    // wherever it starts), so it was `ok` 19.3 cm off a 59.3 cm step. Tracked from the seeds
+    // (the prediction and that re-match among them), the features hold at several motions,
+    // all of each an inlier: 54 at the true one and 46 at one 4.3 cm from it, beyond what
+    // their covariances allow, so the frame is ambiguous and `degenerate`. Measured: 6 of 8
+    // ok (drive 90 and 120 `degenerate`), no step more than 0.2 % off.
     let idx: Vec<usize> = (0..121).step_by(15).collect();
-    let mut ok = 0;
-    for (n, &i) in idx.iter().enumerate() {
-        let (l, r) = d.frame(i).unwrap();
-        let Some(e) = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap() else {
-            continue;
-        };
-        if !e.ok() {
-            assert!(i != 120, "drive 120 is measured: {e:?}");
-            continue;
-        }
-        ok += 1;
-        let (err, len) = step_error(&d.poses, idx[n - 1], i, &e);
-        assert!(
-            err <= 0.1 * len,
-            "drive {i}: ok but {err:.2} cm off a {len:.2} cm step ({:?})",
-            e.check
-        );
-    }
+    let est = rover_steps(&idx);
+    let e = &est[&120];
+    assert!(e.ok() || e.reason.contains("ambiguous"), "{e:?}");
+    let ok = est.values().filter(|e| e.ok()).count();
     assert!(ok >= 6, "{ok} of {} ok", idx.len() - 1);
+}
+
+#[test]
+fn the_rover_fed_every_tenth_frame_from_a_cold_start_into_its_turn() {
+    // 30-40 cm steps, turning 2-9° a step before the turn and 25-29° in it. Without a
+    // prediction the descriptors are matched within 250 px of where a feature was, and a turn
+    // of 7.8° moves the whole view that far on the paper's rig (f = 1828 px): the cold start
+    // (8.9° and 33 cm) found no consensus of six matches and so no seed, and in the turn none
+    // either. The sweep of turns (matching under turns of 7.8°, 15.6°, ... both ways, when
+    // nothing else gives a seed) gives them. Measured: drive 10 ok (83 inliers, 0.08 cm off
+    // 33.0), drive 150 ok (29 inliers, 0.01 cm off 23.8, a 24.6° turn), 13 of 15 ok (drive 110
+    // ambiguous, 140, a 29° turn, `degenerate`); before, drive 10 and 150 were `degenerate`.
+    let idx: Vec<usize> = (0..151).step_by(10).collect();
+    let est = rover_steps(&idx);
+    for i in [10, 150] {
+        assert!(est[&i].ok(), "drive {i}: {:?}", est[&i]);
+    }
+    let ok = est.values().filter(|e| e.ok()).count();
+    assert!(ok >= 12, "{ok} of {} ok", idx.len() - 1);
 }

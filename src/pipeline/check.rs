@@ -3,11 +3,11 @@
 //! constant-velocity prediction (a gate of a few sigma, the sigma combining the bundle
 //! adjustment's covariance with the spread of the recent changes) and by whether its
 //! translation rests on a few points (the leverage of the inliers that inform it most:
-//! `motion::LeaveOut`); a frame that fails is
-//! measured again with the full search, and then tracked from that measurement's motion or
-//! from seeds (rough motions from a few consistent descriptor matches, single-scale or
-//! across the levels of a pyramid), before it is declared
-//! `degenerate`.
+//! `motion::LeaveOut`); a frame that fails is measured again with the full search, and then
+//! tracked from that measurement's motion or from seeds (rough motions from a few consistent
+//! descriptor matches, single-scale, across the levels of a pyramid, or, when those give
+//! none, under a sweep of turns), before it is declared `degenerate`; so is a frame whose
+//! seeds' trackings hold, nearly as strongly, at motions that disagree (ambiguous).
 
 use std::collections::VecDeque;
 
@@ -91,9 +91,22 @@ impl SelfChecker {
             }
             None => {
                 check.first_failed = true;
-                // Nothing a full search could add: the first measurement was one.
+                // Nothing a full search could add: the first measurement was one. The seeds
+                // still may.
                 if !narrowed && prior.is_none() {
-                    return Ok((None, PoseEstimate { check, ..first }));
+                    let reason = match self.seeded(fe, reference, cur, None, None, &mut check)? {
+                        Seeded::Placed(placed) => return Ok(*placed),
+                        Seeded::Ambiguous(why) => format!("{}; {why}", first.reason),
+                        Seeded::Failed => first.reason.clone(),
+                    };
+                    return Ok((
+                        None,
+                        PoseEstimate {
+                            check,
+                            reason,
+                            ..first
+                        },
+                    ));
                 }
             }
         }
@@ -101,16 +114,18 @@ impl SelfChecker {
         fe.redetect(cur, true)?;
         let (second_motion, second) = fe.estimate(reference, cur, None)?;
         let Some(m2) = second_motion else {
-            if let Some(placed) = self.seeded(fe, reference, cur, prior, None, &mut check)? {
-                return Ok(placed);
-            }
+            let ambiguous = match self.seeded(fe, reference, cur, prior, None, &mut check)? {
+                Seeded::Placed(placed) => return Ok(*placed),
+                Seeded::Ambiguous(why) => format!("; {why}"),
+                Seeded::Failed => String::new(),
+            };
             let reason = match first_motion {
                 Some(_) => format!(
-                    "self-check: {}; the full re-match failed too: {}",
+                    "self-check: {}; the full re-match failed too: {}{ambiguous}",
                     self.describe(&first, &check),
                     second.reason
                 ),
-                None => second.reason.clone(),
+                None => format!("{}{ambiguous}", second.reason),
             };
             check.rejected = first_motion.is_some();
             return Ok((
@@ -163,12 +178,14 @@ impl SelfChecker {
             }
         }
         let rematch = j.thin.then_some(m2);
-        if let Some(placed) = self.seeded(fe, reference, cur, prior, rematch, &mut check)? {
-            return Ok(placed);
-        }
+        let ambiguous = match self.seeded(fe, reference, cur, prior, rematch, &mut check)? {
+            Seeded::Placed(placed) => return Ok(*placed),
+            Seeded::Ambiguous(why) => format!("; {why}"),
+            Seeded::Failed => String::new(),
+        };
         check.rejected = true;
         let reason = format!(
-            "self-check: {}; the full re-match ({} inliers of {} matches) {}",
+            "self-check: {}; the full re-match ({} inliers of {} matches) {}{ambiguous}",
             self.describe(&first, &check),
             second.num_inliers,
             second.num_matches,
@@ -212,7 +229,7 @@ impl SelfChecker {
         prior: Option<Isometry3<f64>>,
         rematch: Option<Isometry3<f64>>,
         check: &mut SelfCheck,
-    ) -> Result<Option<(Option<Isometry3<f64>>, PoseEstimate)>> {
+    ) -> Result<Seeded> {
         let need = fe.params().motion.min_inliers * SEED_TRACK_INLIERS;
         // The prediction is a rough motion too: after a long step its error exceeds the
         // full-resolution tracking's reach, not the coarse levels'.
@@ -227,17 +244,22 @@ impl SelfChecker {
             &[false]
         };
         let mut scaled = false;
+        // Every tracking that would place the frame, of the pass that placed it.
+        let mut placing: Vec<(Isometry3<f64>, PoseEstimate)> = Vec::new();
         for &with_scale in passes {
+            placing.clear();
             for (k, s) in seeds.iter().enumerate() {
                 let Some((m, e)) = Self::track_seed(fe, reference, cur, s, with_scale)? else {
                     continue;
                 };
                 let j = self.judge(&e, &m, prior.as_ref());
-                if e.num_inliers >= need
-                    && j.supported()
-                    && best
-                        .as_ref()
-                        .is_none_or(|b| e.num_inliers > b.2.num_inliers)
+                if e.num_inliers < need || !j.supported() {
+                    continue;
+                }
+                placing.push((m, e.clone()));
+                if best
+                    .as_ref()
+                    .is_none_or(|b| e.num_inliers > b.2.num_inliers)
                 {
                     best = Some((k, m, e));
                 }
@@ -253,20 +275,42 @@ impl SelfChecker {
                 // re-match found them, not a failed tracking's.
                 fe.redetect(cur, true)?;
             }
-            return Ok(None);
+            return Ok(Seeded::Failed);
         };
+        // On a periodic texture trackings from different seeds may each hold all their
+        // features at distinct motions; when one nearly as strong as the best disagrees with
+        // it, the most inliers is no evidence.
+        let rival = placing
+            .iter()
+            .filter(|(m2, e2)| !self.agree(&m, &e, m2, e2))
+            .max_by_key(|(_, e2)| e2.num_inliers);
+        if let Some((m2, e2)) = rival {
+            if e2.num_inliers as f64 >= AMBIGUOUS_SEED_FRACTION * e.num_inliers as f64 {
+                fe.redetect(cur, true)?;
+                return Ok(Seeded::Ambiguous(format!(
+                    "ambiguous: tracked from different seeds, {} features hold at one motion and \
+                     {} at another {:.3} away",
+                    e.num_inliers,
+                    e2.num_inliers,
+                    (m2.translation.vector - m.translation.vector).norm()
+                )));
+            }
+        }
         if k + 1 < seeds.len() {
             // `cur` holds a later tracking's features: the best one again (the same
             // computation, so the same result).
             let Some(again) = Self::track_seed(fe, reference, cur, &seeds[k], scaled)? else {
-                return Ok(None);
+                return Ok(Seeded::Failed);
             };
             (m, e) = again;
         }
         let j = self.judge(&e, &m, prior.as_ref());
         check.guided = true;
         self.remember(&e, j.change);
-        Ok(Some((Some(m), PoseEstimate { check: *check, ..e })))
+        Ok(Seeded::Placed(Box::new((
+            Some(m),
+            PoseEstimate { check: *check, ..e },
+        ))))
     }
 
     /// The reference tracked into `cur` from the seed `s`, coarse to fine, and the motion of
@@ -455,6 +499,26 @@ const RIVAL_SIGMAS: f64 = 3.0;
 /// placed none of its frames; with 2 no placed frame of the drive fed every 5th to 15th
 /// frame is more than 10 % off.
 const SEED_TRACK_INLIERS: usize = 2;
+
+/// What the last resort of the self-check came to (`SelfChecker::seeded`).
+enum Seeded {
+    /// A tracking from a seed placed the frame.
+    Placed(Box<(Option<Isometry3<f64>>, PoseEstimate)>),
+    /// Trackings from two seeds placed it at distinct motions, nearly as strongly: why.
+    Ambiguous(String),
+    /// No tracking placed it.
+    Failed,
+}
+
+/// The inliers (as a fraction of the best's) at which a tracking from another seed that
+/// disagrees with the best makes the frame ambiguous. Measured without this rule over the
+/// car's five stretches and the rover fed every 5th to 15th frame: of 450 frames placed from
+/// seeds, all right, a rival held at most 0.47 of the best's inliers on the car and 0.85 on
+/// the rover (brick boxes near its path); with the sweep of turns one wrong step appeared
+/// (the rover fed every 12th frame, drive 132: 42 of 42 inliers, 4.5 cm off a 43 cm step),
+/// whose rival held 38 of 38 (0.90) at a motion 31 cm away. At 0.8 two right rover frames
+/// are `degenerate` too (rivals 4.3 and 4.9 cm away, at 0.85 and 0.84), and no car frame.
+const AMBIGUOUS_SEED_FRACTION: f64 = 0.8;
 
 /// A change of translation always allowed, in baselines (standing still, the step and its
 /// 5 % are zero; the estimate's own noise is about this size).

@@ -43,6 +43,10 @@ const SEED_THRESHOLD_FACTOR: f64 = 2.0;
 /// it does not pass.
 const SCALE_SEED_THRESHOLD_FACTOR: f64 = 4.0;
 
+/// The largest turn between two frames the sweep of turns tries (`Estimate::turn_seeds`), in
+/// degrees.
+const MAX_TURN_SWEEP_DEG: f64 = 30.0;
+
 /// The motion stage: the estimator's parameters and the geometry it works in.
 #[derive(Debug, Clone)]
 pub(super) struct Estimate {
@@ -174,6 +178,43 @@ impl Estimate {
             };
             if let Ok(e) = estimate_motion(&self.g, &c, &mp, None) {
                 seeds.push(e.motion);
+            }
+        }
+        Ok(seeds)
+    }
+
+    /// Rough motions when no other hypothesis gave a seed: the descriptor matches under turns
+    /// about the rectified vertical axis (y), both ways, spaced by the angle the window of no
+    /// prior spans (atan(`temporal.search_radius` / f): every turn within `MAX_TURN_SWEEP_DEG`
+    /// lands within half a window of one of them), each consensus of `SEED_INLIERS` matches
+    /// a seed. A vehicle turning turns the view sideways by more than that window (the paper's
+    /// rover fed every 10th frame, 13-27° a step): with no prediction of it, no descriptor
+    /// matches in the window around where a point was. Smallest turn first.
+    pub(super) fn turn_seeds(
+        &self,
+        track: &mut Track,
+        pool: Option<&Workers>,
+        reference: &FrameData,
+        current: &FrameData,
+    ) -> Result<Vec<Isometry3<f64>>> {
+        let Some(radius) = track.search_radius() else {
+            return Ok(Vec::new());
+        };
+        let step = (radius as f64 / self.g.fx).atan();
+        if !(step > 0.0) {
+            return Ok(Vec::new());
+        }
+        let turns = (MAX_TURN_SWEEP_DEG.to_radians() / step).ceil() as usize;
+        let mp = self.seed_params(1.0);
+        let mut seeds = Vec::new();
+        for k in 1..=turns {
+            for sign in [1.0, -1.0] {
+                let a = sign * k as f64 * step;
+                let h = Isometry3::rotation(nalgebra::Vector3::y() * a);
+                let c = track.correspondences_under(pool, reference, current, &h)?;
+                if let Ok(e) = estimate_motion(&self.g, &c, &mp, None) {
+                    seeds.push(e.motion);
+                }
             }
         }
         Ok(seeds)

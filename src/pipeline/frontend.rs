@@ -402,6 +402,14 @@ impl Frontend {
             let corrs = ss.correspondences(a, b);
             seeds.extend(self.estimate.seed(&corrs));
         }
+        if seeds.is_empty() {
+            seeds = self.estimate.turn_seeds(
+                &mut self.track,
+                self.pool.as_deref(),
+                reference,
+                current,
+            )?;
+        }
         Ok(seeds)
     }
 

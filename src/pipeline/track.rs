@@ -474,6 +474,11 @@ impl Track {
         self.correspond(pool, reference, current, prior, scale_motion, radius, None)
     }
 
+    /// The window of descriptor matching without a prior (px; `temporal.search_radius`).
+    pub(super) fn search_radius(&self) -> Option<usize> {
+        self.params.search_radius
+    }
+
     /// Descriptor matching under a motion hypothesis `m` (no measured prior): each reference
     /// descriptor is re-sampled at the growth Z_ref / Z_cur that `m` predicts for its point, so
     /// that near points still match across a large step along the view, and searched in the
