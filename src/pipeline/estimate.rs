@@ -47,6 +47,10 @@ const SCALE_SEED_THRESHOLD_FACTOR: f64 = 4.0;
 /// degrees.
 const MAX_TURN_SWEEP_DEG: f64 = 30.0;
 
+/// The most turns each way the sweep tries (each one descriptor matching): a window of no
+/// prior narrower than 30° / 8 of the view spaces them wider.
+const MAX_TURN_SWEEP_STEPS: usize = 8;
+
 /// The motion stage: the estimator's parameters and the geometry it works in.
 #[derive(Debug, Clone)]
 pub(super) struct Estimate {
@@ -186,10 +190,12 @@ impl Estimate {
     /// Rough motions when no other hypothesis gave a seed: the descriptor matches under turns
     /// about the rectified vertical axis (y), both ways, spaced by the angle the window of no
     /// prior spans (atan(`temporal.search_radius` / f): every turn within `MAX_TURN_SWEEP_DEG`
-    /// lands within half a window of one of them), each consensus of `SEED_INLIERS` matches
-    /// a seed. A vehicle turning turns the view sideways by more than that window (the paper's
-    /// rover fed every 10th frame, 13-27° a step): with no prediction of it, no descriptor
-    /// matches in the window around where a point was. Smallest turn first.
+    /// lands within half a window of one of them; at most `MAX_TURN_SWEEP_STEPS` each way,
+    /// spaced wider for a narrower window), each consensus of `SEED_INLIERS` matches a seed.
+    /// A vehicle turning turns the view sideways by more than that window (the paper's rover
+    /// fed every 10th frame: 8.9° at its cold start, 25-29° a step in its turn): with no
+    /// prediction of it, no descriptor matches in the window around where a point was.
+    /// Smallest turn first.
     pub(super) fn turn_seeds(
         &self,
         track: &mut Track,
@@ -200,11 +206,14 @@ impl Estimate {
         let Some(radius) = track.search_radius() else {
             return Ok(Vec::new());
         };
-        let step = (radius as f64 / self.g.fx).atan();
-        if !(step > 0.0) {
+        let widest = MAX_TURN_SWEEP_DEG.to_radians();
+        let step = (radius as f64 / self.g.fx)
+            .atan()
+            .max(widest / MAX_TURN_SWEEP_STEPS as f64);
+        if !step.is_finite() {
             return Ok(Vec::new());
         }
-        let turns = (MAX_TURN_SWEEP_DEG.to_radians() / step).ceil() as usize;
+        let turns = (widest / step).ceil() as usize;
         let mp = self.seed_params(1.0);
         let mut seeds = Vec::new();
         for k in 1..=turns {
