@@ -94,11 +94,11 @@ impl SelfChecker {
                 // Nothing a full search could add: the first measurement was one. The seeds
                 // still may.
                 if !narrowed && prior.is_none() {
-                    let reason = match self.seeded(fe, reference, cur, None, None, &mut check)? {
+                    let ambiguous = match self.seeded(fe, reference, cur, None, None, &mut check)? {
                         Seeded::Placed(placed) => return Ok(*placed),
-                        Seeded::Ambiguous(why) => format!("{}; {why}", first.reason),
-                        Seeded::Failed => first.reason.clone(),
+                        other => other.reason_suffix(),
                     };
+                    let reason = format!("{}{ambiguous}", first.reason);
                     return Ok((
                         None,
                         PoseEstimate {
@@ -116,8 +116,7 @@ impl SelfChecker {
         let Some(m2) = second_motion else {
             let ambiguous = match self.seeded(fe, reference, cur, prior, None, &mut check)? {
                 Seeded::Placed(placed) => return Ok(*placed),
-                Seeded::Ambiguous(why) => format!("; {why}"),
-                Seeded::Failed => String::new(),
+                other => other.reason_suffix(),
             };
             let reason = match first_motion {
                 Some(_) => format!(
@@ -180,8 +179,7 @@ impl SelfChecker {
         let rematch = j.thin.then_some(m2);
         let ambiguous = match self.seeded(fe, reference, cur, prior, rematch, &mut check)? {
             Seeded::Placed(placed) => return Ok(*placed),
-            Seeded::Ambiguous(why) => format!("; {why}"),
-            Seeded::Failed => String::new(),
+            other => other.reason_suffix(),
         };
         check.rejected = true;
         let reason = format!(
@@ -235,7 +233,6 @@ impl SelfChecker {
         // full-resolution tracking's reach, not the coarse levels'.
         let mut seeds: Vec<Isometry3<f64>> = prior.into_iter().chain(rematch).collect();
         seeds.extend(fe.seeds(reference, cur, prior.as_ref())?);
-        let mut best: Option<(usize, Isometry3<f64>, PoseEstimate)> = None;
         // First the reference's own features; only when no seed places the frame with them,
         // the same with the reference's multi-scale features followed too.
         let passes: &[bool] = if fe.has_scale_space() {
@@ -244,8 +241,10 @@ impl SelfChecker {
             &[false]
         };
         let mut scaled = false;
-        // Every tracking that would place the frame, of the pass that placed it.
-        let mut placing: Vec<(Isometry3<f64>, PoseEstimate)> = Vec::new();
+        // Every tracking that would place the frame (its seed, motion and measurement), of
+        // the pass that placed it, and which of them holds the most inliers (the first such).
+        let mut placing: Vec<(usize, Isometry3<f64>, PoseEstimate)> = Vec::new();
+        let mut best: Option<usize> = None;
         for &with_scale in passes {
             placing.clear();
             for (k, s) in seeds.iter().enumerate() {
@@ -256,20 +255,17 @@ impl SelfChecker {
                 if e.num_inliers < need || !j.supported() {
                     continue;
                 }
-                placing.push((m, e.clone()));
-                if best
-                    .as_ref()
-                    .is_none_or(|b| e.num_inliers > b.2.num_inliers)
-                {
-                    best = Some((k, m, e));
+                if best.is_none_or(|b| e.num_inliers > placing[b].2.num_inliers) {
+                    best = Some(placing.len());
                 }
+                placing.push((k, m, e));
             }
             if best.is_some() {
                 scaled = with_scale;
                 break;
             }
         }
-        let Some((k, mut m, mut e)) = best else {
+        let Some(b) = best else {
             if !seeds.is_empty() {
                 // The frame may become the new reference: its features as the full
                 // re-match found them, not a failed tracking's.
@@ -280,22 +276,25 @@ impl SelfChecker {
         // On a periodic texture trackings from different seeds may each hold all their
         // features at distinct motions; when one nearly as strong as the best disagrees with
         // it, the most inliers is no evidence.
+        let (_, bm, be) = &placing[b];
         let rival = placing
             .iter()
-            .filter(|(m2, e2)| !self.agree(&m, &e, m2, e2))
-            .max_by_key(|(_, e2)| e2.num_inliers);
-        if let Some((m2, e2)) = rival {
-            if e2.num_inliers as f64 >= AMBIGUOUS_SEED_FRACTION * e.num_inliers as f64 {
-                fe.redetect(cur, true)?;
-                return Ok(Seeded::Ambiguous(format!(
+            .filter(|(_, m2, e2)| !self.agree(bm, be, m2, e2))
+            .max_by_key(|(_, _, e2)| e2.num_inliers);
+        if let Some((_, m2, e2)) = rival {
+            if e2.num_inliers as f64 >= AMBIGUOUS_SEED_FRACTION * be.num_inliers as f64 {
+                let why = format!(
                     "ambiguous: tracked from different seeds, {} features hold at one motion and \
                      {} at another {:.3} away",
-                    e.num_inliers,
+                    be.num_inliers,
                     e2.num_inliers,
-                    (m2.translation.vector - m.translation.vector).norm()
-                )));
+                    (m2.translation.vector - bm.translation.vector).norm()
+                );
+                fe.redetect(cur, true)?;
+                return Ok(Seeded::Ambiguous(why));
             }
         }
+        let (k, mut m, mut e) = placing.swap_remove(b);
         if k + 1 < seeds.len() {
             // `cur` holds a later tracking's features: the best one again (the same
             // computation, so the same result).
@@ -508,6 +507,17 @@ enum Seeded {
     Ambiguous(String),
     /// No tracking placed it.
     Failed,
+}
+
+impl Seeded {
+    /// What a frame the seeds did not place adds to its reason: "; " and why when ambiguous,
+    /// else nothing.
+    fn reason_suffix(self) -> String {
+        match self {
+            Seeded::Ambiguous(why) => format!("; {why}"),
+            Seeded::Placed(_) | Seeded::Failed => String::new(),
+        }
+    }
 }
 
 /// The inliers (as a fraction of the best's) at which a tracking from another seed that

@@ -170,10 +170,23 @@ impl Estimate {
         current: &FrameData,
         prior: Option<&Isometry3<f64>>,
     ) -> Result<Vec<Isometry3<f64>>> {
-        let mp = self.seed_params(1.0);
         let mut hyps: Vec<Option<Isometry3<f64>>> = vec![None];
         hyps.extend(prior.copied().map(Some));
         hyps.extend(self.step_hypotheses(reference).into_iter().map(Some));
+        self.seeds_under(track, pool, reference, current, hyps)
+    }
+
+    /// The seed of each hypothesis, in order: the consensus of `SEED_INLIERS` of the
+    /// descriptor matches under it (`None`: the matches without a prior), where there is one.
+    fn seeds_under(
+        &self,
+        track: &mut Track,
+        pool: Option<&Workers>,
+        reference: &FrameData,
+        current: &FrameData,
+        hyps: impl IntoIterator<Item = Option<Isometry3<f64>>>,
+    ) -> Result<Vec<Isometry3<f64>>> {
+        let mp = self.seed_params(1.0);
         let mut seeds = Vec::new();
         for h in hyps {
             let c = match &h {
@@ -214,19 +227,14 @@ impl Estimate {
             return Ok(Vec::new());
         }
         let turns = (widest / step).ceil() as usize;
-        let mp = self.seed_params(1.0);
-        let mut seeds = Vec::new();
-        for k in 1..=turns {
-            for sign in [1.0, -1.0] {
-                let a = sign * k as f64 * step;
-                let h = Isometry3::rotation(nalgebra::Vector3::y() * a);
-                let c = track.correspondences_under(pool, reference, current, &h)?;
-                if let Ok(e) = estimate_motion(&self.g, &c, &mp, None) {
-                    seeds.push(e.motion);
-                }
-            }
-        }
-        Ok(seeds)
+        let hyps = (1..=turns).flat_map(|k| {
+            [1.0, -1.0].map(|sign| {
+                Some(Isometry3::rotation(
+                    nalgebra::Vector3::y() * (sign * k as f64 * step),
+                ))
+            })
+        });
+        self.seeds_under(track, pool, reference, current, hyps)
     }
 
     /// The motion parameters of a seed's consensus: `SEED_INLIERS` matches, within the seeds'
