@@ -292,3 +292,36 @@ fn without_the_window_the_warning_names_the_frames_left_at_the_told_scale() {
     let expected = format!("the frames before {first} carry the calibration's scale error");
     assert!(warning.contains(&expected), "{warning}");
 }
+
+#[test]
+fn the_steps_reported_before_the_first_correction_take_the_offset_their_pairs_show() {
+    // The right camera told 0.3° of convergence off: 10 % of scale at the told offsets. The
+    // correction comes with the third pair; the two steps reported before it were 8.9 % and
+    // 10.3 % off at the calibration's offsets. Measured at the offset their pairs show: 1.5 %
+    // and 1.2 % (examples/told_wrong over the three rigs: 22 such steps changed, all closer,
+    // the worst 17.9 % -> 4.4 %, and none with a true rig).
+    let seq = car();
+    let mut vo = StereoOdometry::new(&told_turned(Vector3::y(), 0.3), &Params::default()).unwrap();
+    let mut errors = Vec::new();
+    for (i, (l, r)) in seq.left.iter().zip(&seq.right).enumerate() {
+        let est = vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap();
+        let Some(e) = est else { continue };
+        let truth = seq.poses[i - 1].0.inverse() * seq.poses[i].0;
+        let d = e.motion.to_pose().0.inverse() * truth;
+        errors.push((
+            e.ok(),
+            d.translation.vector.norm() / truth.translation.vector.norm(),
+        ));
+        if vo
+            .calibration_estimate()
+            .unwrap()
+            .first_applied_at
+            .is_some()
+        {
+            break;
+        }
+    }
+    eprintln!("steps up to the first correction (ok, relative error): {errors:?}");
+    assert!(errors.len() >= 2, "{errors:?}");
+    assert!(errors.iter().all(|&(ok, e)| ok && e < 0.03), "{errors:?}");
+}

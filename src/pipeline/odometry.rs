@@ -291,6 +291,12 @@ impl StereoOdometry {
         // 4. The self-calibration: an `ok` pair's measurement of the disparity offset. Beyond
         //    its noise the offset is applied from the next frame on, and at the first
         //    correction this frame's step is measured at it too.
+        //    Before the first correction, a step whose pairs so far show an offset is reported
+        //    at it (`SelfCal::provisional`); the trajectory, the velocity and the window stay
+        //    in the geometry at work (the window's edges are rescaled from it at the first
+        //    correction; without the window its warning names the frames left at the told
+        //    scale).
+        let mut provisional = None;
         if est.ok() {
             let frame = self.trajectory.len();
             let m = est.offset_measurement;
@@ -302,6 +308,10 @@ impl StereoOdometry {
                     est.motion = Motion(self.frontend.motion_to_physical(&at));
                 }
                 self.apply_disparity_offset(c.offsets, [&mut cur, &mut reference]);
+            } else if let (Some(s), Some(m)) = (&mut self.selfcal, m) {
+                provisional = s
+                    .provisional()
+                    .map(|p| Motion(self.frontend.motion_to_physical(&m.motion_at(&p))));
             }
         }
         // 5. The trajectory and the keyframe.
@@ -330,9 +340,10 @@ impl StereoOdometry {
                 (last.then(&Motion(v).to_pose()), false)
             }
         };
+        let reported = provisional.map(|p| kf_pose.then(&p.to_pose()));
         if est.ok() {
             // Report the step from the previous frame, whatever the keyframe.
-            est.motion = Pose(last.0.inverse() * pose.0).to_motion();
+            est.motion = Pose(last.0.inverse() * reported.unwrap_or(pose).0).to_motion();
         }
         self.trajectory.push(pose);
         self.statuses.push(est.status);

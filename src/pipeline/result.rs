@@ -42,6 +42,9 @@ impl std::fmt::Display for TrackingStatus {
 #[derive(Debug, Clone, PartialEq)]
 pub struct PoseEstimate {
     /// `P_cur = R P_ref + t` for the physical left camera. Identity when `status` is not `Ok`.
+    /// In `StereoOdometry`, before the self-calibration's first correction, measured at the
+    /// disparity offset its pairs so far show when that is beyond its noise (the trajectory
+    /// takes the offset at the correction).
     pub motion: Motion,
     /// How the frame was tracked.
     pub status: TrackingStatus,

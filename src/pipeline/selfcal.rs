@@ -40,6 +40,13 @@ use crate::params::SelfCalParams;
 /// followed, and the fusion's work stays bounded.
 const MAX_SAMPLES: usize = 1000;
 
+/// Sigmas beyond zero the pairs' estimate must be for a step to be reported at it before the
+/// first correction (`SelfCal::provisional`): so few pairs cannot yet be gated by their median.
+/// The true rig of tests/moving_object.rs, past a box that holds most of its matches, read
+/// 1.29 ± 0.57 and 1.20 ± 0.42 px from its first pairs (2.3 and 2.9 sigmas): reported at them,
+/// its 1.5 cm steps were 0.8 % and 1.1 % off instead of within 0.3 %.
+const PROVISIONAL_SIGMAS: f64 = 3.0;
+
 /// What the self-calibration knows of the disparity offset.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]
@@ -722,6 +729,37 @@ impl SelfCal {
         })
     }
 
+    /// The offsets (δ, κ, px) the pairs measured so far show, before the first correction
+    /// while fewer than `selfcal.min_pairs` have: each part where it is beyond the smallest
+    /// correction and `PROVISIONAL_SIGMAS` of its sigma (κ only when confirmed, else the constant
+    /// offset), else 0; `None` when neither part is, or once the correction decides (a
+    /// correction applied, enough pairs, or blocked). A step measured now at the
+    /// calibration's offsets carries its whole scale error, which the pair's own measurement
+    /// already shows: the car told its right cx 1 px off, fed every 10th frame, measures
+    /// 0.88 ± 0.22 px from its first pair, whose step is 14 % short at the calibration's
+    /// offsets and 1.5 % off at its own.
+    pub(super) fn provisional(&mut self) -> Option<Vector2<f64>> {
+        if self.first_applied_at.is_some()
+            || self.blocked.is_some()
+            || self.samples.len() >= self.params.min_pairs
+        {
+            return None;
+        }
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let fused = self.fuse(&mut scratch);
+        self.scratch = scratch;
+        let f = fused?;
+        let f = if self.confirmed(&f) { f } else { f.constant() };
+        let band = self.deg_to_px(self.params.min_correction_deg);
+        let mut target = Vector2::zeros();
+        for i in 0..2 {
+            if f.mean[i].abs() > band.max(PROVISIONAL_SIGMAS * f.sigma(i)) {
+                target[i] = f.mean[i];
+            }
+        }
+        (target != Vector2::zeros()).then_some(target)
+    }
+
     /// The fused estimate of the samples with the prior; `None` without samples.
     fn fuse(&self, scratch: &mut Vec<f64>) -> Option<Fused> {
         let n = self.samples.len();
@@ -1056,6 +1094,39 @@ mod tests {
             e.warning().is_some_and(|w| w.contains("not observable")),
             "{e:?}"
         );
+    }
+
+    #[test]
+    fn before_the_first_correction_a_clear_offset_is_provisional() {
+        // f = 700 px: the smallest correction is 0.24 px. One pair of 1.2 ± 0.2 px (0.28 px
+        // fused: doubled for the shared frames) is beyond it and 3 sigmas; one of 0.3 px is
+        // not, nor one of 1.2 ± 0.3 px (0.42 px fused).
+        let mut s = SelfCal::new(SelfCalParams::default(), 700.0);
+        assert_eq!(s.provisional(), None, "nothing measured yet");
+        assert!(
+            s.observe(1, m(1.2, 0.2)).is_none(),
+            "one pair corrects nothing"
+        );
+        let p = s.provisional().expect("a clear offset");
+        assert!((p[0] - 1.2).abs() < 0.05 && p[1] == 0.0, "{p:?}");
+        for weak in [m(0.3, 0.2), m(1.2, 0.3)] {
+            let mut s = SelfCal::new(SelfCalParams::default(), 700.0);
+            s.observe(1, weak);
+            assert_eq!(s.provisional(), None, "{weak:?}");
+        }
+        // Blocked: the offset is never applied, provisionally neither.
+        let mut b = SelfCal::new(SelfCalParams::default(), 700.0);
+        b.block("the rows are off");
+        b.observe(1, m(1.2, 0.2));
+        assert_eq!(b.provisional(), None);
+        // Once the correction decides (here: applied at the third pair), nothing provisional.
+        s.observe(2, m(1.2, 0.2));
+        assert!(
+            s.observe(3, m(1.2, 0.2)).is_some(),
+            "{}",
+            s.estimate().summary()
+        );
+        assert_eq!(s.provisional(), None);
     }
 
     #[test]
