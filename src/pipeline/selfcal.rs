@@ -683,12 +683,7 @@ impl SelfCal {
         if self.samples.len() < self.params.min_pairs || self.blocked.is_some() {
             return None;
         }
-        let mut scratch = std::mem::take(&mut self.scratch);
-        let fused = self.fuse(&mut scratch);
-        self.scratch = scratch;
-        let f = fused?;
-        // An unconfirmed growth is not applied: the offset is taken as constant.
-        let f = if self.confirmed(&f) { f } else { f.constant() };
+        let f = self.fused_to_apply()?;
         // Within the smallest correction the calibration stands as given, part by part. A
         // part must be beyond it by its noise to be applied, and within it by as much to be
         // withdrawn, so that an estimate near the limit does not switch on and off.
@@ -734,10 +729,10 @@ impl SelfCal {
     /// correction and `PROVISIONAL_SIGMAS` of its sigma (κ only when confirmed, else the constant
     /// offset), else 0; `None` when neither part is, or once the correction decides (a
     /// correction applied, enough pairs, or blocked). A step measured now at the
-    /// calibration's offsets carries its whole scale error, which the pair's own measurement
-    /// already shows: the car told its right cx 1 px off, fed every 10th frame, measures
-    /// 0.88 ± 0.22 px from its first pair, whose step is 14 % short at the calibration's
-    /// offsets and 1.5 % off at its own.
+    /// calibration's offsets carries its whole scale error, which the pairs already show:
+    /// the car told 0.3° of convergence reported its first two steps 8.9 % and 10.3 % short
+    /// at the calibration's offsets; at the offset its pairs show they are 1.5 % and 1.2 %
+    /// off.
     pub(super) fn provisional(&mut self) -> Option<Vector2<f64>> {
         if self.first_applied_at.is_some()
             || self.blocked.is_some()
@@ -745,11 +740,7 @@ impl SelfCal {
         {
             return None;
         }
-        let mut scratch = std::mem::take(&mut self.scratch);
-        let fused = self.fuse(&mut scratch);
-        self.scratch = scratch;
-        let f = fused?;
-        let f = if self.confirmed(&f) { f } else { f.constant() };
+        let f = self.fused_to_apply()?;
         let band = self.deg_to_px(self.params.min_correction_deg);
         let mut target = Vector2::zeros();
         for i in 0..2 {
@@ -758,6 +749,16 @@ impl SelfCal {
             }
         }
         (target != Vector2::zeros()).then_some(target)
+    }
+
+    /// The fused estimate as it would be applied: an unconfirmed growth is not, and the
+    /// offset is then taken as constant. `None` without samples.
+    fn fused_to_apply(&mut self) -> Option<Fused> {
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let fused = self.fuse(&mut scratch);
+        self.scratch = scratch;
+        let f = fused?;
+        Some(if self.confirmed(&f) { f } else { f.constant() })
     }
 
     /// The fused estimate of the samples with the prior; `None` without samples.
