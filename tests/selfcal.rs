@@ -49,7 +49,12 @@ fn told_cx(dx: f64) -> StereoRig {
 
 /// The car rig with its right camera turned by `deg` about its own `axis` (its centre kept).
 fn told_turned(axis: Vector3<f64>, deg: f64) -> StereoRig {
-    let mut r = car().rig;
+    turned(&car().rig, axis, deg)
+}
+
+/// `rig` with its right camera turned by `deg` about its own `axis` (its centre kept).
+fn turned(rig: &StereoRig, axis: Vector3<f64>, deg: f64) -> StereoRig {
+    let mut r = *rig;
     let q = UnitQuaternion::from_scaled_axis(axis * deg.to_radians());
     r.t_right_left = Isometry3::from_parts(
         (q * r.t_right_left.translation.vector).into(),
@@ -194,6 +199,46 @@ fn a_pitch_or_roll_told_wrong_does_not_lose_the_run() {
             "{warning:?}"
         );
     }
+}
+
+#[test]
+fn the_papers_rig_told_a_pitch_is_not_lost() {
+    // The paper's toed-in rig over bricks and gravel: most of the first pair's matches
+    // across the band of rows are wrong (a wall's courses, the ground at a slant), so the
+    // rows are fitted from the matches that agree on one plane of rows.
+    let seq = scenarios::paper_rover(10);
+    let run = |rig: &StereoRig| {
+        let mut vo = StereoOdometry::new(rig, &Params::default()).unwrap();
+        for (l, r) in seq.left.iter().zip(&seq.right) {
+            vo.process(&l.view().unwrap(), &r.view().unwrap()).unwrap();
+        }
+        let ok = vo
+            .statuses()
+            .iter()
+            .filter(|&&s| s == TrackingStatus::Ok)
+            .count();
+        let drift = evaluate(&seq.poses, vo.trajectory())
+            .unwrap()
+            .final_drift_percent;
+        (drift, ok, vo)
+    };
+    let (truth, truth_ok, _) = run(&seq.rig);
+    let (with, ok, vo) = run(&turned(&seq.rig, Vector3::x(), 0.3));
+    let rows = vo
+        .calibration_estimate()
+        .and_then(|e| e.rows)
+        .expect("a rows' correction");
+    eprintln!(
+        "paper, pitch 0.3°: {with:.3} % ({ok} ok; true rig {truth:.3} %, {truth_ok} ok); {}",
+        rows.summary()
+    );
+    // Measured over 10 frames: -0.2948° ± 0.0016° of pitch from 68 matches (10.8 px of rows),
+    // every frame ok, drift 0.063 % against the true rig's 0.020 %. Before the fit started
+    // from the matches that agree, nothing was corrected and 1 of 30 frames was ok.
+    assert!((rows.pitch_deg + 0.3).abs() < 0.01, "{}", rows.summary());
+    assert!(rows.rows_after_px.abs() < 0.1, "{}", rows.summary());
+    assert_eq!(ok, truth_ok);
+    assert!(with < 0.3, "{with} vs {truth}");
 }
 
 #[test]

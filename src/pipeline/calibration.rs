@@ -9,6 +9,7 @@ use crate::features::harris::Corner;
 use crate::features::lk::{LkParams, LkRefiner};
 use crate::features::ncc::{MatchScratch, StereoMatcher};
 use crate::geometry::RectifiedStereo;
+use nalgebra::{Matrix3, Vector3};
 
 /// The calibration check of a run's first pair, with its refiner.
 #[derive(Debug, Clone)]
@@ -204,7 +205,9 @@ impl HealthCheck {
             matched_on_rows: rows.len(),
             sampled,
             row_band_px: band,
-            row_fit: RowFit::fit(rows, &g),
+            // Matches found across a band of rows are often mostly wrong: a brick wall's
+            // courses and a ground seen at a slant offer many rows that score as well.
+            row_fit: RowFit::fit(rows, &g, band > 0),
             warning: None,
         };
         h.warning = h.assess();
@@ -264,9 +267,20 @@ pub struct RowFit {
 impl RowFit {
     /// The fit of pitch, convergence, roll and shift, less pitch or shift (the one with the
     /// weaker evidence) unless both stand beyond `BOTH_SIGMAS`; `None` with fewer than
-    /// `MIN_FIT_MATCHES` matches or a singular design.
-    fn fit(rows: &[RowSample], g: &RectifiedStereo) -> Option<Self> {
-        let full = Self::fit_with(rows, g, [true; 4])?;
+    /// `MIN_FIT_MATCHES` matches or a singular design. `mostly_wrong`: the matches may be
+    /// more than half outliers, which a median's gate does not survive. When the fit then
+    /// leaves residuals beyond Lucas-Kanade's noise (`CONSENSUS_GATE_PX`), the outliers
+    /// carried it: it starts again from the largest set of matches one plane of rows
+    /// explains ([`row_consensus`]) and gates by the spread of the matches it keeps.
+    fn fit(rows: &[RowSample], g: &RectifiedStereo, mostly_wrong: bool) -> Option<Self> {
+        let mut start = None;
+        let mut full = Self::fit_with(rows, g, [true; 4], None);
+        if mostly_wrong && full.is_none_or(|f| f.residual_px > CONSENSUS_GATE_PX) {
+            start = Some(row_consensus(rows, g)?);
+            full = Self::fit_with(rows, g, [true; 4], start.as_deref());
+        }
+        let start = start.as_deref();
+        let full = full?;
         let t_pitch = full.rotation[0].abs() / full.sigma[0];
         let t_shift = full.shift_px.abs() / full.shift_sigma_px;
         if t_pitch > BOTH_SIGMAS && t_shift > BOTH_SIGMAS {
@@ -277,12 +291,18 @@ impl RowFit {
         } else {
             [false, true, true, true]
         };
-        Self::fit_with(rows, g, mask)
+        Self::fit_with(rows, g, mask, start)
     }
 
     /// Least squares of the regressors `active` (α, β, γ, s) with a 3-MAD gate, refitted
-    /// twice.
-    fn fit_with(rows: &[RowSample], g: &RectifiedStereo, active: [bool; 4]) -> Option<Self> {
+    /// twice; from the matches `start` keeps when given (the gate's MAD then taken over the
+    /// matches kept, not all).
+    fn fit_with(
+        rows: &[RowSample],
+        g: &RectifiedStereo,
+        active: [bool; 4],
+        start: Option<&[bool]>,
+    ) -> Option<Self> {
         if rows.len() < MIN_FIT_MATCHES {
             return None;
         }
@@ -294,7 +314,7 @@ impl RowFit {
             nalgebra::Vector4::from_fn(|i, _| if active[i] { full[i] } else { 0.0 })
         };
         let k = active.iter().filter(|&&a| a).count();
-        let mut keep = vec![true; rows.len()];
+        let mut keep = start.map_or_else(|| vec![true; rows.len()], <[bool]>::to_vec);
         let mut out = None;
         for _ in 0..3 {
             let (mut ata, mut atb) = (nalgebra::Matrix4::zeros(), nalgebra::Vector4::zeros());
@@ -342,7 +362,7 @@ impl RowFit {
                 residual_px: var.sqrt(),
                 used: n,
             });
-            keep = mad_gate(&res);
+            keep = mad_gate(&res, start.map(|_| keep.as_slice()));
         }
         out
     }
@@ -361,12 +381,83 @@ impl RowFit {
     }
 }
 
-/// Which residuals lie within 3 MADs (as sigmas) of zero, or `MIN_GATE_PX`.
-fn mad_gate(res: &[f64]) -> Vec<bool> {
-    let mad = median(res.iter().map(|e| e.abs()).collect()).unwrap_or(0.0);
+/// Which residuals lie within 3 MADs (as sigmas) of zero, or `MIN_GATE_PX`; the MAD of those
+/// `among` keeps when given, else of all.
+fn mad_gate(res: &[f64], among: Option<&[bool]>) -> Vec<bool> {
+    let scale: Vec<f64> = match among {
+        Some(k) => res
+            .iter()
+            .zip(k)
+            .filter(|(_, &k)| k)
+            .map(|(e, _)| e.abs())
+            .collect(),
+        None => res.iter().map(|e| e.abs()).collect(),
+    };
+    let mad = median(scale).unwrap_or(0.0);
     let gate = (3.0 * 1.4826 * mad).max(MIN_GATE_PX);
     res.iter().map(|e| e.abs() <= gate).collect()
 }
+
+/// The matches within `CONSENSUS_GATE_PX` of the row offsets c₀ + c₁·x + c₂·x·y that explain
+/// the most of them, the plane drawn through three matches at a time (`CONSENSUS_DRAWS`
+/// draws from a fixed seed: the same on every machine); `None` when fewer than
+/// `MIN_FIT_MATCHES` agree. Pitch and cy (a constant, less the small α·y²), roll (x) and
+/// the convergence (x·y) make that plane; wrong matches scatter across the band searched.
+fn row_consensus(rows: &[RowSample], g: &RectifiedStereo) -> Option<Vec<bool>> {
+    let n = rows.len();
+    if n < MIN_FIT_MATCHES {
+        return None;
+    }
+    let design = |r: &RowSample| {
+        let x = (r.xr as f64 - g.cx) / g.fx;
+        let y = (r.y as f64 - g.cy) / g.fy;
+        Vector3::new(1.0, x, x * y)
+    };
+    let mut rng = crate::base::rng::SplitMix64::new(CONSENSUS_SEED);
+    let (mut best, mut best_count) = (None, 0usize);
+    for _ in 0..CONSENSUS_DRAWS {
+        let (i, j, k) = (rng.below(n), rng.below(n), rng.below(n));
+        if i == j || j == k || i == k {
+            continue;
+        }
+        let a = Matrix3::from_rows(&[
+            design(&rows[i]).transpose(),
+            design(&rows[j]).transpose(),
+            design(&rows[k]).transpose(),
+        ]);
+        let Some(c) = a
+            .try_inverse()
+            .map(|inv| inv * Vector3::new(rows[i].dv, rows[j].dv, rows[k].dv))
+        else {
+            continue;
+        };
+        let count = rows
+            .iter()
+            .filter(|r| (r.dv - design(r).dot(&c)).abs() <= CONSENSUS_GATE_PX)
+            .count();
+        if count > best_count {
+            (best, best_count) = (Some(c), count);
+        }
+    }
+    let c = best.filter(|_| best_count >= MIN_FIT_MATCHES)?;
+    Some(
+        rows.iter()
+            .map(|r| (r.dv - design(r).dot(&c)).abs() <= CONSENSUS_GATE_PX)
+            .collect(),
+    )
+}
+
+/// Draws of the consensus of the rows: with 3 matches a draw and a quarter of the matches
+/// right, 400 draws miss an all-right draw with odds of 2e-3.
+const CONSENSUS_DRAWS: usize = 400;
+
+/// Seed of the consensus's draws.
+const CONSENSUS_SEED: u64 = 0x0000_05EE_D0F0_0075;
+
+/// How far (px) a match may lie from the consensus's plane of rows: Lucas-Kanade's noise on a
+/// slanted ground (0.4 px on the paper's rig) and the α·y² the plane leaves (0.25 px at the
+/// paper rig's top rows for 0.1° of pitch).
+const CONSENSUS_GATE_PX: f64 = 1.5;
 
 /// How far beyond its sigma each of pitch and shift must stand for both to be kept: they
 /// differ only by y², so the lens's residual distortion leaks between them (EuRoC MH_01 told
@@ -482,7 +573,12 @@ mod tests {
         let deg = f64::to_radians;
         // A turn of pitch 0.3°, yaw -0.1°, roll 0.2°: recovered within 3 sigmas, the
         // outliers gated, no shift fitted.
-        let f = RowFit::fit(&samples(&g, [deg(0.3), deg(-0.1), deg(0.2)], 0.0, 0.05), &g).unwrap();
+        let f = RowFit::fit(
+            &samples(&g, [deg(0.3), deg(-0.1), deg(0.2)], 0.0, 0.05),
+            &g,
+            false,
+        )
+        .unwrap();
         for (i, want) in [0.3, -0.1, 0.2].into_iter().enumerate() {
             let got = f.rotation[i].to_degrees();
             assert!(
@@ -496,7 +592,7 @@ mod tests {
         );
         assert!(f.residual_px < 0.06, "{f:?}");
         // A shift of 2 px alone: fitted as the shift, not as a pitch.
-        let f = RowFit::fit(&samples(&g, [0.0; 3], 2.0, 0.05), &g).unwrap();
+        let f = RowFit::fit(&samples(&g, [0.0; 3], 2.0, 0.05), &g, false).unwrap();
         assert!(
             f.sigma[0].is_infinite() && (f.shift_px - 2.0).abs() < 0.02,
             "{f:?}"
@@ -509,6 +605,43 @@ mod tests {
         let want = 700.0 * deg(0.1) * (1.0 + ym * ym);
         assert!((p.max_row_offset_px(&g) - want).abs() < 1e-9);
         // Too few matches: no fit.
-        assert!(RowFit::fit(&samples(&g, [0.0; 3], 0.0, 0.05)[..10], &g).is_none());
+        assert!(RowFit::fit(&samples(&g, [0.0; 3], 0.0, 0.05)[..10], &g, false).is_none());
+    }
+
+    #[test]
+    fn matches_mostly_wrong_across_a_band_still_give_the_rows() {
+        let g = geometry();
+        let deg = f64::to_radians;
+        // A pitch of 0.3° (3.7 px of rows) and a roll of 0.1°, with 60 % of the matches
+        // anywhere in a band of ±16 rows, as a brick wall's courses give them.
+        let mut rng = crate::base::rng::SplitMix64::new(9);
+        let mut rows = samples(&g, [deg(0.3), 0.0, deg(0.1)], 0.0, 0.1);
+        for (i, r) in rows.iter_mut().enumerate() {
+            if i % 5 < 3 {
+                r.dv = rng.uniform() * 32.0 - 16.0;
+            }
+        }
+        // The median's gate is carried away by them.
+        let plain = RowFit::fit(&rows, &g, false).unwrap();
+        assert!(plain.residual_px > 3.0, "{plain:?}");
+        let f = RowFit::fit(&rows, &g, true).unwrap();
+        for (i, want) in [0.3, 0.0, 0.1].into_iter().enumerate() {
+            let got = f.rotation[i].to_degrees();
+            assert!(
+                (got - want).abs() < 3.0 * f.sigma[i].to_degrees() + 1e-4,
+                "{i}: {f:?}"
+            );
+        }
+        // 120 right, and a few wrong ones that fall on the plane by chance (126).
+        assert!(
+            f.residual_px < 0.15 && f.used >= 110 && f.used <= 135,
+            "{f:?}"
+        );
+        // Clean matches across a band fit as they do on their rows.
+        let clean = samples(&g, [deg(0.3), 0.0, deg(0.1)], 0.0, 0.05);
+        assert_eq!(
+            RowFit::fit(&clean, &g, true),
+            RowFit::fit(&clean, &g, false)
+        );
     }
 }

@@ -172,9 +172,11 @@ impl RowCorrection {
             return None;
         }
         // A fit too loose to say much (matches that slide along edges, a weak texture) would
-        // turn the camera by its noise: each part needs a sigma below MAX_ROW_SIGMA_*.
-        if !(fit
-            .sigma
+        // turn the camera by its noise: each part applied needs a sigma below
+        // MAX_ROW_SIGMA_*. The convergence's is not one of them: it shows in the rows
+        // through x·y alone, which a narrow field of view hardly spans (the paper's rig:
+        // ± 0.03°, where pitch's is ± 0.001°).
+        if !([fit.sigma[0], fit.sigma[2]]
             .iter()
             .all(|s| !s.is_finite() || s.to_degrees() <= MAX_ROW_SIGMA_DEG)
             && (!fit.shift_sigma_px.is_finite() || fit.shift_sigma_px <= MAX_ROW_SIGMA_PX))
