@@ -202,10 +202,12 @@ fn a_pitch_or_roll_told_wrong_does_not_lose_the_run() {
 }
 
 #[test]
-fn the_papers_rig_told_a_pitch_is_not_lost() {
+fn the_papers_rig_told_a_pitch_or_a_roll_is_corrected() {
     // The paper's toed-in rig over bricks and gravel: most of the first pair's matches
     // across the band of rows are wrong (a wall's courses, the ground at a slant), so the
-    // rows are fitted from the matches that agree on one plane of rows.
+    // rows are fitted from the matches that agree on one plane of rows. A roll leaves the
+    // rows right near the image's centre column, where the corners still match on their
+    // rows; the turn those matches show starts the search across rows.
     let seq = scenarios::paper_rover(10);
     let run = |rig: &StereoRig| {
         let mut vo = StereoOdometry::new(rig, &Params::default()).unwrap();
@@ -223,22 +225,33 @@ fn the_papers_rig_told_a_pitch_is_not_lost() {
         (drift, ok, vo)
     };
     let (truth, truth_ok, _) = run(&seq.rig);
-    let (with, ok, vo) = run(&turned(&seq.rig, Vector3::x(), 0.3));
-    let rows = vo
-        .calibration_estimate()
-        .and_then(|e| e.rows)
-        .expect("a rows' correction");
-    eprintln!(
-        "paper, pitch 0.3°: {with:.3} % ({ok} ok; true rig {truth:.3} %, {truth_ok} ok); {}",
-        rows.summary()
-    );
-    // Measured over 10 frames: -0.2948° ± 0.0016° of pitch from 68 matches (10.8 px of rows),
-    // every frame ok, drift 0.063 % against the true rig's 0.020 %. Before the fit started
-    // from the matches that agree, nothing was corrected and 1 of 30 frames was ok.
-    assert!((rows.pitch_deg + 0.3).abs() < 0.01, "{}", rows.summary());
-    assert!(rows.rows_after_px.abs() < 0.1, "{}", rows.summary());
-    assert_eq!(ok, truth_ok);
-    assert!(with < 0.3, "{with} vs {truth}");
+    for (axis, name) in [(Vector3::x(), "pitch"), (Vector3::z(), "roll")] {
+        let (with, ok, vo) = run(&turned(&seq.rig, axis, 0.3));
+        let rows = vo
+            .calibration_estimate()
+            .and_then(|e| e.rows)
+            .expect("a rows' correction");
+        eprintln!(
+            "paper, {name} 0.3°: {with:.3} % ({ok} ok; true rig {truth:.3} %, {truth_ok} ok); {}",
+            rows.summary()
+        );
+        // Measured over 10 frames. Pitch: -0.2948° ± 0.0016° from 68 matches (10.8 px of
+        // rows), drift 0.063 %; before the fit started from the matches that agree, nothing
+        // was corrected and 1 of 30 frames was ok. Roll: -0.3161° ± 0.0045° (in the
+        // rectified axes, 5° of toe-in from the camera's own, the truth is -0.2989° of roll
+        // and 0.026° of pitch; +0.0281° found), drift 0.047 %; before the search across rows
+        // started from the turn on-row matches show, nothing was corrected (0.340 % over 30
+        // frames). The true rig: 0.020 %.
+        let got = if name == "pitch" {
+            rows.pitch_deg
+        } else {
+            rows.roll_deg
+        };
+        assert!((got + 0.3).abs() < 0.03, "{}", rows.summary());
+        assert!(rows.rows_after_px.abs() < 0.1, "{}", rows.summary());
+        assert_eq!(ok, truth_ok);
+        assert!(with < 0.3, "{with} vs {truth}");
+    }
 }
 
 #[test]

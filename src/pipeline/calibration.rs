@@ -46,8 +46,9 @@ impl HealthCheck {
     /// `corners` from it): up to 300 corners are matched over disparities of either sign on
     /// their own row, then refined in 2-D by Lucas-Kanade, which gives how far their rows
     /// disagree after rectification. Most disparities negative: the images are swapped, an
-    /// error that says so. When the rows look off (the check warns, or fewer than
-    /// `BAND_TRIGGER` of the corners matched on their row), the corners are matched again
+    /// error that says so. When the rows look off (the check warns, the rows' fit of the
+    /// matches shows a turn or shift that moves a row by more than `MAX_ROW_ERROR_PX`, or
+    /// fewer than `BAND_TRIGGER` of the corners matched on their row), the corners are matched again
     /// across a band of rows (`row_band`), so that rows several pixels off are still
     /// measured. The offsets are fitted by the right camera's small rotation (`RowFit`).
     pub(super) fn measure(
@@ -100,7 +101,14 @@ impl HealthCheck {
             f64::NAN
         };
         let mut h = self.summarise(&rows, sampled, negative_fraction, 0);
-        if h.warning.is_some() || (rows.len() as f64) < BAND_TRIGGER * sampled as f64 {
+        // Matched on their rows, the corners keep only where the rows are off by a pixel or
+        // so: a turn those matches show at all is larger across the image (the paper's rig
+        // told 0.3° of roll, 3.6 px at its sides, reads 0.07° from them, with a median of
+        // 0.04 px and 69 of 208 matched).
+        let turned = h.row_fit.is_some_and(|f| {
+            f.significant().max_row_offset_px(&self.g) > CalibrationHealth::MAX_ROW_ERROR_PX
+        });
+        if h.warning.is_some() || turned || (rows.len() as f64) < BAND_TRIGGER * sampled as f64 {
             let band = self.row_band();
             let banded = self.band_rows(matcher, corners, frame, step, band)?;
             if banded.len() > rows.len() {
@@ -364,6 +372,16 @@ impl RowFit {
             });
             keep = mad_gate(&res, start.map(|_| keep.as_slice()));
         }
+        out
+    }
+
+    /// The fit with each of pitch, roll and shift set to 0 unless beyond 3 of its sigmas.
+    pub(super) fn significant(&self) -> Self {
+        let beyond = |v: f64, sigma: f64| if v.abs() > 3.0 * sigma { v } else { 0.0 };
+        let mut out = *self;
+        out.rotation[0] = beyond(self.rotation[0], self.sigma[0]);
+        out.rotation[2] = beyond(self.rotation[2], self.sigma[2]);
+        out.shift_px = beyond(self.shift_px, self.shift_sigma_px);
         out
     }
 

@@ -183,15 +183,10 @@ impl RowCorrection {
         {
             return None;
         }
-        let beyond = |v: f64, sigma: f64| if v.abs() > 3.0 * sigma { v } else { 0.0 };
-        let (pitch, roll) = (
-            beyond(fit.rotation[0], fit.sigma[0]),
-            beyond(fit.rotation[2], fit.sigma[2]),
-        );
-        let shift = beyond(fit.shift_px, fit.shift_sigma_px);
-        let mut applied = *fit;
-        applied.rotation = [pitch, 0.0, roll];
-        applied.shift_px = shift;
+        let mut applied = fit.significant();
+        applied.rotation[1] = 0.0;
+        let [pitch, _, roll] = applied.rotation;
+        let shift = applied.shift_px;
         let before = applied.max_row_offset_px(g);
         // A rectified row shift s is a right cy told too large by s·f_right/f_rect.
         let to_raw = right_fy / g.fy;
