@@ -48,9 +48,10 @@ impl HealthCheck {
     /// disagree after rectification. Most disparities negative: the images are swapped, an
     /// error that says so. When the rows look off (the check warns, the rows' fit of the
     /// matches shows a turn or shift that moves a row by more than `MAX_ROW_ERROR_PX`, or
-    /// fewer than `BAND_TRIGGER` of the corners matched on their row), the corners are matched again
-    /// across a band of rows (`row_band`), so that rows several pixels off are still
-    /// measured. The offsets are fitted by the right camera's small rotation (`RowFit`).
+    /// fewer than `BAND_TRIGGER` of the corners matched on their row), the corners are
+    /// matched again across a band of rows (`row_band`), so that rows several pixels off
+    /// are still measured. The offsets are fitted by the right camera's small rotation
+    /// (`RowFit`).
     pub(super) fn measure(
         &mut self,
         matcher: &StereoMatcher,
