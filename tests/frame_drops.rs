@@ -303,3 +303,15 @@ fn the_rover_fed_every_tenth_frame_from_a_cold_start_into_its_turn() {
     let ok = est.values().filter(|e| e.ok()).count();
     assert!(ok >= 12, "{ok} of {} ok", idx.len() - 1);
 }
+
+#[test]
+fn a_cold_start_whose_re_match_is_wrong_is_placed_by_the_seeds() {
+    // The rover from a cold start at drive 120, fed every 10th frame. At drive 130 (a 36.5 cm
+    // step into the turn) the first measurement's translation rests on a few points, and the
+    // full re-match holds 19 of 32 matches 22.7 cm off; tracked from it, 61 of 61 features
+    // agree with it on the brick boxes. Without a prediction nothing contradicted it and it
+    // was `ok` 62 % off. Now it is one seed among the others: tracked from a descriptor seed,
+    // 85 features hold at the true motion (measured: 0.02 cm off).
+    let est = rover_steps(&[120, 130, 140, 150]);
+    assert!(est[&130].ok(), "{:?}", est[&130]);
+}

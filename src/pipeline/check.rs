@@ -148,7 +148,10 @@ impl SelfChecker {
             && !j.thin
             && first.num_inliers >= min
             && second.num_inliers >= min;
-        if (supported && (!j.prediction || agrees || strong)) || corroborated {
+        // Without a prediction nothing but the first measurement can contradict the
+        // re-match: one that disagrees with it is not taken on its own support.
+        let unopposed = prior.is_some() && !j.prediction;
+        if (supported && (unopposed || agrees || strong)) || corroborated {
             self.remember(&second, j.change);
             return Ok((second_motion, PoseEstimate { check, ..second }));
         }
@@ -158,8 +161,12 @@ impl SelfChecker {
         // then tracking converges near it on a periodic texture whether or not it is right,
         // and agreeing with it says nothing (the rover fed every 15th frame, drive 120: a
         // re-match of 15 inliers 17 cm off, whose tracking held 47 of 47 on a brick box at
-        // 2.5 m); it is one more seed instead, competing with the others.
-        let guided = if j.thin {
+        // 2.5 m); it is one more seed instead, competing with the others. So too without a
+        // prediction, where nothing else would compete with it (the rover's cold start at
+        // drive 120 fed every 10th frame: a re-match 22.7 cm off a 36.5 cm step, whose
+        // tracking held 61 of 61; a descriptor seed's tracking held 85 at the true motion).
+        let seed_only = j.thin || prior.is_none();
+        let guided = if seed_only {
             None
         } else {
             Some(fe.follow_prepared(reference, cur, Some(&m2), false)?)
@@ -176,7 +183,7 @@ impl SelfChecker {
                 }
             }
         }
-        let rematch = j.thin.then_some(m2);
+        let rematch = seed_only.then_some(m2);
         let ambiguous = match self.seeded(fe, reference, cur, prior, rematch, &mut check)? {
             Seeded::Placed(placed) => return Ok(*placed),
             other => other.reason_suffix(),
@@ -191,6 +198,8 @@ impl SelfChecker {
                 "rests on a few points too"
             } else if j.weak_inliers || j.weak_ratio {
                 "has weak support too"
+            } else if prior.is_none() {
+                "disagrees with the first measurement"
             } else {
                 "disagrees with both the prediction and the first measurement"
             }
